@@ -1,0 +1,537 @@
+"""Kinematics of a :class:`~pkmerror.model.Model`: frames, loop closures, IK, exact FK.
+
+Every function is batched over leading pose axes and loops only over the model's elements.
+
+- ``task_pose``: task coordinates X -> EE pose (hook, or free coordinates solved numerically).
+- ``solve_ik``: all joint values (active and passive) that close every limb on an EE pose.
+- ``inverse_kinematics``: the actuator values (closed-form hook or numerical, same numbers).
+- ``solve_fk`` / ``forward_kinematics``: exact FK of the machine with any geometric errors,
+  by Levenberg-Marquardt on the loop-closure residuals.
+- ``pose_error``: the exact (dp, dtheta) of pkmt5.md's convention.
+
+Units: mm, rad. Twists are (v, w) at a reference point, in base axes.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from . import screw
+from .errors import ConvergenceError, InputError, UnreachablePoseError
+from .model import BASE, EE, MOTIONS, Model
+
+__all__ = ["task_pose", "solve_ik", "inverse_kinematics", "solve_fk", "forward_kinematics",
+           "pose_error", "element_frames", "IKSolution", "FKSolution", "check_workspace",
+           "condition_number", "closure_residuals"]
+
+_UNIT = np.eye(6)
+
+
+# --------------------------------------------------------------------------- helpers
+def _motion(mi: int, value: np.ndarray) -> np.ndarray:
+    """Elementary motion exp(value * e_mi) (..., 4, 4) for motion index 0..5 (tx..rz)."""
+    value = np.asarray(value, dtype=float)
+    T = np.zeros(value.shape + (4, 4))
+    if mi < 3:
+        T[..., 0, 0] = T[..., 1, 1] = T[..., 2, 2] = 1.0
+        T[..., mi, 3] = value
+    else:
+        T[..., :3, :3] = screw._elementary(mi - 3, value)
+    T[..., 3, 3] = 1.0
+    return T
+
+
+def _joint_motion(kind: str, axis: np.ndarray, q: np.ndarray) -> np.ndarray:
+    T = np.zeros(q.shape + (4, 4))
+    if kind == "P":
+        T[..., 0, 0] = T[..., 1, 1] = T[..., 2, 2] = 1.0
+        T[..., :3, 3] = q[..., None] * axis
+    else:
+        T[..., :3, :3] = screw.rot_axis(axis, q)
+    T[..., 3, 3] = 1.0
+    return T
+
+
+@lru_cache(maxsize=64)
+def _structure(m: Model):
+    """Ancestor sets and roots of every element (cached per model)."""
+    anc, root = [], []
+    for i, el in enumerate(m.elements):
+        a = [i] + (anc[el.parent] if el.parent >= 0 else [])
+        anc.append(a)
+        root.append(el.parent if el.parent < 0 else root[el.parent])
+    return tuple(tuple(a) for a in anc), tuple(root)
+
+
+def closure_terms(m: Model, a: int, b: int):
+    """Signed terms of the linearized closure twist(a) - twist(b) = 0.
+
+    Returns (ee_sign, [(element, sign)] for joint elements, [(element, slot, sign)] for
+    error slots): the elements on exactly one of the two paths from their roots.
+    """
+    anc, root = _structure(m)
+    pa, pb = set(anc[a]), set(anc[b])
+    ee = (1 if root[a] == EE else 0) - (1 if root[b] == EE else 0)
+    joints, slots = [], []
+    for path, other, s in ((anc[a], pb, 1.0), (anc[b], pa, -1.0)):
+        for i in path:
+            if i in other:
+                continue
+            el = m.elements[i]
+            if el.kind != "fixed":
+                joints.append((i, s))
+            for k in range(len(el.slots)):
+                slots.append((i, k, s))
+    return ee, joints, slots
+
+
+def element_frames(m: Model, T_ee: np.ndarray, q: np.ndarray, g=None, pre: bool = False):
+    """Frames of every element, a list of (N, 4, 4) arrays (base axes).
+
+    ``T_ee`` (N, 4, 4), ``q`` (N, n_joints), ``g`` None, (n_errors,) or (N, n_errors).
+    With ``pre`` also returns, per element, the frames before each error motion (the frames
+    in which each error slot acts), as lists.
+    """
+    N = q.shape[0]
+    frames: list[np.ndarray] = []
+    pre_frames: list[list[np.ndarray]] = []
+    base = np.broadcast_to(np.eye(4), (N, 4, 4))
+    if g is not None:
+        g = np.asarray(g, dtype=float)
+    for el in m.elements:
+        parent = base if el.parent == BASE else T_ee if el.parent == EE else frames[el.parent]
+        T = parent @ el.placement
+        slot_frames = []
+        if el.slots and (g is not None or pre):
+            for s in el.slots:
+                slot_frames.append(T)
+                if g is not None:
+                    val = s.sign * g[..., s.error]
+                    if np.any(val != 0):
+                        T = T @ _motion(s.motion, np.broadcast_to(val, (N,)))
+        if el.kind != "fixed":
+            T = T @ _joint_motion(el.kind, el.axis, q[:, el.joint])
+        frames.append(T)
+        pre_frames.append(slot_frames)
+    return (frames, pre_frames) if pre else frames
+
+
+def _twist(kind: str, T: np.ndarray, axis_local: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Unit twist (N, 6) at ``ref`` (N, 3) of a joint whose frame (after motion) is T."""
+    a = T[:, :3, :3] @ axis_local
+    if kind == "P":
+        return np.concatenate([a, np.zeros_like(a)], axis=-1)
+    return np.concatenate([np.cross(a, ref - T[:, :3, 3]), a], axis=-1)
+
+
+def _slot_twist(motion: int, F: np.ndarray, sign: float, ref: np.ndarray) -> np.ndarray:
+    """Unit error twist (N, 6) at ``ref`` of error motion ``motion`` acting in frame F."""
+    a = F[:, :3, motion % 3]
+    if motion < 3:
+        t = np.concatenate([a, np.zeros_like(a)], axis=-1)
+    else:
+        t = np.concatenate([np.cross(a, ref - F[:, :3, 3]), a], axis=-1)
+    return sign * t
+
+
+def _spatial_log(Ta: np.ndarray, Tb: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Twist xi (N, 6) at ``ref`` with Ta = exp(xi) Tb (xi in base axes)."""
+    xi = screw.log_se3(Ta @ screw.inv_transform(Tb))
+    return screw.move_twist(xi, np.zeros(3), ref)
+
+
+def _pose_from_coords(m: Model, X: np.ndarray, F: np.ndarray, with_twists: bool = False):
+    """EE pose from task coordinates X (N, n_task) and free coordinates F (N, n_free)."""
+    N = X.shape[0]
+    T = np.broadcast_to(np.eye(4), (N, 4, 4)).copy()
+    twists = []
+    for mi, arg in m.pose_spec:
+        if isinstance(arg, str):
+            if arg in m.task_names:
+                val = X[:, m.task_names.index(arg)]
+            else:
+                val = F[:, m.free_names.index(arg)]
+        else:
+            val = np.full(N, arg)
+        if with_twists and isinstance(arg, str) and arg in m.free_names:
+            twists.append((m.free_names.index(arg), T.copy(), mi))
+        T = T @ _motion(mi, val)
+    return (T, twists) if with_twists else T
+
+
+def _as_batch(X: np.ndarray, width: int, what: str):
+    X = np.asarray(X, dtype=float)
+    if X.ndim == 0 or X.shape[-1] != width:
+        raise InputError(f"{what} must have shape (..., {width}), got {X.shape}")
+    return X.reshape(-1, width), X.shape[:-1]
+
+
+def check_workspace(m: Model, X: np.ndarray, tol: float = 1e-9) -> None:
+    """Raise :class:`UnreachablePoseError` naming the first pose and coordinate outside W."""
+    Xf, _ = _as_batch(X, len(m.task_names), "X")
+    lo = m.workspace_lower - tol * (1 + np.abs(m.workspace_lower))
+    hi = m.workspace_upper + tol * (1 + np.abs(m.workspace_upper))
+    bad = (Xf < lo) | (Xf > hi) | ~np.isfinite(Xf)
+    if np.any(bad):
+        i, j = np.argwhere(bad)[0]
+        unit = "deg" if m.task_kinds[j] == "angle" else "mm"
+        f = np.degrees if unit == "deg" else (lambda v: v)
+        raise UnreachablePoseError(
+            f"pose {i} is outside the workspace of {m.name!r}: {m.task_names[j]} = "
+            f"{f(Xf[i, j]):.6g} {unit}, allowed [{f(m.workspace_lower[j]):.6g}, "
+            f"{f(m.workspace_upper[j]):.6g}] {unit} ({int(bad.any(1).sum())} pose(s) outside)",
+            indices=np.flatnonzero(bad.any(1)))
+
+
+# --------------------------------------------------------------------------- the solver
+@dataclass
+class _System:
+    closures: list            # [(a, b, ee_sign, joints, slots)]
+    unknown_joints: np.ndarray
+
+
+def _closure_list(m: Model, limbs=None):
+    out = []
+    for li, limb in enumerate(m.limbs):
+        if limbs is not None and li not in limbs:
+            continue
+        for a, b in limb.closures:
+            ee, joints, slots = closure_terms(m, a, b)
+            out.append((li, a, b, ee, joints, slots))
+    return out
+
+
+def closure_residuals(m: Model, T_ee, q, g=None):
+    """Closure residual twists (N, n_closures, 6) at the EE origin: zero when assembled."""
+    frames = element_frames(m, T_ee, q, g)
+    ref = T_ee[:, :3, 3]
+    return np.stack([_spatial_log(frames[a], frames[b], ref)
+                     for _, a, b, *_ in _closure_list(m)], axis=1)
+
+
+def _lm(m: Model, T_ee, q, g, closures, unknown_joints, ee_mode, X=None, F=None,
+        max_iter=60, tol=1e-10):
+    """Levenberg-Marquardt on the closures. ``ee_mode``: 'fixed', 'twist' or 'free'.
+
+    Rotation rows are weighted by the model's length scale so that mm and rad balance.
+    Returns (T_ee, q, F, residual (N,), converged (N,)).
+    """
+    N = q.shape[0]
+    L = m.length_scale
+    nj = len(unknown_joints)
+    col_of = {j: c for c, j in enumerate(unknown_joints)}
+    n_ee = 6 if ee_mode == "twist" else (len(m.free_names) if ee_mode == "free" else 0)
+    nu = nj + n_ee
+    w = np.array([1, 1, 1, L, L, L], dtype=float)
+    lam = np.full(N, 1e-6)
+    q = q.copy()
+    if F is not None:
+        F = F.copy()
+    best_cost = np.full(N, np.inf)
+    state = (T_ee.copy(), q.copy(), None if F is None else F.copy())
+    active = np.ones(N, bool)
+    res_norm = np.full(N, np.inf)
+    for it in range(max_iter):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        Ti = T_ee[idx]
+        Fi = None if F is None else F[idx]
+        if ee_mode == "free":
+            Ti, ftw = _pose_from_coords(m, X[idx], Fi, with_twists=True)
+        qi = q[idx]
+        gi = None if g is None else (g if np.ndim(g) == 1 else g[idx])
+        frames = element_frames(m, Ti, qi, gi)
+        ref = Ti[:, :3, 3]
+        n = idx.size
+        rows = 6 * len(closures)
+        J = np.zeros((n, rows, nu))
+        r = np.zeros((n, rows))
+        for c, (_, a, b, ee, joints, _) in enumerate(closures):
+            sl = slice(6 * c, 6 * c + 6)
+            r[:, sl] = _spatial_log(frames[a], frames[b], ref)
+            for e, s in joints:
+                j = m.elements[e].joint
+                if j in col_of:
+                    J[:, sl, col_of[j]] += s * _twist(m.elements[e].kind, frames[e],
+                                                      m.elements[e].axis, ref)
+            if ee and ee_mode == "twist":
+                J[:, sl, nj:] += ee * _UNIT
+            elif ee and ee_mode == "free":
+                for fi, Tpre, mi in ftw:
+                    J[:, sl, nj + fi] += ee * _slot_twist(mi, Tpre, 1.0, ref)
+        wr = np.tile(w, len(closures))
+        r *= wr
+        J *= wr[:, None]
+        cost = np.einsum("ni,ni->n", r, r)
+        rmax = np.max(np.abs(r), axis=1)
+        # LM acceptance: a step that raised the cost is undone and damped harder
+        worse = cost > best_cost[idx] * (1 + 1e-12) + 1e-300
+        if np.any(worse):
+            bad = idx[worse]
+            T_ee[bad], q[bad] = state[0][bad], state[1][bad]
+            if F is not None:
+                F[bad] = state[2][bad]
+            lam[bad] *= 10.0
+        good = ~worse
+        gidx = idx[good]
+        best_cost[gidx] = cost[good]
+        res_norm[gidx] = rmax[good]
+        lam[gidx] = np.maximum(lam[gidx] * 0.3, 1e-12)
+        state[0][gidx], state[1][gidx] = T_ee[gidx], q[gidx]
+        if F is not None:
+            state[2][gidx] = F[gidx]
+        done = good & (rmax < tol)
+        active[idx[done]] = False
+        step_rows = good & ~done
+        if not np.any(step_rows):
+            # damped-out poses get another try from the restored state next iteration
+            continue
+        sidx = idx[step_rows]
+        Js, rs = J[step_rows], r[step_rows]
+        # column scaling keeps the normal equations well conditioned (mm vs rad columns)
+        cn = np.sqrt(np.einsum("nij,nij->nj", Js, Js)) + 1e-12
+        Jn = Js / cn[:, None, :]
+        H = np.einsum("nij,nik->njk", Jn, Jn)
+        H[:, np.arange(nu), np.arange(nu)] += lam[sidx, None]
+        grad = np.einsum("nij,ni->nj", Jn, rs)
+        dz = -np.linalg.solve(H, grad[..., None])[..., 0] / cn
+        if nj:
+            q[np.ix_(sidx, unknown_joints)] += dz[:, :nj]
+        if ee_mode == "twist":
+            d = dz[:, nj:]
+            # d is a twist at the EE origin: turn it into a spatial twist at the base origin
+            d_sp = screw.move_twist(d, T_ee[sidx, :3, 3], np.zeros(3))
+            T_ee[sidx] = screw.exp_se3(d_sp) @ T_ee[sidx]
+        elif ee_mode == "free":
+            F[sidx] += dz[:, nj:]
+            T_ee[sidx] = _pose_from_coords(m, X[sidx], F[sidx])
+    # restore the best state for poses whose last step was not evaluated
+    T_ee, q = state[0], state[1]
+    if F is not None:
+        F = state[2]
+    if ee_mode == "free":
+        T_ee = _pose_from_coords(m, X, F)
+    return T_ee, q, F, res_norm, ~active
+
+
+# --------------------------------------------------------------------------- task pose / IK
+@dataclass
+class IKSolution:
+    """Nominal configurations at task poses (flat batch N)."""
+    X: np.ndarray          # (N, n_task)
+    T_ee: np.ndarray       # (N, 4, 4)
+    q: np.ndarray          # (N, n_joints) all joints
+    residual: np.ndarray   # (N,) max weighted closure residual (mm)
+
+    @property
+    def actuators(self) -> np.ndarray:
+        return self.q[:, list(self._act)]
+
+
+@lru_cache(maxsize=64)
+def _home(m: Model):
+    """Solve the home pose from the model's initial joint values (cached)."""
+    X = m.home[None, :]
+    q0 = np.array([[el.init for el in m.elements if el.kind != "fixed"]])
+    # order inits by joint index
+    q0 = np.zeros((1, m.n_joints))
+    for el in m.elements:
+        if el.kind != "fixed":
+            q0[0, el.joint] = el.init
+    F0 = np.array([m.free_init]) if m.free_names else np.zeros((1, 0))
+    T, q, F, res, ok = _lm(m, _pose_from_coords(m, X, F0), q0, None, _closure_list(m),
+                           np.arange(m.n_joints), "free", X=X, F=F0, max_iter=200)
+    if not ok[0]:
+        raise ConvergenceError(f"{m.name}: the home pose does not assemble from the model's "
+                               f"initial joint values (residual {res[0]:.3g}); adjust 'init'",
+                               residual=res)
+    return T, q, F
+
+
+def task_pose(m: Model, X, method: str = "auto") -> np.ndarray:
+    """EE pose (..., 4, 4) of task coordinates X (..., n_task). Units mm, rad.
+
+    ``method``: "hook" (the model's closed form), "numerical" (free coordinates solved so
+    that every limb closes) or "auto" (hook if the model names one).
+    """
+    Xf, shape = _as_batch(X, len(m.task_names), "X")
+    if method == "auto":
+        method = "hook" if m.task_hook is not None else "numerical"
+    if method == "hook":
+        if m.task_hook is None:
+            raise InputError(f"model {m.name!r} names no task hook")
+        T = m.task_hook(m, Xf)
+    elif method == "numerical":
+        T = _solve_full(m, Xf).T_ee
+    else:
+        raise InputError(f"unknown task_pose method {method!r}")
+    return T.reshape(shape + (4, 4))
+
+
+def _solve_full(m: Model, Xf: np.ndarray, steps: int = 4) -> IKSolution:
+    """Free task coordinates and all joints together, by continuation from home."""
+    Th, qh, Fh = _home(m)
+    N = Xf.shape[0]
+    q = np.repeat(qh, N, 0)
+    F = np.repeat(Fh, N, 0)
+    res = np.zeros(N)
+    for s in range(1, steps + 1):
+        Xs = m.home + (Xf - m.home) * (s / steps)
+        T, q, F, res, ok = _lm(m, _pose_from_coords(m, Xs, F), q, None, _closure_list(m),
+                               np.arange(m.n_joints), "free", X=Xs, F=F)
+    _raise_unconverged(m, Xf, ok, res, None)
+    return IKSolution(Xf, T, q, res)
+
+
+def _raise_unconverged(m, Xf, ok, res, limb):
+    if not np.all(ok):
+        i = int(np.flatnonzero(~ok)[0])
+        where = f"limb {limb!r}" if limb else "the machine"
+        raise UnreachablePoseError(
+            f"pose {i} X = {np.array2string(Xf[i], precision=4)} is not reachable by {where} "
+            f"of {m.name!r}: closure residual {res[i]:.3g} mm after the solve "
+            f"({int((~ok).sum())} pose(s) fail)", limb=limb, indices=np.flatnonzero(~ok))
+
+
+def solve_ik(m: Model, X, check: bool = True, steps: int = 3, task: str = "auto",
+             chunk: int = 20000) -> IKSolution:
+    """All joint values at task poses X (..., n_task), batched, flat result (N,).
+
+    Each limb is solved on its own (Levenberg-Marquardt on its closures), by continuation
+    from the home configuration in ``steps`` straight steps, so that every pose stays on the
+    assembly branch of home. ``check`` refuses poses outside the workspace box.
+    """
+    Xf, _ = _as_batch(X, len(m.task_names), "X")
+    if check:
+        check_workspace(m, Xf)
+    if task == "numerical" or (task == "auto" and m.task_hook is None):
+        return _solve_full(m, Xf)
+    out_T, out_q, out_r = [], [], []
+    for s0 in range(0, Xf.shape[0], chunk):
+        Xc = Xf[s0:s0 + chunk]
+        T, q, r = _solve_limbs(m, Xc, steps)
+        out_T.append(T)
+        out_q.append(q)
+        out_r.append(r)
+    return IKSolution(Xf, np.concatenate(out_T), np.concatenate(out_q), np.concatenate(out_r))
+
+
+def _solve_limbs(m: Model, Xc: np.ndarray, steps: int):
+    Th, qh, Fh = _home(m)
+    n = Xc.shape[0]
+    q = np.repeat(qh, n, 0)
+    res = np.zeros(n)
+    for s in range(1, steps + 1):
+        Xs = m.home + (Xc - m.home) * (s / steps)
+        T = m.task_hook(m, Xs)
+        for li, limb in enumerate(m.limbs):
+            T, q, _, r, ok = _lm(m, T, q, None, _closure_list(m, {li}),
+                                 np.array(limb.joints), "fixed")
+            if s == steps:
+                _raise_unconverged(m, Xc, ok, r, limb.name)
+                res = np.maximum(res, r)
+    return T, q, res
+
+
+def inverse_kinematics(m: Model, X, method: str = "auto", check: bool = True) -> np.ndarray:
+    """Actuator values (..., n_act) at task poses X (..., n_task): mm for P, rad for R.
+
+    ``method``: "closed-form" (the model's IK hook), "numerical" (every limb solved by
+    Levenberg-Marquardt) or "auto" (the hook if the model names one).
+    """
+    Xf, shape = _as_batch(X, len(m.task_names), "X")
+    if check:
+        check_workspace(m, Xf)
+    if method == "auto":
+        method = "closed-form" if m.ik_hook is not None else "numerical"
+    if method == "closed-form":
+        if m.ik_hook is None:
+            raise InputError(f"model {m.name!r} names no closed-form IK hook")
+        qa = m.ik_hook(m, task_pose(m, Xf))
+    elif method == "numerical":
+        qa = solve_ik(m, Xf, check=False).q[:, list(m.actuated)]
+    else:
+        raise InputError(f"unknown IK method {method!r}")
+    return qa.reshape(shape + (m.n_actuators,))
+
+
+# --------------------------------------------------------------------------- exact FK
+@dataclass
+class FKSolution:
+    T_ee: np.ndarray       # (N, 4, 4)
+    q: np.ndarray          # (N, n_joints)
+    residual: np.ndarray   # (N,) mm
+    converged: np.ndarray  # (N,) bool
+
+
+def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: int = 4,
+             max_iter: int = 60, tol: float = 1e-10, raise_on_fail: bool = True) -> FKSolution:
+    """Exact forward kinematics with geometric errors: EE pose and passive joints.
+
+    ``qa`` (N, n_act) actuator values; ``errors`` None, dict, (n,) or (N, n). The solve
+    starts from ``start`` (a nominal configuration near the answer, e.g. the IK of the
+    nominal pose) or else from home by continuation in actuator space.
+    """
+    qa = np.atleast_2d(np.asarray(qa, dtype=float))
+    if qa.shape[-1] != m.n_actuators:
+        raise InputError(f"actuator values must have shape (..., {m.n_actuators}), got {qa.shape}")
+    g = m.error_vector(errors)
+    passive = np.array([j for j in range(m.n_joints) if j not in m.actuated], dtype=int)
+    act = list(m.actuated)
+    N = qa.shape[0]
+    if start is not None:
+        T, q = start.T_ee.copy(), start.q.copy()
+        q[:, act] = qa
+        T, q, _, res, ok = _lm(m, T, q, g, _closure_list(m), passive, "twist",
+                               max_iter=max_iter, tol=tol)
+    else:
+        Th, qh, _ = _home(m)
+        T = np.repeat(Th, N, 0)
+        q = np.repeat(qh, N, 0)
+        q0 = qh[0, act]
+        for s in range(1, steps + 1):
+            q[:, act] = q0 + (qa - q0) * (s / steps)
+            gs = g * (s / steps)
+            T, q, _, res, ok = _lm(m, T, q, gs, _closure_list(m), passive, "twist",
+                                   max_iter=max_iter, tol=tol)
+    if raise_on_fail and not np.all(ok):
+        i = int(np.flatnonzero(~ok)[0])
+        raise ConvergenceError(
+            f"forward kinematics of {m.name!r} did not converge at {int((~ok).sum())} of {N} "
+            f"configuration(s); first: index {i}, closure residual {res[i]:.3g} mm "
+            f"(inconsistent errors or a singular configuration)", residual=res,
+            indices=np.flatnonzero(~ok))
+    return FKSolution(T, q, res, ok)
+
+
+def forward_kinematics(m: Model, q, errors=None) -> np.ndarray:
+    """EE pose (..., 4, 4) from actuator values q (..., n_act), with optional errors."""
+    qa = np.asarray(q, dtype=float)
+    qf, shape = _as_batch(qa, m.n_actuators, "q")
+    return solve_fk(m, qf, errors).T_ee.reshape(shape + (4, 4))
+
+
+def pose_error(m: Model, X, errors, ik: IKSolution | None = None) -> np.ndarray:
+    """Exact pose error (..., 6) = (dp, dtheta) at task poses X for geometric ``errors``.
+
+    The machine with errors is driven by the nominal actuator values IK(X); dp = O'_actual -
+    O'_nominal (mm, base axes), dtheta = log(R_actual R_nominal^T) (rad, base axes).
+    """
+    Xf, shape = _as_batch(X, len(m.task_names), "X")
+    if ik is None:
+        ik = solve_ik(m, Xf)
+    g = m.error_vector(errors)
+    fk = solve_fk(m, ik.q[:, list(m.actuated)], g, start=ik)
+    Tn, Ta = ik.T_ee, fk.T_ee
+    dp = Ta[:, :3, 3] - Tn[:, :3, 3]
+    dth = screw.log_so3(Ta[:, :3, :3] @ np.swapaxes(Tn[:, :3, :3], -1, -2))
+    return np.concatenate([dp, dth], axis=-1).reshape(shape + (6,))
+
+
+def condition_number(m: Model, X) -> np.ndarray:
+    """Condition number of the (dimensionless) kinematic Jacobian J_x at task poses X."""
+    from .errormodel import emjm_full
+    return emjm_full(m, X).cond

@@ -1,0 +1,608 @@
+"""Mechanism description: frames, joints, limbs, loops, task coordinates, named errors.
+
+A model is read from a TOML file (format: ``docs/model-format.md``) into a frozen
+:class:`Model`. Nothing here computes kinematics; see :mod:`pkmerror.kinematics`.
+
+Structure
+---------
+- Every *element* is a frame attached to a parent (``base``, ``ee`` or another element of
+  the same limb). Its pose is ``T = T_parent @ P @ E(g) @ M(q)``: ``P`` the nominal
+  placement, ``E`` the product of its error motions (applied in listed order, each in the
+  element's own axes), ``M`` its joint motion (``R`` about / ``P`` along a local axis, or
+  none for a ``fixed`` frame). U, S and C joints are written as chains of R and P.
+- A *closure* says two elements of a limb coincide (6 equations). A limb ends on a frame of
+  the end-effector (parent ``ee``); a substructure loop closes on a frame of its own limb.
+- A named geometric error is one component (``tx ty tz rx ry rz``) of one element's error
+  motion, with a sign. Units: mm and rad.
+"""
+from __future__ import annotations
+
+import ast
+import importlib
+import math
+import operator
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from . import screw
+from .errors import ModelError
+
+MOTIONS = ("tx", "ty", "tz", "rx", "ry", "rz")
+JOINT_TYPES = {"fixed": [], "R": ["R"], "P": ["P"], "U": ["R", "R"], "S": ["R", "R", "R"],
+               "C": ["R", "P"]}
+_AXES = {"x": (1.0, 0.0, 0.0), "y": (0.0, 1.0, 0.0), "z": (0.0, 0.0, 1.0),
+         "-x": (-1.0, 0.0, 0.0), "-y": (0.0, -1.0, 0.0), "-z": (0.0, 0.0, -1.0)}
+BASE, EE = -1, -2
+MACHINES = Path(__file__).with_name("machines")
+
+
+# --------------------------------------------------------------------------- expressions
+_BIN = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
+        ast.Div: operator.truediv, ast.Pow: operator.pow}
+_FUN = {"sqrt": np.sqrt, "sin": np.sin, "cos": np.cos, "tan": np.tan, "atan2": np.arctan2,
+        "asin": np.arcsin, "acos": np.arccos, "radians": np.radians, "abs": np.abs}
+
+
+def evaluate(expr: Any, params: dict[str, Any], where: str) -> Any:
+    """Evaluate a number, a list, or an arithmetic expression string over ``params``.
+
+    Names available: the model's parameters, ``pi`` and ``deg`` (= pi/180), and the
+    functions sqrt, sin, cos, tan, asin, acos, atan2, radians, abs. ``where`` names the
+    field for error messages.
+    """
+    if isinstance(expr, bool):
+        raise ModelError(f"{where}: expected a number, got a boolean")
+    if isinstance(expr, (int, float)):
+        return float(expr)
+    if isinstance(expr, list):
+        return np.array([evaluate(e, params, f"{where}[{i}]") for i, e in enumerate(expr)])
+    if not isinstance(expr, str):
+        raise ModelError(f"{where}: expected a number or expression, got {type(expr).__name__}")
+    names = {"pi": math.pi, "deg": math.pi / 180.0, **params}
+    try:
+        tree = ast.parse(expr, mode="eval")
+    except SyntaxError as exc:
+        raise ModelError(f"{where}: cannot parse expression {expr!r}: {exc.msg}") from None
+
+    def ev(node):
+        if isinstance(node, ast.Expression):
+            return ev(node.body)
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
+            return float(node.value)
+        if isinstance(node, ast.Name):
+            if node.id not in names:
+                raise ModelError(f"{where}: unknown name {node.id!r} in {expr!r} "
+                                 f"(known parameters: {', '.join(sorted(params)) or 'none'})")
+            return names[node.id]
+        if isinstance(node, ast.BinOp) and type(node.op) in _BIN:
+            return _BIN[type(node.op)](ev(node.left), ev(node.right))
+        if isinstance(node, ast.UnaryOp) and isinstance(node.op, (ast.USub, ast.UAdd)):
+            v = ev(node.operand)
+            return -v if isinstance(node.op, ast.USub) else v
+        if isinstance(node, ast.Call) and isinstance(node.func, ast.Name) and node.func.id in _FUN:
+            return _FUN[node.func.id](*[ev(a) for a in node.args])
+        if isinstance(node, ast.List):
+            return np.array([ev(e) for e in node.elts])
+        raise ModelError(f"{where}: unsupported syntax in expression {expr!r}")
+
+    return ev(tree)
+
+
+def _vec3(value, params, where) -> np.ndarray:
+    v = np.asarray(evaluate(value, params, where), dtype=float)
+    if v.shape != (3,):
+        raise ModelError(f"{where}: expected 3 components, got shape {v.shape}")
+    return v
+
+
+def _axis(value, params, where) -> np.ndarray:
+    if isinstance(value, str) and value in _AXES:
+        return np.array(_AXES[value])
+    v = _vec3(value, params, where)
+    n = np.linalg.norm(v)
+    if n < 1e-12:
+        raise ModelError(f"{where}: axis has zero length")
+    return v / n
+
+
+def _rotation(spec: dict, params, where) -> np.ndarray:
+    """Rotation from ``axes`` (three column vectors: the frame's x, y, z in parent axes) or
+    ``rot`` (a list of [axis, angle] applied in sequence, each about the current axes)."""
+    if "axes" in spec and "rot" in spec:
+        raise ModelError(f"{where}: give either 'axes' or 'rot', not both")
+    if "axes" in spec:
+        cols = spec["axes"]
+        if not isinstance(cols, list) or len(cols) != 3:
+            raise ModelError(f"{where}.axes: expected three axis vectors [x, y, z]")
+        R = np.column_stack([_vec3(c, params, f"{where}.axes[{i}]") for i, c in enumerate(cols)])
+        if not np.allclose(R.T @ R, np.eye(3), atol=1e-9) or np.linalg.det(R) < 0:
+            raise ModelError(f"{where}.axes: the axes are not a right-handed orthonormal frame")
+        return R
+    R = np.eye(3)
+    for i, item in enumerate(spec.get("rot", [])):
+        if not (isinstance(item, list) and len(item) == 2):
+            raise ModelError(f"{where}.rot[{i}]: expected [axis, angle]")
+        R = R @ screw.rot_axis(_axis(item[0], params, f"{where}.rot[{i}]"),
+                               float(evaluate(item[1], params, f"{where}.rot[{i}]")))
+    return R
+
+
+def _load_hook(path: str | None, where: str) -> Callable | None:
+    if path is None:
+        return None
+    if not isinstance(path, str) or ":" not in path:
+        raise ModelError(f"{where}: expected 'module:function', got {path!r}")
+    mod, fn = path.split(":", 1)
+    try:
+        return getattr(importlib.import_module(mod), fn)
+    except (ImportError, AttributeError) as exc:
+        raise ModelError(f"{where}: cannot import {path!r}: {exc}") from None
+
+
+# --------------------------------------------------------------------------- data types
+@dataclass(frozen=True)
+class ErrorSlot:
+    """One error component on an element: ``value * sign`` along/about local ``motion``."""
+    error: int        # index into the active error set
+    motion: int       # 0..5 = tx ty tz rx ry rz
+    sign: float
+
+
+@dataclass(frozen=True)
+class Element:
+    """A frame with an optional one-DoF joint. ``parent`` is an element index, BASE or EE."""
+    name: str
+    limb: int
+    parent: int
+    kind: str                  # "fixed", "R" or "P"
+    axis: np.ndarray           # (3,) unit, local axes
+    placement: np.ndarray      # (4, 4) nominal, in the parent's moving frame
+    slots: tuple[ErrorSlot, ...]
+    joint: int                 # index in the full joint vector, -1 if fixed
+    actuated: bool
+    init: float                # initial guess of the joint value (mm or rad)
+
+
+@dataclass(frozen=True)
+class Limb:
+    name: str
+    elements: tuple[int, ...]
+    closures: tuple[tuple[int, int], ...]
+    joints: tuple[int, ...]
+    mirror_of: str | None = None
+
+
+@dataclass(frozen=True)
+class ErrorDef:
+    name: str
+    kind: str                  # "angle" or "length"
+    element: int
+    motion: int
+    sign: float
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """A frozen mechanism. All lengths in mm, angles in rad."""
+    name: str
+    title: str
+    parameters: dict
+    elements: tuple[Element, ...]
+    limbs: tuple[Limb, ...]
+    n_joints: int
+    actuated: tuple[int, ...]            # joint indices of the actuators, in actuator order
+    joint_names: tuple[str, ...]
+    errors: tuple[ErrorDef, ...]
+    error_set: str
+    task_names: tuple[str, ...]
+    task_kinds: tuple[str, ...]
+    pose_spec: tuple[tuple[int, str | float], ...]   # (motion, coordinate name or constant)
+    free_names: tuple[str, ...]
+    free_init: tuple[float, ...]
+    workspace_lower: np.ndarray
+    workspace_upper: np.ndarray
+    home: np.ndarray
+    task_hook: Callable | None
+    ik_hook: Callable | None
+    points: dict                          # named EE points (EE axes, mm) for reports
+    length_scale: float                   # mm, balances rotation and translation residuals
+    source: str
+    raw: dict = field(repr=False, default_factory=dict)
+
+    @property
+    def error_names(self) -> tuple[str, ...]:
+        return tuple(e.name for e in self.errors)
+
+    @property
+    def error_kinds(self) -> tuple[str, ...]:
+        return tuple(e.kind for e in self.errors)
+
+    @property
+    def n_errors(self) -> int:
+        return len(self.errors)
+
+    @property
+    def n_actuators(self) -> int:
+        return len(self.actuated)
+
+    @property
+    def actuator_names(self) -> tuple[str, ...]:
+        return tuple(self.joint_names[j] for j in self.actuated)
+
+    def error_index(self, name: str) -> int:
+        try:
+            return self.error_names.index(name)
+        except ValueError:
+            raise ModelError(f"unknown error name {name!r} in model {self.name!r}") from None
+
+    def error_vector(self, errors) -> np.ndarray:
+        """An error vector (n,) from None, a dict name -> value, or an array (..., n)."""
+        if errors is None:
+            return np.zeros(self.n_errors)
+        if isinstance(errors, dict):
+            g = np.zeros(self.n_errors)
+            for k, v in errors.items():
+                g[self.error_index(k)] = v
+            return g
+        g = np.asarray(errors, dtype=float)
+        if g.shape[-1:] != (self.n_errors,):
+            raise ModelError(f"error vector has shape {g.shape}, expected (..., {self.n_errors})"
+                             f" for model {self.name!r}")
+        return g
+
+    def with_error_set(self, error_set: str) -> "Model":
+        """The same mechanism with another error set: "named" or "complete"."""
+        return _build(self.raw, self.source, error_set)
+
+    def __repr__(self) -> str:
+        return (f"Model({self.name!r}, limbs={[l.name for l in self.limbs]}, "
+                f"joints={self.n_joints}, actuators={self.n_actuators}, "
+                f"errors={self.n_errors} [{self.error_set}])")
+
+
+# --------------------------------------------------------------------------- loading
+def load_model(source: str | Path, error_set: str = "named") -> Model:
+    """Load a model: a built-in name (e.g. ``"pkmt5"``) or a path to a TOML model file.
+
+    ``error_set`` is ``"named"`` (the model's own list) or ``"complete"`` (six components on
+    every placement).
+    """
+    path = Path(source)
+    if not path.suffix and not path.exists():
+        path = MACHINES / f"{source}.toml"
+        if not path.exists():
+            known = sorted(p.stem for p in MACHINES.glob("*.toml"))
+            raise ModelError(f"no built-in model {source!r} (built-in: {', '.join(known)})")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ModelError(f"model file {str(path)!r} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelError(f"{path}: invalid TOML: {exc}") from None
+    return _build(raw, str(path), error_set)
+
+
+def loads_model(text: str, error_set: str = "named") -> Model:
+    """Load a model from TOML text (for tests and generated models)."""
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelError(f"invalid TOML: {exc}") from None
+    return _build(raw, "<string>", error_set)
+
+
+def _req(d: dict, key: str, where: str):
+    if key not in d:
+        raise ModelError(f"{where}: missing required field '{key}'")
+    return d[key]
+
+
+def _mirror_matrix(plane: str, where: str) -> np.ndarray:
+    normals = {"yz": 0, "xz": 1, "zx": 1, "xy": 2}
+    if plane not in normals:
+        raise ModelError(f"{where}: mirror plane must be one of 'yz', 'xz', 'xy', got {plane!r}")
+    S = np.eye(3)
+    S[normals[plane], normals[plane]] = -1.0
+    return S
+
+
+def _build(raw: dict, source: str, error_set: str) -> Model:
+    if error_set not in ("named", "complete"):
+        raise ModelError(f"error_set must be 'named' or 'complete', got {error_set!r}")
+    machine = raw.get("machine", {})
+    name = machine.get("name", Path(source).stem)
+    params: dict[str, Any] = {}
+    for k, v in raw.get("parameters", {}).items():
+        params[k] = evaluate(v, params, f"parameters.{k}")
+
+    # ---- task coordinates
+    task = _req(raw, "task", "model")
+    coords = list(_req(task, "coordinates", "task"))
+    kinds = list(_req(task, "kinds", "task"))
+    if len(kinds) != len(coords):
+        raise ModelError("task.kinds: must have one kind per coordinate")
+    for i, k in enumerate(kinds):
+        if k not in ("angle", "length"):
+            raise ModelError(f"task.kinds[{i}]: must be 'angle' or 'length', got {k!r}")
+    free = list(task.get("free", []))
+    free_init = [float(evaluate(v, params, f"task.free_init[{i}]"))
+                 for i, v in enumerate(task.get("free_init", [0.0] * len(free)))]
+    pose_spec = []
+    for i, item in enumerate(_req(task, "pose", "task")):
+        parts = str(item).split(None, 1)
+        if len(parts) != 2 or parts[0] not in MOTIONS:
+            raise ModelError(f"task.pose[{i}]: expected '<tx|ty|tz|rx|ry|rz> <coordinate>', "
+                             f"got {item!r}")
+        arg = parts[1].strip()
+        if arg in coords or arg in free:
+            pose_spec.append((MOTIONS.index(parts[0]), arg))
+        else:
+            pose_spec.append((MOTIONS.index(parts[0]),
+                              float(evaluate(arg, params, f"task.pose[{i}]"))))
+    used = {a for _, a in pose_spec if isinstance(a, str)}
+    for c in coords + free:
+        if c not in used:
+            raise ModelError(f"task.pose: coordinate {c!r} is not used by any motion")
+    task_hook = _load_hook(task.get("hook"), "task.hook")
+
+    ws = _req(raw, "workspace", "model")
+    lower, upper = [], []
+    for c in coords:
+        rng = _req(ws, c, "workspace")
+        if not (isinstance(rng, list) and len(rng) == 2):
+            raise ModelError(f"workspace.{c}: expected [min, max]")
+        lo, hi = (float(evaluate(v, params, f"workspace.{c}")) for v in rng)
+        if not lo <= hi:
+            raise ModelError(f"workspace.{c}: min {lo} is above max {hi}")
+        lower.append(lo)
+        upper.append(hi)
+    home = evaluate(_req(ws, "home", "workspace"), params, "workspace.home")
+    home = np.atleast_1d(np.asarray(home, dtype=float))
+    if home.shape != (len(coords),):
+        raise ModelError(f"workspace.home: expected {len(coords)} values")
+
+    # ---- limbs (mirrors expanded), elements
+    limb_defs = _req(raw, "limb", "model")
+    if not isinstance(limb_defs, list) or not limb_defs:
+        raise ModelError("limb: at least one [[limb]] is required")
+    by_name = {}
+    for li, ld in enumerate(limb_defs):
+        ln = _req(ld, "name", f"limb[{li}]")
+        if ln in by_name:
+            raise ModelError(f"limb[{li}].name: duplicate limb name {ln!r}")
+        by_name[ln] = ld
+
+    elements: list[Element] = []
+    limbs: list[Limb] = []
+    errors: list[ErrorDef] = []
+    joint_names: list[str] = []
+    actuated: list[int] = []
+    elem_index: dict[str, int] = {}
+    slot_names: dict[tuple[int, int], str] = {}
+
+    for li, ld in enumerate(limb_defs):
+        lname = ld["name"]
+        where_l = f"limb[{li}] ({lname})"
+        S = None
+        src = ld
+        if "mirror_of" in ld:
+            other = ld["mirror_of"]
+            if other not in by_name or other == lname:
+                raise ModelError(f"{where_l}.mirror_of: unknown limb {other!r}")
+            src = by_name[other]
+            if "mirror_of" in src:
+                raise ModelError(f"{where_l}.mirror_of: {other!r} is itself a mirror")
+            S = _mirror_matrix(ld.get("plane", "xz"), f"{where_l}.plane")
+        jdefs = _req(src, "joint", where_l)
+        local: dict[str, int] = {}
+        limb_elems: list[int] = []
+        limb_joints: list[int] = []
+        limb_errs: list[ErrorDef] = []
+        for ji, jd in enumerate(jdefs):
+            where = f"{where_l}.joint[{ji}]"
+            jname = _req(jd, "name", where)
+            where = f"{where_l}.joint[{ji}] ({jname})"
+            jtype = jd.get("type", "fixed")
+            if jtype not in JOINT_TYPES:
+                raise ModelError(f"{where}.type: unknown joint type {jtype!r} "
+                                 f"(known: {', '.join(JOINT_TYPES)})")
+            if jname in local:
+                raise ModelError(f"{where}.name: duplicate name {jname!r} in limb {lname!r}")
+            parent_name = jd.get("parent", None)
+            if parent_name is None:
+                parent = limb_elems[-1] if limb_elems else BASE
+            elif parent_name == "base":
+                parent = BASE
+            elif parent_name == "ee":
+                parent = EE
+            elif parent_name in local:
+                parent = local[parent_name]
+            else:
+                raise ModelError(f"{where}.parent: missing parent {parent_name!r} (it must be "
+                                 f"'base', 'ee' or an earlier joint of limb {lname!r})")
+            origin = _vec3(jd.get("origin", [0, 0, 0]), params, f"{where}.origin")
+            Rp = _rotation(jd, params, where)
+            P = screw.make_transform(Rp, origin)
+            if S is not None:
+                P = screw.make_transform(S @ Rp @ S, S @ origin)
+            sub = JOINT_TYPES[jtype]
+            if jtype in ("U", "S", "C"):
+                axes_spec = jd.get("axes_of_motion", {"U": ["x", "y"], "S": ["x", "y", "z"],
+                                                      "C": ["z", "z"]}[jtype])
+            else:
+                axes_spec = [jd.get("axis", "z")] if sub else []
+            if len(axes_spec) != len(sub):
+                raise ModelError(f"{where}.axes_of_motion: {jtype} needs {len(sub)} axes")
+            inits = jd.get("init", 0.0)
+            inits = inits if isinstance(inits, list) else [inits] * max(len(sub), 1)
+            if len(inits) != max(len(sub), 1):
+                raise ModelError(f"{where}.init: expected {len(sub)} initial values")
+            act = bool(jd.get("actuated", False))
+            if act and sub != ["P"] and sub != ["R"]:
+                raise ModelError(f"{where}.actuated: only one-DoF R or P joints can be actuated")
+
+            # error motions declared on this element, in application order
+            slot_specs = []
+            for ei, es in enumerate(jd.get("errors", [])):
+                w = f"{where}.errors[{ei}]"
+                ename = _req(es, "name", w)
+                motion = _req(es, "motion", w)
+                if motion not in MOTIONS:
+                    raise ModelError(f"{w}.motion: must be one of {', '.join(MOTIONS)}, "
+                                     f"got {motion!r}")
+                if "kind" not in es:
+                    raise ModelError(f"{w} ({ename}): unit kind missing: add kind = "
+                                     f"'{'angle' if motion[0] == 'r' else 'length'}'")
+                kind = es["kind"]
+                expect = "angle" if motion[0] == "r" else "length"
+                if kind != expect:
+                    raise ModelError(f"{w} ({ename}).kind: motion {motion!r} is an {expect} "
+                                     f"error, not {kind!r}")
+                sign = float(es.get("sign", 1.0))
+                if sign not in (1.0, -1.0):
+                    raise ModelError(f"{w} ({ename}).sign: must be +1 or -1")
+                mi = MOTIONS.index(motion)
+                if S is not None:  # mirror: v -> S v, w -> -S w (reflections flip rotations)
+                    k = mi % 3
+                    sign *= S[k, k] if mi < 3 else -S[k, k]
+                slot_specs.append((f"{lname}.{ename}", kind, mi, sign))
+
+            names = [jname] if len(sub) <= 1 else [f"{jname}.{i + 1}" for i in range(len(sub))]
+            kinds_ = sub if sub else ["fixed"]
+            for si, (ename_, kind_) in enumerate(zip(names, kinds_)):
+                full = f"{lname}.{ename_}"
+                idx = len(elements)
+                axis = (np.zeros(3) if kind_ == "fixed"
+                        else _axis(axes_spec[si], params, f"{where}.axis"))
+                if S is not None and kind_ != "fixed":
+                    axis = S @ axis if kind_ == "P" else -(S @ axis)
+                jidx = -1
+                if kind_ != "fixed":
+                    jidx = len(joint_names)
+                    joint_names.append(full)
+                    limb_joints.append(jidx)
+                    if act:
+                        actuated.append(jidx)
+                slots = ()
+                if si == 0:
+                    eidx0 = len(errors) + len(limb_errs)
+                    slots_l = []
+                    for k, (en, ek, mi, sg) in enumerate(slot_specs):
+                        limb_errs.append(ErrorDef(en, ek, idx, mi, sg))
+                        slots_l.append(ErrorSlot(eidx0 + k, mi, sg))
+                        slot_names[(idx, k)] = en
+                    slots = tuple(slots_l)
+                elements.append(Element(
+                    name=full, limb=li, parent=parent,
+                    kind=kind_, axis=axis,
+                    placement=P if si == 0 else np.eye(4),
+                    slots=slots, joint=jidx, actuated=act,
+                    init=float(evaluate(inits[si], params, f"{where}.init")) if kind_ != "fixed"
+                    else 0.0))
+                local[ename_] = idx
+                elem_index[full] = idx
+                limb_elems.append(idx)
+                parent = idx
+            local[jname] = limb_elems[-1]
+
+        # order of this limb's named errors
+        order = src.get("order")
+        if order is not None:
+            names_here = [e.name.split(".", 1)[1] for e in limb_errs]
+            if sorted(order) != sorted(names_here) or len(set(order)) != len(order):
+                missing = set(names_here) - set(order)
+                extra = set(order) - set(names_here)
+                raise ModelError(f"{where_l}.order: must list each error of the limb once "
+                                 f"(missing: {sorted(missing)}, unknown: {sorted(extra)})")
+            pos = {n: i for i, n in enumerate(names_here)}
+            perm = [pos[n] for n in order]
+        else:
+            perm = list(range(len(limb_errs)))
+        errors.extend(limb_errs[p] for p in perm)
+
+        closures = []
+        cdefs = src.get("closure", [])
+        if not cdefs:
+            raise ModelError(f"{where_l}: dangling limb: no [[limb.closure]] ties it to the ee")
+        for ci, cd in enumerate(cdefs):
+            wc = f"{where_l}.closure[{ci}]"
+            pair = []
+            for key in ("a", "b"):
+                n = _req(cd, key, wc)
+                if n not in local:
+                    raise ModelError(f"{wc}.{key}: dangling loop: no joint or frame {n!r} in "
+                                     f"limb {lname!r}")
+                pair.append(local[n])
+            if pair[0] == pair[1]:
+                raise ModelError(f"{wc}: closes a frame on itself")
+            closures.append(tuple(pair))
+        limbs.append(Limb(lname, tuple(limb_elems), tuple(closures), tuple(limb_joints),
+                          ld.get("mirror_of")))
+
+    # slots were numbered in application order; renumber them in the final error order
+    seen = set()
+    for e in errors:
+        if e.name in seen:
+            raise ModelError(f"duplicate error name {e.name!r}")
+        seen.add(e.name)
+    final = {(e.element, e.motion, e.name): i for i, e in enumerate(errors)}
+    elements = [_replace(el, slots=tuple(
+        ErrorSlot(final[(i, s.motion, slot_names[(i, k)])], s.motion, s.sign)
+        for k, s in enumerate(el.slots))) for i, el in enumerate(elements)]
+    _check_connectivity(elements, limbs)
+
+    if error_set == "complete":
+        errors, elements = _complete_errors(elements)
+
+    if not actuated:
+        raise ModelError("model: no joint is actuated (set actuated = true on the actuators)")
+    points = {k: _vec3(v, params, f"points.{k}") for k, v in raw.get("points", {}).items()}
+    scale = machine.get("length_scale")
+    if scale is None:
+        scale = max([np.linalg.norm(e.placement[:3, 3]) for e in elements] + [1.0])
+    return Model(
+        name=name, title=machine.get("title", name), parameters=params,
+        elements=tuple(elements), limbs=tuple(limbs), n_joints=len(joint_names),
+        actuated=tuple(actuated), joint_names=tuple(joint_names), errors=tuple(errors),
+        error_set=error_set, task_names=tuple(coords), task_kinds=tuple(kinds),
+        pose_spec=tuple(pose_spec), free_names=tuple(free), free_init=tuple(free_init),
+        workspace_lower=np.array(lower), workspace_upper=np.array(upper), home=home,
+        task_hook=task_hook, ik_hook=_load_hook(raw.get("ik", {}).get("hook"), "ik.hook"),
+        points=points, length_scale=float(scale), source=source, raw=raw)
+
+
+def _replace(el: Element, **kw) -> Element:
+    d = {f: getattr(el, f) for f in el.__dataclass_fields__}
+    d.update(kw)
+    return Element(**d)
+
+
+def _check_connectivity(elements: list[Element], limbs: list[Limb]) -> None:
+    """Every limb must tie the base to the end-effector through its closures."""
+    for limb in limbs:
+        def root(i):
+            while i >= 0:
+                i = elements[i].parent
+            return i
+        roots = {root(a) for a, b in limb.closures} | {root(b) for a, b in limb.closures}
+        if EE not in roots or BASE not in roots:
+            raise ModelError(f"limb {limb.name!r}: dangling loop: its closures do not connect "
+                             f"the base to the ee (close a base-rooted joint on a frame whose "
+                             f"parent is 'ee')")
+
+
+def _complete_errors(elements: list[Element]):
+    """Six error components (tx..rz) on every element's placement, named ``<elem>.<motion>``."""
+    errors, out = [], []
+    for i, el in enumerate(elements):
+        slots = []
+        for mi, m in enumerate(MOTIONS):
+            slots.append(ErrorSlot(len(errors), mi, 1.0))
+            errors.append(ErrorDef(f"{el.name}.{m}", "angle" if mi >= 3 else "length",
+                                   i, mi, 1.0))
+        out.append(_replace(el, slots=tuple(slots)))
+    return errors, out
