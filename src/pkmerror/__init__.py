@@ -1,1 +1,37 @@
+"""pkmerror: geometric error models and sensitivity analysis of parallel kinematic machines.
+
+>>> import pkmerror as pe
+>>> m = pe.load_model("pkmt5")
+>>> q = pe.inverse_kinematics(m, m.home)          # actuator values, mm
+>>> J = pe.emjm(m, m.home)                        # (6, 51) error mapping Jacobian
+"""
+from .errors import (ConvergenceError, InputError, ModelError, PkmError, SingularPoseError,
+                     UnreachablePoseError)
+from .model import Model, load_model, loads_model
+from .kinematics import (forward_kinematics, inverse_kinematics, pose_error, solve_fk,
+                         solve_ik, task_pose)
+from .errormodel import emjm, emjm_full, emjm_implicit
+
 __version__ = "0.1.0"
+
+__all__ = ["Model", "load_model", "loads_model", "inverse_kinematics", "forward_kinematics",
+           "pose_error", "solve_ik", "solve_fk", "task_pose", "emjm", "emjm_full",
+           "emjm_implicit", "PkmError", "ModelError", "InputError", "UnreachablePoseError",
+           "ConvergenceError", "SingularPoseError"]
+
+
+def __getattr__(name):
+    # analyses load lazily: they pull in xarray / SALib, which the kinematics do not need
+    if name == "sensitivity":
+        from .sensitivity import sensitivity
+        return sensitivity
+    if name == "accuracy_design":
+        from .accuracy import accuracy_design
+        return accuracy_design
+    if name == "virtual_assembly":
+        from .assembly import virtual_assembly
+        return virtual_assembly
+    if name == "sample_workspace":
+        from .workspace import sample
+        return sample
+    raise AttributeError(f"module 'pkmerror' has no attribute {name!r}")

@@ -1,0 +1,320 @@
+"""The error mapping Jacobian (EMJM) by screw theory, and its two cross-checks.
+
+For every limb (method.md section 1) the linearized closures read
+
+    A dX + P dq_p + Q dq_a + E dg = 0,
+
+one 6-row block per closure (twists at O' in base axes): ``A`` holds +-I where a closure
+frame sits on the EE, ``P`` / ``Q`` the unit twists of the passive / actuated joints and
+``E`` the unit error twists ``Ad(frame) e_k``. Substructure loops (pkmt5's planar pairs)
+are simply more closures of the same limb.
+
+- **Screw route** (``route="screw"``): the left null space of ``P`` (SVD) holds the
+  wrenches reciprocal to every passive twist. Those whose EE part ``W = A^T y`` is non-zero
+  are the active and constraint wrenches (the seed's "correlated" wrenches in a
+  substructure); those with ``W = 0`` are consistency conditions: errors that cannot be
+  assembled without deformation. Stacking the limbs gives ``J_x dX = J_q dq_a + J_g dg``.
+- **Projector route** (``route="projector"``, the fast default): the same elimination with
+  the orthogonal projector onto that null space, solved by normal equations. It gives the
+  same J whenever the errors are assemblable; it has no SVD in it.
+- **Loop linearization** (:func:`emjm_implicit`): the implicit function theorem on the very
+  residuals that exact FK solves, all limbs at once. A third, independent derivation.
+
+Units: J rows (dp_x, dp_y, dp_z, dth_x, dth_y, dth_z); mm/mm, mm/rad, rad/mm, rad/rad.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from . import kinematics as kin
+from .errors import InputError, SingularPoseError
+from .model import Model
+
+__all__ = ["emjm", "emjm_full", "emjm_implicit", "EMJMResult", "limb_equations",
+           "SINGULAR_COND"]
+
+SINGULAR_COND = 1e8   # condition number of the dimensionless J_x beyond which a pose is singular
+
+
+@dataclass
+class EMJMResult:
+    """Everything the error model gives at N poses (flat batch)."""
+    J: np.ndarray                 # (N, 6, n) EMJM
+    Jx: np.ndarray                # (N, r, 6) one row per active/constraint wrench
+    Jg: np.ndarray                # (N, r, n)
+    Jq: np.ndarray                # (N, r, n_act)
+    actuator_map: np.ndarray      # (N, 6, n_act) = J_x^-1 J_q: pose error per actuator error
+    cond: np.ndarray              # (N,) condition number of the dimensionless J_x
+    singular: np.ndarray          # (N,) bool
+    wrenches: list = field(default_factory=list)      # per limb (N, 6, k): W = (f, m) at O'
+    wrench_kind: list = field(default_factory=list)   # per limb: "active"/"constraint" each
+    consistency: np.ndarray | None = None   # (N, c, n): rows that must vanish for assembly
+    ik: object = None
+
+
+@lru_cache(maxsize=64)
+def _limb_layout(m: Model):
+    """Per limb: closure terms, passive/active joint columns and its error columns."""
+    out = []
+    act = list(m.actuated)
+    for li, limb in enumerate(m.limbs):
+        closures = [kin.closure_terms(m, a, b) for a, b in limb.closures]
+        joints = sorted({m.elements[e].joint for _, js, _ in closures for e, _ in js})
+        passive = [j for j in joints if j not in act]
+        active = [j for j in joints if j in act]
+        errs = sorted({m.elements[e].slots[k].error for _, _, sl in closures for e, k, _ in sl})
+        out.append((closures, passive, active, errs))
+    return tuple(out)
+
+
+def limb_equations(m: Model, frames, pre, ref, li: int):
+    """Blocks (A, P, Q, E) of limb ``li``'s linearized closures at reference point ``ref``.
+
+    Shapes (N, 6c, 6), (N, 6c, n_passive), (N, 6c, n_active), (N, 6c, n_limb_errors); the
+    column lists are those of ``_limb_layout``.
+    """
+    closures, passive, active, errs = _limb_layout(m)[li]
+    N = ref.shape[0]
+    rows = 6 * len(closures)
+    pcol = {j: i for i, j in enumerate(passive)}
+    acol = {j: i for i, j in enumerate(active)}
+    ecol = {e: i for i, e in enumerate(errs)}
+    A = np.zeros((N, rows, 6))
+    P = np.zeros((N, rows, len(passive)))
+    Q = np.zeros((N, rows, len(active)))
+    E = np.zeros((N, rows, len(errs)))
+    for c, (ee, joints, slots) in enumerate(closures):
+        sl = slice(6 * c, 6 * c + 6)
+        if ee:
+            A[:, sl, :] = ee * np.eye(6)
+        for e, s in joints:
+            el = m.elements[e]
+            t = s * kin._twist(el.kind, frames[e], el.axis, ref)
+            if el.joint in pcol:
+                P[:, sl, pcol[el.joint]] += t
+            else:
+                Q[:, sl, acol[el.joint]] += t
+        for e, k, s in slots:
+            slot = m.elements[e].slots[k]
+            E[:, sl, ecol[slot.error]] += kin._slot_twist(slot.motion, pre[e][k], s * slot.sign,
+                                                          ref)
+    return A, P, Q, E
+
+
+def _weights(m: Model, rows: int) -> np.ndarray:
+    # rotation rows are scaled by a length so that mm and rad rows weigh alike
+    return np.tile([1.0, 1.0, 1.0, m.length_scale, m.length_scale, m.length_scale], rows // 6)
+
+
+def _nominal(m: Model, X, ik):
+    Xf, shape = kin._as_batch(X, len(m.task_names), "X")
+    if ik is None:
+        ik = kin.solve_ik(m, Xf)
+    frames, pre = kin.element_frames(m, ik.T_ee, ik.q, None, pre=True)
+    return Xf, shape, ik, frames, pre, ik.T_ee[:, :3, 3]
+
+
+def _cond(Jx: np.ndarray, L: float) -> np.ndarray:
+    """Condition number of J_x with unit rows and rotation columns scaled by L."""
+    S = Jx * np.array([1, 1, 1, 1 / L, 1 / L, 1 / L])
+    S = S / np.linalg.norm(S, axis=-1, keepdims=True)
+    s = np.linalg.svd(S, compute_uv=False)
+    return s[..., 0] / np.maximum(s[..., -1], 1e-300)
+
+
+def _check_singular(m, Xf, cond, on_singular):
+    sing = cond > SINGULAR_COND
+    if np.any(sing) and on_singular == "raise":
+        i = int(np.flatnonzero(sing)[0])
+        raise SingularPoseError(
+            f"{m.name}: J_x is singular at {int(sing.sum())} pose(s); first: pose {i} "
+            f"X = {np.array2string(Xf[i], precision=4)}, condition number {cond[i]:.3g}",
+            cond=cond[sing], indices=np.flatnonzero(sing))
+    return sing
+
+
+def emjm_full(m: Model, X, route: str = "screw", ik=None, on_singular: str = "raise",
+              tol: float = 1e-9) -> EMJMResult:
+    """EMJM with J_x, J_g, J_q, the wrenches, the actuator map and consistency conditions.
+
+    Screw route with SVD null spaces (see the module docstring). ``on_singular``: "raise"
+    (:class:`SingularPoseError` with the condition numbers) or "flag" (J is NaN at those
+    poses and ``singular`` marks them).
+    """
+    if route != "screw":
+        raise InputError("emjm_full computes the screw route; use emjm(route=...) for others")
+    Xf, shape, ik, frames, pre, ref = _nominal(m, X, ik)
+    N, n = Xf.shape[0], m.n_errors
+    act_pos = {j: i for i, j in enumerate(m.actuated)}
+    Jx_rows, Jg_rows, Jq_rows, cons_rows = [], [], [], []
+    wrenches, kinds = [], []
+    for li, (closures, passive, active, errs) in enumerate(_limb_layout(m)):
+        A, P, Q, E = limb_equations(m, frames, pre, ref, li)
+        w = _weights(m, A.shape[1])
+        A, P, Q, E = (w[:, None] * M for M in (A, P, Q, E))
+        U, s, _ = np.linalg.svd(P, full_matrices=True)
+        rank = int(np.median(np.sum(s > tol * s[..., :1], axis=-1))) if P.shape[-1] else 0
+        Y = U[..., rank:]                               # (N, rows, k): y^T P = 0
+        B = np.swapaxes(Y, -1, -2) @ A                  # (N, k, 6) EE parts
+        Ub, sb, _ = np.linalg.svd(B, full_matrices=True)
+        r = int(np.median(np.sum(sb > tol * np.maximum(sb[..., :1], 1e-300), axis=-1)))
+        Z = Y @ Ub                                      # rotate the basis: wrenches first
+        Zw, Zc = Z[..., :r], Z[..., r:]
+        ZwT = np.swapaxes(Zw, -1, -2)
+        jx = ZwT @ A
+        # split active from constraint wrenches: constraint ones are reciprocal to Q too
+        if Q.shape[-1]:
+            Uq, sq, _ = np.linalg.svd(ZwT @ Q, full_matrices=True)
+            rq = int(np.median(np.sum(sq > tol * np.maximum(sq[..., :1], 1e-300), axis=-1)))
+            Zw = Zw @ Uq
+            ZwT = np.swapaxes(Zw, -1, -2)
+            jx = ZwT @ A
+            kinds.append(["active"] * rq + ["constraint"] * (r - rq))
+        else:
+            kinds.append(["constraint"] * r)
+        jg = np.zeros((N, r, n))
+        jg[..., errs] = -(ZwT @ E)
+        jq = np.zeros((N, r, m.n_actuators))
+        if active:
+            jq[..., [act_pos[j] for j in active]] = -(ZwT @ Q)
+        Jx_rows.append(jx)
+        Jg_rows.append(jg)
+        Jq_rows.append(jq)
+        # W = (f, m) at O' in physical units: undo the row weights on the EE part
+        wrenches.append(np.swapaxes(jx, -1, -2))
+        if Zc.shape[-1]:
+            c = np.zeros((N, Zc.shape[-1], n))
+            c[..., errs] = np.swapaxes(Zc, -1, -2) @ E
+            cons_rows.append(c)
+    Jx = np.concatenate(Jx_rows, axis=1)
+    Jg = np.concatenate(Jg_rows, axis=1)
+    Jq = np.concatenate(Jq_rows, axis=1)
+    if Jx.shape[1] < 6:
+        raise SingularPoseError(f"{m.name}: only {Jx.shape[1]} wrenches act on the EE; the EE "
+                                f"is not fully determined by the locked actuators")
+    cond = _cond(Jx, m.length_scale)
+    sing = _check_singular(m, Xf, cond, on_singular)
+    # least squares covers redundantly constrained machines (more than 6 wrench rows)
+    pinv = np.linalg.pinv(Jx[~sing]) if Jx.shape[1] > 6 else np.linalg.inv(Jx[~sing])
+    J = np.full((N, 6, n), np.nan)
+    Amap = np.full((N, 6, m.n_actuators), np.nan)
+    J[~sing] = pinv @ Jg[~sing]
+    Amap[~sing] = pinv @ Jq[~sing]
+    cons = np.concatenate(cons_rows, axis=1) if cons_rows else np.zeros((N, 0, n))
+    return EMJMResult(J, Jx, Jg, Jq, Amap, cond, sing, wrenches, kinds, cons, ik)
+
+
+def _emjm_projector(m: Model, frames, pre, ref):
+    N, n = ref.shape[0], m.n_errors
+    M = np.zeros((N, 6, 6))
+    R = np.zeros((N, 6, n))
+    for li, (closures, passive, active, errs) in enumerate(_limb_layout(m)):
+        A, P, _, E = limb_equations(m, frames, pre, ref, li)
+        w = _weights(m, A.shape[1])
+        A, P, E = (w[:, None] * B for B in (A, P, E))
+        At = np.swapaxes(A, -1, -2)
+        if P.shape[-1]:
+            Pt = np.swapaxes(P, -1, -2)
+            G = Pt @ P
+            rhs = np.concatenate([Pt @ A, Pt @ E], axis=-1)
+            sol = np.linalg.solve(G, rhs)
+            a = rhs[..., :6]
+            # A^T N A and A^T N E with N = I - P G^-1 P^T, never forming N
+            M += At @ A - np.swapaxes(a, -1, -2) @ sol[..., :6]
+            R[..., errs] += At @ E - np.swapaxes(a, -1, -2) @ sol[..., 6:]
+        else:
+            M += At @ A
+            R[..., errs] += At @ E
+    return M, R
+
+
+def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 20000,
+         on_singular: str = "raise", return_cond: bool = False):
+    """The EMJM J (..., 6, n) at task poses X (..., n_task): dX = J dg with locked actuators.
+
+    ``route``: "projector" (fast), "screw" (SVD wrenches, :func:`emjm_full`) or "implicit"
+    (loop-closure linearization). All agree to rounding for assemblable errors. Poses are
+    processed in chunks of ``chunk`` so memory stays bounded. Singular poses raise
+    :class:`SingularPoseError` (``on_singular="raise"``) or come out NaN ("flag", with
+    ``return_cond=True`` to get the condition numbers).
+    """
+    Xf, shape = kin._as_batch(X, len(m.task_names), "X")
+    if route not in ("projector", "screw", "implicit"):
+        raise InputError(f"unknown EMJM route {route!r} (projector, screw, implicit)")
+    outs, conds = [], []
+    for s0 in range(0, Xf.shape[0], chunk):
+        Xc = Xf[s0:s0 + chunk]
+        ikc = None
+        if ik is not None:
+            ikc = kin.IKSolution(ik.X[s0:s0 + chunk], ik.T_ee[s0:s0 + chunk],
+                                 ik.q[s0:s0 + chunk], ik.residual[s0:s0 + chunk])
+        if route == "screw":
+            res = emjm_full(m, Xc, ik=ikc, on_singular=on_singular)
+            outs.append(res.J)
+            conds.append(res.cond)
+            continue
+        if route == "implicit":
+            J, cond = emjm_implicit(m, Xc, ik=ikc, return_cond=True)
+        else:
+            _, _, ikc, frames, pre, ref = _nominal(m, Xc, ikc)
+            M, R = _emjm_projector(m, frames, pre, ref)
+            L = m.length_scale
+            # M is the normal matrix of the weighted system: its condition number is that
+            # of the stacked reduced Jacobian squared; scale rotation columns by 1/L first
+            D = np.array([1, 1, 1, 1 / L, 1 / L, 1 / L])
+            ev = np.linalg.eigvalsh(M * D[:, None] * D[None, :])
+            cond = np.sqrt(ev[..., -1] / np.maximum(ev[..., 0], 1e-300))
+            J = -np.linalg.solve(M, R)
+        sing = _check_singular(m, Xc, cond, on_singular)
+        if np.any(sing):
+            J[sing] = np.nan
+        outs.append(J)
+        conds.append(cond)
+    J = np.concatenate(outs).reshape(shape + (6, m.n_errors))
+    if return_cond:
+        return J, np.concatenate(conds).reshape(shape)
+    return J
+
+
+def emjm_implicit(m: Model, X, ik=None, return_cond: bool = False):
+    """EMJM by the implicit function theorem on the exact-FK closure residuals.
+
+    All closures of all limbs at once: unknowns (dX, every passive joint error); the
+    Jacobians are those that exact FK's Levenberg-Marquardt uses. Least squares over the
+    redundant rows (exact for assemblable errors).
+    """
+    Xf, shape, ik, frames, pre, ref = _nominal(m, X, ik)
+    N, n = Xf.shape[0], m.n_errors
+    passive = [j for j in range(m.n_joints) if j not in m.actuated]
+    pcol = {j: i for i, j in enumerate(passive)}
+    closures = kin._closure_list(m)
+    rows = 6 * len(closures)
+    Ju = np.zeros((N, rows, 6 + len(passive)))
+    Jg = np.zeros((N, rows, n))
+    for c, (_, a, b, ee, joints, slots) in enumerate(closures):
+        sl = slice(6 * c, 6 * c + 6)
+        if ee:
+            Ju[:, sl, :6] += ee * np.eye(6)
+        for e, s in joints:
+            el = m.elements[e]
+            if el.joint in pcol:
+                Ju[:, sl, 6 + pcol[el.joint]] += s * kin._twist(el.kind, frames[e], el.axis, ref)
+        for e, k, s in slots:
+            slot = m.elements[e].slots[k]
+            Jg[:, sl, slot.error] += kin._slot_twist(slot.motion, pre[e][k], s * slot.sign, ref)
+    w = _weights(m, rows)
+    Ju *= w[:, None]
+    Jg *= w[:, None]
+    # minimum-norm least squares via normal equations on scaled columns
+    cn = np.linalg.norm(Ju, axis=1) + 1e-300
+    Jn = Ju / cn[:, None, :]
+    H = np.swapaxes(Jn, -1, -2) @ Jn
+    sol = -np.linalg.solve(H, np.swapaxes(Jn, -1, -2) @ Jg) / cn[..., None]
+    J = sol[:, :6, :].reshape(shape + (6, n))
+    if return_cond:
+        ev = np.linalg.eigvalsh(H)
+        return J, np.sqrt(ev[..., -1] / np.maximum(ev[..., 0], 1e-300)).reshape(shape)
+    return J
