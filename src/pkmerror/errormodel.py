@@ -318,3 +318,78 @@ def emjm_implicit(m: Model, X, ik=None, return_cond: bool = False):
         ev = np.linalg.eigvalsh(H)
         return J, np.sqrt(ev[..., -1] / np.maximum(ev[..., 0], 1e-300)).reshape(shape)
     return J
+
+
+# --------------------------------------------------------------------------- validation
+def finite_difference_emjm(m: Model, X, h_length: float = 1e-2, h_angle: float = 1e-4,
+                           ik=None) -> np.ndarray:
+    """EMJM (..., 6, n) by central differences of the exact nonlinear model.
+
+    Every column at every pose in one batched exact-FK solve (2 n configurations a pose),
+    each started from the nominal configuration. Steps in mm and rad.
+    """
+    Xf, shape = kin._as_batch(X, len(m.task_names), "X")
+    if ik is None:
+        ik = kin.solve_ik(m, Xf)
+    N, n = Xf.shape[0], m.n_errors
+    h = np.array([h_angle if k == "angle" else h_length for k in m.error_kinds])
+    G = np.concatenate([np.diag(h), -np.diag(h)])           # (2n, n)
+    rep = lambda a: np.repeat(a, 2 * n, axis=0)
+    start = kin.IKSolution(rep(Xf), rep(ik.T_ee), rep(ik.q), rep(ik.residual))
+    g = np.tile(G, (N, 1))
+    fk = kin.solve_fk(m, start.q[:, list(m.actuated)], g, start=start, tol=1e-12,
+                      max_iter=30, raise_on_fail=False)
+    if not np.all(fk.converged):
+        # the 1e-12 target can sit below rounding at a few configurations: accept 1e-10
+        bad = ~fk.converged & (fk.residual > 1e-10)
+        if np.any(bad):
+            raise kin.ConvergenceError(f"{m.name}: exact FK failed in the finite-difference "
+                                       f"validator (residual {fk.residual.max():.3g} mm)")
+    Tn = start.T_ee
+    dp = fk.T_ee[:, :3, 3] - Tn[:, :3, 3]
+    dth = kin.screw.log_so3(fk.T_ee[:, :3, :3] @ np.swapaxes(Tn[:, :3, :3], -1, -2))
+    d = np.concatenate([dp, dth], axis=-1).reshape(N, 2, n, 6)
+    J = (d[:, 0] - d[:, 1]) / (2 * h[None, :, None])
+    return np.swapaxes(J, -1, -2).reshape(shape + (6, n))
+
+
+def validate(m: Model, n_poses: int = 50, seed: int = 0, sizes=None, progress=None) -> dict:
+    """Compare the EMJM with the exact model at ``n_poses`` random poses of W.
+
+    Returns a dict with, per error column, the worst relative difference between central
+    differences and the EMJM (``rel_err``, relative to the column's largest entry over the
+    poses; columns that are zero to rounding report their absolute difference instead and
+    are flagged ``zero``), and the second-order check: for error vectors of size s (mm for
+    lengths, deg for angles, random signs) the worst |nonlinear - linear| pose error, and
+    the log-log slope of that against s (2 for a correct first-order model).
+    """
+    rng = np.random.default_rng(seed)
+    lo, hi = m.workspace_lower, m.workspace_upper
+    X = lo + rng.random((n_poses, lo.size)) * (hi - lo)
+    ik = kin.solve_ik(m, X)
+    J = emjm(m, X, ik=ik)
+    if progress:
+        progress("EMJM done; finite differences of the exact model")
+    Jfd = finite_difference_emjm(m, X, ik=ik)
+    scale = np.max(np.abs(J), axis=(0, 1))
+    diff = np.max(np.abs(Jfd - J), axis=(0, 1))
+    zero = scale < 1e-9 * max(np.max(scale), 1.0)
+    rel = np.where(zero, diff, diff / np.where(zero, 1.0, scale))
+    sizes = np.geomspace(1e-3, 1e-1, 5) if sizes is None else np.asarray(sizes)
+    signs = rng.choice([-1.0, 1.0], size=m.n_errors)
+    unit = np.array([np.pi / 180 if k == "angle" else 1.0 for k in m.error_kinds]) * signs
+    gaps = []
+    for s in sizes:
+        g = s * unit
+        dX = kin.pose_error(m, X, g, ik=ik)
+        lin = J @ g
+        gaps.append([np.max(np.linalg.norm((dX - lin)[:, :3], axis=1)),
+                     np.max(np.linalg.norm((dX - lin)[:, 3:], axis=1))])
+        if progress:
+            progress(f"second-order check at s = {s:.3g}")
+    gaps = np.array(gaps)
+    slope = [np.polyfit(np.log(sizes), np.log(gaps[:, k]), 1)[0] for k in range(2)]
+    return {"X": X, "names": m.error_names, "rel_err": rel, "abs_err": diff, "scale": scale,
+            "zero": zero, "sizes": sizes, "gap_position": gaps[:, 0],
+            "gap_orientation": gaps[:, 1], "slope_position": slope[0],
+            "slope_orientation": slope[1], "worst_rel": float(np.max(rel[~zero], initial=0.0))}

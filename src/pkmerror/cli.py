@@ -1,0 +1,199 @@
+"""Command line: ``pkmerror ik|fk|check|validate|analyze MODEL ...`` (Typer + Rich).
+
+The only layer (with :mod:`pkmerror.report`) that prints or touches files.
+"""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import List, Optional
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from . import errormodel, kinematics
+from .errors import PkmError
+from .model import load_model
+
+app = typer.Typer(add_completion=False, no_args_is_help=True,
+                  help="Geometric error models and sensitivity analysis of parallel kinematic "
+                       "machines. MODEL is a built-in name (pkmt5, ...) or a model file path.")
+console = Console()
+err_console = Console(stderr=True)
+
+
+def _fail(exc: Exception) -> None:
+    err_console.print(f"[bold red]error:[/] {exc}")
+    raise typer.Exit(code=2)
+
+
+def _progress() -> Progress:
+    return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
+                    TimeElapsedColumn(), console=err_console, transient=False,
+                    disable=not err_console.is_terminal and False)
+
+
+def _pose_to_si(m, pose: List[float]) -> np.ndarray:
+    if len(pose) != len(m.task_names):
+        raise PkmError(f"--pose needs {len(m.task_names)} values ({', '.join(m.task_names)}), "
+                       f"got {len(pose)}")
+    return np.array([np.radians(v) if k == "angle" else v for v, k in zip(pose, m.task_kinds)])
+
+
+_VALUES = {"allow_extra_args": True, "ignore_unknown_options": True}
+
+
+def _values(ctx: typer.Context, flag: bool, name: str) -> List[float]:
+    # negative numbers look like options to click: read them from the extra arguments
+    if not flag:
+        raise PkmError(f"{name} is required")
+    try:
+        return [float(a) for a in ctx.args]
+    except ValueError:
+        raise PkmError(f"{name}: expected numbers, got {' '.join(ctx.args)!r}") from None
+
+
+@app.command(context_settings=_VALUES)
+def ik(ctx: typer.Context, model: str,
+       pose: bool = typer.Option(False, "--pose", help="followed by the task coordinates; "
+                                 "lengths in mm, angles in deg (pkmt5: x y z alpha beta)"),
+       method: str = typer.Option("auto", help="auto | closed-form | numerical")):
+    """Actuator values at one pose: pkmerror ik MODEL --pose x y z alpha beta."""
+    try:
+        m = load_model(model)
+        X = _pose_to_si(m, _values(ctx, pose, "--pose"))
+        q = kinematics.inverse_kinematics(m, X, method=method)
+        T = kinematics.task_pose(m, X)
+    except PkmError as exc:
+        _fail(exc)
+    t = Table(title=f"{m.name}: inverse kinematics")
+    t.add_column("actuator")
+    t.add_column("value", justify="right")
+    for n, v in zip(m.actuator_names, q):
+        t.add_row(n, f"{v:.6f}")
+    console.print(t)
+    console.print("EE pose (R | O'):")
+    console.print(np.array2string(T[:3], precision=6, suppress_small=True))
+
+
+@app.command(context_settings=_VALUES)
+def fk(ctx: typer.Context, model: str,
+       q: bool = typer.Option(False, "--q", help="followed by the actuator values (mm / deg)")):
+    """Exact forward kinematics of the nominal machine: pkmerror fk MODEL --q q1 q2 ..."""
+    try:
+        m = load_model(model)
+        q = _values(ctx, q, "--q")
+        if len(q) != m.n_actuators:
+            raise PkmError(f"--q needs {m.n_actuators} values ({', '.join(m.actuator_names)}), "
+                           f"got {len(q)}")
+        kinds = ["P" if m.elements[[e.joint for e in m.elements].index(j)].kind == "P" else "R"
+                 for j in m.actuated]
+        qa = np.array([v if k == "P" else np.radians(v) for v, k in zip(q, kinds)])
+        sol = kinematics.solve_fk(m, qa[None])
+    except PkmError as exc:
+        _fail(exc)
+    T = sol.T_ee[0]
+    console.print(f"{m.name}: EE pose from exact FK (closure residual {sol.residual[0]:.2e} mm)")
+    console.print(np.array2string(T[:3], precision=6, suppress_small=True))
+
+
+@app.command()
+def check(model: str, samples: int = typer.Option(2000, help="workspace samples"),
+          seed: int = typer.Option(0, help="random seed")):
+    """Validate a model, sample its workspace, report reach and condition numbers."""
+    try:
+        m = load_model(model)
+    except PkmError as exc:
+        _fail(exc)
+    console.print(f"[bold]{m.name}[/]: {m.title}")
+    console.print(f"  limbs {[l.name for l in m.limbs]}, {m.n_joints} joints, actuators "
+                  f"{list(m.actuator_names)}, {m.n_errors} named errors "
+                  f"({m.error_kinds.count('angle')} angle, {m.error_kinds.count('length')} length)")
+    rng = np.random.default_rng(seed)
+    lo, hi = m.workspace_lower, m.workspace_upper
+    X = lo + rng.random((samples, lo.size)) * (hi - lo)
+    chunk = max(1, samples // 20)
+    reached = np.zeros(samples, bool)
+    cond = np.full(samples, np.nan)
+    fails: dict[str, int] = {}
+    with _progress() as prog:
+        task = prog.add_task("IK + J_x over the workspace", total=samples)
+        for s0 in range(0, samples, chunk):
+            Xc = X[s0:s0 + chunk]
+            try:
+                ik = kinematics.solve_ik(m, Xc)
+                _, c = errormodel.emjm(m, Xc, ik=ik, on_singular="flag", return_cond=True)
+                reached[s0:s0 + chunk] = True
+                cond[s0:s0 + chunk] = c
+            except PkmError:
+                # fall back pose by pose so that one bad pose does not hide the others
+                for i, x in enumerate(Xc):
+                    try:
+                        ik = kinematics.solve_ik(m, x[None])
+                        _, c = errormodel.emjm(m, x[None], ik=ik, on_singular="flag",
+                                               return_cond=True)
+                        reached[s0 + i] = True
+                        cond[s0 + i] = c[0]
+                    except PkmError as exc:
+                        key = type(exc).__name__ + (f" ({exc.limb})" if getattr(exc, "limb", None) else "")
+                        fails[key] = fails.get(key, 0) + 1
+            prog.advance(task, len(Xc))
+    t = Table(title=f"{m.name}: workspace check ({samples} uniform random poses, seed {seed})")
+    t.add_column("quantity")
+    t.add_column("value", justify="right")
+    t.add_row("reachable poses", f"{reached.sum()} / {samples}")
+    ok = reached & np.isfinite(cond)
+    if ok.any():
+        t.add_row("condition number of J_x: min", f"{np.min(cond[ok]):.3f}")
+        t.add_row("condition number of J_x: median", f"{np.median(cond[ok]):.3f}")
+        t.add_row("condition number of J_x: max", f"{np.max(cond[ok]):.3f}")
+    for k, v in fails.items():
+        t.add_row(f"failed: {k}", str(v))
+    console.print(t)
+    if not reached.all():
+        raise typer.Exit(code=1)
+
+
+@app.command()
+def validate(model: str, poses: int = typer.Option(50, "--poses", help="random poses of W"),
+             seed: int = typer.Option(0, help="random seed")):
+    """Compare the EMJM with central differences of the exact model, and the s^2 law."""
+    try:
+        m = load_model(model)
+        with _progress() as prog:
+            task = prog.add_task("validating", total=7)
+            res = errormodel.validate(m, n_poses=poses, seed=seed,
+                                      progress=lambda msg: prog.update(task, advance=1,
+                                                                       description=msg))
+    except PkmError as exc:
+        _fail(exc)
+    t = Table(title=f"{m.name}: EMJM vs central differences of exact FK at {poses} poses")
+    t.add_column("error")
+    t.add_column("max |J col|", justify="right")
+    t.add_column("worst rel. diff", justify="right")
+    for n, sc, r, z in zip(res["names"], res["scale"], res["rel_err"], res["zero"]):
+        t.add_row(n, f"{sc:.4g}", f"zero (abs {r:.1e})" if z else f"{r:.2e}")
+    console.print(t)
+    console.print(f"worst relative difference over non-zero columns: [bold]{res['worst_rel']:.2e}[/]")
+    s = Table(title="second-order check: max |nonlinear - linear| over the poses")
+    s.add_column("s (mm | deg)")
+    s.add_column("position (mm)", justify="right")
+    s.add_column("orientation (rad)", justify="right")
+    for a, b, c in zip(res["sizes"], res["gap_position"], res["gap_orientation"]):
+        s.add_row(f"{a:.3g}", f"{b:.3e}", f"{c:.3e}")
+    console.print(s)
+    console.print(f"log-log slope: position {res['slope_position']:.3f}, orientation "
+                  f"{res['slope_orientation']:.3f} (2 expected)")
+    if res["worst_rel"] > 1e-6 or abs(res["slope_position"] - 2) > 0.2:
+        raise typer.Exit(code=1)
+
+
+def main():  # pragma: no cover
+    app()
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
