@@ -325,10 +325,15 @@ class IKSolution:
     T_ee: np.ndarray       # (N, 4, 4)
     q: np.ndarray          # (N, n_joints) all joints
     residual: np.ndarray   # (N,) max weighted closure residual (mm)
+    actuated: tuple | None = None   # the model's actuator joint indices (Model.actuated)
 
     @property
     def actuators(self) -> np.ndarray:
-        return self.q[:, list(self._act)]
+        """Actuator values (N, n_act), mm for P and rad for R joints."""
+        if self.actuated is None:
+            raise InputError("this IKSolution was built without actuator indices; "
+                             "use sol.q[:, list(m.actuated)]")
+        return self.q[:, list(self.actuated)]
 
 
 @lru_cache(maxsize=64)
@@ -383,7 +388,7 @@ def _solve_full(m: Model, Xf: np.ndarray, steps: int = 4) -> IKSolution:
         T, q, F, res, ok = _lm(m, _pose_from_coords(m, Xs, F), q, None, _closure_list(m),
                                np.arange(m.n_joints), "free", X=Xs, F=F)
     _raise_unconverged(m, Xf, ok, res, None)
-    return IKSolution(Xf, T, q, res)
+    return IKSolution(Xf, T, q, res, m.actuated)
 
 
 def _raise_unconverged(m, Xf, ok, res, limb):
@@ -416,7 +421,8 @@ def solve_ik(m: Model, X, check: bool = True, steps: int = 3, task: str = "auto"
         out_T.append(T)
         out_q.append(q)
         out_r.append(r)
-    return IKSolution(Xf, np.concatenate(out_T), np.concatenate(out_q), np.concatenate(out_r))
+    return IKSolution(Xf, np.concatenate(out_T), np.concatenate(out_q), np.concatenate(out_r),
+                      m.actuated)
 
 
 def _solve_limbs(m: Model, Xc: np.ndarray, steps: int):
