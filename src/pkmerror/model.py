@@ -89,7 +89,17 @@ def evaluate(expr: Any, params: dict[str, Any], where: str) -> Any:
             return np.array([ev(e) for e in node.elts])
         raise ModelError(f"{where}: unsupported syntax in expression {expr!r}")
 
-    return ev(tree)
+    try:
+        with np.errstate(divide="raise", invalid="raise", over="raise", under="ignore"):
+            value = ev(tree)
+    except (ArithmeticError, TypeError, ValueError) as exc:
+        # ModelError is a ValueError: let it through with its own message
+        if isinstance(exc, ModelError):
+            raise
+        raise ModelError(f"{where}: cannot evaluate {expr!r}: {exc}") from None
+    if np.iscomplexobj(value) or not np.all(np.isfinite(value)):
+        raise ModelError(f"{where}: {expr!r} is not a finite real number")
+    return value
 
 
 def _vec3(value, params, where) -> np.ndarray:
