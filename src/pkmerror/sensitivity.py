@@ -1,0 +1,773 @@
+"""Sensitivity of the pose error to the geometric errors (method.md sections 2 and 2b).
+
+Two analyses share one call shape, :func:`sensitivity`:
+
+- ``method="seed"``: the seed paper's indices. Per panel (output o in {position,
+  orientation}) x (error group G in {angle, length}), with every error of G at one unit,
+  the total error is ``e(x) = sum_{i in G} J_o,i(x)`` and the local index is
+  ``LSI_i(x) = J_o,i(x) . e(x) / |e(x)|^2`` (dimensionless, signed; the LSIs of a panel sum
+  to 1 at every pose). GSI / VSI are its workspace mean / standard deviation, ``SSI =
+  |GSI| + VSI`` and ``ASI`` the panel mean of SSI (the baseline).
+- ``method="variance"``: tolerance-weighted variance shares ``S_o,i(x) = sigma_i^2
+  |J_o,i(x)|^2 / sum_j sigma_j^2 |J_o,j(x)|^2``, invariant to every error's sign convention;
+  it is the first-order Sobol index of the linearized model for the vector output.
+
+The array cores :func:`seed_indices` and :func:`variance_shares` take an EMJM sample
+``J`` of shape (N, 6, n_errors) (rows dp_x, dp_y, dp_z [mm per unit error], dth_x, dth_y,
+dth_z [rad per unit error]); :func:`sensitivity` wraps them into an ``xarray.Dataset``.
+:func:`salib_sobol_check` cross-checks the shares against SALib on the exact model.
+"""
+from __future__ import annotations
+
+import math
+import numbers
+from collections.abc import Callable, Mapping
+
+import numpy as np
+
+from .errors import InputError, PkmError
+
+ANGLE, LENGTH = "angle", "length"
+GROUPS = (ANGLE, LENGTH)
+OUTPUTS = ("position", "orientation")
+_ROWS = {"position": slice(0, 3), "orientation": slice(3, 6)}
+PANELS = tuple(f"{o}/{g}" for o in OUTPUTS for g in GROUPS)
+COMPONENTS = ("dp_x", "dp_y", "dp_z", "dth_x", "dth_y", "dth_z")
+LABELS = ("vital", "trivial", "")
+
+#: Default tolerances: 0.1 mm for length errors, 0.1 deg (in rad) for angle errors.
+DEFAULT_TOLERANCE = {LENGTH: 0.1, ANGLE: math.radians(0.1)}
+
+#: |e(x)| below this fraction of sum_i |J_o,i(x)| makes a seed panel degenerate at x: the
+#: unit errors cancel, so LSI = J.e/|e|^2 would be noise divided by noise.
+DEGENERATE_RTOL = 1e-9
+
+
+class DegeneratePanelError(PkmError, ArithmeticError):
+    """An index is undefined at some poses (seed: |e(x)| ~ 0; variance: zero total variance).
+
+    Attributes: ``panel`` (e.g. ``"position/angle"``), ``indices`` (pose indices).
+    Pass ``on_degenerate="drop"`` to exclude those poses and have them counted instead.
+    """
+
+    def __init__(self, message: str, panel: str | None = None, indices=None):
+        super().__init__(message)
+        self.panel = panel
+        self.indices = indices
+
+
+# --------------------------------------------------------------------------- validation
+
+
+def _check_J(J, n_errors: int | None = None) -> np.ndarray:
+    """J as a float array (N, 6, n); NaN/inf and bad shapes raise InputError."""
+    J = np.asarray(J, dtype=float)
+    if J.ndim == 2:
+        J = J[None]
+    if J.ndim != 3 or J.shape[1] != 6:
+        raise InputError(f"J must have shape (N, 6, n_errors), got {J.shape}")
+    if J.shape[0] == 0:
+        raise InputError("J holds no poses (N = 0); the workspace sample is empty")
+    if n_errors is not None and J.shape[2] != n_errors:
+        raise InputError(f"J has {J.shape[2]} error columns but the model has {n_errors} errors")
+    bad = ~np.isfinite(J)
+    if bad.any():
+        pose, row, col = np.argwhere(bad)[0]
+        raise InputError(
+            f"J is not finite at {int(bad.any(axis=(1, 2)).sum())} poses "
+            f"(first: pose {pose}, row {COMPONENTS[row]}, error column {col})"
+        )
+    return J
+
+
+def _check_kinds(kinds, n: int) -> np.ndarray:
+    kinds = np.asarray(tuple(kinds), dtype=object)
+    if kinds.shape != (n,):
+        raise InputError(f"expected {n} error kinds, got {kinds.shape[0]}")
+    for i, k in enumerate(kinds):
+        if k not in GROUPS:
+            raise InputError(f"error {i} has kind {k!r}; expected 'angle' or 'length'")
+    return kinds
+
+
+def check_kappa(kappa) -> float:
+    """kappa as a finite float > 0 (InputError otherwise). Strings such as ``"2.5"`` from a
+    command line are accepted."""
+    if isinstance(kappa, bool):
+        raise InputError(f"kappa must be a number > 0, got {kappa!r}")
+    try:
+        k = float(kappa)
+    except (TypeError, ValueError):
+        raise InputError(f"kappa must be a number > 0, got {kappa!r}") from None
+    if not math.isfinite(k) or k <= 0:
+        raise InputError(f"kappa must be finite and > 0, got {kappa!r}")
+    return k
+
+
+def _check_count(value, what: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < 0:
+        raise InputError(f"{what} must be an integer >= 0, got {value!r}")
+    return int(value)
+
+
+def resolve_tolerances(error_names, error_kinds, tolerances=None) -> np.ndarray:
+    """Per-error tolerances sigma_i (mm for length errors, rad for angle errors).
+
+    ``tolerances`` is None (defaults: 0.1 mm, 0.1 deg), a mapping ``name -> value`` that
+    overrides the defaults for the errors it names, or a sequence of ``n_errors`` values.
+    An unknown name, a negative or non-finite value raises InputError naming the error.
+    A zero tolerance is allowed: that error is held exactly (its share is 0).
+    """
+    names = tuple(error_names)
+    kinds = _check_kinds(error_kinds, len(names))
+    sigma = np.array([DEFAULT_TOLERANCE[k] for k in kinds], dtype=float)
+    if tolerances is None:
+        return sigma
+    if isinstance(tolerances, Mapping):
+        index = {nm: i for i, nm in enumerate(names)}
+        for nm, value in tolerances.items():
+            if nm not in index:
+                raise InputError(f"tolerances: unknown error name {nm!r}")
+            sigma[index[nm]] = _check_tolerance(nm, value)
+        return sigma
+    values = np.asarray(tolerances, dtype=float).reshape(-1)
+    if values.size != len(names):
+        raise InputError(f"tolerances: expected {len(names)} values, got {values.size}")
+    return np.array([_check_tolerance(nm, v) for nm, v in zip(names, values)])
+
+
+def _check_tolerance(name, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"tolerance of error {name!r} is not a number: {value!r}") from None
+    if not math.isfinite(v):
+        raise InputError(f"tolerance of error {name!r} is not finite: {v}")
+    if v < 0:
+        raise InputError(f"tolerance of error {name!r} is negative: {v}")
+    return v
+
+
+# --------------------------------------------------------------------------- classification
+
+
+def classify_by_factor(ratio: np.ndarray, member: np.ndarray, kappa) -> np.ndarray:
+    """Labels from the baseline factor.
+
+    ``ratio`` (P, n) is each error's index over its panel's baseline (SSI/ASI), ``member``
+    (P, n) says which valid panels the error belongs to. Vital: ratio >= kappa in any of
+    them; trivial: ratio <= kappa/10 in every one (the seed: vital errors are at least 10
+    times trivial ones). Vital wins a tie, so no error gets both labels whatever kappa is.
+    An error in no valid panel gets "".
+    """
+    kappa = check_kappa(kappa)
+    with np.errstate(invalid="ignore"):
+        hi = np.where(member, ratio >= kappa, False).any(axis=0)
+        lo = np.where(member, ratio <= kappa / 10.0, True).all(axis=0)
+    has_panel = member.any(axis=0)
+    labels = np.full(ratio.shape[1], "", dtype="<U7")
+    labels[has_panel & lo] = "trivial"
+    labels[has_panel & hi] = "vital"
+    return labels
+
+
+def classify_top(rank_score: np.ndarray, top: int = 10, bottom: int | None = None) -> np.ndarray:
+    """Labels by rank: the ``top`` highest ``rank_score`` are vital, the ``bottom`` lowest of
+    the rest trivial (``bottom`` defaults to ``top``). Counts larger than the number of
+    ranked errors are clipped. NaN scores (error in no valid panel) are not ranked and get
+    "". Ties keep the error order, so the result is deterministic.
+    """
+    top = _check_count(top, "top")
+    bottom = top if bottom is None else _check_count(bottom, "bottom")
+    rank_score = np.asarray(rank_score, dtype=float)
+    labels = np.full(rank_score.shape, "", dtype="<U7")
+    ranked = np.flatnonzero(np.isfinite(rank_score))
+    order = ranked[np.argsort(-rank_score[ranked], kind="stable")]
+    vital = order[: min(top, order.size)]
+    rest = order[vital.size:]
+    trivial = rest[rest.size - min(bottom, rest.size):]
+    labels[vital] = "vital"
+    labels[trivial] = "trivial"
+    return labels
+
+
+def _degenerate(bad: np.ndarray, panel: str, on_degenerate: str, why: str) -> None:
+    if bad.any() and on_degenerate == "raise":
+        idx = np.flatnonzero(bad)
+        raise DegeneratePanelError(
+            f"panel {panel!r}: {why} at {idx.size} of {bad.size} poses (first pose indices "
+            f"{idx[:5].tolist()}); pass on_degenerate='drop' to exclude them",
+            panel=panel,
+            indices=idx,
+        )
+
+
+def _check_on_degenerate(on_degenerate: str) -> None:
+    if on_degenerate not in ("raise", "drop"):
+        raise InputError(f"on_degenerate must be 'raise' or 'drop', got {on_degenerate!r}")
+
+
+def _pose_stats(values: np.ndarray, keep: np.ndarray):
+    """Mean, std (ddof=0) and standard error over the kept poses (axis 0)."""
+    n_used = int(keep.sum())
+    if n_used == 0:
+        nan = np.full(values.shape[1:], np.nan)
+        return nan, nan.copy(), nan.copy(), 0
+    v = values[keep]
+    mean = v.mean(axis=0)
+    std = v.std(axis=0)
+    # i.i.d. standard error; for Sobol samples it overstates the true error (conservative).
+    return mean, std, std / math.sqrt(n_used), n_used
+
+
+# --------------------------------------------------------------------------- array cores
+
+
+def seed_indices(
+    J,
+    kinds,
+    kappa=None,
+    top: int = 10,
+    bottom: int | None = None,
+    on_degenerate: str = "raise",
+    rtol: float = DEGENERATE_RTOL,
+) -> dict:
+    """The seed paper's LSI / GSI / VSI / SSI / ASI for an EMJM sample (method.md s. 2).
+
+    Parameters
+    ----------
+    J : array (N, 6, n)
+        EMJM at N poses (mm or rad per unit error).
+    kinds : sequence of n str
+        "angle" or "length" for each error (its group).
+    kappa : float or None
+        Baseline factor; None selects the top-N / bottom-N classification.
+    top, bottom : int
+        Counts for the rank mode (bottom defaults to top).
+    on_degenerate : {"raise", "drop"}
+        What to do at poses where |e(x)| <= rtol * sum_i |J_o,i(x)|: raise
+        :class:`DegeneratePanelError`, or exclude them from that panel's statistics and
+        count them in ``n_degenerate``. A panel whose every pose is dropped, or whose group
+        is empty, is not valid: its entries are NaN and it takes no part in classification.
+
+    Returns
+    -------
+    dict of arrays, P = 4 panels in the order of :data:`PANELS`:
+        ``LSI`` (N, P, n), NaN for errors outside the panel's group and at dropped poses;
+        ``GSI``, ``GSI_se``, ``VSI``, ``SSI``, ``ratio`` = SSI/ASI (P, n), NaN outside the
+        group; ``ASI``, ``n_degenerate``, ``n_used`` (P,); ``valid``, (P,) bool; ``member``
+        (P, n) bool; ``rank_score`` (n,) = max over the error's valid panels of SSI/ASI;
+        ``label`` (n,) "vital"/"trivial"/""; ``lsi_sum_error`` = max |sum_i LSI_i - 1|.
+    """
+    _check_on_degenerate(on_degenerate)
+    J = _check_J(J)
+    N, _, n = J.shape
+    kinds = _check_kinds(kinds, n)
+    P = len(PANELS)
+    out = {
+        "LSI": np.full((N, P, n), np.nan),
+        "GSI": np.full((P, n), np.nan),
+        "GSI_se": np.full((P, n), np.nan),
+        "VSI": np.full((P, n), np.nan),
+        "SSI": np.full((P, n), np.nan),
+        "ASI": np.full(P, np.nan),
+        "n_degenerate": np.zeros(P, dtype=int),
+        "n_used": np.zeros(P, dtype=int),
+        "valid": np.zeros(P, dtype=bool),
+        "member": np.zeros((P, n), dtype=bool),
+    }
+    lsi_sum_error = 0.0
+    for p, panel in enumerate(PANELS):
+        output, group = panel.split("/")
+        cols = np.flatnonzero(kinds == group)
+        if cols.size == 0:
+            continue  # e.g. a model without angle errors: the panel does not exist
+        Jo = J[:, _ROWS[output]][:, :, cols]  # (N, 3, nG)
+        e = Jo.sum(axis=-1)  # (N, 3): every error of the group at one unit
+        e2 = np.einsum("nc,nc->n", e, e)
+        scale = np.linalg.norm(Jo, axis=1).sum(axis=-1)
+        bad = np.sqrt(e2) <= rtol * scale  # also catches an all-zero panel (0 <= 0)
+        _degenerate(bad, panel, on_degenerate, "the unit errors cancel (|e| ~ 0)")
+        keep = ~bad
+        lsi = np.full((N, cols.size), np.nan)
+        lsi[keep] = np.einsum("nci,nc->ni", Jo[keep], e[keep]) / e2[keep, None]
+        out["LSI"][:, p, cols] = lsi
+        out["n_degenerate"][p] = int(bad.sum())
+        mean, std, se, n_used = _pose_stats(lsi, keep)
+        out["n_used"][p] = n_used
+        if n_used == 0:
+            continue
+        lsi_sum_error = max(lsi_sum_error, float(np.abs(lsi[keep].sum(axis=1) - 1).max()))
+        ssi = np.abs(mean) + std
+        out["GSI"][p, cols] = mean
+        out["VSI"][p, cols] = std
+        out["GSI_se"][p, cols] = se
+        out["SSI"][p, cols] = ssi
+        # sum_i GSI_i = 1, so ASI >= 1/nG > 0: the ratio below never divides by zero.
+        out["ASI"][p] = ssi.mean()
+        out["valid"][p] = True
+        out["member"][p, cols] = True
+
+    out["ratio"] = out["SSI"] / np.where(out["valid"], out["ASI"], np.nan)[:, None]
+    with np.errstate(invalid="ignore"):
+        has = out["member"].any(axis=0)
+        rs = np.where(out["member"], out["ratio"], -np.inf).max(axis=0)
+    out["rank_score"] = np.where(has, rs, np.nan)
+    if kappa is None:
+        out["label"] = classify_top(out["rank_score"], top, bottom)
+    else:
+        out["label"] = classify_by_factor(out["ratio"], out["member"], kappa)
+    out["lsi_sum_error"] = lsi_sum_error
+    return out
+
+
+def variance_shares(
+    J,
+    tolerances,
+    kappa=None,
+    top: int = 10,
+    bottom: int | None = None,
+    on_degenerate: str = "raise",
+) -> dict:
+    """Tolerance-weighted variance shares (method.md s. 2b).
+
+    ``S_o,i(x) = sigma_i^2 |J_o,i(x)|^2 / sum_j sigma_j^2 |J_o,j(x)|^2`` for o in
+    (position, orientation): error i's share of the mean squared pose error for
+    independent zero-mean errors of standard deviations proportional to sigma. It is
+    dimensionless, sums to 1 over the errors at every pose and does not depend on the
+    sign convention of any error.
+
+    Parameters
+    ----------
+    J : array (N, 6, n)
+        EMJM sample.
+    tolerances : array (n,)
+        sigma_i in the error's unit (mm or rad), >= 0.
+    kappa : float or None
+        None: top-N / bottom-N by ``rank_score``. A number: *choice* mirroring the seed's
+        rule, with the baseline ``score_mean`` (the mean score over all errors for each
+        output): vital if score >= kappa * baseline for either output, trivial if
+        score <= kappa/10 * baseline for both.
+    on_degenerate : {"raise", "drop"}
+        A pose where the total variance of an output is 0 (no error moves it) raises
+        :class:`DegeneratePanelError`, or is dropped from that output's statistics.
+
+    Returns
+    -------
+    dict: ``share`` (N, 2, n); ``share_mean``, ``share_std``, ``share_se``, ``score`` =
+    mean + std (2, n); ``score_mean``, ``n_degenerate``, ``n_used`` (2,); ``valid`` (2,);
+    ``rank_score`` (n,) = max over valid outputs of ``score``; ``label`` (n,).
+    """
+    _check_on_degenerate(on_degenerate)
+    J = _check_J(J)
+    N, _, n = J.shape
+    sigma = np.asarray(tolerances, dtype=float).reshape(-1)
+    if sigma.shape != (n,):
+        raise InputError(f"expected {n} tolerances, got {sigma.size}")
+    if not np.all(np.isfinite(sigma)) or (sigma < 0).any():
+        i = int(np.flatnonzero(~(np.isfinite(sigma) & (sigma >= 0)))[0])
+        raise InputError(f"tolerance of error {i} must be finite and >= 0, got {sigma[i]}")
+    w = sigma**2
+    O = len(OUTPUTS)
+    out = {
+        "share": np.full((N, O, n), np.nan),
+        "share_mean": np.full((O, n), np.nan),
+        "share_std": np.full((O, n), np.nan),
+        "share_se": np.full((O, n), np.nan),
+        "score_mean": np.full(O, np.nan),
+        "n_degenerate": np.zeros(O, dtype=int),
+        "n_used": np.zeros(O, dtype=int),
+        "valid": np.zeros(O, dtype=bool),
+    }
+    for k, output in enumerate(OUTPUTS):
+        q = w * np.einsum("nci,nci->ni", J[:, _ROWS[output]], J[:, _ROWS[output]])  # (N, n)
+        total = q.sum(axis=1)
+        # A sum of non-negative terms: it is 0 only when no error moves this output.
+        bad = total <= np.finfo(float).tiny
+        _degenerate(bad, output, on_degenerate, "no error moves this output (zero variance)")
+        keep = ~bad
+        s = np.full((N, n), np.nan)
+        s[keep] = q[keep] / total[keep, None]
+        out["share"][:, k] = s
+        out["n_degenerate"][k] = int(bad.sum())
+        mean, std, se, n_used = _pose_stats(s, keep)
+        out["share_mean"][k], out["share_std"][k], out["share_se"][k] = mean, std, se
+        out["n_used"][k] = n_used
+        out["valid"][k] = n_used > 0
+    out["score"] = out["share_mean"] + out["share_std"]
+    valid = out["valid"]
+    for k in np.flatnonzero(valid):
+        out["score_mean"][k] = out["score"][k].mean()
+    with np.errstate(invalid="ignore"):
+        rs = np.where(valid[:, None], out["score"], -np.inf).max(axis=0)
+    out["rank_score"] = np.where(valid.any(), rs, np.nan)
+    if kappa is None:
+        out["label"] = classify_top(out["rank_score"], top, bottom)
+    else:
+        ratio = out["score"] / out["score_mean"][:, None]
+        member = np.broadcast_to(valid[:, None], ratio.shape)
+        out["label"] = classify_by_factor(ratio, member, kappa)
+    return out
+
+
+# --------------------------------------------------------------------------- public API
+
+
+def _evaluate(m, X=None, J=None, n_samples=512, seed=0, sampler="sobol", jacobian=None):
+    """The pose sample and its EMJM: (X or None, J (N, 6, n_errors), source string).
+
+    J given: used as is (X, if given too, only labels the poses). X given: J = jacobian(m, X).
+    Neither: X = workspace.sample(m, n_samples, sampler, seed), then J = jacobian(m, X).
+    """
+    n_task = len(tuple(m.task_names))
+    if X is not None:
+        X = np.asarray(X, dtype=float)
+        if X.ndim == 1:
+            X = X[None]
+        if X.ndim != 2 or X.shape[1] != n_task or X.shape[0] == 0:
+            raise InputError(f"X must have shape (N >= 1, {n_task}), got {X.shape}")
+        if not np.all(np.isfinite(X)):
+            raise InputError("X holds non-finite task coordinates")
+        source = "given X"
+    elif J is None:
+        from . import workspace
+
+        X = workspace.sample(m, n_samples, method=sampler, seed=seed)
+        source = f"workspace.sample(method={sampler!r}, seed={seed})"
+    else:
+        source = "given J"
+    if J is None:
+        if jacobian is None:
+            from . import errormodel  # lazy: the error-model layer is optional at import
+
+            jacobian = errormodel.emjm
+        J = jacobian(m, X)
+    else:
+        source = "given J" + (" at given X" if X is not None else "")
+    J = _check_J(J, m.n_errors)
+    if X is not None and X.shape[0] != J.shape[0]:
+        raise InputError(f"X has {X.shape[0]} poses but J has {J.shape[0]}")
+    return X, J, source
+
+
+def _error_coords(m) -> dict:
+    names = tuple(m.error_names)
+    kinds = _check_kinds(m.error_kinds, len(names))
+    if len(names) != m.n_errors or len(set(names)) != len(names):
+        raise InputError("model error names must be unique and n_errors long")
+    return {"error": list(names), "kind": ("error", [str(k) for k in kinds])}
+
+
+def _pose_vars(m, X) -> dict:
+    if X is None:
+        return {}
+    return {"X": (("pose", "task"), X, {"long_name": "pose sample", "units": "mm / rad"})}
+
+
+def sensitivity(
+    m,
+    method: str = "seed",
+    n_samples: int = 512,
+    seed: int = 0,
+    kappa=None,
+    top: int = 10,
+    tolerances=None,
+    sampler: str = "sobol",
+    X=None,
+    J=None,
+    *,
+    bottom: int | None = None,
+    jacobian: Callable | None = None,
+    on_degenerate: str = "raise",
+):
+    """Sensitivity indices of model ``m`` over its workspace, as an ``xarray.Dataset``.
+
+    Parameters
+    ----------
+    m : model
+        ``error_names``, ``error_kinds``, ``n_errors``, ``task_names``, workspace bounds.
+    method : {"seed", "variance"}
+        The seed paper's indices (s. 2) or tolerance-weighted variance shares (s. 2b).
+    n_samples, seed, sampler :
+        The workspace sample (:func:`pkmerror.workspace.sample`) when neither X nor J is given.
+    kappa : float or None
+        Baseline factor of the classification (> 0); None: top-N / bottom-N mode.
+    top, bottom : int
+        Vital / trivial counts of the rank mode (bottom defaults to top).
+    tolerances : None, mapping name -> sigma, or sequence
+        Only for "variance" (mm / rad; default 0.1 mm, 0.1 deg). Ignored by "seed", whose
+        errors are all at one unit by definition.
+    X : array (N, n_task), optional
+        Poses (mm, rad) instead of a fresh sample.
+    J : array (N, 6, n_errors), optional
+        A precomputed EMJM sample; skips ``jacobian``.
+    jacobian : callable (m, X) -> (N, 6, n_errors), optional
+        Defaults to :func:`pkmerror.errormodel.emjm`.
+    on_degenerate : {"raise", "drop"}
+        Poses where an index is undefined: raise, or drop and count them.
+
+    Returns
+    -------
+    xarray.Dataset with dimension ``error`` (coordinates ``error`` = names, ``kind``),
+    ``label`` (error) in {"vital", "trivial", ""} and ``rank_score`` (error), and
+
+    - "seed": dimension ``panel`` (``"position/angle"``, ``"position/length"``,
+      ``"orientation/angle"``, ``"orientation/length"``; coordinates ``output``,
+      ``group``); ``LSI_mean`` (= ``GSI``, the workspace mean of LSI), ``GSI``, ``GSI_se``,
+      ``VSI``, ``SSI``, ``ratio`` = SSI/ASI (panel, error), all NaN where the error is not
+      in the panel's group (each error belongs to two panels: both outputs, its own
+      kind); ``ASI``, ``n_degenerate``, ``panel_valid`` (panel).
+    - "variance": dimension ``output`` (position, orientation); ``share_mean``,
+      ``share_std``, ``share_se``, ``score`` (error, output); ``score_mean``,
+      ``n_degenerate`` (output); ``tolerance`` (error).
+
+    Plus ``X`` (pose, task) when the poses are known. ``attrs`` record the method, the
+    sample size and every option (``kappa`` is "none" in the rank mode).
+    """
+    import xarray as xr
+
+    if method not in ("seed", "variance"):
+        raise InputError(f"unknown sensitivity method {method!r}; expected 'seed' or 'variance'")
+    # Validate the cheap options before any Jacobian is evaluated.
+    kappa_v = None if kappa is None else check_kappa(kappa)
+    top = _check_count(top, "top")
+    bottom = top if bottom is None else _check_count(bottom, "bottom")
+    _check_on_degenerate(on_degenerate)
+    coords = _error_coords(m)
+    sigma = resolve_tolerances(m.error_names, m.error_kinds, tolerances) if method == "variance" else None
+
+    X, J, source = _evaluate(m, X, J, n_samples, seed, sampler, jacobian)
+    if X is not None:
+        coords["task"] = list(m.task_names)
+
+    attrs = {
+        "model": str(getattr(m, "name", "")),
+        "method": method,
+        "n_samples": int(J.shape[0]),
+        "sample_source": source,
+        "sampler": sampler if source.startswith("workspace") else "none",
+        "seed": int(seed),
+        "classification": "baseline factor kappa" if kappa_v is not None else "top-N / bottom-N",
+        "kappa": kappa_v if kappa_v is not None else "none",
+        "top": top,
+        "bottom": bottom,
+        "on_degenerate": on_degenerate,
+    }
+    lab_attrs = {"long_name": "classification", "values": "vital, trivial or '' (neither)"}
+
+    if method == "seed":
+        r = seed_indices(J, m.error_kinds, kappa_v, top, bottom, on_degenerate)
+        coords["panel"] = list(PANELS)
+        coords["output"] = ("panel", [p.split("/")[0] for p in PANELS])
+        coords["group"] = ("panel", [p.split("/")[1] for p in PANELS])
+        pe = ("panel", "error")
+        nan_note = "NaN where the error is not in the panel's group or the panel is not valid"
+        data = {
+            "LSI_mean": (pe, r["GSI"], {"long_name": "workspace mean of LSI (= GSI)", "units": "1", "note": nan_note}),
+            "GSI": (pe, r["GSI"], {"long_name": "global sensitivity index (mean LSI)", "units": "1", "note": nan_note}),
+            "GSI_se": (pe, r["GSI_se"], {"long_name": "standard error of GSI, VSI/sqrt(N)", "units": "1"}),
+            "VSI": (pe, r["VSI"], {"long_name": "std of LSI over the workspace (ddof=0)", "units": "1"}),
+            "SSI": (pe, r["SSI"], {"long_name": "|GSI| + VSI", "units": "1"}),
+            "ratio": (pe, r["ratio"], {"long_name": "SSI / ASI", "units": "1"}),
+            "ASI": ("panel", r["ASI"], {"long_name": "panel mean of SSI (baseline)", "units": "1"}),
+            "n_degenerate": ("panel", r["n_degenerate"], {"long_name": "poses dropped, |e| ~ 0"}),
+            "panel_valid": ("panel", r["valid"], {"long_name": "panel has errors and usable poses"}),
+            "rank_score": ("error", r["rank_score"], {"long_name": "max over the error's panels of SSI/ASI"}),
+            "label": ("error", r["label"], lab_attrs),
+        }
+        attrs["lsi_sum_max_error"] = float(r["lsi_sum_error"])
+        attrs["note"] = (
+            "LSI_i = J_o,i . e / |e|^2 with e = sum of the panel's columns (all errors at one "
+            "unit); each error belongs to the position and orientation panels of its kind"
+        )
+    else:
+        r = variance_shares(J, sigma, kappa_v, top, bottom, on_degenerate)
+        coords["output"] = list(OUTPUTS)
+        eo = ("error", "output")
+        data = {
+            "share_mean": (eo, r["share_mean"].T, {"long_name": "workspace mean of the variance share", "units": "1"}),
+            "share_std": (eo, r["share_std"].T, {"long_name": "std of the share over the workspace (ddof=0)", "units": "1"}),
+            "share_se": (eo, r["share_se"].T, {"long_name": "standard error of share_mean", "units": "1"}),
+            "score": (eo, r["score"].T, {"long_name": "share_mean + share_std", "units": "1"}),
+            "score_mean": ("output", r["score_mean"], {"long_name": "mean score over errors (kappa baseline)"}),
+            "n_degenerate": ("output", r["n_degenerate"], {"long_name": "poses dropped, zero variance"}),
+            "rank_score": ("error", r["rank_score"], {"long_name": "max(position score, orientation score)"}),
+            "tolerance": ("error", sigma, {"long_name": "tolerance sigma", "units": "mm (length) / rad (angle)"}),
+            "label": ("error", r["label"], lab_attrs),
+        }
+        attrs["note"] = (
+            "share S_o,i = sigma_i^2 |J_o,i|^2 / sum_j sigma_j^2 |J_o,j|^2; invariant to error signs"
+        )
+    data.update(_pose_vars(m, X))
+    attrs["n_vital"] = int((r["label"] == "vital").sum())
+    attrs["n_trivial"] = int((r["label"] == "trivial").sum())
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+# --------------------------------------------------------------------------- SALib cross-check
+
+
+def salib_sobol_check(
+    m,
+    X_pose,
+    tolerances=None,
+    n_base: int = 1024,
+    seed: int = 0,
+    model_fn: Callable | None = None,
+    *,
+    J=None,
+    jacobian: Callable | None = None,
+    num_resamples: int = 100,
+    conf_level: float = 0.95,
+):
+    """Cross-check the variance shares at one pose against SALib's Sobol indices.
+
+    The errors are independent and uniform in [-sigma_i, +sigma_i]; the model is the exact
+    one (``kinematics.pose_error``) unless ``model_fn`` is given. SALib's Saltelli/Sobol
+    design (``SALib.sample.sobol.sample``, first order only, ``n_base * (D + 2)`` model
+    runs for D errors with sigma > 0) is analysed per pose-error component.
+
+    Why per component: for a linear model y = J g, ``|dp|^2`` is quadratic in g, and its
+    first-order index is not the share. The share is the *generalized* first-order index
+    of the vector output: ``S_o,i = sum_c Var_c S1_c,i / sum_c Var_c`` over the three
+    components c of output o. SALib's ``S1_c,i * Var_c`` is exactly its first-order
+    numerator, so we weight each component's S1 by the same ``Var_c`` SALib normalises
+    with. The confidence interval is SALib's bootstrap (same resample indices for every
+    component, as the seed is shared) combined with those fixed weights.
+
+    Parameters
+    ----------
+    X_pose : array (n_task,)
+        The pose (mm, rad).
+    tolerances : as in :func:`resolve_tolerances`.
+    model_fn : callable G (M, n_errors) -> (M, 6), optional
+        Pose error (mm, rad) for M error vectors at ``X_pose``. Default: the exact model,
+        ``kinematics.pose_error`` batched over the rows (chunks of 4096); on pkmt5 about
+        2 ms per row, so the 53 248 runs of the default design take ~2 minutes. Set the
+        tolerances of uninteresting errors to 0 to shrink the design.
+    J : array (6, n_errors) or (1, 6, n_errors), optional
+        EMJM at the pose for the shares; default ``jacobian(m, X_pose[None])``.
+
+    Returns
+    -------
+    xarray.Dataset over (error, output): ``share`` (linear, from J), ``S1``, ``S1_conf``
+    (half-width at ``conf_level``), ``within_ci`` = |S1 - share| <= S1_conf; and over
+    (error, component): ``S1_component``, ``S1_component_conf``; ``var_component``
+    (component, in mm^2 / rad^2). Errors with sigma = 0 are left out of the design; their
+    indices are exactly 0.
+    """
+    import xarray as xr
+    from SALib.analyze import sobol as sobol_analyze
+    from SALib.sample import sobol as sobol_sample
+
+    n_base = _check_count(n_base, "n_base")
+    if n_base < 2:
+        raise InputError("n_base must be >= 2")
+    names = tuple(m.error_names)
+    n = len(names)
+    sigma = resolve_tolerances(names, m.error_kinds, tolerances)
+    X_pose = np.asarray(X_pose, dtype=float).reshape(-1)
+    if X_pose.size != len(tuple(m.task_names)) or not np.all(np.isfinite(X_pose)):
+        raise InputError(f"X_pose must be {len(tuple(m.task_names))} finite task coordinates")
+
+    if J is None:
+        if jacobian is None:
+            from . import errormodel
+
+            jacobian = errormodel.emjm
+        J = jacobian(m, X_pose[None])
+    J = _check_J(np.asarray(J, dtype=float).reshape(-1, 6, n)[:1], n)
+    share = variance_shares(J, sigma)["share"][0]  # (2, n)
+
+    model_source = "given model_fn" if model_fn is not None else "kinematics.pose_error"
+    if model_fn is None:
+        from . import kinematics
+
+        def model_fn(G, chunk=4096):
+            # pose_error is batched over (pose, error vector) pairs: repeat the pose.
+            out = []
+            for a in range(0, G.shape[0], chunk):
+                g = G[a:a + chunk]
+                out.append(kinematics.pose_error(m, np.broadcast_to(X_pose, (g.shape[0], X_pose.size)), g))
+            return np.concatenate(out)
+
+    active = np.flatnonzero(sigma > 0)
+    D = active.size
+    if D == 0:
+        raise InputError("every tolerance is 0; nothing varies")
+    problem = {
+        "num_vars": D,
+        "names": [names[i] for i in active],
+        "bounds": [[-sigma[i], sigma[i]] for i in active],
+    }
+    G_active = sobol_sample.sample(problem, n_base, calc_second_order=False, seed=seed)
+    G = np.zeros((G_active.shape[0], n))
+    G[:, active] = G_active
+    Y = np.asarray(model_fn(G), dtype=float)
+    if Y.shape != (G.shape[0], 6) or not np.all(np.isfinite(Y)):
+        raise InputError(f"model_fn must return finite values of shape ({G.shape[0]}, 6), got {Y.shape}")
+
+    # SALib's analyze() falls back to the global RNG when seed is falsy (0); derive a
+    # non-zero seed so the bootstrap is reproducible and shared by all components.
+    boot_seed = int(np.random.default_rng(seed).integers(1, 2**31 - 1))
+    step = D + 2
+    S1c = np.zeros((6, n))
+    S1c_conf = np.zeros((6, n))
+    var_c = np.zeros(6)
+    boots = np.zeros((6, num_resamples, n))
+    for c in range(6):
+        y = Y[:, c]
+        A, B = y[0::step], y[step - 1::step]
+        var_c[c] = np.var(np.r_[A, B])  # what SALib's first_order divides by
+        if var_c[c] <= np.finfo(float).tiny:
+            continue  # a component no error moves: weight 0, its S1 are undefined
+        res = sobol_analyze.analyze(
+            problem, y, calc_second_order=False, num_resamples=num_resamples,
+            conf_level=conf_level, keep_resamples=True, seed=boot_seed,
+        )
+        S1c[c, active] = res["S1"]
+        S1c_conf[c, active] = res["S1_conf"]
+        boots[c][:, active] = res["S1_conf_all"]
+
+    from scipy.stats import norm
+
+    z = norm.ppf(0.5 + conf_level / 2)
+    S1 = np.zeros((2, n))
+    S1_conf = np.zeros((2, n))
+    for k, output in enumerate(OUTPUTS):
+        rows = range(_ROWS[output].start, _ROWS[output].stop)
+        w = var_c[rows]
+        if w.sum() <= 0:
+            S1[k] = np.nan
+            S1_conf[k] = np.nan
+            continue
+        w = w / w.sum()
+        S1[k] = np.einsum("c,ci->i", w, S1c[rows])
+        S1_conf[k] = z * np.einsum("c,cri->ri", w, boots[rows]).std(axis=0, ddof=1)
+
+    coords = {"error": list(names), "output": list(OUTPUTS), "component": list(COMPONENTS),
+              "kind": ("error", [str(k) for k in m.error_kinds])}
+    eo = ("error", "output")
+    return xr.Dataset(
+        {
+            "share": (eo, share.T, {"long_name": "variance share of the linear model"}),
+            "S1": (eo, S1.T, {"long_name": "generalized first-order Sobol index (SALib)"}),
+            "S1_conf": (eo, S1_conf.T, {"long_name": f"half-width of the {conf_level:.0%} bootstrap interval"}),
+            "within_ci": (eo, (np.abs(S1 - share) <= S1_conf).T),
+            "S1_component": (("error", "component"), S1c.T),
+            "S1_component_conf": (("error", "component"), S1c_conf.T),
+            "var_component": ("component", var_c, {"units": "mm^2 (dp) / rad^2 (dth)"}),
+            "tolerance": ("error", sigma, {"units": "mm (length) / rad (angle)"}),
+        },
+        coords=coords,
+        attrs={
+            "model": str(getattr(m, "name", "")),
+            "X_pose": X_pose,
+            "n_base": n_base,
+            "n_evaluations": int(G.shape[0]),
+            "seed": int(seed),
+            "distribution": "independent uniform in [-sigma, +sigma]",
+            "model_fn": model_source,
+            "conf_level": conf_level,
+        },
+    )
