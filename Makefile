@@ -15,7 +15,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: venv
-	$(BIN)/pkmerror check pkmt5
+	$(BIN)/pkmerror check pkmt5 --samples 500
+	$(BIN)/pkmerror analyze pkmt5 --out out/pkmt5
 
 test: venv
 	$(BIN)/python -m pytest

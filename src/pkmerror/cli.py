@@ -191,6 +191,71 @@ def validate(model: str, poses: int = typer.Option(50, "--poses", help="random p
         raise typer.Exit(code=1)
 
 
+@app.command()
+def analyze(model: str,
+            out: Path = typer.Option(..., "--out", help="output folder (written atomically)"),
+            samples: int = typer.Option(1024, "--samples", help="Sobol workspace samples"),
+            seed: int = typer.Option(0, "--seed", help="random seed"),
+            kappa: Optional[float] = typer.Option(None, "--kappa", help="baseline factor; "
+                                                  "default: top-N / bottom-N"),
+            top: int = typer.Option(10, "--top", help="N of top-N / bottom-N"),
+            monte_carlo: int = typer.Option(200, "--monte-carlo", help="random error draws"),
+            validate_poses: int = typer.Option(10, "--validate-poses",
+                                               help="poses of the finite-difference check")):
+    """The whole study: sensitivity, accuracy design, virtual assembly, report.html."""
+    from . import report, study
+    command = "pkmerror analyze " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["analyze"] \
+        else f"pkmerror analyze {model} --out {out}"
+    try:
+        m = load_model(model)
+        if kappa is not None and kappa <= 0:
+            raise PkmError(f"--kappa must be > 0, got {kappa}")
+        tmp = report.prepare_output(out)
+        try:
+            with _progress() as prog:
+                task = prog.add_task("starting", total=100)
+
+                def say(msg, frac):
+                    prog.update(task, completed=int(100 * frac), description=msg)
+
+                st = study.run_study(m, n_samples=samples, seed=seed, kappa=kappa, top=top,
+                                     monte_carlo=monte_carlo, validate_poses=validate_poses,
+                                     progress=say)
+                prog.update(task, description="writing the report")
+                report.write_report(st, out, command=command, tmp=tmp)
+        except BaseException:
+            import shutil
+            shutil.rmtree(tmp, ignore_errors=True)
+            raise
+    except PkmError as exc:
+        _fail(exc)
+    _summary(st)
+    console.print(f"report: [bold]{out / 'report.html'}[/]")
+
+
+def _summary(st) -> None:
+    from .report import accuracy_rows, assembly_summary
+    for cls in ("variance", "seed"):
+        ds = {"variance": st.variance, "seed": st.seed}[cls]
+        vital = [str(e) for e, l in zip(ds["error"].values, ds["label"].values) if l == "vital"]
+        console.print(f"[bold]{cls} ranking[/] vital: {', '.join(vital)}")
+        t = Table(title=f"accuracy design, {cls} classification (improvement vs baseline, %)")
+        for c in ("scenario", "map", "max", "mean", "impr. max %", "impr. mean %"):
+            t.add_column(c, justify="right")
+        for r in accuracy_rows(st.accuracy[cls]):
+            if r["map"] in ("dp_norm", "dth_norm"):
+                t.add_row(r["scenario"], r["map"], f"{r['max']:.4g}", f"{r['mean']:.4g}",
+                          f"{r['improvement_max_%']:.2f}", f"{r['improvement_mean_%']:.2f}")
+        console.print(t)
+    t = Table(title="virtual assembly at home (exact FK vs linear)")
+    rows = assembly_summary(st)
+    for c in rows[0]:
+        t.add_column(c, justify="right")
+    for r in rows:
+        t.add_row(*[f"{v:.5g}" if isinstance(v, float) else str(v) for v in r.values()])
+    console.print(t)
+
+
 def main():  # pragma: no cover
     app()
 
