@@ -436,6 +436,7 @@ def write_report(study, out, command: str = "", progress=None, tmp: Path | None 
         study.assembly[("variance", "trivial")].export(dat / "assembly_trivial.glb")
         say("report.html")
         _html(study, tmp, command, figs)
+        (tmp / "summary.md").write_text(summary_markdown(study, command))
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -519,3 +520,76 @@ prediction J·dg beside it. 3-D scenes: <code>data/assembly_vital.glb</code>,
 <code>data/</code> (netCDF: emjm.nc, sensitivity_*.nc, accuracy_*.nc), figures in
 <code>figures/</code>.</p></body></html>""")
     (tmp / "report.html").write_text("\n".join(parts))
+
+
+def _md_table(rows, fmt="{:.4g}"):
+    if not rows:
+        return "_none_\n"
+    keys = list(rows[0])
+    esc = lambda v: str(v).replace("|", "\\|")
+    out = ["| " + " | ".join(esc(k) for k in keys) + " |", "|" + "---|" * len(keys)]
+    for r in rows:
+        out.append("| " + " | ".join(esc(fmt.format(r[k]) if isinstance(r[k], float) else r[k])
+                                     for k in keys) + " |")
+    return "\n".join(out) + "\n"
+
+
+def summary_markdown(study, command: str = "") -> str:
+    """The headline numbers of a study as Markdown (the README's "Results" section)."""
+    m = study.model
+    o = study.options
+    lines = [f"Produced by `{command}` ({o['n_samples']} Sobol poses of W, seed {o['seed']}, "
+             f"top-{o['top']} / bottom-{o['top']}, errors at 0.1 mm / 0.1 deg, Monte Carlo "
+             f"{o['monte_carlo']} draws uniform in ±0.1 mm / ±0.1 deg).", ""]
+    val = study.validation
+    if val:
+        lines += [f"**EMJM check.** Against central differences of the exact model at "
+                  f"{len(val['X'])} random poses: worst relative difference "
+                  f"{val['worst_rel']:.1e}; second-order slopes {val['slope_position']:.3f} "
+                  f"(position), {val['slope_orientation']:.3f} (orientation). Zero columns: "
+                  f"{', '.join(n for n, z in zip(val['names'], val['zero']) if z)}.", ""]
+    for cls, ds in (("variance", study.variance), ("seed", study.seed)):
+        vital = [str(e) for e, l in zip(ds["error"].values, ds["label"].values) if l == "vital"]
+        triv = [str(e) for e, l in zip(ds["error"].values, ds["label"].values) if l == "trivial"]
+        title = ("Tolerance-weighted variance shares (method.md 2b)" if cls == "variance"
+                 else "The seed's indices (SSI, method.md 2)")
+        lines += [f"**{title}.** Vital: {', '.join(vital)}. Trivial: {', '.join(triv)}.", ""]
+        rows = []
+        acc = study.accuracy[cls]
+        for sc in ("trivial", "vital"):
+            r = {"scenario": f"{sc} errors cut to a tenth"}
+            for mp, lab in (("dp_norm", "|dp|"), ("dth_norm", "|dθ|")):
+                for st in ("max", "mean"):
+                    r[f"{lab} {st}"] = f"{float(acc['improvement'].sel(scenario=sc, map=mp, stat=st)):+.2f} %"
+            if "mc_improvement" in acc:
+                for q, lab in (("dp_norm_max", "MC max |dp|"), ("dth_norm_max", "MC max |dθ|")):
+                    r[lab] = f"{float(acc['mc_improvement'].sel(scenario=sc, quantity=q)):+.2f} %"
+            rows.append(r)
+        base = {"scenario": "baseline (all +0.1)"}
+        for mp, lab, u in (("dp_norm", "|dp|", "mm"), ("dth_norm", "|dθ|", "rad")):
+            for st in ("max", "mean"):
+                base[f"{lab} {st}"] = f"{float(acc['summary'].sel(scenario='baseline', map=mp, stat=st)):.4g} {u}"
+        if "mc_improvement" in acc:
+            base["MC max |dp|"] = f"{float(acc['mc_summary'].sel(scenario='baseline', quantity='dp_norm_max', mc_stat='mean')):.4g} mm"
+            base["MC max |dθ|"] = f"{float(acc['mc_summary'].sel(scenario='baseline', quantity='dth_norm_max', mc_stat='mean')):.4g} rad"
+        lines += [_md_table([base] + rows), ""]
+    lines += ["**Virtual assembly at home** (exact FK of the machine with only those errors at "
+              "0.1 mm / 0.1 deg, nominal actuator values; linear prediction beside):", "",
+              _md_table(assembly_summary(study), "{:.4g}"), ""]
+    conv = study.convention
+    if conv:
+        rows = []
+        for c in ("model", "flipped"):
+            for method in ("seed", "variance"):
+                imp = conv[c][method]["improvement"]
+                rows.append({"sign convention": "model file (mirror, pkmt5.md)" if c == "model"
+                             else "flipped: " + ", ".join(conv["flips"]),
+                             "ranking": method,
+                             "vital-tenth: |dp| max / mean": f"{imp['dp_norm_max']:.1f} / {imp['dp_norm_mean']:.1f} %",
+                             "|dθ| max / mean": f"{imp['dth_norm_max']:.1f} / {imp['dth_norm_mean']:.1f} %"})
+        lines += ["**Sign conventions.** The same machine with the positive direction of "
+                  f"{', '.join(conv['flips'])} reversed (base axes instead of mirror "
+                  f"semantics); each ranking's vital errors cut to a tenth, against that "
+                  f"convention's own all-+0.1 baseline. Variance shares unchanged: "
+                  f"{conv['variance_invariant']}.", "", _md_table(rows), ""]
+    return "\n".join(lines)
