@@ -122,14 +122,16 @@ def figure_maps(ds, info, scenario, path, title):
     plt = _plt()
     ny, nx = info["shape"]
     fig, axes = plt.subplots(2, 4, figsize=(17, 7.5))
-    ext = [info["x"][0], info["x"][-1], info["y"][0], info["y"][-1]]
+    conv = [np.degrees if k == "angle" else (lambda v: v) for k in info["kinds"]]
+    ext = [*conv[0](info["x"][[0, -1]]), *conv[1](info["y"][[0, -1]])]
+    labels = [f"{n} ({'deg' if k == 'angle' else 'mm'})" for n, k in zip(info["names"], info["kinds"])]
     for ax, mp in zip(axes.ravel(), MAP_TITLES):
         Z = ds[mp].sel(scenario=scenario).values.reshape(ny, nx)
         im = ax.imshow(Z, origin="lower", extent=ext, aspect="auto", cmap="viridis")
         fig.colorbar(im, ax=ax, shrink=0.85)
         ax.set_title(f"{MAP_TITLES[mp]}: max |·| {np.max(np.abs(Z)):.4g}", fontsize=9)
-        ax.set_xlabel("x (mm)")
-        ax.set_ylabel("y (mm)")
+        ax.set_xlabel(labels[0])
+        ax.set_ylabel(labels[1])
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
@@ -397,9 +399,10 @@ def write_report(study, out, command: str = "", progress=None, tmp: Path | None 
                 fx = ", ".join(f"{n} = {np.degrees(v):.1f} deg" if kd == "angle" else
                                f"{n} = {v:.0f} mm" for n, v, kd in
                                list(zip(m.task_names, fixed, m.task_kinds))[2:])
+                fx = f"{' - '.join(m.task_names[:2])} slice at {fx}"
                 figure_maps(study.maps[cls], study.slice_info, sc, p,
                             f"{m.name}: pose error, scenario '{sc}' ({cls} classification), "
-                            f"x-y slice at {fx}")
+                            f"{fx}")
                 figs[(cls, sc)] = p
             figure_histograms(study.accuracy[cls], fig / f"histograms_{cls}.png",
                               f"{m.name}: pose error over the whole sample ({cls} classification)")
@@ -547,7 +550,7 @@ def summary_markdown(study, command: str = "") -> str:
                   f"{len(val['X'])} random poses: worst relative difference "
                   f"{val['worst_rel']:.1e}; second-order slopes {val['slope_position']:.3f} "
                   f"(position), {val['slope_orientation']:.3f} (orientation). Zero columns: "
-                  f"{', '.join(n for n, z in zip(val['names'], val['zero']) if z)}.", ""]
+                  f"{', '.join(n for n, z in zip(val['names'], val['zero']) if z) or 'none'}.", ""]
     for cls, ds in (("variance", study.variance), ("seed", study.seed)):
         vital = [str(e) for e, l in zip(ds["error"].values, ds["label"].values) if l == "vital"]
         triv = [str(e) for e, l in zip(ds["error"].values, ds["label"].values) if l == "trivial"]

@@ -57,7 +57,8 @@ def _slice_grid(m: Model, nx: int = 41, ny: int = 31, fixed=None):
     gx, gy = np.meshgrid(xs, ys, indexing="xy")
     X = np.tile(fixed, (gx.size, 1))
     X[:, 0], X[:, 1] = gx.ravel(), gy.ravel()
-    return X, {"shape": (ny, nx), "x": xs, "y": ys, "fixed": fixed}
+    return X, {"shape": (ny, nx), "x": xs, "y": ys, "fixed": fixed,
+               "names": m.task_names[:2], "kinds": m.task_kinds[:2]}
 
 
 def convention_study(m: Model, J: np.ndarray, flips, kappa=None, top: int = 10,
