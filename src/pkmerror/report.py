@@ -99,10 +99,9 @@ def figure_variance(ds, path):
     names = ds["error"].values[order]
     fig, ax = plt.subplots(figsize=(8, 11))
     y = np.arange(len(names))
-    for k, (out, off) in enumerate((("position", -0.2), ("orientation", 0.2))):
+    for out, off, col in (("position", -0.2, "#c0392b"), ("orientation", 0.2, "#5d6d7e")):
         sc = ds["score"].sel(output=out).values[order]
-        ax.barh(y + off, sc, height=0.4, label=out,
-                color=["#c0392b" if k == 0 else "#e59866"][0] if k == 0 else "#5d6d7e")
+        ax.barh(y + off, sc, height=0.4, label=out, color=col)
     labs = ds["label"].values[order]
     ax.set_yticks(y)
     ax.set_yticklabels([f"{n} [{l}]" if l else n for n, l in zip(names, labs)], fontsize=6.5)
