@@ -76,8 +76,12 @@ class AssemblyResult:
         suffix = str(path).rsplit(".", 1)[-1].lower()
         if suffix == "stl":
             scene.to_geometry().export(str(path), file_type="stl")
-        elif suffix in ("glb", "gltf"):
-            scene.export(str(path), file_type=suffix)
+        elif suffix == "glb":
+            scene.export(str(path), file_type="glb")
+        elif suffix == "gltf":
+            # one self-contained file: trimesh would otherwise write gltf_buffer_<k>.bin
+            # files beside it, which the next .gltf export in that folder overwrites
+            scene.export(str(path), file_type="gltf", embed_buffers=True)
         else:
             raise InputError(f"export path {str(path)!r}: use a .glb, .gltf or .stl file name")
 
