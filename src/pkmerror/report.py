@@ -55,10 +55,17 @@ def prepare_output(out: Path) -> Path:
 def _commit(tmp: Path, out: Path) -> None:
     """Move the finished temporary folder into place (replacing an older report)."""
     old = None
-    if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
-        out.rename(old)
-    tmp.rename(out)
+    try:
+        if out.exists():
+            old = out.with_name(f".{out.name}.old-{os.getpid()}")
+            out.rename(old)
+        tmp.rename(out)
+    except BaseException:
+        # put the older report back and drop the new one: never leave the target missing
+        if old is not None and not out.exists():
+            old.rename(out)
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
 
