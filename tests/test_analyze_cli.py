@@ -1,0 +1,109 @@
+"""The command line: ``pkmerror analyze`` end to end, its input errors, and ``validate``.
+
+The figures of the report are rendered for real in tests/test_report.py; here the figure
+renderers are replaced by writers of a 1 x 1 PNG so that the command runs in seconds.
+"""
+from __future__ import annotations
+
+import base64
+import re
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from pkmerror import report
+from pkmerror.cli import app
+
+TINY_PNG = base64.b64decode("iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mNk"
+                            "YPhfDwAChwGA60e6kgAAAABJRU5ErkJggg==")
+FAST = ["--samples", "64", "--monte-carlo", "10", "--validate-poses", "2"]
+
+
+@pytest.fixture
+def runner():
+    return CliRunner()
+
+
+@pytest.fixture
+def fast_figures(monkeypatch):
+    def fake(*args, **kwargs):
+        path = next(a for a in args if isinstance(a, Path) and a.suffix == ".png")
+        path.write_bytes(TINY_PNG)
+    for name in ("figure_ssi", "figure_variance", "figure_maps", "figure_histograms",
+                 "figure_comparison", "figure_monte_carlo", "figure_mechanism"):
+        monkeypatch.setattr(report, name, fake)
+
+
+def flat(text: str) -> str:
+    """Rich wraps long lines; compare with the whitespace collapsed."""
+    return re.sub(r"\s+", " ", text)
+
+
+def test_analyze_writes_the_report(runner, fast_figures, tmp_path):
+    out = tmp_path / "study"
+    res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(out), *FAST])
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    html = (out / "report.html").read_text()
+    assert "pkmerror analyze pkmt5" in html
+    assert "64 scrambled" in flat(html) and "Monte Carlo 10 draws" in flat(html)
+    for sub, name in (("figures", "fig4_ssi_panels.png"), ("tables", "variance_shares.csv"),
+                      ("data", "emjm.nc"), ("data", "assembly_vital.glb")):
+        assert (out / sub / name).is_file()
+    # nothing but the report folder is left beside it
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["study"]
+    text = flat(res.output)
+    assert "variance ranking vital:" in text and "seed ranking vital:" in text
+    assert "virtual assembly at home" in text
+    assert "report.html" in text
+    # the zero-effect errors are never vital
+    vital = text.split("variance ranking vital:")[1].split("accuracy design")[0]
+    for e in ("L1.R1.rx", "L1.U.perp", "L2.C.out", "L3.C.out"):
+        assert e not in vital
+
+
+@pytest.mark.parametrize("kappa", ["0", "-2"])
+def test_analyze_refuses_a_bad_kappa(runner, tmp_path, kappa):
+    out = tmp_path / "study"
+    res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(out), "--kappa", kappa, *FAST])
+    assert res.exit_code == 2, res.output
+    assert "kappa must be > 0" in flat(res.output)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_analyze_refuses_an_unknown_model(runner, tmp_path):
+    res = runner.invoke(app, ["analyze", "no_such_machine", "--out", str(tmp_path / "s"), *FAST])
+    assert res.exit_code == 2, res.output
+    text = flat(res.output)
+    assert "no built-in model 'no_such_machine'" in text and "pkmt5" in text
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_analyze_failure_in_the_study_leaves_nothing(runner, tmp_path):
+    # --samples 1 passes the option parser but not run_study: exit 2, no folder left
+    res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(tmp_path / "s"), "--samples", "1"])
+    assert res.exit_code == 2, res.output
+    assert "n_samples must be at least 2" in flat(res.output)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_analyze_unwritable_output(runner, tmp_path):
+    (tmp_path / "afile").write_text("x")
+    out = tmp_path / "afile" / "study"
+    res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(out), *FAST])
+    assert res.exit_code == 2, res.output
+    assert "not writable" in flat(res.output) and "afile" in res.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
+def test_validate_prints_the_slope(runner):
+    res = runner.invoke(app, ["validate", "pkmt5", "--poses", "3"])
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    text = flat(res.output)
+    m = re.search(r"log-log slope: position ([-\d.]+), orientation ([-\d.]+)", text)
+    assert m, text[-500:]
+    assert float(m.group(1)) == pytest.approx(2.0, abs=0.2)
+    assert float(m.group(2)) == pytest.approx(2.0, abs=0.2)
+    worst = float(re.search(r"worst relative difference over non-zero columns: (\S+)",
+                            text).group(1))
+    assert worst < 1e-6
