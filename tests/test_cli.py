@@ -1,0 +1,125 @@
+"""Tests of the command line (``pkmerror.cli``) through Typer's CliRunner."""
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from pkmerror.cli import app
+
+runner = CliRunner()
+
+Q_REF = [1429.665, -895.808, 616.984, -958.747, 550.132]     # pkmt5.md, reference pose
+R_REF = [[0.812620, 0.130506, 0.567994], [-0.061452, 0.988360, -0.139173],
+         [-0.579546, 0.078191, 0.811180]]
+
+
+def run(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def text(result):
+    """stdout and stderr together (click >= 8.2 captures both into ``output``)."""
+    return result.output
+
+
+def actuator_table(out):
+    """{name: value} from the rows of the ik table."""
+    return {m.group(1): float(m.group(2))
+            for m in re.finditer(r"(L\d\.P\w+)\s*│\s*(-?\d+\.\d+)", out)}
+
+
+def pose_matrix(out):
+    """The 3 x 4 (R | O') matrix printed by ik and fk."""
+    block = out[out.index("[["):]
+    rows = re.findall(r"\[\s*([^\[\]]+)\]", block)[:3]
+    return np.array([[float(v) for v in r.split()] for r in rows])
+
+
+def test_ik_reference_pose():
+    r = run("ik", "pkmt5", "--pose", 50, -40, -780, 8, 35)
+    assert r.exit_code == 0, text(r)
+    assert "1429.66" in r.output
+    q = actuator_table(r.output)
+    assert list(q) == ["L1.P4", "L2.Pa", "L2.Pb", "L3.Pa", "L3.Pb"]
+    np.testing.assert_allclose(list(q.values()), Q_REF, atol=5e-4)
+    T = pose_matrix(r.output)
+    np.testing.assert_allclose(T[:, :3], R_REF, atol=5e-7)
+    np.testing.assert_allclose(T[:, 3], [50, -40, -780], atol=1e-6)
+
+
+def test_ik_numerical_method_agrees():
+    a = actuator_table(run("ik", "pkmt5", "--pose", 50, -40, -780, 8, 35).output)
+    r = run("ik", "pkmt5", "--method", "numerical", "--pose", 50, -40, -780, 8, 35)
+    assert r.exit_code == 0, text(r)
+    b = actuator_table(r.output)
+    np.testing.assert_allclose(list(b.values()), list(a.values()), atol=2e-6)
+
+
+def test_fk_round_trip():
+    q = actuator_table(run("ik", "pkmt5", "--pose", -120, 90, -850, -10, 60).output)
+    assert len(q) == 5
+    r = run("fk", "pkmt5", "--q", *[f"{v:.6f}" for v in q.values()])
+    assert r.exit_code == 0, text(r)
+    assert "closure residual" in r.output
+    T = pose_matrix(r.output)
+    # the printed actuators carry 6 decimals: the pose comes back to ~1e-5 mm
+    np.testing.assert_allclose(T[:, 3], [-120, 90, -850], atol=1e-4)
+    k = T[:, 2]
+    a, b = np.radians(-10), np.radians(60)
+    np.testing.assert_allclose(k, [np.cos(a) * np.sin(b), -np.sin(a), np.cos(a) * np.cos(b)],
+                               atol=1e-6)
+
+
+def test_check_samples():
+    r = run("check", "pkmt5", "--samples", 50)
+    assert r.exit_code == 0, text(r)
+    assert re.search(r"reachable poses\s*│\s*50 / 50", r.output), r.output
+    assert "51 named errors (9 angle, 42 length)" in r.output
+    assert "condition number of J_x: median" in r.output
+
+
+def test_model_file_path(fivebar_path):
+    r = run("ik", fivebar_path, "--pose", 0, 450)
+    assert r.exit_code == 0, text(r)
+    assert "fivebar: inverse kinematics" in " ".join(r.output.split())
+    assert re.search(r"LA\.R1\s*│\s*2\.05\d+", r.output), r.output    # 117.5 deg in rad
+
+
+@pytest.mark.parametrize("cmd", [["ik", "--pose", 0, 0, -800, 0, 0], ["fk", "--q", 1, 2, 3, 4, 5],
+                                 ["check", "--samples", 5], ["validate", "--poses", 2]])
+def test_bad_model_path(tmp_path, cmd):
+    missing = tmp_path / "nowhere" / "machine.toml"
+    r = run(cmd[0], missing, *cmd[1:])
+    assert r.exit_code == 2, text(r)
+    out = " ".join(text(r).split())          # Rich wraps long lines
+    assert "machine.toml" in out and "not found" in out
+
+
+def test_bad_builtin_name():
+    r = run("ik", "pkmt9", "--pose", 0, 0, -800, 0, 0)
+    assert r.exit_code == 2
+    assert "no built-in model 'pkmt9'" in " ".join(text(r).split())
+
+
+def test_invalid_model_file(tmp_path, fivebar_path):
+    p = tmp_path / "bad.toml"
+    p.write_text(fivebar_path.read_text().replace('type = "R"', 'type = "Q"', 1))
+    r = run("check", p, "--samples", 5)
+    assert r.exit_code == 2
+    out = " ".join(text(r).split())
+    assert "unknown joint type 'Q'" in out and "joint[0] (R1).type" in out
+
+
+def test_bad_pose_arguments():
+    r = run("ik", "pkmt5", "--pose", 0, 0, -800)
+    assert r.exit_code == 2
+    assert "--pose needs 5 values (x, y, z, alpha, beta), got 3" in " ".join(text(r).split())
+    r = run("ik", "pkmt5", "--pose", 0, 0, -1000, 0, 0)
+    assert r.exit_code == 2
+    assert "outside the workspace" in " ".join(text(r).split())
+    r = run("fk", "pkmt5", "--q", 1, 2)
+    assert r.exit_code == 2
+    assert "--q needs 5 values" in " ".join(text(r).split())
