@@ -72,8 +72,12 @@ def ik(ctx: typer.Context, model: str,
     t = Table(title=f"{m.name}: inverse kinematics")
     t.add_column("actuator")
     t.add_column("value", justify="right")
-    for n, v in zip(m.actuator_names, q):
-        t.add_row(n, f"{v:.6f}")
+    t.add_column("unit")
+    # the units fk --q reads: mm for P actuators, deg for R actuators
+    kinds = {e.joint: e.kind for e in m.elements}
+    for n, j, v in zip(m.actuator_names, m.actuated, q):
+        deg = kinds[j] == "R"
+        t.add_row(n, f"{np.degrees(v) if deg else v:.6f}", "deg" if deg else "mm")
     console.print(t)
     console.print("EE pose (R | O'):")
     console.print(np.array2string(T[:3], precision=6, suppress_small=True))
