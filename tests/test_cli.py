@@ -28,7 +28,7 @@ def text(result):
 def actuator_table(out):
     """{name: value} from the rows of the ik table."""
     return {m.group(1): float(m.group(2))
-            for m in re.finditer(r"(L\d\.P\w+)\s*│\s*(-?\d+\.\d+)", out)}
+            for m in re.finditer(r"(L\w\.\w+)\s*│\s*(-?\d+\.\d+)\s*│\s*(mm|deg)", out)}
 
 
 def pose_matrix(out):
@@ -44,6 +44,7 @@ def test_ik_reference_pose():
     assert "1429.66" in r.output
     q = actuator_table(r.output)
     assert list(q) == ["L1.P4", "L2.Pa", "L2.Pb", "L3.Pa", "L3.Pb"]
+    assert r.output.count("│ mm") == 5
     np.testing.assert_allclose(list(q.values()), Q_REF, atol=5e-4)
     T = pose_matrix(r.output)
     np.testing.assert_allclose(T[:, :3], R_REF, atol=5e-7)
@@ -81,11 +82,17 @@ def test_check_samples():
     assert "condition number of J_x: median" in r.output
 
 
-def test_model_file_path(fivebar_path):
+def test_model_file_path_and_R_actuators_in_degrees(fivebar_path):
     r = run("ik", fivebar_path, "--pose", 0, 450)
     assert r.exit_code == 0, text(r)
     assert "fivebar: inverse kinematics" in " ".join(r.output.split())
-    assert re.search(r"LA\.R1\s*│\s*2\.05\d+", r.output), r.output    # 117.5 deg in rad
+    q = actuator_table(r.output)
+    # elbow-out five-bar at (0, 450): 120.3176 and 59.6824 deg, printed in deg as fk reads them
+    np.testing.assert_allclose(list(q.values()), [120.317553, 59.682447], atol=2e-6)
+    assert re.search(r"LA\.R1\s*│\s*120\.3\d+\s*│\s*deg", r.output), r.output
+    f = run("fk", fivebar_path, "--q", *[f"{v:.6f}" for v in q.values()])
+    assert f.exit_code == 0, text(f)
+    np.testing.assert_allclose(pose_matrix(f.output)[:, 3], [0, 450, 0], atol=1e-3)
 
 
 @pytest.mark.parametrize("cmd", [["ik", "--pose", 0, 0, -800, 0, 0], ["fk", "--q", 1, 2, 3, 4, 5],
