@@ -339,8 +339,14 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
         if k not in ("angle", "length"):
             raise ModelError(f"task.kinds[{i}]: must be 'angle' or 'length', got {k!r}")
     free = list(task.get("free", []))
+    for c in free:
+        if c in coords:
+            raise ModelError(f"task.free: {c!r} is already a task coordinate")
     free_init = [float(evaluate(v, params, f"task.free_init[{i}]"))
                  for i, v in enumerate(task.get("free_init", [0.0] * len(free)))]
+    if len(free_init) != len(free):
+        raise ModelError(f"task.free_init: expected {len(free)} value(s), one per free "
+                         f"coordinate, got {len(free_init)}")
     pose_spec = []
     for i, item in enumerate(_req(task, "pose", "task")):
         parts = str(item).split(None, 1)
