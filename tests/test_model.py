@@ -612,6 +612,11 @@ BAD = {
         r"<coordinate>', got 'rw phi'"),
     "coordinate unused": (
         '"ty y", ', "", r"^task\.pose: coordinate 'y' is not used by any motion"),
+    "free_init count": (
+        'free_init = ["28.5*deg"]', "free_init = []",
+        r"^task\.free_init: expected 1 value\(s\), one per free coordinate, got 0"),
+    "free name is a coordinate": (
+        'free = ["phi"]', 'free = ["x"]', r"^task\.free: 'x' is already a task coordinate"),
     "task missing": ("[task]", "[tusk]", r"^model: missing required field 'task'"),
     "workspace range missing": (
         "y = [400, 500]\n", "", r"^workspace: missing required field 'y'"),
