@@ -476,8 +476,9 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
                 kind = es["kind"]
                 expect = "angle" if motion[0] == "r" else "length"
                 if kind != expect:
-                    raise ModelError(f"{w} ({ename}).kind: motion {motion!r} is an {expect} "
-                                     f"error, not {kind!r}")
+                    raise ModelError(f"{w} ({ename}).kind: motion {motion!r} is "
+                                     f"{'an' if expect == 'angle' else 'a'} {expect} error, "
+                                     f"not {kind!r}")
                 sign = float(es.get("sign", 1.0))
                 if sign not in (1.0, -1.0):
                     raise ModelError(f"{w} ({ename}).sign: must be +1 or -1")
