@@ -521,7 +521,8 @@ BAD = {
     "wrong kind for the motion": (
         '{ name = "B.y", motion = "ty", kind = "length" }',
         '{ name = "B.y", motion = "ty", kind = "angle" }',
-        r"^limb\[1\] \(LB\)\.joint\[0\] \(R1\)\.errors\[1\] \(B\.y\)\.kind: motion 'ty'"),
+        r"^limb\[1\] \(LB\)\.joint\[0\] \(R1\)\.errors\[1\] \(B\.y\)\.kind: motion 'ty' is a "
+        r"length error, not 'angle'"),
     "wrong kind for a rotation": (
         '{ name = "R1.zero", motion = "rz", kind = "angle" }',
         '{ name = "R1.zero", motion = "rz", kind = "length" }',
