@@ -43,12 +43,37 @@ def st(pkmt5):
     return run_study(pkmt5, n_samples=32, monte_carlo=10, validate_poses=2, grid=(9, 7))
 
 
+FIGURE_FUNCTIONS = ("figure_ssi", "figure_variance", "figure_maps", "figure_histograms",
+                    "figure_comparison", "figure_monte_carlo", "figure_mechanism")
+
+
+def _stubbed_png(path):
+    """Figures of the seed classification repeat those of the variance one with other data:
+    they are rendered as a 1 x 1 PNG, to halve the matplotlib time of the test."""
+    return path.name.endswith("_seed.png")
+
+
 @pytest.fixture(scope="module")
 def written(st, tmp_path_factory):
-    """One real report (real figures); every content test reads it."""
-    parent = tmp_path_factory.mktemp("report")
-    said = []
-    out = report.write_report(st, parent / "out", command=COMMAND, progress=said.append)
+    """One report, every figure function rendered for real at least once (all figures of
+    the variance classification, and fig4); every content test reads it."""
+    mp = pytest.MonkeyPatch()
+    for name in FIGURE_FUNCTIONS:
+        real = getattr(report, name)
+
+        def fig(*args, _real=real, **kwargs):
+            path = next(a for a in args if isinstance(a, Path) and a.suffix == ".png")
+            if _stubbed_png(path):
+                path.write_bytes(TINY_PNG)
+            else:
+                _real(*args, **kwargs)
+        mp.setattr(report, name, fig)
+    try:
+        parent = tmp_path_factory.mktemp("report")
+        said = []
+        out = report.write_report(st, parent / "out", command=COMMAND, progress=said.append)
+    finally:
+        mp.undo()
     return parent, out, said
 
 
@@ -79,9 +104,12 @@ def test_all_files_are_written_and_nothing_else_is_left(written):
 
 def test_figures_are_real_pngs(written):
     _, out, _ = written
+    real = [n for n in FIGURES if not _stubbed_png(Path(n))]
+    assert len(real) == 9
     for name in FIGURES:
         w, h = png_size((out / "figures" / name).read_bytes())
-        assert w >= 600 and h >= 300, (name, w, h)
+        if name in real:
+            assert w >= 600 and h >= 300, (name, w, h)
     # seed Figure 4: four panels side by side and stacked, wider than tall
     w, h = png_size((out / "figures" / "fig4_ssi_panels.png").read_bytes())
     assert w > h
@@ -108,8 +136,10 @@ def test_html_is_self_contained(written, st):
         embedded.add(figs[data])
     assert {"fig4_ssi_panels.png", "variance_shares.png", "fig8_comparison_variance.png",
             "fig5_maps_baseline_variance.png", "fig6_maps_trivial_variance.png",
-            "fig7_maps_vital_variance.png", "fig8_comparison_seed.png",
-            "mechanism.png"} <= embedded
+            "fig7_maps_vital_variance.png", "histograms_variance.png",
+            "monte_carlo_variance.png", "mechanism.png"} <= embedded
+    # ... and the seed classification's Figure 8 and vital map (stubbed PNGs here)
+    assert sum(s.endswith(base64.b64encode(TINY_PNG).decode()) for s in srcs) == 2
 
 
 def test_html_states_the_results(written, st, pkmt5):
@@ -204,8 +234,7 @@ def stub_figures(monkeypatch):
     def fake(*args, **kwargs):
         path = next(a for a in args if isinstance(a, Path) and a.suffix == ".png")
         path.write_bytes(TINY_PNG)
-    for name in ("figure_ssi", "figure_variance", "figure_maps", "figure_histograms",
-                 "figure_comparison", "figure_monte_carlo", "figure_mechanism"):
+    for name in FIGURE_FUNCTIONS:
         monkeypatch.setattr(report, name, fake)
 
 
