@@ -14,8 +14,10 @@ Physics checks, each of which can fail:
 """
 from __future__ import annotations
 
+import re
 import sys
 import types
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -507,38 +509,20 @@ def test_hypothesis_random_errors_assemble(ik_few, g):
 
 
 # --------------------------------------------------------------------------- the five-bar
-def _fivebar_closed_form(m, X):
-    """Elbow-out five-bar: actuator angles and the direction phi of LA's distal link."""
-    p = m.parameters
-    P = np.asarray(X, dtype=float)[..., :2]
-    out = []
-    for sx, elbow in ((-1.0, 1.0), (1.0, -1.0)):
-        v = P - [sx * p["d"], 0.0]
-        r = np.linalg.norm(v, axis=-1)
-        a = np.arccos((p["l1"] ** 2 + r ** 2 - p["l2"] ** 2) / (2 * p["l1"] * r))
-        out.append(np.arctan2(v[..., 1], v[..., 0]) + elbow * a)
-    q = np.stack(out, axis=-1)
-    K = np.stack([-p["d"] + p["l1"] * np.cos(q[..., 0]), p["l1"] * np.sin(q[..., 0])], -1)
-    phi = np.arctan2(P[..., 1] - K[..., 1], P[..., 0] - K[..., 0])
-    return q, phi
+DOCS = Path(__file__).parents[1] / "docs" / "model-format.md"
 
 
 def _hooks():
+    """The five-bar hooks printed in docs/model-format.md, as a module (keeps the doc true)."""
+    blocks = re.findall(r"```python\n(.*?)```", DOCS.read_text(), flags=re.S)
+    code = next(b for b in blocks if "def actuators(m, T)" in b)
     mod = types.ModuleType("fivebar_hooks_for_tests")
-
-    def task_pose(m, X):
-        _, phi = _fivebar_closed_form(m, X)
-        T = np.zeros(phi.shape + (4, 4))
-        T[..., :3, :3] = screw.rotz(phi)
-        T[..., :2, 3] = X[..., :2]
-        T[..., 3, 3] = 1.0
-        return T
-
-    def actuators(m, T):
-        return _fivebar_closed_form(m, T[..., :2, 3])[0]
-
-    mod.task_pose, mod.actuators = task_pose, actuators
+    exec(compile(code, str(DOCS), "exec"), mod.__dict__)
     return mod
+
+
+def _fivebar_closed_form(m, X):
+    return _hooks()._closed_form(m, np.asarray(X, dtype=float)[..., :2])
 
 
 def test_fivebar_numerical_ik_fk(fivebar_path):

@@ -418,6 +418,19 @@ def test_error_vector_forms(pkmt5):
 
 
 # --------------------------------------------------------------------------- the small model
+def test_docs_minimal_example_is_the_test_model(fivebar_text):
+    """docs/model-format.md prints tests/models/fivebar.toml in full: the two must not drift."""
+    from pathlib import Path
+    doc = (Path(__file__).parents[1] / "docs" / "model-format.md").read_text()
+    blocks = re.findall(r"```toml\n(.*?)```", doc, flags=re.S)
+    full = [b for b in blocks if b.startswith("# A planar five-bar")]
+    assert full == [fivebar_text]
+    # every [machine]/[task]/... snippet of the doc is valid TOML
+    import tomllib
+    for b in blocks:
+        tomllib.loads(b)
+
+
 def test_fivebar_is_valid(fivebar_path):
     m = pkmerror.load_model(fivebar_path)
     assert m.name == "fivebar" and m.source == str(fivebar_path)
