@@ -44,6 +44,7 @@ def strip_hooks(text: str) -> str:
 
 
 def set_length_scale(text: str, L: float) -> str:
+    text = re.sub(r"^length_scale = .*\n", "", text, flags=re.M)
     assert "length_scale" not in text
     return text.replace("[machine]\n", f"[machine]\nlength_scale = {L!r}\n", 1)
 
