@@ -47,9 +47,15 @@ def actuators(m, T: np.ndarray) -> np.ndarray:
         bad = (ha < 0) | (hb < 0)
         if np.any(bad):
             i = int(np.flatnonzero(bad.reshape(-1))[0])
+            if ha.reshape(-1)[i] < 0:
+                why = (f"its S centre is {r.reshape(-1)[i]:.1f} mm from the rail, beyond "
+                       f"link 2 (l2 = {p['l2']:g} mm)")
+            else:
+                why = (f"point D is {D_rad.reshape(-1)[i]:.1f} mm from the rail, beyond "
+                       f"link 3 (l3 = {p['l3']:g} mm)")
             raise UnreachablePoseError(
-                f"limb {limb}: pose {i} puts the S centre {np.sqrt(max(ha.reshape(-1)[i], 0)):.1f}"
-                f" out of reach (link {'2' if ha.reshape(-1)[i] < 0 else '3'} too short)",
+                f"limb {limb}: pose {i} is out of reach: {why} "
+                f"({int(bad.sum())} pose(s) out of reach)",
                 limb=limb, indices=np.flatnonzero(bad.reshape(-1)))
         qa = t - np.sqrt(ha)
         qb = D_along + np.sqrt(hb)
