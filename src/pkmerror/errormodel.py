@@ -24,13 +24,15 @@ Units: J rows (dp_x, dp_y, dp_z, dth_x, dth_y, dth_z); mm/mm, mm/rad, rad/mm, ra
 """
 from __future__ import annotations
 
+import mmap
+import traceback
 from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
 
 from . import kinematics as kin
-from .errors import InputError, SingularPoseError
+from .errors import InputError, PkmError, SingularPoseError
 from .model import Model
 
 __all__ = ["emjm", "emjm_full", "emjm_implicit", "EMJMResult", "limb_equations",
@@ -231,8 +233,21 @@ def _emjm_projector(m: Model, frames, pre, ref):
     return M, R
 
 
+def _projector_chunk(m: Model, frames, pre, ref, want_J: bool = True):
+    """The projector route's (J, cond) at nominal frames (AoS, as from element_frames)."""
+    M, R = _emjm_projector(m, frames, pre, ref)
+    L = m.length_scale
+    # M is the normal matrix of the weighted system: its condition number is that
+    # of the stacked reduced Jacobian squared; scale rotation columns by 1/L first
+    D = np.array([1, 1, 1, 1 / L, 1 / L, 1 / L])
+    ev = np.linalg.eigvalsh(M * D[:, None] * D[None, :])
+    cond = np.sqrt(ev[..., -1] / np.maximum(ev[..., 0], 1e-300))
+    return (-np.linalg.solve(M, R) if want_J else None), cond
+
+
 def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 20000,
-         on_singular: str = "raise", return_cond: bool = False):
+         on_singular: str = "raise", return_cond: bool = False, *, workers: int = 1,
+         out: np.ndarray | None = None):
     """The EMJM J (..., 6, n) at task poses X (..., n_task): dX = J dg with locked actuators.
 
     ``route``: "projector" (fast), "screw" (SVD wrenches, :func:`emjm_full`) or "implicit"
@@ -240,10 +255,22 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 20000,
     processed in chunks of ``chunk`` so memory stays bounded. Singular poses raise
     :class:`SingularPoseError` (``on_singular="raise"``) or come out NaN ("flag", with
     ``return_cond=True`` to get the condition numbers).
+
+    Projector route, ``kin._FAST_MIN`` poses or more: the fast path (module notes at the end;
+    IK included when ``ik`` is None). ``workers`` > 1 splits its chunks over that many
+    processes (fork, results in shared memory). ``out``: an array (N, 6, n) to write J
+    into (e.g. float32 or a memory map, to keep a million poses small); it is returned.
     """
     Xf, shape = kin._as_batch(X, len(m.task_names), "X")
     if route not in ("projector", "screw", "implicit"):
         raise InputError(f"unknown EMJM route {route!r} (projector, screw, implicit)")
+    if route == "projector" and Xf.shape[0] >= kin._FAST_MIN and _fast_setup(m)["ok"]:
+        J, cond = _emjm_fast(m, Xf, ik, chunk, on_singular, return_cond, workers, out)
+        J = J.reshape(shape + (6, m.n_errors))
+        return (J, cond.reshape(shape)) if return_cond else J
+    if out is not None:
+        raise InputError("emjm(out=...) needs the fast path: route='projector' and at least "
+                         f"{kin._FAST_MIN} poses")
     outs, conds = [], []
     for s0 in range(0, Xf.shape[0], chunk):
         Xc = Xf[s0:s0 + chunk]
@@ -260,14 +287,7 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 20000,
             J, cond = emjm_implicit(m, Xc, ik=ikc, return_cond=True)
         else:
             _, _, ikc, frames, pre, ref = _nominal(m, Xc, ikc)
-            M, R = _emjm_projector(m, frames, pre, ref)
-            L = m.length_scale
-            # M is the normal matrix of the weighted system: its condition number is that
-            # of the stacked reduced Jacobian squared; scale rotation columns by 1/L first
-            D = np.array([1, 1, 1, 1 / L, 1 / L, 1 / L])
-            ev = np.linalg.eigvalsh(M * D[:, None] * D[None, :])
-            cond = np.sqrt(ev[..., -1] / np.maximum(ev[..., 0], 1e-300))
-            J = -np.linalg.solve(M, R)
+            J, cond = _projector_chunk(m, frames, pre, ref)
         sing = _check_singular(m, Xc, cond, on_singular)
         if np.any(sing):
             J[sing] = np.nan
@@ -393,3 +413,349 @@ def validate(m: Model, n_poses: int = 50, seed: int = 0, sizes=None, progress=No
             "zero": zero, "sizes": sizes, "gap_position": gaps[:, 0],
             "gap_orientation": gaps[:, 1], "slope_position": slope[0],
             "slope_orientation": slope[1], "worst_rel": float(np.max(rel[~zero], initial=0.0))}
+
+
+# =========================================================================== fast path
+# The screw route again, on the struct-of-arrays kernels of ``kinematics`` (pose axis last),
+# for batches of ``kin._FAST_MIN`` poses and more. Per limb, at the nominal configuration:
+#
+# - the limb's Jacobian J = [P Q] (its closures' rows; a spherical joint's closure reduced to
+#   the velocity of its centre, which removes its three twists exactly) and H = J^T J;
+# - active wrenches w_a = J H^-1 e_a for each actuator a: reciprocal to every other joint
+#   twist of the limb, not to its own;
+# - constraint wrenches: the part of null(J^T) that acts on the EE, picked as columns of
+#   N_J A (N_J = I - J H^-1 J^T) by pivoting on A^T N_J A; the rest of null(J^T) holds the
+#   consistency conditions, which act on no pose coordinate.
+#
+# Each wrench is turned into (f, m) at O'; its J_x row is its EE part and its J_g row its
+# reciprocal products with the error twists, read off as components in the error's frame.
+# With six wrench rows J = J_x^-1 J_g; that is the projector route's J exactly (both solve
+# the per-limb wrench equations of a square system). Poses whose J_x looks ill-conditioned
+# (estimate above _FAST_COND) and any pose a factorization fails at are recomputed by the
+# reference projector, so the singular-pose semantics are unchanged.
+_FAST_COND = 1e4
+
+
+def _fast_setup(m: Model):
+    """Per model (cached in the SoA plan): constraint wrench counts per limb, and whether
+    the fast route applies (six wrench rows, agreement with the projector at some nodes)."""
+    plan = kin._plan(m)
+    if plan.emjm is not None:
+        return plan.emjm
+    info = {"ok": False, "kc": None, "why": ""}
+    plan.emjm = info
+    try:
+        W = kin._warm_grid(m)
+        nodes = np.flatnonzero(W.ok)
+        if nodes.size == 0:
+            info["why"] = "no usable grid node"
+            return info
+        pick = nodes[np.linspace(0, nodes.size - 1, min(16, nodes.size)).astype(int)]
+        s = kin._fast_ik(m, W.nodes[pick])
+        if not s.ok.all():
+            info["why"] = "IK failed at grid nodes"
+            return info
+        kc = []
+        fr, pf = _fast_frames(m, s.q, s.Ree, s.pee)
+        for lg in plan.limb_groups:
+            J = kin._jacobian_soa(m, lg, plan.els, fr, pf, s.pee, (),
+                                  np.zeros((lg.rows, lg.nu, s.pee.shape[1])))
+            A = _ee_columns(m, lg, fr, pf, s.pee)
+            H = np.einsum("rin,rjn->nij", J, J)
+            Jp = np.moveaxis(J, -1, 0)
+            Ap = np.moveaxis(A, -1, 0)
+            Y = np.linalg.solve(H, np.swapaxes(Jp, -1, -2) @ Ap)
+            NA = Ap - Jp @ Y
+            MJ = np.swapaxes(Ap, -1, -2) @ NA
+            D = np.array([1, 1, 1, 1 / m.length_scale, 1 / m.length_scale, 1 / m.length_scale])
+            ev = np.linalg.eigvalsh(MJ * D[:, None] * D[None, :])
+            # scale: the dimensionless A^T A (unit-size entries), so that a limb without
+            # constraint wrenches reads rank 0, not rank-of-rounding
+            big = np.linalg.eigvalsh(np.swapaxes(Ap, -1, -2) @ Ap * D[:, None] * D[None, :])
+            ranks = np.sum(ev > 1e-9 * np.maximum(big[:, -1:], 1e-300), axis=-1)
+            if np.unique(ranks).size != 1:
+                info["why"] = "constraint wrench count varies"
+                return info
+            kc.append(int(ranks[0]))
+        if sum(kc) + sum(lg.n_act for lg in plan.limb_groups) != 6:
+            info["why"] = "not six wrench rows"
+            return info
+        info["kc"] = kc
+        Jf, cond, ok = _emjm_soa(m, s.q, s.Ree, s.pee, kc)
+        ik = s.solution(m)
+        frames, pre = kin.element_frames(m, ik.T_ee, ik.q, None, pre=True)
+        M, R = _emjm_projector(m, frames, pre, ik.T_ee[:, :3, 3])
+        Jr = -np.linalg.solve(M, R)
+        scale = np.maximum(np.max(np.abs(Jr), axis=(0, 1)), 1e-300)
+        nz = scale > 1e-9 * scale.max()
+        rel = np.max(np.abs(Jf - Jr), axis=(0, 1))[nz] / scale[nz]
+        if not ok.all() or not np.all(rel < 1e-8):
+            info["why"] = f"disagrees with the projector route ({np.max(rel):.2g})"
+            return info
+        info["ok"] = True
+    except (np.linalg.LinAlgError, PkmError) as exc:     # pragma: no cover - odd models
+        info["why"] = f"setup failed: {exc}"
+    return info
+
+
+def _fast_frames(m, q, Ree, pee):
+    """Frames for the EMJM: every element but the inner ones of spherical joints, the
+    frames before the motion of those that carry error slots."""
+    plan = kin._plan(m)
+    slot_els = {e for e, el in enumerate(m.elements) if el.slots}
+    skip = {e for s in plan.sph for e in s.e[1:]} - slot_els
+    stop = {s.e[0] for s in plan.sph} - slot_els
+    elems = [i for i in range(len(plan.els)) if i not in skip]
+    fr, pf = kin._frames_soa(plan.els, elems, Ree, pee, q, stop=stop,
+                             keep_pre={e for e in slot_els if plan.els[e].kind != "fixed"})
+    for e in slot_els:
+        if plan.els[e].kind == "fixed":
+            pf[e] = fr[e]
+    return fr, pf
+
+
+def _ee_columns(m, g, fr, pf, pee):
+    """A (rows, 6, n): the EE twist (dp, dth) at O' in the rows of group g's closures."""
+    L = m.length_scale
+    A = np.zeros((g.rows, 6, pee.shape[1]))
+    for c in g.closures:
+        if not c.ee:
+            continue
+        r0 = c.row0
+        for k in range(3):
+            A[r0 + k, k] = c.ee
+        if c.kind == "full":
+            for k in range(3):
+                A[r0 + 3 + k, 3 + k] = c.ee * L
+        else:                                   # velocity of point x: v + w x (x - O')
+            d = kin._point(c.pa if c.ee > 0 else c.pb, fr, pf) - pee
+            A[r0, 4], A[r0, 5] = c.ee * d[2], -c.ee * d[1]
+            A[r0 + 1, 3], A[r0 + 1, 5] = -c.ee * d[2], c.ee * d[0]
+            A[r0 + 2, 3], A[r0 + 2, 4] = c.ee * d[1], -c.ee * d[0]
+    return A
+
+
+def _limb_slots(m, g):
+    """Error slots of group g per closure: [{element: [(motion, error, sign)]}]."""
+    out = []
+    for c in g.closures:
+        byel = {}
+        for e, k, s in kin.closure_terms(m, c.a, c.b)[2]:
+            slot = m.elements[e].slots[k]
+            byel.setdefault(e, []).append((slot.motion, slot.error, s * slot.sign))
+        out.append(byel)
+    return out
+
+
+def _emjm_soa(m, q, Ree, pee, kc):
+    """EMJM (n, 6, n_err) at nominal configurations q (nj, n) on EE poses (Ree, pee), SoA.
+    Returns (J, condition estimate of the unit-row dimensionless J_x (n,), ok (n,))."""
+    plan = kin._plan(m)
+    els = plan.els
+    n = pee.shape[1]
+    L = m.length_scale
+    fr, pf = _fast_frames(m, q, Ree, pee)
+    Jx = np.zeros((6, 6, n))
+    Jg = np.zeros((6, m.n_errors, n))
+    ok = np.ones(n, bool)
+    blocks = []
+    row = 0
+    for li, g in enumerate(plan.limb_groups):
+        J = kin._jacobian_soa(m, g, els, fr, pf, pee, (), np.zeros((g.rows, g.nu, n)))
+        Lm, dinv, okc = kin._chol_soa(np.einsum("rin,rjn->ijn", J, J))
+        ok &= okc
+        na = g.n_act
+        E = np.zeros((g.nu, na, n))
+        for t in range(na):
+            E[g.nu - na + t, t] = 1.0
+        Wr = [np.einsum("rin,ikn->rkn", J, kin._bwd_soa(Lm, dinv, kin._fwd_soa(Lm, dinv, E)))]
+        if kc[li]:
+            A = _ee_columns(m, g, fr, pf, pee)
+            Y = kin._fwd_soa(Lm, dinv, np.einsum("rin,rkn->ikn", J, A))
+            MJ = np.einsum("rin,rkn->ikn", A, A) - np.einsum("jin,jkn->ikn", Y, Y)
+            NA = A - np.einsum("rin,ikn->rkn", J, kin._bwd_soa(Lm, dinv, Y))
+            cols = []
+            for t in range(kc[li]):                     # pivoted: best-conditioned columns
+                dg = np.einsum("iin->in", MJ)
+                k = np.argmax(dg, axis=0)
+                cols.append(np.take_along_axis(NA, k[None, None, :], axis=1)[:, 0])
+                if t + 1 < kc[li]:
+                    mk = np.take_along_axis(MJ, k[None, None, :], axis=1)[:, 0]
+                    piv = np.take_along_axis(dg, k[None, :], axis=0)[0]
+                    MJ = MJ - mk[:, None] * mk[None, :] / piv
+            Wr.append(np.stack(cols, axis=1))
+        Wr = np.concatenate(Wr, axis=1)                 # (rows, kw, n)
+        kw = Wr.shape[1]
+        errs = set()
+        for c, byel in zip(g.closures, _limb_slots(m, g)):
+            f = Wr[c.row0:c.row0 + 3]
+            if c.kind == "full":
+                mm = Wr[c.row0 + 3:c.row0 + 6] * L
+            else:                                       # a force through the centre
+                mm = kin._cross((kin._point(c.pa, fr, pf) - pee)[:, None, :], f)
+            if c.ee:
+                Jx[row:row + kw, :3] += c.ee * np.moveaxis(f, 0, 1)
+                Jx[row:row + kw, 3:] += c.ee * np.moveaxis(mm, 0, 1)
+            for e, slots in byel.items():
+                R, p = pf[e]
+                R = np.broadcast_to(R, (3, 3, n))
+                if any(mi < 3 for mi, _, _ in slots):
+                    fl = np.einsum("jkn,jwn->kwn", R, f)          # f in the error's frame
+                if any(mi >= 3 for mi, _, _ in slots):          # moment about its origin
+                    ml = np.einsum("jkn,jwn->kwn", R,
+                                   mm + kin._cross((pee - p)[:, None, :], f))
+                for mi, err, s in slots:
+                    Jg[row:row + kw, err] -= s * (fl if mi < 3 else ml)[mi % 3]
+                    errs.add(err)
+        blocks.append((row, kw, sorted(errs)))
+        row += kw
+    # J = J_x^-1 J_g: unit rows of the dimensionless J_x, normal equations
+    D = np.array([1, 1, 1, 1 / L, 1 / L, 1 / L])
+    S = Jx * D[None, :, None]
+    nr = 1.0 / np.sqrt(np.einsum("ikn,ikn->in", S, S))
+    S *= nr[:, None, :]
+    Lb, db, okb = kin._chol_soa(np.einsum("ikn,iln->kln", S, S))
+    ok &= okb
+    K = kin._bwd_soa(Lb, db, kin._fwd_soa(Lb, db, np.ascontiguousarray(S.transpose(1, 0, 2))))
+    cond = np.sqrt(6.0 * np.einsum("ijn,ijn->n", K, K))   # >= cond(S): tr(B) tr(B^-1)
+    K *= nr[None, :, :]
+    K *= D[:, None, None]
+    out = np.zeros((n, 6, m.n_errors))
+    for r0, kw, errs in blocks:
+        out[:, :, errs] = np.einsum("iwn,wen->nie", K[:, r0:r0 + kw], Jg[r0:r0 + kw][:, errs])
+    return out, cond, ok & np.isfinite(cond)
+
+
+def _fast_range(m, Xf, ik, a, b, step, J, cond, check, return_cond):
+    """The fast EMJM of poses a..b-1 of Xf in chunks of ``step``, written into J (N, 6, n),
+    cond (N,) (the projector's condition number where computed, else the estimate) and
+    check (N,) (the condition number the singularity test reads: the projector's where the
+    estimate is large, 0 elsewhere). Returns IK failures as (ok, residual, failing limb)
+    over a..b-1, or None."""
+    kc = _fast_setup(m)["kc"]
+    fails = None
+    for s0 in range(a, b, step):
+        s1 = min(b, s0 + step)
+        if ik is None:
+            s = kin._fast_ik(m, Xf[s0:s1])
+            if not s.ok.all():
+                if fails is None:
+                    fails = (np.ones(b - a, bool), np.zeros(b - a), np.full(b - a, -1))
+                fails[0][s0 - a:s1 - a], fails[1][s0 - a:s1 - a] = s.ok, s.res
+                fails[2][s0 - a:s1 - a] = s.fail
+                continue
+            q, Ree, pee = s.q, s.Ree, s.pee
+        else:
+            q = np.ascontiguousarray(ik.q[s0:s1].T)
+            Ree, pee = kin._to_soa(ik.T_ee[s0:s1])
+        Jc, ce, ok = _emjm_soa(m, q, Ree, pee, kc)
+        sus = ~ok | (ce > _FAST_COND)
+        chk = np.zeros(s1 - s0)
+        if return_cond or sus.any():
+            idx = np.arange(s1 - s0) if return_cond else np.flatnonzero(sus)
+            T = kin._to_aos(np.broadcast_to(Ree, (3, 3, s1 - s0))[..., idx], pee[:, idx])
+            frames, pre = kin.element_frames(m, T, np.ascontiguousarray(q[:, idx].T), None,
+                                             pre=True)
+            Jr, cr = _projector_chunk(m, frames, pre, T[:, :3, 3], want_J=sus.any())
+            if return_cond:
+                ce = cr
+            else:
+                ce[idx] = cr
+            if sus.any():
+                at = np.flatnonzero(sus[idx])
+                Jc[idx[at]] = Jr[at]
+                chk[idx[at]] = cr[at]
+        J[s0:s1] = Jc
+        cond[s0:s1] = ce
+        check[s0:s1] = chk
+    return fails
+
+
+def _emjm_fast(m, Xf, ik, chunk, on_singular, return_cond, workers, out):
+    """emjm's fast path over a flat batch: (J (N, 6, n), cond (N,))."""
+    N = Xf.shape[0]
+    if ik is None:
+        kin.check_workspace(m, Xf)
+    elif ik.q.shape[0] != N:
+        raise InputError(f"ik has {ik.q.shape[0]} poses, X has {N}")
+    if out is not None:
+        if out.shape != (N, 6, m.n_errors):
+            raise InputError(f"out must have shape {(N, 6, m.n_errors)}, got {out.shape}")
+        J = out
+    else:
+        J = np.empty((N, 6, m.n_errors))
+    cond = np.empty(N)
+    check = np.empty(N)
+    step = max(1, min(chunk, kin._FAST_CHUNK))
+    workers = max(1, min(int(workers), -(-N // step)))
+    if workers > 1:
+        fails = _fast_parallel(m, Xf, ik, step, J, cond, check, return_cond, workers)
+    else:
+        fails = _fast_range(m, Xf, ik, 0, N, step, J, cond, check, return_cond)
+    if fails is not None:
+        kin._raise_fast_failures(m, Xf, *fails)
+    sing = _check_singular(m, Xf, check, on_singular)
+    if np.any(sing):
+        J[sing] = np.nan
+    return J, cond
+
+
+def _shared(shape, dtype=float):
+    """A zeroed array in anonymous shared memory: forked workers write, the parent reads."""
+    count = int(np.prod(shape))
+    buf = mmap.mmap(-1, max(count * np.dtype(dtype).itemsize, 1))
+    return np.frombuffer(buf, dtype=dtype, count=count).reshape(shape)
+
+
+def _fast_worker(conn, m, Xf, ik, a, b, step, J, cond, check, return_cond):
+    try:
+        conn.send(("ok", _fast_range(m, Xf, ik, a, b, step, J, cond, check, return_cond)))
+    except BaseException:                         # report, never hang the parent
+        conn.send(("error", traceback.format_exc()))
+    finally:
+        conn.close()
+
+
+def _fast_parallel(m, Xf, ik, step, J, cond, check, return_cond, workers):
+    """_fast_range over ``workers`` processes (the parent and forked children), contiguous
+    runs of chunks each; J, cond and check are filled in place."""
+    import multiprocessing as mp
+    ctx = mp.get_context("fork")
+    N = Xf.shape[0]
+    nchunks = -(-N // step)
+    cuts = [min(N, step * round(nchunks * k / workers)) for k in range(workers + 1)]
+    Js = J if isinstance(J, np.memmap) else _shared(J.shape, J.dtype)
+    cs, ks = _shared((N,)), _shared((N,))
+    procs = []
+    for k in range(1, workers):
+        rd, wr = ctx.Pipe(duplex=False)
+        p = ctx.Process(target=_fast_worker, args=(wr, m, Xf, ik, cuts[k], cuts[k + 1], step,
+                                                   Js, cs, ks, return_cond), daemon=True)
+        p.start()
+        wr.close()
+        procs.append((p, rd, cuts[k], cuts[k + 1]))
+    results = [(0, cuts[1], _fast_range(m, Xf, ik, 0, cuts[1], step, Js, cs, ks, return_cond))]
+    errors = []
+    for p, rd, a, b in procs:
+        try:
+            status, val = rd.recv()
+        except EOFError:
+            status, val = "error", f"worker for poses {a}..{b - 1} died (exit code {p.exitcode})"
+        p.join()
+        if status == "error":
+            errors.append(val)
+        else:
+            results.append((a, b, val))
+    if errors:
+        raise RuntimeError("emjm worker failed:\n" + errors[0])
+    if Js is not J:
+        J[...] = Js
+    cond[...] = cs
+    check[...] = ks
+    fails = None
+    for a, b, f in results:
+        if f is not None:
+            if fails is None:
+                fails = (np.ones(N, bool), np.zeros(N), np.full(N, -1))
+            fails[0][a:b], fails[1][a:b], fails[2][a:b] = f
+    return fails
