@@ -258,15 +258,16 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 20000,
 
     Projector route, ``kin._FAST_MIN`` poses or more: the fast path (module notes at the end;
     IK included when ``ik`` is None). ``workers`` > 1 splits its chunks over that many
-    processes (fork, results in shared memory). ``out``: an array (N, 6, n) to write J
-    into (e.g. float32 or a memory map, to keep a million poses small); it is returned.
+    processes (fork, results in shared memory). ``out``: a contiguous array (..., 6, n) to
+    write J into (e.g. float32 or a memory map, to keep a million poses small); it is
+    returned.
     """
     Xf, shape = kin._as_batch(X, len(m.task_names), "X")
     if route not in ("projector", "screw", "implicit"):
         raise InputError(f"unknown EMJM route {route!r} (projector, screw, implicit)")
     if route == "projector" and Xf.shape[0] >= kin._FAST_MIN and _fast_setup(m)["ok"]:
         J, cond = _emjm_fast(m, Xf, ik, chunk, on_singular, return_cond, workers, out)
-        J = J.reshape(shape + (6, m.n_errors))
+        J = out if out is not None else J.reshape(shape + (6, m.n_errors))
         return (J, cond.reshape(shape)) if return_cond else J
     if out is not None:
         raise InputError("emjm(out=...) needs the fast path: route='projector' and at least "
@@ -547,9 +548,10 @@ def _limb_slots(m, g):
     return out
 
 
-def _emjm_soa(m, q, Ree, pee, kc):
-    """EMJM (n, 6, n_err) at nominal configurations q (nj, n) on EE poses (Ree, pee), SoA.
-    Returns (J, condition estimate of the unit-row dimensionless J_x (n,), ok (n,))."""
+def _emjm_soa(m, q, Ree, pee, kc, out=None):
+    """EMJM (n, 6, n_err) at nominal configurations q (nj, n) on EE poses (Ree, pee), SoA,
+    written into ``out`` if given. Returns (J, condition estimate of the unit-row
+    dimensionless J_x (n,), ok (n,))."""
     plan = kin._plan(m)
     els = plan.els
     n = pee.shape[1]
@@ -570,19 +572,20 @@ def _emjm_soa(m, q, Ree, pee, kc):
             E[g.nu - na + t, t] = 1.0
         Wr = [np.einsum("rin,ikn->rkn", J, kin._bwd_soa(Lm, dinv, kin._fwd_soa(Lm, dinv, E)))]
         if kc[li]:
+            # columns of N_J A, pivoted on diag(A^T N_J A) = diag(A^T A) - |L^-1 J^T A e_k|^2
             A = _ee_columns(m, g, fr, pf, pee)
-            Y = kin._fwd_soa(Lm, dinv, np.einsum("rin,rkn->ikn", J, A))
-            MJ = np.einsum("rin,rkn->ikn", A, A) - np.einsum("jin,jkn->ikn", Y, Y)
-            NA = A - np.einsum("rin,ikn->rkn", J, kin._bwd_soa(Lm, dinv, Y))
+            JA, AA = _jt_ee(m, g, J, fr, pf, pee)
+            Y = kin._fwd_soa(Lm, dinv, JA)
+            dg = AA - np.einsum("ikn,ikn->kn", Y, Y)
             cols = []
-            for t in range(kc[li]):                     # pivoted: best-conditioned columns
-                dg = np.einsum("iin->in", MJ)
-                k = np.argmax(dg, axis=0)
-                cols.append(np.take_along_axis(NA, k[None, None, :], axis=1)[:, 0])
-                if t + 1 < kc[li]:
-                    mk = np.take_along_axis(MJ, k[None, None, :], axis=1)[:, 0]
-                    piv = np.take_along_axis(dg, k[None, :], axis=0)[0]
-                    MJ = MJ - mk[:, None] * mk[None, :] / piv
+            for t in range(kc[li]):
+                k = np.argmax(dg, axis=0)[None, :]
+                Yk = np.take_along_axis(Y, k[None], axis=1)[:, 0]
+                Ak = np.take_along_axis(A, k[None], axis=1)[:, 0]
+                cols.append(Ak - np.einsum("rin,in->rn", J, kin._bwd_soa(Lm, dinv, Yk)))
+                if t + 1 < kc[li]:            # Schur update of the diagonal
+                    Mk = np.einsum("rin,rn->in", A, Ak) - np.einsum("jin,jn->in", Y, Yk)
+                    dg = dg - Mk ** 2 / np.take_along_axis(dg, k, axis=0)
             Wr.append(np.stack(cols, axis=1))
         Wr = np.concatenate(Wr, axis=1)                 # (rows, kw, n)
         kw = Wr.shape[1]
@@ -620,10 +623,53 @@ def _emjm_soa(m, q, Ree, pee, kc):
     cond = np.sqrt(6.0 * np.einsum("ijn,ijn->n", K, K))   # >= cond(S): tr(B) tr(B^-1)
     K *= nr[None, :, :]
     K *= D[:, None, None]
-    out = np.zeros((n, 6, m.n_errors))
+    Jsoa = np.zeros((6, m.n_errors, n))
     for r0, kw, errs in blocks:
-        out[:, :, errs] = np.einsum("iwn,wen->nie", K[:, r0:r0 + kw], Jg[r0:r0 + kw][:, errs])
+        if errs and errs[-1] - errs[0] + 1 == len(errs):        # a run of columns
+            e0, e1 = errs[0], errs[-1] + 1
+            np.einsum("iwn,wen->ien", K[:, r0:r0 + kw], Jg[r0:r0 + kw, e0:e1],
+                      out=Jsoa[:, e0:e1])
+        elif errs:
+            Jsoa[:, errs] = np.einsum("iwn,wen->ien", K[:, r0:r0 + kw], Jg[r0:r0 + kw][:, errs])
+    if out is None:
+        out = np.empty((n, 6, m.n_errors))
+    _pose_major(Jsoa.reshape(6 * m.n_errors, n), out.reshape(n, 6 * m.n_errors))
     return out, cond, ok & np.isfinite(cond)
+
+
+def _pose_major(a, out=None):
+    """a (k, n) -> (n, k) contiguous, by bands of rows (a plain transposed copy is several
+    times slower: every written row is then a cache miss)."""
+    k, n = a.shape
+    out = np.empty((n, k)) if out is None else out
+    for s in range(0, k, 18):
+        np.copyto(out[:, s:s + 18], a[s:s + 18].T)
+    return out
+
+
+def _jt_ee(m, g, J, fr, pf, pee):
+    """J^T A (nu, 6, n) and diag(A^T A) (6, n) of group g from the structure of A (the EE
+    columns, see _ee_columns): +-diag(1, 1, 1, L, L, L) on full closures, +-[I, -hat(d)]
+    (d = centre - O') on point closures."""
+    L = m.length_scale
+    n = pee.shape[1]
+    JA = np.zeros((g.nu, 6, n))
+    AA = np.zeros((6, n))
+    w = np.array([1.0, 1.0, 1.0, L, L, L])
+    for c in g.closures:
+        if not c.ee:
+            continue
+        Jc = J[c.row0:c.row0 + c.rows]
+        if c.kind == "full":
+            JA += (c.ee * w)[None, :, None] * Jc.transpose(1, 0, 2)
+            AA += (w ** 2)[:, None]
+        else:
+            d = kin._point(c.pa if c.ee > 0 else c.pb, fr, pf) - pee
+            JA[:, :3] += c.ee * Jc.transpose(1, 0, 2)
+            JA[:, 3:] += c.ee * kin._cross(d[:, None, :], Jc).transpose(1, 0, 2)
+            AA[:3] += 1.0
+            AA[3:] += (d * d).sum(0) - d * d
+    return JA, AA
 
 
 def _fast_range(m, Xf, ik, a, b, step, J, cond, check, return_cond):
@@ -648,7 +694,7 @@ def _fast_range(m, Xf, ik, a, b, step, J, cond, check, return_cond):
         else:
             q = np.ascontiguousarray(ik.q[s0:s1].T)
             Ree, pee = kin._to_soa(ik.T_ee[s0:s1])
-        Jc, ce, ok = _emjm_soa(m, q, Ree, pee, kc)
+        Jc, ce, ok = _emjm_soa(m, q, Ree, pee, kc, out=J[s0:s1])
         sus = ~ok | (ce > _FAST_COND)
         chk = np.zeros(s1 - s0)
         if return_cond or sus.any():
@@ -665,7 +711,6 @@ def _fast_range(m, Xf, ik, a, b, step, J, cond, check, return_cond):
                 at = np.flatnonzero(sus[idx])
                 Jc[idx[at]] = Jr[at]
                 chk[idx[at]] = cr[at]
-        J[s0:s1] = Jc
         cond[s0:s1] = ce
         check[s0:s1] = chk
     return fails
@@ -679,9 +724,10 @@ def _emjm_fast(m, Xf, ik, chunk, on_singular, return_cond, workers, out):
     elif ik.q.shape[0] != N:
         raise InputError(f"ik has {ik.q.shape[0]} poses, X has {N}")
     if out is not None:
-        if out.shape != (N, 6, m.n_errors):
-            raise InputError(f"out must have shape {(N, 6, m.n_errors)}, got {out.shape}")
-        J = out
+        J = out.reshape(N, 6, m.n_errors) if out.size == N * 6 * m.n_errors else None
+        if J is None or not np.shares_memory(J, out):
+            raise InputError(f"out must have shape (..., 6, {m.n_errors}) with the poses of X "
+                             f"({N}), contiguous; got {out.shape}")
     else:
         J = np.empty((N, 6, m.n_errors))
     cond = np.empty(N)
