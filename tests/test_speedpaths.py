@@ -261,3 +261,12 @@ def test_singular_pose_in_a_big_batch(inclined):
         np.delete(ik.residual, 137, 0)), "projector")
     np.testing.assert_allclose(np.delete(cond, 137), cp, rtol=1e-9)
     assert cond[137] > em.SINGULAR_COND
+
+
+def test_fast_emjm_complete_error_set_own_ik(m5):
+    """Error slots on the spherical joints' inner frames need their angles: solved too."""
+    mc = m5.with_error_set("complete")
+    X = uniform(mc, N_FAST, seed=12)
+    J = em.emjm(mc, X)
+    Jp, _ = reference_emjm(mc, X, kin.solve_ik(mc, X), "projector")
+    assert column_rel(J, Jp) < 1e-9

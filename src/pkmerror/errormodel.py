@@ -435,6 +435,7 @@ def validate(m: Model, n_poses: int = 50, seed: int = 0, sizes=None, progress=No
 # (estimate above _FAST_COND) and any pose a factorization fails at are recomputed by the
 # reference projector, so the singular-pose semantics are unchanged.
 _FAST_COND = 1e4
+_PIECE = 512           # poses a piece of the final product (cache-sized)
 
 
 def _fast_setup(m: Model):
@@ -548,15 +549,17 @@ def _limb_slots(m, g):
     return out
 
 
-def _emjm_soa(m, q, Ree, pee, kc, out=None):
+def _emjm_soa(m, q, Ree, pee, kc, out=None, exact_cond=False):
     """EMJM (n, 6, n_err) at nominal configurations q (nj, n) on EE poses (Ree, pee), SoA,
     written into ``out`` if given. Returns (J, condition estimate of the unit-row
-    dimensionless J_x (n,), ok (n,))."""
+    dimensionless J_x (n,), ok (n,)); with ``exact_cond`` also the projector route's
+    condition number and where it was obtained, (cond (n,), ok (n,))."""
     plan = kin._plan(m)
     els = plan.els
     n = pee.shape[1]
     L = m.length_scale
     fr, pf = _fast_frames(m, q, Ree, pee)
+    exact = _projector_cond_soa(m, fr, pf, pee) if exact_cond else None
     Jx = np.zeros((6, 6, n))
     Jg = np.zeros((6, m.n_errors, n))
     ok = np.ones(n, bool)
@@ -564,7 +567,7 @@ def _emjm_soa(m, q, Ree, pee, kc, out=None):
     row = 0
     for li, g in enumerate(plan.limb_groups):
         J = kin._jacobian_soa(m, g, els, fr, pf, pee, (), np.zeros((g.rows, g.nu, n)))
-        Lm, dinv, okc = kin._chol_soa(np.einsum("rin,rjn->ijn", J, J))
+        Lm, dinv, okc = kin._gram_chol(J)
         ok &= okc
         na = g.n_act
         E = np.zeros((g.nu, na, n))
@@ -617,24 +620,34 @@ def _emjm_soa(m, q, Ree, pee, kc, out=None):
     S = Jx * D[None, :, None]
     nr = 1.0 / np.sqrt(np.einsum("ikn,ikn->in", S, S))
     S *= nr[:, None, :]
-    Lb, db, okb = kin._chol_soa(np.einsum("ikn,iln->kln", S, S))
+    Lb, db, okb = kin._gram_chol(S)
     ok &= okb
     K = kin._bwd_soa(Lb, db, kin._fwd_soa(Lb, db, np.ascontiguousarray(S.transpose(1, 0, 2))))
     cond = np.sqrt(6.0 * np.einsum("ijn,ijn->n", K, K))   # >= cond(S): tr(B) tr(B^-1)
     K *= nr[None, :, :]
     K *= D[:, None, None]
-    Jsoa = np.zeros((6, m.n_errors, n))
-    for r0, kw, errs in blocks:
-        if errs and errs[-1] - errs[0] + 1 == len(errs):        # a run of columns
-            e0, e1 = errs[0], errs[-1] + 1
-            np.einsum("iwn,wen->ien", K[:, r0:r0 + kw], Jg[r0:r0 + kw, e0:e1],
-                      out=Jsoa[:, e0:e1])
-        elif errs:
-            Jsoa[:, errs] = np.einsum("iwn,wen->ien", K[:, r0:r0 + kw], Jg[r0:r0 + kw][:, errs])
     if out is None:
         out = np.empty((n, 6, m.n_errors))
-    _pose_major(Jsoa.reshape(6 * m.n_errors, n), out.reshape(n, 6 * m.n_errors))
-    return out, cond, ok & np.isfinite(cond)
+    flat = out.reshape(n, 6 * m.n_errors)
+    # J = K Jg limb block by limb block, in pieces of poses that stay in cache, each written
+    # pose-major (the output layout) at once
+    runs = [(r0, kw, errs[0], errs[-1] + 1) for r0, kw, errs in blocks
+            if errs and errs[-1] - errs[0] + 1 == len(errs)]
+    other = [(r0, kw, errs) for r0, kw, errs in blocks
+             if errs and errs[-1] - errs[0] + 1 != len(errs)]
+    buf = np.zeros((6, m.n_errors, min(n, _PIECE)))
+    for a in range(0, n, _PIECE):
+        b = min(n, a + _PIECE)
+        piece = buf[..., :b - a]
+        for r0, kw, e0, e1 in runs:
+            np.einsum("iwn,wen->ien", K[:, r0:r0 + kw, a:b], Jg[r0:r0 + kw, e0:e1, a:b],
+                      out=piece[:, e0:e1])
+        for r0, kw, errs in other:
+            piece[:, errs] = np.einsum("iwn,wen->ien", K[:, r0:r0 + kw, a:b],
+                                       Jg[r0:r0 + kw][:, errs, a:b])
+        _pose_major(piece.reshape(6 * m.n_errors, b - a), flat[a:b])
+    ok &= np.isfinite(cond)
+    return (out, cond, ok) if exact is None else (out, cond, ok, exact)
 
 
 def _pose_major(a, out=None):
@@ -679,11 +692,13 @@ def _fast_range(m, Xf, ik, a, b, step, J, cond, check, return_cond):
     estimate is large, 0 elsewhere). Returns IK failures as (ok, residual, failing limb)
     over a..b-1, or None."""
     kc = _fast_setup(m)["kc"]
+    # the spherical joints' angles matter only to error slots inside them
+    needs_angles = any(m.elements[e].slots for sp in kin._plan(m).sph for e in sp.e[1:])
     fails = None
     for s0 in range(a, b, step):
         s1 = min(b, s0 + step)
         if ik is None:
-            s = kin._fast_ik(m, Xf[s0:s1])
+            s = kin._fast_ik(m, Xf[s0:s1], angles=needs_angles)
             if not s.ok.all():
                 if fails is None:
                     fails = (np.ones(b - a, bool), np.zeros(b - a), np.full(b - a, -1))
@@ -694,23 +709,25 @@ def _fast_range(m, Xf, ik, a, b, step, J, cond, check, return_cond):
         else:
             q = np.ascontiguousarray(ik.q[s0:s1].T)
             Ree, pee = kin._to_soa(ik.T_ee[s0:s1])
-        Jc, ce, ok = _emjm_soa(m, q, Ree, pee, kc, out=J[s0:s1])
+        res = _emjm_soa(m, q, Ree, pee, kc, out=J[s0:s1], exact_cond=return_cond)
+        Jc, ce, ok = res[:3]
         sus = ~ok | (ce > _FAST_COND)
+        if return_cond:
+            ce, okx = res[3]
+            sus |= ~okx
         chk = np.zeros(s1 - s0)
-        if return_cond or sus.any():
-            idx = np.arange(s1 - s0) if return_cond else np.flatnonzero(sus)
+        if sus.any():
+            # the reference projector, J and condition number, where the fast route is unsure
+            idx = np.flatnonzero(sus)
+            if ik is None:
+                s.fill_angles(m, idx)            # the reference needs every joint
             T = kin._to_aos(np.broadcast_to(Ree, (3, 3, s1 - s0))[..., idx], pee[:, idx])
             frames, pre = kin.element_frames(m, T, np.ascontiguousarray(q[:, idx].T), None,
                                              pre=True)
-            Jr, cr = _projector_chunk(m, frames, pre, T[:, :3, 3], want_J=sus.any())
-            if return_cond:
-                ce = cr
-            else:
-                ce[idx] = cr
-            if sus.any():
-                at = np.flatnonzero(sus[idx])
-                Jc[idx[at]] = Jr[at]
-                chk[idx[at]] = cr[at]
+            Jr, cr = _projector_chunk(m, frames, pre, T[:, :3, 3])
+            Jc[idx] = Jr
+            ce[idx] = cr
+            chk[idx] = cr
         cond[s0:s1] = ce
         check[s0:s1] = chk
     return fails
@@ -805,3 +822,119 @@ def _fast_parallel(m, Xf, ik, step, J, cond, check, return_cond, workers):
                 fails = (np.ones(N, bool), np.zeros(N), np.full(N, -1))
             fails[0][a:b], fails[1][a:b], fails[2][a:b] = f
     return fails
+
+
+def _projector_cond_soa(m, fr, pf, pee):
+    """The projector route's condition number (sqrt of that of D M D, M = sum_i A^T N_i A in
+    the weighted 6-row metric at O') from SoA frames. A spherical joint's three twists are
+    replaced by a basis of the same span: rotations about its centre (its angles are not
+    needed). Returns (cond (n,), ok (n,))."""
+    plan = kin._plan(m)
+    L = m.length_scale
+    n = pee.shape[1]
+    w = np.array([1.0, 1.0, 1.0, L, L, L])
+    M = np.zeros((6, 6, n))
+    ok = np.ones(n, bool)
+    act = set(m.actuated)
+    for g in plan.limb_groups:
+        passive = [int(j) for j in g.joints if int(j) not in act]
+        col = {j: i for i, j in enumerate(passive)}
+        nsph = sum(c.kind == "point" for c in g.closures)
+        P = np.zeros((6 * len(g.closures), len(passive) + 3 * nsph, n))
+        PA = np.zeros((P.shape[1], 6, n))
+        AA = np.zeros(6)
+        extra = len(passive)
+        for ci, c in enumerate(g.closures):
+            r0 = 6 * ci
+            for e, s in c.terms:
+                el = plan.els[e]
+                if el.joint not in col:
+                    continue
+                R, p = fr[e]
+                a = R[:, el.k] * el.sgn if el.k >= 0 else np.matmul(el.axis, R)
+                k = col[el.joint]
+                if el.kind == "P":
+                    P[r0:r0 + 3, k] = a * s
+                else:
+                    P[r0:r0 + 3, k] = kin._cross(a, pee - p) * (s / L)
+                    P[r0 + 3:r0 + 6, k] = a * s
+            if c.kind == "point":                  # rotations about the centre
+                d = (pee - kin._point(c.pa, fr, pf)) / L
+                for k in range(3):
+                    ek = np.zeros((3, 1))
+                    ek[k] = 1.0
+                    P[r0:r0 + 3, extra + k] = kin._cross(ek, d)
+                    P[r0 + 3 + k, extra + k] = 1.0
+                extra += 3
+            if c.ee:
+                PA += (c.ee * w)[None, :, None] * P[r0:r0 + 6].transpose(1, 0, 2)
+                AA += w ** 2
+        Lm, dinv, okc = kin._gram_chol(P)
+        ok &= okc
+        Y = kin._fwd_soa(Lm, dinv, PA)
+        M -= np.einsum("jin,jkn->ikn", Y, Y)
+        M[np.arange(6), np.arange(6)] += AA[:, None]
+    D = np.array([1, 1, 1, 1 / L, 1 / L, 1 / L])
+    M *= (D[:, None] * D[None, :])[..., None]
+    lo, hi, okc = _sym_extremes(M)
+    ok &= okc & (lo > 0)
+    return np.sqrt(hi / np.where(lo > 0, lo, 1e-300)), ok
+
+
+def _sym_extremes(A, iters=10):
+    """Smallest and largest eigenvalues of symmetric positive definite matrices A (k, k, n):
+    Householder tridiagonalization, then Laguerre's method on det(T - x I) from 0 and from
+    Gershgorin's upper bound (it converges monotonically, cubically, to the extreme roots of
+    a real-rooted polynomial). Returns (lo, hi, ok); ok is False where it had not settled
+    (callers take those elsewhere)."""
+    k, _, n = A.shape
+    A = A.copy()
+    for j in range(k - 2):
+        x = A[j + 1:, j]                                     # (k - j - 1, n)
+        nx = np.sqrt(np.einsum("in,in->n", x, x))
+        alpha = -np.where(x[0] >= 0, 1.0, -1.0) * nx
+        v = x.copy()
+        v[0] -= alpha
+        nv = np.sqrt(np.einsum("in,in->n", v, v))
+        v /= np.where(nv > 0, nv, 1.0)
+        S = A[j + 1:, j + 1:]
+        p = np.einsum("ikn,kn->in", S, v)
+        q = 2.0 * (p - np.einsum("in,in->n", v, p) * v)
+        S -= v[:, None] * q[None, :] + q[:, None] * v[None, :]
+        A[j + 1, j] = alpha
+        A[j + 2:, j] = 0.0
+    a = np.stack([A[i, i] for i in range(k)])               # (k, n)
+    b2 = np.stack([A[i + 1, i] ** 2 for i in range(k - 1)])
+    rad = np.zeros((k, n))
+    bb = np.sqrt(b2)
+    rad[:-1] += bb
+    rad[1:] += bb
+    x = np.stack([np.zeros(n), (a + rad).max(0)])           # below / above all roots
+    floor = 1e-150 * np.maximum(x[1], 1e-300)                # |d| kept off zero
+    done = np.zeros((2, n), bool)
+    for _ in range(iters):
+        # G = sum 1/(x - l_i) = (log det)', H = sum 1/(x - l_i)^2 = -G', by the LDL^T
+        # recurrence d_i = a_i - x - b_i-1^2 / d_i-1 and its first two derivatives
+        d = a[0] - x
+        d = np.where(np.abs(d) < floor, floor, d)
+        g1 = -1.0 / d                                        # d_i' / d_i
+        g2 = np.zeros_like(x)                                # d_i'' / d_i
+        G = g1.copy()
+        H = g1 * g1
+        for i in range(1, k):
+            r = b2[i - 1] / d                                # b^2 / d_i-1
+            g2n = r * (g2 - 2.0 * g1 * g1)                   # times 1 / d_i below
+            g1n = -1.0 + r * g1
+            d = a[i] - x - r
+            d = np.where(np.abs(d) < floor, floor, d)
+            g1, g2 = g1n / d, g2n / d
+            G += g1
+            H += g1 * g1 - g2
+        # Laguerre's step: cubic convergence to the nearest root from outside the spectrum
+        sq = np.sqrt(np.maximum((k - 1) * (k * H - G * G), 0.0))
+        den = np.where(G >= 0, G + sq, G - sq)
+        step = np.where(done, 0.0, k / np.where(den == 0, 1.0, den))
+        x = x - step
+        done |= np.abs(step) <= 1e-13 * np.abs(x)
+    ok = done.all(axis=0) & np.isfinite(x).all(axis=0)
+    return x[0], x[1], ok

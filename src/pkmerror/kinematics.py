@@ -849,21 +849,23 @@ def _jacobian_soa(m, g, els, fr, pf, pee, ftw, J):
     return J
 
 
-def _chol_soa(H):
-    """Cholesky factors of SPD matrices H (k, k, n): (L, 1 / diag(L), ok (n,))."""
-    k, _, n = H.shape
-    Lm = np.zeros_like(H)
+def _gram_chol(J):
+    """Cholesky factors of J^T J for J (rows, k, n), column by column without forming J^T J
+    (its lower triangle is built as needed): (L, 1 / diag(L), ok (n,)). Only the lower
+    triangle of L is set."""
+    k, n = J.shape[1], J.shape[2]
+    Lm = np.empty((k, k, n))
     dinv = np.empty((k, n))
     ok = np.ones(n, bool)
     for j in range(k):
-        s = H[j, j] - np.einsum("kn,kn->n", Lm[j, :j], Lm[j, :j]) if j else H[j, j].copy()
-        ok &= s > 0
-        np.sqrt(np.where(s > 0, s, 1.0), out=Lm[j, j])
+        h = np.einsum("rkn,rn->kn", J[:, j:], J[:, j])             # (J^T J)[j:, j]
+        if j:
+            h -= np.einsum("ikn,kn->in", Lm[j:, :j], Lm[j, :j])
+        ok &= h[0] > 0
+        np.sqrt(np.where(h[0] > 0, h[0], 1.0), out=Lm[j, j])
         np.divide(1.0, Lm[j, j], out=dinv[j])
         if j + 1 < k:
-            t = (H[j + 1:, j] - np.einsum("ikn,kn->in", Lm[j + 1:, :j], Lm[j, :j])) if j \
-                else H[1:, 0]
-            np.multiply(t, dinv[j], out=Lm[j + 1:, j])
+            np.multiply(h[1:], dinv[j], out=Lm[j + 1:, j])
     return Lm, dinv, ok
 
 
@@ -950,6 +952,7 @@ def _newton(m, g, U, Ree=None, pee=None, X=None, tol=1e-10, max_iter=12, n_full=
             fee, _ = _frames_soa(els, g.ee_elems, Ree, pee, None)
         Q = {int(j): U[c] for c, j in enumerate(g.joints)}
         fr, pf = _frames_soa(els, g.elems, Ree, pee, Q, stop=g.pre, out=dict(fee))
+        sel = None
         r = _residual_soa(m, g, fr, pf, pee, np.empty((g.rows, act.size)))
         rmax = np.abs(r).max(0)
         done = rmax < tol
@@ -969,7 +972,7 @@ def _newton(m, g, U, Ree=None, pee=None, X=None, tol=1e-10, max_iter=12, n_full=
             else:
                 Ree = Ree[..., live]
                 fee = _take_frames(fee, live)
-            fr, pf = _take_frames(fr, live), _take_frames(pf, live)
+            sel = np.flatnonzero(live)       # fr, pf are sliced only if refactoring
             if fac is not None:
                 fac = tuple(x[..., live] for x in fac)
             rprev = None if rprev is None else rprev[live]
@@ -980,14 +983,17 @@ def _newton(m, g, U, Ree=None, pee=None, X=None, tol=1e-10, max_iter=12, n_full=
             need = False if not need.any() else (None if 3 * need.sum() > need.size
                                                  else np.flatnonzero(need))
         if need is not False:
-            if need is None:
+            idx = need if sel is None else (sel if need is None else sel[need])
+            if idx is None:
                 frs, pfs, ps_, ftws = fr, pf, pee, ftw
             else:
-                frs, pfs, ps_ = _take_frames(fr, need), _take_frames(pf, need), pee[:, need]
-                ftws = [(fi, _take(Rs, need), _take(ps, need), mi) for fi, Rs, ps, mi in ftw]
+                frs, pfs = _take_frames(fr, idx), _take_frames(pf, idx)
+                sub = slice(None) if need is None else need
+                ps_ = pee[:, sub]
+                ftws = [(fi, _take(Rs, sub), _take(ps, sub), mi) for fi, Rs, ps, mi in ftw]
             J = _jacobian_soa(m, g, els, frs, pfs, ps_, ftws,
                               np.zeros((g.rows, g.nu, ps_.shape[1])))
-            Lm, dinv, _ = _chol_soa(np.einsum("rin,rjn->ijn", J, J))
+            Lm, dinv, _ = _gram_chol(J)
             if need is None:
                 fac = (Lm, dinv, J)
             else:
@@ -1029,10 +1035,11 @@ def _sph_angles(s, Rpre1, Rb, pred):
     return np.stack([_wrap_near(q1, pred[0]), q2, _wrap_near(q3, pred[2])])
 
 
-def _solve_soa(m, X, U0, tol=1e-10, max_iter=12):
+def _solve_soa(m, X, U0, tol=1e-10, max_iter=12, angles=True):
     """Fast IK of poses X (d, n) from starts U0 (n_joints + n_free, n). Returns (q (nj, n),
     F (nf, n), Ree, pee, residual (n,), converged (n,), limb index of the first failure or
-    -1 (n,))."""
+    -1 (n,)). Without ``angles`` the spherical joints' angles are left at their starts (the
+    fast EMJM does not read them; see _sph_fill)."""
     p = _plan(m)
     nj = m.n_joints
     n = X.shape[1]
@@ -1055,14 +1062,28 @@ def _solve_soa(m, X, U0, tol=1e-10, max_iter=12):
             np.maximum(res, r, out=res)
             fail[~o & ok] = g.limbs[0]
             ok &= o
-    if p.sph:
-        skip = {e for s in p.sph for e in s.e[1:]}
-        elems = [i for i in range(len(p.els)) if i not in skip]
-        fr, pf = _frames_soa(p.els, elems, Ree, pee, q, stop={s.e[0] for s in p.sph})
-        for s in p.sph:
-            js = [m.elements[e].joint for e in s.e]
-            q[js] = _sph_angles(s, pf[s.e[0]][0], fr[s.partner][0], U0[js])
+    if angles:
+        _sph_fill(m, q, Ree, pee, U0)
     return q, F, Ree, pee, res, ok, fail
+
+
+def _sph_fill(m, q, Ree, pee, pred, idx=None):
+    """Set the spherical joints' angles in q (nj, n) (poses ``idx``, default all) from the
+    closure frames, branch and turns nearest ``pred`` (nU, n)."""
+    p = _plan(m)
+    if not p.sph:
+        return
+    if idx is not None:
+        sub = q[:, idx]
+        _sph_fill(m, sub, _take(Ree, idx), _take(pee, idx), pred[:, idx])
+        q[:, idx] = sub
+        return
+    skip = {e for s in p.sph for e in s.e[1:]}
+    elems = [i for i in range(len(p.els)) if i not in skip]
+    fr, pf = _frames_soa(p.els, elems, Ree, pee, q, stop={s.e[0] for s in p.sph})
+    for s in p.sph:
+        js = [m.elements[e].joint for e in s.e]
+        q[js] = _sph_angles(s, pf[s.e[0]][0], fr[s.partner][0], pred[js])
 
 
 def _continuation(m, Xf):
@@ -1169,24 +1190,32 @@ def _warm_grid(m: Model) -> _Grid:
 
 
 class _FastIK:
-    """A chunk solved by the fast path, SoA: q (nj, n), F (nf, n), Ree, pee, residual."""
-    __slots__ = ("X", "q", "F", "Ree", "pee", "res", "ok", "fail")
+    """A chunk solved by the fast path, SoA: q (nj, n), F (nf, n), Ree, pee, residual; the
+    start values U0 (spherical joints' angles are filled only if ``angles``)."""
+    __slots__ = ("X", "q", "F", "Ree", "pee", "res", "ok", "fail", "U0", "angles")
+
+    def fill_angles(self, m, idx=None):
+        if not self.angles:
+            _sph_fill(m, self.q, self.Ree, self.pee, self.U0, idx)
+            self.angles = idx is None
 
     def solution(self, m):
+        self.fill_angles(m)
         return IKSolution(self.X, _to_aos(self.Ree, self.pee), np.ascontiguousarray(self.q.T),
                           self.res, m.actuated)
 
 
-def _fast_ik(m, Xc) -> _FastIK:
+def _fast_ik(m, Xc, angles=True) -> _FastIK:
     """IK of a chunk Xc (n, d) by the fast path; poses it does not converge at (or whose
     nearest node is unusable) are solved by continuation from home. ``ok`` is False where
-    that fails too (``fail``: the first limb that does not close, -1 for the machine)."""
+    that fails too (``fail``: the first limb that does not close, -1 for the machine).
+    ``angles=False`` leaves the spherical joints' angles to ``fill_angles``."""
     W = _warm_grid(m)
     U0, usable = _predict(W, Xc)
     Xt = np.ascontiguousarray(Xc.T)
     s = _FastIK()
-    s.X = Xc
-    s.q, s.F, s.Ree, s.pee, s.res, s.ok, s.fail = _solve_soa(m, Xt, U0)
+    s.X, s.U0, s.angles = Xc, U0, angles
+    s.q, s.F, s.Ree, s.pee, s.res, s.ok, s.fail = _solve_soa(m, Xt, U0, angles=angles)
     bad = np.flatnonzero(~(s.ok & usable))
     if bad.size:
         q, F, res, ok, fail = _continuation(m, Xc[bad])
