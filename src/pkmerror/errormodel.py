@@ -537,8 +537,9 @@ def _ee_columns(m, g, fr, pf, pee):
     return A
 
 
-def _limb_slots(m, g):
-    """Error slots of group g per closure: [{element: [(motion, error, sign)]}]."""
+@lru_cache(maxsize=64)
+def _limb_slots_cached(m, li):
+    g = kin._plan(m).limb_groups[li]
     out = []
     for c in g.closures:
         byel = {}
@@ -546,7 +547,14 @@ def _limb_slots(m, g):
             slot = m.elements[e].slots[k]
             byel.setdefault(e, []).append((slot.motion, slot.error, s * slot.sign))
         out.append(byel)
-    return out
+    errs = sorted({err for byel in out for sl in byel.values() for _, err, _ in sl})
+    return out, errs
+
+
+def _limb_slots(m, g):
+    """Error slots of limb group g per closure, [{element: [(motion, error, sign)]}], and
+    the sorted errors they carry."""
+    return _limb_slots_cached(m, kin._plan(m).limb_groups.index(g))
 
 
 def _emjm_soa(m, q, Ree, pee, kc, out=None, exact_cond=False):
@@ -561,7 +569,6 @@ def _emjm_soa(m, q, Ree, pee, kc, out=None, exact_cond=False):
     fr, pf = _fast_frames(m, q, Ree, pee)
     exact = _projector_cond_soa(m, fr, pf, pee) if exact_cond else None
     Jx = np.zeros((6, 6, n))
-    Jg = np.zeros((6, m.n_errors, n))
     ok = np.ones(n, bool)
     blocks = []
     row = 0
@@ -592,8 +599,10 @@ def _emjm_soa(m, q, Ree, pee, kc, out=None, exact_cond=False):
             Wr.append(np.stack(cols, axis=1))
         Wr = np.concatenate(Wr, axis=1)                 # (rows, kw, n)
         kw = Wr.shape[1]
-        errs = set()
-        for c, byel in zip(g.closures, _limb_slots(m, g)):
+        slots_g, errs = _limb_slots(m, g)
+        loc = {e: i for i, e in enumerate(errs)}
+        Jg = np.zeros((kw, len(errs), n))               # this limb's wrench rows, errors
+        for c, byel in zip(g.closures, slots_g):
             f = Wr[c.row0:c.row0 + 3]
             if c.kind == "full":
                 mm = Wr[c.row0 + 3:c.row0 + 6] * L
@@ -611,9 +620,8 @@ def _emjm_soa(m, q, Ree, pee, kc, out=None, exact_cond=False):
                     ml = np.einsum("jkn,jwn->kwn", R,
                                    mm + kin._cross((pee - p)[:, None, :], f))
                 for mi, err, s in slots:
-                    Jg[row:row + kw, err] -= s * (fl if mi < 3 else ml)[mi % 3]
-                    errs.add(err)
-        blocks.append((row, kw, sorted(errs)))
+                    Jg[:, loc[err]] -= s * (fl if mi < 3 else ml)[mi % 3]
+        blocks.append((row, kw, errs, Jg))
         row += kw
     # J = J_x^-1 J_g: unit rows of the dimensionless J_x, normal equations
     D = np.array([1, 1, 1, 1 / L, 1 / L, 1 / L])
@@ -631,20 +639,18 @@ def _emjm_soa(m, q, Ree, pee, kc, out=None, exact_cond=False):
     flat = out.reshape(n, 6 * m.n_errors)
     # J = K Jg limb block by limb block, in pieces of poses that stay in cache, each written
     # pose-major (the output layout) at once
-    runs = [(r0, kw, errs[0], errs[-1] + 1) for r0, kw, errs in blocks
-            if errs and errs[-1] - errs[0] + 1 == len(errs)]
-    other = [(r0, kw, errs) for r0, kw, errs in blocks
-             if errs and errs[-1] - errs[0] + 1 != len(errs)]
     buf = np.zeros((6, m.n_errors, min(n, _PIECE)))
     for a in range(0, n, _PIECE):
         b = min(n, a + _PIECE)
         piece = buf[..., :b - a]
-        for r0, kw, e0, e1 in runs:
-            np.einsum("iwn,wen->ien", K[:, r0:r0 + kw, a:b], Jg[r0:r0 + kw, e0:e1, a:b],
-                      out=piece[:, e0:e1])
-        for r0, kw, errs in other:
-            piece[:, errs] = np.einsum("iwn,wen->ien", K[:, r0:r0 + kw, a:b],
-                                       Jg[r0:r0 + kw][:, errs, a:b])
+        for r0, kw, errs, Jg in blocks:
+            if not errs:
+                continue
+            if errs[-1] - errs[0] + 1 == len(errs):                # a run of columns
+                np.einsum("iwn,wen->ien", K[:, r0:r0 + kw, a:b], Jg[..., a:b],
+                          out=piece[:, errs[0]:errs[-1] + 1])
+            else:
+                piece[:, errs] = np.einsum("iwn,wen->ien", K[:, r0:r0 + kw, a:b], Jg[..., a:b])
         _pose_major(piece.reshape(6 * m.n_errors, b - a), flat[a:b])
     ok &= np.isfinite(cond)
     return (out, cond, ok) if exact is None else (out, cond, ok, exact)
@@ -749,8 +755,13 @@ def _emjm_fast(m, Xf, ik, chunk, on_singular, return_cond, workers, out):
         J = np.empty((N, 6, m.n_errors))
     cond = np.empty(N)
     check = np.empty(N)
+    # chunks of equal size, an even number of them (two workers share them evenly); the
+    # split does not depend on ``workers``, so neither do the results
     step = max(1, min(chunk, kin._FAST_CHUNK))
-    workers = max(1, min(int(workers), -(-N // step)))
+    nch = -(-N // step)
+    nch += nch % 2 if N >= 2 * kin._FAST_MIN else 0
+    step = -(-N // nch)
+    workers = max(1, min(int(workers), nch))
     if workers > 1:
         fails = _fast_parallel(m, Xf, ik, step, J, cond, check, return_cond, workers)
     else:
