@@ -12,9 +12,9 @@ the robust numbers):
 - per pose against the finite-difference route (``finite_difference_emjm``, IK included)
   and against the same screw-theory EMJM run pose by pose in a Python loop
   (``emjm(m, x, route=...)`` one pose at a time: IK by continuation, numpy linear algebra);
-- peak resident memory of 10^6 poses, each run in a fresh subprocess (ru_maxrss): the J
+- peak resident memory of 10^6 poses, each run in a fresh subprocess (VmHWM): the J
   array itself (float64: 2.45 GB for pkmt5), written into a float32 array, and streamed
-  chunk by chunk (no J kept);
+  chunk by chunk into one reused buffer (no J kept); GB = 10^9 bytes;
 - a table of the targets with PASS / MISS.
 """
 from __future__ import annotations
@@ -109,8 +109,16 @@ from scipy.stats import qmc
 n = {n}
 lo, hi = m.workspace_lower, m.workspace_upper
 X = lo + qmc.Sobol(len(lo), scramble=True, seed=1).random_base2(int(np.ceil(np.log2(n))))[:n] * (hi - lo)
+def hwm():
+    # peak resident set of this process image in kB (VmHWM: unlike ru_maxrss it does not
+    # carry over the parent's peak through fork + exec)
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 em.emjm(m, X[:1000])                                   # grid, setup (cached per model)
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+base = hwm()
 t = time.perf_counter()
 mode = {mode!r}
 if mode == "float64":
@@ -122,11 +130,13 @@ elif mode == "float32":
     chk = float(np.abs(J[:, :, 0]).max())
 else:                                                  # streamed: per-error max |J| only
     mx = np.zeros((6, m.n_errors))
-    for s in range(0, n, 100_000):
-        mx = np.maximum(mx, np.abs(em.emjm(m, X[s:s + 100_000], workers={workers})).max(0))
+    buf = np.empty((50_000, 6, m.n_errors))
+    for s in range(0, n, 50_000):
+        Jc = em.emjm(m, X[s:s + 50_000], workers={workers}, out=buf[:min(50_000, n - s)])
+        np.maximum(mx, np.abs(Jc, out=Jc).max(0), out=mx)
     chk = float(mx[:, 0].max())
 dt = time.perf_counter() - t
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+peak = hwm()
 kids = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
 print(json.dumps({{"peak_kb": peak, "before_kb": base, "children_kb": kids, "seconds": dt,
                   "check": chk}}))
@@ -149,7 +159,15 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="skip the 10^6-pose memory runs")
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--memory-only", action="store_true", help="only the 10^6-pose runs")
     args = ap.parse_args(argv)
+    if args.memory_only:
+        n = 1_000_000
+        for mode in ("float64", "float32", "stream"):
+            r = memory_run(args.model, n, mode)
+            print(f"{mode:8s} peak {r['peak_kb'] * 1024 / 1e9:5.2f} GB (before the call "
+                  f"{r['before_kb'] * 1024 / 1e9:4.2f} GB, {r['seconds']:.1f} s)")
+        return
 
     mach = machine()
     print("machine")
@@ -224,15 +242,16 @@ def main(argv=None):
     mem = {}
     if not args.quick:
         n = 1_000_000
-        print(f"\npeak memory, {n:,} poses, fresh subprocess each (ru_maxrss; workers=1)")
+        print(f"\npeak memory, {n:,} poses, fresh subprocess each (peak RSS, VmHWM; "
+              f"workers=1)")
         for mode, label in (("float64", "J returned as float64 (the array alone: "
                              f"{n * 6 * m.n_errors * 8 / 1e9:.2f} GB)"),
                             ("float32", "J written into a float32 array (out=)"),
-                            ("stream", "streamed, 10^5 poses a call, J not kept")):
+                            ("stream", "streamed, 5 x 10^4 poses a call into one buffer")):
             r = memory_run(args.model, n, mode)
-            mem[mode] = r["peak_kb"] / 1024 ** 2
+            mem[mode] = r["peak_kb"] * 1024 / 1e9
             print(f"  {label:58s} peak {mem[mode]:5.2f} GB  "
-                  f"(before the call {r['before_kb'] / 1024 ** 2:4.2f} GB, {r['seconds']:.1f} s)")
+                  f"(before the call {r['before_kb'] * 1024 / 1e9:4.2f} GB, {r['seconds']:.1f} s)")
 
     # ---- table
     ratio_fd = per_fd / per_fast
