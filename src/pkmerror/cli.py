@@ -251,12 +251,12 @@ def _summary(st) -> None:
                 t.add_row(r["scenario"], r["map"], f"{r['max']:.4g}", f"{r['mean']:.4g}",
                           f"{r['improvement_max_%']:.2f}", f"{r['improvement_mean_%']:.2f}")
         console.print(t)
-    t = Table(title="virtual assembly at home (exact FK vs linear)")
-    rows = assembly_summary(st)
-    for c in rows[0]:
+    t = Table(title="virtual assembly at home: exact FK (linear prediction)")
+    for c in ("ranking", "errors", "|dp| mm", "|dθ| rad"):
         t.add_column(c, justify="right")
-    for r in rows:
-        t.add_row(*[f"{v:.5g}" if isinstance(v, float) else str(v) for v in r.values()])
+    for (cls, which), a in st.assembly.items():
+        t.add_row(cls, f"{which} only", f"{a.position_error:.4g} ({a.position_error_linear:.4g})",
+                  f"{a.orientation_error:.3e} ({a.orientation_error_linear:.3e})")
     console.print(t)
 
 
