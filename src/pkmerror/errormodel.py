@@ -19,13 +19,14 @@ are simply more closures of the same limb.
   same J whenever the errors are assemblable; it has no SVD in it.
 - **Loop linearization** (:func:`emjm_implicit`): the implicit function theorem on the very
   residuals that exact FK solves, all limbs at once. A third, independent derivation.
+- **Fast path** of the projector route for big batches (notes at the end of the module):
+  the same J from each limb's active wrenches ``J H^-1 e_a`` and the EE-acting part of
+  ``null(J^T)``, on struct-of-arrays kernels; ``benchmarks/README.md``.
 
 Units: J rows (dp_x, dp_y, dp_z, dth_x, dth_y, dth_z); mm/mm, mm/rad, rad/mm, rad/rad.
 """
 from __future__ import annotations
 
-import mmap
-import traceback
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -257,8 +258,8 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 20000,
     ``return_cond=True`` to get the condition numbers).
 
     Projector route, ``kin._FAST_MIN`` poses or more: the fast path (module notes at the end;
-    IK included when ``ik`` is None). ``workers`` > 1 splits its chunks over that many
-    processes (fork, results in shared memory). ``out``: a contiguous array (..., 6, n) to
+    IK included when ``ik`` is None). ``workers`` > 1 runs its chunks on that many threads
+    (numpy releases the GIL in its array operations). ``out``: a contiguous array (..., 6, n) to
     write J into (e.g. float32 or a memory map, to keep a million poses small); it is
     returned.
     """
@@ -774,58 +775,18 @@ def _emjm_fast(m, Xf, ik, chunk, on_singular, return_cond, workers, out):
     return J, cond
 
 
-def _shared(shape, dtype=float):
-    """A zeroed array in anonymous shared memory: forked workers write, the parent reads."""
-    count = int(np.prod(shape))
-    buf = mmap.mmap(-1, max(count * np.dtype(dtype).itemsize, 1))
-    return np.frombuffer(buf, dtype=dtype, count=count).reshape(shape)
-
-
-def _fast_worker(conn, m, Xf, ik, a, b, step, J, cond, check, return_cond):
-    try:
-        conn.send(("ok", _fast_range(m, Xf, ik, a, b, step, J, cond, check, return_cond)))
-    except BaseException:                         # report, never hang the parent
-        conn.send(("error", traceback.format_exc()))
-    finally:
-        conn.close()
-
-
 def _fast_parallel(m, Xf, ik, step, J, cond, check, return_cond, workers):
-    """_fast_range over ``workers`` processes (the parent and forked children), contiguous
-    runs of chunks each; J, cond and check are filled in place."""
-    import multiprocessing as mp
-    ctx = mp.get_context("fork")
+    """_fast_range over ``workers`` threads, one chunk a task; J, cond and check are filled
+    in place. Threads suffice: numpy releases the GIL in the big array operations, so two
+    threads run about as fast as two forked processes (measured) without their hazards."""
+    from concurrent.futures import ThreadPoolExecutor
     N = Xf.shape[0]
-    nchunks = -(-N // step)
-    cuts = [min(N, step * round(nchunks * k / workers)) for k in range(workers + 1)]
-    Js = J if isinstance(J, np.memmap) else _shared(J.shape, J.dtype)
-    cs, ks = _shared((N,)), _shared((N,))
-    procs = []
-    for k in range(1, workers):
-        rd, wr = ctx.Pipe(duplex=False)
-        p = ctx.Process(target=_fast_worker, args=(wr, m, Xf, ik, cuts[k], cuts[k + 1], step,
-                                                   Js, cs, ks, return_cond), daemon=True)
-        p.start()
-        wr.close()
-        procs.append((p, rd, cuts[k], cuts[k + 1]))
-    results = [(0, cuts[1], _fast_range(m, Xf, ik, 0, cuts[1], step, Js, cs, ks, return_cond))]
-    errors = []
-    for p, rd, a, b in procs:
-        try:
-            status, val = rd.recv()
-        except EOFError:
-            status, val = "error", f"worker for poses {a}..{b - 1} died (exit code {p.exitcode})"
-        p.join()
-        if status == "error":
-            errors.append(val)
-        else:
-            results.append((a, b, val))
-    if errors:
-        raise RuntimeError("emjm worker failed:\n" + errors[0])
-    if Js is not J:
-        J[...] = Js
-    cond[...] = cs
-    check[...] = ks
+    starts = list(range(0, N, step))
+    with ThreadPoolExecutor(max_workers=workers) as ex:
+        parts = [(a, min(N, a + step), ex.submit(_fast_range, m, Xf, ik, a, min(N, a + step),
+                                                 step, J, cond, check, return_cond))
+                 for a in starts]
+        results = [(a, b, f.result()) for a, b, f in parts]
     fails = None
     for a, b, f in results:
         if f is not None:
