@@ -415,8 +415,8 @@ def solve_ik(m: Model, X, check: bool = True, steps: int = 3, task: str = "auto"
     Batches of ``_FAST_MIN`` poses or more (``task="auto"``) start instead from a grid of
     such continuation solutions over the task box (built once per model) and converge by
     Newton to the same solutions; poses that do not converge that way get the continuation.
-    The angles of a spherical joint (three R) are then its Davenport angles, nearest to
-    those of the grid (a whole turn apart from the continuation's, at most).
+    The angles of a spherical joint (three R) are then its Davenport angles on the grid's
+    branch, which may differ from the continuation's by whole turns (same frames).
     """
     Xf, _ = _as_batch(X, len(m.task_names), "X")
     if check:
