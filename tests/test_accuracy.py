@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
@@ -13,25 +12,9 @@ from pkmerror.accuracy import MAPS, accuracy_design, baseline_values, improvemen
 from pkmerror.errors import InputError
 from pkmerror.sensitivity import sensitivity
 
-NAMES = ("a1", "a2", "a3", "a0", "l1", "l2", "l3", "l4", "l0")
-KINDS = ("angle",) * 4 + ("length",) * 5
+from fakes import KINDS, NAMES, FakeModel
+
 DEG = math.pi / 180
-
-
-@dataclass
-class FakeModel:
-    name: str = "fake"
-    error_names: tuple = NAMES
-    error_kinds: tuple = KINDS
-    task_names: tuple = ("x", "y", "alpha")
-    task_kinds: tuple = ("length", "length", "angle")
-    workspace_lower: np.ndarray = field(default_factory=lambda: np.array([-100.0, -50.0, -0.3]))
-    workspace_upper: np.ndarray = field(default_factory=lambda: np.array([100.0, 50.0, 0.3]))
-    home: np.ndarray = field(default_factory=lambda: np.zeros(3))
-
-    @property
-    def n_errors(self):
-        return len(self.error_names)
 
 
 _rng = np.random.default_rng(7)

@@ -238,7 +238,7 @@ def analyze(model: str,
 
 
 def _summary(st) -> None:
-    from .report import accuracy_rows, assembly_summary
+    from .report import accuracy_rows
     for cls in ("variance", "seed"):
         ds = {"variance": st.variance, "seed": st.seed}[cls]
         vital = [str(e) for e, l in zip(ds["error"].values, ds["label"].values) if l == "vital"]

@@ -8,7 +8,6 @@ from __future__ import annotations
 import base64
 import csv
 import html
-import io
 import os
 import shutil
 import tempfile
@@ -33,6 +32,15 @@ def _plt():
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     return plt
+
+
+def _save(fig, path, title=None, dpi=100):
+    plt = _plt()
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
 
 
 def prepare_output(out: Path) -> Path:
@@ -93,10 +101,7 @@ def figure_ssi(ds, path):
         ax.set_title(f"SSI, {panel.replace('/', ' error / ')} errors")
         ax.legend(fontsize=8)
         ax.grid(axis="y", alpha=0.3)
-    fig.suptitle("Seed sensitivity indices (red: vital, blue: trivial)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path, "Seed sensitivity indices (red: vital, blue: trivial)", dpi=110)
 
 
 def figure_variance(ds, path):
@@ -118,9 +123,7 @@ def figure_variance(ds, path):
     ax.set_title("Variance shares (red labels vital, blue trivial)")
     ax.legend()
     ax.grid(axis="x", alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    _save(fig, path, dpi=110)
 
 
 def figure_maps(ds, info, scenario, path, title):
@@ -138,10 +141,7 @@ def figure_maps(ds, info, scenario, path, title):
         ax.set_title(f"{MAP_TITLES[mp]}: max |·| {np.max(np.abs(Z)):.4g}", fontsize=9)
         ax.set_xlabel(labels[0])
         ax.set_ylabel(labels[1])
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path, title, dpi=100)
 
 
 def figure_histograms(ds, path, title):
@@ -155,10 +155,7 @@ def figure_histograms(ds, path, title):
         ax.set_xlabel(MAP_TITLES[mp])
         ax.set_ylabel("poses")
         ax.legend()
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path, title, dpi=100)
 
 
 def figure_comparison(ds, path, title):
@@ -185,10 +182,7 @@ def figure_comparison(ds, path, title):
             ax.set_xticklabels([MAP_TITLES[m] for m in maps], fontsize=8)
             ax.set_title(f"{stat} over W")
             ax.legend(fontsize=8)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path, title, dpi=100)
 
 
 def figure_monte_carlo(ds, path, title):
@@ -202,10 +196,7 @@ def figure_monte_carlo(ds, path, title):
                     color=col, lw=1.4, label=str(sc))
         ax.set_title(q, fontsize=9)
         ax.legend(fontsize=7)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path, title, dpi=100)
 
 
 def figure_mechanism(m, asm, path, exaggerate: float = 200.0):
@@ -241,9 +232,7 @@ def figure_mechanism(m, asm, path, exaggerate: float = 200.0):
     ax.set_zlabel("z (mm)")
     ax.set_title(f"{m.name} at home")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    _save(fig, path, dpi=100)
 
 
 # --------------------------------------------------------------------------- tables
@@ -545,7 +534,6 @@ def _md_table(rows, fmt="{:.4g}"):
 
 def summary_markdown(study, command: str = "") -> str:
     """The headline numbers of a study as Markdown (the README's "Results" section)."""
-    m = study.model
     o = study.options
     lines = [f"Produced by `{command}` ({o['n_samples']} Sobol poses of W, seed {o['seed']}, "
              f"top-{o['top']} / bottom-{o['top']}, errors at 0.1 mm / 0.1 deg, Monte Carlo "
