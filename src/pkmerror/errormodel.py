@@ -27,6 +27,8 @@ Units: J rows (dp_x, dp_y, dp_z, dth_x, dth_y, dth_z); mm/mm, mm/rad, rad/mm, ra
 """
 from __future__ import annotations
 
+import mmap
+import traceback
 from dataclasses import dataclass, field
 from functools import lru_cache
 
@@ -258,8 +260,8 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 20000,
     ``return_cond=True`` to get the condition numbers).
 
     Projector route, ``kin._FAST_MIN`` poses or more: the fast path (module notes at the end;
-    IK included when ``ik`` is None). ``workers`` > 1 runs its chunks on that many threads
-    (numpy releases the GIL in its array operations). ``out``: a contiguous array (..., 6, n) to
+    IK included when ``ik`` is None). ``workers`` > 1 splits its chunks over that many
+    processes (fork; results in shared memory; threads where fork is unavailable). ``out``: a contiguous array (..., 6, n) to
     write J into (e.g. float32 or a memory map, to keep a million poses small); it is
     returned.
     """
@@ -752,6 +754,8 @@ def _emjm_fast(m, Xf, ik, chunk, on_singular, return_cond, workers, out):
         if J is None or not np.shares_memory(J, out):
             raise InputError(f"out must have shape (..., 6, {m.n_errors}) with the poses of X "
                              f"({N}), contiguous; got {out.shape}")
+    elif workers > 1 and N >= 2 * kin._FAST_MIN:
+        J = _shared((N, 6, m.n_errors))       # the workers write their poses in place
     else:
         J = np.empty((N, 6, m.n_errors))
     cond = np.empty(N)
@@ -772,21 +776,93 @@ def _emjm_fast(m, Xf, ik, chunk, on_singular, return_cond, workers, out):
     sing = _check_singular(m, Xf, check, on_singular)
     if np.any(sing):
         J[sing] = np.nan
+    if isinstance(J, _SharedArray):
+        J = J.view(np.ndarray)                # a plain array (its memory stays shared)
     return J, cond
 
 
+class _SharedArray(np.ndarray):
+    """An ndarray in anonymous shared memory (forked workers write into it in place)."""
+    _pkm_shared = True
+
+
+def _shared(shape, dtype=float):
+    """A zeroed array in anonymous shared memory: forked workers write, the parent reads."""
+    count = int(np.prod(shape))
+    buf = mmap.mmap(-1, max(count * np.dtype(dtype).itemsize, 1))
+    return np.frombuffer(buf, dtype=dtype, count=count).reshape(shape).view(_SharedArray)
+
+
+def _fast_worker(conn, m, Xf, ik, a, b, step, J, cond, check, return_cond):
+    try:
+        conn.send(("ok", _fast_range(m, Xf, ik, a, b, step, J, cond, check, return_cond)))
+    except BaseException:                         # report, never hang the parent
+        conn.send(("error", traceback.format_exc()))
+    finally:
+        conn.close()
+
+
 def _fast_parallel(m, Xf, ik, step, J, cond, check, return_cond, workers):
-    """_fast_range over ``workers`` threads, one chunk a task; J, cond and check are filled
-    in place. Threads suffice: numpy releases the GIL in the big array operations, so two
-    threads run about as fast as two forked processes (measured) without their hazards."""
+    """_fast_range over ``workers`` processes (the parent and forked children, which write
+    into shared memory), contiguous runs of chunks each; J, cond and check are filled in
+    place. Forked processes scale better than threads here (1.7x against 1.3x on two
+    cores: the kernels' Python between numpy calls holds the GIL); where fork is not
+    available, threads."""
+    import multiprocessing as mp
+    try:
+        ctx = mp.get_context("fork")
+    except ValueError:                                # pragma: no cover - no fork (Windows)
+        return _fast_threads(m, Xf, ik, step, J, cond, check, return_cond, workers)
+    N = Xf.shape[0]
+    nchunks = -(-N // step)
+    cuts = [min(N, step * round(nchunks * k / workers)) for k in range(workers + 1)]
+    shared = getattr(J, "_pkm_shared", False) or (isinstance(J, np.memmap)
+                                                   and J.mode in ("r+", "w+"))
+    Js = J if shared else _shared(J.shape, J.dtype)
+    cs, ks = _shared((N,)), _shared((N,))
+    procs = []
+    for k in range(1, workers):
+        rd, wr = ctx.Pipe(duplex=False)
+        p = ctx.Process(target=_fast_worker, args=(wr, m, Xf, ik, cuts[k], cuts[k + 1], step,
+                                                   Js, cs, ks, return_cond), daemon=True)
+        p.start()
+        wr.close()
+        procs.append((p, rd, cuts[k], cuts[k + 1]))
+    results = [(0, cuts[1], _fast_range(m, Xf, ik, 0, cuts[1], step, Js, cs, ks, return_cond))]
+    errors = []
+    for p, rd, a, b in procs:
+        try:
+            status, val = rd.recv()
+        except EOFError:
+            status, val = "error", f"worker for poses {a}..{b - 1} died (exit code {p.exitcode})"
+        p.join()
+        if status == "error":
+            errors.append(val)
+        else:
+            results.append((a, b, val))
+    if errors:
+        raise RuntimeError("emjm worker failed:\n" + errors[0])
+    if Js is not J:
+        J[...] = Js
+    cond[...] = cs
+    check[...] = ks
+    return _merge_fails(N, results)
+
+
+def _fast_threads(m, Xf, ik, step, J, cond, check, return_cond, workers):
+    """_fast_range over ``workers`` threads, one chunk a task (numpy releases the GIL in
+    its array operations)."""
     from concurrent.futures import ThreadPoolExecutor
     N = Xf.shape[0]
-    starts = list(range(0, N, step))
     with ThreadPoolExecutor(max_workers=workers) as ex:
         parts = [(a, min(N, a + step), ex.submit(_fast_range, m, Xf, ik, a, min(N, a + step),
                                                  step, J, cond, check, return_cond))
-                 for a in starts]
+                 for a in range(0, N, step)]
         results = [(a, b, f.result()) for a, b, f in parts]
+    return _merge_fails(N, results)
+
+
+def _merge_fails(N, results):
     fails = None
     for a, b, f in results:
         if f is not None:
