@@ -8,7 +8,7 @@ Prints the machine, then (medians of repeats; the machine may be shared, so the 
 the robust numbers):
 
 - throughput of ``emjm(m, X)`` (fast path: warm-start IK + wrench-basis EMJM) at 10^4 and
-  10^5 poses, one thread and ``workers=2`` threads;
+  10^5 poses, one process and ``workers=2`` (a forked helper);
 - per pose against the finite-difference route (``finite_difference_emjm``, IK included)
   and against the same screw-theory EMJM run pose by pose in a Python loop
   (``emjm(m, x, route=...)`` one pose at a time: IK by continuation, numpy linear algebra);
