@@ -537,7 +537,8 @@ def summary_markdown(study, command: str = "") -> str:
     o = study.options
     lines = [f"Produced by `{command}` ({o['n_samples']} Sobol poses of W, seed {o['seed']}, "
              f"top-{o['top']} / bottom-{o['top']}, errors at 0.1 mm / 0.1 deg, Monte Carlo "
-             f"{o['monte_carlo']} draws uniform in ±0.1 mm / ±0.1 deg).", ""]
+             f"{o['monte_carlo']} draws uniform in ±0.1 mm / ±0.1 deg; its columns are the "
+             f"mean over the draws of the max over W).", ""]
     val = study.validation
     if val:
         lines += [f"**EMJM check.** Against central differences of the exact model at "
