@@ -150,15 +150,9 @@ def test_second_order_law(m):
     sizes = np.geomspace(1e-3, 1e-1, 5)
     rng = np.random.default_rng(3)
     for u in (unit_errors(m), unit_errors(m, rng.choice([-1.0, 1.0], m.n_errors))):
-        gaps = []
-        for s in sizes:
-            d = kin.pose_error(m, X, s * u, ik=ik) - J @ (s * u)
-            gaps.append([np.max(np.linalg.norm(d[:, :3], axis=1)),
-                         np.max(np.linalg.norm(d[:, 3:], axis=1))])
-        gaps = np.array(gaps)
+        gaps, slopes = em.second_order_gaps(m, X, u, sizes, J=J, ik=ik)
         for k in range(2):
-            slope = np.polyfit(np.log(sizes), np.log(gaps[:, k]), 1)[0]
-            assert 1.9 <= slope <= 2.1, (k, slope, gaps[:, k])
+            assert 1.9 <= slopes[k] <= 2.1, (k, slopes[k], gaps[:, k])
         # second order is small against first order at 0.1 mm / 0.1 deg
         lin = np.linalg.norm((J @ (0.1 * u))[:, :3], axis=1)
         assert np.all(gaps[-1, 0] < 0.05 * lin.max())

@@ -229,15 +229,9 @@ def test_second_order_law(m, emjm_sample):
     sizes = np.geomspace(1e-3, 1e-1, 5)
     signs = np.random.default_rng(6).choice([-1.0, 1.0], m.n_errors)
     u = signs * np.array([DEG if k == "angle" else 1.0 for k in m.error_kinds])
-    gaps = []
-    for s in sizes:
-        d = kin.pose_error(m, X, s * u, ik=ik) - J @ (s * u)
-        gaps.append([np.max(np.linalg.norm(d[:, :3], axis=1)),
-                     np.max(np.linalg.norm(d[:, 3:], axis=1))])
-    gaps = np.array(gaps)
+    gaps, slopes = em.second_order_gaps(m, X, u, sizes, J=J, ik=ik)
     for k in range(2):
-        slope = np.polyfit(np.log(sizes), np.log(gaps[:, k]), 1)[0]
-        assert 1.9 <= slope <= 2.1, (k, slope)
+        assert 1.9 <= slopes[k] <= 2.1, (k, slopes[k])
     lin = np.max(np.linalg.norm((J @ (0.1 * u))[:, :3], axis=1))
     assert gaps[-1, 0] < 0.05 * lin
 

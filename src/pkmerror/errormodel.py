@@ -402,17 +402,7 @@ def validate(m: Model, n_poses: int = 50, seed: int = 0, sizes=None, progress=No
     sizes = np.geomspace(1e-3, 1e-1, 5) if sizes is None else np.asarray(sizes)
     signs = rng.choice([-1.0, 1.0], size=m.n_errors)
     unit = np.array([np.pi / 180 if k == "angle" else 1.0 for k in m.error_kinds]) * signs
-    gaps = []
-    for s in sizes:
-        g = s * unit
-        dX = kin.pose_error(m, X, g, ik=ik)
-        lin = J @ g
-        gaps.append([np.max(np.linalg.norm((dX - lin)[:, :3], axis=1)),
-                     np.max(np.linalg.norm((dX - lin)[:, 3:], axis=1))])
-        if progress:
-            progress(f"second-order check at s = {s:.3g}")
-    gaps = np.array(gaps)
-    slope = [np.polyfit(np.log(sizes), np.log(gaps[:, k]), 1)[0] for k in range(2)]
+    gaps, slope = second_order_gaps(m, X, unit, sizes, J=J, ik=ik, progress=progress)
     return {"X": X, "names": m.error_names, "rel_err": rel, "abs_err": diff, "scale": scale,
             "zero": zero, "sizes": sizes, "gap_position": gaps[:, 0],
             "gap_orientation": gaps[:, 1], "slope_position": slope[0],
@@ -986,3 +976,28 @@ def _sym_extremes(A, iters=10):
         done |= np.abs(step) <= 1e-13 * np.abs(x)
     ok = done.all(axis=0) & np.isfinite(x).all(axis=0)
     return x[0], x[1], ok
+
+
+def second_order_gaps(m: Model, X, direction, sizes, J=None, ik=None, progress=None):
+    """Worst |nonlinear - linear| pose error over poses X for errors ``s * direction``.
+
+    Returns (gaps (len(sizes), 2): position mm, orientation rad; log-log slopes (2,) of
+    the gaps against s). A correct first-order model has slopes 2.
+    """
+    Xf, _ = kin._as_batch(X, len(m.task_names), "X")
+    if ik is None:
+        ik = kin.solve_ik(m, Xf)
+    if J is None:
+        J = emjm(m, Xf, ik=ik)
+    sizes = np.asarray(sizes, dtype=float)
+    gaps = []
+    for s in sizes:
+        g = s * np.asarray(direction, dtype=float)
+        d = kin.pose_error(m, Xf, g, ik=ik) - J @ g
+        gaps.append([np.max(np.linalg.norm(d[:, :3], axis=1)),
+                     np.max(np.linalg.norm(d[:, 3:], axis=1))])
+        if progress:
+            progress(f"second-order check at s = {s:.3g}")
+    gaps = np.array(gaps)
+    slopes = np.array([np.polyfit(np.log(sizes), np.log(gaps[:, k]), 1)[0] for k in range(2)])
+    return gaps, slopes
