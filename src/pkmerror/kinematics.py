@@ -23,7 +23,7 @@ import numpy as np
 
 from . import screw
 from .errors import ConvergenceError, InputError, UnreachablePoseError
-from .model import BASE, EE, MOTIONS, Model
+from .model import BASE, EE, Model
 
 __all__ = ["task_pose", "solve_ik", "inverse_kinematics", "solve_fk", "forward_kinematics",
            "pose_error", "element_frames", "IKSolution", "FKSolution", "check_workspace",
@@ -343,8 +343,6 @@ class IKSolution:
 def _home(m: Model):
     """Solve the home pose from the model's initial joint values (cached)."""
     X = m.home[None, :]
-    q0 = np.array([[el.init for el in m.elements if el.kind != "fixed"]])
-    # order inits by joint index
     q0 = np.zeros((1, m.n_joints))
     for el in m.elements:
         if el.kind != "fixed":
