@@ -11,20 +11,21 @@ from .model import Model, load_model, loads_model
 from .kinematics import (forward_kinematics, inverse_kinematics, pose_error, solve_fk,
                          solve_ik, task_pose)
 from .errormodel import emjm, emjm_full, emjm_implicit
+# bound eagerly: a lazy name would be shadowed by the submodule of the same name once any
+# import of pkmerror.sensitivity (e.g. by the accuracy module) sets the package attribute
+from .sensitivity import sensitivity
 
 __version__ = "0.1.0"
 
 __all__ = ["Model", "load_model", "loads_model", "inverse_kinematics", "forward_kinematics",
            "pose_error", "solve_ik", "solve_fk", "task_pose", "emjm", "emjm_full",
-           "emjm_implicit", "PkmError", "ModelError", "InputError", "UnreachablePoseError",
+           "emjm_implicit", "sensitivity", "accuracy_design", "virtual_assembly",
+           "sample_workspace", "PkmError", "ModelError", "InputError", "UnreachablePoseError",
            "ConvergenceError", "SingularPoseError"]
 
 
 def __getattr__(name):
-    # analyses load lazily: they pull in xarray / SALib, which the kinematics do not need
-    if name == "sensitivity":
-        from .sensitivity import sensitivity
-        return sensitivity
+    # these analyses load lazily (SALib, trimesh), which the kinematics do not need
     if name == "accuracy_design":
         from .accuracy import accuracy_design
         return accuracy_design
