@@ -631,7 +631,8 @@ BAD = {
         r"^task\.free_init: expected 1 value\(s\), one per free coordinate, got 0"),
     "free name is a coordinate": (
         'free = ["phi"]', 'free = ["x"]', r"^task\.free: 'x' is already a task coordinate"),
-    "task missing": ("[task]", "[tusk]", r"^model: missing required field 'task'"),
+    # a renamed section is named as a misspelling before the missing one is reported
+    "task missing": ("[task]", "[tusk]", r"^tusk: unknown key; did you mean 'task'\?"),
     "workspace range missing": (
         "y = [400, 500]\n", "", r"^workspace: missing required field 'y'"),
     "workspace range shape": (

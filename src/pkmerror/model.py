@@ -320,9 +320,58 @@ def _mirror_matrix(plane: str, where: str) -> np.ndarray:
     return S
 
 
+_KEYS = {
+    "": {"machine", "parameters", "task", "ik", "workspace", "points", "limb"},
+    "machine": {"name", "title", "length_scale", "description"},
+    "task": {"coordinates", "kinds", "pose", "free", "free_init", "hook"},
+    "ik": {"hook"},
+    "limb": {"name", "joint", "closure", "order", "mirror_of", "plane"},
+    "joint": {"name", "type", "parent", "origin", "axes", "rot", "axis", "axes_of_motion",
+              "actuated", "init", "errors"},
+    "error": {"name", "motion", "kind", "sign"},
+    "closure": {"a", "b"},
+    "workspace": {"home"},
+}
+
+
+def _check_keys(d, kind: str, where: str, extra=()) -> None:
+    """A misspelt key (``orgin``) must not be ignored silently: name it and suggest."""
+    import difflib
+    if not isinstance(d, dict):
+        raise ModelError(f"{where or 'model'}: expected a table, got {type(d).__name__}")
+    known = _KEYS[kind] | set(extra)
+    for k in d:
+        if k not in known:
+            close = difflib.get_close_matches(k, sorted(known), n=1)
+            hint = f"; did you mean '{close[0]}'?" if close else \
+                f" (known: {', '.join(sorted(known))})"
+            raise ModelError(f"{where + '.' if where else ''}{k}: unknown key{hint}")
+
+
+def _check_all_keys(raw: dict) -> None:
+    _check_keys(raw, "", "")
+    for sec in ("machine", "task", "ik"):
+        if sec in raw:
+            _check_keys(raw[sec], sec, sec)
+    coords = raw.get("task", {}).get("coordinates", []) if isinstance(raw.get("task"), dict) else []
+    if isinstance(raw.get("workspace"), dict):
+        _check_keys(raw["workspace"], "workspace", "workspace", extra=set(coords))
+    for li, ld in enumerate(raw.get("limb", []) or []):
+        wl = f"limb[{li}]" + (f" ({ld['name']})" if isinstance(ld, dict) and "name" in ld else "")
+        _check_keys(ld, "limb", wl)
+        for ji, jd in enumerate(ld.get("joint", []) or []):
+            wj = f"{wl}.joint[{ji}]" + (f" ({jd['name']})" if isinstance(jd, dict) and "name" in jd else "")
+            _check_keys(jd, "joint", wj)
+            for ei, es in enumerate(jd.get("errors", []) or []):
+                _check_keys(es, "error", f"{wj}.errors[{ei}]")
+        for ci, cd in enumerate(ld.get("closure", []) or []):
+            _check_keys(cd, "closure", f"{wl}.closure[{ci}]")
+
+
 def _build(raw: dict, source: str, error_set: str) -> Model:
     if error_set not in ("named", "complete"):
         raise ModelError(f"error_set must be 'named' or 'complete', got {error_set!r}")
+    _check_all_keys(raw)
     machine = raw.get("machine", {})
     name = machine.get("name", Path(source).stem)
     params: dict[str, Any] = {}
