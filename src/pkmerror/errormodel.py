@@ -257,7 +257,10 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 20000,
     (loop-closure linearization). All agree to rounding for assemblable errors. Poses are
     processed in chunks of ``chunk`` so memory stays bounded. Singular poses raise
     :class:`SingularPoseError` (``on_singular="raise"``) or come out NaN ("flag", with
-    ``return_cond=True`` to get the condition numbers).
+    ``return_cond=True`` to get the condition numbers). The condition number is that of the
+    dimensionless J_x (rotation columns scaled by ``m.length_scale``); its wrench rows are
+    unit wrenches on the screw route and an orthonormal basis of each limb's weighted
+    null space on the projector and implicit routes, so the two differ by a few percent.
 
     Projector route, ``kin._FAST_MIN`` poses or more: the fast path (module notes at the end;
     IK included when ``ik`` is None). ``workers`` > 1 splits its chunks over that many
@@ -287,10 +290,13 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 20000,
             outs.append(res.J)
             conds.append(res.cond)
             continue
+        _, _, ikc, frames, pre, ref = _nominal(m, Xc, ikc)
         if route == "implicit":
-            J, cond = emjm_implicit(m, Xc, ik=ikc, return_cond=True)
+            # singularity is judged on J_x, as on the other routes (the implicit system's
+            # own conditioning includes the passive joints and is not comparable)
+            J = emjm_implicit(m, Xc, ik=ikc)
+            _, cond = _projector_chunk(m, frames, pre, ref, want_J=False)
         else:
-            _, _, ikc, frames, pre, ref = _nominal(m, Xc, ikc)
             J, cond = _projector_chunk(m, frames, pre, ref)
         sing = _check_singular(m, Xc, cond, on_singular)
         if np.any(sing):
