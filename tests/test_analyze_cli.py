@@ -9,6 +9,7 @@ import base64
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -107,3 +108,33 @@ def test_validate_prints_the_slope(runner):
     worst = float(re.search(r"worst relative difference over non-zero columns: (\S+)",
                             text).group(1))
     assert worst < 1e-6
+
+
+def test_analyze_tolerance_option(tmp_path, monkeypatch):
+    import pkmerror.study as study_mod
+    from typer.testing import CliRunner
+    from pkmerror.cli import app
+
+    seen = {}
+    real = study_mod.run_study
+
+    def spy(m, **kw):
+        seen.update(kw)
+        return real(m, **kw)
+
+    monkeypatch.setattr(study_mod, "run_study", spy)
+    import pkmerror.report as report_mod
+    monkeypatch.setattr(report_mod, "write_report", lambda st, out, command="", tmp=None: (
+        __import__("shutil").rmtree(tmp, ignore_errors=True)))
+    r = CliRunner().invoke(app, ["analyze", "pkmt5", "--out", str(tmp_path / "o"), "--samples",
+                                 "32", "--monte-carlo", "2", "--validate-poses", "0",
+                                 "--tolerance", "L2.rail.ry=0.05", "--tolerance", "L1.A1.x=0.2"])
+    assert r.exit_code == 0, r.output
+    assert seen["tolerances"]["L2.rail.ry"] == pytest.approx(np.radians(0.05))   # deg -> rad
+    assert seen["tolerances"]["L1.A1.x"] == 0.2                                   # mm
+    for bad, msg in ((["--tolerance", "L9.nope=1"], "L9.nope"),
+                     (["--tolerance", "L1.A1.x=-1"], "L1.A1.x"),
+                     (["--tolerance", "L1.A1.x"], "NAME=VALUE")):
+        r = CliRunner().invoke(app, ["analyze", "pkmt5", "--out", str(tmp_path / "p"), *bad])
+        assert r.exit_code == 2 and msg in r.output, r.output
+        assert not (tmp_path / "p").exists()

@@ -205,7 +205,10 @@ def analyze(model: str,
             top: int = typer.Option(10, "--top", help="N of top-N / bottom-N"),
             monte_carlo: int = typer.Option(200, "--monte-carlo", help="random error draws"),
             validate_poses: int = typer.Option(10, "--validate-poses",
-                                               help="poses of the finite-difference check")):
+                                               help="poses of the finite-difference check"),
+            tolerance: List[str] = typer.Option([], "--tolerance", help="NAME=VALUE: the "
+                                                "tolerance of one error, mm or deg "
+                                                "(repeatable; default 0.1 mm / 0.1 deg)")):
     """The whole study: sensitivity, accuracy design, virtual assembly, report.html."""
     from . import report, study
     command = "pkmerror analyze " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["analyze"] \
@@ -214,6 +217,7 @@ def analyze(model: str,
         m = load_model(model)
         if kappa is not None and kappa <= 0:
             raise PkmError(f"--kappa must be > 0, got {kappa}")
+        tolerances = _tolerances(m, tolerance)
         tmp = report.prepare_output(out)
         try:
             with _progress() as prog:
@@ -224,7 +228,7 @@ def analyze(model: str,
 
                 st = study.run_study(m, n_samples=samples, seed=seed, kappa=kappa, top=top,
                                      monte_carlo=monte_carlo, validate_poses=validate_poses,
-                                     progress=say)
+                                     tolerances=tolerances, progress=say)
                 prog.update(task, description="writing the report")
                 report.write_report(st, out, command=command, tmp=tmp)
         except BaseException:
@@ -235,6 +239,26 @@ def analyze(model: str,
         _fail(exc)
     _summary(st)
     console.print(f"report: [bold]{out / 'report.html'}[/]")
+
+
+def _tolerances(m, items: List[str]):
+    """--tolerance NAME=VALUE items -> {name: sigma in mm / rad}, or None for the defaults."""
+    from .sensitivity import resolve_tolerances
+    if not items:
+        return None
+    tol = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise PkmError(f"--tolerance {item!r}: expected NAME=VALUE, e.g. L2.rail.ry=0.05")
+        i = m.error_index(name.strip())
+        try:
+            v = float(value)
+        except ValueError:
+            raise PkmError(f"--tolerance {item!r}: {value!r} is not a number") from None
+        tol[name.strip()] = np.radians(v) if m.error_kinds[i] == "angle" else v
+    resolve_tolerances(m.error_names, m.error_kinds, tol)   # negative or non-finite: refused
+    return tol
 
 
 def _summary(st) -> None:
