@@ -241,6 +241,82 @@ def analyze(model: str,
     console.print(f"report: [bold]{out / 'report.html'}[/]")
 
 
+@app.command("emjm")
+def emjm_cmd(model: str,
+             out: Path = typer.Option(..., "--out", help="netCDF file to write (atomically)"),
+             samples: int = typer.Option(100000, "--samples", help="poses; for --sampler "
+                                         "grid, points per task coordinate"),
+             sampler: str = typer.Option("sobol", "--sampler", help="sobol | random | grid"),
+             seed: int = typer.Option(0, "--seed", help="random seed"),
+             float32: bool = typer.Option(False, "--float32", help="store J as float32"),
+             workers: int = typer.Option(1, "--workers", help="processes"),
+             chunk: int = typer.Option(50000, "--chunk", help="poses per block")):
+    """The EMJM over a dense workspace sample, streamed into a netCDF file in blocks.
+
+    Memory stays bounded by --chunk whatever --samples is; the file holds J (pose,
+    component, error), X (pose, task) and cond (pose), with names and units.
+    """
+    import os
+
+    import h5netcdf
+    import h5py
+
+    from . import workspace
+    try:
+        m = load_model(model)
+        X = workspace.sample(m, samples, sampler, seed)
+        out = Path(out)
+        if out.suffix != ".nc":
+            raise PkmError(f"--out {str(out)!r}: use a .nc file name")
+        tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+        try:
+            tmp.parent.mkdir(parents=True, exist_ok=True)
+            fh = h5netcdf.File(tmp, "w")
+        except OSError as exc:
+            raise PkmError(f"--out {str(out)!r} is not writable: {exc}") from None
+        N, n = X.shape[0], m.n_errors
+        singular = 0
+        try:
+            with fh as f, _progress() as prog:
+                f.dimensions = {"pose": N, "component": 6, "error": n, "task": X.shape[1]}
+                strs = h5py.string_dtype()
+                for name, dim, vals in (
+                        ("component", "component", ["dp_x", "dp_y", "dp_z", "dth_x", "dth_y",
+                                                    "dth_z"]),
+                        ("error", "error", list(m.error_names)),
+                        ("kind", "error", list(m.error_kinds)),
+                        ("task", "task", list(m.task_names))):
+                    v = f.create_variable(name, (dim,), dtype=strs)
+                    v[:] = np.array(vals, dtype=object)
+                f.attrs.update({"model": m.name, "sampler": sampler, "seed": seed,
+                                "units": "J: mm/mm, mm/rad, rad/mm, rad/rad; X: mm, rad",
+                                "description": "error mapping Jacobian dX = J dg, actuators "
+                                               "locked; NaN rows at singular poses"})
+                blk = max(1, min(chunk, N))
+                J = f.create_variable("J", ("pose", "component", "error"),
+                                      dtype="f4" if float32 else "f8", chunks=(blk, 6, n))
+                xv = f.create_variable("X", ("pose", "task"), dtype="f8")
+                xv[:] = X
+                cv = f.create_variable("cond", ("pose",), dtype="f8")
+                task = prog.add_task(f"EMJM of {m.name}", total=N)
+                for s0 in range(0, N, blk):
+                    Xc = X[s0:s0 + blk]
+                    Jc, c = errormodel.emjm(m, Xc, on_singular="flag", return_cond=True,
+                                            workers=workers)
+                    J[s0:s0 + len(Xc)] = Jc
+                    cv[s0:s0 + len(Xc)] = c
+                    singular += int(np.sum(c > errormodel.SINGULAR_COND))
+                    prog.advance(task, len(Xc))
+            tmp.replace(out)
+        finally:
+            if tmp.exists():
+                tmp.unlink()
+    except PkmError as exc:
+        _fail(exc)
+    console.print(f"{out}: J ({N} poses x 6 x {n}, {'float32' if float32 else 'float64'}), "
+                  f"{singular} singular pose(s) flagged")
+
+
 def _tolerances(m, items: List[str]):
     """--tolerance NAME=VALUE items -> {name: sigma in mm / rad}, or None for the defaults."""
     from .sensitivity import resolve_tolerances

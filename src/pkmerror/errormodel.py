@@ -925,6 +925,9 @@ def _projector_cond_soa(m, fr, pf, pee):
     return np.sqrt(hi / np.where(lo > 0, lo, 1e-300)), ok
 
 
+# an iterate that lands on an eigenvalue makes H overflow to inf: the step is then 0, which
+# is the right answer, so the warning is noise
+@np.errstate(over="ignore", invalid="ignore")
 def _sym_extremes(A, iters=10):
     """Smallest and largest eigenvalues of symmetric positive definite matrices A (k, k, n):
     Householder tridiagonalization, then Laguerre's method on det(T - x I) from 0 and from
