@@ -74,9 +74,8 @@ def ik(ctx: typer.Context, model: str,
     t.add_column("value", justify="right")
     t.add_column("unit")
     # the units fk --q reads: mm for P actuators, deg for R actuators
-    kinds = {e.joint: e.kind for e in m.elements}
-    for n, j, v in zip(m.actuator_names, m.actuated, q):
-        deg = kinds[j] == "R"
+    for n, kind, v in zip(m.actuator_names, m.actuator_kinds, q):
+        deg = kind == "R"
         t.add_row(n, f"{np.degrees(v) if deg else v:.6f}", "deg" if deg else "mm")
     console.print(t)
     console.print("EE pose (R | O'):")
@@ -93,9 +92,7 @@ def fk(ctx: typer.Context, model: str,
         if len(q) != m.n_actuators:
             raise PkmError(f"--q needs {m.n_actuators} values ({', '.join(m.actuator_names)}), "
                            f"got {len(q)}")
-        kinds = ["P" if m.elements[[e.joint for e in m.elements].index(j)].kind == "P" else "R"
-                 for j in m.actuated]
-        qa = np.array([v if k == "P" else np.radians(v) for v, k in zip(q, kinds)])
+        qa = np.array([v if k == "P" else np.radians(v) for v, k in zip(q, m.actuator_kinds)])
         sol = kinematics.solve_fk(m, qa[None])
     except PkmError as exc:
         _fail(exc)

@@ -243,6 +243,12 @@ class Model:
     def actuator_names(self) -> tuple[str, ...]:
         return tuple(self.joint_names[j] for j in self.actuated)
 
+    @property
+    def actuator_kinds(self) -> tuple[str, ...]:
+        """"P" or "R" per actuator, in actuator order (mm or rad)."""
+        kind = {e.joint: e.kind for e in self.elements if e.joint >= 0}
+        return tuple(kind[j] for j in self.actuated)
+
     def error_index(self, name: str) -> int:
         try:
             return self.error_names.index(name)
