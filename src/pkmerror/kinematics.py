@@ -27,6 +27,7 @@ from .model import BASE, EE, Model
 
 __all__ = ["task_pose", "solve_ik", "inverse_kinematics", "solve_fk", "forward_kinematics",
            "pose_error", "element_frames", "IKSolution", "FKSolution", "check_workspace",
+           "solve_ik_with_errors",
            "condition_number", "closure_residuals"]
 
 _UNIT = np.eye(6)
@@ -452,15 +453,73 @@ def _solve_limbs(m: Model, Xc: np.ndarray, steps: int):
     return T, q, res
 
 
-def inverse_kinematics(m: Model, X, method: str = "auto", check: bool = True) -> np.ndarray:
+def _fit_free(m: Model, Xf: np.ndarray, T: np.ndarray, iters: int = 20) -> np.ndarray:
+    """Free task coordinates F (N, n_free) whose pose T(X, F) matches T (N, 4, 4), by
+    Gauss-Newton on the spatial twist between them (the hook gives T, not F)."""
+    N = Xf.shape[0]
+    F = np.tile(np.asarray(m.free_init, dtype=float), (N, 1))
+    if not m.free_names:
+        return F
+    w = np.array([1, 1, 1, m.length_scale, m.length_scale, m.length_scale])
+    for _ in range(iters):
+        Tf, tw = _pose_from_coords(m, Xf, F, with_twists=True)
+        ref = T[:, :3, 3]
+        r = _spatial_log(Tf, T, ref) * w
+        J = np.zeros((N, 6, len(m.free_names)))
+        for fi, Tpre, mi in tw:
+            J[:, :, fi] += _slot_twist(mi, Tpre, 1.0, ref) * w
+        H = np.swapaxes(J, -1, -2) @ J
+        dF = -np.linalg.solve(H, (np.swapaxes(J, -1, -2) @ r[..., None]))[..., 0]
+        F += dF
+        if np.max(np.abs(dF), initial=0.0) < 1e-13:
+            break
+    return F
+
+
+def solve_ik_with_errors(m: Model, X, errors, nominal: IKSolution | None = None,
+                         check: bool = True, max_iter: int = 100,
+                         tol: float = 1e-10) -> IKSolution:
+    """All joint values with which the machine *with* geometric ``errors`` reaches task
+    poses X exactly (compensation): every closure of the erroneous machine holds with the
+    EE at T(X, F), the free task coordinates F (if any) solved too.
+
+    ``errors``: dict, (n,) or (N, n), model units. Solved by Levenberg-Marquardt from the
+    nominal configuration ``nominal`` (default: ``solve_ik(m, X)``). Raises
+    :class:`UnreachablePoseError` naming the first pose that does not close.
+    """
+    Xf, _ = _as_batch(X, len(m.task_names), "X")
+    if check:
+        check_workspace(m, Xf)
+    g = m.error_vector(errors)
+    if nominal is None:
+        nominal = solve_ik(m, Xf, check=False)
+    F0 = _fit_free(m, Xf, nominal.T_ee)
+    T, q, F, res, ok = _lm(m, _pose_from_coords(m, Xf, F0), nominal.q, g, _closure_list(m),
+                           np.arange(m.n_joints), "free", X=Xf, F=F0, max_iter=max_iter,
+                           tol=tol)
+    _raise_unconverged(m, Xf, ok, res, None)
+    return IKSolution(Xf, T, q, res, m.actuated)
+
+
+def inverse_kinematics(m: Model, X, method: str = "auto", check: bool = True,
+                       errors=None) -> np.ndarray:
     """Actuator values (..., n_act) at task poses X (..., n_task): mm for P, rad for R.
 
     ``method``: "closed-form" (the model's IK hook), "numerical" (every limb solved by
     Levenberg-Marquardt) or "auto" (the hook if the model names one).
+
+    ``errors`` (dict, (n,) or (N, n), mm / rad): the commands with which the machine with
+    those geometric errors reaches X exactly (compensation, e.g. with the errors a
+    calibration identified); see :func:`solve_ik_with_errors`.
     """
     Xf, shape = _as_batch(X, len(m.task_names), "X")
     if check:
         check_workspace(m, Xf)
+    if errors is not None:
+        g = m.error_vector(errors)
+        if np.any(g != 0):
+            sol = solve_ik_with_errors(m, Xf, g, check=False)
+            return sol.q[:, list(m.actuated)].reshape(shape + (m.n_actuators,))
     if method == "auto":
         method = "closed-form" if m.ik_hook is not None else "numerical"
     if method == "closed-form":

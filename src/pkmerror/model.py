@@ -175,6 +175,7 @@ class Element:
     joint: int                 # index in the full joint vector, -1 if fixed
     actuated: bool
     init: float                # initial guess of the joint value (mm or rad)
+    doc: str = ""              # the joint's description (model file ``doc``)
 
 
 @dataclass(frozen=True)
@@ -193,6 +194,7 @@ class ErrorDef:
     element: int
     motion: int
     sign: float
+    doc: str = ""              # what the error is, physically (model file ``doc``)
 
 
 @dataclass(frozen=True, eq=False)
@@ -230,6 +232,11 @@ class Model:
     @property
     def error_kinds(self) -> tuple[str, ...]:
         return tuple(e.kind for e in self.errors)
+
+    @property
+    def error_docs(self) -> tuple[str, ...]:
+        """The model file's ``doc`` string of each error ("" where none is given)."""
+        return tuple(e.doc for e in self.errors)
 
     @property
     def n_errors(self) -> int:
@@ -333,8 +340,8 @@ _KEYS = {
     "ik": {"hook"},
     "limb": {"name", "joint", "closure", "order", "mirror_of", "plane"},
     "joint": {"name", "type", "parent", "origin", "axes", "rot", "axis", "axes_of_motion",
-              "actuated", "init", "errors"},
-    "error": {"name", "motion", "kind", "sign"},
+              "actuated", "init", "errors", "doc"},
+    "error": {"name", "motion", "kind", "sign", "doc"},
     "closure": {"a", "b"},
     "workspace": {"home"},
 }
@@ -541,7 +548,10 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
                 if S is not None:  # mirror: v -> S v, w -> -S w (reflections flip rotations)
                     k = mi % 3
                     sign *= S[k, k] if mi < 3 else -S[k, k]
-                slot_specs.append((f"{lname}.{ename}", kind, mi, sign))
+                doc = es.get("doc", "")
+                if not isinstance(doc, str):
+                    raise ModelError(f"{w} ({ename}).doc: expected a string")
+                slot_specs.append((f"{lname}.{ename}", kind, mi, sign, doc))
 
             names = [jname] if len(sub) <= 1 else [f"{jname}.{i + 1}" for i in range(len(sub))]
             kinds_ = sub if sub else ["fixed"]
@@ -563,8 +573,8 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
                 if si == 0:
                     eidx0 = len(errors) + len(limb_errs)
                     slots_l = []
-                    for k, (en, ek, mi, sg) in enumerate(slot_specs):
-                        limb_errs.append(ErrorDef(en, ek, idx, mi, sg))
+                    for k, (en, ek, mi, sg, dc) in enumerate(slot_specs):
+                        limb_errs.append(ErrorDef(en, ek, idx, mi, sg, dc))
                         slots_l.append(ErrorSlot(eidx0 + k, mi, sg))
                         slot_names[(idx, k)] = en
                     slots = tuple(slots_l)
@@ -574,7 +584,7 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
                     placement=P if si == 0 else np.eye(4),
                     slots=slots, joint=jidx, actuated=act,
                     init=float(evaluate(inits[si], params, f"{where}.init")) if kind_ != "fixed"
-                    else 0.0))
+                    else 0.0, doc=str(jd.get("doc", ""))))
                 local[ename_] = idx
                 elem_index[full] = idx
                 limb_elems.append(idx)
