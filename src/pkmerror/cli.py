@@ -26,7 +26,10 @@ err_console = Console(stderr=True)
 
 
 def _fail(exc: Exception) -> None:
-    err_console.print(f"[bold red]error:[/] {exc}")
+    """A user error: one plain-text line on stderr (never Rich markup, never wrapped), exit 2."""
+    msg = " ".join(str(exc).split())
+    sys.stderr.write(f"error: {msg}\n")
+    sys.stderr.flush()
     raise typer.Exit(code=2)
 
 
@@ -355,6 +358,21 @@ def _summary(st) -> None:
         t.add_row(cls, f"{which} only", f"{a.position_error:.4g} ({a.position_error_linear:.4g})",
                   f"{a.orientation_error:.3e} ({a.orientation_error_linear:.3e})")
     console.print(t)
+
+
+def _register_command_modules() -> None:
+    """Commands live one group a module: every ``pkmerror/cli_*.py`` registers its own on
+    ``app`` when imported (``from .cli import app``), so adding a command touches no other
+    file."""
+    import importlib
+    import pkgutil
+    pkg = Path(__file__).parent
+    for info in sorted(pkgutil.iter_modules([str(pkg)]), key=lambda i: i.name):
+        if info.name.startswith("cli_"):
+            importlib.import_module(f"{__package__}.{info.name}")
+
+
+_register_command_modules()
 
 
 def main():  # pragma: no cover
