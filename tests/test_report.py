@@ -239,27 +239,19 @@ def stub_figures(monkeypatch):
 
 
 def old_report(out: Path) -> dict:
+    """An earlier report pkmerror wrote (its manifest lists its files)."""
+    from pkmerror.outputs import MANIFEST
     out.mkdir()
     (out / "report.html").write_text("<html>older report</html>")
     (out / "figures").mkdir()
     (out / "figures" / "keep.png").write_bytes(TINY_PNG)
+    (out / MANIFEST).write_text('{"files": ["figures/keep.png", "report.html"]}')
     return snapshot(out)
 
 
 def snapshot(folder: Path) -> dict:
     return {str(p.relative_to(folder)): p.read_bytes() if p.is_file() else None
             for p in sorted(folder.rglob("*"))}
-
-
-def test_commit_replaces_an_older_report(tmp_path):
-    # write_report ends with _commit(tmp, out): the finished folder replaces the old one
-    out = tmp_path / "out"
-    old_report(out)
-    tmp = report.prepare_output(out)
-    (tmp / "report.html").write_text("second run")
-    report._commit(tmp, out)
-    assert snapshot(out) == {"report.html": b"second run"}     # replaced, not merged
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
 class Boom(RuntimeError):
@@ -299,27 +291,6 @@ def test_failure_while_writing_leaves_nothing_behind(st, tmp_path, monkeypatch, 
         assert list(tmp_path.iterdir()) == []   # no output folder, no temporary folder
 
 
-def test_failure_while_moving_into_place_keeps_the_older_report(tmp_path, monkeypatch):
-    out = tmp_path / "out"
-    before = old_report(out)
-    tmp = report.prepare_output(out)
-    (tmp / "report.html").write_text("new")
-    rename = Path.rename
-
-    def failing_rename(self, target):
-        if self == tmp:
-            raise OSError(18, "Invalid cross-device link")
-        return rename(self, target)
-
-    monkeypatch.setattr(Path, "rename", failing_rename)
-    with pytest.raises(OSError):
-        report._commit(tmp, out)
-    monkeypatch.undo()
-    # regression: the older report was left renamed to .out.old-<pid>, the target missing
-    assert snapshot(out) == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
-
-
 def _unwritable(tmp_path, kind):
     if kind == "parent is a file":
         (tmp_path / "afile").write_text("not a folder")
@@ -335,8 +306,7 @@ def test_unwritable_output_is_refused_before_any_work(st, tmp_path, monkeypatch,
     out = _unwritable(tmp_path, kind)
     before = snapshot(tmp_path)
     monkeypatch.setattr(report, "figure_ssi", _raise_boom)   # must never be reached
-    for call in (lambda: report.prepare_output(out),
-                 lambda: report.write_report(st, out, command=COMMAND)):
+    for call in (lambda: report.write_report(st, out, command=COMMAND),):
         with pytest.raises(pkmerror.InputError, match=re.escape(repr(str(out)))) as ei:
             call()
         assert "not writable" in str(ei.value)
@@ -351,10 +321,3 @@ def test_output_that_is_a_file_is_refused(st, tmp_path):
         report.write_report(st, out)
     assert out.read_text() == "a file"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
-
-
-def test_prepare_output_makes_a_hidden_sibling(tmp_path):
-    out = tmp_path / "deep" / "er" / "out"
-    tmp = report.prepare_output(out)
-    assert tmp.is_dir() and tmp.parent == out.parent and tmp.name.startswith(".out.tmp-")
-    assert not out.exists() and list(tmp.iterdir()) == []

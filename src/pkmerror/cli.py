@@ -1,9 +1,20 @@
-"""Command line: ``pkmerror ik|fk|check|validate|analyze MODEL ...`` (Typer + Rich).
+"""Command line: ``pkmerror ik|fk|check|validate|analyze|emjm MODEL ...`` (Typer + Rich).
 
 The only layer (with :mod:`pkmerror.report`) that prints or touches files.
+
+Output rules, for every command (including those of the ``cli_*.py`` modules):
+
+- a user error is one plain line ``error: ...`` on stderr and exit code 2 (:func:`_fail`);
+  click's own usage errors (a non-integer ``--samples``...) follow the same form;
+- nothing printed depends on the terminal width: help is plain click text, Rich markup
+  and emoji codes are never interpreted (``console`` has them off), and when stdout is not
+  a terminal tables are printed at their natural width (:func:`_print_table`);
+- the progress bar goes to stderr and only when stderr is a terminal.
 """
 from __future__ import annotations
 
+import os
+import shutil
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -13,16 +24,78 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
+from typer.core import TyperGroup
 
-from . import errormodel, kinematics
-from .errors import PkmError
+try:                               # typer >= 0.22 carries its own copy of click
+    from typer._click import exceptions as _cx
+    from typer.exceptions import Abort as _Abort
+except ImportError:                # pragma: no cover - older typer uses click itself
+    from click import exceptions as _cx
+    from click.exceptions import Abort as _Abort
+
+from . import __version__, errormodel, kinematics
+from .errors import InputError, PkmError
 from .model import load_model
 
-app = typer.Typer(add_completion=False, no_args_is_help=True,
+
+def _plain_error(message: str, code: int = 2):
+    sys.stderr.write(f"error: {' '.join(str(message).split())}\n")
+    sys.stderr.flush()
+    sys.exit(code)
+
+
+class _Group(TyperGroup):
+    """The command group, with every error turned into one plain line: click's usage
+    errors, PkmError a command forgot to catch, MemoryError (exit 2)."""
+
+    def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
+             **extra):
+        if not standalone_mode:
+            return super().main(args, prog_name, complete_var, standalone_mode, **extra)
+        try:
+            rv = super().main(args, prog_name, complete_var, standalone_mode=False, **extra)
+        except _cx.NoArgsIsHelpError as exc:
+            sys.stderr.write(exc.format_message() + "\n")
+            sys.exit(2)
+        except _cx.UsageError as exc:
+            # the usage line names the command; the message names the option and value
+            cmd = exc.ctx.command_path if exc.ctx is not None else "pkmerror"
+            _plain_error(f"{exc.format_message()} (see '{cmd} --help')", exc.exit_code)
+        except _cx.ClickException as exc:
+            _plain_error(exc.format_message(), exc.exit_code)
+        except (_Abort, _cx.Abort if hasattr(_cx, "Abort") else _Abort):
+            _plain_error("aborted", 1)
+        except PkmError as exc:
+            _plain_error(exc)
+        except MemoryError:
+            _plain_error("out of memory; use fewer --samples (or a smaller --chunk)")
+        sys.exit(rv if isinstance(rv, int) else 0)
+
+
+def _version(flag: bool):
+    if flag:
+        sys.stdout.write(f"pkmerror {__version__}\n")
+        raise typer.Exit()
+
+
+app = typer.Typer(cls=_Group, add_completion=False, no_args_is_help=True,
+                  rich_markup_mode=None, pretty_exceptions_enable=False,
                   help="Geometric error models and sensitivity analysis of parallel kinematic "
                        "machines. MODEL is a built-in name (pkmt5, ...) or a model file path.")
-console = Console()
-err_console = Console(stderr=True)
+
+
+@app.callback()
+def _main_options(version: bool = typer.Option(False, "--version", callback=_version,
+                                               is_eager=True, help="Print the version and exit.")):
+    # the options of ``pkmerror`` itself; the help text is the app's
+    pass
+
+
+# no markup, no emoji codes, no highlighting: user text (paths, names) prints as it is
+console = Console(soft_wrap=True, markup=False, emoji=False, highlight=False)
+err_console = Console(stderr=True, markup=False, emoji=False, highlight=False)
+
+MODEL_HELP = "built-in model name (pkmt5, prs3, ...) or path of a model file (.toml)"
 
 
 def _fail(exc: Exception) -> None:
@@ -34,9 +107,101 @@ def _fail(exc: Exception) -> None:
 
 
 def _progress() -> Progress:
-    return Progress(TextColumn("{task.description}"), BarColumn(), TextColumn("{task.completed}/{task.total}"),
-                    TimeElapsedColumn(), console=err_console, transient=False,
-                    disable=not err_console.is_terminal and False)
+    """A progress bar on stderr; silent (disabled) when stderr is not a terminal, so that
+    logs and captured output hold no bar fragments."""
+    return Progress(TextColumn("{task.description}"), BarColumn(),
+                    TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
+                    console=err_console, transient=False,
+                    disable=not err_console.is_terminal)
+
+
+def _print_table(t: Table) -> None:
+    """Print a table; when stdout is not a terminal, at its natural width (never wrapped
+    nor cropped whatever COLUMNS says), so that piped output can be read by a program."""
+    if console.is_terminal:
+        console.print(t)
+        return
+    from rich.cells import cell_len
+    from rich.measure import Measurement
+    title = cell_len(str(t.title)) if t.title else 0
+    t.min_width = max(t.min_width or 0, title)
+    wide = console.options.update_width(1 << 16)
+    width = max(Measurement.get(console, wide, t).maximum, title)
+    saved = console.width
+    console.width = width
+    try:
+        console.print(t)
+    finally:
+        console.width = saved
+
+
+def _at_least(option: str, value, low) -> None:
+    """Range check of an option as it is parsed: ``--samples must be >= 1, got -5``."""
+    if value < low:
+        raise InputError(f"{option} must be >= {low}, got {value}")
+
+
+def _load(model: str):
+    """load_model with the CLI's messages: a folder or unreadable file named, no traceback."""
+    p = Path(model)
+    if p.is_dir():
+        raise InputError(f"MODEL {model!r} is a folder; give a model file (.toml) or a "
+                         f"built-in name")
+    try:
+        return load_model(model)
+    except OSError as exc:
+        raise InputError(f"MODEL {model!r}: cannot read the model file: "
+                         f"{exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"MODEL {model!r} is not a text (TOML) model file") from None
+
+
+GB = 1e9
+
+
+def _available_memory() -> float | None:
+    """Bytes of memory available to a new allocation (psutil, else /proc/meminfo)."""
+    try:
+        import psutil
+        return float(psutil.virtual_memory().available)
+    except Exception:
+        pass
+    try:
+        with open("/proc/meminfo") as f:
+            for line in f:
+                if line.startswith("MemAvailable:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return None
+
+
+def _available_disk(path: Path) -> float | None:
+    """Free bytes on the file system that will hold ``path`` (its first existing parent)."""
+    p = Path(path).absolute()
+    while not p.exists() and p != p.parent:
+        p = p.parent
+    try:
+        return float(shutil.disk_usage(p).free)
+    except OSError:
+        return None
+
+
+def _check_size(option: str, value, memory: float = 0.0, disk: float = 0.0,
+                where: Path | None = None) -> None:
+    """Refuse a run whose estimated memory or output size (bytes) exceeds what is free,
+    before anything is allocated or written; the message gives both in GB."""
+    short = []
+    mem = _available_memory() if memory else None
+    if mem is not None and memory > mem:
+        short.append(f"about {memory / GB:.1f} GB of memory ({mem / GB:.1f} GB available)")
+    free = _available_disk(where) if disk and where is not None else None
+    if free is not None and disk > free:
+        short.append(f"about {disk / GB:.1f} GB of disk for {str(where)!r} "
+                     f"({free / GB:.1f} GB free)")
+    if short:
+        raise InputError(f"{option} {value}: the run needs {' and '.join(short)}; "
+                         f"use fewer {option}")
 
 
 def _pose_to_si(m, pose: List[float]) -> np.ndarray:
@@ -54,19 +219,27 @@ def _values(ctx: typer.Context, flag: bool, name: str) -> List[float]:
     if not flag:
         raise PkmError(f"{name} is required")
     try:
-        return [float(a) for a in ctx.args]
+        vals = [float(a) for a in ctx.args]
     except ValueError:
         raise PkmError(f"{name}: expected numbers, got {' '.join(ctx.args)!r}") from None
+    bad = [a for a, v in zip(ctx.args, vals) if not np.isfinite(v)]
+    if bad:
+        raise PkmError(f"{name}: values must be finite numbers, got {' '.join(bad)}")
+    return vals
+
+
+MODEL_ARG = typer.Argument(..., metavar="MODEL", help=MODEL_HELP, show_default=False)
+SEED_HELP = "random seed (>= 0)"
 
 
 @app.command(context_settings=_VALUES)
-def ik(ctx: typer.Context, model: str,
+def ik(ctx: typer.Context, model: str = MODEL_ARG,
        pose: bool = typer.Option(False, "--pose", help="followed by the task coordinates; "
                                  "lengths in mm, angles in deg (pkmt5: x y z alpha beta)"),
        method: str = typer.Option("auto", help="auto | closed-form | numerical")):
     """Actuator values at one pose: pkmerror ik MODEL --pose x y z alpha beta."""
     try:
-        m = load_model(model)
+        m = _load(model)
         X = _pose_to_si(m, _values(ctx, pose, "--pose"))
         q = kinematics.inverse_kinematics(m, X, method=method)
         T = kinematics.task_pose(m, X)
@@ -80,17 +253,17 @@ def ik(ctx: typer.Context, model: str,
     for n, kind, v in zip(m.actuator_names, m.actuator_kinds, q):
         deg = kind == "R"
         t.add_row(n, f"{np.degrees(v) if deg else v:.6f}", "deg" if deg else "mm")
-    console.print(t)
+    _print_table(t)
     console.print("EE pose (R | O'):")
-    console.print(np.array2string(T[:3], precision=6, suppress_small=True))
+    console.print(np.array2string(T[:3], precision=6, suppress_small=True, max_line_width=200))
 
 
 @app.command(context_settings=_VALUES)
-def fk(ctx: typer.Context, model: str,
+def fk(ctx: typer.Context, model: str = MODEL_ARG,
        q: bool = typer.Option(False, "--q", help="followed by the actuator values (mm / deg)")):
     """Exact forward kinematics of the nominal machine: pkmerror fk MODEL --q q1 q2 ..."""
     try:
-        m = load_model(model)
+        m = _load(model)
         q = _values(ctx, q, "--q")
         if len(q) != m.n_actuators:
             raise PkmError(f"--q needs {m.n_actuators} values ({', '.join(m.actuator_names)}), "
@@ -101,18 +274,34 @@ def fk(ctx: typer.Context, model: str,
         _fail(exc)
     T = sol.T_ee[0]
     console.print(f"{m.name}: EE pose from exact FK (closure residual {sol.residual[0]:.2e} mm)")
-    console.print(np.array2string(T[:3], precision=6, suppress_small=True))
+    console.print(np.array2string(T[:3], precision=6, suppress_small=True, max_line_width=200))
+
+
+def _cond_text(c: float) -> str:
+    """A condition number of J_x as printed: singular ones are not worth 40 digits."""
+    if not np.isfinite(c) or c >= errormodel.SINGULAR_COND:
+        return f"singular (≥{errormodel.SINGULAR_COND:.0e})".replace("e+0", "e")
+    return f"{c:.3f}"
 
 
 @app.command()
-def check(model: str, samples: int = typer.Option(2000, help="workspace samples"),
-          seed: int = typer.Option(0, help="random seed")):
-    """Validate a model, sample its workspace, report reach and condition numbers."""
+def check(model: str = MODEL_ARG,
+          samples: int = typer.Option(2000, help="workspace samples (>= 1)"),
+          seed: int = typer.Option(0, help=SEED_HELP)):
+    """Validate a model, sample its workspace, report reach and condition numbers.
+
+    Exit code 0: every sampled pose is reachable and regular; 1: some pose is unreachable
+    or singular (condition number of J_x >= 1e8); 2: bad input.
+    """
     try:
-        m = load_model(model)
+        _at_least("--samples", samples, 1)
+        _at_least("--seed", seed, 0)
+        m = _load(model)
+        # the poses and their condition numbers are held whole; the blocks are small
+        _check_size("--samples", samples, memory=samples * (2 * len(m.task_names) * 8 + 9))
     except PkmError as exc:
         _fail(exc)
-    console.print(f"[bold]{m.name}[/]: {m.title}")
+    console.print(f"{m.name}: {m.title}")
     console.print(f"  limbs {[l.name for l in m.limbs]}, {m.n_joints} joints, actuators "
                   f"{list(m.actuator_names)}, {m.n_errors} named errors "
                   f"({m.error_kinds.count('angle')} angle, {m.error_kinds.count('length')} length)")
@@ -149,24 +338,33 @@ def check(model: str, samples: int = typer.Option(2000, help="workspace samples"
     t.add_column("quantity")
     t.add_column("value", justify="right")
     t.add_row("reachable poses", f"{reached.sum()} / {samples}")
-    ok = reached & np.isfinite(cond)
+    # a NaN condition number is a pose J_x could not even be factored at: singular too
+    singular = reached & ~(np.nan_to_num(cond, nan=np.inf) < errormodel.SINGULAR_COND)
+    ok = reached & ~np.isnan(cond)
     if ok.any():
-        t.add_row("condition number of J_x: min", f"{np.min(cond[ok]):.3f}")
-        t.add_row("condition number of J_x: median", f"{np.median(cond[ok]):.3f}")
-        t.add_row("condition number of J_x: max", f"{np.max(cond[ok]):.3f}")
+        t.add_row("condition number of J_x: min", _cond_text(np.min(cond[ok])))
+        t.add_row("condition number of J_x: median", _cond_text(np.median(cond[ok])))
+        t.add_row("condition number of J_x: max", _cond_text(np.max(cond[ok])))
+    t.add_row("singular poses (cond ≥ 1e8)", f"{singular.sum()} / {reached.sum()}")
     for k, v in fails.items():
         t.add_row(f"failed: {k}", str(v))
-    console.print(t)
-    if not reached.all():
+    _print_table(t)
+    if singular.any():
+        console.print(f"{m.name}: J_x is singular at {singular.sum()} of {reached.sum()} "
+                      f"reachable poses; the error model does not hold there")
+    if not reached.all() or singular.any():
         raise typer.Exit(code=1)
 
 
 @app.command()
-def validate(model: str, poses: int = typer.Option(50, "--poses", help="random poses of W"),
-             seed: int = typer.Option(0, help="random seed")):
+def validate(model: str = MODEL_ARG,
+             poses: int = typer.Option(50, "--poses", help="random poses of W (>= 1)"),
+             seed: int = typer.Option(0, help=SEED_HELP)):
     """Compare the EMJM with central differences of the exact model, and the s^2 law."""
     try:
-        m = load_model(model)
+        _at_least("--poses", poses, 1)
+        _at_least("--seed", seed, 0)
+        m = _load(model)
         with _progress() as prog:
             task = prog.add_task("validating", total=7)
             res = errormodel.validate(m, n_poses=poses, seed=seed,
@@ -180,105 +378,146 @@ def validate(model: str, poses: int = typer.Option(50, "--poses", help="random p
     t.add_column("worst rel. diff", justify="right")
     for n, sc, r, z in zip(res["names"], res["scale"], res["rel_err"], res["zero"]):
         t.add_row(n, f"{sc:.4g}", f"zero (abs {r:.1e})" if z else f"{r:.2e}")
-    console.print(t)
-    console.print(f"worst relative difference over non-zero columns: [bold]{res['worst_rel']:.2e}[/]")
+    _print_table(t)
+    console.print(f"worst relative difference over non-zero columns: {res['worst_rel']:.2e}")
     s = Table(title="second-order check: max |nonlinear - linear| over the poses")
     s.add_column("s (mm | deg)")
     s.add_column("position (mm)", justify="right")
     s.add_column("orientation (rad)", justify="right")
     for a, b, c in zip(res["sizes"], res["gap_position"], res["gap_orientation"]):
         s.add_row(f"{a:.3g}", f"{b:.3e}", f"{c:.3e}")
-    console.print(s)
+    _print_table(s)
     console.print(f"log-log slope: position {res['slope_position']:.3f}, orientation "
                   f"{res['slope_orientation']:.3f} (2 expected)")
     if res["worst_rel"] > 1e-6 or abs(res["slope_position"] - 2) > 0.2:
         raise typer.Exit(code=1)
 
 
+# Memory of one analyze run per pose, in units of one pose's J (6 x n_errors float64):
+# tracemalloc peak of run_study on pkmt5 grows by about 7 J per pose (1024 -> 4096 poses,
+# 200 Monte Carlo draws); 8 leaves a margin. The files hold about 2 J per pose.
+ANALYZE_MEMORY_FACTOR = 8
+ANALYZE_DISK_FACTOR = 2
+# emjm holds X (twice while sampling) for every pose, and about 2.5 J per pose of a block
+EMJM_BLOCK_FACTOR = 4
+
+
 @app.command()
-def analyze(model: str,
-            out: Path = typer.Option(..., "--out", help="output folder (written atomically)"),
-            samples: int = typer.Option(1024, "--samples", help="Sobol workspace samples"),
-            seed: int = typer.Option(0, "--seed", help="random seed"),
-            kappa: Optional[float] = typer.Option(None, "--kappa", help="baseline factor; "
+def analyze(model: str = MODEL_ARG,
+            out: Path = typer.Option(..., "--out", help="output folder: new, empty, or an "
+                                     "earlier pkmerror report (written atomically)"),
+            samples: int = typer.Option(1024, "--samples", help="Sobol workspace samples (>= 2)"),
+            seed: int = typer.Option(0, "--seed", help=SEED_HELP),
+            kappa: Optional[float] = typer.Option(None, "--kappa", help="baseline factor (> 0); "
                                                   "default: top-N / bottom-N"),
-            top: int = typer.Option(10, "--top", help="N of top-N / bottom-N"),
-            monte_carlo: int = typer.Option(200, "--monte-carlo", help="random error draws"),
+            top: int = typer.Option(10, "--top", help="N of top-N / bottom-N (1 to the number "
+                                    "of errors)"),
+            monte_carlo: int = typer.Option(200, "--monte-carlo", help="random error draws "
+                                            "(>= 0)"),
             validate_poses: int = typer.Option(10, "--validate-poses",
-                                               help="poses of the finite-difference check"),
+                                               help="poses of the finite-difference check "
+                                                    "(>= 0; 0 skips it)"),
             tolerance: List[str] = typer.Option([], "--tolerance", help="NAME=VALUE: the "
                                                 "tolerance of one error, mm or deg "
-                                                "(repeatable; default 0.1 mm / 0.1 deg)")):
+                                                "(repeatable; default 0.1 mm / 0.1 deg)"),
+            force: bool = typer.Option(False, "--force", help="write into a non-empty folder "
+                                       "pkmerror did not write (its files are never deleted)")):
     """The whole study: sensitivity, accuracy design, virtual assembly, report.html."""
-    from . import report, study
+    from . import outputs, report, study
     command = "pkmerror analyze " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["analyze"] \
         else f"pkmerror analyze {model} --out {out}"
     try:
-        m = load_model(model)
-        if kappa is not None and kappa <= 0:
-            raise PkmError(f"--kappa must be > 0, got {kappa}")
+        _at_least("--samples", samples, 2)
+        _at_least("--seed", seed, 0)
+        _at_least("--monte-carlo", monte_carlo, 0)
+        _at_least("--validate-poses", validate_poses, 0)
+        if kappa is not None and not (np.isfinite(kappa) and kappa > 0):
+            raise InputError(f"--kappa must be > 0, got {kappa}")
+        m = _load(model)
+        if not 1 <= top <= m.n_errors:
+            raise InputError(f"--top must be between 1 and the number of errors of {m.name} "
+                             f"({m.n_errors}), got {top}")
         tolerances = _tolerances(m, tolerance)
-        tmp = report.prepare_output(out)
-        try:
-            with _progress() as prog:
-                task = prog.add_task("starting", total=100)
+        per_pose = 6 * m.n_errors * 8
+        _check_size("--samples", samples, memory=ANALYZE_MEMORY_FACTOR * per_pose * samples,
+                    disk=ANALYZE_DISK_FACTOR * per_pose * samples, where=out)
+        with outputs.output_dir(out, force=force) as tmp, _progress() as prog:
+            task = prog.add_task("starting", total=100)
 
-                def say(msg, frac):
-                    prog.update(task, completed=int(100 * frac), description=msg)
+            def say(msg, frac):
+                prog.update(task, completed=int(100 * frac), description=msg)
 
-                st = study.run_study(m, n_samples=samples, seed=seed, kappa=kappa, top=top,
-                                     monte_carlo=monte_carlo, validate_poses=validate_poses,
-                                     tolerances=tolerances, progress=say)
-                prog.update(task, description="writing the report")
-                report.write_report(st, out, command=command, tmp=tmp)
-        except BaseException:
-            import shutil
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+            st = study.run_study(m, n_samples=samples, seed=seed, kappa=kappa, top=top,
+                                 monte_carlo=monte_carlo, validate_poses=validate_poses,
+                                 tolerances=tolerances, progress=say)
+            prog.update(task, description="writing the report")
+            report.write_report(st, out, command=command, tmp=tmp)
     except PkmError as exc:
         _fail(exc)
     _summary(st)
-    console.print(f"report: [bold]{out / 'report.html'}[/]")
+    console.print(f"report: {out / 'report.html'}")
+
+
+WRITTEN_BY = f"pkmerror {__version__}"
+
+
+def _is_pkmerror_nc(path: Path) -> bool:
+    """True if ``path`` is a netCDF (HDF5) file whose ``written_by`` attribute says pkmerror."""
+    import h5py
+    with h5py.File(path, "r") as f:
+        v = f.attrs.get("written_by", b"")
+    v = v.decode() if isinstance(v, bytes) else str(v)
+    return v.startswith("pkmerror")
 
 
 @app.command("emjm")
-def emjm_cmd(model: str,
-             out: Path = typer.Option(..., "--out", help="netCDF file to write (atomically)"),
-             samples: int = typer.Option(100000, "--samples", help="poses; for --sampler "
-                                         "grid, points per task coordinate"),
+def emjm_cmd(model: str = MODEL_ARG,
+             out: Path = typer.Option(..., "--out", help="netCDF file to write (atomically); "
+                                      "an existing file must be one pkmerror wrote"),
+             samples: int = typer.Option(100000, "--samples", help="poses (>= 1); for "
+                                         "--sampler grid, points per task coordinate"),
              sampler: str = typer.Option("sobol", "--sampler", help="sobol | random | grid"),
-             seed: int = typer.Option(0, "--seed", help="random seed"),
+             seed: int = typer.Option(0, "--seed", help=SEED_HELP),
              float32: bool = typer.Option(False, "--float32", help="store J as float32"),
-             workers: int = typer.Option(1, "--workers", help="processes"),
-             chunk: int = typer.Option(50000, "--chunk", help="poses per block")):
+             workers: int = typer.Option(1, "--workers", help="processes (>= 1)"),
+             chunk: int = typer.Option(50000, "--chunk", help="poses per block (>= 1)"),
+             force: bool = typer.Option(False, "--force", help="replace an existing file "
+                                        "pkmerror did not write")):
     """The EMJM over a dense workspace sample, streamed into a netCDF file in blocks.
 
     Memory stays bounded by --chunk whatever --samples is; the file holds J (pose,
     component, error), X (pose, task) and cond (pose), with names and units.
     """
-    import os
-
     import h5netcdf
     import h5py
 
-    from . import workspace
+    from . import outputs, workspace
     try:
-        m = load_model(model)
-        X = workspace.sample(m, samples, sampler, seed)
-        out = Path(out)
-        if out.suffix != ".nc":
-            raise PkmError(f"--out {str(out)!r}: use a .nc file name")
-        tmp = out.with_name(f".{out.name}.tmp-{os.getpid()}")
-        try:
-            tmp.parent.mkdir(parents=True, exist_ok=True)
-            fh = h5netcdf.File(tmp, "w")
-        except OSError as exc:
-            raise PkmError(f"--out {str(out)!r} is not writable: {exc}") from None
-        N, n = X.shape[0], m.n_errors
+        _at_least("--samples", samples, 1)
+        _at_least("--seed", seed, 0)
+        _at_least("--workers", workers, 1)
+        _at_least("--chunk", chunk, 1)
+        if sampler not in workspace.METHODS:
+            raise InputError(f"--sampler {sampler!r}: expected one of "
+                             f"{', '.join(workspace.METHODS)}")
+        m = _load(model)
+        k, n = len(m.task_names), m.n_errors
+        N = samples ** k if sampler == "grid" else samples
+        if sampler == "grid" and N > workspace.MAX_GRID_POSES:
+            raise InputError(f"--samples {samples} with --sampler grid gives {samples}^{k} = "
+                             f"{N} poses (> {workspace.MAX_GRID_POSES}); use fewer points "
+                             f"per axis or --sampler sobol")
+        item = 4 if float32 else 8
+        blk = max(1, min(chunk, N))
+        _check_size("--samples", samples,
+                    memory=2 * N * k * 8 + EMJM_BLOCK_FACTOR * blk * 6 * n * 8,
+                    disk=N * (6 * n * item + k * 8 + 8), where=out)
         singular = 0
-        try:
-            with fh as f, _progress() as prog:
-                f.dimensions = {"pose": N, "component": 6, "error": n, "task": X.shape[1]}
+        with outputs.output_file(out, force=force, suffix=".nc",
+                                 recognise=_is_pkmerror_nc) as tmp:
+            X = workspace.sample(m, samples, sampler, seed)
+            with h5netcdf.File(tmp, "w") as f, _progress() as prog:
+                f.dimensions = {"pose": N, "component": 6, "error": n, "task": k}
                 strs = h5py.string_dtype()
                 for name, dim, vals in (
                         ("component", "component", ["dp_x", "dp_y", "dp_z", "dth_x", "dth_y",
@@ -289,10 +528,10 @@ def emjm_cmd(model: str,
                     v = f.create_variable(name, (dim,), dtype=strs)
                     v[:] = np.array(vals, dtype=object)
                 f.attrs.update({"model": m.name, "sampler": sampler, "seed": seed,
+                                "written_by": WRITTEN_BY,
                                 "units": "J: mm/mm, mm/rad, rad/mm, rad/rad; X: mm, rad",
                                 "description": "error mapping Jacobian dX = J dg, actuators "
                                                "locked; NaN rows at singular poses"})
-                blk = max(1, min(chunk, N))
                 J = f.create_variable("J", ("pose", "component", "error"),
                                       dtype="f4" if float32 else "f8", chunks=(blk, 6, n))
                 xv = f.create_variable("X", ("pose", "task"), dtype="f8")
@@ -307,10 +546,6 @@ def emjm_cmd(model: str,
                     cv[s0:s0 + len(Xc)] = c
                     singular += int(np.sum(c > errormodel.SINGULAR_COND))
                     prog.advance(task, len(Xc))
-            tmp.replace(out)
-        finally:
-            if tmp.exists():
-                tmp.unlink()
     except PkmError as exc:
         _fail(exc)
     console.print(f"{out}: J ({N} poses x 6 x {n}, {'float32' if float32 else 'float64'}), "
@@ -342,7 +577,7 @@ def _summary(st) -> None:
     for cls in ("variance", "seed"):
         ds = {"variance": st.variance, "seed": st.seed}[cls]
         vital = [str(e) for e, l in zip(ds["error"].values, ds["label"].values) if l == "vital"]
-        console.print(f"[bold]{cls} ranking[/] vital: {', '.join(vital)}")
+        console.print(f"{cls} ranking vital: {', '.join(vital)}")
         t = Table(title=f"accuracy design, {cls} classification (improvement vs baseline, %)")
         for c in ("scenario", "map", "max", "mean", "impr. max %", "impr. mean %"):
             t.add_column(c, justify="right")
@@ -350,14 +585,14 @@ def _summary(st) -> None:
             if r["map"] in ("dp_norm", "dth_norm"):
                 t.add_row(r["scenario"], r["map"], f"{r['max']:.4g}", f"{r['mean']:.4g}",
                           f"{r['improvement_max_%']:.2f}", f"{r['improvement_mean_%']:.2f}")
-        console.print(t)
+        _print_table(t)
     t = Table(title="virtual assembly at home: exact FK (linear prediction)")
     for c in ("ranking", "errors", "|dp| mm", "|dθ| rad"):
         t.add_column(c, justify="right")
     for (cls, which), a in st.assembly.items():
         t.add_row(cls, f"{which} only", f"{a.position_error:.4g} ({a.position_error_linear:.4g})",
                   f"{a.orientation_error:.3e} ({a.orientation_error_linear:.3e})")
-    console.print(t)
+    _print_table(t)
 
 
 def _register_command_modules() -> None:

@@ -6,14 +6,17 @@ goes through :func:`output_dir`, and every command that writes one file through
 
 - The work is written into a temporary sibling folder; nothing appears in the target until
   the work is complete, and an interrupted or failed run (exception, SIGINT, SIGTERM,
-  MemoryError) leaves no temporary folder behind.
-- A folder we wrote holds a manifest (``MANIFEST``) listing its files. An earlier pkmerror
-  folder (recognised by its manifest) is replaced as a whole.
+  SIGHUP, MemoryError) leaves no temporary folder behind, nor any parent folder it created.
+- A folder we wrote holds a manifest (:data:`MANIFEST`) listing its files. An earlier
+  pkmerror folder (recognised by its manifest) is replaced as a whole.
 - A non-empty folder holding anything that is not in its manifest is refused
   (:class:`~pkmerror.errors.InputError`). With ``force`` the new files are moved in beside
-  the foreign ones, and only files listed in the old manifest are ever deleted.
+  the foreign ones; only files listed in the old manifest are ever deleted or replaced, and
+  a new file whose name is taken by a foreign file is refused rather than overwritten.
+- The folder is checked again just before the commit, so files a user puts into it while
+  a long run is going are never deleted either.
 - The working directory and its parents are refused as targets.
-- Folders are created with mode 0755 (subject to the umask), files 0644.
+- Folders are created with mode 0755, files 0644.
 """
 from __future__ import annotations
 
@@ -42,15 +45,17 @@ def read_manifest(folder: Path) -> list[str] | None:
     files = data.get("files") if isinstance(data, dict) else None
     if not isinstance(files, list) or not all(isinstance(f, str) for f in files):
         return None
+    # a manifest naming paths outside its folder is not one of ours
+    if any(Path(f).is_absolute() or ".." in Path(f).parts for f in files):
+        return None
     return files
 
 
 def _foreign(folder: Path, listed: list[str] | None) -> list[str]:
     """Files and folders in ``folder`` that its manifest does not account for."""
     listed = set(listed or [])
-    dirs = {str(Path(f).parent) for f in listed} | {"."}
-    # every ancestor folder of a listed file is ours too
-    for f in list(listed):
+    dirs = {"."}
+    for f in listed:                       # every ancestor folder of a listed file is ours
         for p in Path(f).parents:
             dirs.add(str(p))
     out = []
@@ -68,14 +73,24 @@ def _foreign(folder: Path, listed: list[str] | None) -> list[str]:
     return sorted(out)
 
 
+def _refuse_foreign(out: Path, foreign: list[str], option: str) -> None:
+    shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3
+                                      else "")
+    raise InputError(f"{option} {str(out)!r} is not empty and was not written by pkmerror "
+                     f"(it holds {shown}); choose another folder, or add --force to "
+                     f"write beside those files (they are never deleted)")
+
+
 def check_output_dir(out: Path, force: bool = False, option: str = "--out") -> list[str]:
     """Refuse an output folder we must not write; return the foreign entries ``force``
     keeps (empty when the folder is new, empty, or an earlier pkmerror folder)."""
     out = Path(out)
+    if not str(out).strip():
+        raise InputError(f"{option}: empty folder name")
     try:
         target = out.resolve()
         cwd = Path.cwd().resolve()
-    except OSError as exc:
+    except (OSError, RuntimeError) as exc:
         raise InputError(f"{option} {str(out)!r}: cannot resolve the path: {exc}") from None
     if target == cwd or target in cwd.parents:
         raise InputError(f"{option} {str(out)!r} is the working directory or one of its "
@@ -86,61 +101,112 @@ def check_output_dir(out: Path, force: bool = False, option: str = "--out") -> l
         return []
     foreign = _foreign(out, read_manifest(out))
     if foreign and not force:
-        shown = ", ".join(foreign[:3]) + (f" and {len(foreign) - 3} more" if len(foreign) > 3
-                                          else "")
-        raise InputError(f"{option} {str(out)!r} is not empty and was not written by pkmerror "
-                         f"(it holds {shown}); choose another folder, or add --force to "
-                         f"write beside those files (they are never deleted)")
+        _refuse_foreign(out, foreign, option)
     return foreign
+
+
+# signals that end a run: each raises SystemExit inside the block so cleanup code runs
+# (SIGINT already raises KeyboardInterrupt)
+_SIGNALS = tuple(getattr(signal, s) for s in ("SIGTERM", "SIGHUP") if hasattr(signal, s))
 
 
 @contextlib.contextmanager
 def _signals_raise():
-    """SIGTERM raises SystemExit inside the block so that cleanup code runs (SIGINT
-    already raises KeyboardInterrupt)."""
+    """Inside the block, SIGTERM and SIGHUP raise SystemExit(128 + signal) so that
+    ``finally`` clauses run; the previous handlers come back on exit."""
     def handler(signum, frame):
         raise SystemExit(128 + signum)
+    old = {}
     try:
-        old = signal.signal(signal.SIGTERM, handler)
+        for s in _SIGNALS:
+            prev = signal.getsignal(s)
+            if prev is signal.SIG_IGN:     # nohup and friends: keep ignoring it
+                continue
+            old[s] = signal.signal(s, handler)
     except ValueError:                     # not the main thread: leave signals alone
-        yield
-        return
+        for s, prev in old.items():
+            signal.signal(s, prev)
+        old = {}
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, old)
+        for s, prev in old.items():
+            signal.signal(s, prev if prev is not None else signal.SIG_DFL)
 
 
-def _mkdir_0755(path: Path) -> None:
-    path.mkdir(parents=True, exist_ok=True)
-    with contextlib.suppress(OSError):
-        os.chmod(path, 0o755)
+def _mkdir_0755(path: Path) -> list[Path]:
+    """Create ``path`` and its missing parents (mode 0755); return the folders created,
+    outermost first, so that a failed run can remove them again."""
+    path = Path(path)
+    missing = []
+    p = path
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    created = []
+    for d in reversed(missing):
+        try:
+            d.mkdir()
+        except FileExistsError:
+            if not d.is_dir():
+                _rmdirs(created)
+                raise
+            continue
+        except OSError:
+            _rmdirs(created)
+            raise
+        created.append(d)
+        with contextlib.suppress(OSError):
+            os.chmod(d, 0o755)
+    if not path.is_dir():
+        _rmdirs(created)
+        raise NotADirectoryError(20, "Not a directory", str(path))
+    return created
+
+
+def _rmdirs(created: list[Path]) -> None:
+    """Remove the folders :func:`_mkdir_0755` created, innermost first, if still empty."""
+    for d in reversed(created):
+        with contextlib.suppress(OSError):
+            d.rmdir()
+
+
+def _not_writable(option: str, out: Path, exc: OSError) -> InputError:
+    return InputError(f"{option} {str(out)!r} is not writable: {exc.strerror or exc}")
 
 
 @contextlib.contextmanager
 def output_dir(out, force: bool = False, option: str = "--out"):
     """Context manager: yields a temporary folder to write into; on success its files are
-    moved into ``out`` with a manifest (see the module notes), on any failure it is removed.
+    moved into ``out`` with a manifest (see the module notes), on any failure or signal it
+    is removed, with any parent folder it had to create.
+
+    ``option`` names the target in messages (``--out`` for the CLI).
 
     >>> with output_dir("out/report") as tmp:      # doctest: +SKIP
     ...     (tmp / "summary.md").write_text("...")
     """
     out = Path(out)
-    foreign = check_output_dir(out, force, option)
+    check_output_dir(out, force, option)
     parent = out.parent if str(out.parent) else Path(".")
+    created: list[Path] = []
     try:
-        _mkdir_0755(parent)
+        created = _mkdir_0755(parent)
         tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
         os.chmod(tmp, 0o755)
     except OSError as exc:
-        raise InputError(f"{option} {str(out)!r} is not writable: "
-                         f"{exc.strerror or exc}") from None
+        _rmdirs(created)
+        raise _not_writable(option, out, exc) from None
+    ok = False
     try:
         with _signals_raise():
             yield tmp
-            _commit(tmp, out, foreign)
+            _commit(tmp, out, force, option)
+            ok = True
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
+        if not ok:
+            _rmdirs(created)
 
 
 def _listing(folder: Path) -> list[str]:
@@ -154,7 +220,21 @@ def _write_manifest(folder: Path, files: list[str]) -> None:
                                                "files": files}, indent=1) + "\n")
 
 
-def _commit(tmp: Path, out: Path, foreign: list[str]) -> None:
+def _collisions(out: Path, files: list[str], old_listed: list[str]) -> list[str]:
+    """New files that would overwrite something pkmerror did not write in ``out``."""
+    old = set(old_listed)
+    bad = []
+    for f in files:
+        dst = out / f
+        if dst.is_dir() or ((dst.exists() or dst.is_symlink()) and f not in old):
+            bad.append(f)
+        for a in Path(f).parents:
+            if str(a) != "." and (out / a).exists() and not (out / a).is_dir():
+                bad.append(str(a))
+    return sorted(set(bad))
+
+
+def _commit(tmp: Path, out: Path, force: bool = False, option: str = "--out") -> None:
     files = _listing(tmp)
     _write_manifest(tmp, files)
     for p in tmp.rglob("*"):
@@ -163,10 +243,17 @@ def _commit(tmp: Path, out: Path, foreign: list[str]) -> None:
     if not out.exists():
         tmp.rename(out)
         return
+    if not out.is_dir():
+        raise InputError(f"{option} {str(out)!r} exists and is not a folder")
+    # look again: the folder may have changed during a long run
     old_listed = read_manifest(out) or []
+    foreign = _foreign(out, old_listed)
+    if foreign and not force:
+        _refuse_foreign(out, foreign, option)
     if not foreign:
         # an earlier pkmerror folder (or an empty one): swap whole folders, then drop the old
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+        old.rmdir()
         out.rename(old)
         try:
             tmp.rename(out)
@@ -175,11 +262,16 @@ def _commit(tmp: Path, out: Path, foreign: list[str]) -> None:
             raise
         shutil.rmtree(old, ignore_errors=True)
         return
-    # --force beside foreign files: move ours in file by file; delete only what the old
-    # manifest lists and the new one does not
+    # --force beside foreign files: move ours in file by file; never overwrite a foreign
+    # file, delete only what the old manifest lists and the new one does not
+    bad = _collisions(out, files, old_listed)
+    if bad:
+        raise InputError(f"{option} {str(out)!r}: the new files would replace "
+                         f"{', '.join(bad[:3])}{' and more' if len(bad) > 3 else ''}, which "
+                         f"pkmerror did not write; move them away or choose another folder")
     for f in files:
         dst = out / f
-        dst.parent.mkdir(parents=True, exist_ok=True)
+        _mkdir_0755(dst.parent)
         os.replace(tmp / f, dst)
     for f in set(old_listed) - set(files):
         with contextlib.suppress(OSError):
@@ -191,34 +283,51 @@ def _commit(tmp: Path, out: Path, foreign: list[str]) -> None:
 def output_file(out, force: bool = False, option: str = "--out", suffix: str | None = None,
                 recognise=None):
     """Context manager for one output file: yields a temporary path beside ``out``; on
-    success it replaces ``out`` atomically, on failure it is removed.
+    success it replaces ``out`` atomically, on failure or signal it is removed (with any
+    parent folder it had to create).
 
     ``out`` must not be a folder. An existing file is replaced only if ``recognise(path)``
     says pkmerror wrote it, or with ``force``. ``suffix`` (e.g. ".nc") is required of the
     name.
     """
     out = Path(out)
-    if suffix and out.suffix != suffix:
-        raise InputError(f"{option} {str(out)!r}: use a {suffix} file name")
+    if not out.name:
+        raise InputError(f"{option} {str(out)!r}: give a file name")
     if out.is_dir():
         raise InputError(f"{option} {str(out)!r} is a folder; give a file name")
-    if out.exists() and not force and not (recognise is not None and recognise(out)):
+    if suffix and out.suffix != suffix:
+        raise InputError(f"{option} {str(out)!r}: use a {suffix} file name")
+    if out.exists() and not out.is_file():
+        raise InputError(f"{option} {str(out)!r} exists and is not a regular file")
+    if out.exists() and not force and not (recognise is not None and _recognised(recognise, out)):
         raise InputError(f"{option} {str(out)!r} exists and is not a file pkmerror wrote; "
                          f"choose another name or add --force to replace it")
     parent = out.parent if str(out.parent) else Path(".")
+    created: list[Path] = []
     try:
-        _mkdir_0755(parent)
+        created = _mkdir_0755(parent)
         fd, name = tempfile.mkstemp(prefix=f".{out.name}.tmp-", dir=parent)
         os.close(fd)
     except OSError as exc:
-        raise InputError(f"{option} {str(out)!r} is not writable: "
-                         f"{exc.strerror or exc}") from None
+        _rmdirs(created)
+        raise _not_writable(option, out, exc) from None
     tmp = Path(name)
+    ok = False
     try:
         with _signals_raise():
             yield tmp
             os.chmod(tmp, 0o644)
             os.replace(tmp, out)
+            ok = True
     finally:
         with contextlib.suppress(OSError):
             tmp.unlink()
+        if not ok:
+            _rmdirs(created)
+
+
+def _recognised(recognise, path: Path) -> bool:
+    try:
+        return bool(recognise(path))
+    except Exception:                      # an unreadable file is not one of ours
+        return False

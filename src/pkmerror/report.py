@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["write_report", "prepare_output", "figure_ssi", "figure_variance", "figure_maps",
+__all__ = ["write_report", "figure_ssi", "figure_variance", "figure_maps",
            "figure_comparison", "figure_mechanism"]
 
 _COL = {"vital": "#c0392b", "trivial": "#2e86c1", "": "#9a9a9a"}
@@ -43,42 +43,6 @@ def _save(fig, path, title=None, dpi=100):
     plt.close(fig)
 
 
-def prepare_output(out: Path) -> Path:
-    """Check that ``out`` can be written, before any work; return a fresh temporary folder.
-
-    Raises :class:`InputError` naming the folder if it cannot be created or written.
-    """
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"output folder {str(out)!r} exists and is not a folder")
-    parent = out.parent if str(out.parent) else Path(".")
-    try:
-        parent.mkdir(parents=True, exist_ok=True)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
-    except OSError as exc:
-        raise InputError(f"output folder {str(out)!r} is not writable: {exc.strerror}") from None
-    return tmp
-
-
-def _commit(tmp: Path, out: Path) -> None:
-    """Move the finished temporary folder into place (replacing an older report)."""
-    old = None
-    try:
-        if out.exists():
-            old = out.with_name(f".{out.name}.old-{os.getpid()}")
-            out.rename(old)
-        tmp.rename(out)
-    except BaseException:
-        # put the older report back and drop the new one: never leave the target missing
-        if old is not None and not out.exists():
-            old.rename(out)
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-
-
-# --------------------------------------------------------------------------- figures
 def figure_ssi(ds, path):
     """Seed Figure 4: SSI per error in the four panels, with the baseline lines."""
     plt = _plt()
@@ -373,12 +337,21 @@ def _img(path):
 
 # --------------------------------------------------------------------------- the report
 def write_report(study, out, command: str = "", progress=None, tmp: Path | None = None) -> Path:
-    """Write figures (PNG), tables (CSV), datasets (netCDF) and ``report.html`` into ``out``."""
+    """Write figures (PNG), tables (CSV), datasets (netCDF) and ``report.html`` into ``out``.
+
+    With ``tmp`` (the folder :func:`pkmerror.outputs.output_dir` yields, as the CLI does)
+    everything is written into ``tmp`` and the caller commits it to ``out``; without it
+    the report goes through ``output_dir(out)`` here (atomic, never over foreign files).
+    """
+    import contextlib
+
     import xarray as xr
+
+    from .outputs import output_dir
     say = progress or (lambda msg: None)
     out = Path(out)
-    tmp = tmp or prepare_output(out)
-    try:
+    with (contextlib.nullcontext(Path(tmp)) if tmp is not None
+          else output_dir(out, option="output folder")) as tmp:
         fig, tab, dat = tmp / "figures", tmp / "tables", tmp / "data"
         for d in (fig, tab, dat):
             d.mkdir()
@@ -435,10 +408,6 @@ def write_report(study, out, command: str = "", progress=None, tmp: Path | None 
         say("report.html")
         _html(study, tmp, command, figs)
         (tmp / "summary.md").write_text(summary_markdown(study, command))
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    _commit(tmp, out)
     return out
 
 
