@@ -17,7 +17,7 @@ R_REF = [[0.812620, 0.130506, 0.567994], [-0.061452, 0.988360, -0.139173],
 
 
 def run(*args):
-    return runner.invoke(app, [str(a) for a in args])
+    return runner.invoke(app, [str(a) for a in args], prog_name="pkmerror")
 
 
 def text(result):
@@ -80,12 +80,44 @@ def test_check_samples():
     assert re.search(r"reachable poses\s*│\s*50 / 50", r.output), r.output
     assert "51 named errors (9 angle, 42 length)" in r.output
     assert "condition number of J_x: median" in r.output
+    assert re.search(r"singular poses \(cond ≥ 1e8\)\s*│\s*0 / 50", r.output), r.output
+    assert "singular (" not in r.output
+
+
+def test_check_reports_a_singular_workspace(monkeypatch):
+    # J_x made singular at every other pose (condition number 1e40): printed as such, not
+    # as a 40-digit number, and check exits 1
+    from pkmerror import errormodel
+    real = errormodel.emjm
+
+    seen = []
+
+    def singular(m, X, **kw):
+        J, c = real(m, X, **kw)
+        c = np.array(c, dtype=float)
+        c[X[:, 0] > 0] = 1e40              # singular wherever x > 0 mm
+        seen.extend(X[:, 0] > 0)
+        return J, c
+
+    monkeypatch.setattr(errormodel, "emjm", singular)
+    r = run("check", "pkmt5", "--samples", 20)
+    k = int(np.sum(seen))
+    assert len(seen) == 20 and 0 < k < 20
+    assert r.exit_code == 1, text(r)
+    assert re.search(r"condition number of J_x: max\s*│\s*singular \(≥1e8\)", r.output)
+    assert re.search(r"condition number of J_x: min\s*│\s*\d+\.\d{3}\s*│", r.output)
+    assert re.search(rf"singular poses \(cond ≥ 1e8\)\s*│\s*{k} / 20", r.output), r.output
+    assert f"J_x is singular at {k} of 20 reachable poses" in r.output
+    assert not re.search(r"\d{12,}", r.output)
+    from pkmerror.cli import _cond_text
+    assert _cond_text(99999999.0) == "99999999.000"
+    assert _cond_text(1e8) == _cond_text(np.inf) == _cond_text(np.nan) == "singular (≥1e8)"
 
 
 def test_model_file_path_and_R_actuators_in_degrees(fivebar_path):
     r = run("ik", fivebar_path, "--pose", 0, 450)
     assert r.exit_code == 0, text(r)
-    assert "fivebar: inverse kinematics" in " ".join(r.output.split())
+    assert "fivebar: inverse kinematics" in r.output
     q = actuator_table(r.output)
     # elbow-out five-bar at (0, 450): 120.3176 and 59.6824 deg, printed in deg as fk reads them
     np.testing.assert_allclose(list(q.values()), [120.317553, 59.682447], atol=2e-6)
@@ -101,14 +133,14 @@ def test_bad_model_path(tmp_path, cmd):
     missing = tmp_path / "nowhere" / "machine.toml"
     r = run(cmd[0], missing, *cmd[1:])
     assert r.exit_code == 2, text(r)
-    out = " ".join(text(r).split())          # Rich wraps long lines
-    assert "machine.toml" in out and "not found" in out
+    # one plain line, never wrapped whatever the path length or the terminal width
+    assert text(r) == f"error: model file '{missing}' not found\n"
 
 
 def test_bad_builtin_name():
     r = run("ik", "pkmt9", "--pose", 0, 0, -800, 0, 0)
     assert r.exit_code == 2
-    assert "no built-in model 'pkmt9'" in " ".join(text(r).split())
+    assert text(r).startswith("error: no built-in model 'pkmt9' (built-in: ")
 
 
 def test_invalid_model_file(tmp_path, fivebar_path):
@@ -116,17 +148,18 @@ def test_invalid_model_file(tmp_path, fivebar_path):
     p.write_text(fivebar_path.read_text().replace('type = "R"', 'type = "Q"', 1))
     r = run("check", p, "--samples", 5)
     assert r.exit_code == 2
-    out = " ".join(text(r).split())
+    out = text(r)
+    assert out.count("\n") == 1 and out.startswith("error: ")
     assert "unknown joint type 'Q'" in out and "joint[0] (R1).type" in out
 
 
 def test_bad_pose_arguments():
     r = run("ik", "pkmt5", "--pose", 0, 0, -800)
     assert r.exit_code == 2
-    assert "--pose needs 5 values (x, y, z, alpha, beta), got 3" in " ".join(text(r).split())
+    assert text(r) == "error: --pose needs 5 values (x, y, z, alpha, beta), got 3\n"
     r = run("ik", "pkmt5", "--pose", 0, 0, -1000, 0, 0)
     assert r.exit_code == 2
-    assert "outside the workspace" in " ".join(text(r).split())
+    assert "outside the workspace" in text(r) and text(r).count("\n") == 1
     r = run("fk", "pkmt5", "--q", 1, 2)
     assert r.exit_code == 2
-    assert "--q needs 5 values" in " ".join(text(r).split())
+    assert text(r).startswith("error: --q needs 5 values")
