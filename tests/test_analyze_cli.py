@@ -6,15 +6,23 @@ renderers are replaced by writers of a 1 x 1 PNG so that the command runs in sec
 from __future__ import annotations
 
 import base64
+import os
 import re
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+import pkmerror
 from pkmerror import report
 from pkmerror.cli import app
+
+SRC = str(Path(pkmerror.__file__).resolve().parents[1])
 
 TINY_PNG = base64.b64decode("iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mNk"
                             "YPhfDwAChwGA60e6kgAAAABJRU5ErkJggg==")
@@ -37,7 +45,7 @@ def fast_figures(monkeypatch):
 
 
 def flat(text: str) -> str:
-    """Rich wraps long lines; compare with the whitespace collapsed."""
+    """HTML breaks lines where it likes; compare with the whitespace collapsed."""
     return re.sub(r"\s+", " ", text)
 
 
@@ -68,7 +76,7 @@ def test_analyze_refuses_a_bad_kappa(runner, tmp_path, kappa):
     out = tmp_path / "study"
     res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(out), "--kappa", kappa, *FAST])
     assert res.exit_code == 2, res.output
-    assert "kappa must be > 0" in flat(res.output)
+    assert res.output == f"error: --kappa must be > 0, got {float(kappa)}\n"
     assert list(tmp_path.iterdir()) == []
 
 
@@ -80,11 +88,19 @@ def test_analyze_refuses_an_unknown_model(runner, tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
-def test_analyze_failure_in_the_study_leaves_nothing(runner, tmp_path):
-    # --samples 1 passes the option parser but not run_study: exit 2, no folder left
-    res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(tmp_path / "s"), "--samples", "1"])
+def test_analyze_failure_in_the_study_leaves_nothing(runner, tmp_path, monkeypatch):
+    # an input error found deep in the study: exit 2, no folder and no temporary left
+    from pkmerror import study
+    from pkmerror.errors import InputError
+
+    def failing(m, **kw):
+        kw["progress"]("halfway", 0.5)
+        raise InputError("injected: tolerance of L1.A1.x is not finite")
+
+    monkeypatch.setattr(study, "run_study", failing)
+    res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(tmp_path / "a" / "s"), *FAST])
     assert res.exit_code == 2, res.output
-    assert "n_samples must be at least 2" in flat(res.output)
+    assert res.output == "error: injected: tolerance of L1.A1.x is not finite\n"
     assert list(tmp_path.iterdir()) == []
 
 
@@ -93,7 +109,7 @@ def test_analyze_unwritable_output(runner, tmp_path):
     out = tmp_path / "afile" / "study"
     res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(out), *FAST])
     assert res.exit_code == 2, res.output
-    assert "not writable" in flat(res.output) and "afile" in res.output
+    assert res.output == f"error: --out '{out}' is not writable: Not a directory\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
 
 
@@ -125,7 +141,7 @@ def test_analyze_tolerance_option(tmp_path, monkeypatch):
     monkeypatch.setattr(study_mod, "run_study", spy)
     import pkmerror.report as report_mod
     monkeypatch.setattr(report_mod, "write_report", lambda st, out, command="", tmp=None: (
-        __import__("shutil").rmtree(tmp, ignore_errors=True)))
+        (tmp / "summary.md").write_text("stub")))
     r = CliRunner().invoke(app, ["analyze", "pkmt5", "--out", str(tmp_path / "o"), "--samples",
                                  "32", "--monte-carlo", "2", "--validate-poses", "0",
                                  "--tolerance", "L2.rail.ry=0.05", "--tolerance", "L1.A1.x=0.2"])
@@ -136,5 +152,88 @@ def test_analyze_tolerance_option(tmp_path, monkeypatch):
                      (["--tolerance", "L1.A1.x=-1"], "L1.A1.x"),
                      (["--tolerance", "L1.A1.x"], "NAME=VALUE")):
         r = CliRunner().invoke(app, ["analyze", "pkmt5", "--out", str(tmp_path / "p"), *bad])
-        assert r.exit_code == 2 and msg in r.output, r.output
+        assert r.exit_code == 2 and msg in r.output and r.output.count("\n") == 1, r.output
         assert not (tmp_path / "p").exists()
+
+
+def snapshot(folder: Path) -> dict:
+    return {str(p.relative_to(folder)): p.read_bytes() if p.is_file() else None
+            for p in sorted(folder.rglob("*"))}
+
+
+def test_a_user_file_in_the_output_folder_survives(runner, fast_figures, tmp_path):
+    out = tmp_path / "study"
+    out.mkdir()
+    (out / "notes.txt").write_text("the user's notes")
+    (out / "report.html").write_text("the user's own page")
+    before = snapshot(tmp_path)
+    # refused without --force: nothing written, nothing deleted
+    res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(out), *FAST])
+    assert res.exit_code == 2, res.output
+    assert res.output.startswith(f"error: --out '{out}' is not empty and was not written by "
+                                 f"pkmerror") and "--force" in res.output
+    assert snapshot(tmp_path) == before
+    # with --force, a foreign file of the name of ours is never overwritten
+    res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(out), "--force", *FAST])
+    assert res.exit_code == 2 and "would replace report.html" in res.output, res.output
+    assert snapshot(tmp_path) == before
+    (out / "report.html").unlink()
+    res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(out), "--force", *FAST])
+    assert res.exit_code == 0, res.output + repr(res.exception)
+    assert (out / "notes.txt").read_text() == "the user's notes"
+    assert (out / "report.html").is_file() and (out / "figures" / "fig4_ssi_panels.png").is_file()
+    # again, with --force: the earlier report is replaced, the notes stay
+    res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(out), "--force", *FAST])
+    assert res.exit_code == 0, res.output
+    assert (out / "notes.txt").read_text() == "the user's notes"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["study"]
+
+
+def test_an_earlier_report_is_replaced_without_force(runner, fast_figures, tmp_path):
+    out = tmp_path / "study"
+    assert runner.invoke(app, ["analyze", "pkmt5", "--out", str(out), *FAST]).exit_code == 0
+    (out / "figures" / "stale.png").write_bytes(TINY_PNG)       # not in the manifest
+    res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(out), *FAST])
+    assert res.exit_code == 2 and "figures/stale.png" in res.output, res.output
+    (out / "figures" / "stale.png").unlink()
+    first = snapshot(out)
+    res = runner.invoke(app, ["analyze", "pkmt5", "--out", str(out), "--seed", "3", *FAST])
+    assert res.exit_code == 0, res.output
+    second = snapshot(out)
+    assert second.keys() == first.keys()
+    assert second["tables/variance_shares.csv"] != first["tables/variance_shares.csv"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["study"]
+
+
+def test_analyze_refuses_the_working_directory(runner, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "precious.txt").write_text("x")
+    for out in (".", str(tmp_path), str(tmp_path.parent)):
+        res = runner.invoke(app, ["analyze", "pkmt5", "--out", out, "--force", *FAST])
+        assert res.exit_code == 2, res.output
+        assert "is the working directory or one of its parents" in res.output
+    assert snapshot(tmp_path) == {"precious.txt": b"x"}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_analyze_interrupted_leaves_nothing(tmp_path, sig):
+    # a real run in a subprocess, interrupted once its temporary folder exists
+    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    p = subprocess.Popen([sys.executable, "-m", "pkmerror", "analyze", "pkmt5", "--out",
+                          str(tmp_path / "new" / "study"), "--samples", "20000"], env=env,
+                         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while not list(tmp_path.glob("new/.study.tmp-*")):
+            assert p.poll() is None, p.communicate()
+            assert time.monotonic() - t0 < 120, "the run never started"
+            time.sleep(0.02)
+        p.send_signal(sig)
+        stdout, stderr = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode != 0, stdout
+    assert "Traceback" not in stderr, stderr
+    assert list(tmp_path.iterdir()) == []          # not even the parent folder it made
