@@ -110,6 +110,8 @@ CASES = {
                             ["--kappa must be > 0, got nan"]),
     "ik --pose nan": (["ik", "pkmt5", "--pose", "nan", 0, -800, 0, 0],
                       ["--pose: values must be finite numbers, got nan"]),
+    "ik --method bogus": (["ik", "pkmt5", "--method", "bogus", "--pose", 0, 0, -800, 0, 0],
+                          ["--method 'bogus'", "closed-form"]),
     "fk --q inf": (["fk", "pkmt5", "--q", 1, 2, "inf", 4, 5], ["--q: values must be finite"]),
     "not an integer": (["check", "pkmt5", "--samples", "many"],
                        ["'--samples'", "integer", "pkmerror check --help"]),

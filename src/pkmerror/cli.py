@@ -230,6 +230,7 @@ def _values(ctx: typer.Context, flag: bool, name: str) -> List[float]:
 
 MODEL_ARG = typer.Argument(..., metavar="MODEL", help=MODEL_HELP, show_default=False)
 SEED_HELP = "random seed (>= 0)"
+IK_METHODS = ("auto", "closed-form", "numerical")
 
 
 @app.command(context_settings=_VALUES)
@@ -239,6 +240,8 @@ def ik(ctx: typer.Context, model: str = MODEL_ARG,
        method: str = typer.Option("auto", help="auto | closed-form | numerical")):
     """Actuator values at one pose: pkmerror ik MODEL --pose x y z alpha beta."""
     try:
+        if method not in IK_METHODS:
+            raise InputError(f"--method {method!r}: expected one of {', '.join(IK_METHODS)}")
         m = _load(model)
         X = _pose_to_si(m, _values(ctx, pose, "--pose"))
         q = kinematics.inverse_kinematics(m, X, method=method)
@@ -417,7 +420,8 @@ def analyze(model: str = MODEL_ARG,
             validate_poses: int = typer.Option(10, "--validate-poses",
                                                help="poses of the finite-difference check "
                                                     "(>= 0; 0 skips it)"),
-            tolerance: List[str] = typer.Option([], "--tolerance", help="NAME=VALUE: the "
+            tolerance: List[str] = typer.Option([], "--tolerance", metavar="NAME=VALUE",
+                                                help="NAME=VALUE: the "
                                                 "tolerance of one error, mm or deg "
                                                 "(repeatable; default 0.1 mm / 0.1 deg)"),
             force: bool = typer.Option(False, "--force", help="write into a non-empty folder "
@@ -485,8 +489,10 @@ def emjm_cmd(model: str = MODEL_ARG,
                                         "pkmerror did not write")):
     """The EMJM over a dense workspace sample, streamed into a netCDF file in blocks.
 
-    Memory stays bounded by --chunk whatever --samples is; the file holds J (pose,
-    component, error), X (pose, task) and cond (pose), with names and units.
+    J is computed and written --chunk poses at a time, so memory holds one block of J
+    plus the poses themselves (16 bytes per pose and task coordinate); the file holds J
+    (pose, component, error), X (pose, task) and cond (pose), with names and units. The
+    memory and file sizes are estimated first: a run that does not fit is refused.
     """
     import h5netcdf
     import h5py
