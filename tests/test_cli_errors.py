@@ -186,6 +186,8 @@ def test_output_paths_and_tables_are_never_split(tmp_path, monkeypatch, columns)
     assert len(rows) == 1 and rows[0].rstrip().endswith("│")
     assert any("pkmt5: workspace check (8 uniform random poses, seed 0)" in l
                for l in r.output.splitlines())
+    # no terminal: no progress bar, not even its last frame
+    assert "IK + J_x over the workspace" not in r.output and "0:00" not in r.output
 
 
 def test_out_of_memory_is_a_plain_error_and_leaves_nothing(work, monkeypatch):

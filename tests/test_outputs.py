@@ -218,6 +218,26 @@ def test_a_forged_manifest_cannot_reach_outside_its_folder(tmp_path):
     assert (tmp_path / "victim.txt").read_text() == "x"
 
 
+def test_a_folder_that_cannot_be_listed_is_never_taken_for_empty(tmp_path, monkeypatch):
+    out = tmp_path / "report"
+    (out / "sub").mkdir(parents=True)
+    real = os.scandir
+
+    def denied(path="."):
+        if isinstance(path, (str, os.PathLike)) and Path(path) == out:
+            raise PermissionError(13, "Permission denied", str(path))
+        return real(path)
+
+    # (as root, chmod 000 does not stop reading; the refusal is simulated)
+    monkeypatch.setattr(os, "scandir", denied)
+    for force in (False, True):
+        with pytest.raises(InputError, match=r"cannot read '.*report'.*Permission denied"):
+            with output_dir(out, force=force):
+                raise AssertionError("the block must not run")
+    monkeypatch.undo()
+    assert snapshot(tmp_path) == {"report": None, "report/sub": None}
+
+
 # --------------------------------------------------------------------------- single files
 def is_ours(path):
     return path.read_text().startswith("pkmerror")

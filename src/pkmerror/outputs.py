@@ -59,7 +59,13 @@ def _foreign(folder: Path, listed: list[str] | None) -> list[str]:
         for p in Path(f).parents:
             dirs.add(str(p))
     out = []
-    for root, dnames, fnames in os.walk(folder):
+
+    def unreadable(exc: OSError):
+        # a folder we cannot list may hold anything: never treat it as empty
+        raise InputError(f"cannot read {exc.filename!r} to check that pkmerror wrote it: "
+                         f"{exc.strerror or exc}")
+
+    for root, dnames, fnames in os.walk(folder, onerror=unreadable):
         rel = Path(root).relative_to(folder)
         for d in dnames:
             r = str(rel / d)
