@@ -218,7 +218,9 @@ def test_analyze_refuses_the_working_directory(runner, tmp_path, monkeypatch):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_analyze_interrupted_leaves_nothing(tmp_path, sig):
     # a real run in a subprocess, interrupted once its temporary folder exists
-    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    # PYTHONFAULTHANDLER: if it ever hangs, SIGABRT makes it print where
+    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               PYTHONFAULTHANDLER="1")
     p = subprocess.Popen([sys.executable, "-m", "pkmerror", "analyze", "pkmt5", "--out",
                           str(tmp_path / "new" / "study"), "--samples", "20000"], env=env,
                          stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
@@ -230,7 +232,11 @@ def test_analyze_interrupted_leaves_nothing(tmp_path, sig):
             assert time.monotonic() - t0 < 120, "the run never started"
             time.sleep(0.02)
         p.send_signal(sig)
-        stdout, stderr = p.communicate(timeout=60)
+        try:
+            stdout, stderr = p.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            p.send_signal(signal.SIGABRT)
+            raise AssertionError("no exit 60 s after the signal:\n" + p.communicate()[1][-5000:])
     finally:
         if p.poll() is None:
             p.kill()

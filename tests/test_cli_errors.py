@@ -121,6 +121,10 @@ CASES = {
                               "GB of disk for 'J.nc' (100.0 GB free)"]),
     "analyze --samples 10**8": (["analyze", "pkmt5", "--out", "o", "--samples", 10 ** 8],
                                 ["--samples 100000000", "GB of memory (8.0 GB available)"]),
+    "validate --poses 10**5": (["validate", "pkmt5", "--poses", 10 ** 5],
+                               ["--poses 100000", "GB of memory (8.0 GB available)"]),
+    "analyze --validate-poses 10**5": (["analyze", "pkmt5", "--out", "o", "--validate-poses",
+                                        10 ** 5], ["--validate-poses 100000", "GB of memory"]),
     "check --samples 10**12": (["check", "pkmt5", "--samples", 10 ** 12],
                                ["--samples 1000000000000", "GB of memory"]),
 }

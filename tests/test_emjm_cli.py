@@ -79,7 +79,9 @@ def test_emjm_replaces_its_own_file_and_keeps_a_foreign_one(tmp_path):
 def test_emjm_interrupted_leaves_no_temporary(tmp_path, sig):
     # a real run in a subprocess, interrupted while its temporary file is being written
     out = tmp_path / "J.nc"
-    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    # PYTHONFAULTHANDLER: if it ever hangs, SIGABRT makes it print where
+    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               PYTHONFAULTHANDLER="1")
     p = subprocess.Popen([sys.executable, "-m", "pkmerror", "emjm", "pkmt5", "--out", str(out),
                           "--samples", "100000", "--chunk", "200"], env=env,
                          stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
@@ -92,7 +94,11 @@ def test_emjm_interrupted_leaves_no_temporary(tmp_path, sig):
             time.sleep(0.02)
         time.sleep(0.3)                    # inside the block loop
         p.send_signal(sig)
-        stdout, stderr = p.communicate(timeout=60)
+        try:
+            stdout, stderr = p.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            p.send_signal(signal.SIGABRT)
+            raise AssertionError("no exit 60 s after the signal:\n" + p.communicate()[1][-5000:])
     finally:
         if p.poll() is None:
             p.kill()

@@ -363,3 +363,28 @@ def test_sigterm_inside_the_block_raises_system_exit(tmp_path):
             time.sleep(5)          # the handler interrupts this
     assert ei.value.code == 128 + signal.SIGTERM
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_swallowed_signal_still_stops_the_commit(tmp_path):
+    # SystemExit raised inside a __del__ is printed and dropped by Python; the signal must
+    # still keep the half-finished run out of the target
+    class Finalised:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)   # the handler runs inside __del__
+
+    with pytest.raises(SystemExit) as ei:
+        with output_dir(tmp_path / "r") as tmp:
+            (tmp / "a").write_text("a")
+            Finalised()                            # dropped at once: __del__ runs here
+            (tmp / "b").write_text("the run went on")
+            assert outputs._pending                # a long loop would stop here:
+            with pytest.raises(SystemExit):
+                outputs.stop_if_signalled()
+            (tmp / "c").write_text("and on")
+    assert ei.value.code == 128 + signal.SIGTERM
+    assert list(tmp_path.iterdir()) == []
+    # and the next run is not affected
+    with output_dir(tmp_path / "r") as tmp:
+        (tmp / "a").write_text("a")
+    assert (tmp_path / "r" / "a").is_file()

@@ -359,6 +359,11 @@ def check(model: str = MODEL_ARG,
         raise typer.Exit(code=1)
 
 
+# Memory of the finite-difference check per pose, in units of one pose's J: tracemalloc
+# peak of errormodel.validate on pkmt5 grows by about 1800 J per pose (20 -> 80 poses).
+VALIDATE_MEMORY_FACTOR = 2000
+
+
 @app.command()
 def validate(model: str = MODEL_ARG,
              poses: int = typer.Option(50, "--poses", help="random poses of W (>= 1)"),
@@ -368,6 +373,7 @@ def validate(model: str = MODEL_ARG,
         _at_least("--poses", poses, 1)
         _at_least("--seed", seed, 0)
         m = _load(model)
+        _check_size("--poses", poses, memory=VALIDATE_MEMORY_FACTOR * 6 * m.n_errors * 8 * poses)
         with _progress() as prog:
             task = prog.add_task("validating", total=7)
             res = errormodel.validate(m, n_poses=poses, seed=seed,
@@ -428,8 +434,9 @@ def analyze(model: str = MODEL_ARG,
                                        "pkmerror did not write (its files are never deleted)")):
     """The whole study: sensitivity, accuracy design, virtual assembly, report.html."""
     from . import outputs, report, study
-    command = "pkmerror analyze " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["analyze"] \
-        else f"pkmerror analyze {model} --out {out}"
+    import shlex
+    command = ("pkmerror analyze " + shlex.join(sys.argv[2:]) if sys.argv[1:2] == ["analyze"]
+               else f"pkmerror analyze {shlex.quote(model)} --out {shlex.quote(str(out))}")
     try:
         _at_least("--samples", samples, 2)
         _at_least("--seed", seed, 0)
@@ -445,10 +452,14 @@ def analyze(model: str = MODEL_ARG,
         per_pose = 6 * m.n_errors * 8
         _check_size("--samples", samples, memory=ANALYZE_MEMORY_FACTOR * per_pose * samples,
                     disk=ANALYZE_DISK_FACTOR * per_pose * samples, where=out)
+        _check_size("--validate-poses", validate_poses,
+                    memory=ANALYZE_MEMORY_FACTOR * per_pose * samples
+                    + VALIDATE_MEMORY_FACTOR * per_pose * validate_poses)
         with outputs.output_dir(out, force=force) as tmp, _progress() as prog:
             task = prog.add_task("starting", total=100)
 
             def say(msg, frac):
+                outputs.stop_if_signalled()
                 prog.update(task, completed=int(100 * frac), description=msg)
 
             st = study.run_study(m, n_samples=samples, seed=seed, kappa=kappa, top=top,
@@ -552,6 +563,7 @@ def emjm_cmd(model: str = MODEL_ARG,
                     cv[s0:s0 + len(Xc)] = c
                     singular += int(np.sum(c > errormodel.SINGULAR_COND))
                     prog.advance(task, len(Xc))
+                    outputs.stop_if_signalled()
     except PkmError as exc:
         _fail(exc)
     console.print(f"{out}: J ({N} poses x 6 x {n}, {'float32' if float32 else 'float64'}), "

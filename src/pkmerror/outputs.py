@@ -30,7 +30,8 @@ from pathlib import Path
 
 from .errors import InputError
 
-__all__ = ["MANIFEST", "output_dir", "output_file", "check_output_dir", "read_manifest"]
+__all__ = ["MANIFEST", "output_dir", "output_file", "check_output_dir", "read_manifest",
+           "stop_if_signalled"]
 
 MANIFEST = ".pkmerror-manifest.json"
 
@@ -116,11 +117,23 @@ def check_output_dir(out: Path, force: bool = False, option: str = "--out") -> l
 _SIGNALS = tuple(getattr(signal, s) for s in ("SIGTERM", "SIGHUP") if hasattr(signal, s))
 
 
+_pending: list[int] = []                   # signals received inside a block
+
+
+def stop_if_signalled() -> None:
+    """Raise SystemExit if a signal arrived inside an output block but its SystemExit was
+    swallowed (Python drops exceptions raised inside ``__del__``, say). Called before every
+    commit, and by long loops (progress callbacks) so that they stop soon."""
+    if _pending:
+        raise SystemExit(128 + _pending[-1])
+
+
 @contextlib.contextmanager
 def _signals_raise():
     """Inside the block, SIGTERM and SIGHUP raise SystemExit(128 + signal) so that
     ``finally`` clauses run; the previous handlers come back on exit."""
     def handler(signum, frame):
+        _pending.append(signum)
         raise SystemExit(128 + signum)
     old = {}
     try:
@@ -133,9 +146,11 @@ def _signals_raise():
         for s, prev in old.items():
             signal.signal(s, prev)
         old = {}
+    n_pending = len(_pending)
     try:
         yield
     finally:
+        del _pending[n_pending:]
         for s, prev in old.items():
             signal.signal(s, prev if prev is not None else signal.SIG_DFL)
 
@@ -196,23 +211,25 @@ def output_dir(out, force: bool = False, option: str = "--out"):
     check_output_dir(out, force, option)
     parent = out.parent if str(out.parent) else Path(".")
     created: list[Path] = []
-    try:
-        created = _mkdir_0755(parent)
-        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
-        os.chmod(tmp, 0o755)
-    except OSError as exc:
-        _rmdirs(created)
-        raise _not_writable(option, out, exc) from None
-    ok = False
-    try:
-        with _signals_raise():
+    # the handlers go in first: a signal just after the temporary appears still cleans up
+    with _signals_raise():
+        try:
+            created = _mkdir_0755(parent)
+            tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=parent))
+            os.chmod(tmp, 0o755)
+        except OSError as exc:
+            _rmdirs(created)
+            raise _not_writable(option, out, exc) from None
+        ok = False
+        try:
             yield tmp
+            stop_if_signalled()
             _commit(tmp, out, force, option)
             ok = True
-    finally:
-        shutil.rmtree(tmp, ignore_errors=True)
-        if not ok:
-            _rmdirs(created)
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+            if not ok:
+                _rmdirs(created)
 
 
 def _listing(folder: Path) -> list[str]:
@@ -310,26 +327,27 @@ def output_file(out, force: bool = False, option: str = "--out", suffix: str | N
                          f"choose another name or add --force to replace it")
     parent = out.parent if str(out.parent) else Path(".")
     created: list[Path] = []
-    try:
-        created = _mkdir_0755(parent)
-        fd, name = tempfile.mkstemp(prefix=f".{out.name}.tmp-", dir=parent)
-        os.close(fd)
-    except OSError as exc:
-        _rmdirs(created)
-        raise _not_writable(option, out, exc) from None
-    tmp = Path(name)
-    ok = False
-    try:
-        with _signals_raise():
+    with _signals_raise():
+        try:
+            created = _mkdir_0755(parent)
+            fd, name = tempfile.mkstemp(prefix=f".{out.name}.tmp-", dir=parent)
+            os.close(fd)
+        except OSError as exc:
+            _rmdirs(created)
+            raise _not_writable(option, out, exc) from None
+        tmp = Path(name)
+        ok = False
+        try:
             yield tmp
+            stop_if_signalled()
             os.chmod(tmp, 0o644)
             os.replace(tmp, out)
             ok = True
-    finally:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        if not ok:
-            _rmdirs(created)
+        finally:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
+            if not ok:
+                _rmdirs(created)
 
 
 def _recognised(recognise, path: Path) -> bool:
