@@ -63,7 +63,7 @@ class _Group(TyperGroup):
             _plain_error(f"{exc.format_message()} (see '{cmd} --help')", exc.exit_code)
         except _cx.ClickException as exc:
             _plain_error(exc.format_message(), exc.exit_code)
-        except (_Abort, _cx.Abort if hasattr(_cx, "Abort") else _Abort):
+        except _Abort:
             _plain_error("aborted", 1)
         except PkmError as exc:
             _plain_error(exc)
@@ -106,19 +106,28 @@ def _fail(exc: Exception) -> None:
     raise typer.Exit(code=2)
 
 
+def _isatty(stream) -> bool:
+    """Whether ``stream`` really is a terminal. Rich's ``is_terminal`` also says yes under
+    FORCE_COLOR; the layout (progress bar, table width) follows the real file instead."""
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
 def _progress() -> Progress:
     """A progress bar on stderr; silent (disabled) when stderr is not a terminal, so that
     logs and captured output hold no bar fragments."""
     return Progress(TextColumn("{task.description}"), BarColumn(),
                     TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
                     console=err_console, transient=False,
-                    disable=not err_console.is_terminal)
+                    disable=not _isatty(sys.stderr))
 
 
 def _print_table(t: Table) -> None:
     """Print a table; when stdout is not a terminal, at its natural width (never wrapped
     nor cropped whatever COLUMNS says), so that piped output can be read by a program."""
-    if console.is_terminal:
+    if _isatty(console.file):
         console.print(t)
         return
     from rich.cells import cell_len
