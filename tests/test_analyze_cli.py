@@ -24,6 +24,12 @@ from pkmerror.cli import app
 
 SRC = str(Path(pkmerror.__file__).resolve().parents[1])
 
+
+def default_sigint():
+    """In the child: SIGINT back to its default, which the shell of a background job
+    ignores (Python would then install no KeyboardInterrupt handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
 TINY_PNG = base64.b64decode("iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mNk"
                             "YPhfDwAChwGA60e6kgAAAABJRU5ErkJggg==")
 FAST = ["--samples", "64", "--monte-carlo", "10", "--validate-poses", "2"]
@@ -222,7 +228,8 @@ def test_analyze_interrupted_leaves_nothing(tmp_path, sig):
     env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""),
                PYTHONFAULTHANDLER="1")
     p = subprocess.Popen([sys.executable, "-m", "pkmerror", "analyze", "pkmt5", "--out",
-                          str(tmp_path / "new" / "study"), "--samples", "20000"], env=env,
+                          str(tmp_path / "new" / "study"), "--samples", "20000"],
+                         env=env, preexec_fn=default_sigint,
                          stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     try:

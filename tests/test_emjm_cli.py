@@ -17,6 +17,12 @@ from pkmerror.cli import app
 SRC = str(Path(pe.__file__).resolve().parents[1])
 
 
+def default_sigint():
+    """In the child: SIGINT back to its default, which the shell of a background job
+    ignores (Python would then install no KeyboardInterrupt handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def invoke(*args):
     return CliRunner().invoke(app, ["emjm", *[str(a) for a in args]], prog_name="pkmerror")
 
@@ -83,7 +89,8 @@ def test_emjm_interrupted_leaves_no_temporary(tmp_path, sig):
     env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""),
                PYTHONFAULTHANDLER="1")
     p = subprocess.Popen([sys.executable, "-m", "pkmerror", "emjm", "pkmt5", "--out", str(out),
-                          "--samples", "100000", "--chunk", "200"], env=env,
+                          "--samples", "100000", "--chunk", "200"],
+                         env=env, preexec_fn=default_sigint,
                          stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                          stderr=subprocess.PIPE, text=True)
     try:

@@ -22,6 +22,12 @@ from pkmerror.outputs import MANIFEST, output_dir, output_file
 SRC = str(Path(pkmerror.__file__).resolve().parents[1])
 
 
+def default_sigint():
+    """In the child: SIGINT back to its default, which the shell of a background job
+    ignores (Python would then install no KeyboardInterrupt handler)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def snapshot(folder: Path) -> dict:
     """Every entry under ``folder``: file bytes, or None for a folder."""
     return {str(p.relative_to(folder)): p.read_bytes() if p.is_file() else None
@@ -325,7 +331,8 @@ def run_and_signal(tmp_path, kind, sig):
     script = tmp_path / "script.py"
     script.write_text(SCRIPT)
     env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    p = subprocess.Popen([sys.executable, str(script), kind, str(out)], env=env,
+    p = subprocess.Popen([sys.executable, str(script), kind, str(out)],
+                         env=env, preexec_fn=default_sigint,
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert p.stdout.readline().strip() == "ready", p.stderr.read()

@@ -112,9 +112,10 @@ def check_output_dir(out: Path, force: bool = False, option: str = "--out") -> l
     return foreign
 
 
-# signals that end a run: each raises SystemExit inside the block so cleanup code runs
-# (SIGINT already raises KeyboardInterrupt)
-_SIGNALS = tuple(getattr(signal, s) for s in ("SIGTERM", "SIGHUP") if hasattr(signal, s))
+# signals that end a run: inside the block each raises SystemExit (SIGINT: KeyboardInterrupt)
+# so that cleanup code runs
+_SIGNALS = tuple(getattr(signal, s) for s in ("SIGINT", "SIGTERM", "SIGHUP")
+                 if hasattr(signal, s))
 
 
 _pending: list[int] = []                   # signals received inside a block
@@ -125,21 +126,28 @@ def stop_if_signalled() -> None:
     swallowed (Python drops exceptions raised inside ``__del__``, say). Called before every
     commit, and by long loops (progress callbacks) so that they stop soon."""
     if _pending:
+        if _pending[-1] == signal.SIGINT:
+            raise KeyboardInterrupt
         raise SystemExit(128 + _pending[-1])
 
 
 @contextlib.contextmanager
 def _signals_raise():
-    """Inside the block, SIGTERM and SIGHUP raise SystemExit(128 + signal) so that
-    ``finally`` clauses run; the previous handlers come back on exit."""
+    """Inside the block, SIGTERM and SIGHUP raise SystemExit(128 + signal) and SIGINT
+    KeyboardInterrupt, so that ``finally`` clauses run; each is also recorded for
+    :func:`stop_if_signalled`. The previous handlers come back on exit. An ignored signal
+    (nohup, a background job's SIGINT) stays ignored, and a handler the program installed
+    itself is left alone."""
     def handler(signum, frame):
         _pending.append(signum)
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
         raise SystemExit(128 + signum)
     old = {}
     try:
         for s in _SIGNALS:
             prev = signal.getsignal(s)
-            if prev is signal.SIG_IGN:     # nohup and friends: keep ignoring it
+            if prev not in (signal.SIG_DFL, signal.default_int_handler):
                 continue
             old[s] = signal.signal(s, handler)
     except ValueError:                     # not the main thread: leave signals alone
