@@ -122,9 +122,10 @@ _pending: list[int] = []                   # signals received inside a block
 
 
 def stop_if_signalled() -> None:
-    """Raise SystemExit if a signal arrived inside an output block but its SystemExit was
-    swallowed (Python drops exceptions raised inside ``__del__``, say). Called before every
-    commit, and by long loops (progress callbacks) so that they stop soon."""
+    """Raise again (SystemExit, or KeyboardInterrupt for SIGINT) if a signal arrived inside
+    an output block but its exception was swallowed (Python drops exceptions raised inside
+    ``__del__``, say). Called before every commit, and by long loops (progress callbacks)
+    so that they stop soon."""
     if _pending:
         if _pending[-1] == signal.SIGINT:
             raise KeyboardInterrupt
