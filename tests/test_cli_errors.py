@@ -235,3 +235,11 @@ def test_python_dash_m_without_a_terminal(tmp_path):
                        timeout=120, cwd=tmp_path)
     assert p.returncode == 2 and p.stdout == ""
     assert p.stderr == "error: --samples must be >= 1, got -5\n"
+
+
+def test_a_folder_named_like_a_built_in_does_not_hide_it(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "prs3").mkdir()                  # e.g. from analyze prs3 --out prs3
+    r = invoke("check", "prs3", "--samples", 4)
+    assert r.exit_code == 0, r.output
+    assert r.output.startswith("prs3: ")

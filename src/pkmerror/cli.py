@@ -152,10 +152,16 @@ def _at_least(option: str, value, low) -> None:
 
 def _load(model: str):
     """load_model with the CLI's messages: a folder or unreadable file named, no traceback."""
+    from .model import MACHINES
     p = Path(model)
     if p.is_dir():
-        raise InputError(f"MODEL {model!r} is a folder; give a model file (.toml) or a "
-                         f"built-in name")
+        builtin = MACHINES / f"{model}.toml"
+        if p.suffix or not builtin.is_file():
+            raise InputError(f"MODEL {model!r} is a folder; give a model file (.toml) or a "
+                             f"built-in name")
+        # a folder named like a built-in (e.g. the report of 'analyze pkmt5 --out pkmt5')
+        # does not hide the built-in model
+        model = str(builtin)
     try:
         return load_model(model)
     except OSError as exc:
