@@ -13,7 +13,6 @@ Output rules, for every command (including those of the ``cli_*.py`` modules):
 """
 from __future__ import annotations
 
-import os
 import shutil
 import sys
 from pathlib import Path
