@@ -1,0 +1,784 @@
+"""Tolerance allocation: the cheapest tolerances that hold an accuracy target over the
+workspace, optimised on the EMJM and verified on the exact model (docs/tolerancing.md).
+
+The problem. Errors g_i are independent, uniform in +-t_i (or normal, sigma = t_i / 3). At
+every pose x of a workspace sample the machine must satisfy
+
+    P(|dp(x)| <= T_p  and  |dtheta(x)| <= T_o) >= c.
+
+The linear model dp = J_p(x) g, dtheta = J_o(x) g gives E|dp|^2 = sum_i a_p,i(x) u_i with
+u_i = t_i^2 and a_p,i = |J_p,i|^2 / 3 (uniform; / 9 for normal); same for dtheta. The chance
+constraint becomes deterministic by the *rank-one normal bound*: with the risk split
+delta = 1 - c into delta/2 per output (Bonferroni; all of it when there is one target),
+
+    kappa^2 sum_i a_o,i(x) u_i <= T_o^2,      kappa = z_{1 - delta_o / 2},
+
+i.e. kappa times the RMS error within the target. For normal errors, dp is Gaussian and
+P(|dp|^2 > kappa^2 tr Cov) is largest, for a given trace, when the covariance has rank one
+(Szekely & Bakirov 2003, for kappa^2 >= 1.54), where it is exactly delta_o: the form is
+provably conservative on the linear model. For uniform errors it is the central-limit value,
+which sums of uniforms reach from below; either way every result is checked by Monte Carlo
+on the exact nonlinear model at the K worst poses, and the budget of a pose that fails is
+tightened and the problem solved again.
+
+The optimisation: minimise sum_i c_i(t_i) over u subject to those linear constraints in u
+at every pose and t_ref * bounds. Reciprocal cost w t_ref / t = w t_ref u^(-1/2) and
+exponential cost w exp(-sqrt(u) / t_ref) are convex in u: a convex program. scipy's SLSQP
+solves it in x = log(t / t_ref) (same optimum, a diffeomorphism; u spans eight decades) on an
+active set of poses grown until no pose is violated; cvxpy (Clarabel) solves it in u over all
+poses at once. Both give the same optimum; SLSQP is the default because it is faster
+(benchmarks/bench_allocate.py prints both).
+"""
+from __future__ import annotations
+
+import csv
+import math
+import numbers
+import time
+from pathlib import Path
+from typing import Callable, Mapping
+
+import numpy as np
+
+from .errors import ConvergenceError, InputError
+
+__all__ = ["allocate_tolerances", "reference_tolerances", "quantile_factor",
+           "variance_coefficients", "verify_exact", "read_tolerances", "write_tolerances",
+           "format_tolerances", "InfeasibleTargetError", "DISTRIBUTIONS", "COSTS"]
+
+DISTRIBUTIONS = ("uniform", "normal")
+COSTS = ("reciprocal", "exponential")
+OUTPUTS = ("position", "orientation")
+SCHEMES = ("optimal", "uniform", "seed_recipe")
+#: variance of an error per t^2: uniform in +-t, normal with sigma = t / 3
+_VAR_PER_U = {"uniform": 1.0 / 3.0, "normal": 1.0 / 9.0}
+#: the exact FK of the Monte Carlo stops at this closure residual (mm): far below any target
+_FK_TOL = 1e-9
+#: each verification failure multiplies that pose's target budget by this factor
+_TIGHTEN = 0.9
+
+
+class InfeasibleTargetError(InputError):
+    """The target cannot be met within the bounds; ``best_position`` (mm) and
+    ``best_orientation`` (rad) are the smallest targets the bound form allows with every
+    free tolerance at its lower bound (None for an output without a target)."""
+
+    def __init__(self, message, best_position=None, best_orientation=None):
+        super().__init__(message)
+        self.best_position = best_position
+        self.best_orientation = best_orientation
+
+
+# --------------------------------------------------------------------------- inputs
+def reference_tolerances(m) -> np.ndarray:
+    """t_ref (n,): the model's reference tolerances (``m.tolerances``, model units) or, for a
+    model without them, 0.1 mm for length errors and 0.1 deg (in rad) for angle errors."""
+    ref = getattr(m, "tolerances", None)
+    if ref is None:
+        return np.array([0.1 if k == "length" else math.radians(0.1) for k in m.error_kinds])
+    ref = np.asarray(ref, dtype=float).reshape(-1)
+    if ref.shape != (m.n_errors,) or not np.all(np.isfinite(ref) & (ref > 0)):
+        raise InputError(f"model {m.name!r}: reference tolerances must be {m.n_errors} "
+                         f"finite values > 0")
+    return ref
+
+
+def quantile_factor(delta: float) -> float:
+    """kappa = z_{1 - delta/2}: P(|Z| > kappa) = delta for a standard normal Z (the rank-one
+    worst case of P(|v| > kappa RMS(v)) for a Gaussian vector v)."""
+    from scipy.special import ndtri      # scipy.stats would cost a second of import
+    return float(-ndtri(delta / 2.0))
+
+
+def variance_coefficients(J, distribution: str = "uniform"):
+    """(a_p, a_o), each (N, n): E|dp|^2 = a_p @ u and E|dtheta|^2 = a_o @ u with u = t^2
+    (mm^2 or rad^2), for independent errors uniform in +-t or normal with sigma = t/3."""
+    J = np.asarray(J, dtype=float)
+    k = _VAR_PER_U[distribution]
+    return (np.einsum("nci,nci->ni", J[:, :3], J[:, :3]) * k,
+            np.einsum("nci,nci->ni", J[:, 3:], J[:, 3:]) * k)
+
+
+def _positive(value, what: str, unit: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise InputError(f"{what} must be a number > 0 ({unit}), got {value!r}") from None
+    if not math.isfinite(v) or v <= 0:
+        raise InputError(f"{what} must be finite and > 0 ({unit}), got {value!r}")
+    return v
+
+
+def _check_confidence(c) -> float:
+    try:
+        v = float(c)
+    except (TypeError, ValueError):
+        raise InputError(f"confidence must be a number in (0, 1), got {c!r}") from None
+    if not (0.0 < v < 1.0):
+        raise InputError(f"confidence must lie strictly between 0 and 1, got {c!r}")
+    return v
+
+
+def _check_int(v, what: str, minimum: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, numbers.Integral) or v < minimum:
+        raise InputError(f"{what} must be an integer >= {minimum}, got {v!r}")
+    return int(v)
+
+
+def _read_weights_csv(path: Path) -> dict:
+    try:
+        text = Path(path).read_text()
+    except OSError as exc:
+        raise InputError(f"weights file {str(path)!r} cannot be read: "
+                         f"{exc.strerror or exc}") from None
+    out = {}
+    for lineno, row in enumerate(csv.reader(text.splitlines()), 1):
+        if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
+            continue
+        if len(row) < 2:
+            raise InputError(f"weights file {str(path)!r} line {lineno}: expected NAME,WEIGHT")
+        name, value = row[0].strip(), row[1].strip()
+        try:
+            out[name] = float(value)
+        except ValueError:
+            if lineno == 1 or not out:     # a header line such as "error,weight"
+                continue
+            raise InputError(f"weights file {str(path)!r} line {lineno}: weight {value!r} "
+                             f"is not a number") from None
+    return out
+
+
+def _resolve_weights(m, weights) -> np.ndarray:
+    names = list(m.error_names)
+    w = np.ones(len(names))
+    if weights is None:
+        return w
+    src = "weights"
+    if isinstance(weights, (str, Path)):
+        src = f"weights file {str(weights)!r}"
+        weights = _read_weights_csv(Path(weights))
+    if not isinstance(weights, Mapping):
+        raise InputError("weights must be a dict name -> weight or the path of a CSV file")
+    index = {nm: i for i, nm in enumerate(names)}
+    for nm, v in weights.items():
+        if nm not in index:
+            raise InputError(f"{src}: unknown error name {nm!r} in model {m.name!r}")
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise InputError(f"{src}: weight of {nm!r} is not a number: {v!r}") from None
+        if not math.isfinite(x) or x < 0:
+            raise InputError(f"{src}: weight of {nm!r} must be finite and >= 0, got {v!r}")
+        w[index[nm]] = x
+    return w
+
+
+def _resolve_fixed(m, fixed) -> dict:
+    if fixed is None:
+        return {}
+    if not isinstance(fixed, Mapping):
+        raise InputError("fixed must be a dict error name -> tolerance (mm / rad)")
+    index = {nm: i for i, nm in enumerate(m.error_names)}
+    out = {}
+    for nm, v in fixed.items():
+        if nm not in index:
+            raise InputError(f"fixed: unknown error name {nm!r} in model {m.name!r}")
+        unit = "mm" if m.error_kinds[index[nm]] == "length" else "rad"
+        out[index[nm]] = _positive(v, f"fixed tolerance of {nm!r}", unit)
+    return out
+
+
+# --------------------------------------------------------------------------- costs
+def _cost_model(cost, w, tref):
+    """(per-error cost of multiples r = t / t_ref, its derivative in x = log r)."""
+    if callable(cost):
+        def values(r):
+            c = np.asarray(cost(r * tref, tref, w), dtype=float).reshape(-1)
+            if c.shape != r.shape or not np.all(np.isfinite(c)):
+                raise InputError("cost callable must return one finite cost per error "
+                                 "(cost(t, t_ref, weights) -> array (n,))")
+            return c
+
+        def dx(r):
+            h = 1e-6          # central differences in log r: the costs are separable
+            return (values(r * math.exp(h)) - values(r * math.exp(-h))) / (2 * h)
+        return values, dx
+    if cost == "reciprocal":
+        return (lambda r: w / r), (lambda r: -w / r)
+    if cost == "exponential":
+        return (lambda r: w * np.exp(-r)), (lambda r: -w * r * np.exp(-r))
+    raise InputError(f"unknown cost model {cost!r}; expected one of {COSTS} or a callable "
+                     f"cost(t, t_ref, weights)")
+
+
+# --------------------------------------------------------------------------- solvers
+def _solve_scipy(A, rhs, cvals, cdx, free, r_fixed, lo, hi, x0):
+    """min sum c(r) over the free multiples r = exp(x), A @ r^2 <= rhs, on a growing active
+    set of rows. A (R, n_free) >= 0 (rows: pose constraints scaled to targets of 1)."""
+    from scipy.optimize import minimize
+    nf = A.shape[1]
+    full_r = r_fixed.copy()
+
+    def f(x):
+        full_r[free] = np.exp(x)
+        return float(cvals(full_r)[free].sum())
+
+    def g(x):
+        full_r[free] = np.exp(x)
+        return cdx(full_r)[free]
+
+    bounds = [(math.log(lo), math.log(hi))] * nf
+    util0 = (A @ np.exp(2 * x0)) / rhs
+    active = list(np.argsort(-util0)[:min(20, A.shape[0])])
+    x = x0
+    nit = 0
+    for _ in range(200):
+        Aa, ra = A[active], rhs[active]
+        res = minimize(f, x, jac=g, method="SLSQP", bounds=bounds,
+                       constraints=[{"type": "ineq",
+                                     "fun": lambda z: (ra - Aa @ np.exp(2 * z)) / ra,
+                                     "jac": lambda z: -(Aa * (2 * np.exp(2 * z))) / ra[:, None]}],
+                       options={"maxiter": 1000, "ftol": 1e-13})
+        nit += res.nit
+        # status 8 (positive directional derivative in the line search) happens at the
+        # optimum of these well-posed problems; feasibility is checked below either way
+        if res.status not in (0, 8):
+            raise ConvergenceError(f"tolerance optimisation (SLSQP) failed: {res.message}")
+        x = np.clip(res.x, math.log(lo), math.log(hi))
+        util = (A @ np.exp(2 * x)) / rhs
+        viol = np.flatnonzero(util > 1 + 1e-9)
+        new = [i for i in viol[np.argsort(-util[viol])][:20] if i not in set(active)]
+        if not new:
+            break
+        active += new
+    return x, {"iterations": nit, "active_rows": len(active)}
+
+
+def _solve_cvxpy(A, rhs, cost, w, free, lo, hi):
+    import cvxpy as cp
+    nf = A.shape[1]
+    v = cp.Variable(nf)          # v = r^2 = u / t_ref^2
+    wf = w[free]
+    if cost == "reciprocal":
+        obj = cp.sum(cp.multiply(wf, cp.power(v, -0.5)))
+    elif cost == "exponential":
+        obj = cp.sum(cp.multiply(wf, cp.exp(-cp.sqrt(v))))
+    else:
+        raise InputError("solver='cvxpy' takes the built-in cost models only; use "
+                         "solver='scipy' for a callable cost")
+    prob = cp.Problem(cp.Minimize(obj), [(A / rhs[:, None]) @ v <= 1, v >= lo ** 2,
+                                         v <= hi ** 2])
+    prob.solve(solver="CLARABEL")
+    if v.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
+        raise ConvergenceError(f"tolerance optimisation (cvxpy/Clarabel) failed: {prob.status}")
+    x = 0.5 * np.log(np.clip(v.value, lo ** 2, hi ** 2))
+    return x, {"iterations": int(prob.solver_stats.num_iters or 0), "active_rows": A.shape[0]}
+
+
+def _make_feasible(A, rhs, x, lo):
+    """Shrink x so that every row holds (solvers stop within ~1e-9 of the boundary)."""
+    for _ in range(5):
+        util = float(np.max((A @ np.exp(2 * x)) / rhs))
+        if util <= 1.0:
+            break
+        x = np.maximum(x - 0.5 * math.log(util) - 1e-12, math.log(lo))
+    return x
+
+
+# --------------------------------------------------------------------------- verification
+def _draws(rng, distribution, k, d, n):
+    if distribution == "uniform":
+        return rng.uniform(-1.0, 1.0, (k, d, n))
+    return rng.standard_normal((k, d, n)) / 3.0
+
+
+def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=None):
+    """Monte Carlo of the exact model at poses X (K, n_task) with errors xi * t.
+
+    ``xi`` (K, D, n): standardised draws (uniform in +-1, or normal / 3); ``tolerances`` (n,)
+    model units. Every draw is one exact FK of the machine with those errors, driven by the
+    nominal actuator values of its pose. Returns dict: ``fraction`` (K,) within both targets,
+    ``fraction_position``, ``fraction_orientation`` (K,), ``dp`` (K, D) |dp| mm, ``dth``
+    (K, D) |dtheta| rad, ``unconverged`` (K,) draws whose FK failed (counted as outside).
+    """
+    from . import kinematics as kin
+    from . import screw
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    K, D, n = xi.shape
+    if ik is None:
+        ik = kin.solve_ik(m, X)
+    rep = lambda a: np.repeat(a, D, axis=0)
+    start = kin.IKSolution(rep(ik.X), rep(ik.T_ee), rep(ik.q), rep(ik.residual),
+                           getattr(ik, "actuated", None))
+    G = (xi * np.asarray(tolerances, dtype=float)).reshape(K * D, n)
+    fk = kin.solve_fk(m, start.q[:, list(m.actuated)], G, start=start, tol=_FK_TOL,
+                      raise_on_fail=False)
+    Tn, Ta = start.T_ee, fk.T_ee
+    dp = np.linalg.norm(Ta[:, :3, 3] - Tn[:, :3, 3], axis=-1).reshape(K, D)
+    dth = np.linalg.norm(screw.log_so3(Ta[:, :3, :3] @ np.swapaxes(Tn[:, :3, :3], -1, -2)),
+                         axis=-1).reshape(K, D)
+    ok = fk.converged.reshape(K, D)
+    dp[~ok] = np.inf
+    dth[~ok] = np.inf
+    in_p = dp <= target_position if target_position is not None else np.ones_like(ok)
+    in_o = dth <= target_orientation if target_orientation is not None else np.ones_like(ok)
+    return {"fraction": np.mean(in_p & in_o, axis=1), "fraction_position": np.mean(in_p, axis=1),
+            "fraction_orientation": np.mean(in_o, axis=1), "dp": dp, "dth": dth,
+            "unconverged": np.sum(~ok, axis=1)}
+
+
+# --------------------------------------------------------------------------- the analysis
+class _Problem:
+    """The allocation on one workspace sample: rows = (pose, output) constraints
+    kappa^2 a . u <= (gamma T)^2, scaled to the free multiples r = t / t_ref."""
+
+    def __init__(self, ap, ao, tref, Tp, To, kp, ko):
+        self.rows, self.out, self.pose = [], [], []
+        for o, (a, T, k) in enumerate(((ap, Tp, kp), (ao, To, ko))):
+            if T is None:
+                continue
+            self.rows.append(a * tref ** 2 * (k / T) ** 2)
+            self.out.append(np.full(a.shape[0], o))
+            self.pose.append(np.arange(a.shape[0]))
+        self.B = np.concatenate(self.rows)          # (R, n): B @ r^2 <= gamma^2
+        self.out = np.concatenate(self.out)
+        self.pose = np.concatenate(self.pose)
+        self.N = ap.shape[0]
+        self.gamma = np.ones(self.N)                 # per-pose tightening of the targets
+
+    def utilization(self, r):
+        """(N,) max over outputs of (kappa RMS / target): <= 1 where the bound holds."""
+        q = np.sqrt(np.maximum(self.B @ (r ** 2), 0.0))
+        u = np.zeros(self.N)
+        np.maximum.at(u, self.pose, q)
+        return u
+
+    def per_output(self, r):
+        """(N, 2) kappa RMS / target per output (NaN without a target)."""
+        q = np.full((self.N, 2), np.nan)
+        q[self.pose, self.out] = np.sqrt(np.maximum(self.B @ (r ** 2), 0.0))
+        return q
+
+
+def _worst(util, k):
+    return np.argsort(-util, kind="stable")[:k]
+
+
+def _scale_design(prob, shape, fixed_mask, r_fixed, lo, hi, gamma):
+    """Largest s with r = clip(s * shape, lo, hi) (fixed entries kept) meeting every row
+    with the per-pose budgets gamma; None if even the smallest s fails."""
+    def r_of(s):
+        r = np.where(fixed_mask, r_fixed, np.clip(s * shape, lo, hi))
+        return r
+
+    def ok(s):
+        return np.all(prob.B @ (r_of(s) ** 2) <= gamma[prob.pose] ** 2 * (1 + 1e-12))
+
+    s_lo = lo / shape[~fixed_mask].max() if (~fixed_mask).any() else 1.0
+    if not ok(s_lo):
+        return None, None
+    s_hi = hi / shape[~fixed_mask].min() if (~fixed_mask).any() else 1.0
+    if ok(s_hi):
+        return s_hi, r_of(s_hi)
+    a, b = math.log(s_lo), math.log(s_hi)
+    for _ in range(80):
+        mid = 0.5 * (a + b)
+        a, b = (mid, b) if ok(math.exp(mid)) else (a, mid)
+    s = math.exp(a)
+    return s, r_of(s)
+
+
+def _infeasible_message(m, prob, r_lo, Tp, To, confidence, lo):
+    q = prob.per_output(r_lo)
+    bp = None if Tp is None else float(np.nanmax(q[:, 0]) * Tp)
+    bo = None if To is None else float(np.nanmax(q[:, 1]) * To)
+    parts = []
+    if bp is not None and bp > Tp:
+        i = int(np.nanargmax(q[:, 0]))
+        parts.append(f"target_position {Tp:g} mm is too tight: the best achievable is "
+                     f"{bp:.4g} mm (worst pose {i})")
+    if bo is not None and bo > To:
+        i = int(np.nanargmax(q[:, 1]))
+        parts.append(f"target_orientation {To:g} rad is too tight: the best achievable is "
+                     f"{bo:.4g} rad = {math.degrees(bo):.4g} deg (worst pose {i})")
+    if not parts:   # fixed tolerances plus the tightening together
+        parts.append(f"the targets cannot be met (best achievable {bp} mm, {bo} rad)")
+    msg = ("; ".join(parts) + f", at confidence {confidence:g} with every free tolerance at "
+           f"its lower bound ({lo:g} x reference) and fixed ones at their values in {m.name!r}")
+    return InfeasibleTargetError(msg, bp, bo)
+
+
+def allocate_tolerances(m, target_position=0.05, target_orientation=None, confidence=0.9973,
+                        distribution="uniform", cost="reciprocal", weights=None,
+                        bounds=(0.01, 10.0), fixed=None, n_samples=1024, seed=0, *,
+                        X=None, J=None, k_worst: int = 5, n_verify: int = 4000,
+                        solver: str = "auto", max_rounds: int = 6, seed_top: int = 10,
+                        progress: Callable | None = None):
+    """Cost-optimal tolerances meeting an accuracy target over the workspace.
+
+    Parameters
+    ----------
+    m : Model
+    target_position : float or None
+        T_p, mm: at every pose P(|dp| <= T_p and |dtheta| <= T_o) >= ``confidence``.
+    target_orientation : float or None
+        T_o, rad; None: no orientation requirement. At least one target is required.
+    confidence : float in (0, 1)
+    distribution : "uniform" (+-t_i) or "normal" (sigma_i = t_i / 3)
+    cost : "reciprocal" (w t_ref / t), "exponential" (w exp(-t / t_ref)) or a callable
+        ``cost(t, t_ref, weights) -> (n,)`` of per-error costs, separable and convex in t^2.
+    weights : dict name -> w_i, or the path of a CSV file of NAME,WEIGHT lines (default 1).
+    bounds : (lo, hi), multiples of t_ref that bound every free tolerance.
+    fixed : dict name -> tolerance (mm / rad) held as given.
+    n_samples, seed : the Sobol workspace sample (``workspace.sample``) when X is not given.
+    X, J : a given pose sample (N, n_task) and optionally its EMJM (N, 6, n).
+    k_worst, n_verify : exact Monte Carlo at the k_worst poses of highest predicted
+        utilisation, n_verify draws each; the same for the uniform and seed-recipe designs.
+    solver : "auto" (= "scipy", measured faster), "scipy" or "cvxpy".
+    max_rounds : verification rounds (a failing pose's targets shrink by 0.9 each round).
+    seed_top : number of vital errors (variance-share ranking) in the seed recipe.
+
+    Returns
+    -------
+    xarray.Dataset: per error (``error``; coordinates ``kind``, ``unit``) ``tolerance``
+    (mm / rad), ``tolerance_display`` (mm / deg), ``tolerance_ref``, ``multiple`` = t/t_ref,
+    ``weight``, ``cost``, ``fixed``, ``at_bound``, ``variance_share`` (error, output) at the
+    worst pose, ``uniform_tolerance``, ``seed_recipe_tolerance``, ``seed_vital``; scalars
+    ``total_cost``, ``uniform_cost``, ``seed_recipe_cost``, ``uniform_scale``,
+    ``seed_recipe_scale``; per scheme (optimal, uniform, seed_recipe) and rank of the
+    worst poses ``worst_index``, ``worst_X``, ``predicted_utilization``,
+    ``verified_fraction`` (+ ``_position`` / ``_orientation``), ``verified_max_dp`` /
+    ``verified_max_dth``; the draws at each scheme's worst pose ``mc_dp`` (mm), ``mc_dth``
+    (rad) (scheme, draw). Raises :class:`InfeasibleTargetError` (an InputError) when the
+    target cannot be met within the bounds, naming the best achievable values.
+    """
+    import xarray as xr
+
+    from . import workspace
+    from .errormodel import emjm
+    t_start = time.perf_counter()
+    say = progress or (lambda msg, frac: None)
+    # ---- options, all checked before any kinematics
+    if target_position is None and target_orientation is None:
+        raise InputError("give target_position (mm) or target_orientation (rad), or both")
+    Tp = None if target_position is None else _positive(target_position, "target_position", "mm")
+    To = None if target_orientation is None else _positive(target_orientation,
+                                                           "target_orientation", "rad")
+    c = _check_confidence(confidence)
+    if distribution not in DISTRIBUTIONS:
+        raise InputError(f"unknown distribution {distribution!r}; expected one of {DISTRIBUTIONS}")
+    if solver not in ("auto", "scipy", "cvxpy"):
+        raise InputError(f"unknown solver {solver!r}; expected auto, scipy or cvxpy")
+    try:
+        lo, hi = (float(b) for b in bounds)
+    except (TypeError, ValueError):
+        raise InputError(f"bounds must be two numbers (lo, hi), got {bounds!r}") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+        raise InputError(f"bounds must satisfy 0 < lo <= hi (multiples of the reference "
+                         f"tolerances), got {bounds!r}")
+    k_worst = _check_int(k_worst, "k_worst", 1)
+    n_verify = _check_int(n_verify, "n_verify", 1)
+    max_rounds = _check_int(max_rounds, "max_rounds", 1)
+    n = m.n_errors
+    names = list(m.error_names)
+    kinds = list(m.error_kinds)
+    tref = reference_tolerances(m)
+    w = _resolve_weights(m, weights)
+    fixed_idx = _resolve_fixed(m, fixed)
+    cvals, cdx = _cost_model(cost, w, tref)
+    fixed_mask = np.zeros(n, bool)
+    r_fixed = np.ones(n)
+    for i, v in fixed_idx.items():
+        fixed_mask[i] = True
+        r_fixed[i] = v / tref[i]
+    free = np.flatnonzero(~fixed_mask)
+    if solver == "cvxpy" and callable(cost):
+        raise InputError("solver='cvxpy' takes the built-in cost models only; use "
+                         "solver='scipy' for a callable cost")
+    # ---- the sample and its EMJM
+    say("workspace sample and EMJM", 0.02)
+    if X is None:
+        X = workspace.sample(m, _check_int(n_samples, "n_samples", 1), "sobol", seed)
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    if J is None:
+        J = emjm(m, X)
+    J = np.asarray(J, dtype=float)
+    if J.shape != (X.shape[0], 6, n):
+        raise InputError(f"J must have shape ({X.shape[0]}, 6, {n}), got {J.shape}")
+    ap, ao = variance_coefficients(J, distribution)
+    delta = 1.0 - c
+    both = Tp is not None and To is not None
+    risk = delta / 2 if both else delta
+    kp = quantile_factor(risk) if Tp is not None else float("nan")
+    ko = quantile_factor(risk) if To is not None else float("nan")
+    prob = _Problem(ap, ao, tref, Tp, To, kp, ko)
+    # ---- feasibility at the lower bounds
+    r_lo = np.where(fixed_mask, r_fixed, lo)
+    if np.any(prob.utilization(r_lo) > 1.0):
+        raise _infeasible_message(m, prob, r_lo, Tp, To, c, lo)
+    # ---- the optimum, verified on the exact model
+    rng = np.random.default_rng(seed)
+    xi = _draws(rng, distribution, k_worst, n_verify, n)
+    use_cvxpy = solver == "cvxpy"
+    solve_time = 0.0
+    rounds = 0
+    stats = {}
+    history = []
+    while True:
+        rounds += 1
+        say(f"optimising (round {rounds})", 0.1 + 0.1 * rounds)
+        g2 = prob.gamma[prob.pose] ** 2
+        if np.any(prob.B @ (r_lo ** 2) > g2):
+            raise _infeasible_message(m, prob, r_lo, Tp, To, c, lo)
+        Bf = prob.B[:, free]
+        rhs = g2 - prob.B[:, fixed_mask] @ (r_fixed[fixed_mask] ** 2)
+        t0 = time.perf_counter()
+        if use_cvxpy:
+            x, stats = _solve_cvxpy(Bf, rhs, cost, w, free, lo, hi)
+        else:
+            s0, r0 = _scale_design(prob, np.ones(n), fixed_mask, r_fixed, lo, hi, prob.gamma)
+            x0 = np.log(r0[free]) if r0 is not None else np.full(free.size, math.log(lo))
+            x, stats = _solve_scipy(Bf, rhs, cvals, cdx, free, r_fixed, lo, hi, x0)
+        x = _make_feasible(Bf, rhs, x, lo)
+        solve_time += time.perf_counter() - t0
+        r = r_fixed.copy()
+        r[free] = np.exp(x)
+        util = prob.utilization(r) / prob.gamma
+        worst = _worst(util, k_worst)
+        say(f"exact Monte Carlo at {len(worst)} poses (round {rounds})", 0.3 + 0.1 * rounds)
+        ver = verify_exact(m, X[worst], r * tref, Tp, To, xi[:len(worst)])
+        failed = worst[ver["fraction"] < c]
+        history.append({"worst": worst, "fraction": ver["fraction"]})
+        if failed.size == 0:
+            break
+        if rounds >= max_rounds:
+            raise ConvergenceError(
+                f"tolerance allocation: the exact Monte Carlo still fails at pose(s) "
+                f"{failed.tolist()} after {rounds} rounds of tightening (fractions "
+                f"{np.round(ver['fraction'][ver['fraction'] < c], 4).tolist()} < {c:g})")
+        prob.gamma[failed] *= _TIGHTEN
+    r_opt, ver_opt, worst_opt, util_opt = r, ver, worst, prob.utilization(r)
+    rounds_opt = rounds
+    gamma_opt = prob.gamma.copy()
+
+    # ---- the comparison designs: a common scaling, verified the same way
+    def scaled(shape, label, frac0):
+        gamma = np.ones(prob.N)
+        rounds = 0
+        while True:
+            rounds += 1
+            say(f"{label}: scaling and exact Monte Carlo", frac0)
+            s, rr = _scale_design(prob, shape, fixed_mask, r_fixed, lo, hi, gamma)
+            if s is None:
+                return None
+            u = prob.utilization(rr)
+            wst = _worst(u, k_worst)
+            v = verify_exact(m, X[wst], rr * tref, Tp, To, xi[:len(wst)])
+            bad = wst[v["fraction"] < c]
+            if bad.size == 0 or rounds >= max_rounds:
+                return {"scale": s, "r": rr, "worst": wst, "util": u, "ver": v,
+                        "rounds": rounds, "passed": bad.size == 0}
+            gamma[bad] *= _TIGHTEN
+
+    uni = scaled(np.ones(n), "uniform", 0.7)
+    from .sensitivity import sensitivity
+    vital = np.zeros(n, bool)
+    if seed_top > 0:
+        lab = sensitivity(m, "variance", X=X, J=J, top=min(seed_top, n), tolerances=tref,
+                          on_degenerate="drop")["label"].values
+        vital = lab == "vital"
+    seed_r = scaled(np.where(vital, 0.1, 1.0), "seed recipe", 0.85)
+    say("assembling the dataset", 0.97)
+
+    # ---- the dataset
+    cost_opt = cvals(r_opt)
+    total = float(cost_opt.sum())
+    ucost = float(cvals(uni["r"]).sum()) if uni else float("nan")
+    scost = float(cvals(seed_r["r"]).sum()) if seed_r else float("nan")
+    wp = worst_opt[0]
+    share = np.zeros((n, 2))
+    for o, a in enumerate((ap, ao)):
+        q = a[wp] * (r_opt * tref) ** 2
+        share[:, o] = q / q.sum() if q.sum() > 0 else np.nan
+    at_bound = np.array([("fixed" if fixed_mask[i] else
+                          "lower" if r_opt[i] <= lo * (1 + 1e-6) else
+                          "upper" if r_opt[i] >= hi * (1 - 1e-6) else "")
+                         for i in range(n)])
+    t = r_opt * tref
+    disp = np.where(np.array(kinds) == "angle", np.degrees(t), t)
+    units = ["deg" if k == "angle" else "mm" for k in kinds]
+    K = len(worst_opt)
+    results = {"optimal": {"worst": worst_opt, "util": util_opt, "ver": ver_opt}}
+    for key, d in (("uniform", uni), ("seed_recipe", seed_r)):
+        results[key] = d
+
+    def per_scheme(fn, fill, dtype=float):
+        a = np.full((3, K), fill, dtype=dtype)
+        for s, key in enumerate(SCHEMES):
+            d = results[key]
+            if d is not None:
+                v = np.asarray(fn(d))
+                a[s, :v.size] = v
+        return a
+
+    worst_idx = per_scheme(lambda d: d["worst"], -1, int)
+    wX = np.full((3, K, X.shape[1]), np.nan)
+    for s in range(3):
+        ok = worst_idx[s] >= 0
+        wX[s, ok] = X[worst_idx[s, ok]]
+    mc_dp = np.full((3, n_verify), np.nan)
+    mc_dth = np.full((3, n_verify), np.nan)
+    for s, key in enumerate(SCHEMES):
+        d = results[key]
+        if d is not None:
+            mc_dp[s], mc_dth[s] = d["ver"]["dp"][0], d["ver"]["dth"][0]
+    uni_t = uni["r"] * tref if uni else np.full(n, np.nan)
+    seed_t = seed_r["r"] * tref if seed_r else np.full(n, np.nan)
+    sk = ("scheme", "rank")
+    eu = "mm (length) / rad (angle)"
+    data = {
+        "tolerance": ("error", t, {"long_name": "allocated tolerance (+-)", "units": eu}),
+        "tolerance_display": ("error", disp, {"long_name": "allocated tolerance (+-)",
+                                              "units": "mm (length) / deg (angle)"}),
+        "tolerance_ref": ("error", tref, {"long_name": "reference tolerance t_ref",
+                                          "units": eu}),
+        "multiple": ("error", r_opt, {"long_name": "tolerance / t_ref", "units": "1"}),
+        "weight": ("error", w, {"long_name": "cost weight w_i", "units": "1"}),
+        "cost": ("error", cost_opt, {"long_name": "cost of the tolerance", "units": "1"}),
+        "fixed": ("error", fixed_mask, {"long_name": "held at a given value"}),
+        "at_bound": ("error", at_bound, {"long_name": "lower, upper, fixed or '' (interior)"}),
+        "variance_share": (("error", "output"), share,
+                           {"long_name": "share of E|dp|^2 / E|dtheta|^2 at the worst pose",
+                            "units": "1"}),
+        "uniform_tolerance": ("error", uni_t, {"long_name": "uniform design", "units": eu}),
+        "seed_recipe_tolerance": ("error", seed_t, {"long_name": "seed recipe design",
+                                                    "units": eu}),
+        "seed_vital": ("error", vital, {"long_name": "vital in the variance-share ranking "
+                                                     "at t_ref (cut to a tenth in the recipe)"}),
+        "total_cost": ((), total, {"long_name": "total cost of the optimal design"}),
+        "uniform_cost": ((), ucost, {"long_name": "cost of the best common scaling of t_ref "
+                                                  "(NaN: infeasible within the bounds)"}),
+        "seed_recipe_cost": ((), scost, {"long_name": "cost of t_ref with the vital errors at "
+                                                      "a tenth, best common scaling"}),
+        "uniform_scale": ((), uni["scale"] if uni else np.nan, {"units": "1"}),
+        "seed_recipe_scale": ((), seed_r["scale"] if seed_r else np.nan, {"units": "1"}),
+        "worst_index": (sk, worst_idx, {"long_name": "index of the worst poses in the sample "
+                                                     "(highest predicted utilisation first)"}),
+        "worst_X": (("scheme", "rank", "task"), wX, {"long_name": "worst poses",
+                                                     "units": "mm / rad"}),
+        "predicted_utilization": (sk, per_scheme(lambda d: d["util"][d["worst"]], np.nan),
+                                  {"long_name": "kappa RMS / target (linear model)",
+                                   "units": "1"}),
+        "verified_fraction": (sk, per_scheme(lambda d: d["ver"]["fraction"], np.nan),
+                              {"long_name": "exact Monte Carlo fraction within both targets",
+                               "units": "1"}),
+        "verified_fraction_position": (sk, per_scheme(lambda d: d["ver"]["fraction_position"],
+                                                      np.nan), {"units": "1"}),
+        "verified_fraction_orientation": (sk, per_scheme(
+            lambda d: d["ver"]["fraction_orientation"], np.nan), {"units": "1"}),
+        "verified_max_dp": (sk, per_scheme(lambda d: d["ver"]["dp"].max(axis=1), np.nan),
+                            {"long_name": "largest exact |dp| over the draws", "units": "mm"}),
+        "verified_max_dth": (sk, per_scheme(lambda d: d["ver"]["dth"].max(axis=1), np.nan),
+                             {"long_name": "largest exact |dtheta| over the draws",
+                              "units": "rad"}),
+        "mc_dp": (("scheme", "draw"), mc_dp, {"long_name": "exact |dp| at the worst pose",
+                                              "units": "mm"}),
+        "mc_dth": (("scheme", "draw"), mc_dth, {"long_name": "exact |dtheta| at the worst pose",
+                                                "units": "rad"}),
+        "X": (("pose", "task"), X, {"long_name": "workspace sample", "units": "mm / rad"}),
+        "tightening": ("pose", gamma_opt, {"long_name": "per-pose target factor after the "
+                                                        "verification rounds", "units": "1"}),
+    }
+    coords = {"error": names, "kind": ("error", kinds), "unit": ("error", units),
+              "output": list(OUTPUTS), "scheme": list(SCHEMES), "rank": np.arange(K),
+              "task": list(m.task_names)}
+    attrs = {
+        "model": str(m.name),
+        "target_position_mm": Tp if Tp is not None else "none",
+        "target_orientation_rad": To if To is not None else "none",
+        "confidence": c, "distribution": distribution,
+        "cost": cost if isinstance(cost, str) else getattr(cost, "__name__", "callable"),
+        "bounds": [lo, hi], "n_samples": int(X.shape[0]), "seed": int(seed),
+        "k_worst": k_worst, "n_verify": n_verify,
+        "kappa_position": kp, "kappa_orientation": ko, "risk_per_output": risk,
+        "solver": "cvxpy/Clarabel" if use_cvxpy else "scipy/SLSQP (log tolerances, active set)",
+        "solver_seconds": solve_time, "solver_iterations": int(stats.get("iterations", 0)),
+        "active_rows": int(stats.get("active_rows", 0)),
+        "rounds": rounds_opt,
+        "uniform_rounds": uni["rounds"] if uni else 0,
+        "seed_recipe_rounds": seed_r["rounds"] if seed_r else 0,
+        "uniform_verified": int(bool(uni and uni["passed"])),
+        "seed_recipe_verified": int(bool(seed_r and seed_r["passed"])),
+        "seconds": time.perf_counter() - t_start,
+        "method": "min sum c_i(t_i) s.t. kappa^2 a(x).u <= T^2 at every pose (u = t^2, "
+                  "kappa = z_{1-risk/2}, risk = (1-c)/2 per output with two targets), then "
+                  "exact Monte Carlo at the worst poses; failing poses tightened by 0.9",
+    }
+    return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+# --------------------------------------------------------------------------- TOML file
+def format_tolerances(m, tolerances, header: str = "") -> str:
+    """The text of a tolerances file: ``[tolerances]`` with one ``"NAME" = value`` line an
+    error, in mm for length errors and deg for angle errors (the unit in a comment).
+    ``tolerances``: dict name -> value or an array (n,), model units (mm / rad)."""
+    if isinstance(tolerances, Mapping):
+        items = [(nm, float(v)) for nm, v in tolerances.items()]
+    else:
+        vals = np.asarray(tolerances, dtype=float).reshape(-1)
+        items = list(zip(m.error_names, vals))
+    kind = dict(zip(m.error_names, m.error_kinds))
+    lines = [f"# {ln}" for ln in header.splitlines()] if header else []
+    lines += ["# Tolerances (+-) of the geometric errors of model "
+              f"{m.name!r}: mm for length errors, deg for angle errors.",
+              "[tolerances]"]
+    for nm, v in items:
+        if nm not in kind:
+            raise InputError(f"tolerances: unknown error name {nm!r} in model {m.name!r}")
+        deg = kind[nm] == "angle"
+        lines.append(f'"{nm}" = {repr(float(math.degrees(v) if deg else v))}  '
+                     f'# {"deg" if deg else "mm"}')
+    return "\n".join(lines) + "\n"
+
+
+def write_tolerances(m, tolerances, path, header: str = "") -> Path:
+    """Write :func:`format_tolerances` to ``path`` (the caller chooses where: the CLI goes
+    through :mod:`pkmerror.outputs`)."""
+    path = Path(path)
+    path.write_text(format_tolerances(m, tolerances, header))
+    return path
+
+
+def read_tolerances(m, path) -> dict:
+    """A tolerances file -> dict name -> tolerance in model units (mm / rad).
+
+    The file holds a ``[tolerances]`` table of ``"NAME" = value``, mm for length errors and
+    deg for angle errors (as :func:`write_tolerances` writes). Unknown names, non-numbers,
+    negative or non-finite values raise InputError naming the file and the entry.
+    """
+    import tomllib
+    path = Path(path)
+    try:
+        raw = tomllib.loads(path.read_text())
+    except OSError as exc:
+        raise InputError(f"tolerances file {str(path)!r} cannot be read: "
+                         f"{exc.strerror or exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"tolerances file {str(path)!r} is not valid TOML: {exc}") from None
+    table = raw.get("tolerances")
+    if not isinstance(table, dict):
+        raise InputError(f"tolerances file {str(path)!r} has no [tolerances] table")
+    kind = dict(zip(m.error_names, m.error_kinds))
+    out = {}
+    for nm, v in table.items():
+        if nm not in kind:
+            raise InputError(f"tolerances file {str(path)!r}: unknown error name {nm!r} in "
+                             f"model {m.name!r}")
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise InputError(f"tolerances file {str(path)!r}: {nm!r} = {v!r} is not a number")
+        x = float(v)
+        if not math.isfinite(x) or x < 0:
+            raise InputError(f"tolerances file {str(path)!r}: {nm!r} must be finite and "
+                             f">= 0, got {v!r}")
+        out[nm] = math.radians(x) if kind[nm] == "angle" else x
+    return out
