@@ -20,7 +20,7 @@ __version__ = "0.1.0"
 __all__ = ["Model", "load_model", "loads_model", "inverse_kinematics", "forward_kinematics",
            "pose_error", "solve_ik", "solve_fk", "task_pose", "emjm", "emjm_full",
            "emjm_implicit", "sensitivity", "accuracy_design", "virtual_assembly",
-           "sample_workspace", "PkmError", "ModelError", "InputError", "UnreachablePoseError",
+           "sample_workspace", "allocate_tolerances", "PkmError", "ModelError", "InputError", "UnreachablePoseError",
            "ConvergenceError", "SingularPoseError"]
 
 
@@ -32,6 +32,9 @@ def __getattr__(name):
     if name == "virtual_assembly":
         from .assembly import virtual_assembly
         return virtual_assembly
+    if name == "allocate_tolerances":
+        from .tolerancing import allocate_tolerances
+        return allocate_tolerances
     if name == "sample_workspace":
         from .workspace import sample
         return sample

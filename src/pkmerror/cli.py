@@ -208,7 +208,11 @@ def analyze(model: str,
                                                help="poses of the finite-difference check"),
             tolerance: List[str] = typer.Option([], "--tolerance", help="NAME=VALUE: the "
                                                 "tolerance of one error, mm or deg "
-                                                "(repeatable; default 0.1 mm / 0.1 deg)")):
+                                                "(repeatable; default 0.1 mm / 0.1 deg)"),
+            tolerances_file: Optional[Path] = typer.Option(None, "--tolerances", help="a "
+                                                           "tolerances.toml (pkmerror "
+                                                           "allocate); --tolerance items "
+                                                           "override it")):
     """The whole study: sensitivity, accuracy design, virtual assembly, report.html."""
     from . import report, study
     command = "pkmerror analyze " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["analyze"] \
@@ -218,6 +222,9 @@ def analyze(model: str,
         if kappa is not None and kappa <= 0:
             raise PkmError(f"--kappa must be > 0, got {kappa}")
         tolerances = _tolerances(m, tolerance)
+        if tolerances_file is not None:
+            from .tolerancing import read_tolerances
+            tolerances = {**read_tolerances(m, tolerances_file), **(tolerances or {})}
         tmp = report.prepare_output(out)
         try:
             with _progress() as prog:
