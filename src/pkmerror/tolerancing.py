@@ -42,7 +42,7 @@ import numpy as np
 
 from .errors import ConvergenceError, InputError
 
-__all__ = ["allocate_tolerances", "reference_tolerances", "quantile_factor",
+__all__ = ["allocate_tolerances", "solve_allocation", "reference_tolerances", "quantile_factor",
            "variance_coefficients", "verify_exact", "read_tolerances", "write_tolerances",
            "format_tolerances", "InfeasibleTargetError", "DISTRIBUTIONS", "COSTS"]
 
@@ -285,6 +285,52 @@ def _make_feasible(A, rhs, x, lo):
     return x
 
 
+def solve_allocation(B, rhs, t_ref, weights=None, cost="reciprocal", bounds=(0.01, 10.0),
+                     solver: str = "scipy", fixed=None):
+    """The linear stage alone: the multiples r = t / t_ref (n,) that minimise the total cost
+    subject to ``B @ r**2 <= rhs`` (B (R, n) >= 0, rhs (R,) > 0) and ``lo <= r <= hi``.
+
+    ``fixed``: dict index -> multiple held as given. ``cost``: "reciprocal", "exponential"
+    or a callable ``cost(t, t_ref, weights)``. ``solver``: "scipy" (SLSQP in log r on an
+    active set of rows) or "cvxpy" (Clarabel, in v = r^2, all rows). Returns (r, stats).
+    """
+    B = np.asarray(B, dtype=float)
+    rhs = np.asarray(rhs, dtype=float).reshape(-1)
+    tref = np.asarray(t_ref, dtype=float).reshape(-1)
+    n = tref.size
+    w = np.ones(n) if weights is None else np.asarray(weights, dtype=float).reshape(-1)
+    lo, hi = bounds
+    cvals, cdx = _cost_model(cost, w, tref)
+    fixed_mask = np.zeros(n, bool)
+    r_fixed = np.ones(n)
+    for i, v in (fixed or {}).items():
+        fixed_mask[i] = True
+        r_fixed[i] = v
+    free = np.flatnonzero(~fixed_mask)
+    rhs_f = rhs - B[:, fixed_mask] @ (r_fixed[fixed_mask] ** 2)
+    Bf = B[:, free]
+    if np.any(Bf @ np.full(free.size, lo ** 2) > rhs_f):
+        raise InputError("the constraints cannot hold with every free multiple at its lower "
+                         "bound")
+    if free.size == 0:
+        return r_fixed, {"iterations": 0, "active_rows": 0}
+    if solver == "cvxpy":
+        x, stats = _solve_cvxpy(Bf, rhs_f, cost, w, free, lo, hi)
+    elif solver == "scipy":
+        # start from the best common multiple: feasible, so SLSQP starts inside
+        tot = Bf.sum(axis=1)
+        with np.errstate(divide="ignore"):
+            s2 = np.min(np.where(tot > 0, rhs_f / tot, np.inf))
+        x0 = np.full(free.size, 0.5 * math.log(min(max(s2, lo ** 2), hi ** 2)))
+        x, stats = _solve_scipy(Bf, rhs_f, cvals, cdx, free, r_fixed, lo, hi, x0)
+    else:
+        raise InputError(f"unknown solver {solver!r}; expected scipy or cvxpy")
+    x = _make_feasible(Bf, rhs_f, x, lo)
+    r = r_fixed.copy()
+    r[free] = np.exp(x)
+    return r, stats
+
+
 # --------------------------------------------------------------------------- verification
 def _draws(rng, distribution, k, d, n):
     if distribution == "uniform":
@@ -436,7 +482,8 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
         utilisation, n_verify draws each; the same for the uniform and seed-recipe designs.
     solver : "auto" (= "scipy", measured faster), "scipy" or "cvxpy".
     max_rounds : verification rounds (a failing pose's targets shrink by 0.9 each round).
-    seed_top : number of vital errors (variance-share ranking) in the seed recipe.
+    seed_top : number of vital errors (variance-share ranking at t_ref) cut to a tenth in
+        the seed recipe; at most a fifth of the errors.
 
     Returns
     -------
@@ -520,6 +567,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
     rng = np.random.default_rng(seed)
     xi = _draws(rng, distribution, k_worst, n_verify, n)
     use_cvxpy = solver == "cvxpy"
+    solver = "cvxpy" if use_cvxpy else "scipy"
     solve_time = 0.0
     rounds = 0
     stats = {}
@@ -530,19 +578,10 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
         g2 = prob.gamma[prob.pose] ** 2
         if np.any(prob.B @ (r_lo ** 2) > g2):
             raise _infeasible_message(m, prob, r_lo, Tp, To, c, lo)
-        Bf = prob.B[:, free]
-        rhs = g2 - prob.B[:, fixed_mask] @ (r_fixed[fixed_mask] ** 2)
         t0 = time.perf_counter()
-        if use_cvxpy:
-            x, stats = _solve_cvxpy(Bf, rhs, cost, w, free, lo, hi)
-        else:
-            s0, r0 = _scale_design(prob, np.ones(n), fixed_mask, r_fixed, lo, hi, prob.gamma)
-            x0 = np.log(r0[free]) if r0 is not None else np.full(free.size, math.log(lo))
-            x, stats = _solve_scipy(Bf, rhs, cvals, cdx, free, r_fixed, lo, hi, x0)
-        x = _make_feasible(Bf, rhs, x, lo)
+        r, stats = solve_allocation(prob.B, g2, tref, w, cost, (lo, hi), solver,
+                                    {i: r_fixed[i] for i in fixed_idx})
         solve_time += time.perf_counter() - t0
-        r = r_fixed.copy()
-        r[free] = np.exp(x)
         util = prob.utilization(r) / prob.gamma
         worst = _worst(util, k_worst)
         say(f"exact Monte Carlo at {len(worst)} poses (round {rounds})", 0.3 + 0.1 * rounds)
@@ -584,7 +623,9 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
     from .sensitivity import sensitivity
     vital = np.zeros(n, bool)
     if seed_top > 0:
-        lab = sensitivity(m, "variance", X=X, J=J, top=min(seed_top, n), tolerances=tref,
+        # the seed's 10 of 53; a fifth of the errors on smaller models
+        top = min(seed_top, max(1, n // 5))
+        lab = sensitivity(m, "variance", X=X, J=J, top=top, tolerances=tref,
                           on_degenerate="drop")["label"].values
         vital = lab == "vital"
     seed_r = scaled(np.where(vital, 0.1, 1.0), "seed recipe", 0.85)
