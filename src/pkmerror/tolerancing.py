@@ -254,24 +254,29 @@ def _solve_scipy(A, rhs, cvals, cdx, free, r_fixed, lo, hi, x0):
     return x, {"iterations": nit, "active_rows": len(active)}
 
 
-def _solve_cvxpy(A, rhs, cost, w, free, lo, hi):
+def _solve_cvxpy(A, rhs, cost, w, free, lo, hi, s2):
     import cvxpy as cp
     nf = A.shape[1]
-    v = cp.Variable(nf)          # v = r^2 = u / t_ref^2
+    # v = r^2 = u / t_ref^2 = s2 * y: y is 1 at the best common multiple (conditioning)
+    y = cp.Variable(nf)
     wf = w[free]
     if cost == "reciprocal":
-        obj = cp.sum(cp.multiply(wf, cp.power(v, -0.5)))
+        obj = cp.sum(cp.multiply(wf / math.sqrt(s2), cp.power(y, -0.5)))
     elif cost == "exponential":
-        obj = cp.sum(cp.multiply(wf, cp.exp(-cp.sqrt(v))))
+        obj = cp.sum(cp.multiply(wf, cp.exp(-math.sqrt(s2) * cp.sqrt(y))))
     else:
         raise InputError("solver='cvxpy' takes the built-in cost models only; use "
                          "solver='scipy' for a callable cost")
-    prob = cp.Problem(cp.Minimize(obj), [(A / rhs[:, None]) @ v <= 1, v >= lo ** 2,
-                                         v <= hi ** 2])
+    # no r_i can exceed sqrt(rhs_k / A_ki) on any row: a box Clarabel handles well
+    with np.errstate(divide="ignore"):
+        cap = np.min(np.where(A > 0, rhs[:, None] / A, np.inf), axis=0)
+    top = np.minimum(hi ** 2, cap) / s2
+    prob = cp.Problem(cp.Minimize(obj), [(A * s2 / rhs[:, None]) @ y <= 1,
+                                         y >= lo ** 2 / s2, y <= top])
     prob.solve(solver="CLARABEL")
-    if v.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
+    if y.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
         raise ConvergenceError(f"tolerance optimisation (cvxpy/Clarabel) failed: {prob.status}")
-    x = 0.5 * np.log(np.clip(v.value, lo ** 2, hi ** 2))
+    x = 0.5 * np.log(np.clip(y.value * s2, lo ** 2, hi ** 2))
     return x, {"iterations": int(prob.solver_stats.num_iters or 0), "active_rows": A.shape[0]}
 
 
@@ -306,6 +311,11 @@ def solve_allocation(B, rhs, t_ref, weights=None, cost="reciprocal", bounds=(0.0
     for i, v in (fixed or {}).items():
         fixed_mask[i] = True
         r_fixed[i] = v
+    # an error that moves no constrained output goes to its upper bound (costs decrease
+    # with the tolerance): it leaves the solver, whose box stays well scaled
+    idle = ~fixed_mask & ~np.any(B > 0, axis=0)
+    fixed_mask = fixed_mask | idle
+    r_fixed[idle] = hi
     free = np.flatnonzero(~fixed_mask)
     rhs_f = rhs - B[:, fixed_mask] @ (r_fixed[fixed_mask] ** 2)
     Bf = B[:, free]
@@ -314,14 +324,15 @@ def solve_allocation(B, rhs, t_ref, weights=None, cost="reciprocal", bounds=(0.0
                          "bound")
     if free.size == 0:
         return r_fixed, {"iterations": 0, "active_rows": 0}
+    # the best common multiple: feasible, a start for SLSQP and a scale for cvxpy
+    tot = Bf.sum(axis=1)
+    with np.errstate(divide="ignore"):
+        s2 = float(np.min(np.where(tot > 0, rhs_f / tot, np.inf)))
+    s2 = min(max(s2, lo ** 2), hi ** 2)
     if solver == "cvxpy":
-        x, stats = _solve_cvxpy(Bf, rhs_f, cost, w, free, lo, hi)
+        x, stats = _solve_cvxpy(Bf, rhs_f, cost, w, free, lo, hi, s2)
     elif solver == "scipy":
-        # start from the best common multiple: feasible, so SLSQP starts inside
-        tot = Bf.sum(axis=1)
-        with np.errstate(divide="ignore"):
-            s2 = np.min(np.where(tot > 0, rhs_f / tot, np.inf))
-        x0 = np.full(free.size, 0.5 * math.log(min(max(s2, lo ** 2), hi ** 2)))
+        x0 = np.full(free.size, 0.5 * math.log(s2))
         x, stats = _solve_scipy(Bf, rhs_f, cvals, cdx, free, r_fixed, lo, hi, x0)
     else:
         raise InputError(f"unknown solver {solver!r}; expected scipy or cvxpy")
@@ -332,6 +343,22 @@ def solve_allocation(B, rhs, t_ref, weights=None, cost="reciprocal", bounds=(0.0
 
 
 # --------------------------------------------------------------------------- verification
+#: significance of the verification test: a pose fails when its count of draws outside the
+#: target would happen with probability below this if the pose met the confidence exactly
+ALPHA = 0.01
+
+
+def rejects(fraction, n_draws: int, confidence: float, alpha: float = ALPHA) -> np.ndarray:
+    """True where ``n_draws`` Monte Carlo draws with ``fraction`` within target reject
+    P(within) >= confidence by the one-sided binomial test at level ``alpha``: k draws
+    outside with P(Bin(n_draws, 1 - confidence) >= k) < alpha. (With 4,000 draws at 0.9973
+    a pose fails from 20 draws outside, a fraction below 0.99525.)"""
+    from scipy.special import bdtrc
+    k = np.rint((1.0 - np.asarray(fraction, dtype=float)) * n_draws)
+    p_tail = np.where(k > 0, bdtrc(np.maximum(k - 1, 0), n_draws, 1.0 - confidence), 1.0)
+    return p_tail < alpha
+
+
 def _draws(rng, distribution, k, d, n):
     if distribution == "uniform":
         return rng.uniform(-1.0, 1.0, (k, d, n))
@@ -481,7 +508,9 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
     k_worst, n_verify : exact Monte Carlo at the k_worst poses of highest predicted
         utilisation, n_verify draws each; the same for the uniform and seed-recipe designs.
     solver : "auto" (= "scipy", measured faster), "scipy" or "cvxpy".
-    max_rounds : verification rounds (a failing pose's targets shrink by 0.9 each round).
+    max_rounds : verification rounds. A pose fails when its draws reject P(within) >=
+        confidence by the one-sided binomial test at 1 % (:func:`rejects`); its targets then
+        shrink by 0.9 and the problem is solved again.
     seed_top : number of vital errors (variance-share ranking at t_ref) cut to a tenth in
         the seed recipe; at most a fifth of the errors.
 
@@ -586,7 +615,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
         worst = _worst(util, k_worst)
         say(f"exact Monte Carlo at {len(worst)} poses (round {rounds})", 0.3 + 0.1 * rounds)
         ver = verify_exact(m, X[worst], r * tref, Tp, To, xi[:len(worst)])
-        failed = worst[ver["fraction"] < c]
+        failed = worst[rejects(ver["fraction"], n_verify, c)]
         history.append({"worst": worst, "fraction": ver["fraction"]})
         if failed.size == 0:
             break
@@ -594,7 +623,8 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
             raise ConvergenceError(
                 f"tolerance allocation: the exact Monte Carlo still fails at pose(s) "
                 f"{failed.tolist()} after {rounds} rounds of tightening (fractions "
-                f"{np.round(ver['fraction'][ver['fraction'] < c], 4).tolist()} < {c:g})")
+                f"{np.round(ver['fraction'][rejects(ver['fraction'], n_verify, c)], 4).tolist()}"
+                f", significantly below {c:g})")
         prob.gamma[failed] *= _TIGHTEN
     r_opt, ver_opt, worst_opt, util_opt = r, ver, worst, prob.utilization(r)
     rounds_opt = rounds
@@ -613,7 +643,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
             u = prob.utilization(rr)
             wst = _worst(u, k_worst)
             v = verify_exact(m, X[wst], rr * tref, Tp, To, xi[:len(wst)])
-            bad = wst[v["fraction"] < c]
+            bad = wst[rejects(v["fraction"], n_verify, c)]
             if bad.size == 0 or rounds >= max_rounds:
                 return {"scale": s, "r": rr, "worst": wst, "util": u, "ver": v,
                         "rounds": rounds, "passed": bad.size == 0}
