@@ -31,7 +31,9 @@ poses at once. Both give the same optimum; SLSQP is the default because it is fa
 """
 from __future__ import annotations
 
+import contextlib
 import csv
+import functools
 import math
 import numbers
 import time
@@ -67,6 +69,48 @@ class InfeasibleTargetError(InputError):
         super().__init__(message)
         self.best_position = best_position
         self.best_orientation = best_orientation
+
+
+# --------------------------------------------------------------------------- BLAS threads
+_BLAS_SYMBOLS = (("scipy_openblas_set_num_threads64_", "scipy_openblas_get_num_threads64_"),
+                 ("scipy_openblas_set_num_threads", "scipy_openblas_get_num_threads"),
+                 ("openblas_set_num_threads", "openblas_get_num_threads"))
+
+
+@contextlib.contextmanager
+def _single_thread_blas():
+    """OpenBLAS with one thread inside the block (best effort, Linux). The problems here
+    are small (51 unknowns): on a loaded machine OpenBLAS's spinning threads made SLSQP 10
+    to 40 times slower (benchmarks/bench_allocate.py)."""
+    import ctypes
+    restore = []
+    try:
+        with open("/proc/self/maps") as fh:
+            paths = sorted({ln.split()[-1] for ln in fh if "openblas" in ln.lower()
+                            and ln.split()[-1].startswith("/")})
+        for p in paths:
+            lib = ctypes.CDLL(p)
+            for set_name, get_name in _BLAS_SYMBOLS:
+                if hasattr(lib, set_name) and hasattr(lib, get_name):
+                    old = int(getattr(lib, get_name)())
+                    getattr(lib, set_name)(1)
+                    restore.append((getattr(lib, set_name), old))
+                    break
+    except OSError:
+        pass
+    try:
+        yield
+    finally:
+        for fn, old in restore:
+            fn(old)
+
+
+def _blas1(fn):
+    @functools.wraps(fn)
+    def wrapper(*args, **kw):
+        with _single_thread_blas():
+            return fn(*args, **kw)
+    return wrapper
 
 
 # --------------------------------------------------------------------------- inputs
@@ -290,6 +334,7 @@ def _make_feasible(A, rhs, x, lo):
     return x
 
 
+@_blas1
 def solve_allocation(B, rhs, t_ref, weights=None, cost="reciprocal", bounds=(0.01, 10.0),
                      solver: str = "scipy", fixed=None):
     """The linear stage alone: the multiples r = t / t_ref (n,) that minimise the total cost
@@ -481,6 +526,7 @@ def _infeasible_message(m, prob, r_lo, Tp, To, confidence, lo):
     return InfeasibleTargetError(msg, bp, bo)
 
 
+@_blas1
 def allocate_tolerances(m, target_position=0.05, target_orientation=None, confidence=0.9973,
                         distribution="uniform", cost="reciprocal", weights=None,
                         bounds=(0.01, 10.0), fixed=None, n_samples=1024, seed=0, *,
@@ -608,7 +654,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
         if np.any(prob.B @ (r_lo ** 2) > g2):
             raise _infeasible_message(m, prob, r_lo, Tp, To, c, lo)
         t0 = time.perf_counter()
-        r, stats = solve_allocation(prob.B, g2, tref, w, cost, (lo, hi), solver,
+        r, stats = solve_allocation.__wrapped__(prob.B, g2, tref, w, cost, (lo, hi), solver,
                                     {i: r_fixed[i] for i in fixed_idx})
         solve_time += time.perf_counter() - t0
         util = prob.utilization(r) / prob.gamma
