@@ -77,6 +77,27 @@ def main(argv=None) -> int:
     print(f"  cvxpy / scipy time ratio: {t_cv / t_sp:.1f}x; optima differ by "
           f"{np.max(np.abs(r_sp / r_cv - 1)):.1e} (multiples), {abs(c_sp / c_cv - 1):.1e} (cost)")
 
+    # ---- other deterministic forms of the chance constraint (risk (1-c)/2 per output)
+    from scipy.optimize import brentq
+    d = (1 - c) / 2
+    forms = [("rank-one normal bound z_(1-d/2) (used)", k),
+             ("sub-Gaussian Chernoff bound, provable for uniform errors",
+              brentq(lambda x: np.log(x) - (x * x - 1) / 2 - np.log(d), 1.0, 50.0)),
+             ("Markov on |v|^2 (Chebyshev): 1/sqrt(d)", 1 / np.sqrt(d))]
+    print(f"\ndeterministic forms, kappa RMS <= target at every pose (bounds 0.01-10 x t_ref):")
+    Ba = np.concatenate([a_p * tref ** 2 / Tp ** 2, a_o * tref ** 2 / To ** 2])
+    for name, kap in forms:
+        worst = np.sqrt(np.max(Ba @ np.full(B.shape[1], 0.01 ** 2))) * kap
+        line = (f"  {name}: kappa {kap:.3f}; at the lower bounds kappa RMS / target = "
+                f"{worst:.3f}")
+        if worst <= 1:
+            r, _ = tl.solve_allocation(Ba * kap ** 2, rhs, tref, None, "reciprocal",
+                                       (0.01, 10.0), "scipy")
+            line += f", optimal cost {np.sum(1 / r):.5g}"
+        else:
+            line += ": the acceptance target is infeasible within the bounds"
+        print(line)
+
     # ---- the exact Monte Carlo alone: 5 poses x 1,000 draws
     xi = np.random.default_rng(0).uniform(-1, 1, (5, 1000, m.n_errors))
     t_mc, _ = _median_time(lambda: tl.verify_exact(m, X[:5], r_sp * tref, Tp, To, xi), 1)

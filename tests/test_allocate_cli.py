@@ -39,7 +39,7 @@ def test_allocate_writes_every_output(written, fivebar_path):
     # the tolerances file reads back to the dataset's tolerances (mm / rad)
     back = read_tolerances(m, out / "tolerances.toml")
     np.testing.assert_allclose([back[n] for n in m.error_names], ds["tolerance"].values,
-                               rtol=1e-12)
+                               rtol=1e-11)
     html = (out / "report.html").read_text()
     assert "cost.png" in html and "verification.png" in html
     ds.close()

@@ -345,7 +345,7 @@ def test_tolerances_file_round_trip(fivebar, tmp_path):
     line = next(ln for ln in text.splitlines() if ln.startswith(f'"{angle}"'))
     assert float(line.split("=")[1].split("#")[0]) == pytest.approx(math.degrees(t[i]))
     back = tl.read_tolerances(fivebar, path)
-    np.testing.assert_allclose([back[n] for n in fivebar.error_names], t, rtol=1e-15)
+    np.testing.assert_allclose([back[n] for n in fivebar.error_names], t, rtol=1e-11)
 
 
 @pytest.mark.parametrize("body, msg", [

@@ -479,7 +479,9 @@ class _Problem:
 
 
 def _worst(util, k):
-    return np.argsort(-util, kind="stable")[:k]
+    # the optimum has many poses exactly active: rounding first breaks those ties by the
+    # sample index, not by rounding noise of the solver (the same poses on every machine)
+    return np.argsort(-np.round(util, 9), kind="stable")[:k]
 
 
 def _scale_design(prob, shape, fixed_mask, r_fixed, lo, hi, gamma):
@@ -517,7 +519,8 @@ def _infeasible_message(m, prob, r_lo, Tp, To, confidence, lo):
                      f"{bp:.4g} mm (worst pose {i})")
     if bo is not None and bo > To:
         i = int(np.nanargmax(q[:, 1]))
-        parts.append(f"target_orientation {To:g} rad is too tight: the best achievable is "
+        parts.append(f"target_orientation {To:g} rad ({math.degrees(To):.4g} deg) is too "
+                     f"tight: the best achievable is "
                      f"{bo:.4g} rad = {math.degrees(bo):.4g} deg (worst pose {i})")
     if not parts:   # fixed tolerances plus the tightening together
         parts.append(f"the targets cannot be met (best achievable {bp} mm, {bo} rad)")
@@ -853,7 +856,8 @@ def format_tolerances(m, tolerances, header: str = "") -> str:
         if nm not in kind:
             raise InputError(f"tolerances: unknown error name {nm!r} in model {m.name!r}")
         deg = kind[nm] == "angle"
-        lines.append(f'"{nm}" = {repr(float(math.degrees(v) if deg else v))}  '
+        # 12 significant digits: exact enough, and 10 x 0.1 deg reads 1, not 0.9999999999
+        lines.append(f'"{nm}" = {float(math.degrees(v) if deg else v):.12g}  '
                      f'# {"deg" if deg else "mm"}')
     return "\n".join(lines) + "\n"
 
