@@ -42,6 +42,7 @@ def test_allocate_writes_every_output(written, fivebar_path):
                                rtol=1e-11)
     html = (out / "report.html").read_text()
     assert "cost.png" in html and "verification.png" in html
+    assert "{{" not in html and "}}" not in html
     ds.close()
 
 

@@ -210,8 +210,8 @@ def _html(ds, rows, command: str) -> str:
     md = summary_markdown(ds, command).split("\n\n")
     return ("<!doctype html><html><head><meta charset='utf-8'><title>pkmerror allocate: "
             f"{html.escape(ds.attrs['model'])}</title><style>body{{font-family:sans-serif;"
-            "max-width:1100px;margin:auto}}table{{border-collapse:collapse;font-size:12px}}"
-            "td,th{{border:1px solid #ccc;padding:2px 6px;text-align:right}}</style></head><body>"
+            "max-width:1100px;margin:auto}table{border-collapse:collapse;font-size:12px}"
+            "td,th{border:1px solid #ccc;padding:2px 6px;text-align:right}</style></head><body>"
             f"<h1>Tolerance allocation: {html.escape(ds.attrs['model'])}</h1>"
             f"<p>{html.escape(md[0])}</p><p>{html.escape(md[1])}</p>"
             f"<h2>Designs</h2>{table(_scheme_rows(ds))}"
