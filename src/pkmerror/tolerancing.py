@@ -616,12 +616,14 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
     for i, v in fixed_idx.items():
         fixed_mask[i] = True
         r_fixed[i] = v / tref[i]
-    free = np.flatnonzero(~fixed_mask)
     if solver == "cvxpy" and callable(cost):
         raise InputError("solver='cvxpy' takes the built-in cost models only; use "
                          "solver='scipy' for a callable cost")
     # ---- the sample and its EMJM
     say("workspace sample and EMJM", 0.02)
+    if J is not None and X is None:
+        raise InputError("J needs the poses X it was computed at (the exact Monte Carlo "
+                         "runs at them)")
     if X is None:
         X = workspace.sample(m, _check_int(n_samples, "n_samples", 1), "sobol", seed)
     X = np.atleast_2d(np.asarray(X, dtype=float))
@@ -649,7 +651,6 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
     solve_time = 0.0
     rounds = 0
     stats = {}
-    history = []
     while True:
         rounds += 1
         say(f"optimising (round {rounds})", 0.1 + 0.1 * rounds)
@@ -657,15 +658,14 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
         if np.any(prob.B @ (r_lo ** 2) > g2):
             raise _infeasible_message(m, prob, r_lo, Tp, To, c, lo)
         t0 = time.perf_counter()
-        r, stats = solve_allocation.__wrapped__(prob.B, g2, tref, w, cost, (lo, hi), solver,
-                                    {i: r_fixed[i] for i in fixed_idx})
+        r, stats = solve_allocation.__wrapped__(prob.B, g2, tref, w, cost, (lo, hi),
+                                                solver, {i: r_fixed[i] for i in fixed_idx})
         solve_time += time.perf_counter() - t0
         util = prob.utilization(r) / prob.gamma
         worst = _worst(util, k_worst)
         say(f"exact Monte Carlo at {len(worst)} poses (round {rounds})", 0.3 + 0.1 * rounds)
         ver = verify_exact(m, X[worst], r * tref, Tp, To, xi[:len(worst)])
         failed = worst[rejects(ver["fraction"], n_verify, c)]
-        history.append({"worst": worst, "fraction": ver["fraction"]})
         if failed.size == 0:
             break
         if rounds >= max_rounds:
