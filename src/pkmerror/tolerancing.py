@@ -358,7 +358,8 @@ def solve_allocation(B, rhs, t_ref, weights=None, cost="reciprocal", bounds=(0.0
         r_fixed[i] = v
     # an error that moves no constrained output goes to its upper bound (costs decrease
     # with the tolerance): it leaves the solver, whose box stays well scaled
-    idle = ~fixed_mask & ~np.any(B > 0, axis=0)
+    # (effect at the upper bound below 1e-12 of every row's budget: zero up to rounding)
+    idle = ~fixed_mask & np.all(B * hi ** 2 <= 1e-12 * rhs[:, None], axis=0)
     fixed_mask = fixed_mask | idle
     r_fixed[idle] = hi
     free = np.flatnonzero(~fixed_mask)
