@@ -312,6 +312,19 @@ def test_bad_options_are_refused(fivebar, kw, msg):
         pe.allocate_tolerances(fivebar, **args)
 
 
+def test_reference_tolerances_from_the_model(fivebar):
+    import dataclasses
+    ref = np.linspace(0.01, 0.1, fivebar.n_errors)
+    m = dataclasses.replace(fivebar)                  # a copy carrying Model.tolerances
+    object.__setattr__(m, "tolerances", ref)
+    np.testing.assert_array_equal(tl.reference_tolerances(m), ref)
+    object.__setattr__(m, "tolerances", np.where(np.arange(ref.size) == 2, 0.0, ref))
+    with pytest.raises(InputError, match=re.escape(fivebar.error_names[2])):
+        tl.reference_tolerances(m)
+    np.testing.assert_allclose(tl.reference_tolerances(type("M", (), {
+        "error_kinds": ("length", "angle"), "n_errors": 2})()), [0.1, math.radians(0.1)])
+
+
 def test_unknown_name_in_a_weights_file(fivebar, tmp_path):
     f = tmp_path / "w.csv"
     f.write_text("LA.A.x,2\nLA.bogus,3\n")

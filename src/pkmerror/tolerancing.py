@@ -121,9 +121,14 @@ def reference_tolerances(m) -> np.ndarray:
     if ref is None:
         return np.array([0.1 if k == "length" else math.radians(0.1) for k in m.error_kinds])
     ref = np.asarray(ref, dtype=float).reshape(-1)
-    if ref.shape != (m.n_errors,) or not np.all(np.isfinite(ref) & (ref > 0)):
-        raise InputError(f"model {m.name!r}: reference tolerances must be {m.n_errors} "
-                         f"finite values > 0")
+    if ref.shape != (m.n_errors,):
+        raise InputError(f"model {m.name!r}: expected {m.n_errors} reference tolerances, "
+                         f"got {ref.size}")
+    bad = np.flatnonzero(~(np.isfinite(ref) & (ref > 0)))
+    if bad.size:
+        raise InputError(f"model {m.name!r}: the reference tolerance of "
+                         f"{m.error_names[bad[0]]!r} is {ref[bad[0]]}; allocation needs every "
+                         f"reference > 0 (costs are relative to it)")
     return ref
 
 
