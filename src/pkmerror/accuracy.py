@@ -130,6 +130,38 @@ def improvement(new, old):
         return np.where(old > 0, 100.0 * (1.0 - new / np.where(old > 0, old, 1.0)), np.nan)
 
 
+#: Resamples of the bootstrap interval of the Monte Carlo improvements.
+BOOTSTRAP = 2000
+
+
+def improvement_ci(mc: np.ndarray, level: float = 0.95, seed: int = 0,
+                   resamples: int = BOOTSTRAP) -> np.ndarray:
+    """Interval of the Monte Carlo improvement ``100 (1 - mean_s / mean_baseline)``.
+
+    ``mc`` is (scenario, draw, quantity), scenario 0 the baseline, the same draws in every
+    scenario. Paired percentile bootstrap: the draws are resampled with replacement, the
+    same resample for every scenario (the draws are common random numbers, so the
+    difference is far more precise than either mean), and the ratio of means recomputed;
+    the interval is the central ``level`` of those values. Returns (scenario, quantity, 2)
+    in percent (the baseline's own row is [0, 0]). Seeded: the same input gives the same
+    interval.
+    """
+    mc = np.asarray(mc, dtype=float)
+    S, K, Q = mc.shape
+    if K < 2:
+        return np.full((S, Q, 2), np.nan)
+    rng = np.random.default_rng([int(seed), 0x6369])
+    idx = rng.integers(0, K, size=(resamples, K))
+    # resampled means as (B, K) counts times the draws: no (S, B, K, Q) temporary
+    counts = np.zeros((resamples, K))
+    np.add.at(counts, (np.arange(resamples)[:, None], idx), 1.0)
+    means = np.einsum("bk,skq->sbq", counts, mc) / K    # (S, B, Q)
+    ratios = improvement(means, means[0:1])             # (S, B, Q)
+    a = 100.0 * (1.0 - level) / 2.0
+    lo, hi = np.nanpercentile(ratios, [a, 100.0 - a], axis=1)
+    return np.stack([lo, hi], axis=-1)
+
+
 def accuracy_design(
     m,
     labels,
@@ -179,7 +211,9 @@ def accuracy_design(
     - with Monte Carlo: ``mc`` (scenario, draw, quantity) for quantity in dp_norm_max,
       dp_norm_mean, dth_norm_max, dth_norm_mean; ``mc_summary`` (scenario, quantity,
       mc_stat = mean, p5, p50, p95); ``mc_improvement`` (scenario, quantity), percent,
-      on the means over draws.
+      on the means over draws; ``mc_improvement_ci95`` (scenario, quantity, bound = lo,
+      hi), its 95 % interval (:func:`improvement_ci`); ``mc_rms`` (scenario, quantity), the
+      root mean square over draws.
     """
     import xarray as xr
 
@@ -280,6 +314,13 @@ def accuracy_design(
                               {"long_name": "mean and 5/50/95 percentiles over draws"})
         data["mc_improvement"] = (("scenario", "quantity"), improvement(mcs[..., 0], mcs[0:1, :, 0]),
                                   {"long_name": "100 (1 - mean/baseline mean)", "units": "percent"})
+        data["mc_rms"] = (("scenario", "quantity"), np.sqrt(np.mean(mc**2, axis=1)),
+                          {"long_name": "root mean square over draws", "units": "mm (dp) / rad (dth)"})
+        coords["bound"] = ["lo", "hi"]
+        data["mc_improvement_ci95"] = (
+            ("scenario", "quantity", "bound"), improvement_ci(mc, seed=seed),
+            {"long_name": "95 % interval of mc_improvement: paired percentile bootstrap over "
+                          f"draws ({BOOTSTRAP} resamples)", "units": "percent"})
         attrs["mc_distribution"] = "independent uniform in [-sigma_i, +sigma_i], same draws in every scenario"
 
     return xr.Dataset(data, coords=coords, attrs=attrs)

@@ -191,6 +191,58 @@ def classify_top(rank_score: np.ndarray, top: int = 10, bottom: int | None = Non
     return labels
 
 
+#: Relative distance to a classification cut within which an error is a *tie*: its label
+#: could flip under a small change of the sample, so reports flag it.
+TIE_RTOL = 0.01
+
+
+def ties_top(rank_score: np.ndarray, top: int = 10, bottom: int | None = None,
+             rtol: float = TIE_RTOL):
+    """Ties of the top-N / bottom-N classification.
+
+    The vital cut is the midpoint between the ``top``-th and the next highest score, the
+    trivial cut the midpoint between the lowest unlabelled and the highest trivial score.
+    An error whose score lies within ``rtol`` of a cut, relative to the cut (with a floor
+    of 1e-12 of the largest score, so that scores equal to rounding tie), is a tie.
+
+    Returns ``(tie (n,) bool, cuts {"vital": c or None, "trivial": c or None})``.
+    """
+    top = _check_count(top, "top")
+    bottom = top if bottom is None else _check_count(bottom, "bottom")
+    s = np.asarray(rank_score, dtype=float)
+    tie = np.zeros(s.shape, dtype=bool)
+    ranked = np.flatnonzero(np.isfinite(s))
+    srt = np.sort(s[ranked])[::-1]                     # descending
+    cuts = {"vital": None, "trivial": None}
+    if srt.size == 0:
+        return tie, cuts
+    nv = min(top, srt.size)
+    nt = min(bottom, srt.size - nv)
+    if 0 < nv < srt.size:
+        cuts["vital"] = 0.5 * (srt[nv - 1] + srt[nv])
+    k = srt.size - nt                                   # first trivial, descending order
+    if nt > 0 and k >= 1:
+        cuts["trivial"] = 0.5 * (srt[k - 1] + srt[k])
+    floor = 1e-12 * float(np.max(np.abs(srt)))
+    for c in cuts.values():
+        if c is not None:
+            with np.errstate(invalid="ignore"):
+                tie |= np.abs(s - c) <= rtol * max(abs(c), floor)
+    return tie, cuts
+
+
+def ties_factor(decision: np.ndarray, kappa, rtol: float = TIE_RTOL):
+    """Ties of the baseline-factor classification: ``decision`` (n,) is each error's largest
+    ratio to its baseline (vital at >= kappa, trivial at <= kappa/10); within ``rtol`` of
+    either cut (relative) is a tie. Returns ``(tie, {"vital": kappa, "trivial": kappa/10})``."""
+    kappa = check_kappa(kappa)
+    d = np.asarray(decision, dtype=float)
+    with np.errstate(invalid="ignore"):
+        tie = ((np.abs(d - kappa) <= rtol * kappa)
+               | (np.abs(d - kappa / 10) <= rtol * kappa / 10))
+    return tie & np.isfinite(d), {"vital": kappa, "trivial": kappa / 10}
+
+
 def _degenerate(bad: np.ndarray, panel: str, on_degenerate: str, why: str) -> None:
     if bad.any() and on_degenerate == "raise":
         idx = np.flatnonzero(bad)
@@ -315,8 +367,12 @@ def seed_indices(
     out["rank_score"] = np.where(has, rs, np.nan)
     if kappa is None:
         out["label"] = classify_top(out["rank_score"], top, bottom)
+        out["tie"], out["cuts"] = ties_top(out["rank_score"], top, bottom)
     else:
         out["label"] = classify_by_factor(out["ratio"], out["member"], kappa)
+        # vital: SSI/ASI >= kappa in any panel, trivial: <= kappa/10 in all, so the
+        # decision variable is the largest ratio, rank_score
+        out["tie"], out["cuts"] = ties_factor(out["rank_score"], kappa)
     out["lsi_sum_error"] = lsi_sum_error
     return out
 
@@ -407,6 +463,11 @@ def variance_shares(
         ratio = out["score"] / out["score_mean"][:, None]
         member = np.broadcast_to(valid[:, None], ratio.shape)
         out["label"] = classify_by_factor(ratio, member, kappa)
+        with np.errstate(invalid="ignore"):
+            decision = np.where(member, ratio, -np.inf).max(axis=0)
+        out["tie"], out["cuts"] = ties_factor(np.where(valid.any(), decision, np.nan), kappa)
+    if kappa is None:
+        out["tie"], out["cuts"] = ties_top(out["rank_score"], top, bottom)
     return out
 
 
@@ -554,6 +615,8 @@ def sensitivity(
         "on_degenerate": on_degenerate,
     }
     lab_attrs = {"long_name": "classification", "values": "vital, trivial or '' (neither)"}
+    tie_attrs = {"long_name": f"score within {TIE_RTOL:.0%} of a classification cut: the "
+                              "label could flip with another sample"}
 
     if method == "seed":
         r = seed_indices(J, m.error_kinds, kappa_v, top, bottom, on_degenerate)
@@ -574,6 +637,7 @@ def sensitivity(
             "panel_valid": ("panel", r["valid"], {"long_name": "panel has errors and usable poses"}),
             "rank_score": ("error", r["rank_score"], {"long_name": "max over the error's panels of SSI/ASI"}),
             "label": ("error", r["label"], lab_attrs),
+            "tie": ("error", r["tie"], tie_attrs),
         }
         attrs["lsi_sum_max_error"] = float(r["lsi_sum_error"])
         attrs["note"] = (
@@ -594,11 +658,16 @@ def sensitivity(
             "rank_score": ("error", r["rank_score"], {"long_name": "max(position score, orientation score)"}),
             "tolerance": ("error", sigma, {"long_name": "tolerance sigma", "units": "mm (length) / rad (angle)"}),
             "label": ("error", r["label"], lab_attrs),
+            "tie": ("error", r["tie"], tie_attrs),
         }
         attrs["note"] = (
             "share S_o,i = sigma_i^2 |J_o,i|^2 / sum_j sigma_j^2 |J_o,j|^2; invariant to error signs"
         )
     data.update(_pose_vars(m, X))
+    for k, c in r["cuts"].items():
+        attrs[f"cut_{k}"] = "none" if c is None else float(c)
+    attrs["tie_rtol"] = TIE_RTOL
+    attrs["n_ties"] = int(np.sum(r["tie"]))
     attrs["n_vital"] = int((r["label"] == "vital").sum())
     attrs["n_trivial"] = int((r["label"] == "trivial").sum())
     return xr.Dataset(data, coords=coords, attrs=attrs)

@@ -20,13 +20,20 @@ from typing import Callable
 import numpy as np
 
 from . import errormodel, kinematics, workspace
-from .accuracy import accuracy_design, baseline_values
+from .accuracy import accuracy_design
 from .assembly import virtual_assembly
 from .errors import InputError
 from .model import Model
-from .sensitivity import check_kappa, sensitivity
+from .sensitivity import TIE_RTOL, check_kappa, resolve_tolerances, sensitivity
 
-__all__ = ["run_study", "Study", "convention_study"]
+__all__ = ["run_study", "Study", "convention_study", "study_tolerances", "conclusions",
+           "CANCEL_FRACTION"]
+
+#: The seed's deterministic baseline "cancels" when its workspace max of |dp| (or |dθ|)
+#: is below this fraction of the Monte Carlo RMS of the same quantity: the all-+tolerance
+#: vector then sits where the errors compensate each other, and percentages relative to it
+#: say little about a real machine.
+CANCEL_FRACTION = 0.5
 
 
 @dataclass
@@ -62,15 +69,15 @@ def _slice_grid(m: Model, nx: int = 41, ny: int = 31, fixed=None):
 
 
 def convention_study(m: Model, J: np.ndarray, flips, kappa=None, top: int = 10,
-                     factor: float = 0.1) -> dict:
+                     factor: float = 0.1, values=None) -> dict:
     """How the seed's ranking depends on the errors' sign conventions (method.md 2b).
 
     ``flips``: error names whose positive direction is reversed in the alternative
     convention (their EMJM columns change sign). Under each convention the seed's indices
     rank the errors; the top ones are cut to ``factor`` and the improvement of max/mean
-    |dp| and |dtheta| over the sample is measured, the baseline (+0.1 mm / deg for every
-    error) being that convention's own. Variance shares are reported for both conventions
-    to show they do not move.
+    |dp| and |dtheta| over the sample is measured, the baseline (every error at +``values``,
+    default +0.1 mm / deg) being that convention's own. Variance shares (tolerances
+    ``values``) are reported for both conventions to show they do not move.
     """
     idx = [m.error_index(n) for n in flips]
     out = {"flips": list(flips)}
@@ -78,10 +85,10 @@ def convention_study(m: Model, J: np.ndarray, flips, kappa=None, top: int = 10,
         Jc = J.copy()
         Jc[..., idx] *= sign
         s = sensitivity(m, "seed", J=Jc, kappa=kappa, top=top)
-        v = sensitivity(m, "variance", J=Jc, top=top)
+        v = sensitivity(m, "variance", J=Jc, top=top, tolerances=values)
         res = {}
         for name, ds in (("seed", s), ("variance", v)):
-            acc = accuracy_design(m, ds["label"], J=Jc, factor=factor)
+            acc = accuracy_design(m, ds["label"], J=Jc, factor=factor, values=values)
             imp = acc["improvement"].sel(scenario="vital")
             res[name] = {
                 "vital": [str(e) for e, l in zip(ds["error"].values, ds["label"].values)
@@ -114,6 +121,21 @@ def _mirror_flips(m: Model) -> list[str]:
     return flips
 
 
+def study_tolerances(m: Model, tolerances=None) -> np.ndarray:
+    """The tolerance sigma_i of every error (mm / rad): the model's own (``m.tolerances``,
+    from its ``[tolerances]`` table) where it has them, else 0.1 mm / 0.1 deg, then
+    ``tolerances`` (a mapping name -> value, or a full sequence) on top."""
+    base = getattr(m, "tolerances", None)
+    sigma = resolve_tolerances(m.error_names, m.error_kinds,
+                               None if base is None else np.asarray(base, dtype=float))
+    if tolerances is None:
+        return sigma
+    if hasattr(tolerances, "items"):
+        return resolve_tolerances(m.error_names, m.error_kinds,
+                                  {**dict(zip(m.error_names, sigma)), **dict(tolerances)})
+    return resolve_tolerances(m.error_names, m.error_kinds, tolerances)
+
+
 def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: int = 10,
               tolerances=None, monte_carlo: int = 200, factor: float = 0.1,
               validate_poses: int = 10, grid=(41, 31),
@@ -126,6 +148,7 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
     if n_samples < 2:
         raise InputError(f"n_samples must be at least 2, got {n_samples}")
     say = progress or (lambda msg, frac: None)
+    sigma = study_tolerances(m, tolerances)
     t = {}
     t0 = time.perf_counter()
     say("sampling the workspace and solving IK", 0.02)
@@ -136,17 +159,20 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
     t["emjm"] = time.perf_counter() - t0
     say("sensitivity indices", 0.40)
     s_seed = sensitivity(m, "seed", X=X, J=J, kappa=kappa, top=top, seed=seed)
-    s_var = sensitivity(m, "variance", X=X, J=J, top=top, tolerances=tolerances, seed=seed)
+    # the variance ranking is always top-N / bottom-N (kappa is the seed indices' rule)
+    s_var = sensitivity(m, "variance", X=X, J=J, top=top, tolerances=sigma, seed=seed)
     say("accuracy design and Monte Carlo", 0.50)
     Xg, info = _slice_grid(m, *grid)
     Jg = errormodel.emjm(m, Xg)
     acc, maps = {}, {}
     for name, ds in (("seed", s_seed), ("variance", s_var)):
+        # the seed's deterministic scenarios put every error at +tolerance
         acc[name] = accuracy_design(m, ds["label"], X=X, J=J, monte_carlo=monte_carlo,
-                                    seed=seed, tolerances=tolerances, factor=factor)
-        maps[name] = accuracy_design(m, ds["label"], X=Xg, J=Jg, factor=factor)
+                                    seed=seed, tolerances=sigma, values=sigma, factor=factor)
+        maps[name] = accuracy_design(m, ds["label"], X=Xg, J=Jg, factor=factor, values=sigma,
+                                     tolerances=sigma)
     say("virtual assemblies at home", 0.70)
-    g0 = baseline_values(m.error_names, m.error_kinds)
+    g0 = sigma
     asm = {}
     for name, ds in (("seed", s_seed), ("variance", s_var)):
         lab = np.asarray(ds["label"].values)
@@ -154,12 +180,107 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
             asm[(name, which)] = virtual_assembly(m, np.where(lab == which, g0, 0.0))
     say("sign-convention study", 0.80)
     flips = _mirror_flips(m)
-    conv = convention_study(m, J, flips, kappa=kappa, top=top, factor=factor) if flips else {}
+    conv = (convention_study(m, J, flips, kappa=kappa, top=top, factor=factor, values=sigma)
+            if flips else {})
     say("finite-difference validation of the EMJM", 0.88)
     val = errormodel.validate(m, n_poses=validate_poses, seed=seed) if validate_poses else {}
     t["total"] = time.perf_counter() - t0
     say("done", 1.0)
     opts = {"n_samples": n_samples, "seed": seed, "kappa": kappa, "top": top,
             "monte_carlo": monte_carlo, "factor": factor, "tolerances": tolerances,
+            "sigma": sigma,
             "validate_poses": validate_poses, "grid": list(grid)}
     return Study(m, opts, X, J, cond, s_seed, s_var, acc, maps, info, asm, conv, val, t)
+
+
+# --------------------------------------------------------------------------- conclusions
+_QUANT = (("dp_max_mm", "dp_norm", "max", "dp_norm_max"),
+          ("dp_mean_mm", "dp_norm", "mean", "dp_norm_mean"),
+          ("dth_max_rad", "dth_norm", "max", "dth_norm_max"),
+          ("dth_mean_rad", "dth_norm", "mean", "dth_norm_mean"))
+_SCEN = (("baseline", "baseline"), ("vital_tenth", "vital"), ("trivial_tenth", "trivial"))
+
+
+def _f(x):
+    x = float(x)
+    return x if np.isfinite(x) else None
+
+
+def _ranking_conclusions(ds, acc) -> dict:
+    names = [str(e) for e in ds["error"].values]
+    lab = [str(v) for v in ds["label"].values]
+    tie = np.asarray(ds["tie"].values, dtype=bool) if "tie" in ds else np.zeros(len(names), bool)
+    out = {
+        "vital": [n for n, l in zip(names, lab) if l == "vital"],
+        "trivial": [n for n, l in zip(names, lab) if l == "trivial"],
+        "ties": [{"error": n, "label": l or "neither"} for n, l, t in zip(names, lab, tie) if t],
+        "cuts": {k: (None if ds.attrs.get(f"cut_{k}", "none") == "none"
+                     else float(ds.attrs[f"cut_{k}"])) for k in ("vital", "trivial")},
+    }
+    det = {key: {q: _f(acc["summary"].sel(scenario=sc, map=mp, stat=st))
+                 for q, mp, st, _ in _QUANT} for key, sc in _SCEN}
+    det["improvement_pct"] = {key: {q.rsplit("_", 1)[0]: _f(acc["improvement"].sel(
+        scenario=sc, map=mp, stat=st)) for q, mp, st, _ in _QUANT}
+        for key, sc in _SCEN[1:]}
+    out["deterministic"] = det
+    if "mc" in acc:
+        mc = {key: {q: _f(acc["mc_summary"].sel(scenario=sc, quantity=mq, mc_stat="mean"))
+                    for q, _, _, mq in _QUANT} for key, sc in _SCEN}
+        mc["baseline_rms"] = {q: _f(acc["mc_rms"].sel(scenario="baseline", quantity=mq))
+                              for q, _, _, mq in _QUANT}
+        mc["draws"] = int(acc.sizes["draw"])
+        out["monte_carlo"] = mc
+        out["improvement_pct"] = {key: {q.rsplit("_", 1)[0]: {
+            "value": _f(acc["mc_improvement"].sel(scenario=sc, quantity=mq)),
+            "ci95": [_f(acc["mc_improvement_ci95"].sel(scenario=sc, quantity=mq, bound=b))
+                     for b in ("lo", "hi")]}
+            for q, _, _, mq in _QUANT} for key, sc in _SCEN[1:]}
+        out["headline"] = "monte_carlo"
+        cancel = {}
+        for q in ("dp_max_mm", "dth_max_rad"):
+            d, r = det["baseline"][q], mc["baseline_rms"][q]
+            cancel[q.split("_")[0]] = bool(d is not None and r is not None and r > 0
+                                           and d < CANCEL_FRACTION * r)
+        det["baseline_cancels"] = cancel
+        det["cancel_rule"] = (f"max over W of the all-+tolerance baseline below "
+                              f"{CANCEL_FRACTION:g} x the Monte Carlo RMS of that max")
+    else:
+        out["monte_carlo"] = None
+        out["improvement_pct"] = {key: {k: {"value": v, "ci95": None} for k, v in d.items()}
+                                  for key, d in det["improvement_pct"].items()}
+        out["headline"] = "deterministic"
+        det["baseline_cancels"] = None
+    return out
+
+
+def conclusions(st: Study) -> dict:
+    """The headline results of a study as plain JSON-ready data (``summary.json``).
+
+    Keys: ``model``, ``tolerances`` (name -> sigma, mm / rad), ``tolerance_units``,
+    ``options``; per ranking (``variance``, ``seed``): ``vital``, ``trivial``, ``ties``,
+    ``cuts``, ``monte_carlo`` / ``deterministic`` scenario statistics ({``dp_max_mm``,
+    ``dp_mean_mm``, ``dth_max_rad``, ``dth_mean_rad``} for ``baseline``, ``vital_tenth``,
+    ``trivial_tenth``), ``improvement_pct`` (the headline, Monte Carlo with ``ci95``);
+    ``emjm_check``. docs/report.md describes every key.
+    """
+    m, o = st.model, st.options
+    sigma = np.asarray(o["sigma"], dtype=float)
+    out = {
+        "model": m.name,
+        "title": m.title,
+        "tolerances": {n: float(v) for n, v in zip(m.error_names, sigma)},
+        "tolerance_units": "mm for length errors, rad for angle errors",
+        "options": {"n_samples": int(o["n_samples"]), "seed": int(o["seed"]),
+                    "kappa": o["kappa"], "top": int(o["top"]),
+                    "monte_carlo": int(o["monte_carlo"]), "factor": float(o["factor"]),
+                    "tie_rtol": TIE_RTOL, "cancel_fraction": CANCEL_FRACTION},
+    }
+    for name, ds in (("variance", st.variance), ("seed", st.seed)):
+        out[name] = _ranking_conclusions(ds, st.accuracy[name])
+    v = st.validation
+    out["emjm_check"] = None if not v else {
+        "n_poses": int(len(v["X"])), "worst_rel": _f(v["worst_rel"]),
+        "slope_position": _f(v["slope_position"]),
+        "slope_orientation": _f(v["slope_orientation"]),
+        "zero_columns": [n for n, z in zip(v["names"], v["zero"]) if z]}
+    return out
