@@ -124,8 +124,7 @@ def test_analyze_tolerance_option(tmp_path, monkeypatch):
 
     monkeypatch.setattr(study_mod, "run_study", spy)
     import pkmerror.report as report_mod
-    monkeypatch.setattr(report_mod, "write_report", lambda st, out, command="", tmp=None: (
-        __import__("shutil").rmtree(tmp, ignore_errors=True)))
+    monkeypatch.setattr(report_mod, "write_report", lambda st, out, command="", tmp=None: None)
     r = CliRunner().invoke(app, ["analyze", "pkmt5", "--out", str(tmp_path / "o"), "--samples",
                                  "32", "--monte-carlo", "2", "--validate-poses", "0",
                                  "--tolerance", "L2.rail.ry=0.05", "--tolerance", "L1.A1.x=0.2"])

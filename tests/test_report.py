@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import base64
 import csv
+import html
+import json
 import re
 import struct
 from pathlib import Path
@@ -14,6 +16,7 @@ import pytest
 import pkmerror
 from pkmerror import report
 from pkmerror.assembly import AssemblyResult
+from pkmerror.outputs import output_dir
 from pkmerror.study import run_study
 
 xr = pytest.importorskip("xarray")
@@ -26,7 +29,7 @@ FIGURES = (["fig4_ssi_panels.png", "variance_shares.png", "mechanism.png"]
               for k, sc in enumerate(("baseline", "trivial", "vital"))]
            + [f"{f}_{c}.png" for c in CLASSES
               for f in ("fig8_comparison", "histograms", "monte_carlo")])
-TABLES = ["seed_indices.csv", "variance_shares.csv", "accuracy_seed.csv",
+TABLES = ["errors.csv", "seed_indices.csv", "variance_shares.csv", "accuracy_seed.csv",
           "accuracy_variance.csv", "monte_carlo_seed.csv", "monte_carlo_variance.csv",
           "assembly.csv", "validation.csv", "sign_conventions.csv"]
 DATA = ["emjm.nc", "sensitivity_seed.nc", "sensitivity_variance.nc", "accuracy_seed.nc",
@@ -58,6 +61,20 @@ def written(st, tmp_path_factory):
     """One report, every figure function rendered for real at least once (all figures of
     the variance classification, and fig4); every content test reads it."""
     mp = pytest.MonkeyPatch()
+    real_save = report._save
+    labels, map_calls = {}, []
+
+    def save(fig, path, *a, **kw):
+        # every axis of every real figure, with its labels (colour bars are axes too)
+        labels[Path(path).name] = [(ax.get_xlabel(), ax.get_ylabel()) for ax in fig.axes]
+        return real_save(fig, path, *a, **kw)
+    mp.setattr(report, "_save", save)
+    real_maps = report.figure_maps
+
+    def maps(ds, info, scenario, path, title, limits=None):
+        map_calls.append((path.name, scenario, limits))
+        return real_maps(ds, info, scenario, path, title, limits)
+    mp.setattr(report, "figure_maps", maps)
     for name in FIGURE_FUNCTIONS:
         real = getattr(report, name)
 
@@ -74,7 +91,7 @@ def written(st, tmp_path_factory):
         out = report.write_report(st, parent / "out", command=COMMAND, progress=said.append)
     finally:
         mp.undo()
-    return parent, out, said
+    return parent, out, said, labels, map_calls
 
 
 def png_size(data: bytes):
@@ -89,11 +106,15 @@ def read_csv(path):
 
 # --------------------------------------------------------------------------- the real report
 def test_all_files_are_written_and_nothing_else_is_left(written):
-    parent, out, said = written
+    parent, out, said, *_ = written
     assert out == parent / "out" and out.is_dir()
     # the temporary folder was moved into place: no hidden .out.tmp-* / .out.old-* left
     assert sorted(p.name for p in parent.iterdir()) == ["out"]
-    assert (out / "report.html").is_file()
+    for name in ("report.html", "summary.md", "summary.json"):
+        assert (out / name).is_file(), name
+    # folders readable by everyone (the issue: they were 0700)
+    for d in (out, out / "figures", out / "tables", out / "data"):
+        assert d.stat().st_mode & 0o777 == 0o755, (d, oct(d.stat().st_mode))
     for sub, names in (("figures", FIGURES), ("tables", TABLES), ("data", DATA + SCENES)):
         present = {p.name for p in (out / sub).iterdir()}
         assert set(names) <= present, set(names) - present
@@ -103,7 +124,7 @@ def test_all_files_are_written_and_nothing_else_is_left(written):
 
 
 def test_figures_are_real_pngs(written):
-    _, out, _ = written
+    out = written[1]
     real = [n for n in FIGURES if not _stubbed_png(Path(n))]
     assert len(real) == 9
     for name in FIGURES:
@@ -116,7 +137,7 @@ def test_figures_are_real_pngs(written):
 
 
 def test_html_is_self_contained(written, st):
-    _, out, _ = written
+    out = written[1]
     text = (out / "report.html").read_text()
     assert text.lstrip().lower().startswith("<!doctype html>")
     assert text.rstrip().endswith("</html>")
@@ -138,12 +159,12 @@ def test_html_is_self_contained(written, st):
             "fig5_maps_baseline_variance.png", "fig6_maps_trivial_variance.png",
             "fig7_maps_vital_variance.png", "histograms_variance.png",
             "monte_carlo_variance.png", "mechanism.png"} <= embedded
-    # ... and the seed classification's Figure 8 and vital map (stubbed PNGs here)
-    assert sum(s.endswith(base64.b64encode(TINY_PNG).decode()) for s in srcs) == 2
+    # ... and the seed classification's Figure 8, vital map and Monte Carlo (stubbed here)
+    assert sum(s.endswith(base64.b64encode(TINY_PNG).decode()) for s in srcs) == 3
 
 
 def test_html_states_the_results(written, st, pkmt5):
-    _, out, _ = written
+    out = written[1]
     text = (out / "report.html").read_text()
     for ds in (st.seed, st.variance):
         for e, l in zip(ds["error"].values, ds["label"].values):
@@ -157,7 +178,7 @@ def test_html_states_the_results(written, st, pkmt5):
 
 
 def test_csv_tables_match_the_study(written, st, pkmt5):
-    _, out, _ = written
+    out = written[1]
     tab = out / "tables"
     seed = read_csv(tab / "seed_indices.csv")
     assert [r["error"] for r in seed] == list(pkmt5.error_names)
@@ -199,7 +220,7 @@ def test_csv_tables_match_the_study(written, st, pkmt5):
 
 
 def test_netcdf_datasets_read_back(written, st, pkmt5):
-    _, out, _ = written
+    out = written[1]
     for name in DATA:
         with xr.open_dataset(out / "data" / name, engine="h5netcdf") as ds:
             assert list(ds["error"].values) == list(pkmt5.error_names), name
@@ -217,7 +238,7 @@ def test_netcdf_datasets_read_back(written, st, pkmt5):
 
 
 def test_scenes_load_with_trimesh(written, st):
-    _, out, _ = written
+    out = written[1]
     for name, key in (("assembly_vital.glb", "vital"), ("assembly_trivial.glb", "trivial")):
         scene = trimesh.load(str(out / "data" / name))
         names = set(scene.geometry)
@@ -228,7 +249,169 @@ def test_scenes_load_with_trimesh(written, st):
         assert np.all(a.T_actual[:3, 3] >= lo) and np.all(a.T_actual[:3, 3] <= hi)
 
 
-# --------------------------------------------------------------------------- atomic writing
+
+
+# --------------------------------------------------------------------------- stands alone
+def test_summary_json_keys_and_values(written, st, pkmt5):
+    out = written[1]
+    c = json.loads((out / "summary.json").read_text())
+    assert c["model"] == "pkmt5" and c["command"] == COMMAND
+    assert set(c["tolerances"]) == set(pkmt5.error_names)
+    for n, k in zip(pkmt5.error_names, pkmt5.error_kinds):
+        assert c["tolerances"][n] == pytest.approx(0.1 if k == "length" else np.radians(0.1))
+    for rk, ds in (("variance", st.variance), ("seed", st.seed)):
+        r = c[rk]
+        lab = dict(zip(map(str, ds["error"].values), map(str, ds["label"].values)))
+        assert r["vital"] == [e for e in pkmt5.error_names if lab[e] == "vital"]
+        assert r["trivial"] == [e for e in pkmt5.error_names if lab[e] == "trivial"]
+        tie = {str(e) for e, t in zip(ds["error"].values, ds["tie"].values) if t}
+        assert {t["error"] for t in r["ties"]} == tie
+        for mode in ("monte_carlo", "deterministic"):
+            for sc in ("baseline", "vital_tenth", "trivial_tenth"):
+                assert set(r[mode][sc]) >= {"dp_max_mm", "dp_mean_mm", "dth_max_rad",
+                                            "dth_mean_rad"}
+        acc = st.accuracy[rk]
+        assert r["deterministic"]["baseline"]["dp_max_mm"] == pytest.approx(
+            float(acc["summary"].sel(scenario="baseline", map="dp_norm", stat="max")))
+        # the Monte Carlo numbers are the mean over the draws of the workspace max / mean
+        mc = acc["mc"].sel(scenario="vital", quantity="dth_norm_mean").values
+        assert r["monte_carlo"]["vital_tenth"]["dth_mean_rad"] == pytest.approx(mc.mean())
+        for sc in ("vital_tenth", "trivial_tenth"):
+            for q in ("dp_max", "dp_mean", "dth_max", "dth_mean"):
+                imp = r["improvement_pct"][sc][q]
+                lo, hi = imp["ci95"]
+                assert lo <= imp["value"] <= hi
+                base = r["monte_carlo"]["baseline"][f"{q}_{'mm' if q[1] == 'p' else 'rad'}"]
+                new = r["monte_carlo"][sc][f"{q}_{'mm' if q[1] == 'p' else 'rad'}"]
+                assert imp["value"] == pytest.approx(100 * (1 - new / base))
+    v = c["emjm_check"]
+    assert v["worst_rel"] == pytest.approx(st.validation["worst_rel"])
+    assert set(v) >= {"worst_rel", "slope_position", "slope_orientation"}
+
+
+def test_report_stands_alone(written, st, pkmt5):
+    out = written[1]
+    text = (out / "report.html").read_text()
+    md = (out / "summary.md").read_text()
+    for t in (text, md):
+        # nothing cites a file the user does not have
+        assert "shared/" not in t and "method.md 2" not in t and "pkmt5.md" not in t
+    # the headline (first table) is the Monte Carlo result with its interval
+    first = text.split("<table>", 1)[1].split("</table>", 1)[0]
+    assert "vital errors cut to a tenth" in first
+    assert re.search(r"[+-]\d+\.\d % \[[+-]\d+\.\d, [+-]\d+\.\d\]", first)
+    assert md.index("Headline (Monte Carlo)") < md.index("The seed's convention")
+    # every term of the glossary is defined in the report
+    for term, definition in report.GLOSSARY.items():
+        assert html.escape(term) in text and html.escape(definition) in text
+    # the tolerances used are stated, in mm and deg
+    assert "0.1 mm (all 42 length errors)" in text and "0.1 deg (all 9 angle errors)" in text
+    # the error dictionary: every error's doc string in the report and in errors.csv
+    rows = read_csv(out / "tables" / "errors.csv")
+    assert [r["error"] for r in rows] == list(pkmt5.error_names)
+    assert [r["doc"] for r in rows] == list(pkmt5.error_docs)
+    for d in pkmt5.error_docs:
+        assert html.escape(d) in text
+    assert {r["tolerance"] for r in rows} == {"0.1 mm", "0.1 deg"}
+
+
+def test_tables_carry_units_and_print_zero_shares_as_zero(written, st, pkmt5):
+    out = written[1]
+    tab = out / "tables"
+    var = read_csv(tab / "variance_shares.csv")
+    units = {r["error"]: (r["tolerance"], r["tolerance unit"]) for r in var}
+    for n, k in zip(pkmt5.error_names, pkmt5.error_kinds):
+        assert units[n] == ("0.1", "mm" if k == "length" else "deg")
+    # the six zero-effect errors have shares at rounding level: written as exact zeros
+    for e in ("L1.R1.rx", "L1.U.perp", "L2.C.out"):
+        r = next(r for r in var if r["error"] == e)
+        assert float(r["share_mean position"]) == 0.0 and r["share_mean position"] == "0.0"
+    acc = read_csv(tab / "accuracy_variance.csv")
+    assert {(r["map"][:2], r["unit"]) for r in acc} == {("dp", "mm"), ("dt", "rad")}
+    mc = read_csv(tab / "monte_carlo_variance.csv")
+    assert {(r["quantity"][:2], r["unit"]) for r in mc} == {("dp", "mm"), ("dt", "rad")}
+    for r in mc:
+        assert float(r["ci95_lo_%"]) <= float(r["improvement_of_mean_%"]) <= float(r["ci95_hi_%"])
+
+
+def test_figures_have_axis_labels_and_shared_colour_scales(written):
+    labels, calls = written[3], written[4]
+    for name in ("monte_carlo_variance.png", "histograms_variance.png",
+                 "fig8_comparison_variance.png", "fig5_maps_baseline_variance.png",
+                 "fig4_ssi_panels.png"):
+        assert labels[name], name
+        for xl, yl in labels[name]:
+            assert xl or yl, (name, xl, yl)       # colour bars carry one label, axes two
+    for xl, yl in labels["monte_carlo_variance.png"]:
+        assert yl == "draws" and ("(mm)" in xl or "(rad)" in xl)
+    # Figures 5-7 of one classification: one colour scale per map for the three scenarios
+    by_cls = [c for c in calls if c[0].endswith("_variance.png")]
+    assert sorted(sc for _, sc, _ in by_cls) == ["baseline", "trivial", "vital"]
+    lims = [lim for _, _, lim in by_cls]
+    assert lims[0] == lims[1] == lims[2] and set(lims[0]) == set(report.MAP_TITLES)
+    base = next(lim for _, sc, lim in by_cls if sc == "baseline")
+    assert all(hi > 0 for _, hi in base.values())
+
+
+@pytest.fixture(scope="module")
+def custom(pkmt5, tmp_path_factory):
+    """A small study with tolerances of its own, its report written with stub figures."""
+    tol = {"L2.rail.ry": np.radians(0.05), "L1.A1.x": 0.2}
+    st = run_study(pkmt5, n_samples=16, monte_carlo=8, validate_poses=0, grid=(3, 3),
+                   tolerances=tol)
+    mp = pytest.MonkeyPatch()
+    for name in FIGURE_FUNCTIONS:
+        mp.setattr(report, name, lambda *a, **k: next(
+            x for x in a if isinstance(x, Path) and x.suffix == ".png").write_bytes(TINY_PNG))
+    try:
+        out = report.write_report(st, tmp_path_factory.mktemp("custom") / "out", command="c")
+    finally:
+        mp.undo()
+    return st, out
+
+
+def test_report_with_custom_tolerances(custom, pkmt5):
+    st, out = custom
+    text = (out / "report.html").read_text()
+    md = (out / "summary.md").read_text()
+    for t in (text, md):
+        assert "0.05 deg (L2.rail.ry)" in t and "0.2 mm (L1.A1.x)" in t
+        assert "0.1 mm (41 other length errors)" in t and "0.1 deg (8 other angle errors)" in t
+    c = json.loads((out / "summary.json").read_text())
+    assert c["tolerances"]["L2.rail.ry"] == pytest.approx(np.radians(0.05))
+    assert c["tolerances"]["L1.A1.x"] == pytest.approx(0.2)
+    rows = {r["error"]: r for r in read_csv(out / "tables" / "variance_shares.csv")}
+    assert (rows["L2.rail.ry"]["tolerance"], rows["L2.rail.ry"]["tolerance unit"]) == ("0.05", "deg")
+    assert float(rows["L1.A1.x"]["tolerance"]) == 0.2
+    # the deterministic baseline puts every error at +its tolerance (not +0.1)
+    dg = st.accuracy["variance"]["dg"].sel(scenario="baseline")
+    assert float(dg.sel(error="L1.A1.x")) == pytest.approx(0.2)
+    assert float(dg.sel(error="L2.rail.ry")) == pytest.approx(np.radians(0.05))
+    # ... and so does the virtual assembly
+    a = st.assembly[("variance", "vital")]
+    i = pkmt5.error_index("L1.A1.x")
+    assert a.errors[i] in (0.0, pytest.approx(0.2))
+    # no Monte Carlo draw leaves an error outside its tolerance: the baseline's workspace
+    # max of |dp| is at most that of every error at its tolerance with the worst signs
+    J = st.J
+    sigma = np.asarray(st.options["sigma"])
+    bound = (np.abs(J[:, :3]) @ sigma).max()
+    assert st.accuracy["variance"]["mc"].sel(scenario="baseline", quantity="dp_norm_max").max() \
+        <= np.sqrt(3) * bound
+
+
+def test_a_study_without_monte_carlo_reports_the_deterministic_headline(pkmt5, tmp_path,
+                                                                       monkeypatch):
+    stub_figures(monkeypatch)
+    st = run_study(pkmt5, n_samples=8, monte_carlo=0, validate_poses=0, grid=(3, 3))
+    out = report.write_report(st, tmp_path / "out")
+    c = json.loads((out / "summary.json").read_text())
+    assert c["variance"]["monte_carlo"] is None and c["variance"]["headline"] == "deterministic"
+    assert c["variance"]["improvement_pct"]["vital_tenth"]["dp_max"]["ci95"] is None
+    assert "no Monte Carlo draws" in (out / "summary.md").read_text()
+
+
+# --------------------------------------------------------------------------- writing safely
 def stub_figures(monkeypatch):
     """Replace the (slow) figure renderers by writers of a 1 x 1 PNG."""
     def fake(*args, **kwargs):
@@ -239,27 +422,17 @@ def stub_figures(monkeypatch):
 
 
 def old_report(out: Path) -> dict:
-    out.mkdir()
-    (out / "report.html").write_text("<html>older report</html>")
-    (out / "figures").mkdir()
-    (out / "figures" / "keep.png").write_bytes(TINY_PNG)
+    """An earlier pkmerror folder (with its manifest)."""
+    with output_dir(out) as tmp:
+        (tmp / "report.html").write_text("<html>older report</html>")
+        (tmp / "figures").mkdir()
+        (tmp / "figures" / "keep.png").write_bytes(TINY_PNG)
     return snapshot(out)
 
 
 def snapshot(folder: Path) -> dict:
     return {str(p.relative_to(folder)): p.read_bytes() if p.is_file() else None
             for p in sorted(folder.rglob("*"))}
-
-
-def test_commit_replaces_an_older_report(tmp_path):
-    # write_report ends with _commit(tmp, out): the finished folder replaces the old one
-    out = tmp_path / "out"
-    old_report(out)
-    tmp = report.prepare_output(out)
-    (tmp / "report.html").write_text("second run")
-    report._commit(tmp, out)
-    assert snapshot(out) == {"report.html": b"second run"}     # replaced, not merged
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
 class Boom(RuntimeError):
@@ -299,49 +472,26 @@ def test_failure_while_writing_leaves_nothing_behind(st, tmp_path, monkeypatch, 
         assert list(tmp_path.iterdir()) == []   # no output folder, no temporary folder
 
 
-def test_failure_while_moving_into_place_keeps_the_older_report(tmp_path, monkeypatch):
+def test_a_given_temporary_folder_is_only_written_into(st, tmp_path, monkeypatch):
+    # the analyze command hands write_report the folder of outputs.output_dir; the
+    # context manager, not write_report, moves it into place
+    stub_figures(monkeypatch)
+    tmp = tmp_path / "tmp"
+    tmp.mkdir()
+    assert report.write_report(st, tmp_path / "out", command=COMMAND, tmp=tmp) == tmp_path / "out"
+    assert not (tmp_path / "out").exists()
+    assert {"report.html", "summary.md", "summary.json", "figures", "tables", "data"} <= {
+        p.name for p in tmp.iterdir()}
+
+
+def test_a_foreign_folder_is_refused_and_kept(st, tmp_path, monkeypatch):
+    stub_figures(monkeypatch)
     out = tmp_path / "out"
-    before = old_report(out)
-    tmp = report.prepare_output(out)
-    (tmp / "report.html").write_text("new")
-    rename = Path.rename
-
-    def failing_rename(self, target):
-        if self == tmp:
-            raise OSError(18, "Invalid cross-device link")
-        return rename(self, target)
-
-    monkeypatch.setattr(Path, "rename", failing_rename)
-    with pytest.raises(OSError):
-        report._commit(tmp, out)
-    monkeypatch.undo()
-    # regression: the older report was left renamed to .out.old-<pid>, the target missing
-    assert snapshot(out) == before
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
-
-
-def _unwritable(tmp_path, kind):
-    if kind == "parent is a file":
-        (tmp_path / "afile").write_text("not a folder")
-        return tmp_path / "afile" / "out"
-    if kind == "grandparent is a file":
-        (tmp_path / "afile").write_text("not a folder")
-        return tmp_path / "afile" / "sub" / "out"
-    return Path("/proc/pkmerror-report-test/out")       # not writable even for root
-
-
-@pytest.mark.parametrize("kind", ["parent is a file", "grandparent is a file", "under /proc"])
-def test_unwritable_output_is_refused_before_any_work(st, tmp_path, monkeypatch, kind):
-    out = _unwritable(tmp_path, kind)
-    before = snapshot(tmp_path)
-    monkeypatch.setattr(report, "figure_ssi", _raise_boom)   # must never be reached
-    for call in (lambda: report.prepare_output(out),
-                 lambda: report.write_report(st, out, command=COMMAND)):
-        with pytest.raises(pkmerror.InputError, match=re.escape(repr(str(out)))) as ei:
-            call()
-        assert "not writable" in str(ei.value)
-    assert snapshot(tmp_path) == before
-    assert not out.exists()
+    out.mkdir()
+    (out / "mine.txt").write_text("a user's file")
+    with pytest.raises(pkmerror.InputError, match="not empty and was not written by pkmerror"):
+        report.write_report(st, out, command=COMMAND)
+    assert snapshot(out) == {"mine.txt": b"a user's file"}
 
 
 def test_output_that_is_a_file_is_refused(st, tmp_path):
@@ -351,10 +501,3 @@ def test_output_that_is_a_file_is_refused(st, tmp_path):
         report.write_report(st, out)
     assert out.read_text() == "a file"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
-
-
-def test_prepare_output_makes_a_hidden_sibling(tmp_path):
-    out = tmp_path / "deep" / "er" / "out"
-    tmp = report.prepare_output(out)
-    assert tmp.is_dir() and tmp.parent == out.parent and tmp.name.startswith(".out.tmp-")
-    assert not out.exists() and list(tmp.iterdir()) == []

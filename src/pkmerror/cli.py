@@ -218,23 +218,18 @@ def analyze(model: str,
         if kappa is not None and kappa <= 0:
             raise PkmError(f"--kappa must be > 0, got {kappa}")
         tolerances = _tolerances(m, tolerance)
-        tmp = report.prepare_output(out)
-        try:
-            with _progress() as prog:
-                task = prog.add_task("starting", total=100)
+        from .outputs import output_dir
+        with output_dir(out) as tmp, _progress() as prog:
+            task = prog.add_task("starting", total=100)
 
-                def say(msg, frac):
-                    prog.update(task, completed=int(100 * frac), description=msg)
+            def say(msg, frac):
+                prog.update(task, completed=int(100 * frac), description=msg)
 
-                st = study.run_study(m, n_samples=samples, seed=seed, kappa=kappa, top=top,
-                                     monte_carlo=monte_carlo, validate_poses=validate_poses,
-                                     tolerances=tolerances, progress=say)
-                prog.update(task, description="writing the report")
-                report.write_report(st, out, command=command, tmp=tmp)
-        except BaseException:
-            import shutil
-            shutil.rmtree(tmp, ignore_errors=True)
-            raise
+            st = study.run_study(m, n_samples=samples, seed=seed, kappa=kappa, top=top,
+                                 monte_carlo=monte_carlo, validate_poses=validate_poses,
+                                 tolerances=tolerances, progress=say)
+            prog.update(task, description="writing the report")
+            report.write_report(st, out, command=command, tmp=tmp)
     except PkmError as exc:
         _fail(exc)
     _summary(st)

@@ -27,6 +27,12 @@ MAP_TITLES = {"dp_x": "dp_x (mm)", "dp_y": "dp_y (mm)", "dp_z": "dp_z (mm)",
               "dth_z": "dθ_z (rad)", "dth_norm": "|dθ| (rad)"}
 
 
+MC_TITLES = {"dp_norm_max": "max over W of |dp| (mm)", "dp_norm_mean": "mean over W of |dp| (mm)",
+             "dth_norm_max": "max over W of |dθ| (rad)",
+             "dth_norm_mean": "mean over W of |dθ| (rad)"}
+MAP_UNITS = {mp: ("mm" if mp.startswith("dp") else "rad") for mp in MAP_TITLES}
+
+
 def _plt():
     import matplotlib
     matplotlib.use("Agg")
@@ -99,6 +105,7 @@ def figure_ssi(ds, path):
         ax.set_xticks(range(len(vals)))
         ax.set_xticklabels(names, rotation=90, fontsize=6.5)
         ax.set_title(f"SSI, {panel.replace('/', ' error / ')} errors")
+        ax.set_ylabel("SSI = |GSI| + VSI (dimensionless)")
         ax.legend(fontsize=8)
         ax.grid(axis="y", alpha=0.3)
     _save(fig, path, "Seed sensitivity indices (red: vital, blue: trivial)", dpi=110)
@@ -126,9 +133,23 @@ def figure_variance(ds, path):
     _save(fig, path, dpi=110)
 
 
-def figure_maps(ds, info, scenario, path, title):
-    """Seed Figures 5-7: the eight pose-error maps over an x-y slice of W."""
+def map_limits(ds) -> dict:
+    """One colour scale per map, shared by every scenario of ``ds``: {map: (vmin, vmax)}, so
+    that a scenario that cuts the error looks smaller than the baseline."""
+    lim = {}
+    for mp in MAP_TITLES:
+        a = float(np.nanmax(np.abs(np.asarray(ds[mp].values, dtype=float))))
+        a = a if a > 0 else 1e-30
+        # norms from 0; signed components symmetric about 0 (diverging colours)
+        lim[mp] = (0.0, a) if mp.endswith("norm") else (-a, a)
+    return lim
+
+
+def figure_maps(ds, info, scenario, path, title, limits=None):
+    """Seed Figures 5-7: the eight pose-error maps over an x-y slice of W; the colour scale
+    of each map is ``limits[map]`` (default :func:`map_limits` over all scenarios)."""
     plt = _plt()
+    limits = limits or map_limits(ds)
     ny, nx = info["shape"]
     fig, axes = plt.subplots(2, 4, figsize=(17, 7.5))
     conv = [np.degrees if k == "angle" else (lambda v: v) for k in info["kinds"]]
@@ -136,8 +157,12 @@ def figure_maps(ds, info, scenario, path, title):
     labels = [f"{n} ({'deg' if k == 'angle' else 'mm'})" for n, k in zip(info["names"], info["kinds"])]
     for ax, mp in zip(axes.ravel(), MAP_TITLES):
         Z = ds[mp].sel(scenario=scenario).values.reshape(ny, nx)
-        im = ax.imshow(Z, origin="lower", extent=ext, aspect="auto", cmap="viridis")
-        fig.colorbar(im, ax=ax, shrink=0.85)
+        vmin, vmax = limits[mp]
+        im = ax.imshow(Z, origin="lower", extent=ext, aspect="auto",
+                       cmap="viridis" if mp.endswith("norm") else "RdBu_r",
+                       vmin=vmin, vmax=vmax)
+        cb = fig.colorbar(im, ax=ax, shrink=0.85)
+        cb.set_label(MAP_TITLES[mp], fontsize=8)
         ax.set_title(f"{MAP_TITLES[mp]}: max |·| {np.max(np.abs(Z)):.4g}", fontsize=9)
         ax.set_xlabel(labels[0])
         ax.set_ylabel(labels[1])
@@ -181,6 +206,7 @@ def figure_comparison(ds, path, title):
             ax.set_xticks(range(len(maps)))
             ax.set_xticklabels([MAP_TITLES[m] for m in maps], fontsize=8)
             ax.set_title(f"{stat} over W")
+            ax.set_ylabel(f"{stat} over W of |·| ({'mm' if row == 0 else 'rad'})")
             ax.legend(fontsize=8)
     _save(fig, path, title, dpi=100)
 
@@ -194,7 +220,9 @@ def figure_monte_carlo(ds, path, title):
         for sc, col in zip(ds["scenario"].values, ("k", _COL["trivial"], _COL["vital"])):
             ax.hist(ds["mc"].sel(scenario=sc, quantity=q).values, bins=30, histtype="step",
                     color=col, lw=1.4, label=str(sc))
-        ax.set_title(q, fontsize=9)
+        ax.set_title(MC_TITLES.get(str(q), str(q)), fontsize=9)
+        ax.set_xlabel(MC_TITLES.get(str(q), str(q)))
+        ax.set_ylabel("draws")
         ax.legend(fontsize=7)
     _save(fig, path, title, dpi=100)
 
@@ -246,10 +274,24 @@ def _write_csv(path, rows):
         w.writerows(rows)
 
 
-def seed_rows(ds):
+def _zero(x: float, scale: float = 1.0) -> float:
+    """0.0 for values at rounding level (below 1e-12 of ``scale``): a share of 1.8e-29 is
+    an exact zero computed in floating point, and is printed as 0."""
+    return 0.0 if abs(x) < 1e-12 * scale else x
+
+
+def _tie(ds, i) -> str:
+    return "tie" if "tie" in ds and bool(ds["tie"].values[i]) else ""
+
+
+def seed_rows(ds, docs=None):
+    """One row per error: label, tie flag, GSI / VSI / SSI (dimensionless) per panel."""
     rows = []
     for i, e in enumerate(ds["error"].values):
-        r = {"error": str(e), "kind": str(ds["kind"].values[i]), "label": str(ds["label"].values[i])}
+        r = {"error": str(e), "kind": str(ds["kind"].values[i]), "label": str(ds["label"].values[i]),
+             "tie": _tie(ds, i)}
+        if docs is not None:
+            r["doc"] = docs[i]
         for p in ds["panel"].values:
             for v in ("GSI", "GSI_se", "VSI", "SSI"):
                 x = float(ds[v].sel(panel=p, error=e))
@@ -257,20 +299,31 @@ def seed_rows(ds):
                     r[f"{v} {p}"] = x
         rows.append(r)
     # uniform columns
-    cols = sorted({k for r in rows for k in r} - {"error", "kind", "label"})
-    return [{"error": r["error"], "kind": r["kind"], "label": r["label"],
-             **{c: r.get(c, "") for c in cols}} for r in rows]
+    head = ["error", "kind", "label", "tie"] + (["doc"] if docs is not None else [])
+    cols = sorted({k for r in rows for k in r} - set(head))
+    return [{**{h: r[h] for h in head}, **{c: r.get(c, "") for c in cols}} for r in rows]
 
 
-def variance_rows(ds):
+def tolerance_display(kind: str, value: float):
+    """A tolerance in the units people read: (value in mm or deg, "mm" / "deg")."""
+    return (float(np.degrees(value)), "deg") if kind == "angle" else (float(value), "mm")
+
+
+def variance_rows(ds, docs=None):
+    """One row per error, highest score first: tolerance (mm or deg, with its unit), label,
+    tie flag, the shares (dimensionless; rounding-level values as 0)."""
     rows = []
     for i, e in enumerate(ds["error"].values):
-        r = {"error": str(e), "kind": str(ds["kind"].values[i]),
-             "tolerance": float(ds["tolerance"].values[i]), "label": str(ds["label"].values[i]),
-             "rank_score": float(ds["rank_score"].values[i])}
+        kind = str(ds["kind"].values[i])
+        tol, unit = tolerance_display(kind, float(ds["tolerance"].values[i]))
+        r = {"error": str(e), "kind": kind, "tolerance": tol, "tolerance unit": unit,
+             "label": str(ds["label"].values[i]), "tie": _tie(ds, i),
+             "rank_score": _zero(float(ds["rank_score"].values[i]))}
+        if docs is not None:
+            r["doc"] = docs[i]
         for o in ds["output"].values:
             for v in ("share_mean", "share_std", "score"):
-                r[f"{v} {o}"] = float(ds[v].sel(output=o, error=e))
+                r[f"{v} {o}"] = _zero(float(ds[v].sel(output=o, error=e)))
         rows.append(r)
     return sorted(rows, key=lambda r: -r["rank_score"])
 
@@ -279,7 +332,7 @@ def accuracy_rows(ds):
     rows = []
     for sc in ds["scenario"].values:
         for mp in ds["map"].values:
-            r = {"scenario": str(sc), "map": str(mp)}
+            r = {"scenario": str(sc), "map": str(mp), "unit": MAP_UNITS[str(mp)]}
             for st in ds["stat"].values:
                 r[st] = float(ds["summary"].sel(scenario=sc, map=mp, stat=st))
                 r[f"improvement_{st}_%"] = float(ds["improvement"].sel(scenario=sc, map=mp,
@@ -294,10 +347,17 @@ def mc_rows(ds):
     rows = []
     for sc in ds["scenario"].values:
         for q in ds["quantity"].values:
-            r = {"scenario": str(sc), "quantity": str(q)}
+            r = {"scenario": str(sc), "quantity": str(q),
+                 "unit": "mm" if str(q).startswith("dp") else "rad"}
             for s in ds["mc_stat"].values:
                 r[str(s)] = float(ds["mc_summary"].sel(scenario=sc, quantity=q, mc_stat=s))
+            if "mc_rms" in ds:
+                r["rms"] = float(ds["mc_rms"].sel(scenario=sc, quantity=q))
             r["improvement_of_mean_%"] = float(ds["mc_improvement"].sel(scenario=sc, quantity=q))
+            if "mc_improvement_ci95" in ds:
+                for b in ("lo", "hi"):
+                    r[f"ci95_{b}_%"] = float(ds["mc_improvement_ci95"].sel(scenario=sc,
+                                                                           quantity=q, bound=b))
             rows.append(r)
     return rows
 
@@ -340,7 +400,7 @@ def convention_rows(conv):
         if c not in conv:
             continue
         for method in ("seed", "variance"):
-            r = {"convention": "pkmt5.md / model file" if c == "model" else
+            r = {"convention": "model file" if c == "model" else
                  f"flipped: {', '.join(conv['flips'])}", "ranking": method,
                  "vital": " ".join(conv[c][method]["vital"])}
             r.update({f"improvement {k} (%)": v for k, v in conv[c][method]["improvement"].items()})
@@ -371,152 +431,380 @@ def _img(path):
     return f'<img src="data:image/png;base64,{data}" alt="{Path(path).stem}">'
 
 
-# --------------------------------------------------------------------------- the report
-def write_report(study, out, command: str = "", progress=None, tmp: Path | None = None) -> Path:
-    """Write figures (PNG), tables (CSV), datasets (netCDF) and ``report.html`` into ``out``."""
-    import xarray as xr
-    say = progress or (lambda msg: None)
-    out = Path(out)
-    tmp = tmp or prepare_output(out)
-    try:
-        fig, tab, dat = tmp / "figures", tmp / "tables", tmp / "data"
-        for d in (fig, tab, dat):
-            d.mkdir()
-        m = study.model
-        say("figures")
-        figure_ssi(study.seed, fig / "fig4_ssi_panels.png")
-        figure_variance(study.variance, fig / "variance_shares.png")
-        figs = {}
-        for cls in ("variance", "seed"):
-            for k, sc in enumerate(("baseline", "trivial", "vital")):
-                p = fig / f"fig{5 + k}_maps_{sc}_{cls}.png"
-                fixed = study.slice_info["fixed"]
-                fx = ", ".join(f"{n} = {np.degrees(v):.1f} deg" if kd == "angle" else
-                               f"{n} = {v:.0f} mm" for n, v, kd in
-                               list(zip(m.task_names, fixed, m.task_kinds))[2:])
-                fx = f"{' - '.join(m.task_names[:2])} slice at {fx}"
-                figure_maps(study.maps[cls], study.slice_info, sc, p,
-                            f"{m.name}: pose error, scenario '{sc}' ({cls} classification), "
-                            f"{fx}")
-                figs[(cls, sc)] = p
-            figure_histograms(study.accuracy[cls], fig / f"histograms_{cls}.png",
-                              f"{m.name}: pose error over the whole sample ({cls} classification)")
-            figure_comparison(study.accuracy[cls], fig / f"fig8_comparison_{cls}.png",
-                              f"{m.name}: max and mean pose error, {cls} classification")
-            if "mc" in study.accuracy[cls]:
-                figure_monte_carlo(study.accuracy[cls], fig / f"monte_carlo_{cls}.png",
-                                   f"Monte Carlo ({cls} classification): errors uniform in "
-                                   f"±tolerance")
-        figure_mechanism(m, study.assembly[("variance", "vital")], fig / "mechanism.png")
-        say("tables and datasets")
-        _write_csv(tab / "seed_indices.csv", seed_rows(study.seed))
-        _write_csv(tab / "variance_shares.csv", variance_rows(study.variance))
-        for cls in ("seed", "variance"):
-            _write_csv(tab / f"accuracy_{cls}.csv", accuracy_rows(study.accuracy[cls]))
-            _write_csv(tab / f"monte_carlo_{cls}.csv", mc_rows(study.accuracy[cls]))
-        _write_csv(tab / "assembly.csv", assembly_rows(study))
-        _write_csv(tab / "validation.csv", validation_rows(study.validation))
-        _write_csv(tab / "sign_conventions.csv", convention_rows(study.convention))
-        J = xr.Dataset(
-            {"J": (("pose", "component", "error"), study.J),
-             "X": (("pose", "task"), study.X), "cond": (("pose",), study.cond)},
-            coords={"component": ["dp_x", "dp_y", "dp_z", "dth_x", "dth_y", "dth_z"],
-                    "error": list(m.error_names), "kind": ("error", list(m.error_kinds)),
-                    "task": list(m.task_names)},
-            attrs={"model": m.name, "description": "error mapping Jacobian over the sample; "
-                   "units mm/mm, mm/rad, rad/mm, rad/rad", "command": command})
-        J.to_netcdf(dat / "emjm.nc", engine="h5netcdf")
-        study.seed.to_netcdf(dat / "sensitivity_seed.nc", engine="h5netcdf")
-        study.variance.to_netcdf(dat / "sensitivity_variance.nc", engine="h5netcdf")
-        for cls in ("seed", "variance"):
-            study.accuracy[cls].to_netcdf(dat / f"accuracy_{cls}.nc", engine="h5netcdf")
-        study.assembly[("variance", "vital")].export(dat / "assembly_vital.glb")
-        study.assembly[("variance", "trivial")].export(dat / "assembly_trivial.glb")
-        say("report.html")
-        _html(study, tmp, command, figs)
-        (tmp / "summary.md").write_text(summary_markdown(study, command))
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    _commit(tmp, out)
+# --------------------------------------------------------------------------- words
+#: Short definitions, embedded in the report and summary; docs/glossary.md has the long form.
+GLOSSARY = {
+    "W": "the workspace: the box of task coordinates the model file gives; every statistic "
+         "'over W' is over a scrambled Sobol sample of it.",
+    "EMJM": "error mapping Jacobian J(x), 6 x n: the pose error (dp in mm, dθ in rad) per "
+            "unit geometric error at pose x, actuators locked (first order: dX = J dg).",
+    "LSI": "local sensitivity index of error i at pose x (the seed paper's): its share "
+           "J_i·e/|e|² of the total error e with every error of its group at one unit; "
+           "signed, dimensionless, sums to 1 over the group.",
+    "GSI": "global sensitivity index: the mean of LSI over W.",
+    "VSI": "variation sensitivity index: the standard deviation of LSI over W.",
+    "SSI": "synthetic sensitivity index: |GSI| + VSI.",
+    "ASI": "average sensitivity index: the mean SSI of a panel's errors, the baseline of "
+           "the seed's classification.",
+    "variance share": "error i's share σ_i²|J_i|² / Σ_j σ_j²|J_j|² of the mean squared pose "
+                      "error when every error is independent and zero-mean with spread σ "
+                      "(its tolerance); invariant to sign conventions (a first-order Sobol "
+                      "index). Score = mean + std over W.",
+    "vital / trivial": "the errors that matter most / least: top-N / bottom-N by score, or "
+                       "(with κ) vital at ≥ κ·baseline, trivial at ≤ κ/10·baseline.",
+    "tie": "an error whose score lies within 1 % of a classification cut: its label could "
+           "flip with another sample, so it is not a firm conclusion.",
+    "scenarios": "baseline (every error at its tolerance), vital errors cut to a tenth, "
+                 "trivial errors cut to a tenth.",
+    "Monte Carlo": "each error drawn uniformly in ±its tolerance (random signs), the same "
+                   "draws in every scenario; the headline is the mean over draws of the "
+                   "max / mean over W, with a 95 % interval from a paired bootstrap over "
+                   "the draws.",
+    "the seed's convention": "the seed paper's deterministic scenarios: every error at "
+                             "+tolerance. On symmetric machines that vector can cancel; "
+                             "then it gets a warning.",
+}
+
+
+def _ci(v, lo, hi) -> str:
+    f = lambda x: "n/a" if x is None or not np.isfinite(x) else f"{x:+.1f}"
+    return f"{f(v)} % [{f(lo)}, {f(hi)}]"
+
+
+def _num(x, unit="") -> str:
+    if x is None or not np.isfinite(x):
+        return "n/a"
+    return f"{x:.4g} {unit}".strip()
+
+
+def tolerance_text(m, sigma) -> str:
+    """The tolerances actually used, in mm and deg, grouped by value."""
+    from collections import defaultdict
+    parts = []
+    for kind, word in (("length", "length"), ("angle", "angle")):
+        groups = defaultdict(list)
+        for n, k, v in zip(m.error_names, m.error_kinds, sigma):
+            if k == kind:
+                groups[round(tolerance_display(k, v)[0], 9)].append(n)
+        if not groups:
+            continue
+        unit = "mm" if kind == "length" else "deg"
+        # the exceptions first, by name, then the bulk as "the N other ..."
+        items = sorted(groups.items(), key=lambda kv: len(kv[1]))
+        for val, names in items:
+            who = (f"all {len(names)} {word} errors" if len(items) == 1 else
+                   ", ".join(names) if len(names) <= 3 else
+                   f"{len(names)} other {word} errors")
+            parts.append(f"{val:g} {unit} ({who})")
+    return "; ".join(parts)
+
+
+def headline_rows(c) -> list[dict]:
+    """The headline table: Monte Carlo per ranking, improvements with their 95 % interval."""
+    rows = []
+    keys = (("dp_max", "dp_max_mm", "mm"), ("dp_mean", "dp_mean_mm", "mm"),
+            ("dth_max", "dth_max_rad", "rad"), ("dth_mean", "dth_mean_rad", "rad"))
+    heads = ("max |dp| over W", "mean |dp| over W", "max |dθ| over W", "mean |dθ| over W")
+    for rk in ("variance", "seed"):
+        r = c[rk]
+        mc = r["monte_carlo"] or r["deterministic"]
+        row = {"ranking": rk, "scenario": "baseline (all errors at their tolerance)"}
+        for h, (_, q, u) in zip(heads, keys):
+            row[h] = _num(mc["baseline"][q], u)
+        rows.append(row)
+        for sc, label in (("vital_tenth", "vital errors cut to a tenth"),
+                          ("trivial_tenth", "trivial errors cut to a tenth")):
+            row = {"ranking": rk, "scenario": label}
+            for h, (k, _, _) in zip(heads, keys):
+                imp = r["improvement_pct"][sc][k]
+                lo, hi = imp["ci95"] or (None, None)
+                row[h] = _ci(imp["value"], lo, hi) if imp["ci95"] else _ci(imp["value"], None, None)
+            rows.append(row)
+    return rows
+
+
+def deterministic_rows(c, rk) -> list[dict]:
+    d = c[rk]["deterministic"]
+    rows = [{"scenario": "baseline (every error at +tolerance)",
+             "max |dp|": _num(d["baseline"]["dp_max_mm"], "mm"),
+             "mean |dp|": _num(d["baseline"]["dp_mean_mm"], "mm"),
+             "max |dθ|": _num(d["baseline"]["dth_max_rad"], "rad"),
+             "mean |dθ|": _num(d["baseline"]["dth_mean_rad"], "rad")}]
+    for sc, label in (("vital_tenth", "vital errors cut to a tenth"),
+                      ("trivial_tenth", "trivial errors cut to a tenth")):
+        imp = d["improvement_pct"][sc]
+        f = lambda x: "n/a" if x is None else f"{x:+.2f} %"
+        rows.append({"scenario": label, "max |dp|": f(imp["dp_max"]),
+                     "mean |dp|": f(imp["dp_mean"]), "max |dθ|": f(imp["dth_max"]),
+                     "mean |dθ|": f(imp["dth_mean"])})
+    return rows
+
+
+def cancel_warnings(c) -> list[str]:
+    """One sentence per output whose all-+tolerance baseline cancels (see study.CANCEL_FRACTION)."""
+    from .study import CANCEL_FRACTION
+    out = []
+    r = c["variance"]
+    canc = r["deterministic"].get("baseline_cancels") or {}
+    for key, q, u, word in (("dp", "dp_max_mm", "mm", "|dp|"), ("dth", "dth_max_rad", "rad", "|dθ|")):
+        if canc.get(key):
+            d = r["deterministic"]["baseline"][q]
+            rms = r["monte_carlo"]["baseline_rms"][q]
+            out.append(f"Warning: the seed's all-+tolerance baseline cancels on this machine for "
+                       f"{word}: its max over W, {d:.3g} {u}, is below {CANCEL_FRACTION:g} x the "
+                       f"Monte Carlo RMS of that max, {rms:.3g} {u}. Percentages relative to it "
+                       f"describe one special error vector, not the machine; read the Monte "
+                       f"Carlo headline instead.")
     return out
 
 
-def _html(study, tmp: Path, command: str, figs):
+def tie_text(c, rk) -> str:
+    t = c[rk]["ties"]
+    if not t:
+        return "none"
+    return ", ".join(f"{x['error']} ({x['label']})" for x in t)
+
+
+def error_rows(study) -> list[dict]:
+    """The error dictionary: name, kind, tolerance (mm or deg), doc, labels and ties."""
+    m = study.model
+    sigma = study.options["sigma"]
+    docs = getattr(m, "error_docs", ("",) * m.n_errors)
+    rows = []
+    for i, n in enumerate(m.error_names):
+        tol, unit = tolerance_display(m.error_kinds[i], sigma[i])
+        rows.append({"error": n, "kind": m.error_kinds[i], "tolerance": f"{tol:g} {unit}",
+                     "variance": str(study.variance["label"].values[i]) + (
+                         " (tie)" if _tie(study.variance, i) else ""),
+                     "seed": str(study.seed["label"].values[i]) + (
+                         " (tie)" if _tie(study.seed, i) else ""),
+                     "doc": docs[i]})
+    return rows
+
+
+# --------------------------------------------------------------------------- the report
+def write_report(study, out, command: str = "", progress=None, tmp: Path | None = None) -> Path:
+    """Write figures (PNG), tables (CSV), datasets (netCDF), ``summary.md``,
+    ``summary.json`` and ``report.html`` for ``out``.
+
+    With ``tmp`` (a temporary folder from :func:`pkmerror.outputs.output_dir`) everything is
+    written into ``tmp`` and the caller's context manager moves it into place. Without it,
+    the report is written through ``output_dir(out)`` here.
+    """
+    out = Path(out)
+    if tmp is not None:
+        _write_files(study, Path(tmp), command, progress or (lambda msg: None))
+        return out
+    from .outputs import output_dir
+    with output_dir(out) as t:
+        _write_files(study, t, command, progress or (lambda msg: None))
+    return out
+
+
+def _write_files(study, tmp: Path, command: str, say) -> None:
+    import json
+
+    import xarray as xr
+
+    from .study import conclusions
+    fig, tab, dat = tmp / "figures", tmp / "tables", tmp / "data"
+    for d in (fig, tab, dat):
+        d.mkdir(mode=0o755)
+    m = study.model
+    docs = getattr(m, "error_docs", None)
+    say("figures")
+    figure_ssi(study.seed, fig / "fig4_ssi_panels.png")
+    figure_variance(study.variance, fig / "variance_shares.png")
+    figs = {}
+    fixed = study.slice_info["fixed"]
+    fx = ", ".join(f"{n} = {np.degrees(v):.1f} deg" if kd == "angle" else f"{n} = {v:.0f} mm"
+                   for n, v, kd in list(zip(m.task_names, fixed, m.task_kinds))[2:])
+    fx = f"{' - '.join(m.task_names[:2])} slice" + (f" at {fx}" if fx else "")
+    for cls in ("variance", "seed"):
+        limits = map_limits(study.maps[cls])      # one colour scale for Figures 5-7
+        for k, sc in enumerate(("baseline", "trivial", "vital")):
+            p = fig / f"fig{5 + k}_maps_{sc}_{cls}.png"
+            figure_maps(study.maps[cls], study.slice_info, sc, p,
+                        f"{m.name}: pose error, scenario '{sc}' ({cls} classification, the "
+                        f"seed's all-+tolerance errors), {fx}; colour scales shared by the "
+                        f"three scenarios", limits)
+            figs[(cls, sc)] = p
+        figure_histograms(study.accuracy[cls], fig / f"histograms_{cls}.png",
+                          f"{m.name}: pose error over the whole sample ({cls} classification, "
+                          f"all errors at +tolerance)")
+        figure_comparison(study.accuracy[cls], fig / f"fig8_comparison_{cls}.png",
+                          f"{m.name}: max and mean pose error, {cls} classification "
+                          f"(the seed's convention)")
+        if "mc" in study.accuracy[cls]:
+            figure_monte_carlo(study.accuracy[cls], fig / f"monte_carlo_{cls}.png",
+                               f"Monte Carlo ({cls} classification): errors uniform in "
+                               f"±tolerance, {study.accuracy[cls].sizes['draw']} draws")
+    figure_mechanism(m, study.assembly[("variance", "vital")], fig / "mechanism.png")
+    say("tables and datasets")
+    _write_csv(tab / "errors.csv", error_rows(study))
+    _write_csv(tab / "seed_indices.csv", seed_rows(study.seed, docs))
+    _write_csv(tab / "variance_shares.csv", variance_rows(study.variance, docs))
+    for cls in ("seed", "variance"):
+        _write_csv(tab / f"accuracy_{cls}.csv", accuracy_rows(study.accuracy[cls]))
+        _write_csv(tab / f"monte_carlo_{cls}.csv", mc_rows(study.accuracy[cls]))
+    _write_csv(tab / "assembly.csv", assembly_rows(study))
+    _write_csv(tab / "validation.csv", validation_rows(study.validation))
+    _write_csv(tab / "sign_conventions.csv", convention_rows(study.convention))
+    J = xr.Dataset(
+        {"J": (("pose", "component", "error"), study.J),
+         "X": (("pose", "task"), study.X), "cond": (("pose",), study.cond)},
+        coords={"component": ["dp_x", "dp_y", "dp_z", "dth_x", "dth_y", "dth_z"],
+                "error": list(m.error_names), "kind": ("error", list(m.error_kinds)),
+                "task": list(m.task_names)},
+        attrs={"model": m.name, "description": "error mapping Jacobian over the sample; "
+               "units mm/mm, mm/rad, rad/mm, rad/rad", "command": command})
+    J.to_netcdf(dat / "emjm.nc", engine="h5netcdf")
+    study.seed.to_netcdf(dat / "sensitivity_seed.nc", engine="h5netcdf")
+    study.variance.to_netcdf(dat / "sensitivity_variance.nc", engine="h5netcdf")
+    for cls in ("seed", "variance"):
+        study.accuracy[cls].to_netcdf(dat / f"accuracy_{cls}.nc", engine="h5netcdf")
+    study.assembly[("variance", "vital")].export(dat / "assembly_vital.glb")
+    study.assembly[("variance", "trivial")].export(dat / "assembly_trivial.glb")
+    say("report.html")
+    c = conclusions(study)
+    c["command"] = command
+    _html(study, tmp, command, figs, c)
+    (tmp / "summary.md").write_text(summary_markdown(study, command, c))
+    (tmp / "summary.json").write_text(json.dumps(c, indent=1, allow_nan=False) + "\n")
+
+
+def _glossary_html() -> str:
+    return "<dl>" + "".join(f"<dt><b>{html.escape(k)}</b></dt><dd>{html.escape(v)}</dd>"
+                            for k, v in GLOSSARY.items()) + "</dl>"
+
+
+def _header_facts(study, c) -> dict:
+    o = study.options
+    m = study.model
+    cls = (f"by baseline factor κ = {o['kappa']:g} (seed indices; variance shares top-"
+           f"{o['top']} / bottom-{o['top']})" if o["kappa"] is not None
+           else f"top-{o['top']} / bottom-{o['top']}")
+    return {"cls": cls, "tol": tolerance_text(m, o["sigma"]), "K": o["monte_carlo"]}
+
+
+def _html(study, tmp: Path, command: str, figs, c=None):
+    from .study import conclusions
+    c = c or conclusions(study)
     m = study.model
     fig = tmp / "figures"
     o = study.options
     var, sd = study.variance, study.seed
+    facts = _header_facts(study, c)
     vit = lambda ds, l: ", ".join(str(e) for e, x in zip(ds["error"].values, ds["label"].values)
                                   if x == l)
     acc_v = accuracy_rows(study.accuracy["variance"])
     acc_s = accuracy_rows(study.accuracy["seed"])
     keep = lambda rows: [r for r in rows if r["map"] in ("dp_norm", "dth_norm")]
     val = study.validation
+    warn = cancel_warnings(c)
+    mc_note = (f"Monte Carlo {o['monte_carlo']} draws: every error uniform in ±its tolerance "
+               f"(random signs), the same draws in every scenario. Cells: the mean over the "
+               f"draws of the max or mean over W; improvements 100 (1 − scenario/baseline) "
+               f"with their 95 % interval [lo, hi] from a paired percentile bootstrap over the "
+               f"draws." if o["monte_carlo"] else
+               "No Monte Carlo draws were asked for (--monte-carlo 0): the headline falls "
+               "back to the seed's deterministic scenarios, without an interval.")
     parts = [f"""<!doctype html><html><head><meta charset="utf-8">
 <title>pkmerror report: {html.escape(m.name)}</title>
 <style>body{{font-family:system-ui,sans-serif;max-width:1250px;margin:auto;padding:1em;color:#222}}
 table{{border-collapse:collapse;font-size:12px;margin:0.5em 0}}td,th{{border:1px solid #ccc;padding:2px 6px}}
 th{{background:#eee}}td.vital{{color:#c0392b;font-weight:bold}}td.trivial{{color:#2e86c1}}
 img{{max-width:100%;border:1px solid #ddd;margin:4px 0}}code{{background:#f4f4f4;padding:1px 4px}}
+.warn{{background:#fff3cd;border:1px solid #e0c060;padding:0.5em}}dd{{margin-bottom:0.3em}}
 </style></head><body>
 <h1>Accuracy study of <code>{html.escape(m.name)}</code></h1>
 <p>{html.escape(m.title)}</p>
 <p>Made by <code>{html.escape(command)}</code> on {time.strftime('%Y-%m-%d %H:%M:%S')},
 pkmerror {__import__('pkmerror').__version__}. Workspace sample: {o['n_samples']} scrambled
-Sobol poses (seed {o['seed']}); classification {'by baseline factor κ = ' + str(o['kappa'])
-if o['kappa'] is not None else f"top-{o['top']} / bottom-{o['top']}"}; errors at 0.1 mm /
-0.1 deg; Monte Carlo {o['monte_carlo']} draws. {m.n_errors} named errors
-({m.error_kinds.count('angle')} angle, {m.error_kinds.count('length')} length).
-Time: EMJM over the sample {study.timings.get('emjm', 0):.1f} s, whole study
-{study.timings.get('total', 0):.1f} s.</p>
-<h2>1. Error model check</h2>"""]
+Sobol poses of W (seed {o['seed']}); classification {html.escape(facts['cls'])};
+tolerances used: {html.escape(facts['tol'])}; Monte Carlo {o['monte_carlo']} draws.
+{m.n_errors} named errors ({m.error_kinds.count('angle')} angle, {m.error_kinds.count('length')}
+length). Time: EMJM over the sample {study.timings.get('emjm', 0):.1f} s, whole study
+{study.timings.get('total', 0):.1f} s. Terms are defined in section 9 (Definitions).</p>
+<h2>1. Headline: what cutting the vital or trivial errors to a tenth buys</h2>
+<p>{html.escape(mc_note)}</p>
+{_html_table(headline_rows(c))}
+<p>Vital (variance shares): {html.escape(vit(var, 'vital'))}.<br>Vital (seed indices):
+{html.escape(vit(sd, 'vital'))}.<br>Ties, within 1 % of a cut (variance):
+{html.escape(tie_text(c, 'variance'))}; (seed): {html.escape(tie_text(c, 'seed'))}.</p>"""]
+    for w in warn:
+        parts.append(f'<p class="warn">{html.escape(w)}</p>')
+    parts.append("<h2>2. Error model check</h2>")
     if val:
         parts.append(f"""<p>EMJM against central differences of the exact nonlinear model at
 {len(val['X'])} random poses: worst relative difference over the non-zero columns
 <b>{val['worst_rel']:.2e}</b>; columns zero to rounding: {', '.join(n for n, z in
 zip(val['names'], val['zero']) if z) or 'none'}. Second order: |nonlinear − linear| falls with
 log-log slope {val['slope_position']:.3f} (position) and {val['slope_orientation']:.3f}
-(orientation); 2 is expected. Condition number of J_x over the sample:
+(orientation); 2 is expected. Condition number of J_x over the sample (dimensionless):
 {np.nanmin(study.cond):.2f} to {np.nanmax(study.cond):.2f}.</p>""")
-    parts.append(f"""<h2>2. Sensitivity: the seed's indices</h2>
-<p>Vital: {html.escape(vit(sd, 'vital'))}.<br>Trivial: {html.escape(vit(sd, 'trivial'))}.</p>
-{_img(fig / 'fig4_ssi_panels.png')}
-<h2>3. Sensitivity: tolerance-weighted variance shares</h2>
-<p>Share of the mean squared pose error per error (tolerances 0.1 mm / 0.1 deg unless set),
-invariant to sign conventions. Vital: {html.escape(vit(var, 'vital'))}.<br>Trivial:
-{html.escape(vit(var, 'trivial'))}.</p>
+    else:
+        parts.append("<p>Not run (--validate-poses 0).</p>")
+    parts.append(f"""<h2>3. The errors</h2>
+<p>Every named error of the model, its tolerance as used here, what it is physically (the
+model file's <code>doc</code>), and its label under both rankings ("(tie)": within 1 % of a
+classification cut).</p>
+{_html_table(error_rows(study))}
+<h2>4. Sensitivity: tolerance-weighted variance shares</h2>
+<p>Each error's share of the mean squared pose error, with the tolerances above; invariant to
+sign conventions (dimensionless; rounding-level shares print as 0). Vital:
+{html.escape(vit(var, 'vital'))}.<br>Trivial: {html.escape(vit(var, 'trivial'))}.</p>
 {_img(fig / 'variance_shares.png')}
-{_html_table(variance_rows(var)[:15])}
-<h2>4. Accuracy design</h2>
-<h3>Variance classification</h3>{_html_table(keep(acc_v))}
+{_html_table(variance_rows(var, getattr(m, 'error_docs', None))[:15])}
+<h2>5. Sensitivity: the seed's indices</h2>
+<p>LSI, GSI, VSI, SSI and ASI per panel (position / orientation error × angle / length
+errors), all dimensionless. Vital: {html.escape(vit(sd, 'vital'))}.<br>Trivial:
+{html.escape(vit(sd, 'trivial'))}.</p>
+{_img(fig / 'fig4_ssi_panels.png')}
+<h2>6. Accuracy design</h2>
+<h3>Monte Carlo (the headline's data)</h3>""")
+    for cls in ("variance", "seed"):
+        if (fig / f"monte_carlo_{cls}.png").exists():
+            parts.append(f"<h4>{cls} classification</h4>"
+                         f"{_html_table(mc_rows(study.accuracy[cls]))}"
+                         f"{_img(fig / f'monte_carlo_{cls}.png')}")
+    parts.append(f"""<h3>The seed's convention: every error at +tolerance</h3>
+<p>The seed paper's deterministic scenarios: one error vector with every error at +its
+tolerance. Kept for comparison with the paper; a warning appears when this vector cancels
+(its max |dp| or |dθ| over W below half the Monte Carlo RMS of that max).</p>""")
+    for w in warn:
+        parts.append(f'<p class="warn">{html.escape(w)}</p>')
+    parts.append(f"""<h4>Variance classification</h4>{_html_table(deterministic_rows(c, 'variance'))}
+{_html_table(keep(acc_v))}
 {_img(fig / 'fig8_comparison_variance.png')}
 {_img(figs[('variance', 'baseline')])}{_img(figs[('variance', 'trivial')])}
-{_img(figs[('variance', 'vital')])}{_img(fig / 'histograms_variance.png')}""")
-    if (fig / "monte_carlo_variance.png").exists():
-        parts.append(f"<h3>Monte Carlo (variance classification)</h3>"
-                     f"{_html_table(mc_rows(study.accuracy['variance']))}"
-                     f"{_img(fig / 'monte_carlo_variance.png')}")
-    parts.append(f"""<h3>Seed classification</h3>{_html_table(keep(acc_s))}
+{_img(figs[('variance', 'vital')])}{_img(fig / 'histograms_variance.png')}
+<h4>Seed classification</h4>{_html_table(deterministic_rows(c, 'seed'))}{_html_table(keep(acc_s))}
 {_img(fig / 'fig8_comparison_seed.png')}{_img(figs[('seed', 'vital')])}""")
     if study.convention:
-        parts.append(f"""<h2>5. The seed index and sign conventions</h2>
-<p>The same machine, two sign conventions: the model file's (mirror semantics of pkmt5.md)
-and one where {', '.join(study.convention['flips'])} point along the base axes. Each ranking's
-vital errors are cut to a tenth; the baseline is every error at +0.1 in that convention.
+        parts.append(f"""<h2>7. The seed index and sign conventions</h2>
+<p>The same machine, two sign conventions: the model file's (mirror limbs' errors as mirror
+images of their twins) and one where {', '.join(study.convention['flips'])} point along the
+base axes. Each ranking's vital errors are cut to a tenth; the baseline is every error at
++tolerance in that convention.
 Variance shares unchanged under the flip: {study.convention['variance_invariant']}.</p>
 {_html_table(convention_rows(study.convention))}""")
-    parts.append(f"""<h2>6. Virtual assembly at home</h2>
-<p>The exact machine with only the trivial or only the vital errors (0.1 mm / 0.1 deg),
+    parts.append(f"""<h2>8. Virtual assembly at home</h2>
+<p>The exact machine with only the trivial or only the vital errors (each at +its tolerance),
 driven by the nominal actuator values of the home pose, solved by exact FK; the linear
 prediction J·dg beside it. 3-D scenes: <code>data/assembly_vital.glb</code>,
 <code>data/assembly_trivial.glb</code>.</p>
 {_html_table(assembly_summary(study), "{:.5g}")}
 {_html_table([r for r in assembly_rows(study) if r.get('point') != 'pose error'], "{:.4f}")}
 {_img(fig / 'mechanism.png')}
-<h2>7. Files</h2><p>Tables in <code>tables/</code> (CSV), labelled datasets in
-<code>data/</code> (netCDF: emjm.nc, sensitivity_*.nc, accuracy_*.nc), figures in
-<code>figures/</code>.</p></body></html>""")
+<h2>9. Definitions</h2>
+{_glossary_html()}
+<p>The pkmerror documentation (docs/method.md, docs/glossary.md, docs/report.md) has the
+equations and the meaning of every file and key.</p>
+<h2>10. Files</h2><p><code>summary.md</code> and <code>summary.json</code> (the headline
+numbers), tables in <code>tables/</code> (CSV; <code>errors.csv</code> is the error
+dictionary), labelled datasets in <code>data/</code> (netCDF: emjm.nc, sensitivity_*.nc,
+accuracy_*.nc), figures in <code>figures/</code>.</p></body></html>""")
     (tmp / "report.html").write_text("\n".join(parts))
 
 
@@ -532,13 +820,37 @@ def _md_table(rows, fmt="{:.4g}"):
     return "\n".join(out) + "\n"
 
 
-def summary_markdown(study, command: str = "") -> str:
+def summary_markdown(study, command: str = "", c=None) -> str:
     """The headline numbers of a study as Markdown (the README's "Results" section)."""
+    from .study import conclusions
+    c = c or conclusions(study)
     o = study.options
-    lines = [f"Produced by `{command}` ({o['n_samples']} Sobol poses of W, seed {o['seed']}, "
-             f"top-{o['top']} / bottom-{o['top']}, errors at 0.1 mm / 0.1 deg, Monte Carlo "
-             f"{o['monte_carlo']} draws uniform in ±0.1 mm / ±0.1 deg; its columns are the "
-             f"mean over the draws of the max over W).", ""]
+    facts = _header_facts(study, c)
+    lines = [f"Produced by `{command}`: {o['n_samples']} Sobol poses of W (seed {o['seed']}), "
+             f"classification {facts['cls']}, tolerances {facts['tol']}, Monte Carlo "
+             f"{o['monte_carlo']} draws.", ""]
+    if o["monte_carlo"]:
+        lines += ["**Headline (Monte Carlo).** Every error uniform in ±its tolerance, random "
+                  "signs, the same draws in every scenario. Baseline cells: the mean over the "
+                  "draws of the max or mean over W; improvement cells: 100 (1 − scenario / "
+                  "baseline) with its 95 % interval [lo, hi] (paired percentile bootstrap over "
+                  "the draws).", ""]
+    else:
+        lines += ["**Headline (deterministic: no Monte Carlo draws).** The seed's "
+                  "all-+tolerance scenarios, without an interval.", ""]
+    lines += [_md_table(headline_rows(c)), ""]
+    for rk, title in (("variance", "Variance shares (sign-invariant, tolerance-weighted)"),
+                      ("seed", "The seed's indices (SSI)")):
+        r = c[rk]
+        lines += [f"**{title}.** Vital: {', '.join(r['vital'])}. Trivial: "
+                  f"{', '.join(r['trivial'])}. Ties (within 1 % of a cut): {tie_text(c, rk)}.",
+                  ""]
+    warn = cancel_warnings(c)
+    lines += ["**The seed's convention** (deterministic: every error at +tolerance, "
+              "improvements against that baseline):", ""]
+    lines += [f"> {w}" for w in warn] + ([""] if warn else [])
+    rows = [{"ranking": rk, **r} for rk in ("variance", "seed") for r in deterministic_rows(c, rk)]
+    lines += [_md_table(rows), ""]
     val = study.validation
     if val:
         lines += [f"**EMJM check.** Against central differences of the exact model at "
@@ -546,48 +858,26 @@ def summary_markdown(study, command: str = "") -> str:
                   f"{val['worst_rel']:.1e}; second-order slopes {val['slope_position']:.3f} "
                   f"(position), {val['slope_orientation']:.3f} (orientation). Zero columns: "
                   f"{', '.join(n for n, z in zip(val['names'], val['zero']) if z) or 'none'}.", ""]
-    for cls, ds in (("variance", study.variance), ("seed", study.seed)):
-        vital = [str(e) for e, l in zip(ds["error"].values, ds["label"].values) if l == "vital"]
-        triv = [str(e) for e, l in zip(ds["error"].values, ds["label"].values) if l == "trivial"]
-        title = ("Tolerance-weighted variance shares (method.md 2b)" if cls == "variance"
-                 else "The seed's indices (SSI, method.md 2)")
-        lines += [f"**{title}.** Vital: {', '.join(vital)}. Trivial: {', '.join(triv)}.", ""]
-        rows = []
-        acc = study.accuracy[cls]
-        for sc in ("trivial", "vital"):
-            r = {"scenario": f"{sc} errors cut to a tenth"}
-            for mp, lab in (("dp_norm", "|dp|"), ("dth_norm", "|dθ|")):
-                for st in ("max", "mean"):
-                    r[f"{lab} {st}"] = f"{float(acc['improvement'].sel(scenario=sc, map=mp, stat=st)):+.2f} %"
-            if "mc_improvement" in acc:
-                for q, lab in (("dp_norm_max", "MC max |dp|"), ("dth_norm_max", "MC max |dθ|")):
-                    r[lab] = f"{float(acc['mc_improvement'].sel(scenario=sc, quantity=q)):+.2f} %"
-            rows.append(r)
-        base = {"scenario": "baseline (all +0.1)"}
-        for mp, lab, u in (("dp_norm", "|dp|", "mm"), ("dth_norm", "|dθ|", "rad")):
-            for st in ("max", "mean"):
-                base[f"{lab} {st}"] = f"{float(acc['summary'].sel(scenario='baseline', map=mp, stat=st)):.4g} {u}"
-        if "mc_improvement" in acc:
-            base["MC max |dp|"] = f"{float(acc['mc_summary'].sel(scenario='baseline', quantity='dp_norm_max', mc_stat='mean')):.4g} mm"
-            base["MC max |dθ|"] = f"{float(acc['mc_summary'].sel(scenario='baseline', quantity='dth_norm_max', mc_stat='mean')):.4g} rad"
-        lines += [_md_table([base] + rows), ""]
-    lines += ["**Virtual assembly at home** (exact FK of the machine with only those errors at "
-              "0.1 mm / 0.1 deg, nominal actuator values; linear prediction beside):", "",
+    lines += ["**Virtual assembly at home** (exact FK of the machine with only those errors, "
+              "each at +its tolerance, nominal actuator values; linear prediction beside):", "",
               _md_table(assembly_summary(study), "{:.4g}"), ""]
     conv = study.convention
     if conv:
         rows = []
-        for c in ("model", "flipped"):
+        for cv in ("model", "flipped"):
             for method in ("seed", "variance"):
-                imp = conv[c][method]["improvement"]
-                rows.append({"sign convention": "model file (mirror, pkmt5.md)" if c == "model"
+                imp = conv[cv][method]["improvement"]
+                rows.append({"sign convention": "model file" if cv == "model"
                              else "flipped: " + ", ".join(conv["flips"]),
                              "ranking": method,
                              "vital-tenth: |dp| max / mean": f"{imp['dp_norm_max']:.1f} / {imp['dp_norm_mean']:.1f} %",
                              "|dθ| max / mean": f"{imp['dth_norm_max']:.1f} / {imp['dth_norm_mean']:.1f} %"})
-        lines += ["**Sign conventions.** The same machine with the positive direction of "
-                  f"{', '.join(conv['flips'])} reversed (base axes instead of mirror "
-                  f"semantics); each ranking's vital errors cut to a tenth, against that "
-                  f"convention's own all-+0.1 baseline. Variance shares unchanged: "
-                  f"{conv['variance_invariant']}.", "", _md_table(rows), ""]
+        lines += ["**Sign conventions** (the seed's convention). The same machine with the "
+                  f"positive direction of {', '.join(conv['flips'])} reversed (base axes "
+                  f"instead of mirror images); each ranking's vital errors cut to a tenth, "
+                  f"against that convention's own all-+tolerance baseline. Variance shares "
+                  f"unchanged: {conv['variance_invariant']}.", "", _md_table(rows), ""]
+    lines += ["Terms: " + "; ".join(f"**{k}**: {GLOSSARY[k].rstrip('.')}" for k in
+                                    ("W", "vital / trivial", "tie", "Monte Carlo",
+                                     "the seed's convention")), ""]
     return "\n".join(lines)
