@@ -194,14 +194,10 @@ def test_shape_mismatch():
 
 
 def test_pkmt5_reference_pose_baseline():
-    """pkmt5.md: at the reference pose the linear model moves O' by (-0.7816, 0.8691,
+    """docs/pkmt5.md: at the reference pose the linear model moves O' by (-0.7816, 0.8691,
     -0.3042) mm and turns it by (-0.0014, 0.0028, -0.0001) rad with all errors at +0.1."""
-    pe = pytest.importorskip("pkmerror")
-    pytest.importorskip("pkmerror.errormodel")
-    try:
-        m = pe.load_model("pkmt5")
-    except Exception as exc:
-        pytest.skip(f"pkmt5 not loadable: {exc}")
+    import pkmerror as pe
+    m = pe.load_model("pkmt5")          # a broken loader fails here, it is never skipped
     X0 = np.array([[50.0, -40.0, -780.0, math.radians(8), math.radians(35)]])
     ds = accuracy_design(m, {}, X=X0)
     np.testing.assert_allclose(comp(ds, "baseline")[0, :3], [-0.7816, 0.8691, -0.3042], atol=6e-5)

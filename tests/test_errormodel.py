@@ -1,10 +1,10 @@
-"""The error model of the reference machine ``pkmt5`` against physics (method.md section 1).
+"""The error model of the reference machine ``pkmt5`` against physics (docs/method.md s. 1).
 
 Every check compares the screw-theory EMJM with something it was not computed from:
 
 - central differences of the exact nonlinear model (finite_difference_emjm), at 50 random
   poses and on randomly perturbed mechanisms (hypothesis);
-- the six zero-effect errors and the printed reference pose of shared/design/pkmt5.md;
+- the six zero-effect errors and the printed reference pose of docs/pkmt5.md;
 - the second-order (s^2) agreement of the linear and nonlinear pose errors;
 - the geometry of the wrenches (limb 1's constraint force through A1 parallel to y', the
   planar pairs' forces through C_k in the pair's plane), reciprocity to the joint twists
@@ -132,8 +132,26 @@ def test_routes_agree(m):
     for route in ("projector", "implicit"):
         J = em.emjm(m, X, ik=ik, route=route)
         assert worst_column_rel(J, Js, scale) < 1e-9, route
-    # emjm_full's J is the screw route's J
-    np.testing.assert_array_equal(em.emjm_full(m, X, ik=ik).J, Js)
+    # emjm_full (the screw route with its wrenches) against the exact model itself
+    Jfull = em.emjm_full(m, X[:6], ik=kin.IKSolution(ik.X[:6], ik.T_ee[:6], ik.q[:6],
+                                                     ik.residual[:6])).J
+    Jfd = em.finite_difference_emjm(m, X[:6])
+    assert worst_column_rel(Jfull, Jfd) < 1e-6
+
+
+def test_fast_route_matches_central_differences(m):
+    """The route the study takes on big samples (the fast path of emjm, from kin._FAST_MIN
+    poses on) against central differences of the exact nonlinear model at 24 poses."""
+    assert em._fast_setup(m)["ok"], em._fast_setup(m).get("why")
+    N = max(kin._FAST_MIN, 256)
+    X = random_poses(m, N, seed=77)
+    J = em.emjm(m, X)                                   # default route, fast path
+    pick = np.linspace(0, N - 1, 24).astype(int)
+    Jfd = em.finite_difference_emjm(m, X[pick])
+    assert worst_column_rel(J[pick], Jfd) < 1e-6
+    # zero columns stay zero on the fast path too
+    idx = [m.error_index(n) for n in ZERO_EFFECT]
+    assert np.abs(J[:, :, idx]).max() < 1e-9 * np.abs(J).max()
 
 
 # --------------------------------------------------------------------------- s^2 law
@@ -192,7 +210,35 @@ def test_wrench_counts_and_kinds(m, full):
     kinds = sum(r.wrench_kind, [])
     assert kinds.count("active") == 5 and kinds.count("constraint") == 1
     assert not r.singular.any() and np.all(r.cond < 100)
-    np.testing.assert_allclose(np.linalg.solve(r.Jx, r.Jg), r.J, rtol=0, atol=1e-9)
+
+
+def test_stacked_equation_against_exact_fk(m, full):
+    """J_x dX = J_q dq + J_g dg to second order: actuators and errors moved together, the
+    pose error dX from exact FK; halving the step quarters the residual (halves it
+    relative to |J_q dq + J_g dg|)."""
+    X, ik, r = full
+    k = 4
+    sub = kin.IKSolution(ik.X[:k], ik.T_ee[:k], ik.q[:k], ik.residual[:k])
+    rng = np.random.default_rng(5)
+    unit = np.array([DEG if e == "angle" else 1.0 for e in m.error_kinds])
+    dg0 = rng.choice([-1.0, 1.0], size=m.n_errors) * unit
+    dq0 = rng.choice([-1.0, 1.0], size=m.n_actuators)
+    qa = ik.q[:k, list(m.actuated)]
+    res = []
+    for s in (1e-2, 5e-3):
+        dg, dq = s * dg0, s * dq0
+        fk = kin.solve_fk(m, qa + dq, np.broadcast_to(dg, (k, m.n_errors)), start=sub,
+                          tol=1e-12, raise_on_fail=False)
+        assert np.all(fk.residual < 1e-9)
+        dp = fk.T_ee[:, :3, 3] - sub.T_ee[:, :3, 3]
+        dth = pe.screw.log_so3(fk.T_ee[:, :3, :3] @ np.swapaxes(sub.T_ee[:, :3, :3], -1, -2))
+        dX = np.concatenate([dp, dth], axis=-1)
+        lhs = np.einsum("nij,nj->ni", r.Jx[:k], dX)
+        rhs = np.einsum("nij,j->ni", r.Jq[:k], dq) + np.einsum("nij,j->ni", r.Jg[:k], dg)
+        res.append(np.linalg.norm(lhs - rhs, axis=1) / np.linalg.norm(rhs, axis=1))
+    assert np.all(res[0] < 1e-2)                       # first order holds ...
+    ratio = res[0] / res[1]
+    assert np.all((ratio > 1.6) & (ratio < 2.4)), ratio  # ... and the gap is second order
 
 
 def _limb_passive_twists(m, li, T_ee, q):
@@ -276,8 +322,19 @@ def test_actuator_map_matches_exact_fk(m, full):
         fd[:, :, i] = (d[0] - d[1]) / (2 * h)
     Amap = r.actuator_map[:4]
     assert worst_column_rel(Amap, fd) < 1e-6
-    # and it is J_x^-1 J_q
-    np.testing.assert_allclose(Amap, np.linalg.solve(r.Jx[:4], r.Jq[:4]), atol=1e-12)
+    # every motion the actuators make keeps limb 1's constraint: the constraint force (through
+    # A1, along y', from docs/pkmt5.md) does no work on it, v_A1 . y' = 0 with
+    # v_A1 = v + w x (A1 - O')
+    T = ik.T_ee
+    O, yv = T[:, :3, 3], T[:, :3, 1]
+    A1 = m.parameters["A1"]
+    v, w = Amap[:, :3], Amap[:, 3:]                      # (N, 3, n_act)
+    vA = v + np.cross(w, (A1 - O)[:, :, None], axis=1)
+    power = np.einsum("nc,nca->na", yv, vA)
+    assert np.max(np.abs(power)) < 1e-9 * np.max(np.linalg.norm(v, axis=1))
+    # the same holds for the finite-difference columns, to their accuracy
+    vA = fd[:, :3] + np.cross(fd[:, 3:], (A1 - O)[:, :, None], axis=1)
+    assert np.max(np.abs(np.einsum("nc,nca->na", yv, vA))) < 1e-4
 
 
 def test_consistency_conditions_flag_out_of_plane_errors(m, full):

@@ -2,7 +2,7 @@
 
 The fake EMJM is a smooth function of the pose with known structure: error "a0" and
 "l0" have exactly zero columns, "l4" moves the position only. That lets every claim of
-method.md sections 2 / 2b be checked without the real mechanics.
+docs/method.md sections 2 / 2b be checked without the real mechanics.
 """
 from __future__ import annotations
 
@@ -139,7 +139,7 @@ def test_zero_columns_have_zero_lsi_and_are_trivial():
 
 
 def test_sign_flip_changes_seed_indices_not_shares():
-    """method.md 2b: 'all errors equal' is another machine once one sign is flipped."""
+    """docs/method.md 2b: 'all errors equal' is another machine once one sign is flipped."""
     J = fake_J()
     Jf = J.copy()
     Jf[:, :, 4] *= -1  # l1 with the opposite positive direction
@@ -194,7 +194,7 @@ def test_indices_stable_when_sample_doubles():
     assert np.all(np.abs(r2["GSI"] - r3["GSI"])[m] <= 4 * r2["GSI_se"][m] + 1e-12)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(
     arrays(np.float64, (5, 6, 6), elements=st.floats(-10, 10, allow_subnormal=False)),
     st.integers(0, 5),
@@ -332,7 +332,19 @@ def test_seed_dataset_layout(tmp_path):
     assert list(ds.kind.values) == list(KINDS)
     for v in ("LSI_mean", "GSI", "GSI_se", "VSI", "SSI", "ratio"):
         assert ds[v].dims == ("panel", "error")
-    np.testing.assert_array_equal(ds.LSI_mean, ds.GSI)
+    # GSI is the workspace mean of LSI = J_o,i . e / |e|^2, written out here from the EMJM
+    J = fake_emjm(M, ds.X.values)
+    for p, panel in enumerate(PANELS):
+        out, group = panel.split("/")
+        rows = slice(0, 3) if out == "position" else slice(3, 6)
+        cols = [i for i, k in enumerate(KINDS) if k == group]
+        Jo = J[:, rows][:, :, cols]
+        e = Jo.sum(axis=2)
+        lsi = np.einsum("nci,nc->ni", Jo, e) / np.einsum("nc,nc->n", e, e)[:, None]
+        np.testing.assert_allclose(ds.GSI.values[p, cols], lsi.mean(axis=0), rtol=1e-10)
+        np.testing.assert_allclose(ds.VSI.values[p, cols], lsi.std(axis=0), rtol=1e-8,
+                                   atol=1e-14)
+        np.testing.assert_allclose(ds.LSI_mean.values[p, cols], lsi.mean(axis=0), rtol=1e-10)
     assert ds.ASI.dims == ("panel",) and ds.label.dims == ("error",)
     # NaN exactly where the error is not in the panel's group
     member = np.array([[k == p.split("/")[1] for k in KINDS] for p in PANELS])
@@ -416,12 +428,8 @@ def test_salib_first_order_matches_shares_on_linear_model():
 
 @pytest.fixture(scope="module")
 def pkmt5():
-    pe = pytest.importorskip("pkmerror")
-    pytest.importorskip("pkmerror.errormodel")
-    try:
-        m = pe.load_model("pkmt5")
-    except Exception as exc:  # the model layer is still moving; do not fail our tests on it
-        pytest.skip(f"pkmt5 not loadable: {exc}")
+    import pkmerror as pe
+    m = pe.load_model("pkmt5")          # a broken loader fails here, it is never skipped
     X = workspace.sample(m, 32, seed=0)
     return m, X, pe.emjm(m, X)
 
@@ -430,7 +438,7 @@ PKMT5_DEAD = ["L1.R1.rx", "L1.R1.rz", "L1.U.perp", "L1.P4.off_y", "L2.C.out", "L
 
 
 def test_pkmt5_dead_errors_are_trivial_in_both_methods(pkmt5):
-    """pkmt5.md: six errors have no first-order effect; both analyses must find them."""
+    """docs/pkmt5.md: six errors have no first-order effect; both analyses must find them."""
     m, X, J = pkmt5
     v = sensitivity(m, method="variance", X=X, J=J)
     assert float(v.share_mean.sel(error=PKMT5_DEAD).max()) < 1e-12
