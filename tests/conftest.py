@@ -12,7 +12,7 @@ MODELS = Path(__file__).with_name("models")
 
 @pytest.fixture(scope="session")
 def pkmt5():
-    """The built-in reference machine of shared/design/pkmt5.md (named error set)."""
+    """The built-in reference machine of docs/pkmt5.md (named error set)."""
     return pkmerror.load_model("pkmt5")
 
 

@@ -1,6 +1,6 @@
 """Virtual assembly (method.md section 4): the exact machine with errors against J dg.
 
-Reference numbers: shared/design/pkmt5.md, "One reference pose, to check conventions
+Reference numbers: docs/pkmt5.md, "One reference pose, to check conventions
 against". Every error there is at +0.1 mm / +0.1 deg.
 """
 from __future__ import annotations

@@ -4,7 +4,7 @@ Physics checks, each of which can fail:
 
 - IK then exact FK (from home, by continuation) returns the pose, over a workspace sample;
 - the closed-form hooks of pkmt5 agree with the numerical solves;
-- the reference pose of shared/design/pkmt5.md: actuators, R_nominal, the nonlinear pose
+- the reference pose of docs/pkmt5.md: actuators, R_nominal, the nonlinear pose
   error with every error at +0.1;
 - moving the whole base by a rigid motion, written as named errors, moves the EE by exactly
   that motion (a nonlinear identity of the exact model);

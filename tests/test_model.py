@@ -1,6 +1,6 @@
 """Tests of the model layer (``pkmerror.model``): the TOML format, pkmt5, mirrors, validation.
 
-- The built-in machine carries exactly the named errors of shared/design/pkmt5.md, in its
+- The built-in machine carries exactly the named errors of docs/pkmt5.md, in its
   order, with the units and the geometric effect that the text states.
 - A mirror limb is the mirror image of its source, frames and errors alike.
 - A malformed model file gives a ModelError whose message names the field at fault.

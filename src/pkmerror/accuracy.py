@@ -1,4 +1,4 @@
-"""Accuracy-design simulation (method.md section 3) and its Monte Carlo version (2b).
+"""Accuracy-design simulation (docs/method.md section 3) and its Monte Carlo version (3a).
 
 Scenarios over a workspace sample, all with the linear model ``dX(x) = J(x) dg``:
 

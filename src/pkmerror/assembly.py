@@ -1,4 +1,4 @@
-"""Virtual assembly (method.md section 4): the exact machine built with chosen errors.
+"""Virtual assembly (docs/method.md section 4): the exact machine built with chosen errors.
 
 The seed paper assembled its machine in SolidWorks with only trivial, then only vital
 errors, drove it to the home pose and measured the EE. Here the assembly is the exact

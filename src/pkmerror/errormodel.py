@@ -1,6 +1,6 @@
 """The error mapping Jacobian (EMJM) by screw theory, and its two cross-checks.
 
-For every limb (method.md section 1) the linearized closures read
+For every limb (docs/method.md section 1) the linearized closures read
 
     A dX + P dq_p + Q dq_a + E dg = 0,
 

@@ -7,7 +7,7 @@ Every function is batched over leading pose axes and loops only over the model's
 - ``inverse_kinematics``: the actuator values (closed-form hook or numerical, same numbers).
 - ``solve_fk`` / ``forward_kinematics``: exact FK of the machine with any geometric errors,
   by Levenberg-Marquardt on the loop-closure residuals.
-- ``pose_error``: the exact (dp, dtheta) of pkmt5.md's convention.
+- ``pose_error``: the exact (dp, dtheta) of docs/pkmt5.md's convention.
 - Big batches (``_FAST_MIN`` poses and more) take the fast paths at the end of the module:
   struct-of-arrays kernels, warm starts from a per-model grid of continuation solutions.
 

@@ -467,7 +467,8 @@ GLOSSARY = {
 
 
 def _ci(v, lo, hi) -> str:
-    f = lambda x: "n/a" if x is None or not np.isfinite(x) else f"{x:+.1f}"
+    # round first, then add 0.0: no "-0.0"
+    f = lambda x: "n/a" if x is None or not np.isfinite(x) else f"{round(x, 1) + 0.0:+.1f}"
     return f"{f(v)} % [{f(lo)}, {f(hi)}]"
 
 
@@ -508,7 +509,9 @@ def headline_rows(c) -> list[dict]:
     for rk in ("variance", "seed"):
         r = c[rk]
         mc = r["monte_carlo"] or r["deterministic"]
-        row = {"ranking": rk, "scenario": "baseline (all errors at their tolerance)"}
+        row = {"ranking": rk, "scenario": ("baseline (errors uniform in ±tolerance)"
+                                           if r["monte_carlo"] else
+                                           "baseline (every error at +tolerance)")}
         for h, (_, q, u) in zip(heads, keys):
             row[h] = _num(mc["baseline"][q], u)
         rows.append(row)
@@ -533,7 +536,7 @@ def deterministic_rows(c, rk) -> list[dict]:
     for sc, label in (("vital_tenth", "vital errors cut to a tenth"),
                       ("trivial_tenth", "trivial errors cut to a tenth")):
         imp = d["improvement_pct"][sc]
-        f = lambda x: "n/a" if x is None else f"{x:+.2f} %"
+        f = lambda x: "n/a" if x is None else f"{round(x, 2) + 0.0:+.2f} %"
         rows.append({"scenario": label, "max |dp|": f(imp["dp_max"]),
                      "mean |dp|": f(imp["dp_mean"]), "max |dθ|": f(imp["dth_max"]),
                      "mean |dθ|": f(imp["dth_mean"])})
@@ -826,9 +829,9 @@ def summary_markdown(study, command: str = "", c=None) -> str:
     c = c or conclusions(study)
     o = study.options
     facts = _header_facts(study, c)
-    lines = [f"Produced by `{command}`: {o['n_samples']} Sobol poses of W (seed {o['seed']}), "
-             f"classification {facts['cls']}, tolerances {facts['tol']}, Monte Carlo "
-             f"{o['monte_carlo']} draws.", ""]
+    lines = [f"Produced by `{command}`. Sample: {o['n_samples']} Sobol poses of W (seed "
+             f"{o['seed']}). Classification: {facts['cls']}. Tolerances: {facts['tol']}. "
+             f"Monte Carlo: {o['monte_carlo']} draws.", ""]
     if o["monte_carlo"]:
         lines += ["**Headline (Monte Carlo).** Every error uniform in ±its tolerance, random "
                   "signs, the same draws in every scenario. Baseline cells: the mean over the "

@@ -1,6 +1,6 @@
 """SE(3) / se(3) algebra, batched over leading axes.
 
-Conventions (method.md, section 1):
+Conventions (docs/method.md, section 1):
 
 - A twist is ``t = (v, w)``: ``v`` the velocity (or small displacement) of the body point
   that coincides with the reference point, ``w`` the angular velocity (small rotation).

@@ -1,4 +1,4 @@
-"""Sensitivity of the pose error to the geometric errors (method.md sections 2 and 2b).
+"""Sensitivity of the pose error to the geometric errors (docs/method.md sections 2 and 2b).
 
 Two analyses share one call shape, :func:`sensitivity`:
 
@@ -284,7 +284,7 @@ def seed_indices(
     on_degenerate: str = "raise",
     rtol: float = DEGENERATE_RTOL,
 ) -> dict:
-    """The seed paper's LSI / GSI / VSI / SSI / ASI for an EMJM sample (method.md s. 2).
+    """The seed paper's LSI / GSI / VSI / SSI / ASI for an EMJM sample (docs/method.md s. 2).
 
     Parameters
     ----------
@@ -385,7 +385,7 @@ def variance_shares(
     bottom: int | None = None,
     on_degenerate: str = "raise",
 ) -> dict:
-    """Tolerance-weighted variance shares (method.md s. 2b).
+    """Tolerance-weighted variance shares (docs/method.md s. 2b).
 
     ``S_o,i(x) = sigma_i^2 |J_o,i(x)|^2 / sum_j sigma_j^2 |J_o,j(x)|^2`` for o in
     (position, orientation): error i's share of the mean squared pose error for

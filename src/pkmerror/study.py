@@ -7,7 +7,7 @@
 3. accuracy design (baseline / trivial-tenth / vital-tenth, deterministic and Monte Carlo)
    for both classifications;
 4. virtual assemblies at home with only trivial and only vital errors;
-5. the sign-convention study of method.md section 2b;
+5. the sign-convention study of docs/method.md section 5;
 6. a finite-difference validation of the EMJM at a few poses.
 
 :mod:`pkmerror.report` turns the result into figures, tables, netCDF and HTML.
@@ -70,7 +70,7 @@ def _slice_grid(m: Model, nx: int = 41, ny: int = 31, fixed=None):
 
 def convention_study(m: Model, J: np.ndarray, flips, kappa=None, top: int = 10,
                      factor: float = 0.1, values=None) -> dict:
-    """How the seed's ranking depends on the errors' sign conventions (method.md 2b).
+    """How the seed's ranking depends on the errors' sign conventions (docs/method.md 5).
 
     ``flips``: error names whose positive direction is reversed in the alternative
     convention (their EMJM columns change sign). Under each convention the seed's indices

@@ -1,4 +1,4 @@
-"""Closed-form hooks named by ``pkmt5.toml`` (formulas of shared/design/pkmt5.md).
+"""Closed-form hooks named by ``pkmt5.toml`` (formulas of docs/pkmt5.md).
 
 They use the model's parameters, never numbers of their own, so a user who edits the
 parameters of the model file gets the right closed form. Nominal geometry only: the exact
