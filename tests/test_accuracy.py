@@ -202,3 +202,37 @@ def test_pkmt5_reference_pose_baseline():
     ds = accuracy_design(m, {}, X=X0)
     np.testing.assert_allclose(comp(ds, "baseline")[0, :3], [-0.7816, 0.8691, -0.3042], atol=6e-5)
     np.testing.assert_allclose(comp(ds, "baseline")[0, 3:], [-0.0014, 0.0028, -0.0001], atol=6e-5)
+
+
+def test_deterministic_baseline_follows_the_tolerances():
+    # the seed's convention is every error at +its tolerance, whatever the tolerances are
+    tol = {"l1": 0.3, "a2": math.radians(0.02)}
+    ds = accuracy_design(M, LABELS, J=J, tolerances=tol)
+    dg = ds.dg.sel(scenario="baseline")
+    assert float(dg.sel(error="l1")) == 0.3
+    assert float(dg.sel(error="a2")) == pytest.approx(math.radians(0.02))
+    np.testing.assert_allclose(comp(ds, "baseline"), J @ dg.values, atol=1e-12)
+    # explicit values still win
+    ds = accuracy_design(M, LABELS, J=J, tolerances=tol, values={"l1": -1.0})
+    assert float(ds.dg.sel(scenario="baseline", error="l1")) == -1.0
+
+
+def test_monte_carlo_interval_brackets_the_improvement_and_narrows_with_draws():
+    small = accuracy_design(M, LABELS, J=J, monte_carlo=50, seed=3)
+    big = accuracy_design(M, LABELS, J=J, monte_carlo=800, seed=3)
+    for ds in (small, big):
+        ci = ds.mc_improvement_ci95
+        assert ci.dims == ("scenario", "quantity", "bound")
+        lo, hi = ci.sel(bound="lo"), ci.sel(bound="hi")
+        mi = ds.mc_improvement
+        assert (lo.sel(scenario=["trivial", "vital"]) <= mi.sel(scenario=["trivial", "vital"])).all()
+        assert (mi.sel(scenario=["trivial", "vital"]) <= hi.sel(scenario=["trivial", "vital"])).all()
+        # the rms over draws is at least the mean (Jensen)
+        assert (ds.mc_rms >= ds.mc_summary.sel(mc_stat="mean") - 1e-15).all()
+    w = lambda ds: (ds.mc_improvement_ci95.sel(scenario="vital", bound="hi")
+                    - ds.mc_improvement_ci95.sel(scenario="vital", bound="lo"))
+    # 16 times the draws: the interval shrinks about 4 times
+    assert (w(big) < 0.45 * w(small)).all()
+    # the large-sample interval contains the small-sample improvement's expectation region
+    assert np.all(np.abs(big.mc_improvement.sel(scenario="vital")
+                         - small.mc_improvement.sel(scenario="vital")) < w(small))

@@ -2,8 +2,8 @@
 
 Scenarios over a workspace sample, all with the linear model ``dX(x) = J(x) dg``:
 
-- ``baseline``: every angle error at +0.1 deg, every length error at +0.1 mm (or
-  ``values``);
+- ``baseline``: every error at +its tolerance (the seed's convention: +0.1 deg for angle
+  errors, +0.1 mm for length errors by default), or ``values``;
 - ``trivial``: as baseline with the trivial errors multiplied by ``factor`` (0.1);
 - ``vital``: as baseline with the vital errors multiplied by ``factor``.
 
@@ -27,7 +27,7 @@ from .sensitivity import (
     LABELS,
     _check_kinds,
     _evaluate,
-    resolve_tolerances,
+    model_tolerances,
 )
 
 SCENARIOS = ("baseline", "trivial", "vital")
@@ -186,14 +186,16 @@ def accuracy_design(
     X, n_samples, seed, sampler, J, jacobian :
         The pose sample and EMJM, as in :func:`pkmerror.sensitivity.sensitivity`.
     values : mapping or sequence, optional
-        Baseline error values (mm / rad); default +0.1 mm and +0.1 deg.
+        Baseline error values (mm / rad); default every error at +its tolerance (the
+        seed's convention; +0.1 mm and +0.1 deg with the default tolerances).
     factor : float
         Multiplier applied to the trivial / vital errors in their scenario (>= 0).
     monte_carlo : int
         K >= 0 random error vectors, uniform in [-sigma_i, sigma_i] (seeded by ``seed``);
         the same K draws are reused in every scenario (common random numbers), so the
         scenario differences are not blurred by sampling noise.
-    tolerances : as in :func:`pkmerror.sensitivity.resolve_tolerances` (Monte Carlo only).
+    tolerances : as in :func:`pkmerror.sensitivity.model_tolerances` (default: the model's
+        own, else 0.1 mm / 0.1 deg): the Monte Carlo spreads.
 
     Returns
     -------
@@ -220,12 +222,13 @@ def accuracy_design(
     names = tuple(m.error_names)
     kinds = _check_kinds(m.error_kinds, len(names))
     lab = resolve_labels(names, labels)
-    dg0 = baseline_values(names, kinds, values)
+    sigma = model_tolerances(m, tolerances)
+    # the seed's convention: every error at +its tolerance, unless values are given
+    dg0 = sigma.copy() if values is None else baseline_values(names, kinds, values)
     f = _check_factor(factor)
     if isinstance(monte_carlo, bool) or not isinstance(monte_carlo, numbers.Integral) or monte_carlo < 0:
         raise InputError(f"monte_carlo must be an integer >= 0, got {monte_carlo!r}")
     K = int(monte_carlo)
-    sigma = resolve_tolerances(names, kinds, tolerances)
 
     X, J, source = _evaluate(m, X, J, n_samples, seed, sampler, jacobian)
     N = J.shape[0]

@@ -136,6 +136,26 @@ def resolve_tolerances(error_names, error_kinds, tolerances=None) -> np.ndarray:
     return np.array([_check_tolerance(nm, v) for nm, v in zip(names, values)])
 
 
+def model_tolerances(m, tolerances=None) -> np.ndarray:
+    """The tolerances sigma_i of model ``m`` (mm / rad): the model's own (``m.tolerances``,
+    from its ``[tolerances]`` table) where it has them, else 0.1 mm / 0.1 deg; then
+    ``tolerances`` on top (a mapping name -> value overrides those errors, a full sequence
+    replaces them all)."""
+    base = getattr(m, "tolerances", None)
+    sigma = resolve_tolerances(m.error_names, m.error_kinds,
+                               None if base is None else np.asarray(base, dtype=float))
+    if tolerances is None:
+        return sigma
+    if isinstance(tolerances, Mapping):
+        index = {nm: i for i, nm in enumerate(m.error_names)}
+        for nm, value in tolerances.items():
+            if nm not in index:
+                raise InputError(f"tolerances: unknown error name {nm!r}")
+            sigma[index[nm]] = _check_tolerance(nm, value)
+        return sigma
+    return resolve_tolerances(m.error_names, m.error_kinds, tolerances)
+
+
 def _check_tolerance(name, value) -> float:
     try:
         v = float(value)
@@ -556,7 +576,8 @@ def sensitivity(
     top, bottom : int
         Vital / trivial counts of the rank mode (bottom defaults to top).
     tolerances : None, mapping name -> sigma, or sequence
-        Only for "variance" (mm / rad; default 0.1 mm, 0.1 deg). Ignored by "seed", whose
+        Only for "variance" (mm / rad; default the model's ``tolerances`` if it has them,
+        else 0.1 mm, 0.1 deg; see :func:`model_tolerances`). Ignored by "seed", whose
         errors are all at one unit by definition.
     X : array (N, n_task), optional
         Poses (mm, rad) instead of a fresh sample.
@@ -595,7 +616,7 @@ def sensitivity(
     bottom = top if bottom is None else _check_count(bottom, "bottom")
     _check_on_degenerate(on_degenerate)
     coords = _error_coords(m)
-    sigma = resolve_tolerances(m.error_names, m.error_kinds, tolerances) if method == "variance" else None
+    sigma = model_tolerances(m, tolerances) if method == "variance" else None
 
     X, J, source = _evaluate(m, X, J, n_samples, seed, sampler, jacobian)
     if X is not None:
@@ -734,7 +755,7 @@ def salib_sobol_check(
         raise InputError("n_base must be >= 2")
     names = tuple(m.error_names)
     n = len(names)
-    sigma = resolve_tolerances(names, m.error_kinds, tolerances)
+    sigma = model_tolerances(m, tolerances)
     X_pose = np.asarray(X_pose, dtype=float).reshape(-1)
     if X_pose.size != len(tuple(m.task_names)) or not np.all(np.isfinite(X_pose)):
         raise InputError(f"X_pose must be {len(tuple(m.task_names))} finite task coordinates")

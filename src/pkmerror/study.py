@@ -24,7 +24,7 @@ from .accuracy import accuracy_design
 from .assembly import virtual_assembly
 from .errors import InputError
 from .model import Model
-from .sensitivity import TIE_RTOL, check_kappa, resolve_tolerances, sensitivity
+from .sensitivity import TIE_RTOL, check_kappa, model_tolerances, sensitivity
 
 __all__ = ["run_study", "Study", "convention_study", "study_tolerances", "conclusions",
            "CANCEL_FRACTION"]
@@ -124,16 +124,9 @@ def _mirror_flips(m: Model) -> list[str]:
 def study_tolerances(m: Model, tolerances=None) -> np.ndarray:
     """The tolerance sigma_i of every error (mm / rad): the model's own (``m.tolerances``,
     from its ``[tolerances]`` table) where it has them, else 0.1 mm / 0.1 deg, then
-    ``tolerances`` (a mapping name -> value, or a full sequence) on top."""
-    base = getattr(m, "tolerances", None)
-    sigma = resolve_tolerances(m.error_names, m.error_kinds,
-                               None if base is None else np.asarray(base, dtype=float))
-    if tolerances is None:
-        return sigma
-    if hasattr(tolerances, "items"):
-        return resolve_tolerances(m.error_names, m.error_kinds,
-                                  {**dict(zip(m.error_names, sigma)), **dict(tolerances)})
-    return resolve_tolerances(m.error_names, m.error_kinds, tolerances)
+    ``tolerances`` (a mapping name -> value, or a full sequence) on top
+    (:func:`pkmerror.sensitivity.model_tolerances`)."""
+    return model_tolerances(m, tolerances)
 
 
 def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: int = 10,
