@@ -30,6 +30,8 @@ MAP_TITLES = {"dp_x": "dp_x (mm)", "dp_y": "dp_y (mm)", "dp_z": "dp_z (mm)",
 MC_TITLES = {"dp_norm_max": "max over W of |dp| (mm)", "dp_norm_mean": "mean over W of |dp| (mm)",
              "dth_norm_max": "max over W of |dθ| (rad)",
              "dth_norm_mean": "mean over W of |dθ| (rad)"}
+SCENARIO_LABELS = {"baseline": "baseline", "trivial": "trivial cut to a tenth",
+                   "vital": "vital cut to a tenth"}
 MAP_UNITS = {mp: ("mm" if mp.startswith("dp") else "rad") for mp in MAP_TITLES}
 
 
@@ -174,9 +176,11 @@ def figure_histograms(ds, path, title):
     plt = _plt()
     fig, axes = plt.subplots(1, 2, figsize=(12, 4))
     for ax, mp in zip(axes, ("dp_norm", "dth_norm")):
+        bins = np.histogram_bin_edges(ds[mp].values, 40)       # one set for all scenarios
         for sc, col in zip(ds["scenario"].values, ("k", _COL["trivial"], _COL["vital"])):
             v = ds[mp].sel(scenario=sc).values
-            ax.hist(v, bins=40, histtype="step", color=col, lw=1.5, label=str(sc))
+            ax.hist(v, bins=bins, histtype="step", color=col, lw=1.5,
+                    label=SCENARIO_LABELS.get(str(sc), str(sc)))
         ax.set_xlabel(MAP_TITLES[mp])
         ax.set_ylabel("poses")
         ax.legend()
@@ -217,9 +221,10 @@ def figure_monte_carlo(ds, path, title):
     qs = list(ds["quantity"].values)
     fig, axes = plt.subplots(1, len(qs), figsize=(4 * len(qs), 3.6))
     for ax, q in zip(axes, qs):
+        bins = np.histogram_bin_edges(ds["mc"].sel(quantity=q).values, 40)   # shared
         for sc, col in zip(ds["scenario"].values, ("k", _COL["trivial"], _COL["vital"])):
-            ax.hist(ds["mc"].sel(scenario=sc, quantity=q).values, bins=30, histtype="step",
-                    color=col, lw=1.4, label=str(sc))
+            ax.hist(ds["mc"].sel(scenario=sc, quantity=q).values, bins=bins, histtype="step",
+                    color=col, lw=1.4, label=SCENARIO_LABELS.get(str(sc), str(sc)))
         ax.set_title(MC_TITLES.get(str(q), str(q)), fontsize=9)
         ax.set_xlabel(MC_TITLES.get(str(q), str(q)))
         ax.set_ylabel("draws")
@@ -576,11 +581,10 @@ def error_rows(study) -> list[dict]:
     rows = []
     for i, n in enumerate(m.error_names):
         tol, unit = tolerance_display(m.error_kinds[i], sigma[i])
+        lab = lambda ds: (f"{str(ds['label'].values[i]) or 'neither'} (tie)" if _tie(ds, i)
+                          else str(ds["label"].values[i]))
         rows.append({"error": n, "kind": m.error_kinds[i], "tolerance": f"{tol:g} {unit}",
-                     "variance": str(study.variance["label"].values[i]) + (
-                         " (tie)" if _tie(study.variance, i) else ""),
-                     "seed": str(study.seed["label"].values[i]) + (
-                         " (tie)" if _tie(study.seed, i) else ""),
+                     "variance": lab(study.variance), "seed": lab(study.seed),
                      "doc": docs[i]})
     return rows
 
