@@ -1,4 +1,4 @@
-"""Virtual assembly (method.md section 4): the exact machine with errors against J dg.
+"""Virtual assembly (docs/method.md section 4): the exact machine with errors against J dg.
 
 Reference numbers: docs/pkmt5.md, "One reference pose, to check conventions
 against". Every error there is at +0.1 mm / +0.1 deg.

@@ -1,4 +1,4 @@
-"""The whole study (study.run_study) on pkmt5 with a small sample: the method.md 2b / 3 / 4
+"""The whole study (study.run_study) on pkmt5 with a small sample: the docs/method.md 2b / 3 / 4
 claims end to end, and the input checks of the pipeline."""
 from __future__ import annotations
 
@@ -117,7 +117,7 @@ def test_variance_trivial_tenth_changes_almost_nothing(st):
 
 
 def test_variance_ranking_beats_the_seed_ranking(st):
-    # method.md 2b: under the model file's (mirror) conventions the seed's vital ten pay off
+    # docs/method.md 2b: under the model file's (mirror) conventions the seed's vital ten pay off
     # far less than the variance ranking's
     v, s = impr(st.accuracy["variance"], "vital"), impr(st.accuracy["seed"], "vital")
     for key in v:

@@ -688,7 +688,7 @@ def _glossary_html() -> str:
 def _header_facts(study, c) -> dict:
     o = study.options
     m = study.model
-    cls = (f"by baseline factor κ = {o['kappa']:g} (seed indices; variance shares top-"
+    cls = (f"by baseline factor κ = {float(o['kappa']):g} (seed indices; variance shares top-"
            f"{o['top']} / bottom-{o['top']})" if o["kappa"] is not None
            else f"top-{o['top']} / bottom-{o['top']}")
     return {"cls": cls, "tol": tolerance_text(m, o["sigma"]), "K": o["monte_carlo"]}

@@ -264,7 +264,8 @@ def conclusions(st: Study) -> dict:
         "tolerances": {n: float(v) for n, v in zip(m.error_names, sigma)},
         "tolerance_units": "mm for length errors, rad for angle errors",
         "options": {"n_samples": int(o["n_samples"]), "seed": int(o["seed"]),
-                    "kappa": o["kappa"], "top": int(o["top"]),
+                    "kappa": None if o["kappa"] is None else float(o["kappa"]),
+                    "top": int(o["top"]),
                     "monte_carlo": int(o["monte_carlo"]), "factor": float(o["factor"]),
                     "tie_rtol": TIE_RTOL, "cancel_fraction": CANCEL_FRACTION},
     }
