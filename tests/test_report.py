@@ -501,3 +501,11 @@ def test_output_that_is_a_file_is_refused(st, tmp_path):
         report.write_report(st, out)
     assert out.read_text() == "a file"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_headline_lines_are_plain_and_carry_the_intervals(st):
+    lines = report.headline_lines(st)
+    assert any(l.startswith("variance ranking vital: ") for l in lines)
+    vit = next(l for l in lines if l.startswith("variance vital cut to a tenth (Monte Carlo)"))
+    assert re.search(r"max \|dp\| [+-]\d+\.\d % \[[+-]\d+\.\d, [+-]\d+\.\d\]", vit)
+    assert all("\n" not in l and "[/" not in l for l in lines)

@@ -128,7 +128,7 @@ def figure_variance(ds, path):
     ax.set_yticklabels([f"{n} [{l}]" if l else n for n, l in zip(names, labs)], fontsize=6.5)
     for t, l in zip(ax.get_yticklabels(), labs):
         t.set_color(_COL[str(l)])
-    ax.set_xlabel("share of the mean squared pose error: mean + std over W")
+    ax.set_xlabel("share of the mean squared pose error: mean + std over W (dimensionless)")
     ax.set_title("Variance shares (red labels vital, blue trivial)")
     ax.legend()
     ax.grid(axis="x", alpha=0.3)
@@ -564,6 +564,30 @@ def cancel_warnings(c) -> list[str]:
                        f"describe one special error vector, not the machine; read the Monte "
                        f"Carlo headline instead.")
     return out
+
+
+def headline_lines(study) -> list[str]:
+    """The headline as plain text lines, for a terminal (no table drawing, any width): per
+    ranking the vital errors, the Monte Carlo improvements with their interval, the ties,
+    and the cancellation warnings."""
+    from .study import conclusions
+    c = conclusions(study)
+    out = []
+    for rk in ("variance", "seed"):
+        r = c[rk]
+        out.append(f"{rk} ranking vital: {', '.join(r['vital'])}")
+        out.append(f"{rk} ranking ties: {tie_text(c, rk)}")
+        mode = "Monte Carlo" if r["monte_carlo"] else "deterministic (the seed's convention)"
+        for sc, label in (("vital_tenth", "vital cut to a tenth"),
+                          ("trivial_tenth", "trivial cut to a tenth")):
+            imp = r["improvement_pct"][sc]
+            cells = []
+            for q, word in (("dp_max", "max |dp|"), ("dp_mean", "mean |dp|"),
+                            ("dth_max", "max |dθ|"), ("dth_mean", "mean |dθ|")):
+                lo, hi = imp[q]["ci95"] or (None, None)
+                cells.append(f"{word} {_ci(imp[q]['value'], lo, hi)}")
+            out.append(f"{rk} {label} ({mode}): " + "; ".join(cells))
+    return out + cancel_warnings(c)
 
 
 def tie_text(c, rk) -> str:
