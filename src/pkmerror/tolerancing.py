@@ -487,7 +487,7 @@ class _Problem:
 def _worst(util, k):
     # the optimum has many poses exactly active: rounding first breaks those ties by the
     # sample index, not by rounding noise of the solver (the same poses on every machine)
-    return np.argsort(-np.round(util, 9), kind="stable")[:k]
+    return np.argsort(-np.round(util, 6), kind="stable")[:k]
 
 
 def _scale_design(prob, shape, fixed_mask, r_fixed, lo, hi, gamma):
