@@ -403,7 +403,7 @@ def rejects(fraction, n_draws: int, confidence: float, alpha: float = ALPHA) -> 
     """True where ``n_draws`` Monte Carlo draws with ``fraction`` within target reject
     P(within) >= confidence by the one-sided binomial test at level ``alpha``: k draws
     outside with P(Bin(n_draws, 1 - confidence) >= k) < alpha. (With 4,000 draws at 0.9973
-    a pose fails from 20 draws outside, a fraction below 0.99525.)"""
+    a pose fails from 20 draws outside, a fraction of 0.995 or less.)"""
     from scipy.special import bdtrc
     k = np.rint((1.0 - np.asarray(fraction, dtype=float)) * n_draws)
     p_tail = np.where(k > 0, bdtrc(np.maximum(k - 1, 0), n_draws, 1.0 - confidence), 1.0)
