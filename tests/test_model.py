@@ -363,7 +363,8 @@ def test_mirror_planes(fivebar_text, plane, diag):
     # limb LB replaced by the mirror image of LA (a kinematically redundant toy, but the
     # frames are what is under test)
     head = fivebar_text.split("[[limb]]\nname = \"LB\"")[0]
-    m = pkmerror.loads_model(head + f'[[limb]]\nname = "LB"\nmirror_of = "LA"\nplane = "{plane}"\n')
+    m = pkmerror.loads_model(head + f'[[limb]]\nname = "LB"\nmirror_of = "LA"\nplane = "{plane}"\n',
+                             check=False)
     S4 = np.diag(diag + [1.0])
     assert m.limbs[1].mirror_of == "LA"
     assert [m.elements[i].name for i in m.limbs[1].elements] == ["LB.R1", "LB.R2", "LB.tip",

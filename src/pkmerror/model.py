@@ -18,6 +18,8 @@ Structure
 from __future__ import annotations
 
 import ast
+import copy
+import fnmatch
 import importlib
 import math
 import operator
@@ -29,7 +31,7 @@ from typing import Any, Callable
 import numpy as np
 
 from . import screw
-from .errors import ModelError
+from .errors import InputError, ModelError
 
 MOTIONS = ("tx", "ty", "tz", "rx", "ry", "rz")
 JOINT_TYPES = {"fixed": [], "R": ["R"], "P": ["P"], "U": ["R", "R"], "S": ["R", "R", "R"],
@@ -185,6 +187,7 @@ class Limb:
     closures: tuple[tuple[int, int], ...]
     joints: tuple[int, ...]
     mirror_of: str | None = None
+    doc: str = ""              # the limb's description (model file ``doc``)
 
 
 @dataclass(frozen=True)
@@ -224,6 +227,13 @@ class Model:
     length_scale: float                   # mm, balances rotation and translation residuals
     source: str
     raw: dict = field(repr=False, default_factory=dict)
+    tolerances: np.ndarray | None = field(repr=False, default=None)
+    reference: str = ""                   # where the geometry comes from (``[machine]``)
+
+    def __post_init__(self):
+        # every model has its tolerances (mm / rad), the defaults where the file gives none
+        if self.tolerances is None:
+            object.__setattr__(self, "tolerances", _default_tolerances(self.error_kinds))
 
     @property
     def error_names(self) -> tuple[str, ...]:
@@ -263,18 +273,29 @@ class Model:
             raise ModelError(f"unknown error name {name!r} in model {self.name!r}") from None
 
     def error_vector(self, errors) -> np.ndarray:
-        """An error vector (n,) from None, a dict name -> value, or an array (..., n)."""
+        """An error vector (n,) from None, a dict name -> value, or an array (..., n).
+
+        A NaN or infinite value is refused with the error's name (InputError).
+        """
         if errors is None:
             return np.zeros(self.n_errors)
         if isinstance(errors, dict):
             g = np.zeros(self.n_errors)
             for k, v in errors.items():
                 g[self.error_index(k)] = v
-            return g
-        g = np.asarray(errors, dtype=float)
-        if g.shape[-1:] != (self.n_errors,):
-            raise ModelError(f"error vector has shape {g.shape}, expected (..., {self.n_errors})"
-                             f" for model {self.name!r}")
+        else:
+            g = np.asarray(errors, dtype=float)
+            if g.shape[-1:] != (self.n_errors,):
+                raise ModelError(f"error vector has shape {g.shape}, expected (..., "
+                                 f"{self.n_errors}) for model {self.name!r}")
+        bad = ~np.isfinite(g)
+        if np.any(bad):
+            cols = np.flatnonzero(bad.reshape(-1, self.n_errors).any(axis=0))
+            first = np.asarray(g).reshape(-1, self.n_errors)[:, cols[0]]
+            v = first[~np.isfinite(first)][0]
+            raise InputError(f"error {self.error_names[cols[0]]!r} of model {self.name!r} has "
+                             f"the non-finite value {v}" + (f" ({len(cols)} errors are "
+                             f"non-finite)" if len(cols) > 1 else ""))
         return g
 
     def with_error_set(self, error_set: str) -> "Model":
@@ -288,11 +309,13 @@ class Model:
 
 
 # --------------------------------------------------------------------------- loading
-def load_model(source: str | Path, error_set: str = "named") -> Model:
+def load_model(source: str | Path, error_set: str = "named", check: bool = True) -> Model:
     """Load a model: a built-in name (e.g. ``"pkmt5"``) or a path to a TOML model file.
 
     ``error_set`` is ``"named"`` (the model's own list) or ``"complete"`` (six components on
-    every placement).
+    every placement). ``check``: refuse (ModelError) a model whose actuator count differs
+    from its task degrees of freedom or whose J_x is rank-deficient at home (when the home
+    pose assembles; if it does not, the first kinematic call says so).
     """
     path = Path(source)
     if not path.suffix and not path.exists():
@@ -306,16 +329,27 @@ def load_model(source: str | Path, error_set: str = "named") -> Model:
         raise ModelError(f"model file {str(path)!r} not found") from None
     except tomllib.TOMLDecodeError as exc:
         raise ModelError(f"{path}: invalid TOML: {exc}") from None
-    return _build(raw, str(path), error_set)
+    except IsADirectoryError:
+        raise ModelError(f"model file {str(path)!r} is a directory") from None
+    except UnicodeDecodeError as exc:
+        raise ModelError(f"{path}: not a text file: {exc}") from None
+    m = _build(raw, str(path), error_set)
+    if check:
+        _check_dof(m)
+    return m
 
 
-def loads_model(text: str, error_set: str = "named") -> Model:
-    """Load a model from TOML text (for tests and generated models)."""
+def loads_model(text: str, error_set: str = "named", check: bool = True) -> Model:
+    """Load a model from TOML text (for tests and generated models); ``check`` as in
+    :func:`load_model`."""
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ModelError(f"invalid TOML: {exc}") from None
-    return _build(raw, "<string>", error_set)
+    m = _build(raw, "<string>", error_set)
+    if check:
+        _check_dof(m)
+    return m
 
 
 def _req(d: dict, key: str, where: str):
@@ -334,11 +368,13 @@ def _mirror_matrix(plane: str, where: str) -> np.ndarray:
 
 
 _KEYS = {
-    "": {"machine", "parameters", "task", "ik", "workspace", "points", "limb"},
-    "machine": {"name", "title", "length_scale", "description"},
-    "task": {"coordinates", "kinds", "pose", "free", "free_init", "hook"},
+    "": {"machine", "parameters", "task", "ik", "workspace", "points", "limb", "tolerances"},
+    "machine": {"name", "title", "length_scale", "description", "reference"},
+    "task": {"coordinates", "kinds", "pose", "free", "free_init", "hook", "preset"},
     "ik": {"hook"},
-    "limb": {"name", "joint", "closure", "order", "mirror_of", "plane"},
+    "limb": {"name", "joint", "closure", "order", "mirror_of", "plane", "pattern", "doc"},
+    "pattern": {"count", "axis", "angle", "values", "placements"},
+    "placement": {"origin", "axes", "rot"},
     "joint": {"name", "type", "parent", "origin", "axes", "rot", "axis", "axes_of_motion",
               "actuated", "init", "errors", "doc"},
     "error": {"name", "motion", "kind", "sign", "doc"},
@@ -372,6 +408,10 @@ def _check_all_keys(raw: dict) -> None:
     for li, ld in enumerate(raw.get("limb", []) or []):
         wl = f"limb[{li}]" + (f" ({ld['name']})" if isinstance(ld, dict) and "name" in ld else "")
         _check_keys(ld, "limb", wl)
+        if isinstance(ld, dict) and "pattern" in ld:
+            _check_keys(ld["pattern"], "pattern", f"{wl}.pattern")
+            for pi, pd in enumerate(ld["pattern"].get("placements", []) or []):
+                _check_keys(pd, "placement", f"{wl}.pattern.placements[{pi}]")
         for ji, jd in enumerate(ld.get("joint", []) or []):
             wj = f"{wl}.joint[{ji}]" + (f" ({jd['name']})" if isinstance(jd, dict) and "name" in jd else "")
             _check_keys(jd, "joint", wj)
@@ -379,6 +419,212 @@ def _check_all_keys(raw: dict) -> None:
                 _check_keys(es, "error", f"{wj}.errors[{ei}]")
         for ci, cd in enumerate(ld.get("closure", []) or []):
             _check_keys(cd, "closure", f"{wl}.closure[{ci}]")
+
+
+# --------------------------------------------------------------------------- presets
+# Task-coordinate presets: the EE pose as a chain over (x, y, z, alpha, beta, gamma), the
+# default task coordinates and the default free ones. A chain coordinate that is neither a
+# task nor a free coordinate is held at 0 and dropped from the pose.
+PRESETS = {
+    # 6 DoF: T(x, y, z) Rx(alpha) Ry(beta) Rz(gamma), rotations about the moving axes
+    "xyz-rpy": (["tx x", "ty y", "tz z", "rx alpha", "ry beta", "rz gamma"],
+                ["x", "y", "z", "alpha", "beta", "gamma"], []),
+    # five-axis style (pkmt5): T(x, y, z) Ry(beta) Rx(alpha) Rz(gamma), the spin gamma free
+    "xyz-ab": (["tx x", "ty y", "tz z", "ry beta", "rx alpha", "rz gamma"],
+               ["x", "y", "z", "alpha", "beta"], ["gamma"]),
+    # translations; orientation identity unless some angles are listed as free
+    "xyz": (["tx x", "ty y", "tz z", "ry beta", "rx alpha", "rz gamma"],
+            ["x", "y", "z"], []),
+}
+_ANGLES = {"alpha", "beta", "gamma"}
+
+
+def _task_spec(task: dict):
+    """(coordinates, kinds, pose items, free) of ``[task]``, explicit or from a preset."""
+    if "preset" not in task:
+        coords = list(_req(task, "coordinates", "task"))
+        kinds = list(_req(task, "kinds", "task"))
+        return coords, kinds, list(_req(task, "pose", "task")), list(task.get("free", []))
+    preset = task["preset"]
+    if preset not in PRESETS:
+        raise ModelError(f"task.preset: unknown preset {preset!r} (known: "
+                         f"{', '.join(PRESETS)})")
+    for key in ("pose", "kinds"):
+        if key in task:
+            raise ModelError(f"task.{key}: give either 'preset' or '{key}', not both (the "
+                             f"preset {preset!r} sets the pose and the kinds)")
+    chain, coords0, free0 = PRESETS[preset]
+    names = [c.split()[1] for c in chain]
+    coords = list(task.get("coordinates", coords0))
+    free = list(task.get("free", [c for c in free0 if c not in coords]))
+    for key, lst in (("coordinates", coords), ("free", free)):
+        for c in lst:
+            if c not in names:
+                raise ModelError(f"task.{key}: {c!r} is not a coordinate of preset {preset!r} "
+                                 f"({', '.join(names)})")
+    kinds = ["angle" if c in _ANGLES else "length" for c in coords]
+    pose = [item for item, c in zip(chain, names) if c in coords or c in free]
+    return coords, kinds, pose, free
+
+
+# --------------------------------------------------------------------------- patterns
+def _substitute(obj, i: int):
+    """Replace ``{i}`` by the instance number in every string of a limb table."""
+    if isinstance(obj, str):
+        return obj.replace("{i}", str(i))
+    if isinstance(obj, list):
+        return [_substitute(v, i) for v in obj]
+    if isinstance(obj, dict):
+        return {k: _substitute(v, i) for k, v in obj.items()}
+    return obj
+
+
+def _expand_patterns(limb_defs: list, params: dict) -> list:
+    """Limb tables with every ``pattern`` expanded into its instances.
+
+    Each instance is the template with ``{i}`` replaced by 1..k in every string, the
+    instance parameters (``i`` and the ``values`` table) bound for its expressions
+    (``_params``), and its placement (``_place``, a 4x4 transform in base axes for
+    base-rooted frames and in EE axes for EE-rooted frames).
+    """
+    out = []
+    for li, ld in enumerate(limb_defs):
+        if not isinstance(ld, dict) or "pattern" not in ld:
+            out.append(ld)
+            continue
+        where = f"limb[{li}]" + (f" ({ld['name']})" if "name" in ld else "") + ".pattern"
+        pat = ld["pattern"]
+        placements = pat.get("placements")
+        values = pat.get("values", {})
+        if not isinstance(values, dict):
+            raise ModelError(f"{where}.values: expected a table name -> list of values")
+        counts = {}
+        if "count" in pat:
+            c = pat["count"]
+            if isinstance(c, bool) or not isinstance(c, int) or c < 1:
+                raise ModelError(f"{where}.count: expected an integer >= 1, got {c!r}")
+            counts["count"] = c
+        if placements is not None:
+            if not isinstance(placements, list) or not placements:
+                raise ModelError(f"{where}.placements: expected a list of placements")
+            counts["placements"] = len(placements)
+        for k, v in values.items():
+            if not isinstance(v, list):
+                raise ModelError(f"{where}.values.{k}: expected a list, one value per instance")
+            counts[f"values.{k}"] = len(v)
+        if not counts:
+            raise ModelError(f"{where}: give 'count', 'placements' or 'values'")
+        if len(set(counts.values())) != 1:
+            raise ModelError(f"{where}: the instance counts disagree ("
+                             + ", ".join(f"{k} {v}" for k, v in counts.items()) + ")")
+        k = next(iter(counts.values()))
+        if "axis" in pat and placements is not None:
+            raise ModelError(f"{where}: give either 'axis' (a rotation pattern) or "
+                             f"'placements', not both")
+        if "angle" in pat and "axis" not in pat:
+            raise ModelError(f"{where}.angle: a rotation pattern needs 'axis'")
+        for name in ["i", *values]:
+            if name in params:
+                raise ModelError(f"{where}.values: instance parameter {name!r} would hide the "
+                                 f"parameter of the same name")
+        if "{i}" not in str(ld.get("name", "")):
+            raise ModelError(f"{where}: the limb name must contain '{{i}}' (e.g. 'L{{i}}') so "
+                             f"that every instance gets its own name")
+        template = {key: v for key, v in ld.items() if key != "pattern"}
+        for i in range(1, k + 1):
+            inst = _substitute(template, i)
+            wi = f"{where} (instance {i})"
+            ip = {"i": float(i)}
+            for name, vals in values.items():
+                ip[name] = evaluate(_substitute(vals[i - 1], i), {**params, **ip},
+                                    f"{wi}.values.{name}")
+            allp = {**params, **ip}
+            Tp = np.eye(4)
+            if "axis" in pat:
+                axis = _axis(pat["axis"], allp, f"{where}.axis")
+                step = (float(evaluate(pat["angle"], allp, f"{where}.angle"))
+                        if "angle" in pat else 2 * math.pi / k)
+                Tp[:3, :3] = screw.rot_axis(axis, (i - 1) * step)
+            elif placements is not None:
+                pd = _substitute(placements[i - 1], i)
+                wp = f"{where}.placements[{i - 1}]"
+                Tp = screw.make_transform(_rotation(pd, allp, wp),
+                                          _vec3(pd.get("origin", [0, 0, 0]), allp,
+                                                f"{wp}.origin"))
+            inst["_params"] = ip
+            inst["_place"] = Tp
+            out.append(inst)
+    return out
+
+
+# --------------------------------------------------------------------------- tolerances
+_DEFAULT_TOL = {"length": 0.1, "angle": math.radians(0.1)}   # mm, rad
+
+
+def _default_tolerances(kinds) -> np.ndarray:
+    return np.array([_DEFAULT_TOL[k] for k in kinds], dtype=float)
+
+
+def _tolerance_table(table, names, kinds, strict: bool) -> np.ndarray:
+    """``[tolerances]``: error name or glob -> value (mm for lengths, deg for angles), in
+    file order (a later entry overrides an earlier one). Returns mm / rad per error.
+    ``strict``: an entry that matches no error is refused (the named set)."""
+    tol = _default_tolerances(kinds)
+    if table is None:
+        return tol
+    if not isinstance(table, dict):
+        raise ModelError("tolerances: expected a table of error name (or glob) = value")
+    for key, value in table.items():
+        where = f"tolerances.{key}" if "*" not in key and "?" not in key else f"tolerances.{key!r}"
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ModelError(f"{where}: expected a number (mm or deg), got {value!r}")
+        v = float(value)
+        if not math.isfinite(v) or v < 0:
+            raise ModelError(f"{where}: a tolerance must be finite and >= 0, got {v}")
+        hits = [j for j, n in enumerate(names) if fnmatch.fnmatchcase(n, key)]
+        if not hits and strict:
+            import difflib
+            close = difflib.get_close_matches(key, names, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ModelError(f"{where}: matches no error of the model{hint}")
+        for j in hits:
+            tol[j] = math.radians(v) if kinds[j] == "angle" else v
+    return tol
+
+
+def _check_dof(m: "Model") -> None:
+    """Actuators against task DoF, and the rank of J_x at home.
+
+    The rank check needs the home assembly and the wrench rows of the error model, so it
+    imports those layers lazily (they import this module).
+    """
+    n_task = len(m.task_names)
+    if m.n_actuators != n_task:
+        raise ModelError(f"model {m.name!r}: {m.n_actuators} actuators for {n_task} task "
+                         f"degrees of freedom ({', '.join(m.task_names)}): they must be equal")
+    from . import errormodel, kinematics
+    from .errors import ConvergenceError, SingularPoseError, UnreachablePoseError
+    try:
+        ik = kinematics.solve_ik(m, m.home[None], check=False)
+    except (ConvergenceError, UnreachablePoseError):
+        # a home that does not assemble is reported, with its residual, at the first
+        # kinematic call (the frames of such a model are still usable)
+        return
+    try:
+        res = errormodel.emjm_full(m, m.home[None], ik=ik, on_singular="flag")
+    except SingularPoseError as exc:      # fewer than 6 wrench rows act on the EE
+        raise ModelError(f"model {m.name!r}: J_x at home is rank-deficient: {exc} "
+                         f"({m.n_actuators} actuators for {n_task} task degrees of freedom)"
+                         ) from None
+    if res.singular[0]:
+        S = res.Jx[0] * np.array([1, 1, 1, 1 / m.length_scale, 1 / m.length_scale,
+                                  1 / m.length_scale])
+        S = S / np.linalg.norm(S, axis=-1, keepdims=True)
+        rank = int(np.linalg.matrix_rank(S, tol=1e-8 * np.linalg.norm(S, 2)))
+        raise ModelError(f"model {m.name!r}: J_x at home has rank {rank}, needs 6 (condition "
+                         f"number {res.cond[0]:.3g}; {m.n_actuators} actuators for {n_task} "
+                         f"task degrees of freedom): the home pose is singular or the "
+                         f"constraints leave the EE free")
 
 
 def _build(raw: dict, source: str, error_set: str) -> Model:
@@ -393,14 +639,12 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
 
     # ---- task coordinates
     task = _req(raw, "task", "model")
-    coords = list(_req(task, "coordinates", "task"))
-    kinds = list(_req(task, "kinds", "task"))
+    coords, kinds, pose_items, free = _task_spec(task)
     if len(kinds) != len(coords):
         raise ModelError("task.kinds: must have one kind per coordinate")
     for i, k in enumerate(kinds):
         if k not in ("angle", "length"):
             raise ModelError(f"task.kinds[{i}]: must be 'angle' or 'length', got {k!r}")
-    free = list(task.get("free", []))
     for c in free:
         if c in coords:
             raise ModelError(f"task.free: {c!r} is already a task coordinate")
@@ -410,7 +654,7 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
         raise ModelError(f"task.free_init: expected {len(free)} value(s), one per free "
                          f"coordinate, got {len(free_init)}")
     pose_spec = []
-    for i, item in enumerate(_req(task, "pose", "task")):
+    for i, item in enumerate(pose_items):
         parts = str(item).split(None, 1)
         if len(parts) != 2 or parts[0] not in MOTIONS:
             raise ModelError(f"task.pose[{i}]: expected '<tx|ty|tz|rx|ry|rz> <coordinate>', "
@@ -447,6 +691,7 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
     limb_defs = _req(raw, "limb", "model")
     if not isinstance(limb_defs, list) or not limb_defs:
         raise ModelError("limb: at least one [[limb]] is required")
+    limb_defs = _expand_patterns(limb_defs, params)
     by_name = {}
     for li, ld in enumerate(limb_defs):
         ln = _req(ld, "name", f"limb[{li}]")
@@ -476,6 +721,9 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
                 raise ModelError(f"{where_l}.mirror_of: {other!r} is itself a mirror")
             S = _mirror_matrix(ld.get("plane", "xz"), f"{where_l}.plane")
         jdefs = _req(src, "joint", where_l)
+        # a pattern instance's own parameters (``i``, ``values``) and placement
+        lp = {**params, **src.get("_params", {})}
+        place = src.get("_place")
         local: dict[str, int] = {}
         limb_elems: list[int] = []
         limb_joints: list[int] = []
@@ -502,8 +750,12 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
             else:
                 raise ModelError(f"{where}.parent: missing parent {parent_name!r} (it must be "
                                  f"'base', 'ee' or an earlier joint of limb {lname!r})")
-            origin = _vec3(jd.get("origin", [0, 0, 0]), params, f"{where}.origin")
-            Rp = _rotation(jd, params, where)
+            origin = _vec3(jd.get("origin", [0, 0, 0]), lp, f"{where}.origin")
+            Rp = _rotation(jd, lp, where)
+            if place is not None and parent in (BASE, EE):
+                # a pattern instance: its root frames are placed by the instance placement
+                origin = place[:3, :3] @ origin + place[:3, 3]
+                Rp = place[:3, :3] @ Rp
             P = screw.make_transform(Rp, origin)
             if S is not None:
                 P = screw.make_transform(S @ Rp @ S, S @ origin)
@@ -559,7 +811,7 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
                 full = f"{lname}.{ename_}"
                 idx = len(elements)
                 axis = (np.zeros(3) if kind_ == "fixed"
-                        else _axis(axes_spec[si], params, f"{where}.axis"))
+                        else _axis(axes_spec[si], lp, f"{where}.axis"))
                 if S is not None and kind_ != "fixed":
                     axis = S @ axis if kind_ == "P" else -(S @ axis)
                 jidx = -1
@@ -583,7 +835,7 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
                     kind=kind_, axis=axis,
                     placement=P if si == 0 else np.eye(4),
                     slots=slots, joint=jidx, actuated=act,
-                    init=float(evaluate(inits[si], params, f"{where}.init")) if kind_ != "fixed"
+                    init=float(evaluate(inits[si], lp, f"{where}.init")) if kind_ != "fixed"
                     else 0.0, doc=str(jd.get("doc", ""))))
                 local[ename_] = idx
                 elem_index[full] = idx
@@ -622,8 +874,11 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
             if pair[0] == pair[1]:
                 raise ModelError(f"{wc}: closes a frame on itself")
             closures.append(tuple(pair))
+        ldoc = ld.get("doc", src.get("doc", ""))
+        if not isinstance(ldoc, str):
+            raise ModelError(f"{where_l}.doc: expected a string")
         limbs.append(Limb(lname, tuple(limb_elems), tuple(closures), tuple(limb_joints),
-                          ld.get("mirror_of")))
+                          ld.get("mirror_of"), ldoc))
 
     # slots were numbered in application order; renumber them in the final error order
     seen = set()
@@ -643,6 +898,8 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
     if not actuated:
         raise ModelError("model: no joint is actuated (set actuated = true on the actuators)")
     points = {k: _vec3(v, params, f"points.{k}") for k, v in raw.get("points", {}).items()}
+    tol = _tolerance_table(raw.get("tolerances"), [e.name for e in errors],
+                           [e.kind for e in errors], strict=error_set == "named")
     scale = machine.get("length_scale")
     if scale is None:
         scale = max([np.linalg.norm(e.placement[:3, 3]) for e in elements] + [1.0])
@@ -654,7 +911,8 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
         pose_spec=tuple(pose_spec), free_names=tuple(free), free_init=tuple(free_init),
         workspace_lower=np.array(lower), workspace_upper=np.array(upper), home=home,
         task_hook=task_hook, ik_hook=_load_hook(raw.get("ik", {}).get("hook"), "ik.hook"),
-        points=points, length_scale=float(scale), source=source, raw=raw)
+        points=points, length_scale=float(scale), source=source, raw=raw, tolerances=tol,
+        reference=str(machine.get("reference", "")))
 
 
 def _replace(el: Element, **kw) -> Element:
