@@ -402,7 +402,10 @@ def _check_all_keys(raw: dict) -> None:
     for sec in ("machine", "task", "ik"):
         if sec in raw:
             _check_keys(raw[sec], sec, sec)
-    coords = raw.get("task", {}).get("coordinates", []) if isinstance(raw.get("task"), dict) else []
+    try:
+        coords = _task_spec(raw["task"])[0]
+    except (ModelError, KeyError, TypeError):
+        coords = []          # _build names the fault in [task]
     if isinstance(raw.get("workspace"), dict):
         _check_keys(raw["workspace"], "workspace", "workspace", extra=set(coords))
     for li, ld in enumerate(raw.get("limb", []) or []):
