@@ -135,7 +135,10 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
     J, cond = errormodel.emjm(m, X, ik=ik, return_cond=True)
     t["emjm"] = time.perf_counter() - t0
     say("sensitivity indices", 0.40)
-    s_seed = sensitivity(m, "seed", X=X, J=J, kappa=kappa, top=top, seed=seed)
+    # drop: on a symmetric machine a seed panel's all-+1 baseline can cancel at every pose
+    # (the delta's orientation from length errors); that panel then ranks nothing
+    s_seed = sensitivity(m, "seed", X=X, J=J, kappa=kappa, top=top, seed=seed,
+                         on_degenerate="drop")
     s_var = sensitivity(m, "variance", X=X, J=J, top=top, tolerances=tolerances, seed=seed)
     say("accuracy design and Monte Carlo", 0.50)
     Xg, info = _slice_grid(m, *grid)
