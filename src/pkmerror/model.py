@@ -405,8 +405,8 @@ def _check_all_keys(raw: dict) -> None:
     try:
         coords = _task_spec(raw["task"])[0]
     except (ModelError, KeyError, TypeError):
-        coords = []          # _build names the fault in [task]
-    if isinstance(raw.get("workspace"), dict):
+        coords = None        # _build names the fault in [task] first
+    if isinstance(raw.get("workspace"), dict) and coords is not None:
         _check_keys(raw["workspace"], "workspace", "workspace", extra=set(coords))
     for li, ld in enumerate(raw.get("limb", []) or []):
         wl = f"limb[{li}]" + (f" ({ld['name']})" if isinstance(ld, dict) and "name" in ld else "")
