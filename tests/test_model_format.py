@@ -270,3 +270,12 @@ def test_non_finite_error_values_are_refused_by_name():
         m.error_vector(g)
     with pytest.raises(pe.InputError, match=r"LA.A.x"):
         pe.pose_error(m, m.home, {"LA.A.x": float("-inf")})
+
+
+def test_docs_print_the_hexapod_in_full():
+    doc = (Path(__file__).parents[1] / "docs" / "model-format.md").read_text()
+    blocks = re.findall(r"```toml\n(.*?)```", doc, flags=re.S)
+    assert [b for b in blocks if b.startswith("# A 6-UPS")] == [HEXAPOD]
+    import tomllib
+    for b in blocks:                      # every snippet is valid TOML
+        tomllib.loads(b)
