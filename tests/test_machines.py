@@ -4,8 +4,12 @@ exact model, and a smoke run of the whole study on every one (small samples).
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.optimize import fsolve
 from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
@@ -113,6 +117,21 @@ def test_hexapod_ik_is_the_leg_length_formula(models):
     for x, qi in zip(X, q):
         l_ref = np.linalg.norm(x[:3] + b @ rpy(x).T - a, axis=1)     # |p + R b_i - a_i|
         np.testing.assert_allclose(qi, l_ref, rtol=0, atol=1e-9)
+
+
+@functools.lru_cache(maxsize=None)
+def builtin(name):
+    return pe.load_model(name)
+
+
+@settings(derandomize=True, max_examples=30, deadline=None)
+@given(st.lists(st.floats(0.0, 1.0), min_size=6, max_size=6))
+def test_hexapod_ik_formula_over_random_poses(u):
+    m = builtin("hexapod")
+    a, b = hexapod_geometry(m)
+    x = m.workspace_lower + np.array(u) * (m.workspace_upper - m.workspace_lower)
+    q = pe.inverse_kinematics(m, x)
+    np.testing.assert_allclose(q, np.linalg.norm(x[:3] + b @ rpy(x).T - a, axis=1), atol=1e-9)
 
 
 def _hexapod_exact_fk(a, b, lengths, p0, R0):
