@@ -204,9 +204,11 @@ def test_tolerances_table():
     assert tol["L1.leg.zero"] == 0.1 and tol["L2.leg.zero"] == 0.3
     assert tol["L1.B.x"] == 0.05 and tol["L3.B.x"] == 0.5 and tol["L3.B.y"] == 0.02
     # every model has them: a file without a table gets the defaults
+    from pkmerror.sensitivity import resolve_tolerances
     p = pe.load_model("pkmt5")
     expect = np.where(np.array(p.error_kinds) == "angle", 0.1 * DEG, 0.1)
     np.testing.assert_allclose(p.tolerances, expect)
+    np.testing.assert_allclose(p.tolerances, resolve_tolerances(p.error_names, p.error_kinds))
     # the complete set keeps the entries that match its names, and no others are refused
     mc = pe.load_model("hexapod").with_error_set("complete")
     assert mc.tolerances.shape == (mc.n_errors,)

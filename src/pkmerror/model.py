@@ -18,7 +18,7 @@ Structure
 from __future__ import annotations
 
 import ast
-import copy
+import difflib
 import fnmatch
 import importlib
 import math
@@ -385,7 +385,6 @@ _KEYS = {
 
 def _check_keys(d, kind: str, where: str, extra=()) -> None:
     """A misspelt key (``orgin``) must not be ignored silently: name it and suggest."""
-    import difflib
     if not isinstance(d, dict):
         raise ModelError(f"{where or 'model'}: expected a table, got {type(d).__name__}")
     known = _KEYS[kind] | set(extra)
@@ -561,7 +560,9 @@ def _expand_patterns(limb_defs: list, params: dict) -> list:
 
 
 # --------------------------------------------------------------------------- tolerances
-_DEFAULT_TOL = {"length": 0.1, "angle": math.radians(0.1)}   # mm, rad
+# mm, rad: the analyses' defaults (sensitivity.DEFAULT_TOLERANCE, a layer below; the
+# tests check the two agree)
+_DEFAULT_TOL = {"length": 0.1, "angle": math.radians(0.1)}
 
 
 def _default_tolerances(kinds) -> np.ndarray:
@@ -586,7 +587,6 @@ def _tolerance_table(table, names, kinds, strict: bool) -> np.ndarray:
             raise ModelError(f"{where}: a tolerance must be finite and >= 0, got {v}")
         hits = [j for j, n in enumerate(names) if fnmatch.fnmatchcase(n, key)]
         if not hits and strict:
-            import difflib
             close = difflib.get_close_matches(key, names, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
             raise ModelError(f"{where}: matches no error of the model{hint}")
