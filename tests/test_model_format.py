@@ -281,3 +281,13 @@ def test_docs_print_the_hexapod_in_full():
     import tomllib
     for b in blocks:                      # every snippet is valid TOML
         tomllib.loads(b)
+
+
+def test_instance_number_in_expressions_and_mirror_of_an_instance():
+    text = toy("pattern = { count = 2 }", origin='["r{i}", 0, 0]').replace(
+        "r = 100.0", "r1 = 10.0\nr2 = 20.0")
+    text += '\n[[limb]]\nname = "M"\nmirror_of = "L2"\nplane = "yz"\n'
+    m = pe.loads_model(text, check=False)
+    P = [m.elements[l.elements[0]].placement[:3, 3] for l in m.limbs]
+    np.testing.assert_allclose(P, [[10, 0, 0], [20, 0, 0], [-20, 0, 0]])
+    assert m.error_names == ("L1.P1.zero", "L2.P2.zero", "M.P2.zero")
