@@ -291,3 +291,12 @@ def test_instance_number_in_expressions_and_mirror_of_an_instance():
     P = [m.elements[l.elements[0]].placement[:3, 3] for l in m.limbs]
     np.testing.assert_allclose(P, [[10, 0, 0], [20, 0, 0], [-20, 0, 0]])
     assert m.error_names == ("L1.P1.zero", "L2.P2.zero", "M.P2.zero")
+
+
+def test_check_command_refuses_the_five_leg_hexapod():
+    from typer.testing import CliRunner
+
+    from pkmerror.cli import app
+    r = CliRunner().invoke(app, ["check", str(MODELS / "hexapod5.toml")])
+    assert r.exit_code == 2
+    assert "5 actuators for 6 task degrees of freedom" in " ".join(r.output.split())
