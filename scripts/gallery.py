@@ -26,13 +26,17 @@ COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
 
 def draw(m, path: Path) -> None:
-    """The machine at home: limbs as polylines through their element origins (mm)."""
+    """The machine at home: limbs as polylines through their element origins (mm). Planar
+    machines are drawn in their plane."""
     ik = kinematics.solve_ik(m, m.home[None])
     F = kinematics.element_frames(m, ik.T_ee, ik.q)
     org = np.array([f[0, :3, 3] for f in F])
     pee = ik.T_ee[0, :3, 3]
+    allp = np.vstack([org, pee[None]])
+    planar = np.ptp(allp[:, 2]) < 1e-6 * max(np.ptp(allp[:, :2]), 1.0)
+    dim = 2 if planar else 3
     fig = plt.figure(figsize=(6.4, 5.6))
-    ax = fig.add_subplot(projection="3d")
+    ax = fig.add_subplot() if planar else fig.add_subplot(projection="3d")
     base_pts, ee_pts = [], []
     for li, limb in enumerate(m.limbs):
         c = COLOURS[li % len(COLOURS)]
@@ -44,40 +48,39 @@ def draw(m, path: Path) -> None:
             start = pee if el.parent == EE else org[el.parent]
             if el.parent == EE:
                 ee_pts.append(org[e])
-            seg = np.array([start, org[e]])
+            seg = np.array([start, org[e]])[:, :dim]
             # an actuated slider is drawn thick; an actuated R joint as a square
             ax.plot(*seg.T, color="0.35" if el.parent == EE else c,
                     lw=3.2 if el.actuated and el.kind == "P" else 1.4)
         act = [e for e in limb.elements if m.elements[e].actuated and m.elements[e].kind == "R"]
         if act:
-            ax.scatter(*org[act].T, color=c, s=22, marker="s")
-        # closures: the two frames coincide; mark where the limb meets the platform
-        for a, b in limb.closures:
-            ax.scatter(*org[b][:, None], color=c, s=10)
+            ax.scatter(*org[act][:, :dim].T, color=c, s=22, marker="s")
     for pts, col in ((base_pts, "k"), (ee_pts, "0.35")):
         if len(pts) >= 3:
             P = np.array(pts)
             ctr = P.mean(axis=0)
-            ang = np.arctan2(*(P - ctr)[:, [1, 0]].T)
-            ring = P[np.argsort(ang)]
-            ax.plot(*np.vstack([ring, ring[:1]]).T, color=col, lw=0.8, ls="--")
-    ax.scatter(*pee[:, None], color="k", s=24, marker="*")
-    allp = np.vstack([org, pee[None]])
+            ring = P[np.argsort(np.arctan2(*(P - ctr)[:, [1, 0]].T))]
+            ax.plot(*np.vstack([ring, ring[:1]])[:, :dim].T, color=col, lw=0.8, ls="--")
+    ax.scatter(*pee[:dim, None], color="k", s=30, marker="*")
     lo, hi = allp.min(axis=0), allp.max(axis=0)
-    half = max(np.max(hi - lo) / 2, 1.0)
+    half = 1.05 * max(np.max(hi - lo) / 2, 1.0)
     mid = (lo + hi) / 2
     ax.set_xlim(mid[0] - half, mid[0] + half)
     ax.set_ylim(mid[1] - half, mid[1] + half)
-    ax.set_zlim(mid[2] - half, mid[2] + half)
-    ax.set_box_aspect((1, 1, 1))
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm)")
-    ax.set_zlabel("z (mm)")
+    if planar:
+        ax.set_aspect("equal")
+        ax.grid(alpha=0.3)
+    else:
+        ax.set_zlim(mid[2] - half, mid[2] + half)
+        ax.set_box_aspect((1, 1, 1))
+        ax.set_zlabel("z (mm)")
+        ax.view_init(elev=22, azim=-50)
     home = ", ".join(f"{n} = {np.degrees(v) if k == 'angle' else v:.4g}"
                      f"{' deg' if k == 'angle' else ' mm'}"
                      for n, k, v in zip(m.task_names, m.task_kinds, m.home))
     ax.set_title(f"{m.name} at home\n{home}", fontsize=9)
-    ax.view_init(elev=22, azim=-50)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
