@@ -176,7 +176,7 @@ def test_hexapod_emjm_matches_an_independent_exact_model(models):
         Jfd[:, k] = (cols[0] - cols[1]) / (2 * h)
     assert m.error_names[:7] == ("L1.A.x", "L1.A.y", "L1.A.z", "L1.leg.zero", "L1.B.x",
                                  "L1.B.y", "L1.B.z")
-    np.testing.assert_allclose(J, Jfd, rtol=0, atol=1e-7 * np.abs(J).max())
+    np.testing.assert_allclose(J, Jfd, rtol=0, atol=1e-8 * np.abs(J).max())
 
 
 # --------------------------------------------------------------------------- tricept
