@@ -1,4 +1,4 @@
-"""Sensitivity of the pose error to the geometric errors (method.md sections 2 and 2b).
+"""Sensitivity of the pose error to the geometric errors (docs/method.md sections 2 and 2b).
 
 Two analyses share one call shape, :func:`sensitivity`:
 
@@ -136,6 +136,26 @@ def resolve_tolerances(error_names, error_kinds, tolerances=None) -> np.ndarray:
     return np.array([_check_tolerance(nm, v) for nm, v in zip(names, values)])
 
 
+def model_tolerances(m, tolerances=None) -> np.ndarray:
+    """The tolerances sigma_i of model ``m`` (mm / rad): the model's own (``m.tolerances``,
+    from its ``[tolerances]`` table) where it has them, else 0.1 mm / 0.1 deg; then
+    ``tolerances`` on top (a mapping name -> value overrides those errors, a full sequence
+    replaces them all)."""
+    base = getattr(m, "tolerances", None)
+    sigma = resolve_tolerances(m.error_names, m.error_kinds,
+                               None if base is None else np.asarray(base, dtype=float))
+    if tolerances is None:
+        return sigma
+    if isinstance(tolerances, Mapping):
+        index = {nm: i for i, nm in enumerate(m.error_names)}
+        for nm, value in tolerances.items():
+            if nm not in index:
+                raise InputError(f"tolerances: unknown error name {nm!r}")
+            sigma[index[nm]] = _check_tolerance(nm, value)
+        return sigma
+    return resolve_tolerances(m.error_names, m.error_kinds, tolerances)
+
+
 def _check_tolerance(name, value) -> float:
     try:
         v = float(value)
@@ -191,6 +211,58 @@ def classify_top(rank_score: np.ndarray, top: int = 10, bottom: int | None = Non
     return labels
 
 
+#: Relative distance to a classification cut within which an error is a *tie*: its label
+#: could flip under a small change of the sample, so reports flag it.
+TIE_RTOL = 0.01
+
+
+def ties_top(rank_score: np.ndarray, top: int = 10, bottom: int | None = None,
+             rtol: float = TIE_RTOL):
+    """Ties of the top-N / bottom-N classification.
+
+    The vital cut is the midpoint between the ``top``-th and the next highest score, the
+    trivial cut the midpoint between the lowest unlabelled and the highest trivial score.
+    An error whose score lies within ``rtol`` of a cut, relative to the cut (with a floor
+    of 1e-12 of the largest score, so that scores equal to rounding tie), is a tie.
+
+    Returns ``(tie (n,) bool, cuts {"vital": c or None, "trivial": c or None})``.
+    """
+    top = _check_count(top, "top")
+    bottom = top if bottom is None else _check_count(bottom, "bottom")
+    s = np.asarray(rank_score, dtype=float)
+    tie = np.zeros(s.shape, dtype=bool)
+    ranked = np.flatnonzero(np.isfinite(s))
+    srt = np.sort(s[ranked])[::-1]                     # descending
+    cuts = {"vital": None, "trivial": None}
+    if srt.size == 0:
+        return tie, cuts
+    nv = min(top, srt.size)
+    nt = min(bottom, srt.size - nv)
+    if 0 < nv < srt.size:
+        cuts["vital"] = 0.5 * (srt[nv - 1] + srt[nv])
+    k = srt.size - nt                                   # first trivial, descending order
+    if nt > 0 and k >= 1:
+        cuts["trivial"] = 0.5 * (srt[k - 1] + srt[k])
+    floor = 1e-12 * float(np.max(np.abs(srt)))
+    for c in cuts.values():
+        if c is not None:
+            with np.errstate(invalid="ignore"):
+                tie |= np.abs(s - c) <= rtol * max(abs(c), floor)
+    return tie, cuts
+
+
+def ties_factor(decision: np.ndarray, kappa, rtol: float = TIE_RTOL):
+    """Ties of the baseline-factor classification: ``decision`` (n,) is each error's largest
+    ratio to its baseline (vital at >= kappa, trivial at <= kappa/10); within ``rtol`` of
+    either cut (relative) is a tie. Returns ``(tie, {"vital": kappa, "trivial": kappa/10})``."""
+    kappa = check_kappa(kappa)
+    d = np.asarray(decision, dtype=float)
+    with np.errstate(invalid="ignore"):
+        tie = ((np.abs(d - kappa) <= rtol * kappa)
+               | (np.abs(d - kappa / 10) <= rtol * kappa / 10))
+    return tie & np.isfinite(d), {"vital": kappa, "trivial": kappa / 10}
+
+
 def _degenerate(bad: np.ndarray, panel: str, on_degenerate: str, why: str) -> None:
     if bad.any() and on_degenerate == "raise":
         idx = np.flatnonzero(bad)
@@ -232,7 +304,7 @@ def seed_indices(
     on_degenerate: str = "raise",
     rtol: float = DEGENERATE_RTOL,
 ) -> dict:
-    """The seed paper's LSI / GSI / VSI / SSI / ASI for an EMJM sample (method.md s. 2).
+    """The seed paper's LSI / GSI / VSI / SSI / ASI for an EMJM sample (docs/method.md s. 2).
 
     Parameters
     ----------
@@ -315,8 +387,12 @@ def seed_indices(
     out["rank_score"] = np.where(has, rs, np.nan)
     if kappa is None:
         out["label"] = classify_top(out["rank_score"], top, bottom)
+        out["tie"], out["cuts"] = ties_top(out["rank_score"], top, bottom)
     else:
         out["label"] = classify_by_factor(out["ratio"], out["member"], kappa)
+        # vital: SSI/ASI >= kappa in any panel, trivial: <= kappa/10 in all, so the
+        # decision variable is the largest ratio, rank_score
+        out["tie"], out["cuts"] = ties_factor(out["rank_score"], kappa)
     out["lsi_sum_error"] = lsi_sum_error
     return out
 
@@ -329,7 +405,7 @@ def variance_shares(
     bottom: int | None = None,
     on_degenerate: str = "raise",
 ) -> dict:
-    """Tolerance-weighted variance shares (method.md s. 2b).
+    """Tolerance-weighted variance shares (docs/method.md s. 2b).
 
     ``S_o,i(x) = sigma_i^2 |J_o,i(x)|^2 / sum_j sigma_j^2 |J_o,j(x)|^2`` for o in
     (position, orientation): error i's share of the mean squared pose error for
@@ -407,6 +483,11 @@ def variance_shares(
         ratio = out["score"] / out["score_mean"][:, None]
         member = np.broadcast_to(valid[:, None], ratio.shape)
         out["label"] = classify_by_factor(ratio, member, kappa)
+        with np.errstate(invalid="ignore"):
+            decision = np.where(member, ratio, -np.inf).max(axis=0)
+        out["tie"], out["cuts"] = ties_factor(np.where(valid.any(), decision, np.nan), kappa)
+    if kappa is None:
+        out["tie"], out["cuts"] = ties_top(out["rank_score"], top, bottom)
     return out
 
 
@@ -495,7 +576,8 @@ def sensitivity(
     top, bottom : int
         Vital / trivial counts of the rank mode (bottom defaults to top).
     tolerances : None, mapping name -> sigma, or sequence
-        Only for "variance" (mm / rad; default 0.1 mm, 0.1 deg). Ignored by "seed", whose
+        Only for "variance" (mm / rad; default the model's ``tolerances`` if it has them,
+        else 0.1 mm, 0.1 deg; see :func:`model_tolerances`). Ignored by "seed", whose
         errors are all at one unit by definition.
     X : array (N, n_task), optional
         Poses (mm, rad) instead of a fresh sample.
@@ -534,7 +616,7 @@ def sensitivity(
     bottom = top if bottom is None else _check_count(bottom, "bottom")
     _check_on_degenerate(on_degenerate)
     coords = _error_coords(m)
-    sigma = resolve_tolerances(m.error_names, m.error_kinds, tolerances) if method == "variance" else None
+    sigma = model_tolerances(m, tolerances) if method == "variance" else None
 
     X, J, source = _evaluate(m, X, J, n_samples, seed, sampler, jacobian)
     if X is not None:
@@ -554,6 +636,8 @@ def sensitivity(
         "on_degenerate": on_degenerate,
     }
     lab_attrs = {"long_name": "classification", "values": "vital, trivial or '' (neither)"}
+    tie_attrs = {"long_name": f"score within {TIE_RTOL:.0%} of a classification cut: the "
+                              "label could flip with another sample"}
 
     if method == "seed":
         r = seed_indices(J, m.error_kinds, kappa_v, top, bottom, on_degenerate)
@@ -574,6 +658,7 @@ def sensitivity(
             "panel_valid": ("panel", r["valid"], {"long_name": "panel has errors and usable poses"}),
             "rank_score": ("error", r["rank_score"], {"long_name": "max over the error's panels of SSI/ASI"}),
             "label": ("error", r["label"], lab_attrs),
+            "tie": ("error", r["tie"], tie_attrs),
         }
         attrs["lsi_sum_max_error"] = float(r["lsi_sum_error"])
         attrs["note"] = (
@@ -594,11 +679,16 @@ def sensitivity(
             "rank_score": ("error", r["rank_score"], {"long_name": "max(position score, orientation score)"}),
             "tolerance": ("error", sigma, {"long_name": "tolerance sigma", "units": "mm (length) / rad (angle)"}),
             "label": ("error", r["label"], lab_attrs),
+            "tie": ("error", r["tie"], tie_attrs),
         }
         attrs["note"] = (
             "share S_o,i = sigma_i^2 |J_o,i|^2 / sum_j sigma_j^2 |J_o,j|^2; invariant to error signs"
         )
     data.update(_pose_vars(m, X))
+    for k, c in r["cuts"].items():
+        attrs[f"cut_{k}"] = "none" if c is None else float(c)
+    attrs["tie_rtol"] = TIE_RTOL
+    attrs["n_ties"] = int(np.sum(r["tie"]))
     attrs["n_vital"] = int((r["label"] == "vital").sum())
     attrs["n_trivial"] = int((r["label"] == "trivial").sum())
     return xr.Dataset(data, coords=coords, attrs=attrs)
@@ -665,7 +755,7 @@ def salib_sobol_check(
         raise InputError("n_base must be >= 2")
     names = tuple(m.error_names)
     n = len(names)
-    sigma = resolve_tolerances(names, m.error_kinds, tolerances)
+    sigma = model_tolerances(m, tolerances)
     X_pose = np.asarray(X_pose, dtype=float).reshape(-1)
     if X_pose.size != len(tuple(m.task_names)) or not np.all(np.isfinite(X_pose)):
         raise InputError(f"X_pose must be {len(tuple(m.task_names))} finite task coordinates")
