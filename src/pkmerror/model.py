@@ -14,6 +14,11 @@ Structure
   the end-effector (parent ``ee``); a substructure loop closes on a frame of its own limb.
 - A named geometric error is one component (``tx ty tz rx ry rz``) of one element's error
   motion, with a sign. Units: mm and rad.
+- A limb ``pattern`` is expanded into its instances before anything else (``{i}`` in every
+  string, per-instance parameters, the instance placement on the root frames); a task
+  ``preset`` stands for the coordinates, kinds and pose; ``[tolerances]`` gives
+  ``Model.tolerances``. On load, the actuators are counted against the task DoF and J_x's
+  rank is checked at home (the only place this layer calls the kinematics, lazily).
 """
 from __future__ import annotations
 
