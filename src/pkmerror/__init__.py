@@ -20,7 +20,8 @@ __version__ = "0.1.0"
 __all__ = ["Model", "load_model", "loads_model", "inverse_kinematics", "forward_kinematics",
            "pose_error", "solve_ik", "solve_fk", "task_pose", "emjm", "emjm_full",
            "emjm_implicit", "sensitivity", "accuracy_design", "virtual_assembly",
-           "sample_workspace", "PkmError", "ModelError", "InputError", "UnreachablePoseError",
+           "sample_workspace", "calibrate", "Calibration", "load_calibration",
+           "plan_measurements", "simulate_measurements", "PkmError", "ModelError", "InputError", "UnreachablePoseError",
            "ConvergenceError", "SingularPoseError"]
 
 
@@ -32,6 +33,10 @@ def __getattr__(name):
     if name == "virtual_assembly":
         from .assembly import virtual_assembly
         return virtual_assembly
+    if name in ("calibrate", "Calibration", "load_calibration", "plan_measurements",
+                "simulate_measurements"):
+        from . import calibration
+        return getattr(calibration, name)
     if name == "sample_workspace":
         from .workspace import sample
         return sample

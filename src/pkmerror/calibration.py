@@ -37,6 +37,7 @@ and the combinations it enters are named.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -52,7 +53,7 @@ __all__ = ["calibrate", "Calibration", "load_calibration", "plan_measurements",
 #: measurement noise std (mm per axis, rad per axis)
 DEFAULT_SIGMA = (0.01, 2e-5)
 #: rank threshold of the base-parameter analysis, relative to the largest |R_ii| of the QR
-RANK_RTOL = 1e-7
+RANK_RTOL = 1e-10
 _FD_STEP = {"length": 1e-3, "angle": 1e-5}       # mm, rad (central differences)
 
 
@@ -384,21 +385,26 @@ def _solve(pb, max_iter, tol=1e-8):
 
 
 # --------------------------------------------------------------------------- base params
-def base_parameters(A, names, rtol: float = RANK_RTOL):
+def base_parameters(A, names, scale=None, rtol: float = RANK_RTOL):
     """Base-parameter analysis of a scaled Jacobian A (rows, p) by QR with column pivoting.
 
-    Returns (rank, status (p,), combos (list of str per parameter), basis (list of dicts)):
-    ``status`` is "identifiable", "unidentifiable" (zero column) or "combined"; each base
-    combination is {pivot name: 1, dependent name: coefficient} in scaled units.
+    ``scale`` (p,): the column scales (prior std), so that combinations are stated in
+    physical units. Returns ``(rank, status, strings, combos)``: ``status`` (p,) is
+    "identifiable", "unidentifiable" (zero column) or "combined"; ``combos`` lists, for
+    each independent (pivot) column, the combination {name: coefficient} (pivot first,
+    coefficient 1) that the data determine; ``strings`` (p,) names the combinations each
+    "combined" parameter enters.
     """
     import scipy.linalg as sl
     p = A.shape[1]
+    scale = np.ones(p) if scale is None else np.asarray(scale, float)
     norms = np.linalg.norm(A, axis=0)
     zero = norms <= rtol * max(norms.max(), 1e-300)
     Q, R, piv = sl.qr(A, mode="economic", pivoting=True)
     diag = np.abs(np.diag(R))
     rank = int(np.sum(diag > rtol * diag[0])) if diag.size else 0
     base, dep = piv[:rank], piv[rank:]
+    # dependent columns: A_dep = A_base beta; the data fix u_base + beta u_dep
     beta = sl.solve_triangular(R[:rank, :rank], R[:rank, rank:]) if dep.size else \
         np.zeros((rank, 0))
     beta[np.abs(beta) < 1e-6] = 0.0
@@ -409,7 +415,7 @@ def base_parameters(A, names, rtol: float = RANK_RTOL):
         terms = {names[i]: 1.0}
         for b, j in enumerate(dep):
             if beta[a, b] != 0 and not zero[j]:
-                terms[names[j]] = float(beta[a, b])
+                terms[names[j]] = float(beta[a, b] * scale[i] / scale[j])
         combos.append(terms)
         if len(terms) > 1:
             for nm in terms:
@@ -419,12 +425,8 @@ def base_parameters(A, names, rtol: float = RANK_RTOL):
     for i in range(p):
         if members[i] and status[i] != "unidentifiable":
             status[i] = "combined"
-    strings = []
-    for i in range(p):
-        if status[i] != "combined":
-            strings.append("")
-            continue
-        strings.append("; ".join(_combo_str(combos[c]) for c in members[i]))
+    strings = ["; ".join(_combo_str(combos[c]) for c in members[i])
+               if status[i] == "combined" else "" for i in range(p)]
     return rank, status, strings, combos
 
 
@@ -451,6 +453,9 @@ class Calibration:
     identifiability: object        # xarray Dataset over error
     residuals: object              # xarray Dataset (measurement, component), before / after
     info: dict = field(default_factory=dict)
+    #: the combinations the data determine, one per independent column:
+    #: {name: coefficient} (mm and rad), value = sum(coefficient * parameter)
+    combinations: list = field(default_factory=list)
 
     @property
     def error_vector(self) -> np.ndarray:
@@ -498,6 +503,7 @@ class Calibration:
             if isinstance(v, (int, float, str, np.integer, np.floating)):
                 ds.attrs[k] = v
         ds.attrs["rank"] = int(self.identifiability.attrs["rank"])
+        ds.attrs["combinations"] = json.dumps(self.combinations)
         ds.attrs["model_name"] = m.name
         ds.attrs["model_source"] = str(m.source)
         return ds
@@ -556,7 +562,9 @@ def load_calibration(path, model=None) -> Calibration:
             res[v[4:]] = (("measurement", "component"), ds[v].values)
     pts = ds["points"].values if "points" in ds else None
     info = {k: v for k, v in ds.attrs.items()}
-    return Calibration(model, errors, ds["registration"].values, pts, cov, idn, res, info)
+    combos = json.loads(info.pop("combinations", "[]"))
+    return Calibration(model, errors, ds["registration"].values, pts, cov, idn, res, info,
+                       combos)
 
 
 # --------------------------------------------------------------------------- calibrate
@@ -644,7 +652,7 @@ def _result(pb, sol) -> Calibration:
                        coords={"param": pnames, "param2": pnames},
                        attrs={"units": "mm, rad (products)",
                               "description": "posterior covariance of the parameters"})
-    rank, status, combos, basis = base_parameters(sol["A_nom"], pnames)
+    rank, status, combos, basis = base_parameters(sol["A_nom"], pnames, sol["scale"])
     ns = len(pb.sel)
     post = np.sqrt(np.diag(sol["cov"]))
     idn = xr.Dataset(coords={"error": list(pb.names)})
@@ -673,7 +681,7 @@ def _result(pb, sol) -> Calibration:
                 sigma_rad=pb.sigma[1], n_poses=int(pb.q.shape[0]), jacobian=pb.jacobian,
                 measurement="pose" if pb.points is None else f"{len(pb.points)} target(s)")
     cal = Calibration(m, dict(zip(m.error_names, g)), sol["Treg"], pts, cov, idn, res, info)
-    cal._basis = basis
+    cal.combinations = basis
     return cal
 
 
@@ -724,19 +732,20 @@ def _candidate_blocks(m, X, points, frame, sigma, prior):
     return A, ok, pb.priored(), ik
 
 
-def information_criterion(M, criterion, n_meas):
-    """Criterion of the information matrix M (p, p) (prior included): D = log det M,
-    E = smallest eigenvalue, O1 = geometric mean of the singular values of the stacked
-    Jacobian over sqrt(measurements) (Borm and Menq)."""
+def information_criterion(M, criterion, n_meas, prior: bool = True):
+    """Criterion of information matrices M (..., r, r) (scaled units, the unit prior
+    included when ``prior``): D = log det M, E = smallest eigenvalue, O1 = geometric mean
+    of the singular values of the stacked Jacobian (M minus the prior) over
+    sqrt(measurements) (Borm and Menq's observability index)."""
+    if criterion not in CRITERIA:
+        raise InputError(f"criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
     ev = np.linalg.eigvalsh(M)
     if criterion == "D":
-        return float(np.sum(np.log(np.maximum(ev, 1e-300))))
+        return np.sum(np.log(np.maximum(ev, 1e-300)), -1)
     if criterion == "E":
-        return float(ev[0])
-    if criterion == "O1":
-        return float(np.exp(0.5 * np.mean(np.log(np.maximum(ev, 1e-300)))) /
-                     np.sqrt(max(n_meas, 1)))
-    raise InputError(f"criterion must be one of {CRITERIA}, got {criterion!r}")
+        return ev[..., 0]
+    ev = ev - 1.0 if prior else ev
+    return np.exp(0.5 * np.mean(np.log(np.maximum(ev, 1e-300)), -1)) / np.sqrt(max(n_meas, 1))
 
 
 def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D",
@@ -767,40 +776,46 @@ def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D"
     A, Xc, qc = A[ok], Xc[ok], ik.actuators[ok]
     if len(Xc) < n:
         raise InputError(f"only {len(Xc)} non-singular candidates for n = {n}")
-    p = A.shape[-1]
     rows = A.shape[1]
-    P = np.diag(np.where(priored, 1.0, 1.0))   # unit prior also on registration (planning)
-    G = np.swapaxes(A, 1, 2) @ A                 # (C, p, p) per-candidate information
+    # the criteria live in the subspace W can identify at all (the rest keeps its prior
+    # whatever the poses): basis of the information of every candidate together
+    Gall = np.einsum("cri,crj->ij", A, A)
+    ev, V = np.linalg.eigh(Gall)
+    V = V[:, ev > RANK_RTOL ** 2 * ev.max() * 1e6]
+    A = A @ V                                     # (C, rows, r)
+    r = A.shape[-1]
+    P = np.eye(r)                                 # unit prior in scaled units
+    G = np.swapaxes(A, 1, 2) @ A                  # (C, r, r) per-candidate information
 
-    def score(M, idx_mask, Ms=None):
+    def crit(M):
+        return information_criterion(M, criterion, 1, prior=True)
+
+    def score(M, taken):
         """Criterion after adding each candidate to M: (C,)."""
         if criterion == "D":
             Minv = np.linalg.inv(M)
-            B = A @ Minv @ np.swapaxes(A, 1, 2) + np.eye(rows)
-            s = np.linalg.slogdet(B)[1]
+            s = np.linalg.slogdet(A @ Minv @ np.swapaxes(A, 1, 2) + np.eye(rows))[1]
         else:
-            s = np.array([information_criterion(M + Gc, criterion, 1) for Gc in G])
-        s[idx_mask] = -np.inf
+            s = np.asarray(crit(M + G), float)          # batched eigvalsh over candidates
+        s[taken] = -np.inf
         return s
 
     chosen = []
     M = P.copy()
     mask = np.zeros(len(Xc), bool)
     for _ in range(n):
-        s = score(M, mask)
-        c = int(np.argmax(s))
+        c = int(np.argmax(score(M, mask)))
         chosen.append(c)
         mask[c] = True
         M = M + G[c]
     # exchange: replace a chosen pose with the best candidate when that improves the value
-    best = information_criterion(M, criterion, n * rows)
+    best = float(crit(M))
     for _ in range(exchange_passes):
         improved = False
         for k in range(n):
             Mk = M - G[chosen[k]]
-            s = score(Mk, mask)
-            c = int(np.argmax(s))
-            val = information_criterion(Mk + G[c], criterion, n * rows)
+            c = int(np.argmax(score(Mk, mask)))
+            val = float(crit(Mk + G[c]))
             if val > best + 1e-9 * abs(best):
                 mask[chosen[k]] = False
                 mask[c] = True
@@ -810,9 +825,12 @@ def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D"
                 improved = True
         if not improved:
             break
+    nm = n * rows
+    if criterion == "O1":
+        best /= np.sqrt(nm)
     rng = np.random.default_rng(seed + 1)
-    rand = [information_criterion(P + G[rng.choice(len(Xc), n, replace=False)].sum(0),
-                                  criterion, n * rows) for _ in range(10)]
+    rand = [float(information_criterion(P + G[rng.choice(len(Xc), n, replace=False)].sum(0),
+                                        criterion, nm, prior=True)) for _ in range(10)]
     ds = xr.Dataset({"X": (("pose", "task"), Xc[chosen]), "q": (("pose", "actuator"), qc[chosen])},
                     coords={"task": list(m.task_names), "actuator": list(m.actuator_names)})
     ds.attrs.update(criterion=criterion, value=best, random_value=float(np.mean(rand)),
