@@ -522,7 +522,7 @@ class Calibration:
         """netCDF at ``path`` (.nc) and the TOML of the errors beside it (same stem)."""
         path = Path(path)
         ds = self.to_dataset()
-        ds.to_netcdf(path, engine="h5netcdf", invalid_netcdf=True)
+        ds.to_netcdf(path, engine="h5netcdf")
         path.with_suffix(".toml").write_text(self.errors_toml())
 
 
@@ -561,7 +561,8 @@ def load_calibration(path, model=None) -> Calibration:
         if v.startswith("res_"):
             res[v[4:]] = (("measurement", "component"), ds[v].values)
     pts = ds["points"].values if "points" in ds else None
-    info = {k: v for k, v in ds.attrs.items()}
+    info = {k: (v.item() if hasattr(v, "item") and np.ndim(v) == 0 else v)
+            for k, v in ds.attrs.items()}
     combos = json.loads(info.pop("combinations", "[]"))
     return Calibration(model, errors, ds["registration"].values, pts, cov, idn, res, info,
                        combos)
@@ -839,3 +840,182 @@ def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D"
                     description="poses of W chosen to maximise the identification information "
                                 "(criterion of the information matrix, prior included)")
     return ds
+
+
+# --------------------------------------------------------------------------- file format
+# The measurement file (docs/calibration.md): CSV, one row a measurement; lines starting
+# with "#" are comments. Columns: the model's actuator names (mm, deg for R actuators),
+# then x,y,z (one target) | p1.x,p1.y,p1.z,p2.x,... (k targets) | x,y,z,rx,ry,rz (full pose,
+# rotation vector in deg). Parsing is pure (text in, arrays out); the CLI reads the file.
+POSE_COLUMNS = ("x", "y", "z", "rx", "ry", "rz")
+#: actuator ranges: the range over the workspace widened by this fraction of its span
+RANGE_MARGIN = 0.05
+
+
+def actuator_range(m, n: int = 1024):
+    """(lower, upper) (n_act,) of the actuator values over W (IK at a Sobol sample and the
+    corners of the task box), widened by RANGE_MARGIN of the span on each side; mm / rad."""
+    from itertools import product
+    from . import workspace
+    lo, hi = m.workspace_lower, m.workspace_upper
+    corners = np.array(list(product(*zip(lo, hi))), dtype=float)
+    X = np.concatenate([workspace.sample(m, n, "sobol", 0), corners])
+    q = kin.solve_ik(m, X, check=False).actuators
+    a, b = q.min(0), q.max(0)
+    span = np.maximum(b - a, 1e-9)
+    return a - RANGE_MARGIN * span, b + RANGE_MARGIN * span
+
+
+def _columns_kind(m, header, source, row=1):
+    """Split a header into actuator columns and the measurement layout."""
+    where = f"{source}: header (row {row})"
+    seen = {}
+    for j, c in enumerate(header):
+        if c == "":
+            raise InputError(f"{where}, column {j + 1}: empty column name")
+        if c in seen:
+            raise InputError(f"{where}, column {j + 1}: column {c!r} repeats column "
+                             f"{seen[c] + 1}")
+        seen[c] = j
+    acts = list(m.actuator_names)
+    missing = [a for a in acts if a not in seen]
+    if missing:
+        raise InputError(f"{where}: missing column {missing[0]!r} (the actuators of "
+                         f"{m.name!r} are {', '.join(acts)})")
+    rest = [c for c in header if c not in acts]
+    targets = sorted({c.split(".")[0] for c in rest if c.count(".") == 1 and
+                      c.split(".")[0][:1] == "p" and c.split(".")[0][1:].isdigit()})
+    if any(c in POSE_COLUMNS for c in rest) and not targets:
+        want = list(POSE_COLUMNS) if any(c in ("rx", "ry", "rz") for c in rest) else \
+            ["x", "y", "z"]
+        kind = "pose" if len(want) == 6 else "point"
+        k = 1
+        names = want
+    elif targets:
+        k = max(int(t[1:]) for t in targets)
+        names = [f"p{i}.{a}" for i in range(1, k + 1) for a in "xyz"]
+        kind = "points"
+    else:
+        unknown = rest[0] if rest else None
+        if unknown is not None:
+            raise InputError(f"{where}, column {header.index(unknown) + 1}: unknown column "
+                             f"{unknown!r} (expected the actuators, then x,y,z | "
+                             f"p1.x,p1.y,p1.z,... | x,y,z,rx,ry,rz)")
+        raise InputError(f"{where}: no measurement columns (expected x,y,z | "
+                         f"p1.x,p1.y,p1.z,... | x,y,z,rx,ry,rz after the actuators)")
+    for c in rest:
+        if c not in names:
+            raise InputError(f"{where}, column {header.index(c) + 1}: unknown column {c!r} "
+                             f"(this file's measurement columns are {','.join(names)})")
+    for c in names:
+        if c not in seen:
+            raise InputError(f"{where}: missing column {c!r} (this file's measurement "
+                             f"columns are {','.join(names)})")
+    return kind, k, [seen[a] for a in acts], [seen[c] for c in names], names
+
+
+def parse_measurements(m, text: str, source: str = "measurements", check_range=True):
+    """Parse a measurement file's text. Returns dict(q (N, n_act) mm/rad, measured
+    ((N, 4, 4) poses or (N, k, 3) points, mm), kind ("pose" | "point" | "points"), k,
+    rows (the file row of each measurement)). Every defect raises InputError naming the
+    row and the column."""
+    import csv
+    import io
+    lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines())
+             if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise InputError(f"{source}: the file is empty (no header row)")
+    rows = list(csv.reader([ln for _, ln in lines]))
+    lineno = [i for i, _ in lines]
+    header = [c.strip() for c in rows[0]]
+    kind, k, ai, mi, mnames = _columns_kind(m, header, source, lineno[0])
+    body = rows[1:]
+    if not body:
+        raise InputError(f"{source}: no measurement rows after the header")
+    N = len(body)
+    vals = np.empty((N, len(header)))
+    for r, row in enumerate(body):
+        ln = lineno[r + 1]
+        if len(row) != len(header):
+            raise InputError(f"{source}: row {ln} has {len(row)} fields, the header "
+                             f"{len(header)}")
+        for j, cell in enumerate(row):
+            c = cell.strip()
+            try:
+                v = float(c)
+            except ValueError:
+                raise InputError(f"{source}: row {ln}, column {header[j]!r}: {c!r} is not "
+                                 f"a number") from None
+            if not np.isfinite(v):
+                raise InputError(f"{source}: row {ln}, column {header[j]!r}: {c} is not a "
+                                 f"finite number")
+            vals[r, j] = v
+    deg = np.array([kd == "R" for kd in m.actuator_kinds])
+    q = vals[:, ai].copy()
+    q[:, deg] = np.radians(q[:, deg])
+    if check_range:
+        lo, hi = actuator_range(m)
+        out = (q < lo) | (q > hi)
+        if np.any(out):
+            r, a = (int(v[0]) for v in np.nonzero(out))
+            f = np.degrees if deg[a] else (lambda x: x)
+            u = "deg" if deg[a] else "mm"
+            raise InputError(f"{source}: row {lineno[r + 1]}, column "
+                             f"{m.actuator_names[a]!r}: {f(q[r, a]):.6g} {u} is outside the "
+                             f"actuator range [{f(lo[a]):.6g}, {f(hi[a]):.6g}] {u} (the range "
+                             f"over the workspace, {RANGE_MARGIN:.0%} margin)")
+    # duplicate rows: the same commands twice (a copy-paste error, or a stuck logger)
+    seen = {}
+    for r in range(N):
+        key = tuple(np.round(vals[r, ai], 9))
+        if key in seen:
+            raise InputError(f"{source}: row {lineno[r + 1]} repeats the actuator values of "
+                             f"row {lineno[seen[key] + 1]} (columns "
+                             f"{', '.join(m.actuator_names)})")
+        seen[key] = r
+    M = vals[:, mi]
+    if kind == "pose":
+        T = np.repeat(np.eye(4)[None], N, 0)
+        T[:, :3, 3] = M[:, :3]
+        T[:, :3, :3] = screw.exp_so3(np.radians(M[:, 3:6]))
+        measured = T
+    else:
+        measured = M.reshape(N, k, 3)
+    return dict(q=q, measured=measured, kind=kind, k=k,
+                rows=np.array(lineno[1:]), columns=mnames)
+
+
+def format_measurements(m, q, measured, comment: str = "") -> str:
+    """The measurement file text of commands q (N, n_act) and measurements ((N, 4, 4)
+    poses or (N, k, 3) points); the inverse of :func:`parse_measurements`."""
+    q = np.asarray(q, float)
+    measured = np.asarray(measured, float)
+    deg = np.array([kd == "R" for kd in m.actuator_kinds])
+    qo = q.copy()
+    qo[:, deg] = np.degrees(qo[:, deg])
+    if measured.shape[-2:] == (4, 4):
+        cols = list(POSE_COLUMNS)
+        M = np.concatenate([measured[:, :3, 3],
+                            np.degrees(screw.log_so3(measured[:, :3, :3]))], 1)
+    else:
+        k = measured.shape[1]
+        cols = ["x", "y", "z"] if k == 1 else [f"p{i}.{a}" for i in range(1, k + 1)
+                                              for a in "xyz"]
+        M = measured.reshape(len(q), -1)
+    lines = [f"# {ln}" for ln in comment.splitlines()] if comment else []
+    lines.append(",".join(list(m.actuator_names) + cols))
+    for a, b in zip(qo, M):
+        lines.append(",".join(f"{v:.10g}" for v in np.concatenate([a, b])))
+    return "\n".join(lines) + "\n"
+
+
+def identifiable_count(m, points=None, frame: str = "base", n: int = 64) -> int:
+    """Rank of the identification Jacobian over a Sobol sample of W (n poses) for full
+    poses (``points`` None) or the targets ``points`` (k, 3), in the base or an unknown
+    frame: the number of parameters such measurements can determine at all."""
+    from . import workspace
+    X = workspace.sample(m, n, "sobol", 0)
+    A, ok, _, _ = _candidate_blocks(m, X, points, frame, DEFAULT_SIGMA, None)
+    A = A[ok].reshape(-1, A.shape[-1])
+    s = np.linalg.svd(A, compute_uv=False)
+    return int(np.sum(s > RANK_RTOL * s[0]))

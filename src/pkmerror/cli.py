@@ -63,12 +63,21 @@ def _values(ctx: typer.Context, flag: bool, name: str) -> List[float]:
 def ik(ctx: typer.Context, model: str,
        pose: bool = typer.Option(False, "--pose", help="followed by the task coordinates; "
                                  "lengths in mm, angles in deg (pkmt5: x y z alpha beta)"),
-       method: str = typer.Option("auto", help="auto | closed-form | numerical")):
+       method: str = typer.Option("auto", help="auto | closed-form | numerical"),
+       calibration: Optional[Path] = typer.Option(None, "--calibration", help="a calibration "
+                                                  "(calibration.nc or the calibrate --out "
+                                                  "folder): the commands with which the "
+                                                  "calibrated machine reaches the pose")):
     """Actuator values at one pose: pkmerror ik MODEL --pose x y z alpha beta."""
     try:
         m = load_model(model)
         X = _pose_to_si(m, _values(ctx, pose, "--pose"))
-        q = kinematics.inverse_kinematics(m, X, method=method)
+        errors = None
+        if calibration is not None:
+            from .calibration import load_calibration
+            cal_path = calibration / "calibration.nc" if calibration.is_dir() else calibration
+            errors = load_calibration(cal_path, model=m).errors
+        q = kinematics.inverse_kinematics(m, X, method=method, errors=errors)
         T = kinematics.task_pose(m, X)
     except PkmError as exc:
         _fail(exc)
@@ -81,6 +90,8 @@ def ik(ctx: typer.Context, model: str,
         deg = kind == "R"
         t.add_row(n, f"{np.degrees(v) if deg else v:.6f}", "deg" if deg else "mm")
     console.print(t)
+    if errors is not None:
+        console.print(f"compensated: the machine of calibration {str(calibration)!r}")
     console.print("EE pose (R | O'):")
     console.print(np.array2string(T[:3], precision=6, suppress_small=True))
 
