@@ -127,7 +127,16 @@ def main():
           f"max {res['tool_max'] * 1e3:.2f} um; rank {cal_t.identifiability.attrs['rank']} "
           f"of {cal_t.identifiability.attrs['n_parameters']}; {tt:.2f} s")
 
-    # the worked example of docs/calibration.md
+    # the worked example of docs/calibration.md: its errors file is the seed-0 vector
+    import tomllib
+    doc = tomllib.loads(open(os.path.join(HERE, "..", "docs", "examples",
+                                          "pkmt5_errors_seed0.toml")).read())["errors"]
+    g_doc = np.array([np.radians(doc[n]) if k == "angle" else doc[n]
+                      for n, k in zip(m.error_names, m.error_kinds)])
+    assert np.allclose(g_doc, errors(m, 0), atol=1e-10)
+    if a.seed != 0:
+        Th = kin.solve_fk(m, qh, g_doc).T_ee
+    g = g_doc
     pts = np.array([[0, 0, -250.0], [100, 0, -150.0], [0, 100, -150.0]])
     t = time.perf_counter()
     plan = pe.plan_measurements(m, 40, points=pts, frame="unknown")

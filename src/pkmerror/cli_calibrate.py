@@ -224,15 +224,18 @@ def _figures(cal, data, nb, na, tmp):
     fig.tight_layout()
     fig.savefig(tmp / "residual_per_measurement.png", dpi=110)
     plt.close(fig)
+    from . import calibration as C
+    from . import kinematics as kin
     m = cal.model
-    q = data["q"]
-    deg = [k == "R" for k in m.actuator_kinds]
-    fig, ax = plt.subplots(1, m.n_actuators, figsize=(2.6 * m.n_actuators, 3), sharey=True,
-                           squeeze=False)
+    # against the pose: the nominal task coordinates of each measurement's commands
+    X = C.task_coordinates(m, kin.solve_fk(m, data["q"]).T_ee)
+    fig, ax = plt.subplots(1, len(m.task_names), figsize=(2.6 * len(m.task_names), 3),
+                           sharey=True, squeeze=False)
     for j, a in enumerate(ax[0]):
-        x = np.degrees(q[:, j]) if deg[j] else q[:, j]
-        a.plot(x, na * 1000, "o", ms=3, color="tab:blue")
-        a.set_xlabel(f"{m.actuator_names[j]} ({'deg' if deg[j] else 'mm'})")
+        ang = m.task_kinds[j] == "angle"
+        a.plot(np.degrees(X[:, j]) if ang else X[:, j], na * 1000, "o", ms=3,
+               color="tab:blue")
+        a.set_xlabel(f"{m.task_names[j]} ({'deg' if ang else 'mm'})")
     ax[0][0].set_ylabel(f"{what} after (µm)")
     fig.tight_layout()
     fig.savefig(tmp / "residual_vs_pose.png", dpi=110)
