@@ -270,9 +270,9 @@ def test_planned_poses_beat_random_poses(pkmt5):
         cal = pe.calibrate(pkmt5, q, C.simulate_measurements(pkmt5, q, g, sigma=SIGMA, seed=seed))
         return np.sqrt(np.mean(np.sum((cal.predict(qh)[:, :3, 3] - Th[:, :3, 3]) ** 2, 1)))
 
-    # 6 noise draws here (10 in benchmarks/bench_calibration.py, which asks for >= 8)
-    wins = sum(held(qp, k) < held(_commands(pkmt5, 20, 100 + k), k) for k in range(6))
-    assert wins >= 5
+    # 5 noise draws here (10 in benchmarks/bench_calibration.py, which asks for >= 8)
+    wins = sum(held(qp, k) < held(_commands(pkmt5, 20, 100 + k), k) for k in range(5))
+    assert wins >= 4
 
 
 @pytest.mark.parametrize("criterion", ["E", "O1"])

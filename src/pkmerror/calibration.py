@@ -268,10 +268,33 @@ def _fd_pose_jacobian(pb, g, fk):
     return np.swapaxes(D, 1, 2)
 
 
+# The nominal FK and EMJM at the measured commands depend on (model, q) only; repeated
+# calibrations from the same commands (noise studies, several subsets) reuse the last ones.
+_NOMINAL_CACHE: dict = {}
+
+
+def _cache_key(m, q, what):
+    return (what, id(m), q.shape, q.tobytes())
+
+
+def _cached(key, make, m):
+    if key not in _NOMINAL_CACHE:
+        if len(_NOMINAL_CACHE) >= 4:
+            _NOMINAL_CACHE.pop(next(iter(_NOMINAL_CACHE)))
+        _NOMINAL_CACHE[key] = (make(), m)      # holding m keeps its id from being reused
+    return _NOMINAL_CACHE[key][0]
+
+
+def _nominal_fk(m, q):
+    return _cached(_cache_key(m, q, "fk"), lambda: kin.solve_fk(m, q), m)
+
+
 def _nominal_pose_jacobian(pb, fk0):
-    X = task_coordinates(pb.m, fk0.T_ee)
-    ik = kin.IKSolution(X, fk0.T_ee, fk0.q, np.zeros(len(X)), pb.m.actuated)
-    return errormodel.emjm(pb.m, X, ik=ik, on_singular="raise")[..., pb.sel]
+    def make():
+        X = task_coordinates(pb.m, fk0.T_ee)
+        ik = kin.IKSolution(X, fk0.T_ee, fk0.q, np.zeros(len(X)), pb.m.actuated)
+        return errormodel.emjm(pb.m, X, ik=ik, on_singular="raise")
+    return _cached(_cache_key(pb.m, pb.q, "emjm"), make, pb.m)[..., pb.sel]
 
 
 def _fk(pb, g, start):
@@ -304,15 +327,16 @@ def _apply(theta_reg, Treg):
     return out
 
 
-def _solve(pb, max_iter, tol=1e-8):
+def _solve(pb, max_iter, tol=1e-6):
     m, N = pb.m, pb.q.shape[0]
     ns = len(pb.sel)
     S = pb.scale()
     P = pb.priored().astype(float)
     w = pb.whiten()
-    fk0 = kin.solve_fk(m, pb.q, pb.g_fixed)
-    nominal = kin.solve_fk(m, pb.q, None, start=_start(fk0.T_ee, fk0.q, len(m.task_names))) \
-        if np.any(pb.g_fixed) else fk0
+    nominal = _nominal_fk(m, pb.q)
+    fk0 = kin.solve_fk(m, pb.q, pb.g_fixed, start=_start(nominal.T_ee, nominal.q,
+                                                          len(m.task_names))) \
+        if np.any(pb.g_fixed) else nominal
     Treg = _initial_registration(pb, fk0.T_ee)
     d = np.zeros((0 if pb.points is None else len(pb.points), 3))
     g_s = pb.g_fixed[pb.sel].copy()          # start: the fixed values (zeros by default)
@@ -340,7 +364,8 @@ def _solve(pb, max_iter, tol=1e-8):
         state = np.concatenate([u, np.zeros(pb.n_reg), up if pb.n_pts else []])
         H = A.T @ A + np.diag(P)
         grad = A.T @ b - P * state
-        while True:
+        accepted = False
+        for _ in range(8):                       # LM: raise the damping until the cost falls
             du = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), grad)
             u_new = u + du[:ns]
             Treg_new = _apply(du[ns:ns + pb.n_reg] * S[ns:ns + pb.n_reg], Treg) \
@@ -354,19 +379,25 @@ def _solve(pb, max_iter, tol=1e-8):
                                                  up_new if pb.n_pts else np.zeros(0))
             except ConvergenceError:
                 c_new = np.inf
-            if c_new <= cost * (1 + 1e-12) or lam > 1e8:
+            # a rise at the level of rounding is no rise (the FK solves to ~1e-10 mm)
+            if c_new <= cost * (1 + 1e-10):
+                accepted = True
                 break
-            lam = max(1e-4, lam * 10)
-        if not np.isfinite(c_new):
-            raise ConvergenceError(f"calibration: the exact FK of {m.name!r} fails at the "
-                                   f"step of iteration {it}; the errors diverge")
-        lam = lam / 10 if lam > 1e-4 else 0.0
+            lam = max(1e-3, lam * 10)
+        if not accepted:
+            if it == 1 and not np.isfinite(c_new):
+                raise ConvergenceError(f"calibration: the exact FK of {m.name!r} fails at "
+                                       f"every step from the start; check the measurements")
+            converged = True                     # no descent left: at the minimum
+            break
+        lam = lam / 10 if lam >= 1e-2 else 0.0
         step = float(np.max(np.abs(du)))
+        drop = cost - c_new
         u, Treg, up, d, fk, cost, r, pred = u_new, Treg_new, up_new, d_new, fk_new, c_new, \
             r_new, pred_new
         g_s = g_new
         history.append(cost)
-        if step < tol or abs(history[-2] - cost) <= 1e-12 * cost:
+        if step < tol or drop <= 1e-7 * cost:       # a chi^2 change far below 1
             converged = True
             break
     # posterior at the solution (Jacobian of the exact model there)
