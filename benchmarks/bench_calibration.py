@@ -80,12 +80,15 @@ def main():
 
     q = pe.inverse_kinematics(m, workspace.sample(m, 64, "random", 1))
     meas = C.simulate_measurements(m, q, g, sigma=SIGMA, seed=3)
-    times, times_exact = [], []
+    times, times_exact, cpu = [], [], []
     for _ in range(a.repeats):
-        t = time.perf_counter()
+        C._NOMINAL_CACHE.clear()             # time the whole work, nominal FK and EMJM too
+        t, c = time.perf_counter(), time.process_time()
         cal = pe.calibrate(m, q, meas)
         times.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
     for _ in range(max(1, a.repeats // 2)):
+        C._NOMINAL_CACHE.clear()
         t = time.perf_counter()
         cal_x = pe.calibrate(m, q, meas, jacobian="exact")
         times_exact.append(time.perf_counter() - t)
@@ -97,7 +100,8 @@ def main():
     print(f"full poses, 64 poses, base frame: rms |dp| {res['pose_rms'] * 1e3:.2f} um, max "
           f"{res['pose_max'] * 1e3:.2f} um, rms |dth| {res['pose_dth']:.2e} rad; rank "
           f"{cal.identifiability.attrs['rank']} of {m.n_errors}")
-    print(f"  Jacobian = nominal EMJM: {np.median(times):.2f} s (median of {a.repeats}), "
+    print(f"  Jacobian = nominal EMJM: {np.median(times):.2f} s wall, {np.median(cpu):.2f} s "
+          f"CPU (medians of {a.repeats}), "
           f"{cal.info['iterations']} iterations; exact FK differences at every iterate: "
           f"{np.median(times_exact):.2f} s, {cal_x.info['iterations']} iterations; ratio "
           f"{np.median(times_exact) / np.median(times):.1f}x; predictions differ by "
@@ -187,7 +191,7 @@ def main():
                ("tool tip, unknown frame: rms <= 0.015 mm", res["tool_rms"], 0.015, "mm"),
                ("tool tip, unknown frame: max <= 0.04 mm", res["tool_max"], 0.04, "mm"),
                ("compensation: max <= 0.02 mm", res["comp_max"], 0.02, "mm"),
-               ("calibrate 64 poses < 10 s", res["time"], 10.0, "s")]
+               ("calibrate 64 poses < 10 s (wall)", res["time"], 10.0, "s")]
     print("\n| target | measured | |\n|---|---|---|")
     for name, v, lim, u in targets:
         ok = "" if lim is None else ("PASS" if v <= lim else "MISS")

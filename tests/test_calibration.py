@@ -235,6 +235,48 @@ def test_three_targets_with_offsets_in_an_unknown_frame(pkmt5):
     assert "reg.x" in list(cal.covariance["param"].values)
 
 
+def test_the_instrument_frame_does_not_matter(pkmt5):
+    """The same measurements seen from two tracker placements: with frame="unknown" the
+    identified errors agree and the registrations differ by exactly the change of frame."""
+    g = _random_errors(pkmt5, 8, 0.2)
+    q = _commands(pkmt5, 16, 16, "sobol")
+    tool = np.array([[0, 0, -250.0], [60, 0, -200.0]])
+    A = screw.make_transform(screw.exp_so3(np.array([0.2, 0.1, -0.4])), np.array([900., 50, 10]))
+    B = screw.make_transform(screw.exp_so3(np.array([-1.0, 0.3, 2.0])), np.array([-40., 3000, 700]))
+    PA = C.simulate_measurements(pkmt5, q, g, points=tool, registration=A, sigma=SIGMA, seed=3)
+    PB = PA @ (B @ np.linalg.inv(A))[:3, :3].T + (B @ np.linalg.inv(A))[:3, 3]
+    ca = pe.calibrate(pkmt5, q, PA, points=tool, frame="unknown")
+    cb = pe.calibrate(pkmt5, q, PB, points=tool, frame="unknown")
+    np.testing.assert_allclose(ca.error_vector, cb.error_vector, atol=1e-6)
+    np.testing.assert_allclose(cb.registration, B @ np.linalg.inv(A) @ ca.registration,
+                               atol=1e-6)
+    np.testing.assert_allclose(ca.residuals["after"].values, np.einsum(
+        "ij,nkj->nki", (A @ np.linalg.inv(B))[:3, :3],
+        cb.residuals["after"].values.reshape(16, 2, 3)).reshape(16, 6), atol=1e-7)
+
+
+def test_full_poses_in_an_unknown_frame(pkmt5):
+    g = _random_errors(pkmt5, 9, 0.3)
+    q = _commands(pkmt5, 20, 17, "sobol")
+    A = screw.make_transform(screw.exp_so3(np.array([0.5, -0.3, 2.5])), np.array([1e3, -2e3, 5.]))
+    cal = pe.calibrate(pkmt5, q, C.simulate_measurements(pkmt5, q, g, registration=A,
+                                                         sigma=SIGMA, seed=4), frame="unknown")
+    qh = _commands(pkmt5, 30, 18)
+    Tt = A @ kin.solve_fk(pkmt5, qh, g).T_ee
+    Tp = cal.predict(qh)
+    rms = np.sqrt(np.mean(np.sum((Tp[:, :3, 3] - Tt[:, :3, 3]) ** 2, 1)))
+    dth = screw.log_so3(Tp[:, :3, :3] @ np.swapaxes(Tt[:, :3, :3], 1, 2))
+    assert np.sqrt(np.mean(np.sum(dth ** 2, 1))) < 3e-5
+    # the same data in the base frame: about as good (20 poses: ~10 um); a rigid motion of
+    # the base is the registration's, so fewer errors are identifiable in an unknown frame
+    base = pe.calibrate(pkmt5, q, C.simulate_measurements(pkmt5, q, g, sigma=SIGMA, seed=4))
+    Tb = base.predict(qh)
+    Pb = Tb[:, :3, 3] @ A[:3, :3].T + A[:3, 3]                  # into the instrument frame
+    rms_b = np.sqrt(np.mean(np.sum((Pb - Tt[:, :3, 3]) ** 2, 1)))
+    assert rms < 0.02 and rms < 1.5 * rms_b, (rms, rms_b)
+    assert cal.identifiability.attrs["rank"] - 6 < base.identifiability.attrs["rank"]
+
+
 def test_save_and_load(pkmt5, tmp_path):
     g = _random_errors(pkmt5, 7, 0.2)
     q = _commands(pkmt5, 10, 14, "sobol")

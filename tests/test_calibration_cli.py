@@ -177,3 +177,13 @@ def test_option_errors(tmp_path, measured):
             "--out", tmp_path / "s.csv")
     assert r.exit_code == 2 and "L9.nothing" in r.output
     assert not (tmp_path / "s.csv").exists() and not (tmp_path / "o").exists()
+
+
+def test_ik_with_a_missing_or_foreign_calibration(tmp_path, pkmt5):
+    r = run("ik", "pkmt5", "--calibration", tmp_path / "nothing.nc", "--pose", 0, 0, -800, 0, 0)
+    assert r.exit_code == 2 and "nothing.nc" in r.output and "Traceback" not in r.output
+    m = pe.load_model("prs3")
+    q = pe.inverse_kinematics(m, pe.sample_workspace(m, 10, "random", 1))
+    C.calibrate(m, q, C.simulate_measurements(m, q, None)).save(tmp_path / "prs3.nc")
+    r = run("ik", "pkmt5", "--calibration", tmp_path / "prs3.nc", "--pose", 0, 0, -800, 0, 0)
+    assert r.exit_code == 2 and "other errors" in r.output
