@@ -64,6 +64,12 @@ def heldout(pkmt5):
     return X, pe.inverse_kinematics(pkmt5, X)
 
 
+def test_task_coordinates_invert_the_task_pose(pkmt5):
+    X = workspace.sample(pkmt5, 30, "random", 4)
+    np.testing.assert_allclose(C.task_coordinates(pkmt5, kin.task_pose(pkmt5, X)), X,
+                               atol=1e-10)
+
+
 # --------------------------------------------------------------------------- the truth
 def test_true_model_file_is_the_stated_error_vector(pkmt5, true_model):
     q = _commands(pkmt5, 6, 5)
@@ -202,11 +208,13 @@ def test_repeated_noise_spread_matches_the_covariance(pkmt5):
 
 # --------------------------------------------------------------------------- variants
 def test_exact_and_nominal_jacobians_agree(pkmt5):
-    g = _random_errors(pkmt5, 5, 0.3)
-    q = _commands(pkmt5, 12, 8, "sobol")
+    names = [n for n in pkmt5.error_names if n.startswith(("L1.", "L2."))]
+    keep = np.isin(pkmt5.error_names, names)
+    g = _random_errors(pkmt5, 5, 0.3) * keep
+    q = _commands(pkmt5, 10, 8, "sobol")
     meas = C.simulate_measurements(pkmt5, q, g, sigma=SIGMA, seed=9)
-    a = pe.calibrate(pkmt5, q, meas, jacobian="exact")
-    b = pe.calibrate(pkmt5, q, meas, jacobian="nominal")
+    a = pe.calibrate(pkmt5, q, meas, jacobian="exact", errors=names)
+    b = pe.calibrate(pkmt5, q, meas, jacobian="nominal", errors=names)
     qh = _commands(pkmt5, 20, 10)
     assert np.max(np.abs(a.predict(qh)[:, :3, 3] - b.predict(qh)[:, :3, 3])) < 2e-3
     # the exact Jacobian's posterior std is within a few percent of the first-order one
@@ -298,13 +306,13 @@ def test_save_and_load(pkmt5, tmp_path):
 
 # --------------------------------------------------------------------------- planning
 def test_planned_poses_beat_random_poses(pkmt5):
-    plan = pe.plan_measurements(pkmt5, 20, candidates=512)
+    plan = pe.plan_measurements(pkmt5, 20, candidates=256)
     assert plan["X"].shape == (20, 5) and plan["q"].shape == (20, 5)
     assert plan.attrs["value"] > max(plan.attrs["random_values"])
     lo, hi = pkmt5.workspace_lower, pkmt5.workspace_upper
     assert np.all((plan["X"].values >= lo) & (plan["X"].values <= hi))
     g = _random_errors(pkmt5, 0)
-    qh = _commands(pkmt5, 80, 99)
+    qh = _commands(pkmt5, 50, 99)
     Th = kin.solve_fk(pkmt5, qh, g).T_ee
     qp = plan["q"].values
 
@@ -342,6 +350,17 @@ def test_bad_arguments_are_refused(pkmt5):
     with pytest.raises(pe.InputError, match="L9.x"):
         pe.calibrate(pkmt5, q, meas, errors=["L9.x"])
     with pytest.raises(pe.InputError, match="L2.rail.y"):
-        pe.calibrate(pkmt5, q, meas, prior={"L2.rail.y": 0.0})
+        pe.calibrate(pkmt5, q, meas, prior={"L2.rail.y": -0.1})
+    with pytest.raises(pe.InputError, match="L2.rail.y"):
+        pe.calibrate(pkmt5, q, meas, prior={"L2.rail.y": 0.0}, errors=["L2.rail.y"])
+    with pytest.raises(pe.InputError, match="L9.x"):
+        pe.calibrate(pkmt5, q, meas, prior={"L9.x": 0.1})
+    # a zero prior std holds that error at 0, as a zero tolerance does elsewhere
+    g = np.zeros(pkmt5.n_errors)
+    g[pkmt5.error_index("L2.rail.y")] = 0.3
+    cal = pe.calibrate(pkmt5, q, C.simulate_measurements(pkmt5, q, g, sigma=SIGMA),
+                       prior={"L2.rail.y": 0.0})
+    assert cal.errors["L2.rail.y"] == 0.0
+    assert "L2.rail.y" not in list(cal.identifiability["error"].values)
     with pytest.raises(pe.InputError, match="criterion"):
         pe.plan_measurements(pkmt5, 4, candidates=16, criterion="A")

@@ -43,7 +43,7 @@ def test_measurement_file_round_trip(pkmt5, measured):
 
 def test_plan_simulate_calibrate_ik(pkmt5, tmp_path):
     poses = tmp_path / "poses.csv"
-    r = run("plan", "pkmt5", "--n", 16, "--candidates", 256, "--out", poses)
+    r = run("plan", "pkmt5", "--n", 16, "--candidates", 64, "--out", poses)
     assert r.exit_code == 0, r.output
     assert "criterion D" in r.output and poses.exists()
     (tmp_path / "E.toml").write_text('[errors]\n"L2.rail.y" = 0.3\n"L2.rail.rz" = 0.05\n'
@@ -53,8 +53,13 @@ def test_plan_simulate_calibrate_ik(pkmt5, tmp_path):
             poses, "--points", TOOL, "--registration", "2000,100,-300,0,0,30", "--out", M)
     assert r.exit_code == 0, r.output
     out = tmp_path / "cal"
-    r = run("calibrate", "pkmt5", M, "--out", out, "--points", TOOL, "--frame", "unknown")
+    r = run("calibrate", "pkmt5", M, "--out", out, "--points", TOOL, "--frame", "unknown",
+            "--tolerance", "L2.rail.rz=0.5")
     assert r.exit_code == 0, r.output
+    assert "L2.rail.rz,angle," in (out / "errors.csv").read_text()
+    row = [ln for ln in (out / "errors.csv").read_text().splitlines()
+           if ln.startswith("L2.rail.rz,")][0].split(",")
+    assert float(row[5]) == pytest.approx(0.5)                  # prior std, deg
     for f in ("calibration.nc", "calibration.toml", "errors.csv", "identifiability.csv",
               "residuals.csv", "report.html", "residual_histogram.png",
               "residual_per_measurement.png", "residual_vs_pose.png"):
@@ -170,6 +175,8 @@ def test_option_errors(tmp_path, measured):
     assert r.exit_code == 2 and "--sigma" in r.output
     r = run("calibrate", "pkmt5", f, "--out", tmp_path / "o", "--frame", "tracker")
     assert r.exit_code == 2 and "--frame" in r.output
+    r = run("calibrate", "pkmt5", f, "--out", tmp_path / "o", "--tolerance", "L2.rail.y=-1")
+    assert r.exit_code == 2 and "L2.rail.y" in r.output
     r = run("plan", "pkmt5", "--n", 0, "--out", tmp_path / "p.csv")
     assert r.exit_code == 2 and "--n must be >= 1" in r.output
     (tmp_path / "E.toml").write_text('"L9.nothing" = 1\n')

@@ -58,7 +58,7 @@ _FD_STEP = {"length": 1e-3, "angle": 1e-5}       # mm, rad (central differences)
 
 
 # --------------------------------------------------------------------------- helpers
-def _prior_std(m, prior, names) -> np.ndarray:
+def _prior_std(m, prior, names, check: bool = True) -> np.ndarray:
     """Prior std of each error in ``names`` (model units)."""
     idx = [m.error_names.index(n) for n in names]
     kinds = np.array(m.error_kinds)
@@ -73,7 +73,13 @@ def _prior_std(m, prior, names) -> np.ndarray:
     if prior is not None:
         if isinstance(prior, dict):
             for k, v in prior.items():
-                full[m.error_index(k)] = float(v)
+                if k not in m.error_names:
+                    raise InputError(f"prior: unknown error name {k!r} in model {m.name!r}")
+                try:
+                    full[m.error_names.index(k)] = float(v)
+                except (TypeError, ValueError):
+                    raise InputError(f"prior: the std of error {k!r} is not a number: "
+                                     f"{v!r}") from None
         else:
             p = np.asarray(prior, dtype=float).reshape(-1)
             if p.size == m.n_errors:
@@ -85,6 +91,8 @@ def _prior_std(m, prior, names) -> np.ndarray:
                                  f"got {p.size}")
     s = full[idx]
     bad = ~(np.isfinite(s) & (s > 0))
+    if not check:
+        bad = ~(np.isfinite(s) & (s >= 0))
     if np.any(bad):
         raise InputError(f"prior: the std of error {names[int(np.flatnonzero(bad)[0])]!r} "
                          f"must be a positive number, got {s[bad][0]}")
@@ -119,14 +127,16 @@ def task_coordinates(m, T, iters: int = 30) -> np.ndarray:
     w = np.array([1, 1, 1, L, L, L])
     h = np.where(np.array(m.task_kinds) == "angle", 1e-6, 1e-4)
     for _ in range(iters):
-        r = _pose_diff(T, kin.task_pose(m, X)) * w
+        T0 = kin.task_pose(m, X)
+        r = _pose_diff(T, T0) * w
         J = np.empty((N, 6, d))
         for a in range(d):
             Xp = X.copy()
             Xp[:, a] += h[a]
-            J[:, :, a] = _pose_diff(kin.task_pose(m, Xp), kin.task_pose(m, X)) * w / h[a]
-        dX = np.linalg.lstsq(J.reshape(-1, 6, d)[0], r[0], rcond=None)[0] if N == 1 else \
-            np.linalg.solve(np.swapaxes(J, 1, 2) @ J, (np.swapaxes(J, 1, 2) @ r[..., None]))[..., 0]
+            J[:, :, a] = _pose_diff(kin.task_pose(m, Xp), T0) * w / h[a]
+        # least squares per pose (6 equations, n_task unknowns)
+        Jt = np.swapaxes(J, 1, 2)
+        dX = np.linalg.solve(Jt @ J, Jt @ r[..., None])[..., 0]
         X = X + dX
         if np.max(np.abs(dX)) < 1e-11:
             break
@@ -653,7 +663,13 @@ def calibrate(m, q, measured, *, points=None, frame: str = "base", sigma=DEFAULT
     if not (isinstance(max_iter, int) and max_iter >= 1):
         raise InputError(f"max_iter must be an integer >= 1, got {max_iter!r}")
     q, meas, points = _check_inputs(m, q, measured, points)
-    names = tuple(m.error_names) if errors is None else tuple(errors)
+    if errors is None:
+        # every named error, except those whose prior std is exactly 0: held at 0 (the
+        # convention of the tolerances elsewhere in pkmerror)
+        full = _prior_std(m, prior, m.error_names, check=False)
+        names = tuple(n for n, sd in zip(m.error_names, full) if sd != 0)
+    else:
+        names = tuple(errors)
     for n in names:
         if n not in m.error_names:
             raise InputError(f"errors: unknown error name {n!r} in model {m.name!r}")

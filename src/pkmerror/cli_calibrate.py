@@ -10,12 +10,12 @@ import html
 import sys
 import tomllib
 from pathlib import Path
-from typing import Optional
+from typing import List, Optional
 
 import numpy as np
 import typer
 
-from .cli import _fail, app, console
+from .cli import _fail, _tolerances, app, console
 from .errors import InputError, PkmError
 from .model import load_model
 
@@ -91,6 +91,11 @@ def calibrate(model: str, measurements: Path,
               identify_points: bool = typer.Option(False, "--identify-points",
                                                    help="identify the targets' offsets too"),
               max_iter: int = typer.Option(50, "--max-iter", help="Gauss-Newton iterations"),
+              tolerance: List[str] = typer.Option([], "--tolerance", help="NAME=VALUE: the "
+                                                  "prior std of one error, mm or deg "
+                                                  "(repeatable; 0 holds it at 0; default "
+                                                  "the model's tolerances or 0.1 mm / "
+                                                  "0.1 deg)"),
               force: bool = typer.Option(False, "--force", help="write beside foreign files")):
     """Identify the machine's errors from measurements: pkmerror calibrate MODEL M.csv --out DIR."""
     from . import calibration as C
@@ -102,6 +107,7 @@ def calibrate(model: str, measurements: Path,
         if max_iter < 1:
             raise InputError(f"--max-iter must be >= 1, got {max_iter}")
         pts = parse_points(points)
+        prior = _tolerances(m, tolerance)
         src = str(measurements)
         data = C.parse_measurements(m, _read_text(measurements, "MEASUREMENTS"), src)
         if data["kind"] == "pose":
@@ -125,7 +131,8 @@ def calibrate(model: str, measurements: Path,
                              f"measure at more poses")
         with _status("calibrating"):
             cal = C.calibrate(m, data["q"], data["measured"], points=pts, frame=frame,
-                              sigma=sig, identify_points=identify_points, max_iter=max_iter)
+                              sigma=sig, prior=prior, identify_points=identify_points,
+                              max_iter=max_iter)
         command = "pkmerror calibrate " + " ".join(sys.argv[2:]) \
             if sys.argv[1:2] == ["calibrate"] else f"pkmerror calibrate {model} {src}"
         with output_dir(out, force=force) as tmp:
