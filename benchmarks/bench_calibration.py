@@ -107,6 +107,19 @@ def main():
           f"{np.median(times_exact) / np.median(times):.1f}x; predictions differ by "
           f"{pos_stats(Tp[:, :3, 3], Tx[:, :3, 3])[1] * 1e3:.3f} um at most")
     res["time"] = float(np.median(times))
+    idn = cal.identifiability
+    r = int(idn.attrs["rank"])
+    Xq = C.task_coordinates(m, kin.solve_fk(m, q).T_ee)
+    tol = np.where(np.array(m.error_kinds) == "angle", np.radians(0.1), 0.1)
+    wrow = np.array([1 / SIGMA[0]] * 3 + [1 / SIGMA[1]] * 3)
+    A = (pe.emjm(m, Xq) * wrow[None, :, None]).reshape(-1, m.n_errors) * tol
+    sv = np.linalg.svd(A, compute_uv=False) / np.linalg.svd(A, compute_uv=False)[0]
+    print(f"  base parameters: singular values of the scaled stacked EMJM, relative: "
+          f"s_{r} = {sv[r - 1]:.2e}, s_{r + 1} = {sv[r]:.2e}; unidentifiable: "
+          f"{', '.join(e for e, st in zip(idn['error'].values, idn['status'].values) if st == 'unidentifiable')}")
+    combos = sorted({c for c, st in zip(idn["combination"].values, idn["status"].values)
+                     if st == "combined"})
+    print(f"  combined: {' | '.join(combos)}")
 
     Xc = Xh[:100]
     qc = pe.inverse_kinematics(m, Xc, errors=cal.errors)
