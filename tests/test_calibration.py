@@ -364,3 +364,18 @@ def test_bad_arguments_are_refused(pkmt5):
     assert "L2.rail.y" not in list(cal.identifiability["error"].values)
     with pytest.raises(pe.InputError, match="criterion"):
         pe.plan_measurements(pkmt5, 4, candidates=16, criterion="A")
+
+
+def test_any_model_the_format_describes(fivebar_path):
+    """Nothing is pkmt5-specific: the planar five-bar, calibrated from its tool point."""
+    m = pe.load_model(fivebar_path)
+    g = _random_errors(m, 3, 0.2)
+    q = _commands(m, 24, 1)
+    pts = np.array([[0.0, 0.0, 0.0]])
+    cal = pe.calibrate(m, q, C.simulate_measurements(m, q, g, points=pts, sigma=SIGMA, seed=2),
+                       points=pts)
+    qh = _commands(m, 30, 2)
+    Th = kin.solve_fk(m, qh, g).T_ee
+    e = np.linalg.norm(cal.predict(qh)[:, 0] - Th[:, :3, 3], axis=1)
+    e0 = np.linalg.norm(kin.solve_fk(m, qh).T_ee[:, :3, 3] - Th[:, :3, 3], axis=1)
+    assert np.sqrt(np.mean(e ** 2)) < 0.02 < 0.5 * np.sqrt(np.mean(e0 ** 2))
