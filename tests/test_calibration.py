@@ -202,8 +202,10 @@ def test_repeated_noise_spread_matches_the_covariance(pkmt5):
     assert good.sum() >= 20
     Z = np.array([(c.error_vector / tol) @ V[:, good] for c in cals])
     ratio = Z.std(0, ddof=1) / np.sqrt(ev[good])
-    assert 0.7 <= np.sqrt(np.mean(ratio ** 2)) <= 1.3, ratio
-    assert np.all((ratio > 0.45) & (ratio < 1.7)), ratio
+    # all together within 15 %; each within 35 % (a std from 20 draws is itself uncertain
+    # by about 16 %; these draws give 0.71 ... 1.24 over 23 combinations, rms 0.98)
+    assert abs(np.sqrt(np.mean(ratio ** 2)) - 1) <= 0.15, ratio
+    assert np.all((ratio > 0.65) & (ratio < 1.35)), ratio
 
 
 # --------------------------------------------------------------------------- variants
