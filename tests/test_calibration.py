@@ -15,6 +15,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import pkmerror as pe
 from pkmerror import calibration as C
@@ -381,3 +383,17 @@ def test_any_model_the_format_describes(fivebar_path):
     e = np.linalg.norm(cal.predict(qh)[:, 0] - Th[:, :3, 3], axis=1)
     e0 = np.linalg.norm(kin.solve_fk(m, qh).T_ee[:, :3, 3] - Th[:, :3, 3], axis=1)
     assert np.sqrt(np.mean(e ** 2)) < 0.02 < 0.5 * np.sqrt(np.mean(e0 ** 2))
+
+
+@settings(derandomize=True, max_examples=2, deadline=None)
+@given(seed=st.integers(0, 2 ** 31 - 1), size=st.floats(0.05, 0.5))
+def test_noise_free_data_give_the_machine_back(pkmt5, seed, size):
+    """Exact measurements (no noise, tiny sigma): the nonlinear identification reproduces the
+    machine at new commands far below any measurement noise, for errors up to 0.5 mm / deg."""
+    g = _random_errors(pkmt5, seed, size)
+    q = _commands(pkmt5, 24, 5, "sobol")
+    cal = pe.calibrate(pkmt5, q, C.simulate_measurements(pkmt5, q, g, sigma=(0, 0)),
+                       sigma=(1e-5, 1e-8))
+    qh = _commands(pkmt5, 20, 6)
+    Th = kin.solve_fk(pkmt5, qh, g).T_ee
+    assert np.max(np.abs(cal.predict(qh)[:, :3, 3] - Th[:, :3, 3])) < 1e-3
