@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +49,8 @@ from .errors import ConvergenceError, InputError
 
 __all__ = ["calibrate", "Calibration", "load_calibration", "plan_measurements",
            "simulate_measurements", "information_criterion", "task_coordinates",
-           "DEFAULT_SIGMA"]
+           "base_parameters", "parse_measurements", "format_measurements", "actuator_range",
+           "identifiable_count", "DEFAULT_SIGMA"]
 
 #: measurement noise std (mm per axis, rad per axis)
 DEFAULT_SIGMA = (0.01, 2e-5)
@@ -728,9 +730,8 @@ def _result(pb, sol) -> Calibration:
                 cost=sol["cost"], frame=pb.frame, sigma_mm=pb.sigma[0],
                 sigma_rad=pb.sigma[1], n_poses=int(pb.q.shape[0]), jacobian=pb.jacobian,
                 measurement="pose" if pb.points is None else f"{len(pb.points)} target(s)")
-    cal = Calibration(m, dict(zip(m.error_names, g)), sol["Treg"], pts, cov, idn, res, info)
-    cal.combinations = basis
-    return cal
+    return Calibration(m, dict(zip(m.error_names, g)), sol["Treg"], pts, cov, idn, res, info,
+                       basis)
 
 
 # --------------------------------------------------------------------------- simulation
@@ -902,6 +903,12 @@ RANGE_MARGIN = 0.05
 def actuator_range(m, n: int = 1024):
     """(lower, upper) (n_act,) of the actuator values over W (IK at a Sobol sample and the
     corners of the task box), widened by RANGE_MARGIN of the span on each side; mm / rad."""
+    lo, hi = _actuator_range(m, n)
+    return lo.copy(), hi.copy()
+
+
+@lru_cache(maxsize=8)
+def _actuator_range(m, n):
     from itertools import product
     from . import workspace
     lo, hi = m.workspace_lower, m.workspace_upper
@@ -967,7 +974,6 @@ def parse_measurements(m, text: str, source: str = "measurements", check_range=T
     rows (the file row of each measurement)). Every defect raises InputError naming the
     row and the column."""
     import csv
-    import io
     lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines())
              if ln.strip() and not ln.lstrip().startswith("#")]
     if not lines:
