@@ -1,6 +1,6 @@
 """Tests of the model layer (``pkmerror.model``): the TOML format, pkmt5, mirrors, validation.
 
-- The built-in machine carries exactly the named errors of shared/design/pkmt5.md, in its
+- The built-in machine carries exactly the named errors of docs/pkmt5.md, in its
   order, with the units and the geometric effect that the text states.
 - A mirror limb is the mirror image of its source, frames and errors alike.
 - A malformed model file gives a ModelError whose message names the field at fault.
@@ -363,7 +363,8 @@ def test_mirror_planes(fivebar_text, plane, diag):
     # limb LB replaced by the mirror image of LA (a kinematically redundant toy, but the
     # frames are what is under test)
     head = fivebar_text.split("[[limb]]\nname = \"LB\"")[0]
-    m = pkmerror.loads_model(head + f'[[limb]]\nname = "LB"\nmirror_of = "LA"\nplane = "{plane}"\n')
+    m = pkmerror.loads_model(head + f'[[limb]]\nname = "LB"\nmirror_of = "LA"\nplane = "{plane}"\n',
+                             check=False)
     S4 = np.diag(diag + [1.0])
     assert m.limbs[1].mirror_of == "LA"
     assert [m.elements[i].name for i in m.limbs[1].elements] == ["LB.R1", "LB.R2", "LB.tip",

@@ -1,9 +1,9 @@
-"""Accuracy-design simulation (method.md section 3) and its Monte Carlo version (2b).
+"""Accuracy-design simulation (docs/method.md section 3) and its Monte Carlo version (3a).
 
 Scenarios over a workspace sample, all with the linear model ``dX(x) = J(x) dg``:
 
-- ``baseline``: every angle error at +0.1 deg, every length error at +0.1 mm (or
-  ``values``);
+- ``baseline``: every error at +its tolerance (the seed's convention: +0.1 deg for angle
+  errors, +0.1 mm for length errors by default), or ``values``;
 - ``trivial``: as baseline with the trivial errors multiplied by ``factor`` (0.1);
 - ``vital``: as baseline with the vital errors multiplied by ``factor``.
 
@@ -27,7 +27,7 @@ from .sensitivity import (
     LABELS,
     _check_kinds,
     _evaluate,
-    resolve_tolerances,
+    model_tolerances,
 )
 
 SCENARIOS = ("baseline", "trivial", "vital")
@@ -130,6 +130,38 @@ def improvement(new, old):
         return np.where(old > 0, 100.0 * (1.0 - new / np.where(old > 0, old, 1.0)), np.nan)
 
 
+#: Resamples of the bootstrap interval of the Monte Carlo improvements.
+BOOTSTRAP = 2000
+
+
+def improvement_ci(mc: np.ndarray, level: float = 0.95, seed: int = 0,
+                   resamples: int = BOOTSTRAP) -> np.ndarray:
+    """Interval of the Monte Carlo improvement ``100 (1 - mean_s / mean_baseline)``.
+
+    ``mc`` is (scenario, draw, quantity), scenario 0 the baseline, the same draws in every
+    scenario. Paired percentile bootstrap: the draws are resampled with replacement, the
+    same resample for every scenario (the draws are common random numbers, so the
+    difference is far more precise than either mean), and the ratio of means recomputed;
+    the interval is the central ``level`` of those values. Returns (scenario, quantity, 2)
+    in percent (the baseline's own row is [0, 0]). Seeded: the same input gives the same
+    interval.
+    """
+    mc = np.asarray(mc, dtype=float)
+    S, K, Q = mc.shape
+    if K < 2:
+        return np.full((S, Q, 2), np.nan)
+    rng = np.random.default_rng([int(seed), 0x6369])
+    idx = rng.integers(0, K, size=(resamples, K))
+    # resampled means as (B, K) counts times the draws: no (S, B, K, Q) temporary
+    counts = np.zeros((resamples, K))
+    np.add.at(counts, (np.arange(resamples)[:, None], idx), 1.0)
+    means = np.einsum("bk,skq->sbq", counts, mc) / K    # (S, B, Q)
+    ratios = improvement(means, means[0:1])             # (S, B, Q)
+    a = 100.0 * (1.0 - level) / 2.0
+    lo, hi = np.nanpercentile(ratios, [a, 100.0 - a], axis=1)
+    return np.stack([lo, hi], axis=-1)
+
+
 def accuracy_design(
     m,
     labels,
@@ -154,14 +186,16 @@ def accuracy_design(
     X, n_samples, seed, sampler, J, jacobian :
         The pose sample and EMJM, as in :func:`pkmerror.sensitivity.sensitivity`.
     values : mapping or sequence, optional
-        Baseline error values (mm / rad); default +0.1 mm and +0.1 deg.
+        Baseline error values (mm / rad); default every error at +its tolerance (the
+        seed's convention; +0.1 mm and +0.1 deg with the default tolerances).
     factor : float
         Multiplier applied to the trivial / vital errors in their scenario (>= 0).
     monte_carlo : int
         K >= 0 random error vectors, uniform in [-sigma_i, sigma_i] (seeded by ``seed``);
         the same K draws are reused in every scenario (common random numbers), so the
         scenario differences are not blurred by sampling noise.
-    tolerances : as in :func:`pkmerror.sensitivity.resolve_tolerances` (Monte Carlo only).
+    tolerances : as in :func:`pkmerror.sensitivity.model_tolerances` (default: the model's
+        own, else 0.1 mm / 0.1 deg): the Monte Carlo spreads.
 
     Returns
     -------
@@ -179,19 +213,22 @@ def accuracy_design(
     - with Monte Carlo: ``mc`` (scenario, draw, quantity) for quantity in dp_norm_max,
       dp_norm_mean, dth_norm_max, dth_norm_mean; ``mc_summary`` (scenario, quantity,
       mc_stat = mean, p5, p50, p95); ``mc_improvement`` (scenario, quantity), percent,
-      on the means over draws.
+      on the means over draws; ``mc_improvement_ci95`` (scenario, quantity, bound = lo,
+      hi), its 95 % interval (:func:`improvement_ci`); ``mc_rms`` (scenario, quantity), the
+      root mean square over draws.
     """
     import xarray as xr
 
     names = tuple(m.error_names)
     kinds = _check_kinds(m.error_kinds, len(names))
     lab = resolve_labels(names, labels)
-    dg0 = baseline_values(names, kinds, values)
+    sigma = model_tolerances(m, tolerances)
+    # the seed's convention: every error at +its tolerance, unless values are given
+    dg0 = sigma.copy() if values is None else baseline_values(names, kinds, values)
     f = _check_factor(factor)
     if isinstance(monte_carlo, bool) or not isinstance(monte_carlo, numbers.Integral) or monte_carlo < 0:
         raise InputError(f"monte_carlo must be an integer >= 0, got {monte_carlo!r}")
     K = int(monte_carlo)
-    sigma = resolve_tolerances(names, kinds, tolerances)
 
     X, J, source = _evaluate(m, X, J, n_samples, seed, sampler, jacobian)
     N = J.shape[0]
@@ -280,6 +317,13 @@ def accuracy_design(
                               {"long_name": "mean and 5/50/95 percentiles over draws"})
         data["mc_improvement"] = (("scenario", "quantity"), improvement(mcs[..., 0], mcs[0:1, :, 0]),
                                   {"long_name": "100 (1 - mean/baseline mean)", "units": "percent"})
+        data["mc_rms"] = (("scenario", "quantity"), np.sqrt(np.mean(mc**2, axis=1)),
+                          {"long_name": "root mean square over draws", "units": "mm (dp) / rad (dth)"})
+        coords["bound"] = ["lo", "hi"]
+        data["mc_improvement_ci95"] = (
+            ("scenario", "quantity", "bound"), improvement_ci(mc, seed=seed),
+            {"long_name": "95 % interval of mc_improvement: paired percentile bootstrap over "
+                          f"draws ({BOOTSTRAP} resamples)", "units": "percent"})
         attrs["mc_distribution"] = "independent uniform in [-sigma_i, +sigma_i], same draws in every scenario"
 
     return xr.Dataset(data, coords=coords, attrs=attrs)

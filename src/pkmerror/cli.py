@@ -251,14 +251,23 @@ IK_METHODS = ("auto", "closed-form", "numerical")
 def ik(ctx: typer.Context, model: str = MODEL_ARG,
        pose: bool = typer.Option(False, "--pose", help="followed by the task coordinates; "
                                  "lengths in mm, angles in deg (pkmt5: x y z alpha beta)"),
-       method: str = typer.Option("auto", help="auto | closed-form | numerical")):
+       method: str = typer.Option("auto", help="auto | closed-form | numerical"),
+       calibration: Optional[Path] = typer.Option(None, "--calibration", help="a calibration "
+                                                  "(calibration.nc or the calibrate --out "
+                                                  "folder): the commands with which the "
+                                                  "calibrated machine reaches the pose")):
     """Actuator values at one pose: pkmerror ik MODEL --pose x y z alpha beta."""
     try:
         if method not in IK_METHODS:
             raise InputError(f"--method {method!r}: expected one of {', '.join(IK_METHODS)}")
         m = _load(model)
         X = _pose_to_si(m, _values(ctx, pose, "--pose"))
-        q = kinematics.inverse_kinematics(m, X, method=method)
+        errors = None
+        if calibration is not None:
+            from .calibration import load_calibration
+            cal_path = calibration / "calibration.nc" if calibration.is_dir() else calibration
+            errors = load_calibration(cal_path, model=m).errors
+        q = kinematics.inverse_kinematics(m, X, method=method, errors=errors)
         T = kinematics.task_pose(m, X)
     except PkmError as exc:
         _fail(exc)
@@ -271,6 +280,8 @@ def ik(ctx: typer.Context, model: str = MODEL_ARG,
         deg = kind == "R"
         t.add_row(n, f"{np.degrees(v) if deg else v:.6f}", "deg" if deg else "mm")
     _print_table(t)
+    if errors is not None:
+        console.print(f"compensated: the machine of calibration {str(calibration)!r}")
     console.print("EE pose (R | O'):")
     console.print(np.array2string(T[:3], precision=6, suppress_small=True, max_line_width=200))
 
@@ -444,6 +455,10 @@ def analyze(model: str = MODEL_ARG,
                                                 help="NAME=VALUE: the "
                                                 "tolerance of one error, mm or deg "
                                                 "(repeatable; default 0.1 mm / 0.1 deg)"),
+            tolerances_file: Optional[Path] = typer.Option(None, "--tolerances", help="a "
+                                                           "tolerances.toml (pkmerror "
+                                                           "allocate); --tolerance items "
+                                                           "override it"),
             force: bool = typer.Option(False, "--force", help="write into a non-empty folder "
                                        "pkmerror did not write (its files are never deleted)")):
     """The whole study: sensitivity, accuracy design, virtual assembly, report.html."""
@@ -463,6 +478,9 @@ def analyze(model: str = MODEL_ARG,
             raise InputError(f"--top must be between 1 and the number of errors of {m.name} "
                              f"({m.n_errors}), got {top}")
         tolerances = _tolerances(m, tolerance)
+        if tolerances_file is not None:
+            from .tolerancing import read_tolerances
+            tolerances = {**read_tolerances(m, tolerances_file), **(tolerances or {})}
         per_pose = 6 * m.n_errors * 8
         _check_size("--samples", samples, memory=ANALYZE_MEMORY_FACTOR * per_pose * samples,
                     disk=ANALYZE_DISK_FACTOR * per_pose * samples, where=out)
