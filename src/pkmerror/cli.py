@@ -14,7 +14,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from . import errormodel, kinematics
+from . import errormodel, execution, kinematics
 from .errors import PkmError
 from .model import load_model
 
@@ -208,7 +208,10 @@ def analyze(model: str,
                                                help="poses of the finite-difference check"),
             tolerance: List[str] = typer.Option([], "--tolerance", help="NAME=VALUE: the "
                                                 "tolerance of one error, mm or deg "
-                                                "(repeatable; default 0.1 mm / 0.1 deg)")):
+                                                "(repeatable; default 0.1 mm / 0.1 deg)"),
+            scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask "
+                                                    "scheduler ADDRESS, or 'local' for a "
+                                                    "LocalCluster: the sample's EMJM runs there")):
     """The whole study: sensitivity, accuracy design, virtual assembly, report.html."""
     from . import report, study
     command = "pkmerror analyze " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["analyze"] \
@@ -220,7 +223,7 @@ def analyze(model: str,
         tolerances = _tolerances(m, tolerance)
         tmp = report.prepare_output(out)
         try:
-            with _progress() as prog:
+            with execution.get_client(scheduler) as client, _progress() as prog:
                 task = prog.add_task("starting", total=100)
 
                 def say(msg, frac):
@@ -228,7 +231,7 @@ def analyze(model: str,
 
                 st = study.run_study(m, n_samples=samples, seed=seed, kappa=kappa, top=top,
                                      monte_carlo=monte_carlo, validate_poses=validate_poses,
-                                     tolerances=tolerances, progress=say)
+                                     tolerances=tolerances, progress=say, client=client)
                 prog.update(task, description="writing the report")
                 report.write_report(st, out, command=command, tmp=tmp)
         except BaseException:
@@ -250,7 +253,11 @@ def emjm_cmd(model: str,
              seed: int = typer.Option(0, "--seed", help="random seed"),
              float32: bool = typer.Option(False, "--float32", help="store J as float32"),
              workers: int = typer.Option(1, "--workers", help="processes"),
-             chunk: int = typer.Option(50000, "--chunk", help="poses per block")):
+             chunk: int = typer.Option(50000, "--chunk", help="poses per block"),
+             scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask "
+                                                     "scheduler ADDRESS, or 'local' for a "
+                                                     "LocalCluster of --workers processes: "
+                                                     "the blocks run there")):
     """The EMJM over a dense workspace sample, streamed into a netCDF file in blocks.
 
     Memory stays bounded by --chunk whatever --samples is; the file holds J (pose,
@@ -277,7 +284,8 @@ def emjm_cmd(model: str,
         N, n = X.shape[0], m.n_errors
         singular = 0
         try:
-            with fh as f, _progress() as prog:
+            with fh as f, _progress() as prog, \
+                    execution.get_client(scheduler, workers if workers > 1 else None) as client:
                 f.dimensions = {"pose": N, "component": 6, "error": n, "task": X.shape[1]}
                 strs = h5py.string_dtype()
                 for name, dim, vals in (
@@ -299,10 +307,9 @@ def emjm_cmd(model: str,
                 xv[:] = X
                 cv = f.create_variable("cond", ("pose",), dtype="f8")
                 task = prog.add_task(f"EMJM of {m.name}", total=N)
-                for s0 in range(0, N, blk):
+                for s0, Jc, c in execution.emjm_chunks(m, X, chunk=blk, client=client,
+                                                       workers=workers, on_singular="flag"):
                     Xc = X[s0:s0 + blk]
-                    Jc, c = errormodel.emjm(m, Xc, on_singular="flag", return_cond=True,
-                                            workers=workers)
                     J[s0:s0 + len(Xc)] = Jc
                     cv[s0:s0 + len(Xc)] = c
                     singular += int(np.sum(c > errormodel.SINGULAR_COND))

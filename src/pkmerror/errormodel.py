@@ -250,7 +250,7 @@ def _projector_chunk(m: Model, frames, pre, ref, want_J: bool = True):
 
 def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 20000,
          on_singular: str = "raise", return_cond: bool = False, *, workers: int = 1,
-         out: np.ndarray | None = None):
+         out: np.ndarray | None = None, client=None):
     """The EMJM J (..., 6, n) at task poses X (..., n_task): dX = J dg with locked actuators.
 
     ``route``: "projector" (fast), "screw" (SVD wrenches, :func:`emjm_full`) or "implicit"
@@ -266,8 +266,13 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 20000,
     IK included when ``ik`` is None). ``workers`` > 1 splits its chunks over that many
     processes (fork; results in shared memory; threads where fork is unavailable). ``out``: a contiguous array (..., 6, n) to
     write J into (e.g. float32 or a memory map, to keep a million poses small); it is
-    returned.
+    returned. ``client``: a ``distributed.Client``; the chunks of ``chunk`` poses are
+    computed on its workers (:func:`pkmerror.execution.emjm_on_client`).
     """
+    if client is not None:
+        from .execution import emjm_on_client
+        return emjm_on_client(m, X, client=client, route=route, ik=ik, chunk=chunk,
+                              on_singular=on_singular, return_cond=return_cond, out=out)
     Xf, shape = kin._as_batch(X, len(m.task_names), "X")
     if route not in ("projector", "screw", "implicit"):
         raise InputError(f"unknown EMJM route {route!r} (projector, screw, implicit)")

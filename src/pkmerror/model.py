@@ -281,6 +281,30 @@ class Model:
         """The same mechanism with another error set: "named" or "complete"."""
         return _build(self.raw, self.source, error_set)
 
+    def with_parameters(self, **values) -> "Model":
+        """The same model file with some ``[parameters]`` replaced, rebuilt from scratch.
+
+        Values are numbers (the model's units: mm, rad), lists of numbers for vector
+        parameters, or expression strings as in the file (``"10*deg"``). Parameters the
+        file defines from the replaced ones follow, and so do hooks, which read
+        ``m.parameters``. An unknown name raises ModelError listing the known ones.
+
+        >>> pe.load_model("pkmt5").with_parameters(l2=1250.0, b=550.0)   # doctest: +SKIP
+        """
+        import copy
+        raw = copy.deepcopy(self.raw)
+        params = raw.setdefault("parameters", {})
+        for k, v in values.items():
+            if k not in params:
+                raise ModelError(f"unknown parameter {k!r} of model {self.name!r} (known: "
+                                 f"{', '.join(params) or 'none'})")
+            if isinstance(v, str):
+                params[k] = v
+            else:
+                a = np.asarray(v, dtype=float)
+                params[k] = a.tolist() if a.ndim else float(a)
+        return _build(raw, self.source, self.error_set)
+
     def __repr__(self) -> str:
         return (f"Model({self.name!r}, limbs={[l.name for l in self.limbs]}, "
                 f"joints={self.n_joints}, actuators={self.n_actuators}, "

@@ -117,8 +117,9 @@ def _mirror_flips(m: Model) -> list[str]:
 def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: int = 10,
               tolerances=None, monte_carlo: int = 200, factor: float = 0.1,
               validate_poses: int = 10, grid=(41, 31),
-              progress: Callable[[str, float], None] | None = None) -> Study:
-    """Run every analysis on model ``m``. ``progress(message, fraction)`` is told as it goes."""
+              progress: Callable[[str, float], None] | None = None, client=None) -> Study:
+    """Run every analysis on model ``m``. ``progress(message, fraction)`` is told as it goes.
+    ``client``: a ``distributed.Client`` the sample's EMJM is computed on."""
     import time
 
     if kappa is not None:
@@ -132,7 +133,7 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
     X = workspace.sample(m, n_samples, "sobol", seed)
     ik = kinematics.solve_ik(m, X)
     say("error mapping Jacobian over the sample", 0.25)
-    J, cond = errormodel.emjm(m, X, ik=ik, return_cond=True)
+    J, cond = errormodel.emjm(m, X, ik=ik, return_cond=True, client=client)
     t["emjm"] = time.perf_counter() - t0
     say("sensitivity indices", 0.40)
     s_seed = sensitivity(m, "seed", X=X, J=J, kappa=kappa, top=top, seed=seed)
