@@ -276,6 +276,26 @@ def emjm_on_client(m, X, *, client, chunk: int = 20000, ik=None, out=None,
 
 
 # --------------------------------------------------------------------------- clients
+def _probe(address: str, timeout: str) -> str | None:
+    """Why a TCP scheduler address cannot be reached, or None. Checked with a plain
+    socket first: a Client that fails to connect lingers and delays the exit by seconds."""
+    import socket
+
+    from dask.utils import parse_timedelta
+    from distributed.comm.addressing import parse_address, parse_host_port
+    from distributed.comm.registry import get_backend
+    try:
+        scheme, loc = parse_address(address)
+        get_backend(scheme)                      # an unknown scheme: ValueError
+        if scheme != "tcp":
+            return None
+        host, port = parse_host_port(loc)
+        socket.create_connection((host, port), timeout=parse_timedelta(timeout)).close()
+    except (OSError, ValueError, TypeError, ImportError) as exc:
+        return " ".join(str(exc).split()) or type(exc).__name__
+    return None
+
+
 @contextlib.contextmanager
 def get_client(scheduler: str | None, n_workers: int | None = None,
                option: str = "--scheduler", timeout: str = "20s"):
@@ -296,21 +316,26 @@ def get_client(scheduler: str | None, n_workers: int | None = None,
         nw = n_workers or os.cpu_count() or 1
         if isinstance(nw, bool) or not isinstance(nw, numbers.Integral) or nw < 1:
             raise InputError(f"workers of {option} local must be an integer >= 1, got {nw!r}")
-        # no dashboard (no port to clash with), quiet logs; the workers are spawned processes
+        # the dashboard on a free local port (None does not turn it off, and its default
+        # port clashes with any other cluster); quiet logs; workers are spawned processes
         cluster = LocalCluster(n_workers=int(nw), threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=logging.ERROR)
+                               dashboard_address="127.0.0.1:0", silence_logs=logging.ERROR)
         try:
             with Client(cluster) as client:
                 yield client
         finally:
             cluster.close()
         return
+    why = _probe(scheduler, timeout)
     try:
-        client = Client(scheduler, timeout=timeout)
+        if why is None:
+            client = Client(scheduler, timeout=timeout, set_as_default=False)
     except (OSError, TimeoutError, ValueError, TypeError) as exc:
-        msg = " ".join(str(exc).split()) or type(exc).__name__
+        why = " ".join(str(exc).split()) or type(exc).__name__
+    if why is not None:
+        # raised outside the except block: the half-made client is freed now, not at exit
         raise InputError(f"{option} {scheduler!r}: cannot connect to a Dask scheduler "
-                         f"({msg})") from None
+                         f"({why})")
     try:
         yield client
     finally:

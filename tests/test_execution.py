@@ -1,0 +1,123 @@
+"""Chunked execution: threads and a 2-worker Dask LocalCluster the tests start themselves.
+
+The cluster's workers are separate processes, so the model really travels by pickle; the
+test compares every number with the same chunks computed serially in this process.
+"""
+import dataclasses
+
+import numpy as np
+import pytest
+import xarray as xr
+from typer.testing import CliRunner
+
+import pkmerror as pe
+from pkmerror import execution, workspace
+from pkmerror.cli import app
+from pkmerror.errors import InputError, UnreachablePoseError
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from distributed import LocalCluster
+    cl = LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address="127.0.0.1:0", silence_logs=50)
+    try:
+        yield cl
+    finally:
+        cl.close()
+
+
+@pytest.fixture(scope="module")
+def client(cluster):
+    # through the address, as --scheduler ADDRESS does
+    with execution.get_client(cluster.scheduler_address) as c:
+        c.wait_for_workers(2, timeout=60)
+        yield c
+
+
+def _serial(m, X, chunk, **kw):
+    parts = [pe.emjm(m, X[a:a + chunk], return_cond=True, **kw)
+             for a in range(0, len(X), chunk)]
+    return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
+
+
+def test_cluster_emjm_is_identical_to_serial(pkmt5, client):
+    X = workspace.sample(pkmt5, 1100, seed=3)          # 1100 = 4 chunks of 300 and a tail
+    J, cond = pe.emjm(pkmt5, X, client=client, chunk=300, return_cond=True)
+    Js, cs = _serial(pkmt5, X, 300)
+    np.testing.assert_array_equal(J, Js)
+    np.testing.assert_array_equal(cond, cs)
+    # and it is the EMJM: one unchunked call agrees to the IK's convergence
+    scale = np.abs(Js).max()
+    assert np.abs(J - pe.emjm(pkmt5, X)).max() < 1e-8 * scale
+    # the nominal IK given: sliced per chunk; a float32 out= array filled as chunks arrive
+    ik = pe.solve_ik(pkmt5, X)
+    out = np.empty((1100, 6, pkmt5.n_errors), np.float32)
+    r = pe.emjm(pkmt5, X, ik=ik, client=client, chunk=300, out=out)
+    assert r is out
+    want = np.concatenate([pe.emjm(pkmt5, X[a:a + 300], ik=_ik_slice(ik, a, a + 300))
+                           for a in range(0, 1100, 300)])
+    np.testing.assert_array_equal(out, want.astype(np.float32))
+    # batch shapes: a single pose and a (2, 3) grid
+    np.testing.assert_array_equal(pe.emjm(pkmt5, X[5], client=client), pe.emjm(pkmt5, X[5]))
+    Xg = X[:6].reshape(2, 3, -1)
+    assert pe.emjm(pkmt5, Xg, client=client, chunk=4).shape == (2, 3, 6, pkmt5.n_errors)
+
+
+def _ik_slice(ik, a, b):
+    return dataclasses.replace(ik, X=ik.X[a:b], T_ee=ik.T_ee[a:b], q=ik.q[a:b],
+                               residual=ik.residual[a:b])
+
+
+def test_cluster_errors_keep_their_type_and_whole_sample_indices(pkmt5, client):
+    X = workspace.sample(pkmt5, 40, seed=1)
+    X[27, 2] = -2000.0                                 # outside W, in the second chunk
+    with pytest.raises(UnreachablePoseError) as ei:
+        pe.emjm(pkmt5, X, client=client, chunk=16)
+    assert list(ei.value.indices) == [27]
+    assert str(ei.value).startswith("poses 16..31:") and "z = -2000" in str(ei.value)
+
+
+def test_map_chunks_threads_and_cluster_agree_in_order(client):
+    X = np.arange(103.0)
+    f = np.cumsum                                      # depends on the chunk's contents
+    want = [(a, np.cumsum(X[a:a + 10])) for a in range(0, 103, 10)]
+    for kw in ({}, {"workers": 3}, {"client": client}):
+        got = list(execution.map_chunks(f, X, 10, **kw))
+        assert [a for a, _ in got] == [a for a, _ in want], kw
+        for (_, g), (_, w) in zip(got, want):
+            np.testing.assert_array_equal(g, w)
+    # shared arguments go to every call; a bounded window still yields everything
+    got = list(execution.map_items(np.multiply, range(7), client=client, shared=(3,),
+                                   window=2))
+    assert got == [3 * i for i in range(7)]
+    with pytest.raises(InputError, match="chunk"):
+        list(execution.map_chunks(f, X, 0))
+
+
+def test_bad_scheduler_addresses_are_one_line_user_errors(tmp_path):
+    for addr, why in (("tcp://127.0.0.1:1", "cannot connect"), ("nonsense", "port"),
+                      ("foo://x:1", "scheme")):
+        with pytest.raises(InputError, match=why):
+            with execution.get_client(addr):
+                pass
+    r = CliRunner().invoke(app, ["emjm", "pkmt5", "--samples", "8", "--out",
+                                 str(tmp_path / "J.nc"), "--scheduler", "tcp://127.0.0.1:1"])
+    assert r.exit_code == 2 and "error: --scheduler" in r.output, r.output
+    assert "Traceback" not in r.output and not (tmp_path / "J.nc").exists()
+    with execution.get_client(None) as c:
+        assert c is None
+
+
+def test_emjm_command_on_a_local_cluster_writes_the_serial_file(tmp_path):
+    args = ["emjm", "pkmt5", "--samples", "700", "--chunk", "256", "--seed", "4"]
+    r1 = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "serial.nc")])
+    r2 = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "dask.nc"),
+                                  "--scheduler", "local", "--workers", "2"])
+    assert r1.exit_code == 0 and r2.exit_code == 0, r1.output + r2.output
+    with xr.open_dataset(tmp_path / "serial.nc", engine="h5netcdf") as a, \
+            xr.open_dataset(tmp_path / "dask.nc", engine="h5netcdf") as b:
+        assert a.J.shape == (700, 6, 51)
+        np.testing.assert_array_equal(a.J.values, b.J.values)
+        np.testing.assert_array_equal(a.cond.values, b.cond.values)
+        np.testing.assert_array_equal(a.X.values, b.X.values)
