@@ -121,3 +121,17 @@ def test_emjm_command_on_a_local_cluster_writes_the_serial_file(tmp_path):
         np.testing.assert_array_equal(a.J.values, b.J.values)
         np.testing.assert_array_equal(a.cond.values, b.cond.values)
         np.testing.assert_array_equal(a.X.values, b.X.values)
+
+
+def test_study_sends_its_sample_emjm_to_the_cluster(pkmt5, client, tmp_path):
+    from pkmerror import study
+    kw = dict(n_samples=64, monte_carlo=5, validate_poses=0, grid=(3, 3))
+    a = study.run_study(pkmt5, **kw)
+    b = study.run_study(pkmt5, client=client, **kw)
+    np.testing.assert_array_equal(a.J, b.J)
+    np.testing.assert_array_equal(a.cond, b.cond)
+    # the analyze command parses --scheduler: an unreachable one is a one-line user error
+    r = CliRunner().invoke(app, ["analyze", "pkmt5", "--out", str(tmp_path / "rep"),
+                                 "--samples", "8", "--scheduler", "tcp://127.0.0.1:1"])
+    assert r.exit_code == 2 and "error: --scheduler" in r.output, r.output
+    assert not (tmp_path / "rep").exists()
