@@ -33,14 +33,16 @@ def _figure(ds, path: Path) -> None:
     fig_v = ds.dp_max_mean.values
     status = ds.status.values.astype(str)
     best = int(ds.attrs["best"])
-    shape = list(ds.attrs["grid_shape"])
+    shape = [int(k) for k in np.atleast_1d(ds.attrs["grid_shape"])]   # a scalar after netCDF
     label = "mean over draws of max over W of |dp| (mm)"
     fig, ax = plt.subplots(figsize=(7.2, 5.4), constrained_layout=True)
     if len(names) == 2:
         a = np.unique(ds.value.values[:, 0])
         b = np.unique(ds.value.values[:, 1])
-        Z = np.ma.masked_invalid(fig_v.reshape(shape))
         S = status.reshape(shape)
+        V = fig_v.reshape(shape)
+        # colour only fully evaluated designs: a partial-reach figure covers less of W
+        Z = np.ma.masked_where((S != "ok") | ~np.isfinite(V), V)
         ea, eb = _edges(a), _edges(b)
         im = ax.pcolormesh(eb, ea, Z, cmap="viridis", shading="flat")
         fig.colorbar(im, ax=ax, label=label)
@@ -50,10 +52,13 @@ def _figure(ds, path: Path) -> None:
                 cx, cy = 0.5 * (eb[j] + eb[j + 1]), 0.5 * (ea[i] + ea[i + 1])
                 if S[i, j] != "ok":
                     ax.add_patch(Rectangle((eb[j], ea[i]), eb[j + 1] - eb[j],
-                                           ea[i + 1] - ea[i], fill=False, hatch="xx",
-                                           edgecolor="0.4", linewidth=0))
-                    ax.text(cx, cy, _short(S[i, j]), ha="center", va="center", fontsize=7,
-                            color="0.1")
+                                           ea[i + 1] - ea[i], facecolor="0.92", hatch="xx",
+                                           edgecolor="0.6", linewidth=0))
+                    txt = _short(S[i, j])
+                    if np.isfinite(V[i, j]):
+                        txt += f"\n({V[i, j]:.3g} mm over\nthe reached poses)"
+                    ax.text(cx, cy, txt, ha="center", va="center", fontsize=7, color="0.1",
+                            bbox={"facecolor": "w", "edgecolor": "none", "alpha": 0.8})
                 elif np.isfinite(Z[i, j]):
                     # dark text on the bright half of the colour map
                     ax.text(cx, cy, f"{Z[i, j]:.3g}", ha="center", va="center", fontsize=7,
@@ -73,8 +78,11 @@ def _figure(ds, path: Path) -> None:
                     label="does not reach W (reached poses only)")
         bad = ~ok & ~part
         if bad.any():
-            ax.plot(x[bad], np.zeros(bad.sum()), "x", color="C3",
-                    label="does not assemble / failed")
+            # at the foot of the axes, not at 0 mm: they have no figure at all
+            from matplotlib.transforms import blended_transform_factory
+            tr = blended_transform_factory(ax.transData, ax.transAxes)
+            ax.plot(x[bad], np.full(bad.sum(), 0.04), "x", ms=9, color="C3", transform=tr,
+                    label="does not assemble / failed (no figure)")
         if best >= 0:
             ax.plot(x[best], fig_v[best], "*", ms=16, mfc="none", mec="r", label="best")
         ax.set_ylabel(label)
