@@ -154,7 +154,7 @@ def _summary(ds, rows, command: str) -> str:
     best = int(ds.attrs["best"])
     if best >= 0:
         r = rows[best]
-        lines += [f"**Best design** {best}: " + ", ".join(f"{n} = {r[n]}" for n in names) +
+        lines += [f"**Best design** (least Monte Carlo worst |dp|) {best}: " + ", ".join(f"{n} = {r[n]}" for n in names) +
                   f"; Monte Carlo worst |dp| {r['mc_dp_max_mean_mm']} mm (mean over draws "
                   f"of the max over W), cond(J_x) max {r['cond_max']}, top errors "
                   f"{', '.join(r[f'top{k + 1}'] for k in range(_TOP))}.", ""]
@@ -167,12 +167,12 @@ def _summary(ds, rows, command: str) -> str:
     else:
         lines += ["No design was fully evaluated; see the status and reason columns.", ""]
     head = ["design", *names, "status", "reach", "cond max", "MC max \\|dp\\| (mm)",
-            "top error"]
+            "MC max \\|dθ\\| (deg)", "top error"]
     lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         lines.append("| " + " | ".join([str(r["design"]), *(r[n] for n in names), r["status"],
                                         r["reach"], r["cond_max"], r["mc_dp_max_mean_mm"],
-                                        r["top1"]]) + " |")
+                                        r["mc_dth_max_mean_deg"], r["top1"]]) + " |")
     return "\n".join(lines) + "\n"
 
 
