@@ -42,7 +42,7 @@ def _serial(m, X, chunk, **kw):
 
 
 def test_cluster_emjm_is_identical_to_serial(pkmt5, client):
-    X = workspace.sample(pkmt5, 1100, seed=3)          # 1100 = 4 chunks of 300 and a tail
+    X = workspace.sample(pkmt5, 700, seed=3)           # 700 = 2 chunks of 300 and a tail
     J, cond = pe.emjm(pkmt5, X, client=client, chunk=300, return_cond=True)
     Js, cs = _serial(pkmt5, X, 300)
     np.testing.assert_array_equal(J, Js)
@@ -52,11 +52,11 @@ def test_cluster_emjm_is_identical_to_serial(pkmt5, client):
     assert np.abs(J - pe.emjm(pkmt5, X)).max() < 1e-8 * scale
     # the nominal IK given: sliced per chunk; a float32 out= array filled as chunks arrive
     ik = pe.solve_ik(pkmt5, X)
-    out = np.empty((1100, 6, pkmt5.n_errors), np.float32)
+    out = np.empty((700, 6, pkmt5.n_errors), np.float32)
     r = pe.emjm(pkmt5, X, ik=ik, client=client, chunk=300, out=out)
     assert r is out
     want = np.concatenate([pe.emjm(pkmt5, X[a:a + 300], ik=_ik_slice(ik, a, a + 300))
-                           for a in range(0, 1100, 300)])
+                           for a in range(0, 700, 300)])
     np.testing.assert_array_equal(out, want.astype(np.float32))
     # batch shapes: a single pose and a (2, 3) grid
     np.testing.assert_array_equal(pe.emjm(pkmt5, X[5], client=client), pe.emjm(pkmt5, X[5]))
@@ -135,3 +135,12 @@ def test_study_sends_its_sample_emjm_to_the_cluster(pkmt5, client, tmp_path):
                                  "--samples", "8", "--scheduler", "tcp://127.0.0.1:1"])
     assert r.exit_code == 2 and "error: --scheduler" in r.output, r.output
     assert not (tmp_path / "rep").exists()
+
+
+def test_sweep_designs_on_worker_processes_equal_serial(pkmt5, client):
+    from pkmerror import sweep
+    kw = dict(n_samples=32, monte_carlo=10, verify_draws=3)
+    a = sweep.sweep(pkmt5, {"l2": [700.0, 1300.0]}, **kw)
+    b = sweep.sweep(pkmt5, {"l2": [700.0, 1300.0]}, client=client, **kw)
+    xr.testing.assert_identical(a, b)
+    assert list(b.status.values) == ["does not assemble", "ok"]

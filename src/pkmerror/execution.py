@@ -154,8 +154,9 @@ def _scatter(client, obj):
         per = {}
     f = per.get(client.id)
     if f is None or f.status != "finished":
-        # hash=False: no tokenizing of the model; broadcast: every worker holds a copy
-        f = per[client.id] = client.scatter(obj, broadcast=True, hash=False)
+        # hash=False: no tokenizing of the model; broadcast: every worker holds a copy; in
+        # a list, so that a dict or list is sent whole (scatter splits collections)
+        f = per[client.id] = client.scatter([obj], broadcast=True, hash=False)[0]
     return f
 
 

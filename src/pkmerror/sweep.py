@@ -273,7 +273,7 @@ def evaluate_design(m0: Model, overrides: Mapping[str, float], *, n_samples: int
     return res
 
 
-def verify_design(m0: Model, overrides: Mapping[str, float], X: np.ndarray, *,
+def verify_design(m0: Model, X: np.ndarray, *, overrides: Mapping[str, float],
                   draws: int = 20, seed: int = 0, tolerances=None) -> dict:
     """Exact Monte Carlo of one design at poses X (V, n_task): the first ``draws`` error
     vectors of the sweep's stream, solved by exact FK of the machine with errors (driven
@@ -382,9 +382,10 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
     if best >= 0 and verify_poses > 0 and verify_draws > 0 and \
             results[best]["worst_X"] is not None:
         Xv = results[best]["worst_X"]
-        vkw = {"draws": int(verify_draws), "seed": int(seed), "tolerances": tolerances}
-        (ver,) = list(execution.map_items(verify_design, [Xv], client=client,
-                                          shared=(m, items[best]), kwargs=vkw))
+        vkw = {"overrides": items[best], "draws": int(verify_draws), "seed": int(seed),
+               "tolerances": tolerances}
+        (ver,) = list(execution.map_items(verify_design, [Xv], client=client, shared=(m,),
+                                          kwargs=vkw))
         data["verify_X"] = (("verify_pose", "task"), Xv,
                             {"long_name": "the best design's worst poses", "units": "mm / rad"})
         data["verify_dp_linear"] = (("verify_draw", "verify_pose"), ver["dp_linear"],
