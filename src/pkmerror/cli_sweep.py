@@ -179,7 +179,7 @@ def _summary(ds, rows, command: str) -> str:
 @app.command("sweep")
 def sweep_cmd(model: str,
               param: List[str] = typer.Option([], "--param", help="NAME=START:STOP:COUNT, "
-                                              "NAME=V1,V2,... or NAME=VALUE; NAME[i] for a "
+                                              "NAME=V1,V2,... or NAME=VALUE; NAME\\[i] for a "
                                               "component of a vector parameter; model units "
                                               "(mm, rad; 10deg for degrees); repeatable, "
                                               "designs are the product"),

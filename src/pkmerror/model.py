@@ -281,6 +281,11 @@ class Model:
         """The same mechanism with another error set: "named" or "complete"."""
         return _build(self.raw, self.source, error_set)
 
+    def __repr__(self) -> str:
+        return (f"Model({self.name!r}, limbs={[l.name for l in self.limbs]}, "
+                f"joints={self.n_joints}, actuators={self.n_actuators}, "
+                f"errors={self.n_errors} [{self.error_set}])")
+
     def with_parameters(self, **values) -> "Model":
         """The same model file with some ``[parameters]`` replaced, rebuilt from scratch.
 
@@ -304,11 +309,6 @@ class Model:
                 a = np.asarray(v, dtype=float)
                 params[k] = a.tolist() if a.ndim else float(a)
         return _build(raw, self.source, self.error_set)
-
-    def __repr__(self) -> str:
-        return (f"Model({self.name!r}, limbs={[l.name for l in self.limbs]}, "
-                f"joints={self.n_joints}, actuators={self.n_actuators}, "
-                f"errors={self.n_errors} [{self.error_set}])")
 
 
 # --------------------------------------------------------------------------- loading
