@@ -129,6 +129,9 @@ def map_items(fn: Callable, items: Sequence, *, client=None, workers: int = 1,
     pending = deque()
     try:
         for i, item in enumerate(items):
+            if _nbytes(item) > _BIG:
+                # straight to a worker, not through the scheduler inside the task
+                item = client.scatter([item], hash=False)[0]
             # earlier items first, so that results come back in the order they are yielded
             pending.append(client.submit(_guarded, fn, item, kwargs, *remote, pure=False,
                                          priority=-i))
@@ -139,6 +142,22 @@ def map_items(fn: Callable, items: Sequence, *, client=None, workers: int = 1,
     finally:
         if pending:
             client.cancel(list(pending))
+
+
+_BIG = 1 << 20          # bytes of an item beyond which it is scattered, not embedded
+
+
+def _nbytes(obj) -> int:
+    """Bytes of the arrays in an item (arrays, tuples / lists / dicts, dataclasses)."""
+    if isinstance(obj, np.ndarray):
+        return obj.nbytes
+    if isinstance(obj, (tuple, list)):
+        return sum(_nbytes(o) for o in obj)
+    if isinstance(obj, dict):
+        return sum(_nbytes(o) for o in obj.values())
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return sum(_nbytes(getattr(obj, f.name)) for f in dataclasses.fields(obj))
+    return 0
 
 
 # model -> {client id: future of its copy on the cluster}. Reusing the future keeps one
