@@ -223,22 +223,25 @@ def _slice(obj, a: int, b: int, N: int):
     return obj
 
 
-def _emjm_piece(m, piece, **kw):
+def _emjm_piece(m, piece, dtype=None, **kw):
     from .errormodel import emjm
     Xc, ikc = piece
-    return emjm(m, Xc, ik=ikc, return_cond=True, **kw)
+    J, cond = emjm(m, Xc, ik=ikc, return_cond=True, **kw)
+    return (J if dtype is None else J.astype(dtype)), cond
 
 
-def emjm_chunks(m, X, *, chunk: int, client=None, workers: int = 1, ik=None,
+def emjm_chunks(m, X, *, chunk: int, client=None, workers: int = 1, ik=None, dtype=None,
                 **kw) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
     """Yield ``(start, J, cond)`` for the chunks of a flat pose batch ``X`` (N, n_task), in
     order: ``errormodel.emjm(m, X[start:start+chunk], ik=<those poses of ik>,
-    return_cond=True, **kw)``.
+    return_cond=True, **kw)``, J cast to ``dtype`` where computed (float32 halves what a
+    cluster sends back).
 
     Without a client each chunk runs here with emjm's own ``workers`` processes; with one,
     the chunks run on the cluster (the model sent once) and stream back in order.
     """
     chunk = check_chunk(chunk)
+    kw["dtype"] = dtype
     X = np.asarray(X, dtype=float)
     N = X.shape[0]
     pieces = [(X[a:a + chunk], _slice(ik, a, min(N, a + chunk), N))
