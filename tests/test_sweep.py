@@ -147,6 +147,7 @@ def test_one_parameter_line_plot(three, tmp_path):
     (["--param", "l2=1:2"], "START:STOP:COUNT"),
     (["--param", "l2=1300", "--samples", "0"], "--samples must be >= 1"),
     (["--param", "l2=1300", "--tolerance", "nope=1"], "nope"),
+    (["--param", "l2=1300", "--scheduler", "tcp://127.0.0.1:1"], "cannot connect"),
 ])
 def test_sweep_command_user_errors(tmp_path, args, msg):
     r = CliRunner().invoke(app, ["sweep", "pkmt5", "--out", str(tmp_path / "o"), *args])

@@ -252,6 +252,8 @@ def sweep_cmd(model: str,
                    + (f", reach {float(r['reach']):.3f}" if r["reach"] else "")
                    + (f", {fig}" if fig else "") + (f"; {r['reason']}" if r["reason"] else "")
                    + (" [best]" if r["design"] == best else ""))
+    if best < 0:
+        typer.echo("no design was fully evaluated: see the status and reason of each")
     if "verify_dp_max_exact" in ds.attrs:
         typer.echo(f"best design {best}: exact FK at its worst poses "
                    f"{ds.attrs['verify_dp_max_exact']:.4g} mm, linear "
