@@ -1,6 +1,5 @@
 """Design sweeps: parameter overrides, every design reported, the exact check of the best."""
 import csv
-import os
 
 import numpy as np
 import pytest

@@ -319,7 +319,8 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
     (position, orientation), ``verify_draw``, ``verify_pose``, ``task``. Variables:
     ``value`` (design, param); ``status`` and ``reason`` (design); the figures of the
     module notes (design; units in attrs); ``share_mean`` (design, error, output) and
-    ``rank_score`` (design, error) of the variance shares; and for the best design
+    ``rank_score`` (design, error) of the variance shares; ``tolerance`` (error, mm / rad);
+    and for the best design
     ``verify_X`` (verify_pose, task), ``verify_dp_linear`` / ``verify_dp_exact``
     (verify_draw, verify_pose, mm). ``attrs["best"]`` is the best design's index (-1:
     none fully evaluated); ``attrs["grid_shape"]`` the number of values per parameter.
@@ -334,7 +335,7 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
                              (verify_draws, "verify_draws", 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise InputError(f"{what} must be an integer >= {low}, got {value!r}")
-    resolve_tolerances(m.error_names, m.error_kinds, tolerances)   # bad names: now, not later
+    sigma = resolve_tolerances(m.error_names, m.error_kinds, tolerances)   # bad names: now
     names, grid = design_grid(m, params)
     D = grid.shape[0]
     items = [dict(zip(names, row)) for row in grid]
@@ -369,6 +370,8 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
                                         "share", "units": "1"})
     data["rank_score"] = (("design", "error"), np.stack([r["rank_score"] for r in results]),
                           {"long_name": "max(position, orientation) share score"})
+    data["tolerance"] = ("error", sigma, {"long_name": "tolerance sigma of every design",
+                                          "units": "mm (length) / rad (angle)"})
     attrs = {"model": m.name, "source": m.source, "parameters": ", ".join(names),
              "units": ", ".join(f"{n}: {parameter_unit(m, n)}" for n in names),
              "grid_shape": [int(np.atleast_1d(np.asarray(params[n], dtype=float)).size)
