@@ -223,6 +223,14 @@ def _slice(obj, a: int, b: int, N: int):
     return obj
 
 
+def _ik_pieces(ik, N: int, chunk: int) -> list:
+    """The IK solution cut into chunks; None for each chunk if it cannot be cut (it is
+    not a dataclass of per-pose arrays): the workers then solve the IK of their poses."""
+    if ik is None or not (dataclasses.is_dataclass(ik) and not isinstance(ik, type)):
+        return [None] * len(range(0, N, chunk))
+    return [_slice(ik, a, min(N, a + chunk), N) for a in range(0, N, chunk)]
+
+
 def _emjm_piece(m, piece, dtype=None, **kw):
     from .errormodel import emjm
     Xc, ikc = piece
@@ -244,8 +252,7 @@ def emjm_chunks(m, X, *, chunk: int, client=None, workers: int = 1, ik=None, dty
     kw["dtype"] = dtype
     X = np.asarray(X, dtype=float)
     N = X.shape[0]
-    pieces = [(X[a:a + chunk], _slice(ik, a, min(N, a + chunk), N))
-              for a in range(0, N, chunk)]
+    pieces = list(zip([X[a:a + chunk] for a in range(0, N, chunk)], _ik_pieces(ik, N, chunk)))
     if client is None:
         kw["workers"] = workers
     else:
