@@ -132,8 +132,9 @@ def study_tolerances(m: Model, tolerances=None) -> np.ndarray:
 def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: int = 10,
               tolerances=None, monte_carlo: int = 200, factor: float = 0.1,
               validate_poses: int = 10, grid=(41, 31),
-              progress: Callable[[str, float], None] | None = None) -> Study:
-    """Run every analysis on model ``m``. ``progress(message, fraction)`` is told as it goes."""
+              progress: Callable[[str, float], None] | None = None, client=None) -> Study:
+    """Run every analysis on model ``m``. ``progress(message, fraction)`` is told as it goes.
+    ``client``: a ``distributed.Client`` the sample's EMJM is computed on."""
     import time
 
     if kappa is not None:
@@ -148,7 +149,7 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
     X = workspace.sample(m, n_samples, "sobol", seed)
     ik = kinematics.solve_ik(m, X)
     say("error mapping Jacobian over the sample", 0.25)
-    J, cond = errormodel.emjm(m, X, ik=ik, return_cond=True)
+    J, cond = errormodel.emjm(m, X, ik=ik, return_cond=True, client=client)
     t["emjm"] = time.perf_counter() - t0
     say("sensitivity indices", 0.40)
     # drop: on a symmetric machine a seed panel's all-+1 baseline can cancel at every pose
