@@ -32,7 +32,7 @@ except ImportError:                # pragma: no cover - older typer uses click i
     from click import exceptions as _cx
     from click.exceptions import Abort as _Abort
 
-from . import __version__, errormodel, kinematics
+from . import __version__, errormodel, execution, kinematics
 from .errors import InputError, PkmError
 from .model import load_model
 
@@ -459,6 +459,9 @@ def analyze(model: str = MODEL_ARG,
                                                            "tolerances.toml (pkmerror "
                                                            "allocate); --tolerance items "
                                                            "override it"),
+            scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask "
+                                                    "scheduler ADDRESS, or 'local' for a "
+                                                    "LocalCluster: the sample's EMJM runs there"),
             force: bool = typer.Option(False, "--force", help="write into a non-empty folder "
                                        "pkmerror did not write (its files are never deleted)")):
     """The whole study: sensitivity, accuracy design, virtual assembly, report.html."""
@@ -487,7 +490,8 @@ def analyze(model: str = MODEL_ARG,
         _check_size("--validate-poses", validate_poses,
                     memory=ANALYZE_MEMORY_FACTOR * per_pose * samples
                     + VALIDATE_MEMORY_FACTOR * per_pose * validate_poses)
-        with outputs.output_dir(out, force=force) as tmp, _progress() as prog:
+        with outputs.output_dir(out, force=force) as tmp, \
+                execution.get_client(scheduler) as client, _progress() as prog:
             task = prog.add_task("starting", total=100)
 
             def say(msg, frac):
@@ -496,7 +500,7 @@ def analyze(model: str = MODEL_ARG,
 
             st = study.run_study(m, n_samples=samples, seed=seed, kappa=kappa, top=top,
                                  monte_carlo=monte_carlo, validate_poses=validate_poses,
-                                 tolerances=tolerances, progress=say)
+                                 tolerances=tolerances, progress=say, client=client)
             prog.update(task, description="writing the report")
             report.write_report(st, out, command=command, tmp=tmp)
     except PkmError as exc:
@@ -528,6 +532,10 @@ def emjm_cmd(model: str = MODEL_ARG,
              float32: bool = typer.Option(False, "--float32", help="store J as float32"),
              workers: int = typer.Option(1, "--workers", help="processes (>= 1)"),
              chunk: int = typer.Option(50000, "--chunk", help="poses per block (>= 1)"),
+             scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask "
+                                                     "scheduler ADDRESS, or 'local' for a "
+                                                     "LocalCluster of --workers processes: "
+                                                     "the blocks run there"),
              force: bool = typer.Option(False, "--force", help="replace an existing file "
                                         "pkmerror did not write")):
     """The EMJM over a dense workspace sample, streamed into a netCDF file in blocks.
@@ -565,7 +573,8 @@ def emjm_cmd(model: str = MODEL_ARG,
         with outputs.output_file(out, force=force, suffix=".nc",
                                  recognise=_is_pkmerror_nc) as tmp:
             X = workspace.sample(m, samples, sampler, seed)
-            with h5netcdf.File(tmp, "w") as f, _progress() as prog:
+            with h5netcdf.File(tmp, "w") as f, _progress() as prog, \
+                    execution.get_client(scheduler, workers if workers > 1 else None) as client:
                 f.dimensions = {"pose": N, "component": 6, "error": n, "task": k}
                 strs = h5py.string_dtype()
                 for name, dim, vals in (
@@ -587,10 +596,10 @@ def emjm_cmd(model: str = MODEL_ARG,
                 xv[:] = X
                 cv = f.create_variable("cond", ("pose",), dtype="f8")
                 task = prog.add_task(f"EMJM of {m.name}", total=N)
-                for s0 in range(0, N, blk):
+                for s0, Jc, c in execution.emjm_chunks(m, X, chunk=blk, client=client,
+                                                       workers=workers, on_singular="flag",
+                                                       dtype="f4" if float32 else None):
                     Xc = X[s0:s0 + blk]
-                    Jc, c = errormodel.emjm(m, Xc, on_singular="flag", return_cond=True,
-                                            workers=workers)
                     J[s0:s0 + len(Xc)] = Jc
                     cv[s0:s0 + len(Xc)] = c
                     singular += int(np.sum(c > errormodel.SINGULAR_COND))
