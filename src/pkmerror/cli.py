@@ -632,18 +632,25 @@ def _tolerances(m, items: List[str]):
 
 
 def _summary(st) -> None:
-    from .report import accuracy_rows
+    """The headline first (Monte Carlo, with 95 % intervals, ties and warnings), then the
+    seed's deterministic all-+tolerance scenarios, labelled as such, and the assembly."""
+    from .report import accuracy_rows, headline_lines
+    console.print("headline (Monte Carlo: errors uniform in ±tolerance, random signs; "
+                  "95 % interval over draws):")
+    for line in headline_lines(st):
+        console.print("  " + line)
     for cls in ("variance", "seed"):
-        ds = {"variance": st.variance, "seed": st.seed}[cls]
-        vital = [str(e) for e, l in zip(ds["error"].values, ds["label"].values) if l == "vital"]
-        console.print(f"{cls} ranking vital: {', '.join(vital)}")
-        t = Table(title=f"accuracy design, {cls} classification (improvement vs baseline, %)")
+        console.print(f"the seed's convention (every error at +tolerance), {cls} "
+                      f"classification: max / mean over W, improvement vs its baseline:")
+        t = Table()
         for c in ("scenario", "map", "max", "mean", "impr. max %", "impr. mean %"):
             t.add_column(c, justify="right")
         for r in accuracy_rows(st.accuracy[cls]):
             if r["map"] in ("dp_norm", "dth_norm"):
-                t.add_row(r["scenario"], r["map"], f"{r['max']:.4g}", f"{r['mean']:.4g}",
-                          f"{r['improvement_max_%']:.2f}", f"{r['improvement_mean_%']:.2f}")
+                unit = "mm" if r["map"] == "dp_norm" else "rad"
+                t.add_row(r["scenario"], f"{r['map']} ({unit})", f"{r['max']:.4g}",
+                          f"{r['mean']:.4g}", f"{r['improvement_max_%']:.2f}",
+                          f"{r['improvement_mean_%']:.2f}")
         _print_table(t)
     t = Table(title="virtual assembly at home: exact FK (linear prediction)")
     for c in ("ranking", "errors", "|dp| mm", "|dθ| rad"):

@@ -19,7 +19,7 @@ from typing import List, Optional, Tuple
 import numpy as np
 import typer
 
-from .cli import _fail, _progress, app, console
+from .cli import _fail, _print_table, _progress, app, console
 from .errors import InputError, PkmError
 
 _NUM = r"([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)"
@@ -313,7 +313,7 @@ def _print(ds, rows, out: Path) -> None:
     for r in rows:
         t.add_row(r["error"], f"{r['tolerance']:.4g}", r["unit"], f"{r['multiple']:.3g}",
                   f"{r['cost']:.4g}", r["bound"])
-    console.print(t)
+    _print_table(t)
     p = lambda s: console.print(s, soft_wrap=True, markup=False, highlight=False)
     for r in _scheme_rows(ds):
         p(f"{r['design']}: cost {r['cost']:.5g}, min verified fraction "

@@ -8,15 +8,10 @@ from __future__ import annotations
 import base64
 import csv
 import html
-import os
-import shutil
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-
-from .errors import InputError
 
 __all__ = ["write_report", "figure_ssi", "figure_variance", "figure_maps",
            "figure_comparison", "figure_mechanism"]

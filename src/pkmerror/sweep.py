@@ -8,7 +8,7 @@ and hooks follow) and evaluates it on a Sobol sample of its workspace W:
 
 - **reach**: the fraction of the sample where IK converges and J_x is not singular;
 - **condition number** of the dimensionless J_x: median and max over the reached poses;
-- **variance shares** (tolerance-weighted, method.md 2b) of every error, and its ranking;
+- **variance shares** (tolerance-weighted, docs/method.md section 2b) of every error, and its ranking;
 - **Monte Carlo pose error** under the tolerances: K error vectors drawn uniformly in
   +-sigma_i (the same draws for every design, so designs differ by design, not by
   sampling noise), pushed through the linear model dX = J dg; per draw the max and mean of
