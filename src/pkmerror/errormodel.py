@@ -1,6 +1,6 @@
 """The error mapping Jacobian (EMJM) by screw theory, and its two cross-checks.
 
-For every limb (method.md section 1) the linearized closures read
+For every limb (docs: the method, section 1) the linearized closures read
 
     A dX + P dq_p + Q dq_a + E dg = 0,
 
@@ -18,8 +18,8 @@ are simply more closures of the same limb.
   orthogonal projector onto that null space (``A^T N A dX = -A^T N E dg`` summed over the
   limbs), in the compiled kernels of :mod:`pkmerror.kernels`, the IK fused in per pose. It
   is the screw route's least squares in the same weighted metric: the same J.
-- **Loop linearization** (:func:`emjm_implicit`): the implicit function theorem on the very
-  residuals that exact FK solves, all limbs at once. A third, independent derivation.
+- **Loop linearization** (:func:`emjm_implicit`): the implicit function theorem on the
+  residuals exact FK solves, all limbs at once: a third, independent derivation.
 
 Units: J rows (dp_x, dp_y, dp_z, dth_x, dth_y, dth_z); mm/mm, mm/rad, rad/mm, rad/rad.
 """
@@ -108,7 +108,7 @@ def limb_equations(m: Model, frames, pre, ref, li: int):
 
 def _weights(m: Model, rows: int) -> np.ndarray:
     # rotation rows are scaled by a length so that mm and rad rows weigh alike
-    return np.tile([1.0, 1.0, 1.0, m.length_scale, m.length_scale, m.length_scale], rows // 6)
+    return np.tile([1.0, 1.0, 1.0] + [m.length_scale] * 3, rows // 6)
 
 
 def _nominal(m: Model, X, ik):
@@ -153,8 +153,7 @@ def emjm_full(m: Model, X, route: str = "screw", ik=None, on_singular: str = "ra
     Xf, shape, ik, frames, pre, ref = _nominal(m, X, ik)
     N, n = Xf.shape[0], m.n_errors
     act_pos = {j: i for i, j in enumerate(m.actuated)}
-    Jx_rows, Jg_rows, Jq_rows, cons_rows = [], [], [], []
-    wrenches, kinds = [], []
+    Jx_rows, Jg_rows, Jq_rows, cons_rows, wrenches, kinds = [], [], [], [], [], []
     for li, (closures, passive, active, errs) in enumerate(_limb_layout(m)):
         A, P, Q, E = limb_equations(m, frames, pre, ref, li)
         w = _weights(m, A.shape[1])
@@ -168,34 +167,26 @@ def emjm_full(m: Model, X, route: str = "screw", ik=None, on_singular: str = "ra
         Z = Y @ Ub                                      # rotate the basis: wrenches first
         Zw, Zc = Z[..., :r], Z[..., r:]
         ZwT = np.swapaxes(Zw, -1, -2)
-        jx = ZwT @ A
         # split active from constraint wrenches: constraint ones are reciprocal to Q too
+        rq = 0
         if Q.shape[-1]:
             Uq, sq, _ = np.linalg.svd(ZwT @ Q, full_matrices=True)
             rq = int(np.median(np.sum(sq > tol * np.maximum(sq[..., :1], 1e-300), axis=-1)))
-            Zw = Zw @ Uq
-            ZwT = np.swapaxes(Zw, -1, -2)
-            jx = ZwT @ A
-            kinds.append(["active"] * rq + ["constraint"] * (r - rq))
-        else:
-            kinds.append(["constraint"] * r)
+            ZwT = np.swapaxes(Zw @ Uq, -1, -2)
+        kinds.append(["active"] * rq + ["constraint"] * (r - rq))
+        jx = ZwT @ A
         jg = np.zeros((N, r, n))
         jg[..., errs] = -(ZwT @ E)
         jq = np.zeros((N, r, m.n_actuators))
         if active:
             jq[..., [act_pos[j] for j in active]] = -(ZwT @ Q)
-        Jx_rows.append(jx)
-        Jg_rows.append(jg)
-        Jq_rows.append(jq)
-        # W = (f, m) at O' in physical units: undo the row weights on the EE part
-        wrenches.append(np.swapaxes(jx, -1, -2))
+        Jx_rows.append(jx), Jg_rows.append(jg), Jq_rows.append(jq)
+        wrenches.append(np.swapaxes(jx, -1, -2))          # W = (f, m) at O'
         if Zc.shape[-1]:
             c = np.zeros((N, Zc.shape[-1], n))
             c[..., errs] = np.swapaxes(Zc, -1, -2) @ E
             cons_rows.append(c)
-    Jx = np.concatenate(Jx_rows, axis=1)
-    Jg = np.concatenate(Jg_rows, axis=1)
-    Jq = np.concatenate(Jq_rows, axis=1)
+    Jx, Jg, Jq = (np.concatenate(rows, axis=1) for rows in (Jx_rows, Jg_rows, Jq_rows))
     if Jx.shape[1] < 6:
         raise SingularPoseError(f"{m.name}: only {Jx.shape[1]} wrenches act on the EE; the EE "
                                 f"is not fully determined by the locked actuators")
@@ -217,18 +208,15 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
     """The EMJM J (..., 6, n) at task poses X (..., n_task): dX = J dg with locked actuators.
 
     ``X`` may be a :class:`~pkmerror.kinematics.Configuration` (then ``ik`` is it).
-    ``route``: "projector" (compiled kernels; with ``ik`` None the IK is solved in the same
-    pass), "screw" (SVD wrenches, :func:`emjm_full`) or "implicit" (loop-closure
-    linearization). All agree to rounding. Poses go in chunks of ``chunk``. Singular poses
-    raise :class:`SingularPoseError` (``on_singular="raise"``) or come out NaN ("flag",
-    with ``return_cond=True`` to get the condition numbers). The condition number is that
-    of the dimensionless J_x (rotation columns scaled by ``m.length_scale``); its wrench
-    rows are unit wrenches on the screw route and an orthonormal basis of each limb's
-    weighted null space on the others, so the two differ by a few percent.
-
-    ``workers``: kernel threads (None: all cores). ``out``: a C-contiguous array (..., 6,
-    n) to write J into (e.g. float32 or a memory map), returned. ``client``: a Dask
-    ``distributed`` client to compute the chunks on (:mod:`pkmerror.execution`).
+    ``route``: "projector" (the kernels; the IK fused in when ``ik`` is None), "screw"
+    (:func:`emjm_full`) or "implicit": all agree to rounding. Singular poses raise
+    :class:`SingularPoseError` (``on_singular="raise"``) or come out NaN ("flag";
+    ``return_cond=True`` also returns the condition numbers of the dimensionless J_x,
+    rotation columns scaled by ``m.length_scale``: unit-wrench rows on the screw route, an
+    orthonormal basis of each limb's weighted null space on the others, a few percent
+    apart). ``chunk``: poses a block; ``workers``: kernel threads (None: all cores);
+    ``out``: a C-contiguous (..., 6, n) array to write J into (float32, a memory map),
+    returned; ``client``: a Dask client to compute the blocks on (``pkmerror.execution``).
     """
     if client is not None:
         from .execution import emjm_on_client

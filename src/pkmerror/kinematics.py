@@ -1,20 +1,14 @@
 """Kinematics of a :class:`~pkmerror.model.Model`: frames, loop closures, IK, exact FK.
 
-Every function is batched over leading pose axes and loops only over the model's elements.
-
-- ``task_pose``: task coordinates X -> EE pose (hook, or free coordinates solved numerically).
-- ``solve_ik``: all joint values (active and passive) that close every limb on an EE pose.
-- ``inverse_kinematics``: the actuator values (closed-form hook or numerical, same numbers).
-- ``solve_fk`` / ``forward_kinematics``: exact FK of the machine with any geometric errors,
-  by Levenberg-Marquardt on the loop-closure residuals.
-- ``pose_error``: the exact (dp, dtheta) of the pose error convention.
 - ``solve``: the nominal :class:`Configuration` at task poses (the model's *data*, as in
-  Pinocchio: every joint value once, element frames on demand), which the error model reads.
+  Pinocchio: every joint value once, element frames on demand); the error model reads it.
+- ``task_pose``, ``solve_ik`` / ``inverse_kinematics`` (all joints / the actuators),
+  ``solve_fk`` / ``forward_kinematics`` (exact FK with any geometric errors), ``pose_error``.
 
-Two routes each for IK and FK: the compiled kernels (``route="kernel"``, default; see
-:mod:`pkmerror.kernels`: warm starts from a per-model grid of continuation solutions, then
-Levenberg-Marquardt per pose) and the readable numpy reference (``route="reference"``:
-continuation from home, batched Levenberg-Marquardt), which tests compare against.
+IK and FK run in the compiled kernels (``route="kernel"``, :mod:`pkmerror.kernels`: warm
+starts from a per-model grid of continuation solutions, then Levenberg-Marquardt per pose)
+or in the readable numpy reference (``route="reference"``: continuation from home, batched
+Levenberg-Marquardt on the loop-closure residuals), which tests compare against.
 
 Units: mm, rad. Twists are (v, w) at a reference point, in base axes.
 """
@@ -31,37 +25,28 @@ from .kernels import closure_terms
 from .model import BASE, EE, Model
 
 __all__ = ["task_pose", "solve", "solve_ik", "inverse_kinematics", "solve_fk",
-           "forward_kinematics", "pose_error", "element_frames", "Configuration",
-           "IKSolution", "FKSolution", "check_workspace", "solve_ik_with_errors",
-           "closure_residuals", "closure_terms", "closure_list", "joint_twist", "error_twist",
-           "as_batch", "warm_start", "home_configuration"]
-
-_UNIT = np.eye(6)
+           "forward_kinematics", "pose_error", "element_frames", "Configuration", "IKSolution",
+           "FKSolution", "check_workspace", "solve_ik_with_errors", "closure_residuals",
+           "closure_terms", "closure_list", "joint_twist", "error_twist", "as_batch",
+           "warm_start", "home_configuration"]
 
 
 # --------------------------------------------------------------------------- helpers
-def _motion(mi: int, value: np.ndarray) -> np.ndarray:
-    """Elementary motion exp(value * e_mi) (..., 4, 4) for motion index 0..5 (tx..rz)."""
-    value = np.asarray(value, dtype=float)
-    T = np.zeros(value.shape + (4, 4))
-    if mi < 3:
-        T[..., 0, 0] = T[..., 1, 1] = T[..., 2, 2] = 1.0
-        T[..., mi, 3] = value
-    else:
-        T[..., :3, :3] = screw._elementary(mi - 3, value)
-    T[..., 3, 3] = 1.0
-    return T
-
-
 def _joint_motion(kind: str, axis: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Motion (..., 4, 4) of an R (about) or P (along) joint of unit axis, value q."""
     T = np.zeros(q.shape + (4, 4))
+    T[..., 3, 3] = 1.0
     if kind == "P":
-        T[..., 0, 0] = T[..., 1, 1] = T[..., 2, 2] = 1.0
+        T[..., :3, :3] = np.eye(3)
         T[..., :3, 3] = q[..., None] * axis
     else:
         T[..., :3, :3] = screw.rot_axis(axis, q)
-    T[..., 3, 3] = 1.0
     return T
+
+
+def _motion(mi: int, value: np.ndarray) -> np.ndarray:
+    """Elementary motion exp(value * e_mi) (..., 4, 4), motion index 0..5 = tx..rz."""
+    return _joint_motion("P" if mi < 3 else "R", np.eye(3)[mi % 3], np.asarray(value, float))
 
 
 def element_frames(m: Model, T_ee: np.ndarray, q: np.ndarray, g=None, pre: bool = False):
@@ -105,12 +90,7 @@ def joint_twist(kind: str, T: np.ndarray, axis_local: np.ndarray, ref: np.ndarra
 
 def error_twist(motion: int, F: np.ndarray, sign: float, ref: np.ndarray) -> np.ndarray:
     """Unit error twist (N, 6) at ``ref`` of error motion ``motion`` acting in frame F."""
-    a = F[:, :3, motion % 3]
-    if motion < 3:
-        t = np.concatenate([a, np.zeros_like(a)], axis=-1)
-    else:
-        t = np.concatenate([np.cross(a, ref - F[:, :3, 3]), a], axis=-1)
-    return sign * t
+    return sign * joint_twist("P" if motion < 3 else "R", F, np.eye(3)[motion % 3], ref)
 
 
 def _spatial_log(Ta: np.ndarray, Tb: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -121,18 +101,12 @@ def _spatial_log(Ta: np.ndarray, Tb: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 def _pose_from_coords(m: Model, X: np.ndarray, F: np.ndarray, with_twists: bool = False):
     """EE pose from task coordinates X (N, n_task) and free coordinates F (N, n_free)."""
-    N = X.shape[0]
-    T = np.broadcast_to(np.eye(4), (N, 4, 4)).copy()
+    T = np.broadcast_to(np.eye(4), (X.shape[0], 4, 4)).copy()
     twists = []
     for mi, arg in m.pose_spec:
-        if isinstance(arg, str):
-            if arg in m.task_names:
-                val = X[:, m.task_names.index(arg)]
-            else:
-                val = F[:, m.free_names.index(arg)]
-        else:
-            val = np.full(N, arg)
-        if with_twists and isinstance(arg, str) and arg in m.free_names:
+        val = X[:, m.task_names.index(arg)] if arg in m.task_names else (
+            F[:, m.free_names.index(arg)] if isinstance(arg, str) else np.full(len(X), arg))
+        if with_twists and arg in m.free_names:
             twists.append((m.free_names.index(arg), T.copy(), mi))
         T = T @ _motion(mi, val)
     return (T, twists) if with_twists else T
@@ -168,14 +142,8 @@ def check_workspace(m: Model, X: np.ndarray, tol: float = 1e-9) -> None:
 # --------------------------------------------------------------------------- the solver
 def closure_list(m: Model, limbs=None):
     """[(limb, a, b, ee_sign, joint terms, slot terms)] of every closure (of ``limbs``)."""
-    out = []
-    for li, limb in enumerate(m.limbs):
-        if limbs is not None and li not in limbs:
-            continue
-        for a, b in limb.closures:
-            ee, joints, slots = closure_terms(m, a, b)
-            out.append((li, a, b, ee, joints, slots))
-    return out
+    return [(li, a, b, *closure_terms(m, a, b)) for li, limb in enumerate(m.limbs)
+            if limbs is None or li in limbs for a, b in limb.closures]
 
 
 def closure_residuals(m: Model, T_ee, q, g=None):
@@ -193,37 +161,26 @@ def _lm(m: Model, T_ee, q, g, closures, unknown_joints, ee_mode, X=None, F=None,
     Rotation rows are weighted by the model's length scale so that mm and rad balance.
     Returns (T_ee, q, F, residual (N,), converged (N,)).
     """
-    N = q.shape[0]
-    L = m.length_scale
-    nj = len(unknown_joints)
+    N, L, nj = q.shape[0], m.length_scale, len(unknown_joints)
     col_of = {j: c for c, j in enumerate(unknown_joints)}
-    n_ee = 6 if ee_mode == "twist" else (len(m.free_names) if ee_mode == "free" else 0)
-    nu = nj + n_ee
+    nu = nj + (6 if ee_mode == "twist" else (len(m.free_names) if ee_mode == "free" else 0))
     w = np.array([1, 1, 1, L, L, L], dtype=float)
-    lam = np.full(N, 1e-6)
-    q = q.copy()
-    if F is not None:
-        F = F.copy()
-    best_cost = np.full(N, np.inf)
+    lam, best_cost, res_norm = np.full(N, 1e-6), np.full(N, np.inf), np.full(N, np.inf)
+    q, F = q.copy(), None if F is None else F.copy()
     state = (T_ee.copy(), q.copy(), None if F is None else F.copy())
     active = np.ones(N, bool)
-    res_norm = np.full(N, np.inf)
     for it in range(max_iter):
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
         Ti = T_ee[idx]
-        Fi = None if F is None else F[idx]
         if ee_mode == "free":
-            Ti, ftw = _pose_from_coords(m, X[idx], Fi, with_twists=True)
-        qi = q[idx]
+            Ti, ftw = _pose_from_coords(m, X[idx], F[idx], with_twists=True)
         gi = None if g is None else (g if np.ndim(g) == 1 else g[idx])
-        frames = element_frames(m, Ti, qi, gi)
+        frames = element_frames(m, Ti, q[idx], gi)
         ref = Ti[:, :3, 3]
-        n = idx.size
-        rows = 6 * len(closures)
-        J = np.zeros((n, rows, nu))
-        r = np.zeros((n, rows))
+        J = np.zeros((idx.size, 6 * len(closures), nu))
+        r = np.zeros((idx.size, 6 * len(closures)))
         for c, (_, a, b, ee, joints, _) in enumerate(closures):
             sl = slice(6 * c, 6 * c + 6)
             r[:, sl] = _spatial_log(frames[a], frames[b], ref)
@@ -233,7 +190,7 @@ def _lm(m: Model, T_ee, q, g, closures, unknown_joints, ee_mode, X=None, F=None,
                     J[:, sl, col_of[j]] += s * joint_twist(m.elements[e].kind, frames[e],
                                                       m.elements[e].axis, ref)
             if ee and ee_mode == "twist":
-                J[:, sl, nj:] += ee * _UNIT
+                J[:, sl, nj:] += ee * np.eye(6)
             elif ee and ee_mode == "free":
                 for fi, Tpre, mi in ftw:
                     J[:, sl, nj + fi] += ee * error_twist(mi, Tpre, 1.0, ref)
@@ -284,9 +241,7 @@ def _lm(m: Model, T_ee, q, g, closures, unknown_joints, ee_mode, X=None, F=None,
             F[sidx] += dz[:, nj:]
             T_ee[sidx] = _pose_from_coords(m, X[sidx], F[sidx])
     # restore the best state for poses whose last step was not evaluated
-    T_ee, q = state[0], state[1]
-    if F is not None:
-        F = state[2]
+    T_ee, q, F = state
     if ee_mode == "free":
         T_ee = _pose_from_coords(m, X, F)
     return T_ee, q, F, res_norm, ~active
@@ -425,23 +380,31 @@ def task_pose(m: Model, X, method: str = "auto") -> np.ndarray:
             raise InputError(f"model {m.name!r} names no task hook")
         T = m.task_hook(m, Xf)
     elif method == "numerical":
-        T = _solve_full(m, Xf).T_ee
+        T = solve_ik(m, Xf, check=False, task="numerical").T_ee
     else:
         raise InputError(f"unknown task_pose method {method!r}")
     return T.reshape(shape + (4, 4))
 
 
-def _solve_full(m: Model, Xf: np.ndarray, steps: int = 4) -> IKSolution:
-    """Free task coordinates and all joints together, by continuation from home."""
-    Th, qh, Fh = _home(m)
-    N = Xf.shape[0]
-    q = np.repeat(qh, N, 0)
-    F = np.repeat(Fh, N, 0)
-    res = np.zeros(N)
+def _continuation(m: Model, Xf: np.ndarray, steps: int, free: bool) -> IKSolution:
+    """The reference IK: continuation from home in ``steps`` straight steps, each limb on
+    its own on the hook's EE poses, or (``free``) every limb with the free coordinates."""
+    _, q, F = _home(m)
+    q, F = np.repeat(q, len(Xf), 0), np.repeat(F, len(Xf), 0)
+    res = np.zeros(len(Xf))
     for s in range(1, steps + 1):
         Xs = m.home + (Xf - m.home) * (s / steps)
-        T, q, F, res, ok = _lm(m, _pose_from_coords(m, Xs, F), q, None, closure_list(m),
-                               np.arange(m.n_joints), "free", X=Xs, F=F)
+        if free:
+            T, q, F, res, ok = _lm(m, _pose_from_coords(m, Xs, F), q, None, closure_list(m),
+                                   np.arange(m.n_joints), "free", X=Xs, F=F)
+            continue
+        T = m.task_hook(m, Xs)
+        for li, limb in enumerate(m.limbs):
+            T, q, _, r, ok = _lm(m, T, q, None, closure_list(m, {li}), np.array(limb.joints),
+                                 "fixed")
+            if s == steps:
+                _raise_unconverged(m, Xf, ok, r, limb.name)
+                res = np.maximum(res, r)
     _raise_unconverged(m, Xf, ok, res, None)
     return IKSolution(Xf, T, q, res, m.actuated)
 
@@ -474,33 +437,12 @@ def solve_ik(m: Model, X, check: bool = True, steps: int = 3, task: str = "auto"
         check_workspace(m, Xf)
     if route == "kernel" and task == "auto":
         return solve(m, Xf, check=False)
-    if task == "numerical" or (task == "auto" and m.task_hook is None):
-        return _solve_full(m, Xf)
-    out_T, out_q, out_r = [], [], []
-    for s0 in range(0, Xf.shape[0], chunk):
-        T, q, r = _solve_limbs(m, Xf[s0:s0 + chunk], steps)
-        out_T.append(T)
-        out_q.append(q)
-        out_r.append(r)
-    return IKSolution(Xf, np.concatenate(out_T), np.concatenate(out_q), np.concatenate(out_r),
-                      m.actuated)
-
-
-def _solve_limbs(m: Model, Xc: np.ndarray, steps: int):
-    Th, qh, Fh = _home(m)
-    n = Xc.shape[0]
-    q = np.repeat(qh, n, 0)
-    res = np.zeros(n)
-    for s in range(1, steps + 1):
-        Xs = m.home + (Xc - m.home) * (s / steps)
-        T = m.task_hook(m, Xs)
-        for li, limb in enumerate(m.limbs):
-            T, q, _, r, ok = _lm(m, T, q, None, closure_list(m, {li}),
-                                 np.array(limb.joints), "fixed")
-            if s == steps:
-                _raise_unconverged(m, Xc, ok, r, limb.name)
-                res = np.maximum(res, r)
-    return T, q, res
+    if task == "numerical" or m.task_hook is None:
+        return _continuation(m, Xf, 4, True)
+    parts = [_continuation(m, Xf[s0:s0 + chunk], steps, False)
+             for s0 in range(0, len(Xf), chunk)]
+    return IKSolution(Xf, *(np.concatenate([getattr(p, k) for p in parts])
+                            for k in ("T_ee", "q", "residual")), m.actuated)
 
 
 def _fit_free(m: Model, Xf: np.ndarray, T: np.ndarray, iters: int = 20) -> np.ndarray:
@@ -610,32 +552,33 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
         raise InputError("actuator values hold no poses; give at least one")
     if route not in ("kernel", "reference"):
         raise InputError(f"unknown FK route {route!r} (kernel, reference)")
-    g = m.error_vector(errors)
+    g, N, act = m.error_vector(errors), qa.shape[0], list(m.actuated)
     passive = np.array([j for j in range(m.n_joints) if j not in m.actuated], dtype=int)
-    act = list(m.actuated)
-    N = qa.shape[0]
+    Th, qh, _ = _home(m)
+    T = np.array(start.T_ee if start is not None else np.repeat(Th, N, 0), dtype=float)
+    q = np.array(start.q if start is not None else np.repeat(qh, N, 0), dtype=float)
+    n = 1 if start is not None else steps
     if route == "kernel":
-        Th, qh, _ = _home(m)
-        T = np.array(start.T_ee if start is not None else np.repeat(Th, N, 0), dtype=float)
-        q = np.array(start.q if start is not None else np.repeat(qh, N, 0), dtype=float)
         with kernels.threads(workers):
-            res = kernels.fk_from(m, qa, np.atleast_2d(g), T, q, 1 if start is not None
-                                  else steps, tol, max_iter)
+            if start is None:       # warm: from the nominal configuration the grid predicts
+                Tw, qw = _fk_start(m, qa)
+                g2 = np.atleast_2d(g)
+                res = kernels.fk_from(m, qa, g2, Tw, qw, 1, tol, max_iter)
+                bad = np.flatnonzero(~(res < tol))
+                if bad.size:            # from home by continuation, as the reference
+                    Tb, qb = T[bad], q[bad]
+                    res[bad] = kernels.fk_from(m, qa[bad], g2[bad] if len(g2) > 1 else g2, Tb,
+                                               qb, n, tol, max_iter)
+                    Tw[bad], qw[bad] = Tb, qb
+                T, q = Tw, qw
+            else:
+                res = kernels.fk_from(m, qa, np.atleast_2d(g), T, q, n, tol, max_iter)
         ok = res < tol
-    elif start is not None:
-        T, q = start.T_ee.copy(), start.q.copy()
-        q[:, act] = qa
-        T, q, _, res, ok = _lm(m, T, q, g, closure_list(m), passive, "twist",
-                               max_iter=max_iter, tol=tol)
     else:
-        Th, qh, _ = _home(m)
-        T = np.repeat(Th, N, 0)
-        q = np.repeat(qh, N, 0)
-        q0 = qh[0, act]
-        for s in range(1, steps + 1):
-            q[:, act] = q0 + (qa - q0) * (s / steps)
-            gs = g * (s / steps)
-            T, q, _, res, ok = _lm(m, T, q, gs, closure_list(m), passive, "twist",
+        q0 = q[:, act].copy()
+        for s in range(1, n + 1):
+            q[:, act] = q0 + (qa - q0) * (s / n)
+            T, q, _, res, ok = _lm(m, T, q, g * (s / n), closure_list(m), passive, "twist",
                                    max_iter=max_iter, tol=tol)
     if raise_on_fail and not np.all(ok):
         i = int(np.flatnonzero(~ok)[0])
@@ -645,6 +588,26 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
             f"(inconsistent errors or a singular configuration)", residual=res,
             indices=np.flatnonzero(~ok))
     return FKSolution(T, q, res, ok)
+
+
+def _fk_start(m: Model, qa: np.ndarray):
+    """Nominal configurations (T_ee, q) near actuator values qa: task poses from the warm
+    grid's first-order model of the actuators, inverted at the nearest node (fixed-point
+    steps from home), clipped to W, then the kernel IK there."""
+    W, act = warm_start(m), list(m.actuated)
+    Dinv = np.linalg.pinv(W.D[:, act, :])                       # (nodes, d, n_act)
+    X = np.repeat(m.home[None], len(qa), 0)
+    for _ in range(4):
+        i = np.clip(np.rint((X - W.lo) / W.step).astype(int), 0, W.n - 1)
+        k = np.ravel_multi_index(tuple(i.T), tuple(W.n))
+        X = W.X[k] + np.einsum("nda,na->nd", Dinv[k], qa - W.U[k][:, act])
+        X = np.clip(X, m.workspace_lower, m.workspace_upper)
+    U, _, fail = kernels.solve_warm(m, X, W)
+    U[fail != -1] = home_configuration(m)
+    T = m.task_hook(m, X) if m.task_hook is not None else _pose_from_coords(
+        m, X, U[:, m.n_joints:])
+    T[fail != -1] = _home(m)[0][0]
+    return np.ascontiguousarray(T), np.ascontiguousarray(U[:, :m.n_joints])
 
 
 def forward_kinematics(m: Model, q, errors=None) -> np.ndarray:
