@@ -72,9 +72,9 @@ def test_missed_warm_starts_fall_back_to_the_continuation():
     X = uniform(prs3, 40, seed=2)
     grid = kin.warm_start(prs3)
     bad = grid._replace(ok=np.zeros_like(grid.ok))       # every node unusable
-    U, res, fail = kernels.solve_warm(prs3, X, bad)
+    U, res, fail = kernels.ik(prs3, X, grid=bad)
     assert np.all(fail == -2)
     U = np.repeat(kin.home_configuration(prs3)[None], len(X), 0)
-    res, fail = kernels.solve_from(prs3, X, U, 4, X0=prs3.home)
+    U, res, fail = kernels.ik(prs3, X, U, steps=4, X0=prs3.home)
     assert np.all(fail == -1)
     np.testing.assert_allclose(U[:, :prs3.n_joints], kin.solve(prs3, X).q, rtol=0, atol=1e-8)

@@ -73,11 +73,8 @@ def _limb_layout(m: Model):
 
 
 def limb_equations(m: Model, frames, pre, ref, li: int):
-    """Blocks (A, P, Q, E) of limb ``li``'s linearized closures at reference point ``ref``.
-
-    Shapes (N, 6c, 6), (N, 6c, n_passive), (N, 6c, n_active), (N, 6c, n_limb_errors); the
-    column lists are those of ``_limb_layout``.
-    """
+    """Blocks (A, P, Q, E) of limb ``li``'s linearized closures at reference point ``ref``:
+    (N, 6c, 6), (N, 6c, n_passive), (N, 6c, n_active), (N, 6c, n_limb_errors)."""
     closures, passive, active, errs = _limb_layout(m)[li]
     N = ref.shape[0]
     rows = 6 * len(closures)
@@ -112,11 +109,9 @@ def _weights(m: Model, rows: int) -> np.ndarray:
 
 
 def _nominal(m: Model, X, ik):
-    if isinstance(X, kin.Configuration):
-        X, ik = X.X, X
+    X, ik = (X.X, X) if isinstance(X, kin.Configuration) else (X, ik)
     Xf, shape = kin.as_batch(X, len(m.task_names), "X")
-    if ik is None:
-        ik = kin.solve(m, Xf)
+    ik = kin.solve(m, Xf) if ik is None else ik
     frames, pre = ik.frames(m)
     return Xf, shape, ik, frames, pre, ik.T_ee[:, :3, 3]
 
@@ -142,12 +137,9 @@ def _check_singular(m, Xf, cond, on_singular):
 
 def emjm_full(m: Model, X, route: str = "screw", ik=None, on_singular: str = "raise",
               tol: float = 1e-9) -> EMJMResult:
-    """EMJM with J_x, J_g, J_q, the wrenches, the actuator map and consistency conditions.
-
-    Screw route with SVD null spaces (see the module docstring). ``on_singular``: "raise"
-    (:class:`SingularPoseError` with the condition numbers) or "flag" (J is NaN at those
-    poses and ``singular`` marks them).
-    """
+    """EMJM with J_x, J_g, J_q, the wrenches, the actuator map and consistency conditions
+    by the screw route (SVD null spaces). ``on_singular``: "raise" (SingularPoseError with
+    the condition numbers) or "flag" (J NaN at those poses, ``singular`` marks them)."""
     if route != "screw":
         raise InputError("emjm_full computes the screw route; use emjm(route=...) for others")
     Xf, shape, ik, frames, pre, ref = _nominal(m, X, ik)
@@ -223,8 +215,7 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
         return emjm_on_client(m, X, client=client, route=route, ik=ik, chunk=chunk,
                               on_singular=on_singular, return_cond=return_cond,
                               workers=workers, out=out)
-    if isinstance(X, kin.Configuration):
-        X, ik = X.X, X
+    X, ik = (X.X, X) if isinstance(X, kin.Configuration) else (X, ik)
     Xf, shape = kin.as_batch(X, len(m.task_names), "X")
     N, n = Xf.shape[0], m.n_errors
     if route not in ("projector", "screw", "implicit"):
@@ -256,7 +247,7 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
             # own conditioning includes the passive joints and is not comparable)
             ikc = ikc if ikc is not None else kin.solve(m, Xf[sl])
             J[sl] = emjm_implicit(m, Xf[sl], ik=ikc)
-            cond[sl] = kernels.emjm_at(m, ikc.T_ee, ikc.q)[1]
+            cond[sl] = kernels.emjm(m, np.empty(J[sl].shape), T_ee=ikc.T_ee, q=ikc.q)[0]
     sing = _check_singular(m, Xf, cond, on_singular)
     if route != "projector" and np.any(sing):
         J[sing] = np.nan
@@ -265,27 +256,25 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
 
 
 def _projector(m: Model, Xc, ikc, Jc):
-    """The kernels' projector route on one chunk into Jc: IK fused in where ``ikc`` is None
-    (poses the warm start misses: :func:`kinematics.solve`, which raises for unreachable
+    """The kernels' projector route on one chunk into Jc, the IK fused in without ``ikc``
+    (poses the warm start misses: ``kinematics.solve``, which raises for unreachable
     ones). Returns the condition numbers."""
     if ikc is not None:
-        Jc[...], cond = kernels.emjm_at(m, ikc.T_ee, ikc.q, SINGULAR_COND)
-        return cond
-    cond, _, fail = kernels.emjm_warm(m, Xc, kin.warm_start(m), Jc, SINGULAR_COND)
+        return kernels.emjm(m, Jc, T_ee=ikc.T_ee, q=ikc.q, sing=SINGULAR_COND)[0]
+    cond, _, fail = kernels.emjm(m, Jc, Xc, kin.warm_start(m), sing=SINGULAR_COND)
     bad = np.flatnonzero(fail != -1)
     if bad.size:
         c = kin.solve(m, Xc[bad], check=False)
-        Jc[bad], cond[bad] = kernels.emjm_at(m, c.T_ee, c.q, SINGULAR_COND)
+        Jb = np.empty((bad.size,) + Jc.shape[1:])
+        cond[bad] = kernels.emjm(m, Jb, T_ee=c.T_ee, q=c.q, sing=SINGULAR_COND)[0]
+        Jc[bad] = Jb
     return cond
 
 
 def emjm_implicit(m: Model, X, ik=None, return_cond: bool = False):
-    """EMJM by the implicit function theorem on the exact-FK closure residuals.
-
-    All closures of all limbs at once: unknowns (dX, every passive joint error); the
-    Jacobians are those that exact FK's Levenberg-Marquardt uses. Least squares over the
-    redundant rows (exact for assemblable errors).
-    """
+    """EMJM by the implicit function theorem on the exact-FK closure residuals: all
+    closures at once, unknowns (dX, every passive joint error), the Jacobians of exact FK;
+    least squares over redundant rows (exact for assemblable errors)."""
     Xf, shape, ik, frames, pre, ref = _nominal(m, X, ik)
     N, n = Xf.shape[0], m.n_errors
     passive = [j for j in range(m.n_joints) if j not in m.actuated]
@@ -323,11 +312,9 @@ def emjm_implicit(m: Model, X, ik=None, return_cond: bool = False):
 # --------------------------------------------------------------------------- validation
 def finite_difference_emjm(m: Model, X, h_length: float = 1e-2, h_angle: float = 1e-4,
                            ik=None) -> np.ndarray:
-    """EMJM (..., 6, n) by central differences of the exact nonlinear model.
-
-    Every column at every pose in one batched exact-FK solve (2 n configurations a pose),
-    each started from the nominal configuration. Steps in mm and rad.
-    """
+    """EMJM (..., 6, n) by central differences of the exact nonlinear model: every column
+    at every pose in one batched exact FK (2 n configurations a pose, each from the nominal
+    one). Steps in mm and rad."""
     Xf, shape = kin.as_batch(X, len(m.task_names), "X")
     if ik is None:
         ik = kin.solve_ik(m, Xf)
@@ -386,11 +373,9 @@ def validate(m: Model, n_poses: int = 50, seed: int = 0, sizes=None, progress=No
 
 
 def second_order_gaps(m: Model, X, direction, sizes, J=None, ik=None, progress=None):
-    """Worst |nonlinear - linear| pose error over poses X for errors ``s * direction``.
-
-    Returns (gaps (len(sizes), 2): position mm, orientation rad; log-log slopes (2,) of
-    the gaps against s). A correct first-order model has slopes 2.
-    """
+    """Worst |nonlinear - linear| pose error over poses X for errors ``s * direction``:
+    (gaps (len(sizes), 2), mm and rad; their log-log slopes (2,) against s: 2 for a
+    correct first-order model)."""
     Xf, _ = kin.as_batch(X, len(m.task_names), "X")
     if ik is None:
         ik = kin.solve_ik(m, Xf)

@@ -50,12 +50,9 @@ def _motion(mi: int, value: np.ndarray) -> np.ndarray:
 
 
 def element_frames(m: Model, T_ee: np.ndarray, q: np.ndarray, g=None, pre: bool = False):
-    """Frames of every element, a list of (N, 4, 4) arrays (base axes).
-
-    ``T_ee`` (N, 4, 4), ``q`` (N, n_joints), ``g`` None, (n_errors,) or (N, n_errors).
-    With ``pre`` also returns, per element, the frames before each error motion (the frames
-    in which each error slot acts), as lists.
-    """
+    """Frames of every element, a list of (N, 4, 4) arrays (base axes), at ``T_ee`` (N, 4,
+    4), ``q`` (N, n_joints), errors ``g`` None, (n,) or (N, n). With ``pre`` also, per
+    element, the list of frames before each error motion (where each error slot acts)."""
     N = q.shape[0]
     frames: list[np.ndarray] = []
     pre_frames: list[list[np.ndarray]] = []
@@ -156,18 +153,16 @@ def closure_residuals(m: Model, T_ee, q, g=None):
 
 def _lm(m: Model, T_ee, q, g, closures, unknown_joints, ee_mode, X=None, F=None,
         max_iter=60, tol=1e-10):
-    """Levenberg-Marquardt on the closures. ``ee_mode``: 'fixed', 'twist' or 'free'.
-
-    Rotation rows are weighted by the model's length scale so that mm and rad balance.
-    Returns (T_ee, q, F, residual (N,), converged (N,)).
-    """
+    """Levenberg-Marquardt on the closures, ``ee_mode`` 'fixed', 'twist' or 'free'; rotation
+    rows weighted by the length scale (mm and rad balance). Returns (T_ee, q, F, residual
+    (N,), converged (N,))."""
     N, L, nj = q.shape[0], m.length_scale, len(unknown_joints)
     col_of = {j: c for c, j in enumerate(unknown_joints)}
     nu = nj + (6 if ee_mode == "twist" else (len(m.free_names) if ee_mode == "free" else 0))
     w = np.array([1, 1, 1, L, L, L], dtype=float)
     lam, best_cost, res_norm = np.full(N, 1e-6), np.full(N, np.inf), np.full(N, np.inf)
-    q, F = q.copy(), None if F is None else F.copy()
-    state = (T_ee.copy(), q.copy(), None if F is None else F.copy())
+    q, F = q.copy(), np.zeros((N, 0)) if F is None else F.copy()
+    state = (T_ee.copy(), q.copy(), F.copy())
     active = np.ones(N, bool)
     for it in range(max_iter):
         idx = np.flatnonzero(active)
@@ -203,18 +198,14 @@ def _lm(m: Model, T_ee, q, g, closures, unknown_joints, ee_mode, X=None, F=None,
         worse = cost > best_cost[idx] * (1 + 1e-12) + 1e-300
         if np.any(worse):
             bad = idx[worse]
-            T_ee[bad], q[bad] = state[0][bad], state[1][bad]
-            if F is not None:
-                F[bad] = state[2][bad]
+            T_ee[bad], q[bad], F[bad] = state[0][bad], state[1][bad], state[2][bad]
             lam[bad] *= 10.0
         good = ~worse
         gidx = idx[good]
         best_cost[gidx] = cost[good]
         res_norm[gidx] = rmax[good]
         lam[gidx] = np.maximum(lam[gidx] * 0.3, 1e-12)
-        state[0][gidx], state[1][gidx] = T_ee[gidx], q[gidx]
-        if F is not None:
-            state[2][gidx] = F[gidx]
+        state[0][gidx], state[1][gidx], state[2][gidx] = T_ee[gidx], q[gidx], F[gidx]
         done = good & (rmax < tol)
         active[idx[done]] = False
         step_rows = good & ~done
@@ -250,11 +241,8 @@ def _lm(m: Model, T_ee, q, g, closures, unknown_joints, ee_mode, X=None, F=None,
 # --------------------------------------------------------------------------- task pose / IK
 @dataclass
 class Configuration:
-    """The data of a model at N task poses (flat batch): every joint value, solved once.
-
-    The element frames (after motion, and before each error slot) follow on demand from
-    :meth:`frames` and are kept. ``IKSolution`` is the same class.
-    """
+    """The data of a model at N task poses (flat batch): every joint value, solved once;
+    the element frames on demand (:meth:`frames`, kept). ``IKSolution`` is this class."""
     X: np.ndarray          # (N, n_task)
     T_ee: np.ndarray       # (N, 4, 4)
     q: np.ndarray          # (N, n_joints) all joints
@@ -285,28 +273,20 @@ class Configuration:
 IKSolution = Configuration
 
 
-def _weighted_max(m: Model, r: np.ndarray) -> np.ndarray:
-    """Max |(v, L w)| over the last two axes of closure twists r (..., c, 6), mm."""
-    L = m.length_scale
-    return np.max(np.abs(r * np.array([1, 1, 1, L, L, L])), axis=(-2, -1))
-
-
 @lru_cache(maxsize=64)
 def _home(m: Model):
     """Solve the home pose from the model's initial joint values (cached)."""
-    X = m.home[None, :]
-    q0 = np.zeros((1, m.n_joints))
-    for el in m.elements:
-        if el.kind != "fixed":
-            q0[0, el.joint] = el.init
-    F0 = np.array([m.free_init]) if m.free_names else np.zeros((1, 0))
+    X, q0 = m.home[None, :], np.zeros((1, m.n_joints))
+    joints = [el for el in m.elements if el.kind != "fixed"]
+    q0[0, [el.joint for el in joints]] = [el.init for el in joints]
+    F0 = np.array([m.free_init]).reshape(1, -1)
     T, q, F, res, ok = _lm(m, _pose_from_coords(m, X, F0), q0, None, closure_list(m),
                            np.arange(m.n_joints), "free", X=X, F=F0, max_iter=200)
-    if not ok[0]:
-        # name the limb that stays furthest from closing
-        r = closure_residuals(m, T, q)[0]
-        per = [_weighted_max(m, r[[k for k, c in enumerate(closure_list(m)) if c[0] == li]])
-               for li in range(len(m.limbs))]
+    if not ok[0]:               # name the limb that stays furthest from closing (mm)
+        r = np.abs(closure_residuals(m, T, q)[0])
+        r[:, 3:] *= m.length_scale
+        limb = [c[0] for c in closure_list(m)]
+        per = [r[np.array(limb) == li].max() for li in range(len(m.limbs))]
         li = int(np.argmax(per))
         raise ConvergenceError(f"{m.name}: limb {m.limbs[li].name!r} does not close at the home "
                                f"pose (residual {per[li]:.3g} mm); adjust its 'init' values",
@@ -321,8 +301,7 @@ def home_configuration(m: Model) -> np.ndarray:
 
 
 def _steps(m: Model) -> int:
-    # continuation steps from home: per limb on the hook's poses, or the whole machine
-    return 3 if m.task_hook is not None else 4
+    return 3 if m.task_hook is not None else 4      # the reference's continuation steps
 
 
 @lru_cache(maxsize=16)
@@ -334,32 +313,27 @@ def warm_start(m: Model) -> kernels.Grid:
 def _raise_failures(m: Model, Xf, fail, res):
     """UnreachablePoseError for the first limb (in order) that does not close, with every
     pose it fails at (the machine, without a task hook)."""
-    bad = fail != -1
-    if not bad.any():
-        return
-    first = int(fail[bad].min())
-    limb = m.limbs[first].name if first < len(m.limbs) else None
-    _raise_unconverged(m, Xf, fail != first, res, limb)
+    first = int(fail[fail != -1].min(initial=len(m.limbs) + 1))
+    if first <= len(m.limbs):
+        _raise_unconverged(m, Xf, fail != first, res,
+                           m.limbs[first].name if first < len(m.limbs) else None)
 
 
 def solve(m: Model, X, check: bool = True, workers: int | None = None) -> Configuration:
-    """The nominal :class:`Configuration` at task poses X (..., n_task), flat (N,).
-
-    Compiled kernels: from the warm-start grid's prediction (nearest node plus its
-    first-order step), Levenberg-Marquardt per limb (all limbs with the free coordinates
-    without a task hook) to 1e-10 mm; poses that do not converge so, by continuation from
-    home (the reference's branch). Raises :class:`UnreachablePoseError` naming the limb.
+    """The nominal :class:`Configuration` at task poses X (..., n_task), flat (N,): the
+    kernels' IK from the warm grid's prediction (poses it misses by continuation from
+    home, the reference's branch) to 1e-10 mm. Raises UnreachablePoseError naming the limb.
     """
     Xf, _ = as_batch(X, len(m.task_names), "X")
     if check:
         check_workspace(m, Xf)
     with kernels.threads(workers):
-        U, res, fail = kernels.solve_warm(m, Xf, warm_start(m))
+        U, res, fail = kernels.ik(m, Xf, grid=warm_start(m))
         bad = np.flatnonzero(fail != -1)
         if bad.size:
-            Ub = np.repeat(home_configuration(m)[None], bad.size, 0)
-            res[bad], fail[bad] = kernels.solve_from(m, Xf[bad], Ub, _steps(m), X0=m.home)
-            U[bad] = Ub
+            U[bad], res[bad], fail[bad] = kernels.ik(
+                m, Xf[bad], np.repeat(home_configuration(m)[None], bad.size, 0), None,
+                _steps(m), m.home)
     _raise_failures(m, Xf, fail, res)
     q, F = U[:, :m.n_joints], U[:, m.n_joints:]
     T = m.task_hook(m, Xf) if m.task_hook is not None else _pose_from_coords(m, Xf, F)
@@ -421,15 +395,12 @@ def _raise_unconverged(m, Xf, ok, res, limb):
 
 def solve_ik(m: Model, X, check: bool = True, steps: int = 3, task: str = "auto",
              chunk: int = 20000, route: str = "kernel") -> Configuration:
-    """All joint values at task poses X (..., n_task), batched, flat result (N,).
-
-    ``route="kernel"``: :func:`solve`. ``route="reference"`` (or ``task="numerical"``, the
-    free coordinates solved even where a task hook exists): each limb solved on its own by
-    batched Levenberg-Marquardt on its closures, by continuation from the home
-    configuration in ``steps`` straight steps (all limbs and the free coordinates at once,
-    4 steps, without a hook), so that every pose stays on the assembly branch of home.
-    ``check`` refuses poses outside the workspace box.
-    """
+    """All joint values at task poses X (..., n_task), flat (N,). ``route="kernel"``:
+    :func:`solve`. ``"reference"`` (or ``task="numerical"``: the free coordinates solved
+    even with a task hook): batched Levenberg-Marquardt by continuation from home, so that
+    every pose stays on home's assembly branch, each limb on its own in ``steps`` steps
+    (all limbs with the free coordinates in 4 without a hook). ``check``: refuse poses
+    outside the workspace box."""
     if route not in ("kernel", "reference"):
         raise InputError(f"unknown IK route {route!r} (kernel, reference)")
     Xf, _ = as_batch(X, len(m.task_names), "X")
@@ -445,47 +416,24 @@ def solve_ik(m: Model, X, check: bool = True, steps: int = 3, task: str = "auto"
                             for k in ("T_ee", "q", "residual")), m.actuated)
 
 
-def _fit_free(m: Model, Xf: np.ndarray, T: np.ndarray, iters: int = 20) -> np.ndarray:
-    """Free task coordinates F (N, n_free) whose pose T(X, F) matches T (N, 4, 4), by
-    Gauss-Newton on the spatial twist between them (the hook gives T, not F)."""
-    N = Xf.shape[0]
-    F = np.tile(np.asarray(m.free_init, dtype=float), (N, 1))
-    if not m.free_names:
-        return F
-    w = np.array([1, 1, 1, m.length_scale, m.length_scale, m.length_scale])
-    for _ in range(iters):
-        Tf, tw = _pose_from_coords(m, Xf, F, with_twists=True)
-        ref = T[:, :3, 3]
-        r = _spatial_log(Tf, T, ref) * w
-        J = np.zeros((N, 6, len(m.free_names)))
-        for fi, Tpre, mi in tw:
-            J[:, :, fi] += error_twist(mi, Tpre, 1.0, ref) * w
-        H = np.swapaxes(J, -1, -2) @ J
-        dF = -np.linalg.solve(H, (np.swapaxes(J, -1, -2) @ r[..., None]))[..., 0]
-        F += dF
-        if np.max(np.abs(dF), initial=0.0) < 1e-13:
-            break
-    return F
-
-
 def solve_ik_with_errors(m: Model, X, errors, nominal: IKSolution | None = None,
                          check: bool = True, max_iter: int = 100,
                          tol: float = 1e-10) -> IKSolution:
-    """All joint values with which the machine *with* geometric ``errors`` reaches task
-    poses X exactly (compensation): every closure of the erroneous machine holds with the
-    EE at T(X, F), the free task coordinates F (if any) solved too.
-
-    ``errors``: dict, (n,) or (N, n), model units. Solved by Levenberg-Marquardt from the
-    nominal configuration ``nominal`` (default: ``solve_ik(m, X)``). Raises
-    :class:`UnreachablePoseError` naming the first pose that does not close.
-    """
+    """All joint values with which the machine *with* ``errors`` (dict, (n,) or (N, n))
+    reaches task poses X exactly (compensation): every closure of the erroneous machine
+    holds with the EE at T(X, F), the free task coordinates F solved too; Levenberg-
+    Marquardt from ``nominal`` (default ``solve_ik(m, X)``). Raises UnreachablePoseError."""
     Xf, _ = as_batch(X, len(m.task_names), "X")
     if check:
         check_workspace(m, Xf)
     g = m.error_vector(errors)
     if nominal is None:
         nominal = solve_ik(m, Xf, check=False)
-    F0 = _fit_free(m, Xf, nominal.T_ee)
+    # the free coordinates of the nominal pose first (a hook gives T, not F): the closures
+    # with the nominal joints held
+    F0 = np.tile(np.asarray(m.free_init, dtype=float), (len(Xf), 1))
+    F0 = _lm(m, _pose_from_coords(m, Xf, F0), nominal.q, None, closure_list(m), np.arange(0),
+             "free", X=Xf, F=F0)[2]
     T, q, F, res, ok = _lm(m, _pose_from_coords(m, Xf, F0), nominal.q, g, closure_list(m),
                            np.arange(m.n_joints), "free", X=Xf, F=F0, max_iter=max_iter,
                            tol=tol)
@@ -497,21 +445,18 @@ def inverse_kinematics(m: Model, X, method: str = "auto", check: bool = True,
                        errors=None) -> np.ndarray:
     """Actuator values (..., n_act) at task poses X (..., n_task): mm for P, rad for R.
 
-    ``method``: "closed-form" (the model's IK hook), "numerical" (every limb solved by
-    Levenberg-Marquardt) or "auto" (the hook if the model names one).
-
-    ``errors`` (dict, (n,) or (N, n), mm / rad): the commands with which the machine with
-    those geometric errors reaches X exactly (compensation, e.g. with the errors a
-    calibration identified); see :func:`solve_ik_with_errors`.
+    ``method``: "closed-form" (the model's IK hook), "numerical" (:func:`solve_ik`) or
+    "auto" (the hook if the model names one). ``errors`` (dict, (n,) or (N, n), mm / rad):
+    the commands with which the machine with those errors reaches X exactly (compensation,
+    e.g. with the errors a calibration identified; :func:`solve_ik_with_errors`).
     """
     Xf, shape = as_batch(X, len(m.task_names), "X")
     if check:
         check_workspace(m, Xf)
-    if errors is not None:
-        g = m.error_vector(errors)
-        if np.any(g != 0):
-            sol = solve_ik_with_errors(m, Xf, g, check=False)
-            return sol.q[:, list(m.actuated)].reshape(shape + (m.n_actuators,))
+    g = m.error_vector(errors)
+    if np.any(g != 0):
+        sol = solve_ik_with_errors(m, Xf, g, check=False)
+        return sol.q[:, list(m.actuated)].reshape(shape + (m.n_actuators,))
     if method == "auto":
         method = "closed-form" if m.ik_hook is not None else "numerical"
     if method == "closed-form":
@@ -539,11 +484,11 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
              route: str = "kernel", workers: int | None = None) -> FKSolution:
     """Exact forward kinematics with geometric errors: EE pose and passive joints.
 
-    ``qa`` (N, n_act) actuator values; ``errors`` None, dict, (n,) or (N, n). The solve
-    starts from ``start`` (a nominal configuration near the answer, e.g. the IK of the
-    nominal pose) or else from home by continuation in ``steps`` straight steps of the
-    actuators and the errors. Levenberg-Marquardt on every closure at once (passive joints
-    and the EE pose), compiled (``route="kernel"``) or batched numpy ("reference").
+    ``qa`` (N, n_act) actuator values; ``errors`` None, dict, (n,) or (N, n). Levenberg-
+    Marquardt on every closure (passive joints and EE pose) from ``start`` (a nominal
+    configuration near the answer, e.g. the IK of the nominal pose), else by continuation
+    from home in ``steps`` straight steps of actuators and errors ("reference") or first
+    from the nominal configuration the warm grid predicts ("kernel").
     """
     qa = np.atleast_2d(np.asarray(qa, dtype=float))
     if qa.shape[-1] != m.n_actuators:
@@ -557,22 +502,19 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
     Th, qh, _ = _home(m)
     T = np.array(start.T_ee if start is not None else np.repeat(Th, N, 0), dtype=float)
     q = np.array(start.q if start is not None else np.repeat(qh, N, 0), dtype=float)
-    n = 1 if start is not None else steps
+    n = 1 if start is not None else steps           # the reference's continuation steps
     if route == "kernel":
+        g2 = np.atleast_2d(g)
         with kernels.threads(workers):
-            if start is None:       # warm: from the nominal configuration the grid predicts
-                Tw, qw = _fk_start(m, qa)
-                g2 = np.atleast_2d(g)
-                res = kernels.fk_from(m, qa, g2, Tw, qw, 1, tol, max_iter)
-                bad = np.flatnonzero(~(res < tol))
-                if bad.size:            # from home by continuation, as the reference
-                    Tb, qb = T[bad], q[bad]
-                    res[bad] = kernels.fk_from(m, qa[bad], g2[bad] if len(g2) > 1 else g2, Tb,
-                                               qb, n, tol, max_iter)
-                    Tw[bad], qw[bad] = Tb, qb
-                T, q = Tw, qw
-            else:
-                res = kernels.fk_from(m, qa, np.atleast_2d(g), T, q, n, tol, max_iter)
+            if start is None:   # from the nominal configuration the grid predicts, else home
+                (Th, qh), (T, q) = (T, q), _fk_start(m, qa)
+            res = kernels.fk(m, qa, g2, T, q, 1, tol, max_iter)
+            bad = np.flatnonzero(~(res < tol)) if start is None else []
+            if len(bad):        # by continuation from home, as the reference
+                Tb, qb = Th[bad], qh[bad]
+                res[bad] = kernels.fk(m, qa[bad], g2[bad] if len(g2) > 1 else g2, Tb, qb,
+                                           steps, tol, max_iter)
+                T[bad], q[bad] = Tb, qb
         ok = res < tol
     else:
         q0 = q[:, act].copy()
@@ -600,13 +542,12 @@ def _fk_start(m: Model, qa: np.ndarray):
     for _ in range(4):
         i = np.clip(np.rint((X - W.lo) / W.step).astype(int), 0, W.n - 1)
         k = np.ravel_multi_index(tuple(i.T), tuple(W.n))
-        X = W.X[k] + np.einsum("nda,na->nd", Dinv[k], qa - W.U[k][:, act])
-        X = np.clip(X, m.workspace_lower, m.workspace_upper)
-    U, _, fail = kernels.solve_warm(m, X, W)
-    U[fail != -1] = home_configuration(m)
+        X = np.clip(W.X[k] + np.einsum("nda,na->nd", Dinv[k], qa - W.U[k][:, act]),
+                    m.workspace_lower, m.workspace_upper)
+    U, _, fail = kernels.ik(m, X, grid=W)
     T = m.task_hook(m, X) if m.task_hook is not None else _pose_from_coords(
         m, X, U[:, m.n_joints:])
-    T[fail != -1] = _home(m)[0][0]
+    T[fail != -1], U[fail != -1] = _home(m)[0][0], home_configuration(m)
     return np.ascontiguousarray(T), np.ascontiguousarray(U[:, :m.n_joints])
 
 

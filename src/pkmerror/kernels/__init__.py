@@ -1,12 +1,11 @@
 """Compiled kernels: a model as flat arrays (``compile_model``), per-pose numba code.
 
-``compile_model(m)`` lays a :class:`~pkmerror.model.Model` out once (cached per model
-object): elements (parent, joint kind and axis, placement, error slots), closures (signed
-joint and error terms), limbs (closure, element, joint and error ranges), the pose spec.
-``_nb.run`` is one ``prange`` loop over poses (numba threads) for IK (per limb on a task
-hook's EE poses, or every limb with the free task coordinates), the EMJM (the IK fused in)
-and exact FK with errors. ``build_grid`` makes the warm-start grid the IK starts from.
-Nothing here is special to a machine. Units mm, rad.
+``compile_model(m)`` lays a :class:`~pkmerror.model.Model` out once (cached per model):
+elements (parent, joint, placement, error slots), closures (signed joint and error terms),
+limbs (closure, element, joint, error ranges), the pose spec. ``_nb.run``, one ``prange``
+over poses, does the IK (per limb on a task hook's EE poses, or every limb with the free
+task coordinates), the EMJM (the IK fused in) and exact FK with errors; ``build_grid``
+makes the warm-start grid. Nothing here is special to a machine. Units mm, rad.
 """
 from __future__ import annotations
 
@@ -21,8 +20,8 @@ import numpy as np
 from ..model import BASE, EE, Model
 from . import _nb
 
-__all__ = ["compile_model", "closure_terms", "build_grid", "solve_from", "solve_warm",
-           "emjm_at", "emjm_warm", "fk_from", "threads", "Grid"]
+__all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
+           "Grid"]
 
 _INT = ("e_par", "e_pi", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "c_a", "c_b",
         "c_ee", "c_jptr", "c_jel", "c_sptr", "c_sel", "c_sk", "c_scol", "l_cptr", "l_eptr",
@@ -39,9 +38,9 @@ def _structure(m: Model):
     """Ancestors (self first) and root (BASE or EE) of every element."""
     anc, root = [], []
     for i, el in enumerate(m.elements):
-        anc.append([i] + (anc[el.parent] if el.parent >= 0 else []))
+        anc.append((i,) + (anc[el.parent] if el.parent >= 0 else ()))
         root.append(el.parent if el.parent < 0 else root[el.parent])
-    return tuple(tuple(a) for a in anc), tuple(root)
+    return anc, root
 
 
 def closure_terms(m: Model, a: int, b: int):
@@ -83,7 +82,7 @@ def compile_model(m: Model) -> CModel:
         for s in el.slots:
             d["s_mo"].append(s.motion), d["s_err"].append(s.error), d["s_sg"].append(s.sign)
     for k in ("c_jptr", "c_sptr", "l_cptr", "l_eptr", "l_jptr", "l_errptr"):
-        d[k].append(0)
+        d[k] = [0]
     d["u_limb"], d["u_pas"] = np.full(m.n_joints, -1), np.full(m.n_joints, -1)
     for limb in m.limbs:
         terms = [closure_terms(m, a, b) for a, b in limb.closures]
@@ -123,8 +122,7 @@ def compile_model(m: Model) -> CModel:
                   int(m.task_hook is not None), **arr)
 
 
-def no_grid(m: Model) -> Grid:
-    """A placeholder grid (the kernel takes one argument type)."""
+def no_grid(m: Model) -> Grid:           # a placeholder: the kernel takes one argument type
     d, nu = len(m.task_names), m.n_joints + len(m.free_names)
     return Grid(np.zeros(d), np.ones(d), np.ones(d, np.int64), np.zeros((1, d)),
                 np.zeros((1, nu)), np.zeros((1, nu, d)), np.zeros(1, np.int64))
@@ -153,43 +151,33 @@ def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
     return cond, res, fail
 
 
-def solve_from(m: Model, X, U, steps=1, X0=None, tol=1e-10, maxit=60):
-    """IK of poses X (N, d) from start values U (N, nU) in place, in ``steps`` straight
-    steps from X0 (default: X itself). Returns (residual (N,), failing limb (N,): -1 none,
-    a limb index, or the number of limbs for the machine without a task hook)."""
+def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60):
+    """IK of poses X (N, d): from the grid's predictions, or from U (N, nU) in place in
+    ``steps`` straight steps from X0. Returns (U, residual (N,) mm, failing limb (N,): -1
+    none, a limb, the number of limbs for the machine, -2 an unusable grid node)."""
     X = np.ascontiguousarray(X, dtype=float)
     X0 = X[0] if X0 is None else np.asarray(X0, dtype=float)
     f = (np.arange(1, steps) / steps)[:, None, None]
-    Tee = hook_poses(m, np.concatenate([X0 + (X - X0) * f, X[None]]))
-    return _run(m, 0, X, Tee, U, X0=X0, steps=steps, tol=tol, maxit=maxit)[1:]
-
-
-def solve_warm(m: Model, X, grid, tol=1e-10, maxit=60):
-    """IK of poses X (N, d) from the grid's predictions: (U, residual, failing limb; -2
-    where the nearest node is unusable)."""
-    U = np.empty((X.shape[0], m.n_joints + len(m.free_names)))
-    res, fail = _run(m, 0, X, hook_poses(m, X[None]), U, grid=grid, predict=True, tol=tol,
-                     maxit=maxit)[1:]
+    U = np.empty((len(X), m.n_joints + len(m.free_names))) if U is None else U
+    _, res, fail = _run(m, 0, X, hook_poses(m, np.concatenate([X0 + (X - X0) * f, X[None]])),
+                        U, grid=grid, X0=X0, steps=steps, predict=grid is not None, tol=tol,
+                        maxit=maxit)
     return U, res, fail
 
 
-def emjm_at(m: Model, T_ee, q, sing=np.inf):
-    """EMJM (N, 6, n) and condition numbers (N,) at configurations (T_ee (N, 4, 4), q)."""
-    J = np.empty((q.shape[0], 6, m.n_errors))
-    cond = _run(m, 1, None, np.asarray(T_ee)[None], np.ascontiguousarray(q, dtype=float),
-                sing=sing, J=J, N=q.shape[0])[0]
-    return J, cond
+def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-10):
+    """EMJM into J (N, 6, n) at configurations (T_ee (N, 4, 4), q), or at poses X with the
+    IK from the grid fused in. Returns (cond (N,), IK residual, failing limb as ``ik``)."""
+    if X is not None:
+        return _run(m, 1, X, hook_poses(m, X[None]), np.zeros((1, 1)), grid=grid,
+                    predict=True, tol=tol, sing=sing, J=J)
+    return _run(m, 1, None, np.asarray(T_ee)[None], np.ascontiguousarray(q, dtype=float),
+                sing=sing, J=J, N=q.shape[0])
 
 
-def emjm_warm(m: Model, X, grid, J, sing=np.inf, tol=1e-10, maxit=60):
-    """IK from the grid fused with the EMJM, into J (N, 6, n): (cond, residual, fail)."""
-    return _run(m, 1, X, hook_poses(m, X[None]), np.zeros((1, 1)), grid=grid, predict=True,
-                tol=tol, maxit=maxit, sing=sing, J=J)
-
-
-def fk_from(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):
-    """Exact FK with errors g (N or 1, n) from (T (N, 4, 4), Q (N, nj)), both C-contiguous
-    and updated in place, in ``steps`` straight steps. Returns the residual (N,), mm."""
+def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):
+    """Exact FK with errors g (N or 1, n) from (T (N, 4, 4), Q (N, nj)), C-contiguous, in
+    place, in ``steps`` straight steps: the residual (N,), mm."""
     return _run(m, 2, None, T[None], Q, qa=qa, g=g, steps=steps, tol=tol, maxit=maxit,
                 N=qa.shape[0])[1]
 
@@ -202,13 +190,13 @@ def build_grid(m: Model, U_home: np.ndarray, steps: int) -> Grid:
     G = np.where(hi > lo, {1: 33, 2: 17, 3: 9, 4: 6, 5: 5}.get(lo.size, 3), 1)
     X = np.array(list(itertools.product(*[np.linspace(a, b, k) for a, b, k in zip(lo, hi, G)])))
     U = np.repeat(U_home[None], len(X), 0)
-    ok = solve_from(m, X, U, steps, X0=m.home)[1] == -1
+    ok = ik(m, X, U, steps=steps, X0=m.home)[2] == -1
     D = np.zeros(U.shape + (lo.size,))
     h = 1e-4 * np.maximum(hi - lo, 1e-3)
     for j in np.flatnonzero(G > 1):
         Up, Um = U.copy(), U.copy()
         for Us, sg in ((Up, 1.0), (Um, -1.0)):
-            ok &= solve_from(m, X + sg * h[j] * np.eye(lo.size)[j], Us, tol=1e-11)[1] == -1
+            ok &= ik(m, X + sg * h[j] * np.eye(lo.size)[j], Us, tol=1e-11)[2] == -1
         D[:, :, j] = (Up - Um) / (2 * h[j])
     return Grid(lo.astype(float), np.where(G > 1, (hi - lo) / np.maximum(G - 1, 1), 1.0),
                 G.astype(np.int64), X, U, D, ok.astype(np.int64))

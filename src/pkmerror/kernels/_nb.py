@@ -49,9 +49,8 @@ def _rotate(R, k, sg, ax, q, out):
 
 @njit(cache=True)
 def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
-    """Frames of elements e0..e1-1 after motion (Rf, pf) and before their errors and
-    motion (Rp, pp: where a nominal element's error slots act). Slots ne, ne + 1 of Rf, pf
-    hold the base and the EE frames (parents -1 and -2)."""
+    """Frames of elements e0..e1-1 after motion (Rf, pf) and before errors and motion (Rp,
+    pp: where nominal error slots act); Rf, pf slots ne, ne + 1: the base and the EE."""
     ne = cm.e_par.shape[0]
     for i in range(3):
         pf[ne, i], pf[ne + 1, i] = 0.0, pee[i]
@@ -97,8 +96,8 @@ def _tw(rot, R, p, ax, x, sign, L, out):
 
 @njit(cache=True)
 def _chol(H, n):
-    """In-place lower Cholesky factor of SPD H (unit-scale diagonal); a pivot below _PIV
-    (a dependent column) zeroes its column of L."""
+    """In-place lower Cholesky factor of SPD H (unit diagonal scale); a dependent column
+    (pivot below _PIV) gets a zero column."""
     for j in range(n):
         d = H[j, j]
         for k in range(j):
@@ -113,29 +112,21 @@ def _chol(H, n):
 
 
 @njit(cache=True)
-def _fwd(Lm, n, b):
-    """b[:n] <- L^-1 b (0 on dependent rows)."""
-    for j in range(n):
+def _tri(Lm, n, b, back):
+    """b[:n] <- L^-1 b, or L^-T b (``back``); 0 on dependent rows."""
+    for jj in range(n):
+        j = n - 1 - jj if back else jj
+        lo, hi = (j + 1, n) if back else (0, j)
         s = b[j]
-        for k in range(j):
-            s -= Lm[j, k] * b[k]
-        b[j] = s / Lm[j, j] if Lm[j, j] > 0 else 0.0
-
-
-@njit(cache=True)
-def _bwd(Lm, n, b):
-    """b[:n] <- L^-T b (0 on dependent rows)."""
-    for j in range(n - 1, -1, -1):
-        s = b[j]
-        for k in range(j + 1, n):
-            s -= Lm[k, j] * b[k]
+        for k in range(lo, hi):
+            s -= (Lm[k, j] if back else Lm[j, k]) * b[k]
         b[j] = s / Lm[j, j] if Lm[j, j] > 0 else 0.0
 
 
 @njit(cache=True)
 def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
-    """EE pose from task coordinates x and free ones F by the pose spec; for each motion a
-    free coordinate drives, its base axis fa, the origin fp before it and whether it turns."""
+    """EE pose from task coordinates x and free ones F by the pose spec; per motion a free
+    coordinate drives: its base axis fa, origin fp before it, whether it turns fk."""
     for i in range(3):
         pee[i] = 0.0
         for j in range(3):
@@ -156,9 +147,9 @@ def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
 
 @njit(cache=True)
 def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
-    """Weighted residuals r (mm) of the closures of limbs l0..l1-1 and, unless they are all
-    below tol, their Jacobian. ``mode``: 0 EE pose fixed, 1 EE from x and the free
-    coordinates F (columns nuj..), 2 EE twist (columns nuj..nuj+5). Returns (cost, max|r|)."""
+    """Weighted residuals r (mm) of the closures of limbs l0..l1-1, and unless all are below
+    tol their Jacobian; ``mode`` 0: EE fixed, 1: EE from x and free coordinates F (columns
+    nuj..), 2: EE twist (columns nuj..nuj+5). Returns (cost, max |r|)."""
     Rf, pf, Rp, pp, r, Jm, fa, fp, fk, t, I3 = W[0], W[1], W[2], W[3], W[4], W[5], W[6], \
         W[7], W[8], W[12], W[20]
     L = cm.L
@@ -215,9 +206,8 @@ def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
 
 @njit(cache=True)
 def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit, W):
-    """Levenberg-Marquardt on the closures of limbs l0..l1-1 from (q, F, Ree, pee), in
-    place (a step that raises the cost is undone and damped harder). Returns the max
-    weighted residual (mm): converged if below tol."""
+    """Levenberg-Marquardt on the closures of limbs l0..l1-1 from (q, F, Ree, pee) in
+    place (a step that raises the cost is undone, damped harder): the max residual, mm."""
     r, Jm, H, b, cn = W[4], W[5], W[9], W[10], W[11]
     nu = nuj + (cm.nf if mode == 1 else (6 if mode == 2 else 0))
     nrow = 6 * (cm.l_cptr[l1] - cm.l_cptr[l0])
@@ -249,8 +239,8 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
                     s += Jm[i, k] * Jm[i, l]
                 H[l, k] = s / (cn[k] * cn[l]) + (lam if l == k else 0.0)
         _chol(H, nu)
-        _fwd(H, nu, b)
-        _bwd(H, nu, b)
+        _tri(H, nu, b, False)
+        _tri(H, nu, b, True)
         _cp(qs, q), _cp(Fs, F), _cp(Rs, Ree), _cp(ps, pee)
         for j in range(cm.l_jptr[l0], cm.l_jptr[l1]):
             if ucol[j] >= 0:
@@ -273,8 +263,7 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
 
 @njit(cache=True)
 def _work(cm):
-    """One thread's scratch: frames (with the base and EE slots), residual, Jacobian, the
-    free coordinates' twists, normal equations, then the EMJM's blocks."""
+    """One thread's scratch (frames, residual, Jacobian, normal equations, EMJM blocks)."""
     ne, nr, nu = cm.e_par.shape[0] + 2, 6 * cm.c_a.shape[0], cm.nj + cm.nf + 6
     ns, nm = max(cm.p_mo.shape[0], 1), max(cm.nj, 6)
     return (np.empty((ne, 3, 3)), np.empty((ne, 3)), np.empty((ne, 3, 3)), np.empty((ne, 3)),
@@ -287,9 +276,8 @@ def _work(cm):
 
 @njit(cache=True)
 def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
-    """IK of one pose from u = (q, F), or (``fk``) exact FK with errors g: the passive
-    joints and the EE pose; in place. Returns (max residual, failing limb: -1 none, nl the
-    whole machine)."""
+    """IK of one pose from u = (q, F), or (``fk``) exact FK with errors g (passive joints
+    and EE pose), in place: (max residual, failing limb: -1 none, nl the machine)."""
     nj, nl = cm.nj, cm.l_cptr.shape[0] - 1
     worst, fail = 0.0, -1
     groups = nl if (cm.hook and not fk) else 1
@@ -310,8 +298,8 @@ def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
 
 @njit(cache=True)
 def _predict(gr, x, u):
-    """Start values u: the nearest grid node's solution plus its first-order step; returns
-    whether that node is usable."""
+    """Start values u: the nearest grid node's solution plus its first-order step (returns
+    whether the node is usable)."""
     node = 0
     for k in range(x.shape[0]):
         i = int(np.rint((x[k] - gr.lo[k]) / gr.step[k]))
@@ -380,7 +368,7 @@ def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
                     for kk in range(npas):
                         Y[col, kk] += P[r0 + i, kk] * t[i]
         for c in range(6 + nel):
-            _fwd(H, npas, Y[c])
+            _tri(H, npas, Y[c], False)
         for i in range(6):
             for j in range(6):
                 s = 0.0
@@ -404,8 +392,8 @@ def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
     for c in range(n):
         for i in range(6):
             t[i] = R[i, c] / (L if i >= 3 else 1.0)
-        _fwd(H, 6, t)
-        _bwd(H, 6, t)
+        _tri(H, 6, t, False)
+        _tri(H, 6, t, True)
         for i in range(6):
             J[i, c] = -t[i] / (L if i >= 3 else 1.0)
     return cond
@@ -416,7 +404,7 @@ def _eig_extremes(A):
     """Smallest and largest eigenvalues of a small symmetric matrix (cyclic Jacobi)."""
     n = A.shape[0]
     for sweep in range(30):
-        off, tot = 0.0, 0.0
+        off = tot = 0.0
         for i in range(n):
             tot += A[i, i] ** 2
             for j in range(i + 1, n):
@@ -435,34 +423,29 @@ def _eig_extremes(A):
                     A[k, p], A[k, r] = c * A[k, p] - s * A[k, r], s * A[k, p] + c * A[k, r]
                 for k in range(n):
                     A[p, k], A[r, k] = c * A[p, k] - s * A[r, k], s * A[p, k] + c * A[r, k]
-    lo, hi = np.inf, -np.inf
-    for i in range(n):
-        lo, hi = min(lo, A[i, i]), max(hi, A[i, i])
-    return lo, hi
+    d = np.diag(A)
+    return d.min(), d.max()
 
 
 @njit(cache=True, parallel=True)
 def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, J, cond, res,
         fail):
-    """Every batch job in one kernel (one compiled signature), a prange over poses:
+    """Every batch job in one kernel (one compiled signature), a prange over poses.
 
-    - mode 0, IK of poses X (N, d) into U (N, nj + nf): from the grid's prediction
-      (``predict``) or from U, in ``steps`` straight steps from X0 (home) to X (with a task
-      hook, the EE poses of step s are Tee[s]); res (N,) max residual (mm), fail (N,)
-      failing limb (-1 none, nl the machine without a hook, -2 an unusable node);
-    - mode 1, EMJM into J (N, 6, n), cond (N,): at configurations U (N, nj) on EE poses
-      Tee[0], or (``predict``) at the IK solved first as in mode 0 (J unwritten where it
-      fails);
-    - mode 2, exact FK with errors g (N or 1, n) from EE poses Tee[0] and joints U (N, nj),
-      in place: in ``steps`` straight steps of the actuators to qa (N, na) and the errors
-      from 0 (or, steps 1, all at once).
+    Mode 0, IK of X (N, d) into U (N, nj + nf): from the grid's prediction (``predict``)
+    or from U, in ``steps`` straight steps from X0 to X (a task hook's EE poses of step s:
+    Tee[s]); res (N,) max residual (mm), fail (N,) failing limb (-1 none, nl the machine
+    without a hook, -2 unusable node). Mode 1, the EMJM into J (N, 6, n), cond (N,): at
+    configurations U (N, nj) on EE poses Tee[0], or (``predict``) at the IK of mode 0
+    (J unwritten where it fails). Mode 2, exact FK with errors g (N or 1, n) from Tee[0]
+    and U (N, nj), in place, in ``steps`` steps of the actuators to qa and the errors.
     """
     N, d, na = res.shape[0], X.shape[1], cm.act.shape[0]
     nb = min(N, _BLOCKS)
     for blk in prange(nb):
         W = _work(cm)
         Ree, pee, xs, gs = np.empty((3, 3)), np.empty(3), np.empty(d), np.zeros(g.shape[1])
-        u, q0, Jp = np.zeros(cm.nj + cm.nf), np.empty(na), np.empty((6, cm.nerr))
+        u, q0 = np.zeros(cm.nj + cm.nf), np.empty(na)
         for i in range(blk * N // nb, (blk + 1) * N // nb):
             if mode == 2 or not predict:
                 _cp(u[:U.shape[1]], U[i])
@@ -497,5 +480,4 @@ def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, J,
             elif fail[i] == -1:
                 _frames(cm, 0, cm.e_par.shape[0], Ree, pee, u[:cm.nj], gs, False, W[0], W[1],
                         W[2], W[3])
-                cond[i] = _emjm_pose(cm, W[0], W[1], W[2], W[3], pee, Jp, W, sing)
-                _cp(J[i], Jp)
+                cond[i] = _emjm_pose(cm, W[0], W[1], W[2], W[3], pee, J[i], W, sing)
