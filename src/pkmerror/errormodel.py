@@ -1,23 +1,18 @@
 """The error mapping Jacobian (EMJM) by screw theory, and its two cross-checks.
 
-For every limb (docs: the method, section 1) the linearized closures read
-
-    A dX + P dq_p + Q dq_a + E dg = 0,
-
-one 6-row block per closure (twists at O' in base axes): ``A`` holds +-I where a closure
-frame sits on the EE, ``P`` / ``Q`` the unit twists of the passive / actuated joints and
-``E`` the unit error twists ``Ad(frame) e_k``. Substructure loops (pkmt5's planar pairs)
-are simply more closures of the same limb.
+For every limb the linearized closures read ``A dX + P dq_p + Q dq_a + E dg = 0``, one
+6-row block per closure (twists at O' in base axes): ``A`` holds +-I where a closure frame
+sits on the EE, ``P`` / ``Q`` the unit twists of the passive / actuated joints, ``E`` the
+unit error twists ``Ad(frame) e_k``. Substructure loops are more closures of the limb.
 
 - **Screw route** (``route="screw"``): the left null space of ``P`` (SVD) holds the
-  wrenches reciprocal to every passive twist. Those whose EE part ``W = A^T y`` is non-zero
-  are the active and constraint wrenches (the seed's "correlated" wrenches in a
-  substructure); those with ``W = 0`` are consistency conditions: errors that cannot be
-  assembled without deformation. Stacking the limbs gives ``J_x dX = J_q dq_a + J_g dg``.
-- **Projector route** (``route="projector"``, the default): the same elimination with the
-  orthogonal projector onto that null space (``A^T N A dX = -A^T N E dg`` summed over the
-  limbs), in the compiled kernels of :mod:`pkmerror.kernels`, the IK fused in per pose. It
-  is the screw route's least squares in the same weighted metric: the same J.
+  wrenches reciprocal to every passive twist; those with a non-zero EE part ``W = A^T y``
+  are the active and constraint wrenches (the seed's "correlated" ones), those with
+  ``W = 0`` consistency conditions (errors that cannot be assembled without deformation).
+  Stacking the limbs gives ``J_x dX = J_q dq_a + J_g dg``.
+- **Projector route** (default): the same elimination with the projector N onto that null
+  space, ``sum A^T N A dX = -sum A^T N E dg``, in the compiled :mod:`pkmerror.kernels` (the
+  IK fused in per pose): the screw route's least squares in the same metric, the same J.
 - **Loop linearization** (:func:`emjm_implicit`): the implicit function theorem on the
   residuals exact FK solves, all limbs at once: a third, independent derivation.
 
@@ -225,21 +220,18 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
     if out is not None and (out.size != N * 6 * n or not out.flags.c_contiguous):
         raise InputError(f"out must have shape (..., 6, {n}) with the poses of X ({N}), "
                          f"contiguous; got {out.shape}")
-    J = out.reshape(N, 6, n) if out is not None else np.empty((N, 6, n))
-    cond = np.empty(N)
+    J, cond = out.reshape(N, 6, n) if out is not None else np.empty((N, 6, n)), np.empty(N)
     if ik is None and route == "projector":
         kin.check_workspace(m, Xf)
-    step = max(1, int(chunk))
-    for s0 in range(0, N, step):
-        sl = slice(s0, min(N, s0 + step))
+    for s0 in range(0, N, max(1, int(chunk))):
+        sl = slice(s0, min(N, s0 + max(1, int(chunk))))
+        ikc = None if ik is None else ik.take(sl)
         if route == "projector":
             Jc = J[sl] if J.dtype == np.float64 else np.empty((sl.stop - s0, 6, n))
             with kernels.threads(workers):
-                cond[sl] = _projector(m, Xf[sl], None if ik is None else ik.take(sl), Jc)
+                cond[sl] = _projector(m, Xf[sl], ikc, Jc)
             J[sl] = Jc
-            continue
-        ikc = None if ik is None else ik.take(sl)
-        if route == "screw":
+        elif route == "screw":
             res = emjm_full(m, Xf[sl], ik=ikc, on_singular="flag")
             J[sl], cond[sl] = res.J, res.cond
         else:
@@ -326,12 +318,9 @@ def finite_difference_emjm(m: Model, X, h_length: float = 1e-2, h_angle: float =
     g = np.tile(G, (N, 1))
     fk = kin.solve_fk(m, start.q[:, list(m.actuated)], g, start=start, tol=1e-12,
                       max_iter=30, raise_on_fail=False)
-    if not np.all(fk.converged):
-        # the 1e-12 target can sit below rounding at a few configurations: accept 1e-10
-        bad = ~fk.converged & (fk.residual > 1e-10)
-        if np.any(bad):
-            raise ConvergenceError(f"{m.name}: exact FK failed in the finite-difference "
-                                       f"validator (residual {fk.residual.max():.3g} mm)")
+    if np.any(fk.residual > 1e-10):     # 1e-12 can sit below rounding: 1e-10 is accepted
+        raise ConvergenceError(f"{m.name}: exact FK failed in the finite-difference "
+                               f"validator (residual {fk.residual.max():.3g} mm)")
     Tn = start.T_ee
     dp = fk.T_ee[:, :3, 3] - Tn[:, :3, 3]
     dth = screw.log_so3(fk.T_ee[:, :3, :3] @ np.swapaxes(Tn[:, :3, :3], -1, -2))

@@ -34,14 +34,9 @@ __all__ = ["task_pose", "solve", "solve_ik", "inverse_kinematics", "solve_fk",
 # --------------------------------------------------------------------------- helpers
 def _joint_motion(kind: str, axis: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Motion (..., 4, 4) of an R (about) or P (along) joint of unit axis, value q."""
-    T = np.zeros(q.shape + (4, 4))
-    T[..., 3, 3] = 1.0
     if kind == "P":
-        T[..., :3, :3] = np.eye(3)
-        T[..., :3, 3] = q[..., None] * axis
-    else:
-        T[..., :3, :3] = screw.rot_axis(axis, q)
-    return T
+        return screw.make_transform(np.eye(3), q[..., None] * axis)
+    return screw.make_transform(screw.rot_axis(axis, q), np.zeros(q.shape + (3,)))
 
 
 def _motion(mi: int, value: np.ndarray) -> np.ndarray:
@@ -92,8 +87,7 @@ def error_twist(motion: int, F: np.ndarray, sign: float, ref: np.ndarray) -> np.
 
 def _spatial_log(Ta: np.ndarray, Tb: np.ndarray, ref: np.ndarray) -> np.ndarray:
     """Twist xi (N, 6) at ``ref`` with Ta = exp(xi) Tb (xi in base axes)."""
-    xi = screw.log_se3(Ta @ screw.inv_transform(Tb))
-    return screw.move_twist(xi, np.zeros(3), ref)
+    return screw.move_twist(screw.log_se3(Ta @ screw.inv_transform(Tb)), np.zeros(3), ref)
 
 
 def _pose_from_coords(m: Model, X: np.ndarray, F: np.ndarray, with_twists: bool = False):
@@ -308,6 +302,12 @@ def _steps(m: Model) -> int:
 def warm_start(m: Model) -> kernels.Grid:
     """The model's warm-start grid for the kernels (built once per model object)."""
     return kernels.build_grid(m, home_configuration(m), _steps(m))
+
+
+@lru_cache(maxsize=16)
+def _actuator_inverse(m: Model) -> np.ndarray:
+    """Per warm-grid node, the pseudo-inverse (d, n_act) of d(actuators)/dX."""
+    return np.linalg.pinv(warm_start(m).D[:, list(m.actuated), :])
 
 
 def _raise_failures(m: Model, Xf, fail, res):
@@ -533,21 +533,21 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
 
 
 def _fk_start(m: Model, qa: np.ndarray):
-    """Nominal configurations (T_ee, q) near actuator values qa: task poses from the warm
-    grid's first-order model of the actuators, inverted at the nearest node (fixed-point
-    steps from home), clipped to W, then the kernel IK there."""
+    """Configurations (T_ee, q) near actuator values qa: task poses X from the warm grid's
+    first-order model of the actuators, inverted at the nearest node (fixed-point steps
+    from home), clipped to W; the EE pose at X and the grid's joint values there."""
     W, act = warm_start(m), list(m.actuated)
-    Dinv = np.linalg.pinv(W.D[:, act, :])                       # (nodes, d, n_act)
+    Dinv = _actuator_inverse(m)
     X = np.repeat(m.home[None], len(qa), 0)
     for _ in range(4):
         i = np.clip(np.rint((X - W.lo) / W.step).astype(int), 0, W.n - 1)
         k = np.ravel_multi_index(tuple(i.T), tuple(W.n))
         X = np.clip(W.X[k] + np.einsum("nda,na->nd", Dinv[k], qa - W.U[k][:, act]),
                     m.workspace_lower, m.workspace_upper)
-    U, _, fail = kernels.ik(m, X, grid=W)
+    U, _, fail = kernels.ik(m, X, grid=W, maxit=0)         # the prediction alone
     T = m.task_hook(m, X) if m.task_hook is not None else _pose_from_coords(
         m, X, U[:, m.n_joints:])
-    T[fail != -1], U[fail != -1] = _home(m)[0][0], home_configuration(m)
+    T[fail == -2], U[fail == -2] = _home(m)[0][0], home_configuration(m)
     return np.ascontiguousarray(T), np.ascontiguousarray(U[:, :m.n_joints])
 
 

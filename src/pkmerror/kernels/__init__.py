@@ -65,22 +65,18 @@ def closure_terms(m: Model, a: int, b: int):
 def compile_model(m: Model) -> CModel:
     """The flat arrays the kernels read (cached per model object)."""
     els, ne, act = m.elements, len(m.elements), set(m.actuated)
-    d = {k: [] for k in _INT + _FLOAT}
-    d["s_ptr"] = list(np.cumsum([0] + [len(el.slots) for el in els]))
-    for el in els:
-        nz = np.flatnonzero(el.axis != 0)
-        unit = len(nz) == 1 and abs(el.axis[nz[0]]) == 1.0      # a coordinate axis
-        d["e_k"].append(int(nz[0]) if unit else -1)
-        d["e_ksg"].append(float(el.axis[nz[0]]) if unit else 1.0)
-        d["e_par"].append(el.parent)
-        d["e_pi"].append(el.parent if el.parent >= 0 else ne + (el.parent == EE))
-        d["e_kind"].append({"fixed": 0, "R": 1, "P": 2}[el.kind])
-        d["e_joint"].append(el.joint)
-        d["e_ax"].append(el.axis)
-        d["e_R"].append(el.placement[:3, :3])
-        d["e_t"].append(el.placement[:3, 3])
-        for s in el.slots:
-            d["s_mo"].append(s.motion), d["s_err"].append(s.error), d["s_sg"].append(s.sign)
+    unit = [(np.flatnonzero(el.axis != 0), el.axis) for el in els]     # coordinate axes
+    unit = [int(z[0]) if len(z) == 1 and abs(ax[z[0]]) == 1.0 else -1 for z, ax in unit]
+    d = {k: [] for k in _INT + _FLOAT} | dict(
+        s_ptr=list(np.cumsum([0] + [len(el.slots) for el in els])), e_k=unit,
+        e_ksg=[el.axis[k] if k >= 0 else 1.0 for el, k in zip(els, unit)],
+        e_par=[el.parent for el in els], e_joint=[el.joint for el in els],
+        e_pi=[el.parent if el.parent >= 0 else ne + (el.parent == EE) for el in els],
+        e_kind=[{"fixed": 0, "R": 1, "P": 2}[el.kind] for el in els],
+        e_ax=[el.axis for el in els], e_R=[el.placement[:3, :3] for el in els],
+        e_t=[el.placement[:3, 3] for el in els], s_mo=[s.motion for el in els for s in el.slots],
+        s_err=[s.error for el in els for s in el.slots],
+        s_sg=[s.sign for el in els for s in el.slots])
     for k in ("c_jptr", "c_sptr", "l_cptr", "l_eptr", "l_jptr", "l_errptr"):
         d[k] = [0]
     d["u_limb"], d["u_pas"] = np.full(m.n_joints, -1), np.full(m.n_joints, -1)
@@ -130,10 +126,8 @@ def no_grid(m: Model) -> Grid:           # a placeholder: the kernel takes one a
 
 def hook_poses(m: Model, Xs: np.ndarray) -> np.ndarray:
     """The task hook's EE poses (S, N, 4, 4) of poses Xs (S, N, d), or a placeholder."""
-    if m.task_hook is None:
-        return np.zeros((Xs.shape[0], 1, 4, 4))
-    return np.ascontiguousarray(m.task_hook(m, Xs.reshape(-1, Xs.shape[-1]))).reshape(
-        Xs.shape[:-1] + (4, 4))
+    return np.zeros((len(Xs), 1, 4, 4)) if m.task_hook is None else np.ascontiguousarray(
+        m.task_hook(m, Xs.reshape(-1, Xs.shape[-1]))).reshape(Xs.shape[:-1] + (4, 4))
 
 
 def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
@@ -183,9 +177,9 @@ def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):
 
 
 def build_grid(m: Model, U_home: np.ndarray, steps: int) -> Grid:
-    """The warm-start grid: nodes over the task box (33, 17, 9, 6, 5 or 3 a coordinate for
-    1 to 6+ coordinates), each solved by continuation from home in ``steps`` steps (the
-    reference's branch), with derivatives dU/dX by central differences."""
+    """The warm-start grid: nodes over the task box (33, 17, 9, 6, 5, 3 a coordinate for 1
+    to 6+ coordinates) solved by continuation from home in ``steps`` steps (the
+    reference's branch), with dU/dX by central differences."""
     lo, hi = m.workspace_lower, m.workspace_upper
     G = np.where(hi > lo, {1: 33, 2: 17, 3: 9, 4: 6, 5: 5}.get(lo.size, 3), 1)
     X = np.array(list(itertools.product(*[np.linspace(a, b, k) for a, b, k in zip(lo, hi, G)])))

@@ -27,8 +27,7 @@ def _cp(dst, src):
 
 @njit(cache=True)
 def _rotate(R, k, sg, ax, q, out):
-    """out = R @ Rot(axis, q) (out may be R): about local axis k (sign sg), or about the
-    unit axis ax when k < 0."""
+    """out = R @ Rot(axis, q), out may be R: local axis k (sign sg), or ax if k < 0."""
     c, s = np.cos(q), np.sin(q)
     if k >= 0:
         i, j, s = (k + 1) % 3, (k + 2) % 3, s * sg
@@ -82,8 +81,8 @@ def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
 
 @njit(cache=True)
 def _tw(rot, R, p, ax, x, sign, L, out):
-    """Weighted unit twist sign * (v, L w) at x of a rotation about (``rot``), or a
-    translation along, the local axis ax of frame (R, p)."""
+    """Weighted unit twist sign (v, L w) at x: rotation about (translation along) axis ax
+    of frame (R, p)."""
     a0, a1, a2 = (R[0, 0] * ax[0] + R[0, 1] * ax[1] + R[0, 2] * ax[2],
                   R[1, 0] * ax[0] + R[1, 1] * ax[1] + R[1, 2] * ax[2],
                   R[2, 0] * ax[0] + R[2, 1] * ax[1] + R[2, 2] * ax[2])
@@ -95,18 +94,19 @@ def _tw(rot, R, p, ax, x, sign, L, out):
 
 
 @njit(cache=True)
-def _chol(H, n):
+def _chol(H, n, f):
     """In-place lower Cholesky factor of SPD H (unit diagonal scale); a dependent column
-    (pivot below _PIV) gets a zero column."""
+    (pivot below _PIV) gets a zero column. Row i of H is zero left of column f[i] (a limb
+    block; its factor is too)."""
     for j in range(n):
         d = H[j, j]
-        for k in range(j):
+        for k in range(f[j], j):
             d -= H[j, k] * H[j, k]
         d = np.sqrt(d) if d > _PIV else 0.0
         H[j, j] = d
         for i in range(j + 1, n):
             s = H[i, j]
-            for k in range(j):
+            for k in range(max(f[i], f[j]), j):
                 s -= H[i, k] * H[j, k]
             H[i, j] = s / d if d > 0 else 0.0
 
@@ -208,9 +208,19 @@ def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
 def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit, W):
     """Levenberg-Marquardt on the closures of limbs l0..l1-1 from (q, F, Ree, pee) in
     place (a step that raises the cost is undone, damped harder): the max residual, mm."""
-    r, Jm, H, b, cn = W[4], W[5], W[9], W[10], W[11]
+    r, Jm, H, b, cn, lo, hi, f = W[4], W[5], W[9], W[10], W[11], W[21], W[22], W[23]
     nu = nuj + (cm.nf if mode == 1 else (6 if mode == 2 else 0))
     nrow = 6 * (cm.l_cptr[l1] - cm.l_cptr[l0])
+    # a joint's column is non-zero in its limb's rows only: sparse normal equations and
+    # Cholesky (f: the first column of its limb's block; EE columns come last)
+    lo[:nu], hi[:nu], f[:nu] = 0, nrow, 0
+    for li in range(l0, l1):
+        for j in range(cm.l_jptr[li], cm.l_jptr[li + 1]):
+            if ucol[j] >= 0:
+                lo[ucol[j]], hi[ucol[j]] = 6 * (cm.l_cptr[li] - cm.l_cptr[l0]), \
+                    6 * (cm.l_cptr[li + 1] - cm.l_cptr[l0])
+    for k in range(1, nuj):
+        f[k] = f[k - 1] if lo[k] == lo[k - 1] else k
     qs, Fs, Rs, ps = q.copy(), F.copy(), Ree.copy(), pee.copy()
     lam, cost, rmax, undone = 1e-12, np.inf, np.inf, False
     for it in range(maxit + 1):
@@ -225,20 +235,20 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
             break
         for k in range(nu):
             s = 0.0
-            for i in range(nrow):
+            for i in range(lo[k], hi[k]):
                 s += Jm[i, k] * Jm[i, k]
             cn[k] = np.sqrt(s) if s > 0 else 1.0
         for k in range(nu):
             s = 0.0
-            for i in range(nrow):
+            for i in range(lo[k], hi[k]):
                 s += Jm[i, k] * r[i]
             b[k] = -s / cn[k]
             for l in range(k, nu):
                 s = 0.0
-                for i in range(nrow):
+                for i in range(max(lo[k], lo[l]), min(hi[k], hi[l])):
                     s += Jm[i, k] * Jm[i, l]
                 H[l, k] = s / (cn[k] * cn[l]) + (lam if l == k else 0.0)
-        _chol(H, nu)
+        _chol(H, nu, f)
         _tri(H, nu, b, False)
         _tri(H, nu, b, True)
         _cp(qs, q), _cp(Fs, F), _cp(Rs, Ree), _cp(ps, pee)
@@ -271,7 +281,8 @@ def _work(cm):
             np.zeros(ns, np.int64), np.empty((nu, nu)), np.empty(nu), np.empty(nu),
             np.empty(6), np.empty((nr, cm.nj)), np.empty((6 + cm.nerr, cm.nj)),
             np.empty((6, cm.nerr)), np.empty((nm, nm)), np.empty((6, cm.nerr)),
-            np.empty((6, 6)), np.empty(nm), np.eye(3))
+            np.empty((6, 6)), np.empty(nm), np.eye(3), np.zeros(nu, np.int64),
+            np.zeros(nu, np.int64), np.zeros(nu, np.int64), np.zeros(max(nu, nm), np.int64))
 
 
 @njit(cache=True)
@@ -298,8 +309,7 @@ def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
 
 @njit(cache=True)
 def _predict(gr, x, u):
-    """Start values u: the nearest grid node's solution plus its first-order step (returns
-    whether the node is usable)."""
+    """u = the nearest grid node's solution plus its first-order step; is the node usable?"""
     node = 0
     for k in range(x.shape[0]):
         i = int(np.rint((x[k] - gr.lo[k]) / gr.step[k]))
@@ -314,13 +324,11 @@ def _predict(gr, x, u):
 
 @njit(cache=True)
 def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
-    """EMJM (6, n) of one pose into J from its nominal frames; returns the condition number
-    of the dimensionless J_x (square root of that of D M D); J is NaN above ``sing``.
-
-    Per limb, weighted rows (v, L w): P the passive twists (normalized columns, Cholesky
-    L L^T of P^T P), A the EE columns, E the error twists; Y = L^-1 P^T [A E] gives
-    M += A^T A - Y_A^T Y_A and R += A^T E - Y_A^T Y_E (A^T N A and A^T N E, N the
-    projector onto null(P^T)); then J = -M^-1 R."""
+    """EMJM (6, n) of one pose into J from its nominal frames (NaN if the condition number
+    of the dimensionless J_x, returned, exceeds ``sing``). Per limb, rows (v, L w): P the
+    passive twists (normalized, L L^T = P^T P), A the EE columns, E the error twists;
+    Y = L^-1 P^T [A E]: M += A^T A - Y_A^T Y_A, R += A^T E - Y_A^T Y_E (A^T N A, A^T N E
+    with N the projector onto null(P^T)); J = -M^-1 R."""
     t, P, Y, AE, H, R, M, cn, I3 = W[12], W[13], W[14], W[15], W[16], W[17], W[18], W[19], \
         W[20]
     L, n = cm.L, J.shape[1]
@@ -352,7 +360,7 @@ def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
                 for i in range(nrow):
                     s += P[i, k] * P[i, l]
                 H[k, l] = s
-        _chol(H, npas)
+        _chol(H, npas, W[24])
         for c in range(c0, c1):
             r0, ee = 6 * (c - c0), cm.c_ee[c]
             for i in range(6 if ee != 0 else 0):
@@ -383,12 +391,12 @@ def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
     for i in range(6):          # D M D, D = diag(1, 1, 1, 1/L, 1/L, 1/L): dimensionless
         for j in range(6):
             H[i, j] = M[i, j] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
-    lo, hi = _eig_extremes(H[:6, :6].copy())
-    cond = np.sqrt(hi / lo) if lo > 0 else np.inf
+    ev = np.linalg.eigvalsh(H[:6, :6].copy())
+    cond = np.sqrt(ev[5] / ev[0]) if ev[0] > 0 else np.inf
     if not cond <= sing:
         J[:, :] = np.nan
         return cond
-    _chol(H, 6)
+    _chol(H, 6, W[24])
     for c in range(n):
         for i in range(6):
             t[i] = R[i, c] / (L if i >= 3 else 1.0)
@@ -399,47 +407,16 @@ def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
     return cond
 
 
-@njit(cache=True)
-def _eig_extremes(A):
-    """Smallest and largest eigenvalues of a small symmetric matrix (cyclic Jacobi)."""
-    n = A.shape[0]
-    for sweep in range(30):
-        off = tot = 0.0
-        for i in range(n):
-            tot += A[i, i] ** 2
-            for j in range(i + 1, n):
-                off += A[i, j] ** 2
-        if off <= 1e-34 * tot:
-            break
-        for p in range(n - 1):
-            for r in range(p + 1, n):
-                if A[p, r] == 0.0:
-                    continue
-                th = (A[r, r] - A[p, p]) / (2.0 * A[p, r])
-                t = (1.0 if th >= 0 else -1.0) / (abs(th) + np.sqrt(th * th + 1.0))
-                c = 1.0 / np.sqrt(t * t + 1.0)
-                s = t * c
-                for k in range(n):
-                    A[k, p], A[k, r] = c * A[k, p] - s * A[k, r], s * A[k, p] + c * A[k, r]
-                for k in range(n):
-                    A[p, k], A[r, k] = c * A[p, k] - s * A[r, k], s * A[p, k] + c * A[r, k]
-    d = np.diag(A)
-    return d.min(), d.max()
-
-
 @njit(cache=True, parallel=True)
 def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, J, cond, res,
         fail):
-    """Every batch job in one kernel (one compiled signature), a prange over poses.
-
-    Mode 0, IK of X (N, d) into U (N, nj + nf): from the grid's prediction (``predict``)
-    or from U, in ``steps`` straight steps from X0 to X (a task hook's EE poses of step s:
-    Tee[s]); res (N,) max residual (mm), fail (N,) failing limb (-1 none, nl the machine
-    without a hook, -2 unusable node). Mode 1, the EMJM into J (N, 6, n), cond (N,): at
-    configurations U (N, nj) on EE poses Tee[0], or (``predict``) at the IK of mode 0
-    (J unwritten where it fails). Mode 2, exact FK with errors g (N or 1, n) from Tee[0]
-    and U (N, nj), in place, in ``steps`` steps of the actuators to qa and the errors.
-    """
+    """Every batch job in one kernel (one compiled signature), a prange over poses. Mode 0,
+    IK of X (N, d) into U (N, nj + nf) from the grid's prediction (``predict``) or from U,
+    in ``steps`` straight steps from X0 (a task hook's EE poses of step s: Tee[s]); res (N,)
+    max residual (mm), fail (N,) failing limb (-1 none, nl the machine, -2 unusable node).
+    Mode 1, the EMJM into J (N, 6, n), cond (N,) at configurations U (N, nj) on EE poses
+    Tee[0], or (``predict``) at mode 0's IK (J unwritten where it fails). Mode 2, exact FK
+    with errors g (N or 1, n) from Tee[0], U (N, nj) in place, in ``steps`` steps."""
     N, d, na = res.shape[0], X.shape[1], cm.act.shape[0]
     nb = min(N, _BLOCKS)
     for blk in prange(nb):
