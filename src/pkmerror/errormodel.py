@@ -71,15 +71,10 @@ def limb_equations(m: Model, frames, pre, ref, li: int):
     """Blocks (A, P, Q, E) of limb ``li``'s linearized closures at reference point ``ref``:
     (N, 6c, 6), (N, 6c, n_passive), (N, 6c, n_active), (N, 6c, n_limb_errors)."""
     closures, passive, active, errs = _limb_layout(m)[li]
-    N = ref.shape[0]
-    rows = 6 * len(closures)
-    pcol = {j: i for i, j in enumerate(passive)}
-    acol = {j: i for i, j in enumerate(active)}
+    N, rows = ref.shape[0], 6 * len(closures)
+    pcol, acol = {j: i for i, j in enumerate(passive)}, {j: i for i, j in enumerate(active)}
     ecol = {e: i for i, e in enumerate(errs)}
-    A = np.zeros((N, rows, 6))
-    P = np.zeros((N, rows, len(passive)))
-    Q = np.zeros((N, rows, len(active)))
-    E = np.zeros((N, rows, len(errs)))
+    A, P, Q, E = (np.zeros((N, rows, k)) for k in (6, len(passive), len(active), len(errs)))
     for c, (ee, joints, slots) in enumerate(closures):
         sl = slice(6 * c, 6 * c + 6)
         if ee:
@@ -107,8 +102,7 @@ def _nominal(m: Model, X, ik):
     X, ik = (X.X, X) if isinstance(X, kin.Configuration) else (X, ik)
     Xf, shape = kin.as_batch(X, len(m.task_names), "X")
     ik = kin.solve(m, Xf) if ik is None else ik
-    frames, pre = ik.frames(m)
-    return Xf, shape, ik, frames, pre, ik.T_ee[:, :3, 3]
+    return (Xf, shape, ik) + tuple(ik.frames(m)) + (ik.T_ee[:, :3, 3],)
 
 
 def _cond(Jx: np.ndarray, L: float) -> np.ndarray:
@@ -181,8 +175,7 @@ def emjm_full(m: Model, X, route: str = "screw", ik=None, on_singular: str = "ra
     sing = _check_singular(m, Xf, cond, on_singular)
     # least squares covers redundantly constrained machines (more than 6 wrench rows)
     pinv = np.linalg.pinv(Jx[~sing]) if Jx.shape[1] > 6 else np.linalg.inv(Jx[~sing])
-    J = np.full((N, 6, n), np.nan)
-    Amap = np.full((N, 6, m.n_actuators), np.nan)
+    J, Amap = np.full((N, 6, n), np.nan), np.full((N, 6, m.n_actuators), np.nan)
     J[~sing] = pinv @ Jg[~sing]
     Amap[~sing] = pinv @ Jq[~sing]
     cons = np.concatenate(cons_rows, axis=1) if cons_rows else np.zeros((N, 0, n))
@@ -273,8 +266,7 @@ def emjm_implicit(m: Model, X, ik=None, return_cond: bool = False):
     pcol = {j: i for i, j in enumerate(passive)}
     closures = kin.closure_list(m)
     rows = 6 * len(closures)
-    Ju = np.zeros((N, rows, 6 + len(passive)))
-    Jg = np.zeros((N, rows, n))
+    Ju, Jg = np.zeros((N, rows, 6 + len(passive))), np.zeros((N, rows, n))
     for c, (_, a, b, ee, joints, slots) in enumerate(closures):
         sl = slice(6 * c, 6 * c + 6)
         if ee:
@@ -286,9 +278,8 @@ def emjm_implicit(m: Model, X, ik=None, return_cond: bool = False):
         for e, k, s in slots:
             slot = m.elements[e].slots[k]
             Jg[:, sl, slot.error] += kin.error_twist(slot.motion, pre[e][k], s * slot.sign, ref)
-    w = _weights(m, rows)
-    Ju *= w[:, None]
-    Jg *= w[:, None]
+    w = _weights(m, rows)[:, None]
+    Ju, Jg = Ju * w, Jg * w
     # minimum-norm least squares via normal equations on scaled columns
     cn = np.linalg.norm(Ju, axis=1) + 1e-300
     Jn = Ju / cn[:, None, :]
@@ -308,8 +299,7 @@ def finite_difference_emjm(m: Model, X, h_length: float = 1e-2, h_angle: float =
     at every pose in one batched exact FK (2 n configurations a pose, each from the nominal
     one). Steps in mm and rad."""
     Xf, shape = kin.as_batch(X, len(m.task_names), "X")
-    if ik is None:
-        ik = kin.solve_ik(m, Xf)
+    ik = kin.solve_ik(m, Xf) if ik is None else ik
     N, n = Xf.shape[0], m.n_errors
     h = np.array([h_angle if k == "angle" else h_length for k in m.error_kinds])
     G = np.concatenate([np.diag(h), -np.diag(h)])           # (2n, n)
@@ -352,8 +342,8 @@ def validate(m: Model, n_poses: int = 50, seed: int = 0, sizes=None, progress=No
     zero = scale < 1e-9 * max(np.max(scale), 1.0)
     rel = np.where(zero, diff, diff / np.where(zero, 1.0, scale))
     sizes = np.geomspace(1e-3, 1e-1, 5) if sizes is None else np.asarray(sizes)
-    signs = rng.choice([-1.0, 1.0], size=m.n_errors)
-    unit = np.array([np.pi / 180 if k == "angle" else 1.0 for k in m.error_kinds]) * signs
+    unit = np.array([np.pi / 180 if k == "angle" else 1.0 for k in m.error_kinds]) * \
+        rng.choice([-1.0, 1.0], size=m.n_errors)
     gaps, slope = second_order_gaps(m, X, unit, sizes, J=J, ik=ik, progress=progress)
     return {"X": X, "names": m.error_names, "rel_err": rel, "abs_err": diff, "scale": scale,
             "zero": zero, "sizes": sizes, "gap_position": gaps[:, 0],
@@ -366,12 +356,9 @@ def second_order_gaps(m: Model, X, direction, sizes, J=None, ik=None, progress=N
     (gaps (len(sizes), 2), mm and rad; their log-log slopes (2,) against s: 2 for a
     correct first-order model)."""
     Xf, _ = kin.as_batch(X, len(m.task_names), "X")
-    if ik is None:
-        ik = kin.solve_ik(m, Xf)
-    if J is None:
-        J = emjm(m, Xf, ik=ik)
-    sizes = np.asarray(sizes, dtype=float)
-    gaps = []
+    ik = kin.solve_ik(m, Xf) if ik is None else ik
+    J = emjm(m, Xf, ik=ik) if J is None else J
+    sizes, gaps = np.asarray(sizes, dtype=float), []
     for s in sizes:
         g = s * np.asarray(direction, dtype=float)
         d = kin.pose_error(m, Xf, g, ik=ik) - J @ g

@@ -113,6 +113,14 @@ def as_batch(X: np.ndarray, width: int, what: str):
     return X.reshape(-1, width), X.shape[:-1]
 
 
+def _poses(m: Model, X, check: bool):
+    """(flat task poses (N, n_task), leading shape), refused outside W if ``check``."""
+    Xf, shape = as_batch(X, len(m.task_names), "X")
+    if check:
+        check_workspace(m, Xf)
+    return Xf, shape
+
+
 def check_workspace(m: Model, X: np.ndarray, tol: float = 1e-9) -> None:
     """Raise :class:`UnreachablePoseError` naming the first pose and coordinate outside W."""
     Xf, _ = as_batch(X, len(m.task_names), "X")
@@ -290,8 +298,7 @@ def _home(m: Model):
 
 def home_configuration(m: Model) -> np.ndarray:
     """The home pose's joint values and free coordinates (n_joints + n_free,)."""
-    _, q, F = _home(m)
-    return np.concatenate([q[0], F[0]])
+    return np.concatenate([_home(m)[1][0], _home(m)[2][0]])
 
 
 def _steps(m: Model) -> int:
@@ -324,9 +331,7 @@ def solve(m: Model, X, check: bool = True, workers: int | None = None) -> Config
     kernels' IK from the warm grid's prediction (poses it misses by continuation from
     home, the reference's branch) to 1e-10 mm. Raises UnreachablePoseError naming the limb.
     """
-    Xf, _ = as_batch(X, len(m.task_names), "X")
-    if check:
-        check_workspace(m, Xf)
+    Xf, _ = _poses(m, X, check)
     with kernels.threads(workers):
         U, res, fail = kernels.ik(m, Xf, grid=warm_start(m))
         bad = np.flatnonzero(fail != -1)
@@ -335,9 +340,8 @@ def solve(m: Model, X, check: bool = True, workers: int | None = None) -> Config
                 m, Xf[bad], np.repeat(home_configuration(m)[None], bad.size, 0), None,
                 _steps(m), m.home)
     _raise_failures(m, Xf, fail, res)
-    q, F = U[:, :m.n_joints], U[:, m.n_joints:]
-    T = m.task_hook(m, Xf) if m.task_hook is not None else _pose_from_coords(m, Xf, F)
-    return Configuration(Xf, T, np.ascontiguousarray(q), res, m.actuated)
+    T = m.task_hook(m, Xf) if m.task_hook else _pose_from_coords(m, Xf, U[:, m.n_joints:])
+    return Configuration(Xf, T, np.ascontiguousarray(U[:, :m.n_joints]), res, m.actuated)
 
 
 def task_pose(m: Model, X, method: str = "auto") -> np.ndarray:
@@ -347,8 +351,7 @@ def task_pose(m: Model, X, method: str = "auto") -> np.ndarray:
     that every limb closes) or "auto" (hook if the model names one).
     """
     Xf, shape = as_batch(X, len(m.task_names), "X")
-    if method == "auto":
-        method = "hook" if m.task_hook is not None else "numerical"
+    method = ("hook" if m.task_hook else "numerical") if method == "auto" else method
     if method == "hook":
         if m.task_hook is None:
             raise InputError(f"model {m.name!r} names no task hook")
@@ -403,9 +406,7 @@ def solve_ik(m: Model, X, check: bool = True, steps: int = 3, task: str = "auto"
     outside the workspace box."""
     if route not in ("kernel", "reference"):
         raise InputError(f"unknown IK route {route!r} (kernel, reference)")
-    Xf, _ = as_batch(X, len(m.task_names), "X")
-    if check:
-        check_workspace(m, Xf)
+    Xf, _ = _poses(m, X, check)
     if route == "kernel" and task == "auto":
         return solve(m, Xf, check=False)
     if task == "numerical" or m.task_hook is None:
@@ -423,12 +424,9 @@ def solve_ik_with_errors(m: Model, X, errors, nominal: IKSolution | None = None,
     reaches task poses X exactly (compensation): every closure of the erroneous machine
     holds with the EE at T(X, F), the free task coordinates F solved too; Levenberg-
     Marquardt from ``nominal`` (default ``solve_ik(m, X)``). Raises UnreachablePoseError."""
-    Xf, _ = as_batch(X, len(m.task_names), "X")
-    if check:
-        check_workspace(m, Xf)
+    Xf, _ = _poses(m, X, check)
     g = m.error_vector(errors)
-    if nominal is None:
-        nominal = solve_ik(m, Xf, check=False)
+    nominal = solve_ik(m, Xf, check=False) if nominal is None else nominal
     # the free coordinates of the nominal pose first (a hook gives T, not F): the closures
     # with the nominal joints held
     F0 = np.tile(np.asarray(m.free_init, dtype=float), (len(Xf), 1))
@@ -450,15 +448,12 @@ def inverse_kinematics(m: Model, X, method: str = "auto", check: bool = True,
     the commands with which the machine with those errors reaches X exactly (compensation,
     e.g. with the errors a calibration identified; :func:`solve_ik_with_errors`).
     """
-    Xf, shape = as_batch(X, len(m.task_names), "X")
-    if check:
-        check_workspace(m, Xf)
+    Xf, shape = _poses(m, X, check)
     g = m.error_vector(errors)
     if np.any(g != 0):
         sol = solve_ik_with_errors(m, Xf, g, check=False)
         return sol.q[:, list(m.actuated)].reshape(shape + (m.n_actuators,))
-    if method == "auto":
-        method = "closed-form" if m.ik_hook is not None else "numerical"
+    method = ("closed-form" if m.ik_hook else "numerical") if method == "auto" else method
     if method == "closed-form":
         if m.ik_hook is None:
             raise InputError(f"model {m.name!r} names no closed-form IK hook")
@@ -490,11 +485,7 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
     from home in ``steps`` straight steps of actuators and errors ("reference") or first
     from the nominal configuration the warm grid predicts ("kernel").
     """
-    qa = np.atleast_2d(np.asarray(qa, dtype=float))
-    if qa.shape[-1] != m.n_actuators:
-        raise InputError(f"actuator values must have shape (..., {m.n_actuators}), got {qa.shape}")
-    if qa.size == 0:
-        raise InputError("actuator values hold no poses; give at least one")
+    qa = as_batch(np.atleast_2d(qa), m.n_actuators, "actuator values")[0]
     if route not in ("kernel", "reference"):
         raise InputError(f"unknown FK route {route!r} (kernel, reference)")
     g, N, act = m.error_vector(errors), qa.shape[0], list(m.actuated)
@@ -565,11 +556,9 @@ def pose_error(m: Model, X, errors, ik: IKSolution | None = None) -> np.ndarray:
     O'_nominal (mm, base axes), dtheta = log(R_actual R_nominal^T) (rad, base axes).
     """
     Xf, shape = as_batch(X, len(m.task_names), "X")
-    if ik is None:
-        ik = solve_ik(m, Xf)
+    ik = solve_ik(m, Xf) if ik is None else ik
     g = m.error_vector(errors)
     fk = solve_fk(m, ik.q[:, list(m.actuated)], g, start=ik)
     Tn, Ta = ik.T_ee, fk.T_ee
-    dp = Ta[:, :3, 3] - Tn[:, :3, 3]
     dth = screw.log_so3(Ta[:, :3, :3] @ np.swapaxes(Tn[:, :3, :3], -1, -2))
-    return np.concatenate([dp, dth], axis=-1).reshape(shape + (6,))
+    return np.concatenate([Ta[:, :3, 3] - Tn[:, :3, 3], dth], axis=-1).reshape(shape + (6,))

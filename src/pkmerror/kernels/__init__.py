@@ -102,9 +102,8 @@ def compile_model(m: Model) -> CModel:
         d["l_np"].append(len(passive))
         d["l_err"] += errs
         d["l_errptr"].append(len(d["l_err"]))
-    passive_all = [j for j in range(m.n_joints) if j not in act]
-    d["u_pas_all"] = np.full(m.n_joints, -1)
-    d["u_pas_all"][passive_all] = np.arange(len(passive_all))
+    is_pas = np.array([j not in act for j in range(m.n_joints)], dtype=bool)
+    d["u_pas_all"] = np.where(is_pas, np.cumsum(is_pas) - 1, -1)
     d["u_all"], d["act"] = range(m.n_joints), m.actuated
     for mi, a in m.pose_spec:           # (motion, source: 0 task 1 free 2 constant, index)
         src = 0 if a in m.task_names else (1 if isinstance(a, str) else 2)
@@ -153,10 +152,9 @@ def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60):
     X0 = X[0] if X0 is None else np.asarray(X0, dtype=float)
     f = (np.arange(1, steps) / steps)[:, None, None]
     U = np.empty((len(X), m.n_joints + len(m.free_names))) if U is None else U
-    _, res, fail = _run(m, 0, X, hook_poses(m, np.concatenate([X0 + (X - X0) * f, X[None]])),
-                        U, grid=grid, X0=X0, steps=steps, predict=grid is not None, tol=tol,
-                        maxit=maxit)
-    return U, res, fail
+    return (U,) + _run(m, 0, X, hook_poses(m, np.concatenate([X0 + (X - X0) * f, X[None]])),
+                       U, grid=grid, X0=X0, steps=steps, predict=grid is not None, tol=tol,
+                       maxit=maxit)[1:]
 
 
 def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-10):

@@ -127,10 +127,9 @@ def _tri(Lm, n, b, back):
 def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
     """EE pose from task coordinates x and free ones F by the pose spec; per motion a free
     coordinate drives: its base axis fa, origin fp before it, whether it turns fk."""
-    for i in range(3):
-        pee[i] = 0.0
-        for j in range(3):
-            Ree[i, j] = 1.0 if i == j else 0.0
+    Ree[:, :] = 0.0
+    pee[:] = 0.0
+    Ree[0, 0] = Ree[1, 1] = Ree[2, 2] = 1.0
     for s in range(cm.p_mo.shape[0]):
         src, mo = cm.p_src[s], cm.p_mo[s]
         v = x[cm.p_idx[s]] if src == 0 else (F[cm.p_idx[s]] if src == 1 else cm.p_val[s])
