@@ -127,8 +127,7 @@ def _tri(Lm, n, b, back):
 def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
     """EE pose from task coordinates x and free ones F by the pose spec; per motion a free
     coordinate drives: its base axis fa, origin fp before it, whether it turns fk."""
-    Ree[:, :] = 0.0
-    pee[:] = 0.0
+    Ree[:, :], pee[:] = 0.0, 0.0
     Ree[0, 0] = Ree[1, 1] = Ree[2, 2] = 1.0
     for s in range(cm.p_mo.shape[0]):
         src, mo = cm.p_src[s], cm.p_mo[s]
@@ -220,7 +219,7 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
                     6 * (cm.l_cptr[li + 1] - cm.l_cptr[l0])
     for k in range(1, nuj):
         f[k] = f[k - 1] if lo[k] == lo[k - 1] else k
-    qs, Fs, Rs, ps = q.copy(), F.copy(), Ree.copy(), pee.copy()
+    qs, Fs, Rs, ps = W[25], W[26], W[27], W[28]                 # the last accepted state
     lam, cost, rmax, undone = 1e-12, np.inf, np.inf, False
     for it in range(maxit + 1):
         c2, r2 = _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W)
@@ -281,7 +280,8 @@ def _work(cm):
             np.empty(6), np.empty((nr, cm.nj)), np.empty((6 + cm.nerr, cm.nj)),
             np.empty((6, cm.nerr)), np.empty((nm, nm)), np.empty((6, cm.nerr)),
             np.empty((6, 6)), np.empty(nm), np.eye(3), np.zeros(nu, np.int64),
-            np.zeros(nu, np.int64), np.zeros(nu, np.int64), np.zeros(max(nu, nm), np.int64))
+            np.zeros(nu, np.int64), np.zeros(nu, np.int64), np.zeros(max(nu, nm), np.int64),
+            np.empty(cm.nj), np.empty(cm.nf), np.empty((3, 3)), np.empty(3))
 
 
 @njit(cache=True)
@@ -453,7 +453,7 @@ def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, J,
                 _cp(Tee[0, i, :3, 3], pee)
             elif mode == 0:
                 _cp(U[i], u)
-            elif fail[i] == -1:
-                _frames(cm, 0, cm.e_par.shape[0], Ree, pee, u[:cm.nj], gs, False, W[0], W[1],
-                        W[2], W[3])
+            elif fail[i] == -1:         # (the converged IK's last evaluation left the frames)
+                _frames(cm, 0, cm.e_par.shape[0] if not predict else 0, Ree, pee, u[:cm.nj], gs,
+                        False, W[0], W[1], W[2], W[3])
                 cond[i] = _emjm_pose(cm, W[0], W[1], W[2], W[3], pee, J[i], W, sing)
