@@ -17,7 +17,7 @@ from functools import lru_cache
 import numba
 import numpy as np
 
-from ..model import BASE, EE, Model
+from ..model import EE, Model
 from . import _nb
 
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
