@@ -136,8 +136,9 @@ def test_unreachable_poses_name_the_limb(pkmt5):
 
 
 def test_empty_batches_and_a_home_pose_that_does_not_assemble(pkmt5, fivebar_path):
-    for call in (lambda: pe.emjm(pkmt5, np.zeros((0, 5))), lambda: kin.solve(pkmt5, np.zeros((0, 5))),
-                 lambda: pe.forward_kinematics(pkmt5, np.zeros((0, 5)))):
+    empty = np.zeros((0, 5))
+    for call in (lambda: pe.emjm(pkmt5, empty), lambda: kin.solve(pkmt5, empty),
+                 lambda: pe.forward_kinematics(pkmt5, empty)):
         with pytest.raises(pe.InputError, match="no poses"):
             call()
     text = fivebar_path.read_text().replace('origin = ["d", 0, 0]', 'origin = ["d + 2000", 0, 0]')

@@ -271,10 +271,9 @@ def emjm_implicit(m: Model, X, ik=None, return_cond: bool = False):
         sl = slice(6 * c, 6 * c + 6)
         if ee:
             Ju[:, sl, :6] += ee * np.eye(6)
-        for e, s in joints:
+        for e, s in [(e, s) for e, s in joints if m.elements[e].joint in pcol]:
             el = m.elements[e]
-            if el.joint in pcol:
-                Ju[:, sl, 6 + pcol[el.joint]] += s * kin.joint_twist(el.kind, frames[e], el.axis, ref)
+            Ju[:, sl, 6 + pcol[el.joint]] += s * kin.joint_twist(el.kind, frames[e], el.axis, ref)
         for e, k, s in slots:
             slot = m.elements[e].slots[k]
             Jg[:, sl, slot.error] += kin.error_twist(slot.motion, pre[e][k], s * slot.sign, ref)

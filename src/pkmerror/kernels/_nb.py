@@ -26,24 +26,25 @@ def _cp(dst, src):
 
 
 @njit(cache=True)
-def _rotate(R, k, sg, ax, q, out):
-    """out = R @ Rot(axis, q), out may be R: local axis k (sign sg), or ax if k < 0."""
+def _rotate(R, e, k, sg, ax, ia, q):
+    """R[e] <- R[e] @ Rot(axis, q): local axis k (sign sg), or ax[ia] if k < 0 (indices,
+    not views: a view costs reference counting)."""
     c, s = np.cos(q), np.sin(q)
     if k >= 0:
         i, j, s = (k + 1) % 3, (k + 2) % 3, s * sg
         for r in range(3):
-            a, b = R[r, i], R[r, j]
-            out[r, k], out[r, i], out[r, j] = R[r, k], c * a + s * b, c * b - s * a
+            a, b = R[e, r, i], R[e, r, j]
+            R[e, r, i], R[e, r, j] = c * a + s * b, c * b - s * a
         return
-    x, y, z, C = ax[0], ax[1], ax[2], 1.0 - c
+    x, y, z, C = ax[ia, 0], ax[ia, 1], ax[ia, 2], 1.0 - c
     m00, m01, m02 = c + x * x * C, x * y * C - z * s, x * z * C + y * s
     m10, m11, m12 = y * x * C + z * s, c + y * y * C, y * z * C - x * s
     m20, m21, m22 = z * x * C - y * s, z * y * C + x * s, c + z * z * C
     for r in range(3):
-        a0, a1, a2 = R[r, 0], R[r, 1], R[r, 2]
-        out[r, 0] = a0 * m00 + a1 * m10 + a2 * m20
-        out[r, 1] = a0 * m01 + a1 * m11 + a2 * m21
-        out[r, 2] = a0 * m02 + a1 * m12 + a2 * m22
+        a0, a1, a2 = R[e, r, 0], R[e, r, 1], R[e, r, 2]
+        R[e, r, 0] = a0 * m00 + a1 * m10 + a2 * m20
+        R[e, r, 1] = a0 * m01 + a1 * m11 + a2 * m21
+        R[e, r, 2] = a0 * m02 + a1 * m12 + a2 * m22
 
 
 @njit(cache=True)
@@ -70,9 +71,9 @@ def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
                 for i in range(3):
                     pf[e, i] += Rf[e, i, mo] * v
             elif v != 0.0:
-                _rotate(Rf[e], mo - 3, 1.0, cm.e_ax[e], v, Rf[e])
+                _rotate(Rf, e, mo - 3, 1.0, cm.e_ax, e, v)
         if cm.e_kind[e] == 1:
-            _rotate(Rf[e], cm.e_k[e], cm.e_ksg[e], cm.e_ax[e], q[cm.e_joint[e]], Rf[e])
+            _rotate(Rf, e, cm.e_k[e], cm.e_ksg[e], cm.e_ax, e, q[cm.e_joint[e]])
         elif cm.e_kind[e] == 2:
             qv, ax = q[cm.e_joint[e]], cm.e_ax[e]
             for i in range(3):
@@ -80,13 +81,13 @@ def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
 
 
 @njit(cache=True)
-def _tw(rot, R, p, ax, x, sign, L, out):
-    """Weighted unit twist sign (v, L w) at x: rotation about (translation along) axis ax
-    of frame (R, p)."""
-    a0, a1, a2 = (R[0, 0] * ax[0] + R[0, 1] * ax[1] + R[0, 2] * ax[2],
-                  R[1, 0] * ax[0] + R[1, 1] * ax[1] + R[1, 2] * ax[2],
-                  R[2, 0] * ax[0] + R[2, 1] * ax[1] + R[2, 2] * ax[2])
-    d0, d1, d2 = x[0] - p[0], x[1] - p[1], x[2] - p[2]
+def _tw(rot, R, p, e, ax, ia, x, sign, L, out):
+    """Weighted unit twist sign (v, L w) at x: rotation about (translation along) axis
+    ax[ia] of frame (R[e], p[e])."""
+    a0, a1, a2 = (R[e, 0, 0] * ax[ia, 0] + R[e, 0, 1] * ax[ia, 1] + R[e, 0, 2] * ax[ia, 2],
+                  R[e, 1, 0] * ax[ia, 0] + R[e, 1, 1] * ax[ia, 1] + R[e, 1, 2] * ax[ia, 2],
+                  R[e, 2, 0] * ax[ia, 0] + R[e, 2, 1] * ax[ia, 1] + R[e, 2, 2] * ax[ia, 2])
+    d0, d1, d2 = x[0] - p[e, 0], x[1] - p[e, 1], x[2] - p[e, 2]
     out[0], out[1], out[2] = (sign * a0, sign * a1, sign * a2) if not rot else (
         sign * (a1 * d2 - a2 * d1), sign * (a2 * d0 - a0 * d2), sign * (a0 * d1 - a1 * d0))
     out[3], out[4], out[5] = (0.0, 0.0, 0.0) if not rot else (sign * L * a0, sign * L * a1,
@@ -140,7 +141,7 @@ def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
             for i in range(3):
                 pee[i] += Ree[i, mo] * v
         else:
-            _rotate(Ree, mo - 3, 1.0, fa[0], v, Ree)
+            _rotate(Ree.reshape((1, 3, 3)), 0, mo - 3, 1.0, fa, 0, v)
 
 
 @njit(cache=True)
@@ -188,7 +189,7 @@ def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
             e = cm.c_jel[k]
             col = ucol[cm.e_joint[e]]
             if col >= 0:
-                _tw(cm.e_kind[e] == 1, Rf[e], pf[e], cm.e_ax[e], pee, cm.c_jsg[k], L, t)
+                _tw(cm.e_kind[e] == 1, Rf, pf, e, cm.e_ax, e, pee, cm.c_jsg[k], L, t)
                 for i in range(6):
                     Jm[r0 + i, col] += t[i]
         if ee != 0 and mode == 2:
@@ -196,7 +197,7 @@ def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
                 Jm[r0 + i, nuj + i] += ee * (L if i >= 3 else 1.0)
         for s in range(cm.p_mo.shape[0] if ee != 0 and mode == 1 else 0):
             if cm.p_src[s] == 1:
-                _tw(fk[s] != 0, I3, fp[s], fa[s], pee, ee, L, t)
+                _tw(fk[s] != 0, I3, fp, s, fa, s, pee, ee, L, t)
                 for i in range(6):
                     Jm[r0 + i, nuj + cm.p_idx[s]] += t[i]
     return cost, rmax
@@ -260,12 +261,12 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
                 F[k] += b[nuj + k]
         elif mode == 2:         # the EE twist (v, w) at O': Rot(w) Ree = Ree Rot(Ree^T w)
             wn = np.sqrt(b[nuj + 3] ** 2 + b[nuj + 4] ** 2 + b[nuj + 5] ** 2)
-            ax = np.zeros(3)
+            ax = np.zeros((1, 3))
             for i in range(3):
                 pee[i] += b[nuj + i]
                 for k in range(3):
-                    ax[i] += Ree[k, i] * b[nuj + 3 + k] / max(wn, 1e-300)
-            _rotate(Ree, -1, 1.0, ax, wn, Ree)
+                    ax[0, i] += Ree[k, i] * b[nuj + 3 + k] / max(wn, 1e-300)
+            _rotate(Ree.reshape((1, 3, 3)), 0, -1, 1.0, ax, 0, wn)
     return rmax
 
 
@@ -279,8 +280,9 @@ def _work(cm):
             np.zeros(ns, np.int64), np.empty((nu, nu)), np.empty(nu), np.empty(nu),
             np.empty(6), np.empty((nr, cm.nj)), np.empty((6 + cm.nerr, cm.nj)),
             np.empty((6, cm.nerr)), np.empty((nm, nm)), np.empty((6, cm.nerr)),
-            np.empty((6, 6)), np.empty(nm), np.eye(3), np.zeros(nu, np.int64),
-            np.zeros(nu, np.int64), np.zeros(nu, np.int64), np.zeros(max(nu, nm), np.int64),
+            np.empty((6, 6)), np.empty(nm), np.zeros((ns, 3, 3)) + np.eye(3),
+            np.zeros(nu, np.int64), np.zeros(nu, np.int64), np.zeros(nu, np.int64),
+            np.zeros(max(nu, nm), np.int64),
             np.empty(cm.nj), np.empty(cm.nf), np.empty((3, 3)), np.empty(3))
 
 
@@ -329,7 +331,7 @@ def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
     Y = L^-1 P^T [A E]: M += A^T A - Y_A^T Y_A, R += A^T E - Y_A^T Y_E (A^T N A, A^T N E
     with N the projector onto null(P^T)); J = -M^-1 R."""
     t, P, Y, AE, H, R, M, cn, I3 = W[12], W[13], W[14], W[15], W[16], W[17], W[18], W[19], \
-        W[20]
+        W[20][0]
     L, n = cm.L, J.shape[1]
     M[:, :] = 0.0
     R[:, :] = 0.0
@@ -344,7 +346,7 @@ def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
                 e = cm.c_jel[k]
                 col = cm.u_pas[cm.e_joint[e]]
                 if col >= 0:
-                    _tw(cm.e_kind[e] == 1, Rf[e], pf[e], cm.e_ax[e], pee, cm.c_jsg[k], L, t)
+                    _tw(cm.e_kind[e] == 1, Rf, pf, e, cm.e_ax, e, pee, cm.c_jsg[k], L, t)
                     for i in range(6):
                         P[6 * (c - c0) + i, col] += t[i]
         for k in range(npas):
@@ -369,7 +371,7 @@ def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
                     Y[i, k] += P[r0 + i, k] * ee * wi
             for k in range(cm.c_sptr[c], cm.c_sptr[c + 1]):
                 e, mo, col = cm.c_sel[k], cm.s_mo[cm.c_sk[k]], 6 + cm.c_scol[k]
-                _tw(mo >= 3, Rp[e], pp[e], I3[mo % 3], pee, cm.c_ssg[k], L, t)
+                _tw(mo >= 3, Rp, pp, e, I3, mo % 3, pee, cm.c_ssg[k], L, t)
                 for i in range(6):
                     AE[i, col - 6] += ee * (L if i >= 3 else 1.0) * t[i]
                     for kk in range(npas):
