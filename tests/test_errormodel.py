@@ -140,10 +140,10 @@ def test_routes_agree(m):
 
 
 def test_fast_route_matches_central_differences(m):
-    """The route the study takes on big samples (the fast path of emjm, from kin._FAST_MIN
-    poses on) against central differences of the exact nonlinear model at 24 poses."""
-    assert em._fast_setup(m)["ok"], em._fast_setup(m).get("why")
-    N = max(kin._FAST_MIN, 256)
+    """The route the study takes on big samples (the default route of emjm: the compiled
+    kernels, IK fused in) against central differences of the exact nonlinear model at 24
+    poses."""
+    N = 256
     X = random_poses(m, N, seed=77)
     J = em.emjm(m, X)                                   # default route, fast path
     pick = np.linspace(0, N - 1, 24).astype(int)
