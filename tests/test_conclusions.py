@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 import pkmerror
-from pkmerror import errormodel
+from pkmerror import validation
 from pkmerror.accuracy import improvement_ci
 from pkmerror.cli import app
 from pkmerror.sensitivity import classify_top, ties_factor, ties_top
@@ -63,7 +63,7 @@ def test_hexapod_model_is_a_symmetric_6ups(hexapod):
 
 
 def test_hexapod_emjm_matches_the_exact_model(hexapod):
-    v = errormodel.validate(hexapod, n_poses=4, seed=3)
+    v = validation.validate(hexapod, n_poses=4, seed=3)
     assert v["worst_rel"] < 1e-6
     assert not v["zero"].any()                     # every one of the 42 errors moves the pose
     assert v["slope_position"] == pytest.approx(2.0, abs=0.1)

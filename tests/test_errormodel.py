@@ -28,6 +28,7 @@ from hypothesis import strategies as st
 
 import pkmerror as pe
 from pkmerror import errormodel as em
+from pkmerror import validation
 from pkmerror import kinematics as kin
 from pkmerror.model import MOTIONS
 
@@ -55,7 +56,7 @@ def sample(m):
     X = random_poses(m, 50, seed=2024)
     ik = kin.solve_ik(m, X)
     J = em.emjm(m, X, ik=ik)
-    Jfd = em.finite_difference_emjm(m, X, ik=ik)
+    Jfd = validation.finite_difference_emjm(m, X, ik=ik)
     return X, ik, J, Jfd
 
 
@@ -135,7 +136,7 @@ def test_routes_agree(m):
     # emjm_full (the screw route with its wrenches) against the exact model itself
     Jfull = em.emjm_full(m, X[:6], ik=kin.IKSolution(ik.X[:6], ik.T_ee[:6], ik.q[:6],
                                                      ik.residual[:6])).J
-    Jfd = em.finite_difference_emjm(m, X[:6])
+    Jfd = validation.finite_difference_emjm(m, X[:6])
     assert worst_column_rel(Jfull, Jfd) < 1e-6
 
 
@@ -147,7 +148,7 @@ def test_fast_route_matches_central_differences(m):
     X = random_poses(m, N, seed=77)
     J = em.emjm(m, X)                                   # default route, fast path
     pick = np.linspace(0, N - 1, 24).astype(int)
-    Jfd = em.finite_difference_emjm(m, X[pick])
+    Jfd = validation.finite_difference_emjm(m, X[pick])
     assert worst_column_rel(J[pick], Jfd) < 1e-6
     # zero columns stay zero on the fast path too
     idx = [m.error_index(n) for n in ZERO_EFFECT]
@@ -168,7 +169,7 @@ def test_second_order_law(m):
     sizes = np.geomspace(1e-3, 1e-1, 5)
     rng = np.random.default_rng(3)
     for u in (unit_errors(m), unit_errors(m, rng.choice([-1.0, 1.0], m.n_errors))):
-        gaps, slopes = em.second_order_gaps(m, X, u, sizes, J=J, ik=ik)
+        gaps, slopes = validation.second_order_gaps(m, X, u, sizes, J=J, ik=ik)
         for k in range(2):
             assert 1.9 <= slopes[k] <= 2.1, (k, slopes[k], gaps[:, k])
         # second order is small against first order at 0.1 mm / 0.1 deg
@@ -479,7 +480,7 @@ def test_singular_pose_flagged(inclined):
     # strongly nonlinear near the singular height: ~1e-4 relative at h = 1e-2 mm)
     ok = [0, 2]
     ik_ok = kin.IKSolution(ik.X[ok], ik.T_ee[ok], ik.q[ok], ik.residual[ok])
-    errs = [worst_column_rel(em.finite_difference_emjm(inclined, X[ok], ik=ik_ok,
+    errs = [worst_column_rel(validation.finite_difference_emjm(inclined, X[ok], ik=ik_ok,
                                                        h_length=h), r.J[ok])
             for h in (1e-2, 1e-3)]
     assert errs[1] < 1e-5
@@ -523,7 +524,7 @@ def test_random_mechanisms_emjm_vs_finite_differences(factors, seed):
     X = random_poses(mp, 2, seed)
     ik = kin.solve_ik(mp, X)
     J = em.emjm(mp, X, ik=ik)
-    Jfd = em.finite_difference_emjm(mp, X, ik=ik)
+    Jfd = validation.finite_difference_emjm(mp, X, ik=ik)
     assert worst_column_rel(J, Jfd) < 1e-6
     # the same six errors stay without effect on any mechanism of this design
     scale = column_scale(J)

@@ -22,6 +22,7 @@ import pytest
 
 import pkmerror as pe
 from pkmerror import errormodel as em
+from pkmerror import validation
 from pkmerror import kinematics as kin
 
 SRC = Path(pe.__file__).parent
@@ -69,7 +70,7 @@ def test_kernel_emjm_matches_central_differences(model):
     X = uniform(model, 20, seed=3)
     cfg = kin.solve(model, X)
     J = em.emjm(model, cfg)
-    Jfd = em.finite_difference_emjm(model, X, ik=cfg)
+    Jfd = validation.finite_difference_emjm(model, X, ik=cfg)
     scale = np.max(np.abs(Jfd), axis=(0, 1))
     nz = scale > 1e-9 * scale.max()
     worst = np.max(np.abs(J - Jfd), axis=(0, 1))[nz] / scale[nz]

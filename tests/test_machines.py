@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
 import pkmerror as pe
-from pkmerror import errormodel
+from pkmerror import validation
 from pkmerror.model import MACHINES
 
 BUILTINS = sorted(p.stem for p in MACHINES.glob("*.toml"))
@@ -75,7 +75,7 @@ def test_builtin_has_reference_tolerances_and_error_docs(models, name):
 @pytest.mark.parametrize("name", BUILTINS)
 def test_builtin_validates_against_its_exact_model(models, name):
     """EMJM = central differences of exact FK, and |nonlinear - linear| ~ s^2."""
-    res = errormodel.validate(models[name], n_poses=6, seed=1)
+    res = validation.validate(models[name], n_poses=6, seed=1)
     assert res["worst_rel"] <= 1e-6
     assert abs(res["slope_position"] - 2) <= 0.01
     assert abs(res["slope_orientation"] - 2) <= 0.01

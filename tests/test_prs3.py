@@ -21,6 +21,7 @@ from scipy.optimize import fsolve
 
 import pkmerror as pe
 from pkmerror import errormodel as em
+from pkmerror import validation
 from pkmerror import kinematics as kin
 from pkmerror import screw
 
@@ -185,7 +186,7 @@ def emjm_sample(m, sample):
 
 def test_emjm_matches_central_differences(m, emjm_sample):
     X, ik, J = emjm_sample
-    Jfd = em.finite_difference_emjm(m, X, ik=ik)
+    Jfd = validation.finite_difference_emjm(m, X, ik=ik)
     scale = np.max(np.abs(J), axis=(0, 1))
     assert np.all(scale > 1e-4 * scale.max())    # no zero column on this design
     rel = np.max(np.abs(J - Jfd), axis=(0, 1)) / scale
@@ -229,7 +230,7 @@ def test_second_order_law(m, emjm_sample):
     sizes = np.geomspace(1e-3, 1e-1, 5)
     signs = np.random.default_rng(6).choice([-1.0, 1.0], m.n_errors)
     u = signs * np.array([DEG if k == "angle" else 1.0 for k in m.error_kinds])
-    gaps, slopes = em.second_order_gaps(m, X, u, sizes, J=J, ik=ik)
+    gaps, slopes = validation.second_order_gaps(m, X, u, sizes, J=J, ik=ik)
     for k in range(2):
         assert 1.9 <= slopes[k] <= 2.1, (k, slopes[k])
     lin = np.max(np.linalg.norm((J @ (0.1 * u))[:, :3], axis=1))
@@ -237,6 +238,6 @@ def test_second_order_law(m, emjm_sample):
 
 
 def test_validate_passes(m):
-    res = em.validate(m, n_poses=12, seed=3)
+    res = validation.validate(m, n_poses=12, seed=3)
     assert res["worst_rel"] < 1e-6 and not res["zero"].any()
     assert abs(res["slope_position"] - 2) < 0.1 and abs(res["slope_orientation"] - 2) < 0.1

@@ -59,7 +59,9 @@ def three(pkmt5):
 def test_every_design_is_evaluated_or_reported(pkmt5, three):
     ds = three
     assert list(ds.status.values) == ["does not assemble", "does not reach W", "ok"]
-    assert "home pose does not assemble" in str(ds.reason.values[0])
+    # the engine names the limb that does not close, with its residual in mm
+    assert "does not close at the home pose" in str(ds.reason.values[0])
+    assert "mm" in str(ds.reason.values[0])
     assert np.isnan(ds.dp_max_mean.values[0]) and ds.n_reached.values[0] == 0
     assert "not closed by limb" in str(ds.reason.values[1])
     assert 0 < ds.reach.values[1] < 1 and ds.reach.values[2] == 1.0

@@ -32,7 +32,7 @@ except ImportError:                # pragma: no cover - older typer uses click i
     from click import exceptions as _cx
     from click.exceptions import Abort as _Abort
 
-from . import __version__, errormodel, execution, kinematics
+from . import __version__, errormodel, execution, kinematics, validation
 from .errors import InputError, PkmError
 from .model import load_model
 
@@ -401,7 +401,7 @@ def validate(model: str = MODEL_ARG,
         _check_size("--poses", poses, memory=VALIDATE_MEMORY_FACTOR * 6 * m.n_errors * 8 * poses)
         with _progress() as prog:
             task = prog.add_task("validating", total=7)
-            res = errormodel.validate(m, n_poses=poses, seed=seed,
+            res = validation.validate(m, n_poses=poses, seed=seed,
                                       progress=lambda msg: prog.update(task, advance=1,
                                                                        description=msg))
     except PkmError as exc:

@@ -20,14 +20,15 @@ Units: J rows (dp_x, dp_y, dp_z, dth_x, dth_y, dth_z); mm/mm, mm/rad, rad/mm, ra
 """
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
 
-from . import kernels, screw
+from . import kernels
 from . import kinematics as kin
-from .errors import ConvergenceError, InputError, SingularPoseError
+from .errors import InputError, SingularPoseError, UnreachablePoseError
 from .model import Model
 
 __all__ = ["emjm", "emjm_full", "emjm_implicit", "EMJMResult", "limb_equations",
@@ -221,8 +222,11 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
         ikc = None if ik is None else ik.take(sl)
         if route == "projector":
             Jc = J[sl] if J.dtype == np.float64 else np.empty((sl.stop - s0, 6, n))
-            with kernels.threads(workers):
-                cond[sl] = _projector(m, Xf[sl], ikc, Jc)
+            try:
+                with kernels.threads(workers):
+                    cond[sl] = _projector(m, Xf[sl], ikc, Jc)
+            except UnreachablePoseError as exc:
+                raise _renumber(exc, np.arange(s0, sl.stop), Xf) from None
             J[sl] = Jc
         elif route == "screw":
             res = emjm_full(m, Xf[sl], ik=ikc, on_singular="flag")
@@ -249,11 +253,22 @@ def _projector(m: Model, Xc, ikc, Jc):
     cond, _, fail = kernels.emjm(m, Jc, Xc, kin.warm_start(m), sing=SINGULAR_COND)
     bad = np.flatnonzero(fail != -1)
     if bad.size:
-        c = kin.solve(m, Xc[bad], check=False)
+        try:
+            c = kin.solve(m, Xc[bad], check=False)
+        except UnreachablePoseError as exc:     # its indices count the missed poses only
+            raise _renumber(exc, bad, Xc) from None
         Jb = np.empty((bad.size,) + Jc.shape[1:])
         cond[bad] = kernels.emjm(m, Jb, T_ee=c.T_ee, q=c.q, sing=SINGULAR_COND)[0]
         Jc[bad] = Jb
     return cond
+
+
+def _renumber(exc, where, Xf):
+    """The unreachable-pose error of a sub-batch, its indices mapped through ``where``."""
+    i = where[np.asarray(exc.indices, dtype=int)]
+    return UnreachablePoseError(re.sub(r"^pose \d+ X = \[[^\]]*\]", f"pose {i[0]} X = "
+                                       f"{np.array2string(Xf[i[0]], precision=4)}", str(exc)),
+                                limb=exc.limb, indices=i)
 
 
 def emjm_implicit(m: Model, X, ik=None, return_cond: bool = False):
@@ -289,82 +304,3 @@ def emjm_implicit(m: Model, X, ik=None, return_cond: bool = False):
         ev = np.linalg.eigvalsh(H)
         return J, np.sqrt(ev[..., -1] / np.maximum(ev[..., 0], 1e-300)).reshape(shape)
     return J
-
-
-# --------------------------------------------------------------------------- validation
-def finite_difference_emjm(m: Model, X, h_length: float = 1e-2, h_angle: float = 1e-4,
-                           ik=None) -> np.ndarray:
-    """EMJM (..., 6, n) by central differences of the exact nonlinear model: every column
-    at every pose in one batched exact FK (2 n configurations a pose, each from the nominal
-    one). Steps in mm and rad."""
-    Xf, shape = kin.as_batch(X, len(m.task_names), "X")
-    ik = kin.solve_ik(m, Xf) if ik is None else ik
-    N, n = Xf.shape[0], m.n_errors
-    h = np.array([h_angle if k == "angle" else h_length for k in m.error_kinds])
-    G = np.concatenate([np.diag(h), -np.diag(h)])           # (2n, n)
-    rep = lambda a: np.repeat(a, 2 * n, axis=0)
-    start = kin.IKSolution(rep(Xf), rep(ik.T_ee), rep(ik.q), rep(ik.residual))
-    g = np.tile(G, (N, 1))
-    fk = kin.solve_fk(m, start.q[:, list(m.actuated)], g, start=start, tol=1e-12,
-                      max_iter=30, raise_on_fail=False)
-    if np.any(fk.residual > 1e-10):     # 1e-12 can sit below rounding: 1e-10 is accepted
-        raise ConvergenceError(f"{m.name}: exact FK failed in the finite-difference "
-                               f"validator (residual {fk.residual.max():.3g} mm)")
-    Tn = start.T_ee
-    dp = fk.T_ee[:, :3, 3] - Tn[:, :3, 3]
-    dth = screw.log_so3(fk.T_ee[:, :3, :3] @ np.swapaxes(Tn[:, :3, :3], -1, -2))
-    d = np.concatenate([dp, dth], axis=-1).reshape(N, 2, n, 6)
-    J = (d[:, 0] - d[:, 1]) / (2 * h[None, :, None])
-    return np.swapaxes(J, -1, -2).reshape(shape + (6, n))
-
-
-def validate(m: Model, n_poses: int = 50, seed: int = 0, sizes=None, progress=None) -> dict:
-    """Compare the EMJM with the exact model at ``n_poses`` random poses of W.
-
-    Returns a dict with, per error column, the worst relative difference between central
-    differences and the EMJM (``rel_err``, relative to the column's largest entry over the
-    poses; columns that are zero to rounding report their absolute difference instead and
-    are flagged ``zero``), and the second-order check: for error vectors of size s (mm for
-    lengths, deg for angles, random signs) the worst |nonlinear - linear| pose error, and
-    the log-log slope of that against s (2 for a correct first-order model).
-    """
-    rng = np.random.default_rng(seed)
-    lo, hi = m.workspace_lower, m.workspace_upper
-    X = lo + rng.random((n_poses, lo.size)) * (hi - lo)
-    ik = kin.solve_ik(m, X)
-    J = emjm(m, X, ik=ik)
-    if progress:
-        progress("EMJM done; finite differences of the exact model")
-    Jfd = finite_difference_emjm(m, X, ik=ik)
-    scale = np.max(np.abs(J), axis=(0, 1))
-    diff = np.max(np.abs(Jfd - J), axis=(0, 1))
-    zero = scale < 1e-9 * max(np.max(scale), 1.0)
-    rel = np.where(zero, diff, diff / np.where(zero, 1.0, scale))
-    sizes = np.geomspace(1e-3, 1e-1, 5) if sizes is None else np.asarray(sizes)
-    unit = np.array([np.pi / 180 if k == "angle" else 1.0 for k in m.error_kinds]) * \
-        rng.choice([-1.0, 1.0], size=m.n_errors)
-    gaps, slope = second_order_gaps(m, X, unit, sizes, J=J, ik=ik, progress=progress)
-    return {"X": X, "names": m.error_names, "rel_err": rel, "abs_err": diff, "scale": scale,
-            "zero": zero, "sizes": sizes, "gap_position": gaps[:, 0],
-            "gap_orientation": gaps[:, 1], "slope_position": slope[0],
-            "slope_orientation": slope[1], "worst_rel": float(np.max(rel[~zero], initial=0.0))}
-
-
-def second_order_gaps(m: Model, X, direction, sizes, J=None, ik=None, progress=None):
-    """Worst |nonlinear - linear| pose error over poses X for errors ``s * direction``:
-    (gaps (len(sizes), 2), mm and rad; their log-log slopes (2,) against s: 2 for a
-    correct first-order model)."""
-    Xf, _ = kin.as_batch(X, len(m.task_names), "X")
-    ik = kin.solve_ik(m, Xf) if ik is None else ik
-    J = emjm(m, Xf, ik=ik) if J is None else J
-    sizes, gaps = np.asarray(sizes, dtype=float), []
-    for s in sizes:
-        g = s * np.asarray(direction, dtype=float)
-        d = kin.pose_error(m, Xf, g, ik=ik) - J @ g
-        gaps.append([np.max(np.linalg.norm(d[:, :3], axis=1)),
-                     np.max(np.linalg.norm(d[:, 3:], axis=1))])
-        if progress:
-            progress(f"second-order check at s = {s:.3g}")
-    gaps = np.array(gaps)
-    slopes = np.array([np.polyfit(np.log(sizes), np.log(gaps[:, k]), 1)[0] for k in range(2)])
-    return gaps, slopes

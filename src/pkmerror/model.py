@@ -624,39 +624,20 @@ def _tolerance_table(table, names, kinds, strict: bool) -> np.ndarray:
     return tol
 
 
-def _check_dof(m: "Model") -> None:
-    """Actuators against task DoF, and the rank of J_x at home.
+#: Checks run on every loaded model after the actuator count (``check=True``). Layers
+#: below the model cannot be imported here (they import this module), so the error model
+#: registers its rank-at-home check itself (:func:`pkmerror.errormodel.check_home_rank`).
+LOAD_CHECKS: list[Callable[["Model"], None]] = []
 
-    The rank check needs the home assembly and the wrench rows of the error model, so it
-    imports those layers lazily (they import this module).
-    """
+
+def _check_dof(m: "Model") -> None:
+    """Actuators against task DoF, then the registered checks (J_x rank at home)."""
     n_task = len(m.task_names)
     if m.n_actuators != n_task:
         raise ModelError(f"model {m.name!r}: {m.n_actuators} actuators for {n_task} task "
                          f"degrees of freedom ({', '.join(m.task_names)}): they must be equal")
-    from . import errormodel, kinematics
-    from .errors import ConvergenceError, SingularPoseError, UnreachablePoseError
-    try:
-        ik = kinematics.solve_ik(m, m.home[None], check=False)
-    except (ConvergenceError, UnreachablePoseError):
-        # a home that does not assemble is reported, with its residual, at the first
-        # kinematic call (the frames of such a model are still usable)
-        return
-    try:
-        res = errormodel.emjm_full(m, m.home[None], ik=ik, on_singular="flag")
-    except SingularPoseError as exc:      # fewer than 6 wrench rows act on the EE
-        raise ModelError(f"model {m.name!r}: J_x at home is rank-deficient: {exc} "
-                         f"({m.n_actuators} actuators for {n_task} task degrees of freedom)"
-                         ) from None
-    if res.singular[0]:
-        S = res.Jx[0] * np.array([1, 1, 1, 1 / m.length_scale, 1 / m.length_scale,
-                                  1 / m.length_scale])
-        S = S / np.linalg.norm(S, axis=-1, keepdims=True)
-        rank = int(np.linalg.matrix_rank(S, tol=1e-8 * np.linalg.norm(S, 2)))
-        raise ModelError(f"model {m.name!r}: J_x at home has rank {rank}, needs 6 (condition "
-                         f"number {res.cond[0]:.3g}; {m.n_actuators} actuators for {n_task} "
-                         f"task degrees of freedom): the home pose is singular or the "
-                         f"constraints leave the EE free")
+    for check in LOAD_CHECKS:
+        check(m)
 
 
 def _build(raw: dict, source: str, error_set: str) -> Model:

@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import errormodel, kinematics, workspace
+from . import errormodel, kinematics, validation, workspace
 from .accuracy import accuracy_design
 from .assembly import virtual_assembly
 from .errors import InputError
@@ -180,7 +180,7 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
     conv = (convention_study(m, J, flips, kappa=kappa, top=top, factor=factor, values=sigma)
             if flips else {})
     say("finite-difference validation of the EMJM", 0.88)
-    val = errormodel.validate(m, n_poses=validate_poses, seed=seed) if validate_poses else {}
+    val = validation.validate(m, n_poses=validate_poses, seed=seed) if validate_poses else {}
     t["total"] = time.perf_counter() - t0
     say("done", 1.0)
     opts = {"n_samples": n_samples, "seed": seed, "kappa": kappa, "top": top,
