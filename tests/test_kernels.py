@@ -24,20 +24,11 @@ import pkmerror as pe
 from pkmerror import errormodel as em
 from pkmerror import validation
 from pkmerror import kinematics as kin
+from fakes import rel, uniform
 
 SRC = Path(pe.__file__).parent
 BUILTIN = sorted(p.stem for p in (SRC / "machines").glob("*.toml"))
 MODELS = Path(__file__).with_name("models")
-
-
-def uniform(m, n, seed):
-    rng = np.random.default_rng(seed)
-    lo, hi = m.workspace_lower, m.workspace_upper
-    return lo + rng.random((n, lo.size)) * (hi - lo)
-
-
-def rel(J, Jref):
-    return float(np.max(np.abs(J - Jref)) / np.max(np.abs(Jref)))
 
 
 @pytest.fixture(scope="module", params=BUILTIN)

@@ -17,25 +17,11 @@ from typer.testing import CliRunner
 import pkmerror as pe
 from pkmerror import validation
 from pkmerror.model import MACHINES
+from fakes import rx, ry, rz
 
 BUILTINS = sorted(p.stem for p in MACHINES.glob("*.toml"))
 NEW = ["hexapod", "tricept", "exechon", "delta", "rps3", "planar3rrr", "fivebar"]
 DEG = np.pi / 180
-
-
-def rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def ry(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
 def random_poses(m, n, seed):

@@ -16,6 +16,7 @@ import pkmerror
 from pkmerror import kinematics as kin
 from pkmerror.errors import ModelError
 from pkmerror.model import MOTIONS
+from fakes import rx, ry, rz
 
 DEG = np.pi / 180
 
@@ -38,21 +39,6 @@ S_XZ = np.diag([1.0, -1.0, 1.0, 1.0])     # the mirror y -> -y as a 4x4 transfor
 
 
 # --------------------------------------------------------------------------- helpers
-def rx(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def ry(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def rz(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
-
 def idx(m, name):
     return [e.name for e in m.elements].index(name)
 

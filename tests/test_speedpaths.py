@@ -23,18 +23,9 @@ import pkmerror as pe
 from pkmerror import errormodel as em
 from pkmerror import kernels
 from pkmerror import kinematics as kin
+from fakes import rel, uniform
 
 MODELS = Path(__file__).with_name("models")
-
-
-def uniform(m, n, seed):
-    rng = np.random.default_rng(seed)
-    lo, hi = m.workspace_lower, m.workspace_upper
-    return lo + rng.random((n, lo.size)) * (hi - lo)
-
-
-def rel(J, Jref):
-    return float(np.max(np.abs(J - Jref)) / np.max(np.abs(Jref)))
 
 
 def test_complete_error_set(pkmt5):
