@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: venv demo test bench clean
+.PHONY: venv demo test bench bench-calibration bench-allocate bench-cluster clean
 
 venv: $(STAMP)
 
@@ -23,6 +23,15 @@ test: venv
 
 bench: venv
 	$(BIN)/python benchmarks/bench_emjm.py
+
+bench-calibration: venv
+	$(BIN)/python benchmarks/bench_calibration.py
+
+bench-allocate: venv
+	$(BIN)/python benchmarks/bench_allocate.py
+
+bench-cluster: venv
+	$(BIN)/python benchmarks/bench_cluster.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info src/*.egg-info
