@@ -29,7 +29,7 @@ _INT = ("e_par", "e_pi", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "
         "p_mo", "p_src", "p_idx")
 _FLOAT = ("e_ax", "e_ksg", "e_R", "e_t", "s_sg", "c_jsg", "c_ssg", "p_val")
 CModel = namedtuple("CModel", ("L", "nj", "nf", "nerr", "hook") + _INT + _FLOAT)
-Grid = namedtuple("Grid", ["lo", "step", "n", "X", "U", "D", "ok"])
+Grid = namedtuple("Grid", ["lo", "step", "n", "X", "U", "D", "H", "ok"])
 _SERIAL = 64        # batches below this size run on one thread (waking threads costs more)
 
 
@@ -120,7 +120,8 @@ def compile_model(m: Model) -> CModel:
 def no_grid(m: Model) -> Grid:           # a placeholder: the kernel takes one argument type
     d, nu = len(m.task_names), m.n_joints + len(m.free_names)
     return Grid(np.zeros(d), np.ones(d), np.ones(d, np.int64), np.zeros((1, d)),
-                np.zeros((1, nu)), np.zeros((1, nu, d)), np.zeros(1, np.int64))
+                np.zeros((1, nu)), np.zeros((1, nu, d)), np.zeros((1, nu, d, d)),
+                np.zeros(1, np.int64))
 
 
 def hook_poses(m: Model, Xs: np.ndarray) -> np.ndarray:
@@ -177,21 +178,27 @@ def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):
 def build_grid(m: Model, U_home: np.ndarray, steps: int) -> Grid:
     """The warm-start grid: nodes over the task box (33, 17, 9, 6, 5, 3 a coordinate for 1
     to 6+ coordinates) solved by continuation from home in ``steps`` steps (the
-    reference's branch), with dU/dX by central differences."""
+    reference's branch), dU/dX by central differences, d2U/dX2 by differences of dU/dX
+    along the grid (a second-order prediction: a tenth of the first-order residual)."""
     lo, hi = m.workspace_lower, m.workspace_upper
     G = np.where(hi > lo, {1: 33, 2: 17, 3: 9, 4: 6, 5: 5}.get(lo.size, 3), 1)
     X = np.array(list(itertools.product(*[np.linspace(a, b, k) for a, b, k in zip(lo, hi, G)])))
     U = np.repeat(U_home[None], len(X), 0)
     ok = ik(m, X, U, steps=steps, X0=m.home)[2] == -1
-    D = np.zeros(U.shape + (lo.size,))
+    D, d = np.zeros(U.shape + (lo.size,)), lo.size
     h = 1e-4 * np.maximum(hi - lo, 1e-3)
+    step = np.where(G > 1, (hi - lo) / np.maximum(G - 1, 1), 1.0)
     for j in np.flatnonzero(G > 1):
         Up, Um = U.copy(), U.copy()
         for Us, sg in ((Up, 1.0), (Um, -1.0)):
-            ok &= ik(m, X + sg * h[j] * np.eye(lo.size)[j], Us, tol=1e-11)[2] == -1
+            ok &= ik(m, X + sg * h[j] * np.eye(d)[j], Us, tol=1e-11)[2] == -1
         D[:, :, j] = (Up - Um) / (2 * h[j])
-    return Grid(lo.astype(float), np.where(G > 1, (hi - lo) / np.maximum(G - 1, 1), 1.0),
-                G.astype(np.int64), X, U, D, ok.astype(np.int64))
+    Dg, H = np.where(ok[:, None, None], D, np.nan).reshape(tuple(G) + D.shape[1:]), \
+        np.zeros(D.shape + (d,))        # (next to an unusable node: NaN, then 0)
+    for j in np.flatnonzero(G > 1):
+        H[..., j] = np.nan_to_num(np.gradient(Dg, step[j], axis=j).reshape(D.shape))
+    return Grid(lo.astype(float), step, G.astype(np.int64), X, U, D,
+                np.ascontiguousarray(0.5 * (H + np.swapaxes(H, -1, -2))), ok.astype(np.int64))
 
 
 @contextmanager

@@ -103,8 +103,7 @@ def _chol(H, n, f):
         d = H[j, j]
         for k in range(f[j], j):
             d -= H[j, k] * H[j, k]
-        d = np.sqrt(d) if d > _PIV else 0.0
-        H[j, j] = d
+        H[j, j] = d = np.sqrt(d) if d > _PIV else 0.0
         for i in range(j + 1, n):
             s = H[i, j]
             for k in range(max(f[i], f[j]), j):
@@ -149,9 +148,8 @@ def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
     """Weighted residuals r (mm) of the closures of limbs l0..l1-1, and unless all are below
     tol their Jacobian; ``mode`` 0: EE fixed, 1: EE from x and free coordinates F (columns
     nuj..), 2: EE twist (columns nuj..nuj+5). Returns (cost, max |r|)."""
-    Rf, pf, Rp, pp, r, Jm, fa, fp, fk, t, I3 = W[0], W[1], W[2], W[3], W[4], W[5], W[6], \
-        W[7], W[8], W[12], W[20]
-    L = cm.L
+    Rf, pf, Rp, pp, r, Jm, fa, fp, fk, t, I3, L = W[0], W[1], W[2], W[3], W[4], W[5], \
+        W[6], W[7], W[8], W[12], W[20], cm.L
     if mode == 1:
         _ee_pose(cm, x, F, Ree, pee, fa, fp, fk)
     _frames(cm, cm.l_eptr[l0], cm.l_eptr[l1], Ree, pee, q, g, use_g, Rf, pf, Rp, pp)
@@ -159,8 +157,7 @@ def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
     cost, rmax = 0.0, 0.0
     for c in range(c0, c1):
         a, b, r0 = cm.c_a[c], cm.c_b[c], 6 * (c - c0)
-        w0 = w1 = w2 = 0.0
-        cs = -0.5
+        w0, w1, w2, cs = 0.0, 0.0, 0.0, -0.5
         for j in range(3):
             w0 += Rf[b, 1, j] * Rf[a, 2, j] - Rf[b, 2, j] * Rf[a, 1, j]
             w1 += Rf[b, 2, j] * Rf[a, 0, j] - Rf[b, 0, j] * Rf[a, 2, j]
@@ -310,15 +307,18 @@ def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
 
 @njit(cache=True)
 def _predict(gr, x, u):
-    """u = the nearest grid node's solution plus its first-order step; is the node usable?"""
-    node = 0
-    for k in range(x.shape[0]):
+    """u = the nearest grid node's solution plus its second-order step; is the node usable?"""
+    node, d = 0, x.shape[0]
+    for k in range(d):
         i = int(np.rint((x[k] - gr.lo[k]) / gr.step[k]))
         node = node * gr.n[k] + min(max(i, 0), gr.n[k] - 1)
     for a in range(u.shape[0]):
         s = gr.U[node, a]
-        for k in range(x.shape[0]):
-            s += gr.D[node, a, k] * (x[k] - gr.X[node, k])
+        for k in range(d):
+            dk, t = x[k] - gr.X[node, k], 0.0
+            for l in range(d):
+                t += gr.H[node, a, k, l] * (x[l] - gr.X[node, l])
+            s += (gr.D[node, a, k] + 0.5 * t) * dk
         u[a] = s
     return gr.ok[node] != 0
 
@@ -333,14 +333,11 @@ def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
     t, P, Y, AE, H, R, M, cn, I3 = W[12], W[13], W[14], W[15], W[16], W[17], W[18], W[19], \
         W[20][0]
     L, n = cm.L, J.shape[1]
-    M[:, :] = 0.0
-    R[:, :] = 0.0
+    M[:, :], R[:, :] = 0.0, 0.0
     for li in range(cm.l_cptr.shape[0] - 1):
         c0, c1, npas = cm.l_cptr[li], cm.l_cptr[li + 1], cm.l_np[li]
         e0, nel, nrow = cm.l_errptr[li], cm.l_errptr[li + 1] - cm.l_errptr[li], 6 * (c1 - c0)
-        P[:nrow, :npas] = 0.0
-        Y[:6 + nel, :npas] = 0.0
-        AE[:, :nel] = 0.0
+        P[:nrow, :npas], Y[:6 + nel, :npas], AE[:, :nel] = 0.0, 0.0, 0.0
         for c in range(c0, c1):
             for k in range(cm.c_jptr[c], cm.c_jptr[c + 1]):
                 e = cm.c_jel[k]
@@ -431,8 +428,7 @@ def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, J,
                 res[i], fail[i] = np.inf, -2
                 continue
             if mode == 2 or (mode == 1 and not predict):
-                _cp(Ree, Tee[0, i, :3, :3])
-                _cp(pee, Tee[0, i, :3, 3])
+                _cp(Ree, Tee[0, i, :3, :3]), _cp(pee, Tee[0, i, :3, 3])
                 for k in range(na):
                     q0[k] = u[cm.act[k]]
             for s in range(steps if mode != 1 or predict else 0):
@@ -446,13 +442,10 @@ def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, J,
                     for k in range(d):
                         xs[k] = X[i, k] if s == steps - 1 else X0[k] + (X[i, k] - X0[k]) * f
                     if cm.hook:
-                        _cp(Ree, Tee[s, i, :3, :3])
-                        _cp(pee, Tee[s, i, :3, 3])
+                        _cp(Ree, Tee[s, i, :3, :3]), _cp(pee, Tee[s, i, :3, 3])
                 res[i], fail[i] = _ik_pose(cm, mode == 2, xs, Ree, pee, u, gs, tol, maxit, W)
             if mode == 2:
-                _cp(U[i], u[:cm.nj])
-                _cp(Tee[0, i, :3, :3], Ree)
-                _cp(Tee[0, i, :3, 3], pee)
+                _cp(U[i], u[:cm.nj]), _cp(Tee[0, i, :3, :3], Ree), _cp(Tee[0, i, :3, 3], pee)
             elif mode == 0:
                 _cp(U[i], u)
             elif fail[i] == -1:         # (the converged IK's last evaluation left the frames)
