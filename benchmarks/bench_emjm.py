@@ -13,8 +13,8 @@ medians of repeats, back to back in one process:
   in poses/s, and the ratio of the EMJM throughput to it (target >= 8 %);
 - one pose, ``emjm(m, x)``, after warm-up (target <= 1 ms);
 - ``forward_kinematics(m, q, errors)`` with errors (target >= 50,000 poses/s);
-- the kernel's compile time on the first call, in a fresh subprocess with an empty numba
-  cache, and the first call of a second subprocess on that cache (loads, no compile).
+- the kernel's compile time (import and first call), in a fresh subprocess with an empty
+  numba cache, and the same in a second subprocess on that cache (loads, no compile).
 """
 from __future__ import annotations
 
@@ -113,8 +113,10 @@ def main():
     print(f"cores {os.cpu_count()}, numba {numba.__version__} with "
           f"{numba.get_num_threads()} threads, load average {os.getloadavg()[0]:.2f}")
     fc = first_calls()
-    print(f"first pe.emjm call, fresh process, empty numba cache: {fc[0]['first_call']:.1f} s "
-          f"(compile); second process on that cache: {fc[1]['first_call']:.2f} s (loads)")
+    # (the import may compile or load the kernel already: both are counted)
+    fc = [f["import"] + f["first_call"] for f in fc]
+    print(f"import + first pe.emjm call, fresh process, empty numba cache: {fc[0]:.1f} s "
+          f"(compile); second process on that cache: {fc[1]:.2f} s (loads)")
     rows = []
     for name in ("pkmt5", "prs3", "hexapod"):
         try:
