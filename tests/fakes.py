@@ -52,3 +52,45 @@ def uniform(m, n, seed):
 def rel(J, Jref):
     """Largest difference relative to the largest entry of the reference."""
     return float(np.max(np.abs(J - Jref)) / np.max(np.abs(Jref)))
+
+
+def interrupted_run(args, started, sig, settle=0.0):
+    """Run ``python -m pkmerror *args`` in a subprocess, send it ``sig`` once ``started()``
+    is true (plus ``settle`` seconds), and return (returncode, stdout, stderr).
+
+    The child gets SIGINT back at its default (a background shell ignores it, and Python
+    would then install no KeyboardInterrupt handler); PYTHONFAULTHANDLER makes a hung child
+    print where it hangs when it is sent SIGABRT after 60 s.
+    """
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    import pkmerror
+    src = str(Path(pkmerror.__file__).resolve().parents[1])
+    env = dict(os.environ, PYTHONPATH=src + os.pathsep + os.environ.get("PYTHONPATH", ""),
+               PYTHONFAULTHANDLER="1")
+    p = subprocess.Popen([sys.executable, "-m", "pkmerror", *args], env=env,
+                         preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+                         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    try:
+        t0 = time.monotonic()
+        while not started():
+            assert p.poll() is None, p.communicate()
+            assert time.monotonic() - t0 < 120, "the run never started"
+            time.sleep(0.02)
+        time.sleep(settle)
+        p.send_signal(sig)
+        try:
+            stdout, stderr = p.communicate(timeout=60)
+        except subprocess.TimeoutExpired:
+            p.send_signal(signal.SIGABRT)
+            raise AssertionError("no exit 60 s after the signal:\n" + p.communicate()[1][-5000:])
+    finally:
+        if p.poll() is None:
+            p.kill()
+    return p.returncode, stdout, stderr

@@ -6,29 +6,18 @@ renderers are replaced by writers of a 1 x 1 PNG so that the command runs in sec
 from __future__ import annotations
 
 import base64
-import os
 import re
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-import pkmerror
 from pkmerror import report
 from pkmerror.cli import app
+from fakes import interrupted_run
 
-SRC = str(Path(pkmerror.__file__).resolve().parents[1])
-
-
-def default_sigint():
-    """In the child: SIGINT back to its default, which the shell of a background job
-    ignores (Python would then install no KeyboardInterrupt handler)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 TINY_PNG = base64.b64decode("iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mNk"
                             "YPhfDwAChwGA60e6kgAAAABJRU5ErkJggg==")
@@ -224,29 +213,9 @@ def test_analyze_refuses_the_working_directory(runner, tmp_path, monkeypatch):
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_analyze_interrupted_leaves_nothing(tmp_path, sig):
     # a real run in a subprocess, interrupted once its temporary folder exists
-    # PYTHONFAULTHANDLER: if it ever hangs, SIGABRT makes it print where
-    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""),
-               PYTHONFAULTHANDLER="1")
-    p = subprocess.Popen([sys.executable, "-m", "pkmerror", "analyze", "pkmt5", "--out",
-                          str(tmp_path / "new" / "study"), "--samples", "20000"],
-                         env=env, preexec_fn=default_sigint,
-                         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
-    try:
-        t0 = time.monotonic()
-        while not list(tmp_path.glob("new/.study.tmp-*")):
-            assert p.poll() is None, p.communicate()
-            assert time.monotonic() - t0 < 120, "the run never started"
-            time.sleep(0.02)
-        p.send_signal(sig)
-        try:
-            stdout, stderr = p.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            p.send_signal(signal.SIGABRT)
-            raise AssertionError("no exit 60 s after the signal:\n" + p.communicate()[1][-5000:])
-    finally:
-        if p.poll() is None:
-            p.kill()
-    assert p.returncode != 0, stdout
+    rc, stdout, stderr = interrupted_run(
+        ["analyze", "pkmt5", "--out", str(tmp_path / "new" / "study"), "--samples", "20000"],
+        lambda: bool(list(tmp_path.glob("new/.study.tmp-*"))), sig)
+    assert rc != 0, stdout
     assert "Traceback" not in stderr, stderr
     assert list(tmp_path.iterdir()) == []          # not even the parent folder it made

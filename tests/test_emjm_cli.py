@@ -1,10 +1,5 @@
 """`pkmerror emjm`: the EMJM over a dense sample, streamed into netCDF in blocks."""
-import os
 import signal
-import subprocess
-import sys
-import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,14 +8,7 @@ from typer.testing import CliRunner
 
 import pkmerror as pe
 from pkmerror.cli import app
-
-SRC = str(Path(pe.__file__).resolve().parents[1])
-
-
-def default_sigint():
-    """In the child: SIGINT back to its default, which the shell of a background job
-    ignores (Python would then install no KeyboardInterrupt handler)."""
-    signal.signal(signal.SIGINT, signal.SIG_DFL)
+from fakes import interrupted_run
 
 
 def invoke(*args):
@@ -85,30 +73,10 @@ def test_emjm_replaces_its_own_file_and_keeps_a_foreign_one(tmp_path):
 def test_emjm_interrupted_leaves_no_temporary(tmp_path, sig):
     # a real run in a subprocess, interrupted while its temporary file is being written
     out = tmp_path / "J.nc"
-    # PYTHONFAULTHANDLER: if it ever hangs, SIGABRT makes it print where
-    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""),
-               PYTHONFAULTHANDLER="1")
-    p = subprocess.Popen([sys.executable, "-m", "pkmerror", "emjm", "pkmt5", "--out", str(out),
-                          "--samples", "100000", "--chunk", "200"],
-                         env=env, preexec_fn=default_sigint,
-                         stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                         stderr=subprocess.PIPE, text=True)
-    try:
-        t0 = time.monotonic()
-        while not list(tmp_path.glob(".J.nc.tmp-*")):
-            assert p.poll() is None, p.communicate()
-            assert time.monotonic() - t0 < 120, "the run never started"
-            time.sleep(0.02)
-        time.sleep(0.3)                    # inside the block loop
-        p.send_signal(sig)
-        try:
-            stdout, stderr = p.communicate(timeout=60)
-        except subprocess.TimeoutExpired:
-            p.send_signal(signal.SIGABRT)
-            raise AssertionError("no exit 60 s after the signal:\n" + p.communicate()[1][-5000:])
-    finally:
-        if p.poll() is None:
-            p.kill()
-    assert p.returncode != 0, stdout
+    rc, stdout, stderr = interrupted_run(
+        ["emjm", "pkmt5", "--out", str(out), "--samples", "100000", "--chunk", "200"],
+        lambda: bool(list(tmp_path.glob(".J.nc.tmp-*"))), sig,
+        settle=0.3)                        # inside the block loop
+    assert rc != 0, stdout
     assert "Traceback" not in stderr, stderr
     assert list(tmp_path.iterdir()) == []

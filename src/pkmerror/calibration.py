@@ -340,7 +340,7 @@ def _apply(theta_reg, Treg):
 
 
 def _solve(pb, max_iter, tol=1e-6):
-    m, N = pb.m, pb.q.shape[0]
+    m = pb.m
     ns = len(pb.sel)
     S = pb.scale()
     P = pb.priored().astype(float)
@@ -968,6 +968,19 @@ def _columns_kind(m, header, source, row=1):
     return kind, k, [seen[a] for a in acts], [seen[c] for c in names], names
 
 
+
+def parse_cell(cell: str, where: str) -> float:
+    """One CSV cell as a finite float; InputError naming ``where`` (row and column)."""
+    c = cell.strip()
+    try:
+        v = float(c)
+    except ValueError:
+        raise InputError(f"{where}: {c!r} is not a number") from None
+    if not np.isfinite(v):
+        raise InputError(f"{where}: {c} is not a finite number")
+    return v
+
+
 def parse_measurements(m, text: str, source: str = "measurements", check_range=True):
     """Parse a measurement file's text. Returns dict(q (N, n_act) mm/rad, measured
     ((N, 4, 4) poses or (N, k, 3) points, mm), kind ("pose" | "point" | "points"), k,
@@ -993,16 +1006,7 @@ def parse_measurements(m, text: str, source: str = "measurements", check_range=T
             raise InputError(f"{source}: row {ln} has {len(row)} fields, the header "
                              f"{len(header)}")
         for j, cell in enumerate(row):
-            c = cell.strip()
-            try:
-                v = float(c)
-            except ValueError:
-                raise InputError(f"{source}: row {ln}, column {header[j]!r}: {c!r} is not "
-                                 f"a number") from None
-            if not np.isfinite(v):
-                raise InputError(f"{source}: row {ln}, column {header[j]!r}: {c} is not a "
-                                 f"finite number")
-            vals[r, j] = v
+            vals[r, j] = parse_cell(cell, f"{source}: row {ln}, column {header[j]!r}")
     deg = np.array([kd == "R" for kd in m.actuator_kinds])
     q = vals[:, ai].copy()
     q[:, deg] = np.radians(q[:, deg])

@@ -178,7 +178,6 @@ def _norms(r, cal):
 
 
 def _write_calibration(cal, data, tmp: Path, command: str) -> None:
-    m = cal.model
     cal.save(tmp / "calibration.nc")
     idn = cal.identifiability
     lines = ["error,kind,value,unit,posterior_std,prior_std,status"]
@@ -343,6 +342,7 @@ def _plan_text(m, ds):
 
 def _read_poses(m, path: Path):
     """Commands (N, n_act) from a poses file (actuator columns, optional task.* columns)."""
+    from . import calibration as C
     import csv
     text = _read_text(path, "--poses")
     lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines())
@@ -369,14 +369,7 @@ def _read_poses(m, path: Path):
             raise InputError(f"--poses {str(path)!r}: row {ln} has {len(row)} fields, the "
                              f"header {len(header)}")
         for a, j in enumerate(idx):
-            try:
-                v = float(row[j])
-            except ValueError:
-                raise InputError(f"--poses {str(path)!r}: row {ln}, column {header[j]!r}: "
-                                 f"{row[j].strip()!r} is not a number") from None
-            if not np.isfinite(v):
-                raise InputError(f"--poses {str(path)!r}: row {ln}, column {header[j]!r}: "
-                                 f"not a finite number")
+            v = C.parse_cell(row[j], f"--poses {str(path)!r}: row {ln}, column {header[j]!r}")
             q[r, a] = np.radians(v) if m.actuator_kinds[a] == "R" else v
     return q
 
