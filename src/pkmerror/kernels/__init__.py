@@ -23,7 +23,7 @@ from . import _nb
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
            "Grid"]
 
-_INT = ("e_par", "e_pi", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "c_a", "c_b",
+_INT = ("e_par", "e_pi", "e_rid", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "c_a", "c_b",
         "c_ee", "c_jptr", "c_jel", "c_sptr", "c_sel", "c_sk", "c_scol", "l_cptr", "l_eptr",
         "l_jptr", "l_np", "l_errptr", "l_err", "u_all", "u_limb", "u_pas", "u_pas_all", "act",
         "p_mo", "p_src", "p_idx")
@@ -71,6 +71,7 @@ def compile_model(m: Model) -> CModel:
         s_ptr=list(np.cumsum([0] + [len(el.slots) for el in els])), e_k=unit,
         e_ksg=[el.axis[k] if k >= 0 else 1.0 for el, k in zip(els, unit)],
         e_par=[el.parent for el in els], e_joint=[el.joint for el in els],
+        e_rid=[int(np.array_equal(el.placement[:3, :3], np.eye(3))) for el in els],
         e_pi=[el.parent if el.parent >= 0 else ne + (el.parent == EE) for el in els],
         e_kind=[{"fixed": 0, "R": 1, "P": 2}[el.kind] for el in els],
         e_ax=[el.axis for el in els], e_R=[el.placement[:3, :3] for el in els],

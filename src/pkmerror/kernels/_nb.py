@@ -25,7 +25,7 @@ def _cp(dst, src):
                 dst[i, j] = src[i, j]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _rotate(R, e, k, sg, ax, ia, q):
     """R[e] <- R[e] @ Rot(axis, q): local axis k (sign sg), or ax[ia] if k < 0 (indices,
     not views: a view costs reference counting)."""
@@ -47,7 +47,7 @@ def _rotate(R, e, k, sg, ax, ia, q):
         R[e, r, 2] = a0 * m02 + a1 * m12 + a2 * m22
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
     """Frames of elements e0..e1-1 after motion (Rf, pf) and before errors and motion (Rp,
     pp: where nominal error slots act); Rf, pf slots ne, ne + 1: the base and the EE."""
@@ -57,11 +57,12 @@ def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
         for j in range(3):
             Rf[ne, i, j], Rf[ne + 1, i, j] = 1.0 if i == j else 0.0, Ree[i, j]
     for e in range(e0, e1):
-        par = cm.e_pi[e]
+        par, rid = cm.e_pi[e], cm.e_rid[e]      # most placements turn nothing: a copy
         for i in range(3):
             r0, r1, r2 = Rf[par, i, 0], Rf[par, i, 1], Rf[par, i, 2]
             for j in range(3):
-                Rp[e, i, j] = r0 * cm.e_R[e, 0, j] + r1 * cm.e_R[e, 1, j] + r2 * cm.e_R[e, 2, j]
+                Rp[e, i, j] = Rf[par, i, j] if rid else (
+                    r0 * cm.e_R[e, 0, j] + r1 * cm.e_R[e, 1, j] + r2 * cm.e_R[e, 2, j])
                 Rf[e, i, j] = Rp[e, i, j]
             pp[e, i] = pf[par, i] + r0 * cm.e_t[e, 0] + r1 * cm.e_t[e, 1] + r2 * cm.e_t[e, 2]
             pf[e, i] = pp[e, i]
@@ -80,7 +81,7 @@ def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
                 pf[e, i] += qv * (Rf[e, i, 0] * ax[0] + Rf[e, i, 1] * ax[1] + Rf[e, i, 2] * ax[2])
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _tw(rot, R, p, e, ax, ia, x, sign, L, out):
     """Weighted unit twist sign (v, L w) at x: rotation about (translation along) axis
     ax[ia] of frame (R[e], p[e])."""
@@ -94,7 +95,7 @@ def _tw(rot, R, p, e, ax, ia, x, sign, L, out):
                                                               sign * L * a2)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _chol(H, n, f):
     """In-place lower Cholesky factor of SPD H (unit diagonal scale); a dependent column
     (pivot below _PIV) gets a zero column. Row i of H is zero left of column f[i] (a limb
@@ -111,7 +112,7 @@ def _chol(H, n, f):
             H[i, j] = s / d if d > 0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _tri(Lm, n, b, back):
     """b[:n] <- L^-1 b, or L^-T b (``back``); 0 on dependent rows."""
     for jj in range(n):
@@ -123,7 +124,7 @@ def _tri(Lm, n, b, back):
         b[j] = s / Lm[j, j] if Lm[j, j] > 0 else 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
     """EE pose from task coordinates x and free ones F by the pose spec; per motion a free
     coordinate drives: its base axis fa, origin fp before it, whether it turns fk."""
@@ -143,7 +144,7 @@ def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
             _rotate(Ree.reshape((1, 3, 3)), 0, mo - 3, 1.0, fa, 0, v)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
     """Weighted residuals r (mm) of the closures of limbs l0..l1-1, and unless all are below
     tol their Jacobian; ``mode`` 0: EE fixed, 1: EE from x and free coordinates F (columns
@@ -200,21 +201,20 @@ def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
     return cost, rmax
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit, W):
     """Levenberg-Marquardt on the closures of limbs l0..l1-1 from (q, F, Ree, pee) in
     place (a step that raises the cost is undone, damped harder): the max residual, mm."""
-    r, Jm, H, b, cn, lo, hi, f = W[4], W[5], W[9], W[10], W[11], W[21], W[22], W[23]
+    r, Jm, H, b, cn, lo, f = W[4], W[5], W[9], W[10], W[11], W[21], W[23]
     nu = nuj + (cm.nf if mode == 1 else (6 if mode == 2 else 0))
     nrow = 6 * (cm.l_cptr[l1] - cm.l_cptr[l0])
-    # a joint's column is non-zero in its limb's rows only: sparse normal equations and
-    # Cholesky (f: the first column of its limb's block; EE columns come last)
-    lo[:nu], hi[:nu], f[:nu] = 0, nrow, 0
+    # a joint's column is non-zero in its limb's rows only: a block-sparse Cholesky (f: the
+    # first column of its limb's block; EE columns come last)
+    lo[:nu], f[:nu] = -1, 0
     for li in range(l0, l1):
         for j in range(cm.l_jptr[li], cm.l_jptr[li + 1]):
             if ucol[j] >= 0:
-                lo[ucol[j]], hi[ucol[j]] = 6 * (cm.l_cptr[li] - cm.l_cptr[l0]), \
-                    6 * (cm.l_cptr[li + 1] - cm.l_cptr[l0])
+                lo[ucol[j]] = li
     for k in range(1, nuj):
         f[k] = f[k - 1] if lo[k] == lo[k - 1] else k
     qs, Fs, Rs, ps = W[25], W[26], W[27], W[28]                 # the last accepted state
@@ -229,21 +229,27 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
         lam, undone = (lam if undone else max(lam * 0.3, 1e-12)), False
         if rmax < tol or it == maxit:
             break
+        # J^T J and -J^T r row by row (inner loops along contiguous rows: they vectorize),
+        # then scaled to unit columns (zero columns: scale 1)
         for k in range(nu):
-            s = 0.0
-            for i in range(lo[k], hi[k]):
-                s += Jm[i, k] * Jm[i, k]
-            cn[k] = np.sqrt(s) if s > 0 else 1.0
-        for k in range(nu):
-            s = 0.0
-            for i in range(lo[k], hi[k]):
-                s += Jm[i, k] * r[i]
-            b[k] = -s / cn[k]
+            b[k] = 0.0
             for l in range(k, nu):
-                s = 0.0
-                for i in range(max(lo[k], lo[l]), min(hi[k], hi[l])):
-                    s += Jm[i, k] * Jm[i, l]
-                H[l, k] = s / (cn[k] * cn[l]) + (lam if l == k else 0.0)
+                H[k, l] = 0.0
+        for i in range(nrow):
+            ri, Ji = r[i], Jm[i]
+            for k in range(nu):
+                a = Ji[k]
+                if a != 0.0:
+                    b[k] -= a * ri
+                    Hk = H[k]
+                    for l in range(k, nu):
+                        Hk[l] += a * Ji[l]
+        for k in range(nu):
+            cn[k] = np.sqrt(H[k, k]) if H[k, k] > 0 else 1.0
+        for k in range(nu):
+            b[k] /= cn[k]
+            for l in range(k, nu):
+                H[l, k] = H[k, l] / (cn[k] * cn[l]) + (lam if l == k else 0.0)
         _chol(H, nu, f)
         _tri(H, nu, b, False)
         _tri(H, nu, b, True)
@@ -258,7 +264,8 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
                 F[k] += b[nuj + k]
         elif mode == 2:         # the EE twist (v, w) at O': Rot(w) Ree = Ree Rot(Ree^T w)
             wn = np.sqrt(b[nuj + 3] ** 2 + b[nuj + 4] ** 2 + b[nuj + 5] ** 2)
-            ax = np.zeros((1, 3))
+            ax = W[29]
+            ax[0, :] = 0.0
             for i in range(3):
                 pee[i] += b[nuj + i]
                 for k in range(3):
@@ -280,10 +287,10 @@ def _work(cm):
             np.empty((6, 6)), np.empty(nm), np.zeros((ns, 3, 3)) + np.eye(3),
             np.zeros(nu, np.int64), np.zeros(nu, np.int64), np.zeros(nu, np.int64),
             np.zeros(max(nu, nm), np.int64),
-            np.empty(cm.nj), np.empty(cm.nf), np.empty((3, 3)), np.empty(3))
+            np.empty(cm.nj), np.empty(cm.nf), np.empty((3, 3)), np.empty(3), np.zeros((1, 3)))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
     """IK of one pose from u = (q, F), or (``fk``) exact FK with errors g (passive joints
     and EE pose), in place: (max residual, failing limb: -1 none, nl the machine)."""
@@ -305,7 +312,7 @@ def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
     return worst, fail
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _predict(gr, x, u):
     """u = the nearest grid node's solution plus its second-order step; is the node usable?"""
     node, d = 0, x.shape[0]
@@ -324,6 +331,13 @@ def _predict(gr, x, u):
 
 
 @njit(cache=True)
+def _cond(H):
+    """sqrt(max/min eigenvalue) of the SPD 6x6 H[:6, :6] (allocates: NRT on)."""
+    ev = np.linalg.eigvalsh(H[:6, :6].copy())
+    return np.sqrt(ev[5] / ev[0]) if ev[0] > 0 else np.inf
+
+
+@njit(cache=True, _nrt=False)
 def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
     """EMJM (6, n) of one pose into J from its nominal frames (NaN if the condition number
     of the dimensionless J_x, returned, exceeds ``sing``). Per limb, rows (v, L w): P the
@@ -389,20 +403,30 @@ def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
     for i in range(6):          # D M D, D = diag(1, 1, 1, 1/L, 1/L, 1/L): dimensionless
         for j in range(6):
             H[i, j] = M[i, j] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
-    ev = np.linalg.eigvalsh(H[:6, :6].copy())
-    cond = np.sqrt(ev[5] / ev[0]) if ev[0] > 0 else np.inf
-    if not cond <= sing:
+
+
+@njit(cache=True, _nrt=False)
+def _emjm_solve(cm, J, W, ok):
+    """J = -M^-1 R from _emjm_pose's (D M D, R), or NaN if not ``ok``: (D M D)^-1 column by
+    column, then one product whose inner loop runs along J's rows (it vectorizes)."""
+    t, H, R, Mi, L, n = W[12], W[16], W[17], W[18], cm.L, J.shape[1]
+    if not ok:
         J[:, :] = np.nan
-        return cond
+        return
     _chol(H, 6, W[24])
-    for c in range(n):
+    for j in range(6):
         for i in range(6):
-            t[i] = R[i, c] / (L if i >= 3 else 1.0)
+            t[i] = 1.0 if i == j else 0.0
         _tri(H, 6, t, False)
         _tri(H, 6, t, True)
-        for i in range(6):
-            J[i, c] = -t[i] / (L if i >= 3 else 1.0)
-    return cond
+        for i in range(6):      # D (D M D)^-1 D, D = diag(1, 1, 1, 1/L, 1/L, 1/L)
+            Mi[i, j] = -t[i] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
+    J[:, :] = 0.0
+    for i in range(6):
+        for j in range(6):
+            a, Ji, Rj = Mi[i, j], J[i], R[j]
+            for c in range(n):
+                Ji[c] += a * Rj[c]
 
 
 @njit(cache=True, parallel=True)
@@ -451,4 +475,6 @@ def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, J,
             elif fail[i] == -1:         # (the converged IK's last evaluation left the frames)
                 _frames(cm, 0, cm.e_par.shape[0] if not predict else 0, Ree, pee, u[:cm.nj], gs,
                         False, W[0], W[1], W[2], W[3])
-                cond[i] = _emjm_pose(cm, W[0], W[1], W[2], W[3], pee, J[i], W, sing)
+                _emjm_pose(cm, W[0], W[1], W[2], W[3], pee, J[i], W, sing)
+                cond[i] = _cond(W[16])
+                _emjm_solve(cm, J[i], W, cond[i] <= sing)
