@@ -221,13 +221,15 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
         sl = slice(s0, min(N, s0 + max(1, int(chunk))))
         ikc = None if ik is None else ik.take(sl)
         if route == "projector":
-            Jc = J[sl] if J.dtype == np.float64 else np.empty((sl.stop - s0, 6, n))
+            direct = J.dtype == np.float64          # else a float64 temporary for J[sl]
+            Jc = J[sl] if direct else np.empty((sl.stop - s0, 6, n))
             try:
                 with kernels.threads(workers):
                     cond[sl] = _projector(m, Xf[sl], ikc, Jc)
             except UnreachablePoseError as exc:
                 raise _renumber(exc, np.arange(s0, sl.stop), Xf) from None
-            J[sl] = Jc
+            if not direct:
+                J[sl] = Jc
         elif route == "screw":
             res = emjm_full(m, Xf[sl], ik=ikc, on_singular="flag")
             J[sl], cond[sl] = res.J, res.cond
