@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/bench_emjm.py              # or: make bench
     .venv/bin/python benchmarks/bench_emjm.py --quick      # fewer poses and repeats
+    .venv/bin/python benchmarks/bench_emjm.py --stages     # where a pose's time goes
 
 For pkmt5, prs3 and the hexapod (skipped with a note if ``load_model("hexapod")`` fails),
 medians of repeats, back to back in one process:
@@ -35,6 +36,7 @@ sys.path.insert(0, SRC)
 import numba  # noqa: E402
 
 import pkmerror as pe  # noqa: E402
+from pkmerror import kernels  # noqa: E402
 from pkmerror import kinematics as kin  # noqa: E402
 
 TARGETS = {"ratio": 0.08, "one_pose_ms": 1.0, "fk": 50_000.0}
@@ -102,14 +104,44 @@ def bench_model(m, n, repeats):
     return row
 
 
+def stages(m, n, repeats):
+    """Microseconds a pose on one thread, kernel calls only (no Python wrapper): the
+    warm-start prediction plus one evaluation (IK with 0 iterations), IK after 1 and 2
+    Gauss-Newton iterations and to convergence, the EMJM at a given configuration, the
+    EMJM with the IK fused in, and copying J (the baseline, same run)."""
+    X = sample(m, n)
+    grid, cfg = kin.warm_start(m), kin.solve(m, X)
+    J, dst = np.empty((n, 6, m.n_errors)), np.empty((n, 6, m.n_errors))
+    us = lambda f: 1e6 * median_time(f, repeats) / n
+    with kernels.threads(1):
+        kernels.emjm(m, J[:100], X[:100], grid)               # compile or load: not timed
+        rows = [(f"IK, {k} iterations" if k < 60 else "IK, converged",
+                 us(lambda: kernels.ik(m, X, grid=grid, maxit=k))) for k in (0, 1, 2, 60)]
+        rows += [("EMJM at a given configuration",
+                  us(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q))),
+                 ("EMJM with the IK fused in", us(lambda: kernels.emjm(m, J, X, grid)))]
+        np.copyto(dst, J)
+        base = us(lambda: np.copyto(dst, J))
+    print(f"\n{m.name}: microseconds a pose, one thread, medians of {repeats} repeats, "
+          f"{n} poses; baseline: copying J, {base:.3f} us")
+    for label, t in rows:
+        print(f"  {label}: {t:.2f} us ({t / base:.0f} x the copy)")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer poses and repeats")
     ap.add_argument("--poses", type=int, default=None)
     ap.add_argument("--repeats", type=int, default=None)
+    ap.add_argument("--stages", action="store_true",
+                    help="per-stage times on one thread instead of the table")
     a = ap.parse_args()
     n = a.poses or (20_000 if a.quick else 100_000)
     repeats = a.repeats or (3 if a.quick else 5)
+    if a.stages:
+        for name in ("pkmt5", "prs3", "hexapod"):
+            stages(pe.load_model(name), min(n, 50_000), repeats)
+        return
     print(f"cores {os.cpu_count()}, numba {numba.__version__} with "
           f"{numba.get_num_threads()} threads, load average {os.getloadavg()[0]:.2f}")
     fc = first_calls()

@@ -296,11 +296,15 @@ def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
     and EE pose), in place: (max residual, failing limb: -1 none, nl the machine)."""
     nj, nl = cm.nj, cm.l_cptr.shape[0] - 1
     worst, fail = 0.0, -1
-    groups = nl if (cm.hook and not fk) else 1
+    # the EE pose known (a task hook's, or no free task coordinate): limb by limb
+    split = (cm.hook or cm.nf == 0) and not fk
+    groups = nl if split else 1
+    if split and not cm.hook:
+        _ee_pose(cm, x, u[nj:], Ree, pee, W[6], W[7], W[8])
     for li in range(groups):
         if fk:
             l0, l1, mode, ucol, nuj = 0, nl, 2, cm.u_pas_all, nj - cm.act.shape[0]
-        elif cm.hook:       # limb by limb on the hook's EE pose
+        elif split:         # limb by limb on the known EE pose
             l0, l1, mode, ucol, nuj = li, li + 1, 0, cm.u_limb, cm.l_jptr[li + 1] - cm.l_jptr[li]
         else:               # every limb with the free task coordinates
             l0, l1, mode, ucol, nuj = 0, nl, 1, cm.u_all, nj
