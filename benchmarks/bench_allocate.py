@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import os
 import platform
-import statistics
 import sys
 import time
 
@@ -31,17 +30,9 @@ sys.path.insert(0, os.path.join(HERE, "..", "src"))
 import pkmerror as pe                                      # noqa: E402
 from pkmerror import tolerancing as tl                     # noqa: E402
 from pkmerror import workspace                             # noqa: E402
+from timing import median_time                             # noqa: E402
 
 ZERO_EFFECT = ("L1.R1.rx", "L1.R1.rz", "L1.U.perp", "L1.P4.off_y", "L2.C.out", "L3.C.out")
-
-
-def _median_time(fn, repeats):
-    ts, out = [], None
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        out = fn()
-        ts.append(time.perf_counter() - t0)
-    return statistics.median(ts), out
 
 
 def main(argv=None) -> int:
@@ -63,10 +54,10 @@ def main(argv=None) -> int:
     k = tl.quantile_factor((1 - c) / 2)
     B = np.concatenate([a_p * tref ** 2 * (k / Tp) ** 2, a_o * tref ** 2 * (k / To) ** 2])
     rhs = np.ones(B.shape[0])
-    t_sp, (r_sp, st_sp) = _median_time(
+    t_sp, (r_sp, st_sp) = median_time(
         lambda: tl.solve_allocation(B, rhs, tref, None, "reciprocal", (0.01, 10.0), "scipy"),
         args.repeats)
-    t_cv, (r_cv, _) = _median_time(
+    t_cv, (r_cv, _) = median_time(
         lambda: tl.solve_allocation(B, rhs, tref, None, "reciprocal", (0.01, 10.0), "cvxpy"),
         args.repeats)
     c_sp, c_cv = float(np.sum(1 / r_sp)), float(np.sum(1 / r_cv))
@@ -100,7 +91,7 @@ def main(argv=None) -> int:
 
     # ---- the exact Monte Carlo alone: 5 poses x 1,000 draws
     xi = np.random.default_rng(0).uniform(-1, 1, (5, 1000, m.n_errors))
-    t_mc, _ = _median_time(lambda: tl.verify_exact(m, X[:5], r_sp * tref, Tp, To, xi), 1)
+    t_mc, _ = median_time(lambda: tl.verify_exact(m, X[:5], r_sp * tref, Tp, To, xi), 1)
     print(f"\nexact Monte Carlo: {5000 / t_mc:,.0f} FK solves/s (5 poses x 1,000 draws in "
           f"{t_mc:.2f} s)")
 

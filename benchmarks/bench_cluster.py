@@ -30,16 +30,11 @@ sys.path.insert(0, os.path.join(HERE, "..", "src"))
 
 import pkmerror as pe                                     # noqa: E402
 from pkmerror import execution, sweep, workspace          # noqa: E402
+from timing import median_time                            # noqa: E402
 
 
 def _median_time(fn, repeats: int) -> float:
-    fn()                                                  # warm-up (caches, workers)
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
+    return median_time(fn, repeats, warmup=True)[0]     # warm-up: caches, workers
 
 
 def _chunk_time(m, Xc):

@@ -25,7 +25,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 
 import numpy as np
 
@@ -38,6 +37,7 @@ import numba  # noqa: E402
 import pkmerror as pe  # noqa: E402
 from pkmerror import kernels  # noqa: E402
 from pkmerror import kinematics as kin  # noqa: E402
+from timing import median_time  # noqa: E402
 
 TARGETS = {"ratio": 0.08, "one_pose_ms": 1.0, "fk": 50_000.0}
 FIRST_CALL = """
@@ -50,15 +50,6 @@ pe.emjm(m, m.home)
 t2 = time.perf_counter()
 print(json.dumps({"import": t1 - t, "first_call": t2 - t1}))
 """
-
-
-def median_time(fn, repeats):
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts))
 
 
 def sample(m, n, seed=0):
@@ -84,23 +75,23 @@ def bench_model(m, n, repeats):
     pe.emjm(m, X[:2000])                                    # grid, compile: not timed
     cfg = kin.solve(m, X)
     row = {"model": m.name, "errors": m.n_errors, "poses": n}
-    row["emjm_ik"] = n / median_time(lambda: pe.emjm(m, X), repeats)
+    row["emjm_ik"] = n / median_time(lambda: pe.emjm(m, X), repeats)[0]
     J = pe.emjm(m, X)
     dst = np.empty_like(J)
     np.copyto(dst, J)                                       # touch its pages first
-    row["copy"] = n / median_time(lambda: np.copyto(dst, J), repeats)
+    row["copy"] = n / median_time(lambda: np.copyto(dst, J), repeats)[0]
     row["ratio"] = row["emjm_ik"] / row["copy"]
-    row["ik"] = n / median_time(lambda: kin.solve(m, X), repeats)
-    row["emjm_given"] = n / median_time(lambda: pe.emjm(m, cfg), repeats)
+    row["ik"] = n / median_time(lambda: kin.solve(m, X), repeats)[0]
+    row["emjm_given"] = n / median_time(lambda: pe.emjm(m, cfg), repeats)[0]
     x = X[n // 2]
     pe.emjm(m, x)
-    row["one_pose_ms"] = 1e3 * median_time(lambda: pe.emjm(m, x), 10 * repeats)
+    row["one_pose_ms"] = 1e3 * median_time(lambda: pe.emjm(m, x), 10 * repeats)[0]
     nf = max(1, n // 5)
     g = np.random.default_rng(1).uniform(-0.05, 0.05, m.n_errors)
     g = np.where(np.array(m.error_kinds) == "angle", np.radians(g), g)
     qa = cfg.actuators[:nf]
     pe.forward_kinematics(m, qa[:10], g)
-    row["fk"] = nf / median_time(lambda: pe.forward_kinematics(m, qa, g), repeats)
+    row["fk"] = nf / median_time(lambda: pe.forward_kinematics(m, qa, g), repeats)[0]
     return row
 
 
@@ -108,18 +99,23 @@ def stages(m, n, repeats):
     """Microseconds a pose on one thread, kernel calls only (no Python wrapper): the
     warm-start prediction plus one evaluation (IK with 0 iterations), IK after 1 and 2
     Gauss-Newton iterations and to convergence, the EMJM at a given configuration, the
-    EMJM with the IK fused in, and copying J (the baseline, same run)."""
+    EMJM with the IK fused in (both as ``pe.emjm`` without ``return_cond``), the same with
+    exact condition numbers, and copying J (the baseline, same run)."""
     X = sample(m, n)
     grid, cfg = kin.warm_start(m), kin.solve(m, X)
     J, dst = np.empty((n, 6, m.n_errors)), np.empty((n, 6, m.n_errors))
-    us = lambda f: 1e6 * median_time(f, repeats) / n
+    us = lambda f: 1e6 * median_time(f, repeats)[0] / n
     with kernels.threads(1):
         kernels.emjm(m, J[:100], X[:100], grid)               # compile or load: not timed
         rows = [(f"IK, {k} iterations" if k < 60 else "IK, converged",
                  us(lambda: kernels.ik(m, X, grid=grid, maxit=k))) for k in (0, 1, 2, 60)]
+        # as pe.emjm without return_cond: the condition number's bound where it clears
         rows += [("EMJM at a given configuration",
-                  us(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q))),
-                 ("EMJM with the IK fused in", us(lambda: kernels.emjm(m, J, X, grid)))]
+                  us(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, exact=False))),
+                 ("EMJM with the IK fused in",
+                  us(lambda: kernels.emjm(m, J, X, grid, exact=False))),
+                 ("the same with exact condition numbers (LAPACK eigenvalues)",
+                  us(lambda: kernels.emjm(m, J, X, grid)))]
         np.copyto(dst, J)
         base = us(lambda: np.copyto(dst, J))
     print(f"\n{m.name}: microseconds a pose, one thread, medians of {repeats} repeats, "

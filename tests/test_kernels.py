@@ -22,6 +22,7 @@ import pytest
 
 import pkmerror as pe
 from pkmerror import errormodel as em
+from pkmerror import kernels
 from pkmerror import validation
 from pkmerror import kinematics as kin
 from fakes import rel, uniform
@@ -113,6 +114,32 @@ def test_singular_poses_raise_or_are_flagged():
     # the same condition numbers as the screw route's unit-wrench J_x, to a few percent
     cs = em.emjm(m, X[:20], route="screw", return_cond=True)[1]
     np.testing.assert_allclose(cond[:20], cs, rtol=0.1)
+
+
+def test_condition_bound_keeps_j_and_the_singular_test():
+    """Without exact condition numbers the kernel returns sqrt(tr H tr H^-1) where that
+    clears the threshold: the same J, a bound between cond and 6 cond (tr H <= 6 l_max,
+    tr H^-1 <= 6 / l_min), and the same singular poses, their cond exact."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("_t_em", Path(__file__).with_name(
+        "test_errormodel.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    for m in (pe.loads_model(mod.INCLINED_PRS), pe.load_model("pkmt5")):
+        X = uniform(m, 200, seed=6)
+        if m.name != "pkmt5":
+            X[:, 0] = np.clip(X[:, 0], 150, 230)
+            X[[11, 77]] = [250.0, 0, 0]          # legs flat: J_x singular
+        c = kin.solve(m, X, check=False)
+        Jb, Je = (np.full((len(X), 6, m.n_errors), 7.0) for _ in range(2))
+        cb = kernels.emjm(m, Jb, T_ee=c.T_ee, q=c.q, sing=em.SINGULAR_COND, exact=False)[0]
+        ce = kernels.emjm(m, Je, T_ee=c.T_ee, q=c.q, sing=em.SINGULAR_COND)[0]
+        np.testing.assert_array_equal(Jb, Je)
+        np.testing.assert_array_equal(cb > em.SINGULAR_COND, ce > em.SINGULAR_COND)
+        ok = ce <= em.SINGULAR_COND
+        assert np.all(cb[ok] >= ce[ok] * (1 - 1e-9)) and np.all(cb[ok] <= 6 * ce[ok])
+        np.testing.assert_array_equal(cb[~ok], ce[~ok])
+        assert (~ok).sum() == (0 if m.name == "pkmt5" else 2)
 
 
 def test_unreachable_poses_name_the_limb(pkmt5):

@@ -244,6 +244,19 @@ def _values(ctx: typer.Context, flag: bool, name: str) -> List[float]:
 
 MODEL_ARG = typer.Argument(..., metavar="MODEL", help=MODEL_HELP, show_default=False)
 SEED_HELP = "random seed (>= 0)"
+
+
+def tolerance_option():
+    """``--tolerance NAME=VALUE`` (repeatable), as analyze and sweep take it."""
+    return typer.Option([], "--tolerance", metavar="NAME=VALUE", help="NAME=VALUE: the "
+                        "tolerance of one error, mm or deg (repeatable; default 0.1 mm / "
+                        "0.1 deg)")
+
+
+def scheduler_option(where: str = "", runs: str = "the blocks run there"):
+    """``--scheduler ADDRESS|local``: where a command's Dask work runs."""
+    return typer.Option(None, "--scheduler", help=f"Dask scheduler ADDRESS, or 'local' for a "
+                        f"LocalCluster{where}: {runs}")
 IK_METHODS = ("auto", "closed-form", "numerical")
 
 
@@ -451,17 +464,12 @@ def analyze(model: str = MODEL_ARG,
             validate_poses: int = typer.Option(10, "--validate-poses",
                                                help="poses of the finite-difference check "
                                                     "(>= 0; 0 skips it)"),
-            tolerance: List[str] = typer.Option([], "--tolerance", metavar="NAME=VALUE",
-                                                help="NAME=VALUE: the "
-                                                "tolerance of one error, mm or deg "
-                                                "(repeatable; default 0.1 mm / 0.1 deg)"),
+            tolerance: List[str] = tolerance_option(),
             tolerances_file: Optional[Path] = typer.Option(None, "--tolerances", help="a "
                                                            "tolerances.toml (pkmerror "
                                                            "allocate); --tolerance items "
                                                            "override it"),
-            scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask "
-                                                    "scheduler ADDRESS, or 'local' for a "
-                                                    "LocalCluster: the sample's EMJM runs there"),
+            scheduler: Optional[str] = scheduler_option(runs="the sample's EMJM runs there"),
             force: bool = typer.Option(False, "--force", help="write into a non-empty folder "
                                        "pkmerror did not write (its files are never deleted)")):
     """The whole study: sensitivity, accuracy design, virtual assembly, report.html."""
@@ -532,10 +540,7 @@ def emjm_cmd(model: str = MODEL_ARG,
              float32: bool = typer.Option(False, "--float32", help="store J as float32"),
              workers: int = typer.Option(1, "--workers", help="processes (>= 1)"),
              chunk: int = typer.Option(50000, "--chunk", help="poses per block (>= 1)"),
-             scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask "
-                                                     "scheduler ADDRESS, or 'local' for a "
-                                                     "LocalCluster of --workers processes: "
-                                                     "the blocks run there"),
+             scheduler: Optional[str] = scheduler_option(" of --workers processes"),
              force: bool = typer.Option(False, "--force", help="replace an existing file "
                                         "pkmerror did not write")):
     """The EMJM over a dense workspace sample, streamed into a netCDF file in blocks.

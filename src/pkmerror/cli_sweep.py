@@ -15,7 +15,7 @@ from typing import List, Optional
 import numpy as np
 import typer
 
-from .cli import _fail, _progress, _tolerances, app
+from .cli import _fail, _progress, _tolerances, app, scheduler_option, tolerance_option
 from .errors import InputError, PkmError
 from .model import load_model
 
@@ -187,16 +187,12 @@ def sweep_cmd(model: str,
               samples: int = typer.Option(256, "--samples", help="Sobol poses of W per design"),
               monte_carlo: int = typer.Option(100, "--monte-carlo", help="error draws per design"),
               seed: int = typer.Option(0, "--seed", help="random seed"),
-              tolerance: List[str] = typer.Option([], "--tolerance", help="NAME=VALUE: the "
-                                                  "tolerance of one error, mm or deg "
-                                                  "(repeatable; default 0.1 mm / 0.1 deg)"),
+              tolerance: List[str] = tolerance_option(),
               verify_poses: int = typer.Option(3, "--verify-poses", help="worst poses of the "
                                                "best design checked by exact FK (0: none)"),
               verify_draws: int = typer.Option(20, "--verify-draws", help="error draws of "
                                                "that exact check"),
-              scheduler: Optional[str] = typer.Option(None, "--scheduler", help="Dask "
-                                                      "scheduler ADDRESS, or 'local' for a "
-                                                      "LocalCluster: the designs run there"),
+              scheduler: Optional[str] = scheduler_option(runs="the designs run there"),
               force: bool = typer.Option(False, "--force", help="write into a folder that "
                                          "holds files pkmerror did not write")):
     """Sweep model parameters: reach, cond(J_x), variance shares and Monte Carlo |dp| per

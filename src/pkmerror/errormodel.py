@@ -215,20 +215,21 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
         raise InputError(f"out must have shape (..., 6, {n}) with the poses of X ({N}), "
                          f"contiguous; got {out.shape}")
     J, cond = out.reshape(N, 6, n) if out is not None else np.empty((N, 6, n)), np.empty(N)
+    if out is None:     # its pages faulted in here: the kernels' threads do that slower
+        J.reshape(-1)[::512] = 0.0
     if ik is None and route == "projector":
         kin.check_workspace(m, Xf)
     for s0 in range(0, N, max(1, int(chunk))):
         sl = slice(s0, min(N, s0 + max(1, int(chunk))))
         ikc = None if ik is None else ik.take(sl)
         if route == "projector":
-            direct = J.dtype == np.float64          # else a float64 temporary for J[sl]
-            Jc = J[sl] if direct else np.empty((sl.stop - s0, 6, n))
+            Jc = J[sl] if J.dtype == np.float64 else np.empty((sl.stop - s0, 6, n))
             try:
                 with kernels.threads(workers):
-                    cond[sl] = _projector(m, Xf[sl], ikc, Jc)
+                    cond[sl] = _projector(m, Xf[sl], ikc, Jc, return_cond)
             except UnreachablePoseError as exc:
                 raise _renumber(exc, np.arange(s0, sl.stop), Xf) from None
-            if not direct:
+            if Jc.base is None:         # a float64 temporary (float32 out), not a view of J
                 J[sl] = Jc
         elif route == "screw":
             res = emjm_full(m, Xf[sl], ik=ikc, on_singular="flag")
@@ -246,13 +247,15 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
     return (J, cond.reshape(shape)) if return_cond else J
 
 
-def _projector(m: Model, Xc, ikc, Jc):
+def _projector(m: Model, Xc, ikc, Jc, exact: bool):
     """The kernels' projector route on one chunk into Jc, the IK fused in without ``ikc``
     (poses the warm start misses: ``kinematics.solve``, which raises for unreachable
-    ones). Returns the condition numbers."""
+    ones). Returns the condition numbers (not ``exact``: upper bounds wherever those clear
+    SINGULAR_COND, enough for the singularity test)."""
+    kw = {"sing": SINGULAR_COND, "exact": exact}
     if ikc is not None:
-        return kernels.emjm(m, Jc, T_ee=ikc.T_ee, q=ikc.q, sing=SINGULAR_COND)[0]
-    cond, _, fail = kernels.emjm(m, Jc, Xc, kin.warm_start(m), sing=SINGULAR_COND)
+        return kernels.emjm(m, Jc, T_ee=ikc.T_ee, q=ikc.q, **kw)[0]
+    cond, _, fail = kernels.emjm(m, Jc, Xc, kin.warm_start(m), **kw)
     bad = np.flatnonzero(fail != -1)
     if bad.size:
         try:
@@ -260,7 +263,7 @@ def _projector(m: Model, Xc, ikc, Jc):
         except UnreachablePoseError as exc:     # its indices count the missed poses only
             raise _renumber(exc, bad, Xc) from None
         Jb = np.empty((bad.size,) + Jc.shape[1:])
-        cond[bad] = kernels.emjm(m, Jb, T_ee=c.T_ee, q=c.q, sing=SINGULAR_COND)[0]
+        cond[bad] = kernels.emjm(m, Jb, T_ee=c.T_ee, q=c.q, **kw)[0]
         Jc[bad] = Jb
     return cond
 

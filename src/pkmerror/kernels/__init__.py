@@ -132,7 +132,7 @@ def hook_poses(m: Model, Xs: np.ndarray) -> np.ndarray:
 
 
 def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
-         predict=False, tol=1e-10, maxit=60, sing=np.inf, J=None, N=None):
+         predict=False, tol=1e-10, maxit=60, sing=np.inf, exact=True, J=None, N=None):
     """Call the kernel with every argument in its one compiled type."""
     N = X.shape[0] if N is None else N
     d, nerr = len(m.task_names), m.n_errors
@@ -141,7 +141,7 @@ def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
     with threads(1 if N < _SERIAL else numba.get_num_threads()):
         _nb.run(compile_model(m), no_grid(m) if grid is None else grid, int(mode),
                 c(X, (1, d)), c(X0, d), c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
-                int(steps), bool(predict), float(tol), int(maxit), float(sing),
+                int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
                 np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
     return cond, res, fail
 
@@ -159,14 +159,15 @@ def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60):
                        maxit=maxit)[1:]
 
 
-def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-10):
+def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-10, exact=True):
     """EMJM into J (N, 6, n) at configurations (T_ee (N, 4, 4), q), or at poses X with the
-    IK from the grid fused in. Returns (cond (N,), IK residual, failing limb as ``ik``)."""
+    IK fused in; NaN where cond > sing. Returns (cond (N,): not ``exact``, a bound of it in
+    [cond, 6 cond] where that is <= sing; IK residual; failing limb as ``ik``)."""
     if X is not None:
         return _run(m, 1, X, hook_poses(m, X[None]), np.zeros((1, 1)), grid=grid,
-                    predict=True, tol=tol, sing=sing, J=J)
+                    predict=True, tol=tol, sing=sing, exact=exact, J=J)
     return _run(m, 1, None, np.asarray(T_ee)[None], np.ascontiguousarray(q, dtype=float),
-                sing=sing, J=J, N=q.shape[0])
+                sing=sing, exact=exact, J=J, N=q.shape[0])
 
 
 def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):

@@ -3,7 +3,9 @@ reference routes' equations: frames T = T_parent P E(g) M(q); closure residuals 
 O' with Ta = exp(xi) Tb; Levenberg-Marquardt on column-normalized normal equations; the
 EMJM by the projector onto each limb's left null space of its passive twists. A dependent
 column (idle spin, gimbal lock) gets a zero pivot, the factor spanning the same space. Hot
-helpers take arrays, not the model tuple (passing it costs). Units mm, rad.
+helpers take arrays, not the model tuple (passing it costs), and count no references
+(``_nrt=False``); divisions are guarded, so numpy's error model (no zero-division checks,
+which stop vectorization). Units mm, rad.
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ _PIV = 1e-13        # pivot below which a normalized column counts as dependent
 _BLOCKS = 512       # pose blocks of a batch (numba's threads take them dynamically)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cp(dst, src):
     """dst[...] = src, 1-D or 2-D (plain loops: broadcasting compiles slowly)."""
     for i in range(src.shape[0]):
@@ -25,7 +27,7 @@ def _cp(dst, src):
                 dst[i, j] = src[i, j]
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _rotate(R, e, k, sg, ax, ia, q):
     """R[e] <- R[e] @ Rot(axis, q): local axis k (sign sg), or ax[ia] if k < 0 (indices,
     not views: a view costs reference counting)."""
@@ -47,7 +49,7 @@ def _rotate(R, e, k, sg, ax, ia, q):
         R[e, r, 2] = a0 * m02 + a1 * m12 + a2 * m22
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
     """Frames of elements e0..e1-1 after motion (Rf, pf) and before errors and motion (Rp,
     pp: where nominal error slots act); Rf, pf slots ne, ne + 1: the base and the EE."""
@@ -81,7 +83,7 @@ def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
                 pf[e, i] += qv * (Rf[e, i, 0] * ax[0] + Rf[e, i, 1] * ax[1] + Rf[e, i, 2] * ax[2])
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _tw(rot, R, p, e, ax, ia, x, sign, L, out):
     """Weighted unit twist sign (v, L w) at x: rotation about (translation along) axis
     ax[ia] of frame (R[e], p[e])."""
@@ -95,36 +97,37 @@ def _tw(rot, R, p, e, ax, ia, x, sign, L, out):
                                                               sign * L * a2)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _chol(H, n, f):
-    """In-place lower Cholesky factor of SPD H (unit diagonal scale); a dependent column
-    (pivot below _PIV) gets a zero column. Row i of H is zero left of column f[i] (a limb
-    block; its factor is too)."""
+    """In-place lower Cholesky factor of SPD H (unit diagonal scale), the diagonal holding
+    the reciprocals of the factor's (multiplications, not divisions, in _tri); a dependent
+    column (pivot below _PIV) gets a zero column. Row i of H is zero left of column f[i] (a
+    limb block; its factor is too)."""
     for j in range(n):
         d = H[j, j]
         for k in range(f[j], j):
             d -= H[j, k] * H[j, k]
-        H[j, j] = d = np.sqrt(d) if d > _PIV else 0.0
+        H[j, j] = d = 1.0 / np.sqrt(d) if d > _PIV else 0.0
         for i in range(j + 1, n):
             s = H[i, j]
             for k in range(max(f[i], f[j]), j):
                 s -= H[i, k] * H[j, k]
-            H[i, j] = s / d if d > 0 else 0.0
+            H[i, j] = s * d if d > 0 else 0.0
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _tri(Lm, n, b, back):
-    """b[:n] <- L^-1 b, or L^-T b (``back``); 0 on dependent rows."""
+    """b[:n] <- L^-1 b, or L^-T b (``back``), L from _chol; 0 on dependent rows."""
     for jj in range(n):
         j = n - 1 - jj if back else jj
         lo, hi = (j + 1, n) if back else (0, j)
         s = b[j]
         for k in range(lo, hi):
             s -= (Lm[k, j] if back else Lm[j, k]) * b[k]
-        b[j] = s / Lm[j, j] if Lm[j, j] > 0 else 0.0
+        b[j] = s * Lm[j, j] if Lm[j, j] > 0 else 0.0
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
     """EE pose from task coordinates x and free ones F by the pose spec; per motion a free
     coordinate drives: its base axis fa, origin fp before it, whether it turns fk."""
@@ -144,7 +147,7 @@ def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
             _rotate(Ree.reshape((1, 3, 3)), 0, mo - 3, 1.0, fa, 0, v)
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
     """Weighted residuals r (mm) of the closures of limbs l0..l1-1, and unless all are below
     tol their Jacobian; ``mode`` 0: EE fixed, 1: EE from x and free coordinates F (columns
@@ -201,11 +204,11 @@ def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
     return cost, rmax
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit, W):
     """Levenberg-Marquardt on the closures of limbs l0..l1-1 from (q, F, Ree, pee) in
     place (a step that raises the cost is undone, damped harder): the max residual, mm."""
-    r, Jm, H, b, cn, lo, f = W[4], W[5], W[9], W[10], W[11], W[21], W[23]
+    r, Jm, H, b, cn, lo, f = W[4], W[5], W[9], W[10], W[11], W[21], W[22]
     nu = nuj + (cm.nf if mode == 1 else (6 if mode == 2 else 0))
     nrow = 6 * (cm.l_cptr[l1] - cm.l_cptr[l0])
     # a joint's column is non-zero in its limb's rows only: a block-sparse Cholesky (f: the
@@ -217,7 +220,7 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
                 lo[ucol[j]] = li
     for k in range(1, nuj):
         f[k] = f[k - 1] if lo[k] == lo[k - 1] else k
-    qs, Fs, Rs, ps = W[25], W[26], W[27], W[28]                 # the last accepted state
+    qs, Fs, Rs, ps = W[24], W[25], W[26], W[27]                 # the last accepted state
     lam, cost, rmax, undone = 1e-12, np.inf, np.inf, False
     for it in range(maxit + 1):
         c2, r2 = _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W)
@@ -229,27 +232,26 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
         lam, undone = (lam if undone else max(lam * 0.3, 1e-12)), False
         if rmax < tol or it == maxit:
             break
-        # J^T J and -J^T r row by row (inner loops along contiguous rows: they vectorize),
-        # then scaled to unit columns (zero columns: scale 1)
-        for k in range(nu):
-            b[k] = 0.0
-            for l in range(k, nu):
-                H[k, l] = 0.0
+        # J^T J and -J^T r row by row, then scaled to unit columns (zero columns: scale 1);
+        # the whole square, inner loops over range(nu) (from 0: no negative-index wrapping,
+        # so they vectorize)
+        H[:nu, :nu], b[:nu] = 0.0, 0.0
         for i in range(nrow):
             ri, Ji = r[i], Jm[i]
             for k in range(nu):
-                a = Ji[k]
+                a, Hk = Ji[k], H[k]
                 if a != 0.0:
                     b[k] -= a * ri
-                    Hk = H[k]
-                    for l in range(k, nu):
+                    for l in range(nu):
                         Hk[l] += a * Ji[l]
         for k in range(nu):
             cn[k] = np.sqrt(H[k, k]) if H[k, k] > 0 else 1.0
         for k in range(nu):
             b[k] /= cn[k]
-            for l in range(k, nu):
-                H[l, k] = H[k, l] / (cn[k] * cn[l]) + (lam if l == k else 0.0)
+            Hk = H[k]
+            for l in range(nu):
+                Hk[l] /= cn[k] * cn[l]
+            Hk[k] += lam
         _chol(H, nu, f)
         _tri(H, nu, b, False)
         _tri(H, nu, b, True)
@@ -274,7 +276,7 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
     return rmax
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _work(cm):
     """One thread's scratch (frames, residual, Jacobian, normal equations, EMJM blocks)."""
     ne, nr, nu = cm.e_par.shape[0] + 2, 6 * cm.c_a.shape[0], cm.nj + cm.nf + 6
@@ -282,15 +284,15 @@ def _work(cm):
     return (np.empty((ne, 3, 3)), np.empty((ne, 3)), np.empty((ne, 3, 3)), np.empty((ne, 3)),
             np.empty(nr), np.empty((nr, nu)), np.empty((ns, 3)), np.empty((ns, 3)),
             np.zeros(ns, np.int64), np.empty((nu, nu)), np.empty(nu), np.empty(nu),
-            np.empty(6), np.empty((nr, cm.nj)), np.empty((6 + cm.nerr, cm.nj)),
+            np.empty(6), np.empty((nr, cm.nj)), np.empty((cm.nj, 6 + cm.nerr)),
             np.empty((6, cm.nerr)), np.empty((nm, nm)), np.empty((6, cm.nerr)),
             np.empty((6, 6)), np.empty(nm), np.zeros((ns, 3, 3)) + np.eye(3),
-            np.zeros(nu, np.int64), np.zeros(nu, np.int64), np.zeros(nu, np.int64),
-            np.zeros(max(nu, nm), np.int64),
-            np.empty(cm.nj), np.empty(cm.nf), np.empty((3, 3)), np.empty(3), np.zeros((1, 3)))
+            np.zeros(nu, np.int64), np.zeros(nu, np.int64), np.zeros(max(nu, nm), np.int64),
+            np.empty(cm.nj), np.empty(cm.nf), np.empty((3, 3)), np.empty(3), np.empty((6, 6)),
+            np.zeros((1, 3)))
 
 
-@njit(cache=True, _nrt=False)
+@njit(cache=True, _nrt=False, error_model="numpy")
 def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
     """IK of one pose from u = (q, F), or (``fk``) exact FK with errors g (passive joints
     and EE pose), in place: (max residual, failing limb: -1 none, nl the machine)."""
@@ -316,46 +318,52 @@ def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
     return worst, fail
 
 
-@njit(cache=True, _nrt=False)
-def _predict(gr, x, u):
-    """u = the nearest grid node's solution plus its second-order step; is the node usable?"""
+@njit(cache=True, _nrt=False, error_model="numpy")
+def _predict(gr, x, u, dx):
+    """u = the nearest grid node's solution plus its second-order step (dx: scratch); is
+    the node usable?"""
     node, d = 0, x.shape[0]
     for k in range(d):
         i = int(np.rint((x[k] - gr.lo[k]) / gr.step[k]))
         node = node * gr.n[k] + min(max(i, 0), gr.n[k] - 1)
+    Un, Dn, Hn = gr.U[node], gr.D[node], gr.H[node]
+    for k in range(d):
+        dx[k] = x[k] - gr.X[node, k]
     for a in range(u.shape[0]):
-        s = gr.U[node, a]
+        s, Da, Ha = Un[a], Dn[a], Hn[a]
         for k in range(d):
-            dk, t = x[k] - gr.X[node, k], 0.0
+            t, Hak = 0.0, Ha[k]
             for l in range(d):
-                t += gr.H[node, a, k, l] * (x[l] - gr.X[node, l])
-            s += (gr.D[node, a, k] + 0.5 * t) * dk
+                t += Hak[l] * dx[l]
+            s += (Da[k] + 0.5 * t) * dx[k]
         u[a] = s
     return gr.ok[node] != 0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cond(H):
     """sqrt(max/min eigenvalue) of the SPD 6x6 H[:6, :6] (allocates: NRT on)."""
     ev = np.linalg.eigvalsh(H[:6, :6].copy())
     return np.sqrt(ev[5] / ev[0]) if ev[0] > 0 else np.inf
 
 
-@njit(cache=True, _nrt=False)
-def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
-    """EMJM (6, n) of one pose into J from its nominal frames (NaN if the condition number
-    of the dimensionless J_x, returned, exceeds ``sing``). Per limb, rows (v, L w): P the
+@njit(cache=True, _nrt=False, error_model="numpy")
+def _emjm_pose(cm, Rf, pf, Rp, pp, pee, W):
+    """M and R of one pose's EMJM from its nominal frames (_emjm_solve: J = -M^-1 R), and
+    H = D M D (the dimensionless J_x^T J_x) in W[16]. Per limb, rows (v, L w): P the
     passive twists (normalized, L L^T = P^T P), A the EE columns, E the error twists;
-    Y = L^-1 P^T [A E]: M += A^T A - Y_A^T Y_A, R += A^T E - Y_A^T Y_E (A^T N A, A^T N E
-    with N the projector onto null(P^T)); J = -M^-1 R."""
+    Y = L^-1 P^T [A E] (stored transposed, one row a passive joint: the substitution runs
+    along rows, over every right-hand side at once): M += A^T A - Y_A^T Y_A, R += A^T E -
+    Y_A^T Y_E (A^T N A, A^T N E with N the projector onto null(P^T)); J = -M^-1 R."""
     t, P, Y, AE, H, R, M, cn, I3 = W[12], W[13], W[14], W[15], W[16], W[17], W[18], W[19], \
         W[20][0]
-    L, n = cm.L, J.shape[1]
+    L = cm.L
     M[:, :], R[:, :] = 0.0, 0.0
     for li in range(cm.l_cptr.shape[0] - 1):
         c0, c1, npas = cm.l_cptr[li], cm.l_cptr[li + 1], cm.l_np[li]
         e0, nel, nrow = cm.l_errptr[li], cm.l_errptr[li + 1] - cm.l_errptr[li], 6 * (c1 - c0)
-        P[:nrow, :npas], Y[:6 + nel, :npas], AE[:, :nel] = 0.0, 0.0, 0.0
+        nc = 6 + nel
+        P[:nrow, :npas], Y[:npas, :nc], AE[:, :nel] = 0.0, 0.0, 0.0
         for c in range(c0, c1):
             for k in range(cm.c_jptr[c], cm.c_jptr[c + 1]):
                 e = cm.c_jel[k]
@@ -376,53 +384,65 @@ def _emjm_pose(cm, Rf, pf, Rp, pp, pee, J, W, sing):
                 for i in range(nrow):
                     s += P[i, k] * P[i, l]
                 H[k, l] = s
-        _chol(H, npas, W[24])
+        _chol(H, npas, W[23])
         for c in range(c0, c1):
             r0, ee = 6 * (c - c0), cm.c_ee[c]
             for i in range(6 if ee != 0 else 0):
                 wi = L if i >= 3 else 1.0
                 M[i, i] += wi * wi
                 for k in range(npas):
-                    Y[i, k] += P[r0 + i, k] * ee * wi
+                    Y[k, i] += P[r0 + i, k] * ee * wi
             for k in range(cm.c_sptr[c], cm.c_sptr[c + 1]):
                 e, mo, col = cm.c_sel[k], cm.s_mo[cm.c_sk[k]], 6 + cm.c_scol[k]
                 _tw(mo >= 3, Rp, pp, e, I3, mo % 3, pee, cm.c_ssg[k], L, t)
                 for i in range(6):
                     AE[i, col - 6] += ee * (L if i >= 3 else 1.0) * t[i]
                     for kk in range(npas):
-                        Y[col, kk] += P[r0 + i, kk] * t[i]
-        for c in range(6 + nel):
-            _tri(H, npas, Y[c], False)
+                        Y[kk, col] += P[r0 + i, kk] * t[i]
+        for j in range(npas):           # Y <- L^-1 Y
+            Yj, d = Y[j], H[j, j]
+            for k in range(j):
+                a, Yk = H[j, k], Y[k]
+                for c in range(nc):
+                    Yj[c] -= a * Yk[c]
+            for c in range(nc):
+                Yj[c] = Yj[c] * d if d > 0 else 0.0
+        for k in range(npas):
+            Yk = Y[k]
+            for i in range(6):
+                a, Mi, AEi = Yk[i], M[i], AE[i]
+                for j in range(6):
+                    Mi[j] -= a * Yk[j]
+                for c in range(nel):
+                    AEi[c] -= a * Yk[6 + c]
         for i in range(6):
-            for j in range(6):
-                s = 0.0
-                for k in range(npas):
-                    s += Y[i, k] * Y[j, k]
-                M[i, j] -= s
             for c in range(nel):
-                s = AE[i, c]
-                for k in range(npas):
-                    s -= Y[i, k] * Y[6 + c, k]
-                R[i, cm.l_err[e0 + c]] += s
+                R[i, cm.l_err[e0 + c]] += AE[i, c]
     for i in range(6):          # D M D, D = diag(1, 1, 1, 1/L, 1/L, 1/L): dimensionless
         for j in range(6):
             H[i, j] = M[i, j] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
 
 
-@njit(cache=True, _nrt=False)
-def _emjm_solve(cm, J, W, ok):
-    """J = -M^-1 R from _emjm_pose's (D M D, R), or NaN if not ``ok``: (D M D)^-1 column by
-    column, then one product whose inner loop runs along J's rows (it vectorizes)."""
-    t, H, R, Mi, L, n = W[12], W[16], W[17], W[18], cm.L, J.shape[1]
-    if not ok:
-        J[:, :] = np.nan
-        return
-    _chol(H, 6, W[24])
+@njit(cache=True, _nrt=False, error_model="numpy")
+def _emjm_solve(cm, J, W):
+    """J = -M^-1 R from _emjm_pose's (D M D, R): (D M D)^-1 column by column, then one
+    product whose inner loop runs along J's rows (it vectorizes). Returns sqrt(tr(H)
+    tr(H^-1)) for H = D M D, an upper bound of its condition number (tr H >= the largest
+    eigenvalue, tr H^-1 >= 1 / the smallest), inf on a dependent column; H is kept in W[28]."""
+    t, H, R, Mi, Hc, L, n = W[12], W[16], W[17], W[18], W[28], cm.L, J.shape[1]
+    tr, tri = 0.0, 0.0
+    for i in range(6):
+        tr += H[i, i]
+        for j in range(6):
+            Hc[i, j] = H[i, j]
+    _chol(H, 6, W[23])
     for j in range(6):
+        tri = tri if H[j, j] > 0 else np.inf
         for i in range(6):
             t[i] = 1.0 if i == j else 0.0
         _tri(H, 6, t, False)
         _tri(H, 6, t, True)
+        tri += t[j]
         for i in range(6):      # D (D M D)^-1 D, D = diag(1, 1, 1, 1/L, 1/L, 1/L)
             Mi[i, j] = -t[i] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
     J[:, :] = 0.0
@@ -431,17 +451,20 @@ def _emjm_solve(cm, J, W, ok):
             a, Ji, Rj = Mi[i, j], J[i], R[j]
             for c in range(n):
                 Ji[c] += a * Rj[c]
+    return np.sqrt(tr * tri)
 
 
-@njit(cache=True, parallel=True)
-def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, J, cond, res,
-        fail):
+@njit(cache=True, parallel=True, error_model="numpy")
+def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J,
+        cond, res, fail):
     """Every batch job in one kernel (one compiled signature), a prange over poses. Mode 0,
     IK of X (N, d) into U (N, nj + nf) from the grid's prediction (``predict``) or from U,
     in ``steps`` straight steps from X0 (a task hook's EE poses of step s: Tee[s]); res (N,)
     max residual (mm), fail (N,) failing limb (-1 none, nl the machine, -2 unusable node).
     Mode 1, the EMJM into J (N, 6, n), cond (N,) at configurations U (N, nj) on EE poses
-    Tee[0], or (``predict``) at mode 0's IK (J unwritten where it fails). Mode 2, exact FK
+    Tee[0], or (``predict``) at mode 0's IK (J unwritten where it fails); J NaN where cond >
+    sing; cond the condition number, or (not ``exact``) an upper bound of it wherever that
+    bound is <= sing (the singularity test alone needs no more). Mode 2, exact FK
     with errors g (N or 1, n) from Tee[0], U (N, nj) in place, in ``steps`` steps."""
     N, d, na = res.shape[0], X.shape[1], cm.act.shape[0]
     nb = min(N, _BLOCKS)
@@ -452,7 +475,7 @@ def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, J,
         for i in range(blk * N // nb, (blk + 1) * N // nb):
             if mode == 2 or not predict:
                 _cp(u[:U.shape[1]], U[i])
-            elif not _predict(gr, X[i], u):
+            elif not _predict(gr, X[i], u, xs):
                 res[i], fail[i] = np.inf, -2
                 continue
             if mode == 2 or (mode == 1 and not predict):
@@ -479,6 +502,9 @@ def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, J,
             elif fail[i] == -1:         # (the converged IK's last evaluation left the frames)
                 _frames(cm, 0, cm.e_par.shape[0] if not predict else 0, Ree, pee, u[:cm.nj], gs,
                         False, W[0], W[1], W[2], W[3])
-                _emjm_pose(cm, W[0], W[1], W[2], W[3], pee, J[i], W, sing)
-                cond[i] = _cond(W[16])
-                _emjm_solve(cm, J[i], W, cond[i] <= sing)
+                _emjm_pose(cm, W[0], W[1], W[2], W[3], pee, W)
+                bound = _emjm_solve(cm, J[i], W)
+                # the eigenvalues (2 us) when asked for, or when the bound cannot clear
+                cond[i] = _cond(W[28]) if exact or not bound <= sing else bound
+                if not cond[i] <= sing:
+                    J[i, :, :] = np.nan

@@ -1,0 +1,19 @@
+"""Timing shared by the benchmarks: medians of repeats (the machine is small and noisy)."""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+
+def median_time(fn, repeats: int, warmup: bool = False):
+    """(median wall seconds of ``repeats`` calls of ``fn``, the last call's result); one
+    untimed call first if ``warmup`` (caches, workers)."""
+    if warmup:
+        fn()
+    ts, out = [], None
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = fn()
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts)), out
