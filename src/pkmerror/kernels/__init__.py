@@ -24,8 +24,8 @@ __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "
            "Grid"]
 
 _INT = ("e_par", "e_pi", "e_rid", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "c_a", "c_b",
-        "c_ee", "c_jptr", "c_jel", "c_sptr", "c_sel", "c_sk", "c_scol", "l_cptr", "l_eptr",
-        "l_jptr", "l_np", "l_errptr", "l_err", "u_all", "u_limb", "u_pas", "u_pas_all", "act",
+        "c_ee", "c_jptr", "c_jel", "c_sptr", "c_sel", "c_sk", "l_cptr", "l_eptr",
+        "l_jptr", "l_np", "u_all", "u_limb", "u_pas", "u_pas_all", "act",
         "p_mo", "p_src", "p_idx")
 _FLOAT = ("e_ax", "e_ksg", "e_R", "e_t", "s_sg", "c_jsg", "c_ssg", "p_val")
 CModel = namedtuple("CModel", ("L", "nj", "nf", "nerr", "hook") + _INT + _FLOAT)
@@ -78,12 +78,11 @@ def compile_model(m: Model) -> CModel:
         e_t=[el.placement[:3, 3] for el in els], s_mo=[s.motion for el in els for s in el.slots],
         s_err=[s.error for el in els for s in el.slots],
         s_sg=[s.sign for el in els for s in el.slots])
-    for k in ("c_jptr", "c_sptr", "l_cptr", "l_eptr", "l_jptr", "l_errptr"):
+    for k in ("c_jptr", "c_sptr", "l_cptr", "l_eptr", "l_jptr"):
         d[k] = [0]
     d["u_limb"], d["u_pas"] = np.full(m.n_joints, -1), np.full(m.n_joints, -1)
     for limb in m.limbs:
         terms = [closure_terms(m, a, b) for a, b in limb.closures]
-        errs = sorted({els[e].slots[k].error for _, _, sl in terms for e, k, _ in sl})
         passive = sorted({els[e].joint for _, js, _ in terms for e, _ in js} - act)
         d["u_pas"][passive] = np.arange(len(passive))
         d["u_limb"][list(limb.joints)] = np.arange(len(limb.joints))
@@ -94,15 +93,12 @@ def compile_model(m: Model) -> CModel:
             d["c_sel"] += [e for e, _, _ in sl]
             d["c_sk"] += [d["s_ptr"][e] + k for e, k, _ in sl]
             d["c_ssg"] += [s * els[e].slots[k].sign for e, k, s in sl]
-            d["c_scol"] += [errs.index(els[e].slots[k].error) for e, k, _ in sl]
             d["c_jptr"].append(len(d["c_jel"]))
             d["c_sptr"].append(len(d["c_sel"]))
         d["l_cptr"].append(d["l_cptr"][-1] + len(limb.closures))
         d["l_eptr"].append(max(limb.elements) + 1)
         d["l_jptr"].append(d["l_jptr"][-1] + len(limb.joints))
         d["l_np"].append(len(passive))
-        d["l_err"] += errs
-        d["l_errptr"].append(len(d["l_err"]))
     is_pas = np.array([j not in act for j in range(m.n_joints)], dtype=bool)
     d["u_pas_all"] = np.where(is_pas, np.cumsum(is_pas) - 1, -1)
     d["u_all"], d["act"] = range(m.n_joints), m.actuated

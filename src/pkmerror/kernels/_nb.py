@@ -153,7 +153,7 @@ def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
     tol their Jacobian; ``mode`` 0: EE fixed, 1: EE from x and free coordinates F (columns
     nuj..), 2: EE twist (columns nuj..nuj+5). Returns (cost, max |r|)."""
     Rf, pf, Rp, pp, r, Jm, fa, fp, fk, t, I3, L = W[0], W[1], W[2], W[3], W[4], W[5], \
-        W[6], W[7], W[8], W[12], W[20], cm.L
+        W[6], W[7], W[8], W[12], W[18], cm.L
     if mode == 1:
         _ee_pose(cm, x, F, Ree, pee, fa, fp, fk)
     _frames(cm, cm.l_eptr[l0], cm.l_eptr[l1], Ree, pee, q, g, use_g, Rf, pf, Rp, pp)
@@ -208,7 +208,7 @@ def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
 def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit, W):
     """Levenberg-Marquardt on the closures of limbs l0..l1-1 from (q, F, Ree, pee) in
     place (a step that raises the cost is undone, damped harder): the max residual, mm."""
-    r, Jm, H, b, cn, lo, f = W[4], W[5], W[9], W[10], W[11], W[21], W[22]
+    r, Jm, H, b, cn, lo, f = W[4], W[5], W[9], W[10], W[11], W[19], W[20]
     nu = nuj + (cm.nf if mode == 1 else (6 if mode == 2 else 0))
     nrow = 6 * (cm.l_cptr[l1] - cm.l_cptr[l0])
     # a joint's column is non-zero in its limb's rows only: a block-sparse Cholesky (f: the
@@ -220,7 +220,7 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
                 lo[ucol[j]] = li
     for k in range(1, nuj):
         f[k] = f[k - 1] if lo[k] == lo[k - 1] else k
-    qs, Fs, Rs, ps = W[24], W[25], W[26], W[27]                 # the last accepted state
+    qs, Fs, Rs, ps = W[22], W[23], W[24], W[25]                 # the last accepted state
     lam, cost, rmax, undone = 1e-12, np.inf, np.inf, False
     for it in range(maxit + 1):
         c2, r2 = _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W)
@@ -232,9 +232,8 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
         lam, undone = (lam if undone else max(lam * 0.3, 1e-12)), False
         if rmax < tol or it == maxit:
             break
-        # J^T J and -J^T r row by row, then scaled to unit columns (zero columns: scale 1);
-        # the whole square, inner loops over range(nu) (from 0: no negative-index wrapping,
-        # so they vectorize)
+        # J^T J (the whole square) and -J^T r row by row, scaled to unit columns (cn: the
+        # reciprocal scales, zero columns 1); inner loops from 0 (no wrapping: they vectorize)
         H[:nu, :nu], b[:nu] = 0.0, 0.0
         for i in range(nrow):
             ri, Ji = r[i], Jm[i]
@@ -245,12 +244,12 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
                     for l in range(nu):
                         Hk[l] += a * Ji[l]
         for k in range(nu):
-            cn[k] = np.sqrt(H[k, k]) if H[k, k] > 0 else 1.0
+            cn[k] = 1.0 / np.sqrt(H[k, k]) if H[k, k] > 0 else 1.0
         for k in range(nu):
-            b[k] /= cn[k]
-            Hk = H[k]
+            b[k] *= cn[k]
+            Hk, ck = H[k], cn[k]
             for l in range(nu):
-                Hk[l] /= cn[k] * cn[l]
+                Hk[l] *= ck * cn[l]
             Hk[k] += lam
         _chol(H, nu, f)
         _tri(H, nu, b, False)
@@ -258,15 +257,15 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
         _cp(qs, q), _cp(Fs, F), _cp(Rs, Ree), _cp(ps, pee)
         for j in range(cm.l_jptr[l0], cm.l_jptr[l1]):
             if ucol[j] >= 0:
-                q[j] += b[ucol[j]] / cn[ucol[j]]
+                q[j] += b[ucol[j]] * cn[ucol[j]]
         for k in range(nuj, nu):
-            b[k] /= cn[k]
+            b[k] *= cn[k]
         if mode == 1:
             for k in range(cm.nf):
                 F[k] += b[nuj + k]
         elif mode == 2:         # the EE twist (v, w) at O': Rot(w) Ree = Ree Rot(Ree^T w)
             wn = np.sqrt(b[nuj + 3] ** 2 + b[nuj + 4] ** 2 + b[nuj + 5] ** 2)
-            ax = W[29]
+            ax = W[27]
             ax[0, :] = 0.0
             for i in range(3):
                 pee[i] += b[nuj + i]
@@ -284,8 +283,7 @@ def _work(cm):
     return (np.empty((ne, 3, 3)), np.empty((ne, 3)), np.empty((ne, 3, 3)), np.empty((ne, 3)),
             np.empty(nr), np.empty((nr, nu)), np.empty((ns, 3)), np.empty((ns, 3)),
             np.zeros(ns, np.int64), np.empty((nu, nu)), np.empty(nu), np.empty(nu),
-            np.empty(6), np.empty((nr, cm.nj)), np.empty((cm.nj, 6 + cm.nerr)),
-            np.empty((6, cm.nerr)), np.empty((nm, nm)), np.empty((6, cm.nerr)),
+            np.empty(6), np.empty((nr, cm.nj)), np.empty((cm.nj, 6)), np.empty((nm, nm)),
             np.empty((6, 6)), np.empty(nm), np.zeros((ns, 3, 3)) + np.eye(3),
             np.zeros(nu, np.int64), np.zeros(nu, np.int64), np.zeros(max(nu, nm), np.int64),
             np.empty(cm.nj), np.empty(cm.nf), np.empty((3, 3)), np.empty(3), np.empty((6, 6)),
@@ -348,22 +346,17 @@ def _cond(H):
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def _emjm_pose(cm, Rf, pf, Rp, pp, pee, W):
-    """M and R of one pose's EMJM from its nominal frames (_emjm_solve: J = -M^-1 R), and
-    H = D M D (the dimensionless J_x^T J_x) in W[16]. Per limb, rows (v, L w): P the
-    passive twists (normalized, L L^T = P^T P), A the EE columns, E the error twists;
-    Y = L^-1 P^T [A E] (stored transposed, one row a passive joint: the substitution runs
-    along rows, over every right-hand side at once): M += A^T A - Y_A^T Y_A, R += A^T E -
-    Y_A^T Y_E (A^T N A, A^T N E with N the projector onto null(P^T)); J = -M^-1 R."""
-    t, P, Y, AE, H, R, M, cn, I3 = W[12], W[13], W[14], W[15], W[16], W[17], W[18], W[19], \
-        W[20][0]
-    L = cm.L
-    M[:, :], R[:, :] = 0.0, 0.0
+def _emjm_pose(cm, Rf, pf, pee, W):
+    """M of one pose's EMJM from its nominal frames, and per limb B = N A (rows of W[5]): rows
+    (v, L w), P the limb's passive twists (normalized, L L^T = P^T P), A its EE columns, N
+    the projector onto null(P^T): Z = L^-1 P^T A, M += A^T A - Z^T Z (= A^T N A), B = A -
+    P L^-T Z. Also H = D M D (the dimensionless J_x^T J_x) in W[15]."""
+    t, P, Z, B, H, M, cn, L = W[12], W[13], W[14], W[5], W[15], W[16], W[17], cm.L
+    M[:, :] = 0.0
     for li in range(cm.l_cptr.shape[0] - 1):
         c0, c1, npas = cm.l_cptr[li], cm.l_cptr[li + 1], cm.l_np[li]
-        e0, nel, nrow = cm.l_errptr[li], cm.l_errptr[li + 1] - cm.l_errptr[li], 6 * (c1 - c0)
-        nc = 6 + nel
-        P[:nrow, :npas], Y[:npas, :nc], AE[:, :nel] = 0.0, 0.0, 0.0
+        nrow = 6 * (c1 - c0)
+        P[:nrow, :npas], Z[:npas, :] = 0.0, 0.0
         for c in range(c0, c1):
             for k in range(cm.c_jptr[c], cm.c_jptr[c + 1]):
                 e = cm.c_jel[k]
@@ -384,58 +377,54 @@ def _emjm_pose(cm, Rf, pf, Rp, pp, pee, W):
                 for i in range(nrow):
                     s += P[i, k] * P[i, l]
                 H[k, l] = s
-        _chol(H, npas, W[23])
+        _chol(H, npas, W[21])
         for c in range(c0, c1):
             r0, ee = 6 * (c - c0), cm.c_ee[c]
             for i in range(6 if ee != 0 else 0):
                 wi = L if i >= 3 else 1.0
                 M[i, i] += wi * wi
                 for k in range(npas):
-                    Y[k, i] += P[r0 + i, k] * ee * wi
-            for k in range(cm.c_sptr[c], cm.c_sptr[c + 1]):
-                e, mo, col = cm.c_sel[k], cm.s_mo[cm.c_sk[k]], 6 + cm.c_scol[k]
-                _tw(mo >= 3, Rp, pp, e, I3, mo % 3, pee, cm.c_ssg[k], L, t)
-                for i in range(6):
-                    AE[i, col - 6] += ee * (L if i >= 3 else 1.0) * t[i]
-                    for kk in range(npas):
-                        Y[kk, col] += P[r0 + i, kk] * t[i]
-        for j in range(npas):           # Y <- L^-1 Y
-            Yj, d = Y[j], H[j, j]
-            for k in range(j):
-                a, Yk = H[j, k], Y[k]
-                for c in range(nc):
-                    Yj[c] -= a * Yk[c]
-            for c in range(nc):
-                Yj[c] = Yj[c] * d if d > 0 else 0.0
-        for k in range(npas):
-            Yk = Y[k]
-            for i in range(6):
-                a, Mi, AEi = Yk[i], M[i], AE[i]
-                for j in range(6):
-                    Mi[j] -= a * Yk[j]
-                for c in range(nel):
-                    AEi[c] -= a * Yk[6 + c]
-        for i in range(6):
-            for c in range(nel):
-                R[i, cm.l_err[e0 + c]] += AE[i, c]
+                    Z[k, i] += P[r0 + i, k] * ee * wi
+        for jj in range(2 * npas):      # Z <- L^-1 Z (M -= Z^T Z), then Z <- L^-T Z
+            j = jj if jj < npas else 2 * npas - 1 - jj
+            Zj, d = Z[j], H[j, j]
+            for k in range(j) if jj < npas else range(j + 1, npas):
+                a, Zk = H[j, k] if jj < npas else H[k, j], Z[k]
+                for c in range(6):
+                    Zj[c] -= a * Zk[c]
+            for c in range(6):
+                Zj[c] = Zj[c] * d if d > 0 else 0.0
+            for i in range(6 if jj < npas else 0):
+                a, Mi = Zj[i], M[i]
+                for c in range(6):
+                    Mi[c] -= a * Zj[c]
+        for r in range(nrow):           # B = A - P Z
+            Br, Pr, ee = B[6 * c0 + r], P[r], cm.c_ee[c0 + r // 6]
+            for c in range(6):
+                Br[c] = ee * (L if c >= 3 else 1.0) if c == r % 6 else 0.0
+            for k in range(npas):
+                a, Zk = Pr[k], Z[k]
+                for c in range(6):
+                    Br[c] -= a * Zk[c]
     for i in range(6):          # D M D, D = diag(1, 1, 1, 1/L, 1/L, 1/L): dimensionless
         for j in range(6):
             H[i, j] = M[i, j] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
 
 
 @njit(cache=True, _nrt=False, error_model="numpy")
-def _emjm_solve(cm, J, W):
-    """J = -M^-1 R from _emjm_pose's (D M D, R): (D M D)^-1 column by column, then one
-    product whose inner loop runs along J's rows (it vectorizes). Returns sqrt(tr(H)
-    tr(H^-1)) for H = D M D, an upper bound of its condition number (tr H >= the largest
-    eigenvalue, tr H^-1 >= 1 / the smallest), inf on a dependent column; H is kept in W[28]."""
-    t, H, R, Mi, Hc, L, n = W[12], W[16], W[17], W[18], W[28], cm.L, J.shape[1]
+def _emjm_solve(cm, J, Rp, pp, pee, W):
+    """J = -M^-1 R, R = sum A^T N E = B^T E over limbs (E the error twists, at the frames
+    before errors and motion): K = -M^-1 B^T per closure row block (over W[5]'s B), then J
+    += K E one error twist at a time. Returns sqrt(tr(H) tr(H^-1)) for H = D M D, an upper
+    bound of its condition number (tr H >= the largest eigenvalue, tr H^-1 >= 1 / the
+    smallest), inf on a dependent column; H is kept in W[26]."""
+    t, B, H, Mi, Hc, L, I3 = W[12], W[5], W[15], W[16], W[26], cm.L, W[18][0]
     tr, tri = 0.0, 0.0
     for i in range(6):
         tr += H[i, i]
         for j in range(6):
             Hc[i, j] = H[i, j]
-    _chol(H, 6, W[23])
+    _chol(H, 6, W[21])
     for j in range(6):
         tri = tri if H[j, j] > 0 else np.inf
         for i in range(6):
@@ -445,12 +434,25 @@ def _emjm_solve(cm, J, W):
         tri += t[j]
         for i in range(6):      # D (D M D)^-1 D, D = diag(1, 1, 1, 1/L, 1/L, 1/L)
             Mi[i, j] = -t[i] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
+    for r in range(6 * cm.c_a.shape[0]):        # B's rows <- K's columns
+        Br = B[r]
+        for i in range(6):
+            s = 0.0
+            for j in range(6):
+                s += Mi[i, j] * Br[j]
+            t[i] = s
+        for i in range(6):
+            Br[i] = t[i]
     J[:, :] = 0.0
-    for i in range(6):
-        for j in range(6):
-            a, Ji, Rj = Mi[i, j], J[i], R[j]
-            for c in range(n):
-                Ji[c] += a * Rj[c]
+    for c in range(cm.c_a.shape[0]):
+        for k in range(cm.c_sptr[c], cm.c_sptr[c + 1]):
+            mo = cm.s_mo[cm.c_sk[k]]
+            _tw(mo >= 3, Rp, pp, cm.c_sel[k], I3, mo % 3, pee, cm.c_ssg[k], L, t)
+            col = cm.s_err[cm.c_sk[k]]
+            for j in range(6):
+                a, Kj = t[j], B[6 * c + j]
+                for i in range(6):
+                    J[i, col] += Kj[i] * a
     return np.sqrt(tr * tri)
 
 
@@ -502,9 +504,9 @@ def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, ex
             elif fail[i] == -1:         # (the converged IK's last evaluation left the frames)
                 _frames(cm, 0, cm.e_par.shape[0] if not predict else 0, Ree, pee, u[:cm.nj], gs,
                         False, W[0], W[1], W[2], W[3])
-                _emjm_pose(cm, W[0], W[1], W[2], W[3], pee, W)
-                bound = _emjm_solve(cm, J[i], W)
+                _emjm_pose(cm, W[0], W[1], pee, W)
+                bound = _emjm_solve(cm, J[i], W[2], W[3], pee, W)
                 # the eigenvalues (2 us) when asked for, or when the bound cannot clear
-                cond[i] = _cond(W[28]) if exact or not bound <= sing else bound
+                cond[i] = _cond(W[26]) if exact or not bound <= sing else bound
                 if not cond[i] <= sing:
                     J[i, :, :] = np.nan
