@@ -314,7 +314,7 @@ def warm_start(m: Model) -> kernels.Grid:
 @lru_cache(maxsize=16)
 def _actuator_inverse(m: Model) -> np.ndarray:
     """Per warm-grid node, the pseudo-inverse (d, n_act) of d(actuators)/dX."""
-    return np.linalg.pinv(warm_start(m).D[:, list(m.actuated), :])
+    return np.linalg.pinv(warm_start(m).D[:, list(m.actuated), :].astype(float))
 
 
 def _raise_failures(m: Model, Xf, fail, res):

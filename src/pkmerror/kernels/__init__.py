@@ -117,7 +117,7 @@ def compile_model(m: Model) -> CModel:
 def no_grid(m: Model) -> Grid:           # a placeholder: the kernel takes one argument type
     d, nu = len(m.task_names), m.n_joints + len(m.free_names)
     return Grid(np.zeros(d), np.ones(d), np.ones(d, np.int64), np.zeros((1, d)),
-                np.zeros((1, nu)), np.zeros((1, nu, d)), np.zeros((1, nu, d, d)),
+                np.zeros((1, nu)), np.zeros((1, nu, d), np.float32), np.zeros((1, nu, d, d), np.float32),
                 np.zeros(1, np.int64))
 
 
@@ -177,7 +177,8 @@ def build_grid(m: Model, U_home: np.ndarray, steps: int) -> Grid:
     """The warm-start grid: nodes over the task box (33, 17, 9, 6, 5, 3 a coordinate for 1
     to 6+ coordinates) solved by continuation from home in ``steps`` steps (the
     reference's branch), dU/dX by central differences, d2U/dX2 by differences of dU/dX
-    along the grid (a second-order prediction: a tenth of the first-order residual)."""
+    along the grid (a second-order prediction: a tenth of the first-order residual); the
+    derivatives in float32 (a warm start: half the memory a pose reads)."""
     lo, hi = m.workspace_lower, m.workspace_upper
     G = np.where(hi > lo, {1: 33, 2: 17, 3: 9, 4: 6, 5: 5}.get(lo.size, 3), 1)
     X = np.array(list(itertools.product(*[np.linspace(a, b, k) for a, b, k in zip(lo, hi, G)])))
@@ -195,8 +196,8 @@ def build_grid(m: Model, U_home: np.ndarray, steps: int) -> Grid:
         np.zeros(D.shape + (d,))        # (next to an unusable node: NaN, then 0)
     for j in np.flatnonzero(G > 1):
         H[..., j] = np.nan_to_num(np.gradient(Dg, step[j], axis=j).reshape(D.shape))
-    return Grid(lo.astype(float), step, G.astype(np.int64), X, U, D,
-                np.ascontiguousarray(0.5 * (H + np.swapaxes(H, -1, -2))), ok.astype(np.int64))
+    return Grid(lo.astype(float), step, G.astype(np.int64), X, U, D.astype(np.float32),
+                (0.5 * (H + np.swapaxes(H, -1, -2))).astype(np.float32), ok.astype(np.int64))
 
 
 @contextmanager
