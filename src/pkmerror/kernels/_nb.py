@@ -5,7 +5,8 @@ EMJM by the projector onto each limb's left null space of its passive twists. A 
 column (idle spin, gimbal lock) gets a zero pivot, the factor spanning the same space. Hot
 helpers take arrays, not the model tuple (passing it costs), and count no references
 (``_nrt=False``); divisions are guarded, so numpy's error model (no zero-division checks,
-which stop vectorization). Units mm, rad.
+which stop vectorization); fused multiply-adds (fastmath "contract" alone, no
+reassociation). Units mm, rad.
 """
 from __future__ import annotations
 
@@ -16,7 +17,7 @@ _PIV = 1e-13        # pivot below which a normalized column counts as dependent
 _BLOCKS = 512       # pose blocks of a batch (numba's threads take them dynamically)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _cp(dst, src):
     """dst[...] = src, 1-D or 2-D (plain loops: broadcasting compiles slowly)."""
     for i in range(src.shape[0]):
@@ -27,7 +28,7 @@ def _cp(dst, src):
                 dst[i, j] = src[i, j]
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
 def _rotate(R, e, k, sg, ax, ia, q):
     """R[e] <- R[e] @ Rot(axis, q): local axis k (sign sg), or ax[ia] if k < 0 (indices,
     not views: a view costs reference counting)."""
@@ -49,7 +50,7 @@ def _rotate(R, e, k, sg, ax, ia, q):
         R[e, r, 2] = a0 * m02 + a1 * m12 + a2 * m22
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
 def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
     """Frames of elements e0..e1-1 after motion (Rf, pf) and before errors and motion (Rp,
     pp: where nominal error slots act); Rf, pf slots ne, ne + 1: the base and the EE."""
@@ -83,7 +84,7 @@ def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
                 pf[e, i] += qv * (Rf[e, i, 0] * ax[0] + Rf[e, i, 1] * ax[1] + Rf[e, i, 2] * ax[2])
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
 def _tw(rot, R, p, e, ax, ia, x, sign, L, out):
     """Weighted unit twist sign (v, L w) at x: rotation about (translation along) axis
     ax[ia] of frame (R[e], p[e])."""
@@ -97,7 +98,7 @@ def _tw(rot, R, p, e, ax, ia, x, sign, L, out):
                                                               sign * L * a2)
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
 def _chol(H, n, f):
     """In-place lower Cholesky factor of SPD H (unit diagonal scale), the diagonal holding
     the reciprocals of the factor's (multiplications, not divisions, in _tri); a dependent
@@ -115,7 +116,7 @@ def _chol(H, n, f):
             H[i, j] = s * d if d > 0 else 0.0
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
 def _tri(Lm, n, b, back):
     """b[:n] <- L^-1 b, or L^-T b (``back``), L from _chol; 0 on dependent rows."""
     for jj in range(n):
@@ -127,7 +128,7 @@ def _tri(Lm, n, b, back):
         b[j] = s * Lm[j, j] if Lm[j, j] > 0 else 0.0
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
 def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
     """EE pose from task coordinates x and free ones F by the pose spec; per motion a free
     coordinate drives: its base axis fa, origin fp before it, whether it turns fk."""
@@ -147,7 +148,7 @@ def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
             _rotate(Ree.reshape((1, 3, 3)), 0, mo - 3, 1.0, fa, 0, v)
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
 def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
     """Weighted residuals r (mm) of the closures of limbs l0..l1-1, and unless all are below
     tol their Jacobian; ``mode`` 0: EE fixed, 1: EE from x and free coordinates F (columns
@@ -204,7 +205,7 @@ def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
     return cost, rmax
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
 def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit, W):
     """Levenberg-Marquardt on the closures of limbs l0..l1-1 from (q, F, Ree, pee) in
     place (a step that raises the cost is undone, damped harder): the max residual, mm."""
@@ -275,7 +276,7 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
     return rmax
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _work(cm):
     """One thread's scratch (frames, residual, Jacobian, normal equations, EMJM blocks)."""
     ne, nr, nu = cm.e_par.shape[0] + 2, 6 * cm.c_a.shape[0], cm.nj + cm.nf + 6
@@ -290,7 +291,7 @@ def _work(cm):
             np.zeros((1, 3)))
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
 def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
     """IK of one pose from u = (q, F), or (``fk``) exact FK with errors g (passive joints
     and EE pose), in place: (max residual, failing limb: -1 none, nl the machine)."""
@@ -316,7 +317,7 @@ def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
     return worst, fail
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
 def _predict(gr, x, u, dx):
     """u = the nearest grid node's solution plus its second-order step (dx: scratch); is
     the node usable?"""
@@ -338,14 +339,14 @@ def _predict(gr, x, u, dx):
     return gr.ok[node] != 0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", fastmath={"contract"})
 def _cond(H):
     """sqrt(max/min eigenvalue) of the SPD 6x6 H[:6, :6] (allocates: NRT on)."""
     ev = np.linalg.eigvalsh(H[:6, :6].copy())
     return np.sqrt(ev[5] / ev[0]) if ev[0] > 0 else np.inf
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
 def _emjm_pose(cm, Rf, pf, pee, W):
     """M of one pose's EMJM from its nominal frames, and per limb B = N A (rows of W[5]): rows
     (v, L w), P the limb's passive twists (normalized, L L^T = P^T P), A its EE columns, N
@@ -411,7 +412,7 @@ def _emjm_pose(cm, Rf, pf, pee, W):
             H[i, j] = M[i, j] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
 
 
-@njit(cache=True, _nrt=False, error_model="numpy")
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
 def _emjm_solve(cm, J, Rp, pp, pee, W):
     """J = -M^-1 R, R = sum A^T N E = B^T E over limbs (E the error twists, at the frames
     before errors and motion): K = -M^-1 B^T per closure row block (over W[5]'s B), then J
@@ -456,7 +457,7 @@ def _emjm_solve(cm, J, Rp, pp, pee, W):
     return np.sqrt(tr * tri)
 
 
-@njit(cache=True, parallel=True, error_model="numpy")
+@njit(cache=True, parallel=True, error_model="numpy", fastmath={"contract"})
 def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J,
         cond, res, fail):
     """Every batch job in one kernel (one compiled signature), a prange over poses. Mode 0,
