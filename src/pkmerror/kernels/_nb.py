@@ -3,8 +3,9 @@ reference routes' equations: frames T = T_parent P E(g) M(q); closure residuals 
 O' with Ta = exp(xi) Tb; Levenberg-Marquardt on column-normalized normal equations; the
 EMJM by the projector onto each limb's left null space of its passive twists. A dependent
 column (idle spin, gimbal lock) gets a zero pivot, the factor spanning the same space. Hot
-helpers take arrays, not the model tuple (passing it costs), and count no references
-(``_nrt=False``); divisions are guarded, so numpy's error model (no zero-division checks,
+helpers take arrays, not the model tuple: numba passes a tuple by value, every array's
+fields pushed (the per-evaluation helpers, which must take it, are inlined in numba's IR:
+``inline="always"``); they count no references (``_nrt=False``); divisions are guarded, so numpy's error model (no zero-division checks,
 which stop vectorization); fused multiply-adds (fastmath "contract" alone, no
 reassociation). Units mm, rad.
 """
@@ -50,7 +51,7 @@ def _rotate(R, e, k, sg, ax, ia, q):
         R[e, r, 2] = a0 * m02 + a1 * m12 + a2 * m22
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"}, inline="always")
 def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
     """Frames of elements e0..e1-1 after motion (Rf, pf) and before errors and motion (Rp,
     pp: where nominal error slots act); Rf, pf slots ne, ne + 1: the base and the EE."""
@@ -128,7 +129,7 @@ def _tri(Lm, n, b, back):
         b[j] = s * Lm[j, j] if Lm[j, j] > 0 else 0.0
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"}, inline="always")
 def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
     """EE pose from task coordinates x and free ones F by the pose spec; per motion a free
     coordinate drives: its base axis fa, origin fp before it, whether it turns fk."""
@@ -148,7 +149,7 @@ def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
             _rotate(Ree.reshape((1, 3, 3)), 0, mo - 3, 1.0, fa, 0, v)
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
+@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"}, inline="always")
 def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
     """Weighted residuals r (mm) of the closures of limbs l0..l1-1, and unless all are below
     tol their Jacobian; ``mode`` 0: EE fixed, 1: EE from x and free coordinates F (columns
