@@ -94,3 +94,63 @@ def interrupted_run(args, started, sig, settle=0.0):
         if p.poll() is None:
             p.kill()
     return p.returncode, stdout, stderr
+
+
+# A 3-PRS with inclined rails whose legs lie flat (J_x singular) at z = 250 mm: the singular-
+# pose tests of the error model and the kernels.
+_INCLINED_LIMB = '''
+[[limb]]
+name = "L{n}"
+  [[limb.joint]]
+  name = "rail"
+  parent = "base"
+  origin = ["rb*cos({th})", "rb*sin({th})", 0]
+  rot = [["z", "{th}"], ["y", "psi"]]
+  [[limb.joint]]
+  name = "P"
+  type = "P"
+  actuated = true
+  init = 348.0
+  errors = [{{ name = "zero", motion = "tz", kind = "length" }}]
+  [[limb.joint]]
+  name = "R"
+  type = "R"
+  axis = "y"
+  init = "37*deg"
+  [[limb.joint]]
+  name = "leg"
+  origin = [0, 0, "-l"]
+  errors = [{{ name = "leg", motion = "tz", sign = -1, kind = "length" }}]
+  [[limb.joint]]
+  name = "S"
+  type = "S"
+  rot = [["y", "-82*deg"]]
+  [[limb.joint]]
+  name = "Sp"
+  parent = "ee"
+  origin = ["rp*cos({th})", "rp*sin({th})", 0]
+  rot = [["z", "{th}"]]
+  errors = [{{ name = "S.x", motion = "tx", kind = "length" }}]
+  [[limb.closure]]
+  a = "S"
+  b = "Sp"
+'''
+INCLINED_PRS = '''
+[machine]
+name = "prs_inclined"
+[parameters]
+rb = 300.0
+rp = 150.0
+l = 400.0
+psi = "45*deg"        # rb - rp + l*0 + s*sin(psi) = l at s*cos(psi) = 250: legs horizontal
+[task]
+coordinates = ["z", "alpha", "beta"]
+kinds = ["length", "angle", "angle"]
+pose = ["tx x", "ty y", "tz z", "ry beta", "rx alpha", "rz gamma"]
+free = ["x", "y", "gamma"]
+[workspace]
+z = [150, 350]
+alpha = ["-10*deg", "10*deg"]
+beta = ["-10*deg", "10*deg"]
+home = [190, 0, 0]
+''' + "".join(_INCLINED_LIMB.format(n=i + 1, th=f"{120 * i}*deg") for i in range(3))

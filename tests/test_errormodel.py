@@ -31,6 +31,7 @@ from pkmerror import errormodel as em
 from pkmerror import validation
 from pkmerror import kinematics as kin
 from pkmerror.model import MOTIONS
+from fakes import INCLINED_PRS
 
 PKMT5_TOML = Path(pe.__file__).with_name("machines") / "pkmt5.toml"
 DEG = np.pi / 180
@@ -384,62 +385,6 @@ def test_batched_shapes_and_chunking(m):
 # three legs lie horizontal, in the plane of the S centres. All six wrenches (active forces
 # along the legs, constraint forces along the R axes) are then horizontal forces in that
 # plane: nothing resists a vertical push or a tilt, and J_x has rank 3.
-_INCLINED_LIMB = '''
-[[limb]]
-name = "L{n}"
-  [[limb.joint]]
-  name = "rail"
-  parent = "base"
-  origin = ["rb*cos({th})", "rb*sin({th})", 0]
-  rot = [["z", "{th}"], ["y", "psi"]]
-  [[limb.joint]]
-  name = "P"
-  type = "P"
-  actuated = true
-  init = 348.0
-  errors = [{{ name = "zero", motion = "tz", kind = "length" }}]
-  [[limb.joint]]
-  name = "R"
-  type = "R"
-  axis = "y"
-  init = "37*deg"
-  [[limb.joint]]
-  name = "leg"
-  origin = [0, 0, "-l"]
-  errors = [{{ name = "leg", motion = "tz", sign = -1, kind = "length" }}]
-  [[limb.joint]]
-  name = "S"
-  type = "S"
-  rot = [["y", "-82*deg"]]
-  [[limb.joint]]
-  name = "Sp"
-  parent = "ee"
-  origin = ["rp*cos({th})", "rp*sin({th})", 0]
-  rot = [["z", "{th}"]]
-  errors = [{{ name = "S.x", motion = "tx", kind = "length" }}]
-  [[limb.closure]]
-  a = "S"
-  b = "Sp"
-'''
-INCLINED_PRS = '''
-[machine]
-name = "prs_inclined"
-[parameters]
-rb = 300.0
-rp = 150.0
-l = 400.0
-psi = "45*deg"        # rb - rp + l*0 + s*sin(psi) = l at s*cos(psi) = 250: legs horizontal
-[task]
-coordinates = ["z", "alpha", "beta"]
-kinds = ["length", "angle", "angle"]
-pose = ["tx x", "ty y", "tz z", "ry beta", "rx alpha", "rz gamma"]
-free = ["x", "y", "gamma"]
-[workspace]
-z = [150, 350]
-alpha = ["-10*deg", "10*deg"]
-beta = ["-10*deg", "10*deg"]
-home = [190, 0, 0]
-''' + "".join(_INCLINED_LIMB.format(n=i + 1, th=f"{120 * i}*deg") for i in range(3))
 
 
 @pytest.fixture(scope="module")

@@ -25,7 +25,7 @@ from pkmerror import errormodel as em
 from pkmerror import kernels
 from pkmerror import validation
 from pkmerror import kinematics as kin
-from fakes import rel, uniform
+from fakes import INCLINED_PRS, rel, uniform
 
 SRC = Path(pe.__file__).parent
 BUILTIN = sorted(p.stem for p in (SRC / "machines").glob("*.toml"))
@@ -96,12 +96,7 @@ def test_chunks_workers_out_and_leading_shape_change_nothing(pkmt5):
 
 
 def test_singular_poses_raise_or_are_flagged():
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("_t_em", Path(__file__).with_name(
-        "test_errormodel.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    m = pe.loads_model(mod.INCLINED_PRS)
+    m = pe.loads_model(INCLINED_PRS)
     X = uniform(m, 300, seed=4)
     X[:, 0] = np.clip(X[:, 0], 150, 230)
     X[137] = [250.0, 0, 0]                       # legs flat: J_x singular
@@ -120,12 +115,7 @@ def test_condition_bound_keeps_j_and_the_singular_test():
     """Without exact condition numbers the kernel returns sqrt(tr H tr H^-1) where that
     clears the threshold: the same J, a bound between cond and 6 cond (tr H <= 6 l_max,
     tr H^-1 <= 6 / l_min), and the same singular poses, their cond exact."""
-    import importlib.util
-    spec = importlib.util.spec_from_file_location("_t_em", Path(__file__).with_name(
-        "test_errormodel.py"))
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    for m in (pe.loads_model(mod.INCLINED_PRS), pe.load_model("pkmt5")):
+    for m in (pe.loads_model(INCLINED_PRS), pe.load_model("pkmt5")):
         X = uniform(m, 200, seed=6)
         if m.name != "pkmt5":
             X[:, 0] = np.clip(X[:, 0], 150, 230)

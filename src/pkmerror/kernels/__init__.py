@@ -23,10 +23,10 @@ from . import _nb
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
            "Grid"]
 
-_INT = ("e_par", "e_pi", "e_rid", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "c_a", "c_b",
-        "c_ee", "c_jptr", "c_jel", "c_sptr", "c_sel", "c_sk", "l_cptr", "l_eptr",
-        "l_jptr", "l_np", "u_all", "u_limb", "u_pas", "u_pas_all", "act",
-        "p_mo", "p_src", "p_idx")
+_INT = ("e_par", "e_pi", "e_rid", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "c_a",
+        "c_b", "c_ee", "c_jptr", "c_jel", "c_sptr", "c_sel", "c_sk", "l_cptr", "l_eptr",
+        "l_jptr", "l_np", "u_all", "u_limb", "u_pas", "u_pas_all", "act", "p_mo", "p_src",
+        "p_idx")
 _FLOAT = ("e_ax", "e_ksg", "e_R", "e_t", "s_sg", "c_jsg", "c_ssg", "p_val")
 CModel = namedtuple("CModel", ("L", "nj", "nf", "nerr", "hook") + _INT + _FLOAT)
 Grid = namedtuple("Grid", ["lo", "step", "n", "X", "U", "D", "H", "ok"])
@@ -115,9 +115,9 @@ def compile_model(m: Model) -> CModel:
 
 
 def no_grid(m: Model) -> Grid:           # a placeholder: the kernel takes one argument type
-    d, nu = len(m.task_names), m.n_joints + len(m.free_names)
+    d, nu, f4 = len(m.task_names), m.n_joints + len(m.free_names), np.float32
     return Grid(np.zeros(d), np.ones(d), np.ones(d, np.int64), np.zeros((1, d)),
-                np.zeros((1, nu)), np.zeros((1, nu, d), np.float32), np.zeros((1, nu, d, d), np.float32),
+                np.zeros((1, nu)), np.zeros((1, nu, d), f4), np.zeros((1, nu, d, d), f4),
                 np.zeros(1, np.int64))
 
 

@@ -4,10 +4,10 @@ O' with Ta = exp(xi) Tb; Levenberg-Marquardt on column-normalized normal equatio
 EMJM by the projector onto each limb's left null space of its passive twists. A dependent
 column (idle spin, gimbal lock) gets a zero pivot, the factor spanning the same space. Hot
 helpers take arrays, not the model tuple: numba passes a tuple by value, every array's
-fields pushed (the per-evaluation helpers, which must take it, are inlined in numba's IR:
-``inline="always"``); they count no references (``_nrt=False``); divisions are guarded, so numpy's error model (no zero-division checks,
-which stop vectorization); fused multiply-adds (fastmath "contract" alone, no
-reassociation). Units mm, rad.
+fields pushed (the per-evaluation helpers, which must take it, are inlined in numba's IR).
+They count no references (``_nrt=False``); divisions are guarded, so numpy's error model
+(no zero-division checks, which stop vectorization); multiply-adds fused (fastmath
+"contract" alone, no reassociation). Units mm, rad.
 """
 from __future__ import annotations
 
@@ -16,9 +16,10 @@ from numba import njit, prange
 
 _PIV = 1e-13        # pivot below which a normalized column counts as dependent
 _BLOCKS = 512       # pose blocks of a batch (numba's threads take them dynamically)
+_OPT = dict(cache=True, error_model="numpy", fastmath={"contract"})    # every kernel
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT)
 def _cp(dst, src):
     """dst[...] = src, 1-D or 2-D (plain loops: broadcasting compiles slowly)."""
     for i in range(src.shape[0]):
@@ -29,7 +30,7 @@ def _cp(dst, src):
                 dst[i, j] = src[i, j]
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT, _nrt=False)
 def _rotate(R, e, k, sg, ax, ia, q):
     """R[e] <- R[e] @ Rot(axis, q): local axis k (sign sg), or ax[ia] if k < 0 (indices,
     not views: a view costs reference counting)."""
@@ -51,7 +52,7 @@ def _rotate(R, e, k, sg, ax, ia, q):
         R[e, r, 2] = a0 * m02 + a1 * m12 + a2 * m22
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"}, inline="always")
+@njit(**_OPT, _nrt=False, inline="always")
 def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
     """Frames of elements e0..e1-1 after motion (Rf, pf) and before errors and motion (Rp,
     pp: where nominal error slots act); Rf, pf slots ne, ne + 1: the base and the EE."""
@@ -85,7 +86,7 @@ def _frames(cm, e0, e1, Ree, pee, q, g, use_g, Rf, pf, Rp, pp):
                 pf[e, i] += qv * (Rf[e, i, 0] * ax[0] + Rf[e, i, 1] * ax[1] + Rf[e, i, 2] * ax[2])
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT, _nrt=False)
 def _tw(rot, R, p, e, ax, ia, x, sign, L, out):
     """Weighted unit twist sign (v, L w) at x: rotation about (translation along) axis
     ax[ia] of frame (R[e], p[e])."""
@@ -99,7 +100,7 @@ def _tw(rot, R, p, e, ax, ia, x, sign, L, out):
                                                               sign * L * a2)
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT, _nrt=False)
 def _chol(H, n, f):
     """In-place lower Cholesky factor of SPD H (unit diagonal scale), the diagonal holding
     the reciprocals of the factor's (multiplications, not divisions, in _tri); a dependent
@@ -117,7 +118,7 @@ def _chol(H, n, f):
             H[i, j] = s * d if d > 0 else 0.0
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT, _nrt=False)
 def _tri(Lm, n, b, back):
     """b[:n] <- L^-1 b, or L^-T b (``back``), L from _chol; 0 on dependent rows."""
     for jj in range(n):
@@ -129,7 +130,7 @@ def _tri(Lm, n, b, back):
         b[j] = s * Lm[j, j] if Lm[j, j] > 0 else 0.0
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"}, inline="always")
+@njit(**_OPT, _nrt=False, inline="always")
 def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
     """EE pose from task coordinates x and free ones F by the pose spec; per motion a free
     coordinate drives: its base axis fa, origin fp before it, whether it turns fk."""
@@ -149,7 +150,7 @@ def _ee_pose(cm, x, F, Ree, pee, fa, fp, fk):
             _rotate(Ree.reshape((1, 3, 3)), 0, mo - 3, 1.0, fa, 0, v)
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"}, inline="always")
+@njit(**_OPT, _nrt=False, inline="always")
 def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
     """Weighted residuals r (mm) of the closures of limbs l0..l1-1, and unless all are below
     tol their Jacobian; ``mode`` 0: EE fixed, 1: EE from x and free coordinates F (columns
@@ -206,7 +207,7 @@ def _eval(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, W):
     return cost, rmax
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT, _nrt=False)
 def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit, W):
     """Levenberg-Marquardt on the closures of limbs l0..l1-1 from (q, F, Ree, pee) in
     place (a step that raises the cost is undone, damped harder): the max residual, mm."""
@@ -277,7 +278,7 @@ def _solve(cm, l0, l1, mode, ucol, nuj, x, q, F, Ree, pee, g, use_g, tol, maxit,
     return rmax
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT)
 def _work(cm):
     """One thread's scratch (frames, residual, Jacobian, normal equations, EMJM blocks)."""
     ne, nr, nu = cm.e_par.shape[0] + 2, 6 * cm.c_a.shape[0], cm.nj + cm.nf + 6
@@ -292,7 +293,7 @@ def _work(cm):
             np.zeros((1, 3)))
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT, _nrt=False)
 def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
     """IK of one pose from u = (q, F), or (``fk``) exact FK with errors g (passive joints
     and EE pose), in place: (max residual, failing limb: -1 none, nl the machine)."""
@@ -318,7 +319,7 @@ def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
     return worst, fail
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT, _nrt=False)
 def _predict(gr, x, u, dx):
     """u = the nearest grid node's solution plus its second-order step (dx: scratch); is
     the node usable?"""
@@ -340,14 +341,14 @@ def _predict(gr, x, u, dx):
     return gr.ok[node] != 0
 
 
-@njit(cache=True, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT)
 def _cond(H):
     """sqrt(max/min eigenvalue) of the SPD 6x6 H[:6, :6] (allocates: NRT on)."""
     ev = np.linalg.eigvalsh(H[:6, :6].copy())
     return np.sqrt(ev[5] / ev[0]) if ev[0] > 0 else np.inf
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT, _nrt=False)
 def _emjm_pose(cm, Rf, pf, pee, W):
     """M of one pose's EMJM from its nominal frames, and per limb B = N A (rows of W[5]): rows
     (v, L w), P the limb's passive twists (normalized, L L^T = P^T P), A its EE columns, N
@@ -413,7 +414,7 @@ def _emjm_pose(cm, Rf, pf, pee, W):
             H[i, j] = M[i, j] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
 
 
-@njit(cache=True, _nrt=False, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT, _nrt=False)
 def _emjm_solve(cm, J, Rp, pp, pee, W):
     """J = -M^-1 R, R = sum A^T N E = B^T E over limbs (E the error twists, at the frames
     before errors and motion): K = -M^-1 B^T per closure row block (over W[5]'s B), then J
@@ -443,8 +444,7 @@ def _emjm_solve(cm, J, Rp, pp, pee, W):
             for j in range(6):
                 s += Mi[i, j] * Br[j]
             t[i] = s
-        for i in range(6):
-            Br[i] = t[i]
+        _cp(Br, t)
     J[:, :] = 0.0
     for c in range(cm.c_a.shape[0]):
         for k in range(cm.c_sptr[c], cm.c_sptr[c + 1]):
@@ -458,7 +458,7 @@ def _emjm_solve(cm, J, Rp, pp, pee, W):
     return np.sqrt(tr * tri)
 
 
-@njit(cache=True, parallel=True, error_model="numpy", fastmath={"contract"})
+@njit(**_OPT, parallel=True)
 def run(cm, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J,
         cond, res, fail):
     """Every batch job in one kernel (one compiled signature), a prange over poses. Mode 0,
