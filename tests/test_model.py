@@ -697,3 +697,15 @@ def test_invalid_toml(tmp_path, fivebar_text):
 def test_bad_error_set(fivebar_text):
     with pytest.raises(ModelError, match="error_set must be 'named' or 'complete', got 'all'"):
         pkmerror.loads_model(fivebar_text, error_set="all")
+
+
+def test_fingerprint_names_the_machine_not_the_object():
+    a, b = pkmerror.load_model("fivebar"), pkmerror.load_model("fivebar")
+    assert a is not b and a.fingerprint == b.fingerprint
+    p = next(k for k, v in a.parameters.items() if isinstance(v, float) and v > 0)
+    c = a.with_parameters(**{p: a.parameters[p] * 1.01})
+    assert c.fingerprint != a.fingerprint
+    diff = [k for k in a.geometry() if a.geometry()[k] != c.geometry().get(k)]
+    assert diff and all(k.startswith("element ") for k in diff)
+    # tolerances are not geometry
+    assert a.with_error_set("complete").fingerprint != a.fingerprint

@@ -303,6 +303,62 @@ class Model:
                              f"non-finite)" if len(cols) > 1 else ""))
         return g
 
+    def geometry(self) -> dict:
+        """The machine's geometry as flat ``{key: value}`` (mm, rad): what makes it this machine.
+
+        Element placements, joint kinds and axes, parents, closures, actuators, the task
+        pose spec, the error definitions (name, element, motion, sign) and the hooks' names.
+        Not the tolerances, docs, titles or workspace. Floats are rounded to 12 significant
+        digits so that the same file read twice, or on another platform, gives the same keys
+        and values; two machines differ where a key or a value differs.
+        """
+        g: dict = {}
+
+        def num(x) -> float:
+            return float(f"{float(x):.12g}")
+
+        for el in self.elements:
+            k = f"element {el.name}"
+            g[f"{k}.parent"] = el.parent if el.parent < 0 else self.elements[el.parent].name
+            g[f"{k}.kind"] = el.kind
+            g[f"{k}.actuated"] = bool(el.actuated)
+            for i, v in enumerate(np.asarray(el.axis, float)):
+                g[f"{k}.axis[{i}]"] = num(v)
+            P = np.asarray(el.placement, float)
+            for r in range(3):
+                for c in range(4):
+                    g[f"{k}.placement[{r},{c}]"] = num(P[r, c])
+        for lb in self.limbs:
+            g[f"limb {lb.name}.closures"] = [[self.elements[a].name, self.elements[b].name]
+                                            for a, b in lb.closures]
+        g["actuators"] = list(self.actuator_names)
+        g["task"] = list(self.task_names)
+        g["pose_spec"] = [[int(mo), v if isinstance(v, str) else num(v)]
+                          for mo, v in self.pose_spec]
+        for e in self.errors:
+            g[f"error {e.name}"] = [self.elements[e.element].name, MOTIONS[e.motion],
+                                    num(e.sign)]
+        for what, h in (("task_hook", self.task_hook), ("ik_hook", self.ik_hook)):
+            g[what] = "" if h is None else f"{h.__module__}:{h.__qualname__}"
+        return g
+
+    @property
+    def fingerprint(self) -> str:
+        """A sha256 hex digest of :meth:`geometry`: equal for the same machine, whatever the
+        Python object; different as soon as one placement, axis, joint or error differs.
+
+        Caches of per-model work (compiled kernels, nominal solutions) and saved
+        calibrations are keyed by it, never by ``id()``.
+        """
+        fp = self.__dict__.get("_fingerprint")
+        if fp is None:
+            import hashlib
+            import json
+            text = json.dumps(self.geometry(), sort_keys=True, separators=(",", ":"))
+            fp = hashlib.sha256(text.encode()).hexdigest()
+            object.__setattr__(self, "_fingerprint", fp)
+        return fp
+
     def with_error_set(self, error_set: str) -> "Model":
         """The same mechanism with another error set: "named" or "complete"."""
         return _build(self.raw, self.source, error_set)
