@@ -879,3 +879,149 @@ def import_urdf(urdf_path, loops, ee: str | None = None, task: str | None = None
     :func:`urdf_to_toml`; docs/import.md). Lengths mm, angles rad."""
     from ..model import loads_model
     return loads_model(urdf_to_toml(urdf_path, loops, ee, task, workspace))
+
+
+# --------------------------------------------------------------------------- export
+def _error_motion(motion: int, value: float) -> np.ndarray:
+    T = np.eye(4)
+    if motion < 3:
+        T[motion, 3] = value
+    else:
+        T[:3, :3] = screw.rot_axis(_EYE[motion - 3], value)
+    return T
+
+
+def _placements(m, g: np.ndarray) -> list:
+    """Every element's placement with its errors folded in: P · E(g), mm."""
+    out = []
+    for el in m.elements:
+        P = el.placement.copy()
+        for s in el.slots:
+            P = P @ _error_motion(s.motion, s.sign * g[s.error])
+        out.append(P)
+    return out
+
+
+def _chain(m, e: int, P: list):
+    """(root, transform from the root to element e's frame at zero joints, all fixed?)."""
+    from ..model import BASE, EE
+    T, fixed = np.eye(4), True
+    while e not in (BASE, EE):
+        T = P[e] @ T
+        fixed &= m.elements[e].kind == "fixed"
+        e = m.elements[e].parent
+    return ("base" if e == BASE else "ee"), T, fixed
+
+
+def _tree_closure(m, P: list):
+    """The closure that becomes the URDF tree's link to the EE: a base-rooted frame on a
+    fixed frame of the EE. Returns (a, inverse of b's transform from the EE)."""
+    for limb in m.limbs:
+        for a, b in limb.closures:
+            for x, y in ((a, b), (b, a)):
+                rx, _, _ = _chain(m, x, P)
+                ry, Ty, fy = _chain(m, y, P)
+                if rx == "base" and ry == "ee" and fy:
+                    return x, screw.inv_transform(Ty), (a, b)
+    raise ModelError(f"model {m.name!r}: no closure ties a base chain to a fixed frame of "
+                     f"the EE; it cannot be written as a URDF tree")
+
+
+def _xyz_rpy(T: np.ndarray) -> str:
+    xyz = " ".join(repr(float(v) / MM) for v in T[:3, 3])
+    rpy = " ".join(repr(float(v)) for v in matrix_rpy(T[:3, :3]))
+    return f'<origin xyz="{xyz}" rpy="{rpy}"/>'
+
+
+def _error_values(m, errors) -> np.ndarray:
+    if errors is None:
+        return np.zeros(m.n_errors)
+    if hasattr(errors, "errors") and hasattr(errors, "model"):      # a Calibration
+        errors = errors.errors
+    return m.error_vector(errors)
+
+
+def _link(m, e: int) -> str:
+    from ..model import BASE, EE
+    return "base" if e == BASE else "ee" if e == EE else "link_" + _safe(m.elements[e].name)
+
+
+def urdf_texts(m, errors=None) -> tuple:
+    """(URDF text, YAML text) of a model: one URDF joint per element (placement with the
+    errors folded in), the EE link hung on one closure, every other closure a 6d loop cut
+    at fixed frames closedloopN_A / closedloopN_B."""
+    import yaml
+    from .. import kinematics as kin
+    g = _error_values(m, errors)
+    P = _placements(m, g)
+    tree_a, T_ee_link, used = _tree_closure(m, P)
+    lines = [f'<robot name="{_safe(m.name)}">', "  <!-- written by pkmerror export-urdf: "
+             "metres and radians; the loops are listed in robot.yaml -->",
+             '  <link name="base"/>', '  <link name="ee"/>']
+    lines += [f'  <link name="{_link(m, e)}"/>' for e in range(len(m.elements))]
+    lines += ['  <joint name="ee_link" type="fixed">', f"    {_xyz_rpy(T_ee_link)}",
+              f'    <parent link="{_link(m, tree_a)}"/>', '    <child link="ee"/>',
+              "  </joint>"]
+    kinds = {"R": "revolute", "P": "prismatic", "fixed": "fixed"}
+    for e, el in enumerate(m.elements):
+        lines += [f'  <joint name="{_safe(el.name)}" type="{kinds[el.kind]}">',
+                  f"    {_xyz_rpy(P[e])}", f'    <parent link="{_link(m, el.parent)}"/>',
+                  f'    <child link="{_link(m, e)}"/>']
+        if el.kind != "fixed":
+            lines += [f'    <axis xyz="{" ".join(repr(float(v)) for v in el.axis)}"/>',
+                      '    <limit effort="1" velocity="1"/>']
+        lines.append("  </joint>")
+    pairs, n = [], 0
+    for limb in m.limbs:
+        for a, b in limb.closures:
+            if (a, b) == used:
+                used = None                   # the EE link hangs on it: not a loop
+                continue
+            n += 1
+            pair = []
+            for side, e in (("A", a), ("B", b)):
+                name = f"closedloop{n}_{side}"
+                lines += [f'  <link name="{name}_frame"/>',
+                          f'  <joint name="{name}" type="fixed">',
+                          f'    <parent link="{_link(m, e)}"/>',
+                          f'    <child link="{name}_frame"/>', "  </joint>"]
+                pair.append(name)
+            pairs.append(pair)
+    lines.append("</robot>")
+    q_home = kin.home_configuration(m)
+    init = {_safe(el.name): float(q_home[el.joint]) / (MM if el.kind == "P" else 1.0)
+            for el in m.elements if el.kind != "fixed"}
+    preset = m.raw.get("task", {}).get("preset")
+    section = {"ee": "ee", "workspace": {c: [float(lo), float(hi)] for c, lo, hi in
+                                         zip(m.task_names, m.workspace_lower,
+                                             m.workspace_upper)}, "init": init}
+    if preset:                  # the task, exactly: EE axes = the EE link's, same home
+        section.update(task=preset, ee_axes="link", free=list(m.free_names),
+                       home=[float(v) for v in m.home],
+                       free_init=[float(v) for v in q_home[m.n_joints:]])
+    data = {"closed_loop": pairs, "type": ["6d"] * len(pairs),
+            "name_mot": [_safe(m.elements[e].name) for e in _actuator_elements(m)],
+            "pkmerror": section}
+    head = (f"# written by pkmerror export-urdf from model {m.name!r}"
+            f"{' with identified errors folded in' if np.any(g) else ' (nominal)'}; the "
+            f"pkmerror section (mm, rad) is read by pkmerror import-urdf only\n")
+    return "\n".join(lines) + "\n", head + yaml.safe_dump(data, sort_keys=False)
+
+
+def _actuator_elements(m) -> list:
+    by_joint = {el.joint: e for e, el in enumerate(m.elements) if el.kind != "fixed"}
+    return [by_joint[j] for j in m.actuated]
+
+
+def export_urdf(m, out_dir, errors=None, force: bool = False) -> tuple:
+    """Write ``robot.urdf`` and ``robot.yaml`` of model ``m`` into ``out_dir`` (nominal, or
+    with ``errors`` — a dict, a vector or a :class:`~pkmerror.calibration.Calibration` —
+    folded into the placements). ``import_urdf(out/robot.urdf, out/robot.yaml)`` gives
+    the same machine back. Returns the two paths."""
+    from ..outputs import output_dir
+    urdf, yml = urdf_texts(m, errors)
+    out = Path(out_dir)
+    with output_dir(out, force=force) as tmp:
+        (tmp / "robot.urdf").write_text(urdf)
+        (tmp / "robot.yaml").write_text(yml)
+    return out / "robot.urdf", out / "robot.yaml"
