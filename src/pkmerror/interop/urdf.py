@@ -716,7 +716,7 @@ def _prepare(urdf_path, loops, ee, task, workspace) -> _Import:
         raise InputError(f"--task: unknown preset {task!r} ({', '.join(PRESETS)})")
     ws = parse_workspace(workspace if workspace is not None else pk.get("workspace"))
     chain_names = [c.split()[1] for c in PRESETS[task][0]]
-    coords = [c for c in chain_names if c in ws]
+    coords = list(ws)                      # in the order the workspace names them
     free = [c for c in chain_names if c not in ws]
     if "free" in pk:
         free = [c for c in chain_names if c in pk["free"]]
@@ -991,7 +991,7 @@ def urdf_texts(m, errors=None) -> tuple:
     q_home = kin.home_configuration(m)
     init = {_safe(el.name): float(q_home[el.joint]) / (MM if el.kind == "P" else 1.0)
             for el in m.elements if el.kind != "fixed"}
-    preset = m.raw.get("task", {}).get("preset")
+    preset = _preset_of(m)
     section = {"ee": "ee", "workspace": {c: [float(lo), float(hi)] for c, lo, hi in
                                          zip(m.task_names, m.workspace_lower,
                                              m.workspace_upper)}, "init": init}
@@ -1006,6 +1006,18 @@ def urdf_texts(m, errors=None) -> tuple:
             f"{' with identified errors folded in' if np.any(g) else ' (nominal)'}; the "
             f"pkmerror section (mm, rad) is read by pkmerror import-urdf only\n")
     return "\n".join(lines) + "\n", head + yaml.safe_dump(data, sort_keys=False)
+
+
+def _preset_of(m) -> str | None:
+    """The task preset whose pose is the model's (written out or named), else None."""
+    from ..model import PRESETS
+    used = set(m.task_names) | set(m.free_names)
+    for name, (chain, _, _) in PRESETS.items():
+        spec = tuple((_MOTIONS.index(c.split()[0]), c.split()[1]) for c in chain
+                     if c.split()[1] in used)
+        if spec == tuple(m.pose_spec):
+            return name
+    return None
 
 
 def _actuator_elements(m) -> list:
