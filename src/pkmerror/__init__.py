@@ -42,6 +42,9 @@ def __getattr__(name):
                 "simulate_measurements"):
         from . import calibration
         return getattr(calibration, name)
+    if name in ("import_urdf", "export_urdf"):
+        from .interop import urdf
+        return getattr(urdf, name)
     if name == "sample_workspace":
         from .workspace import sample
         return sample
