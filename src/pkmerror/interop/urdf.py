@@ -727,7 +727,11 @@ def _prepare(urdf_path, loops, ee, task, workspace) -> _Import:
     items = build_items(u, lp)
     pairs = loop_links(u, items, lp)
     scale = max([np.linalg.norm(it.xyz) for it in items] + [1.0])
-    q = assemble(u, items, pairs, lp["types"], _initial(items, pk.get("init") or {}), scale)
+    q = _initial(items, pk.get("init") or {})
+    # the points first, then the orientations: a large twist at a cut is then taken up by
+    # the joints near it instead of moving the whole loop
+    q = assemble(u, items, pairs, ["3d"] * len(pairs), q, scale)
+    q = assemble(u, items, pairs, lp["types"], q, scale)
     by_item = {id(it): q[it.col:it.col + it.nq] for it in items}
     freeze_coaxial(u, items, lp, q)
     q = np.concatenate([by_item[id(it)] for it in items if it.nq] or [np.zeros(0)])
@@ -850,6 +854,13 @@ def _flags(text: str, n_poses: int = 8, seed: int = 0) -> dict:
         c = np.nanmax(np.abs(res.consistency), axis=(0, 1))
         bad = c > max(1e-8 * np.nanmax(c), 1e-12)
         flags.update({n: "cannot assemble" for n, b in zip(m.error_names, bad) if b})
+    # limbs that close on the EE together: J_x dX = J_g dg must hold exactly, not in least
+    # squares (a planar machine welded by 6d closures cannot follow an out-of-plane error)
+    gap = np.abs(res.Jg - res.Jx @ np.nan_to_num(res.J))
+    gap = np.nanmax(gap, axis=(0, 1))
+    top_g = np.nanmax(np.abs(res.Jg))
+    flags.update({n: "cannot assemble" for n, v in zip(m.error_names, gap)
+                  if v > 1e-8 * max(top_g, 1e-300)})
     col = np.nanmax(np.abs(res.J), axis=(0, 1))
     ok = [k for k, n in enumerate(m.error_names) if n not in flags]
     top = np.max(col[ok], initial=0.0)
