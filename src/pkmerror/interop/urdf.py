@@ -680,6 +680,7 @@ class _Import:
     R0: np.ndarray
     notes: list
     sources: tuple
+    loop_init: dict = field(default_factory=dict)    # "L2.loop1_S" -> (3,) rad
 
 
 def _resolve_ee(u: Urdf, ee: str | None) -> str:
@@ -789,6 +790,9 @@ def _limb_lines(imp: _Import, k: int, plan: LimbPlan, flags: dict) -> list:
             rot = _rot_items(matrix_rpy(R))
             if rot:
                 out.append(f"  rot = {rot}   # so that its angles are 0 at home")
+            init = imp.loop_init.get(f"{limb}.loop{n + 1}_S")
+            if init is not None:
+                out.append(f"  init = {_vec(init, 1e-14)}")
             out.append(f"  doc = {_str(f'loop {n + 1} ({a}, {b}): 3d cut, a spherical joint')}")
             closures.append((frame(la), f"loop{n + 1}_S"))
         else:
@@ -870,6 +874,54 @@ def _flags(text: str, n_poses: int = 8, seed: int = 0) -> dict:
     return flags
 
 
+def _home_inside(imp: _Import) -> None:
+    """When the assembled home lies outside the workspace box, move it to the box's
+    centre by pkmerror's continuation from the assembly (the same branch)."""
+    from scipy.spatial.transform import Rotation
+    from ..model import PRESETS, loads_model
+    lo = np.array([imp.workspace[c][0] for c in imp.coords])
+    hi = np.array([imp.workspace[c][1] for c in imp.coords])
+    home = np.array(imp.home, dtype=float)
+    if np.all((home >= lo) & (home <= hi)):
+        return
+    centre = (lo + hi) / 2
+    wide = dict(imp.workspace)
+    wide.update({c: (min(lo[k], home[k]), max(hi[k], home[k])) for k, c in enumerate(imp.coords)})
+    m = loads_model(_text(_replace_ws(imp, wide), {}), check=False)
+    sol = kin_solve(m, centre)
+    for el in m.elements:
+        if el.kind == "fixed":
+            continue
+        limb, name = el.name.split(".", 1)
+        base, _, sub = name.partition(".")
+        it = next((it for it in imp.items if it.name == base), None)
+        if it is not None:
+            imp.q[it.col + (int(sub) - 1 if sub else 0)] = sol.q[0, el.joint]
+        elif base.startswith("loop"):
+            imp.loop_init.setdefault(f"{limb}.{base}", np.zeros(3))[int(sub) - 1] = \
+                sol.q[0, el.joint]
+    T = sol.T_ee[0]
+    chain = [c.split()[1] for c in PRESETS[imp.preset][0]]
+    order = "".join(c.split()[0][1].upper() for c in PRESETS[imp.preset][0][3:])
+    angles = dict(zip(chain[3:], Rotation.from_matrix(T[:3, :3]).as_euler(order)))
+    values = dict(zip(chain[:3], T[:3, 3])) | angles
+    imp.home = list(centre)
+    imp.free_init = [float(values[c]) for c in imp.free]
+    imp.notes.append("the assembly nearest the URDF's zero lies outside the workspace; "
+                     "home is the box's centre, reached from it by continuation")
+
+
+def _replace_ws(imp: _Import, ws: dict) -> _Import:
+    from dataclasses import replace
+    return replace(imp, workspace=ws)
+
+
+def kin_solve(m, X):
+    """All joint values at one pose, by continuation from home (reference route)."""
+    from .. import kinematics as kin
+    return kin.solve_ik(m, np.atleast_2d(X), check=False, route="reference")
+
+
 def urdf_to_toml(urdf_path, loops, ee: str | None = None, task: str | None = None,
                  workspace=None) -> str:
     """The model file (TOML text) of an extended URDF and its YAML loop file.
@@ -881,6 +933,7 @@ def urdf_to_toml(urdf_path, loops, ee: str | None = None, task: str | None = Non
     :func:`export_urdf`) supplies any of these not given.
     """
     imp = _prepare(urdf_path, loops, ee, task, workspace)
+    _home_inside(imp)
     return _text(imp, _flags(_text(imp, {})))
 
 
