@@ -210,3 +210,138 @@ def test_fivebar_validates(fivebar):
     res = validation.validate(fivebar[3], n_poses=3, seed=1)
     assert res["worst_rel"] < 1e-6
     assert abs(res["slope_position"] - 2) < 0.2
+
+
+# --------------------------------------------------------------------------- 6-SPS Stewart
+RA, RB, H, GAP = 0.4, 0.25, 0.5, 0.004            # m; GAP: how far open the legs are at q=0
+TH = [math.radians(a) for a in (-12, 12, 108, 132, 228, 252)]
+PH = [math.radians(a) for a in (-48, 48, 72, 168, 192, 288)]
+
+
+def _ab(i):
+    a = np.array([RA * math.cos(TH[i]), RA * math.sin(TH[i]), 0.0])
+    b = np.array([RB * math.cos(PH[i]), RB * math.sin(PH[i]), 0.0])
+    return a, b
+
+
+def _leg_rotation(i):
+    """rpy (0, theta, psi): the leg's z from a_i towards b_i at the platform height H."""
+    a, b = _ab(i)
+    v = b + [0, 0, H] - a
+    return (0.0, math.acos(v[2] / np.linalg.norm(v)), math.atan2(v[1], v[0])), np.linalg.norm(v)
+
+
+def stewart_files(tmp_path):
+    """Leg 1 carries the platform (the EE path); legs 2-6 are cut at the platform: legs 2,
+    3 at fixed joints named closedloopN_A/B, legs 4-6 at links closedloopN_A/B_frame. The
+    top joints of legs 4-6 are one revolute each, made SPHERICAL by the YAML."""
+    links, joints, pairs, subst = ["base", "platform"], [], [], []
+    for i in range(6):
+        n, (a, b) = i + 1, _ab(i)
+        rpy, length = _leg_rotation(i)
+        ml, js = spherical(f"sa{n}", "base", f"cyl{n}", a, rpy)
+        links += ml + [f"cyl{n}", f"rod{n}", f"top{n}"]
+        joints += js + [joint(f"mot{n}", "prismatic", f"cyl{n}", f"rod{n}",
+                              [0, 0, length - GAP], None, "0 0 1")]
+        if n <= 3:
+            ml, js = spherical(f"sb{n}", f"rod{n}", f"top{n}")
+            links += ml
+            joints += js
+        else:
+            joints.append(joint(f"sph{n}", "revolute", f"rod{n}", f"top{n}", None, None,
+                                "1 0 0"))
+            subst.append(f"sph{n}")
+        if n == 1:      # the platform hangs on leg 1: its axes = base axes at q = 0
+            R = U.rpy_matrix(rpy)
+            joints.append(joint("plat", "fixed", "top1", "platform", -R.T @ b,
+                                U.matrix_rpy(R.T), "0 0 0"))
+        elif n <= 3:
+            links += [f"cl{n}a", f"cl{n}b"]
+            joints += [joint(f"closedloop{n}_A", "fixed", f"top{n}", f"cl{n}a"),
+                       joint(f"closedloop{n}_B", "fixed", "platform", f"cl{n}b", b)]
+            pairs.append([f"closedloop{n}_A", f"closedloop{n}_B"][:: 1 if n == 2 else -1])
+        else:
+            links += [f"closedloop{n}_A_frame", f"closedloop{n}_B_frame"]
+            joints += [joint(f"fa{n}", "fixed", f"top{n}", f"closedloop{n}_A_frame"),
+                       joint(f"fb{n}", "fixed", "platform", f"closedloop{n}_B_frame", b,
+                             [0, 0, 0])]
+            pairs.append([f"closedloop{n}_B_frame", f"closedloop{n}_A_frame"])
+    u, y = tmp_path / "stewart.urdf", tmp_path / "stewart.yaml"
+    u.write_text(robot(links, joints, "stewart"))
+    y.write_text(f"closed_loop: {pairs!r}\ntype: {['6d'] * 5!r}\n"
+                 "name_mot: ['mot3', 'mot1', 'mot6', 'mot2', 'mot5', 'mot4']\n"
+                 f"joint_name: {subst!r}\njoint_type: {['SPHERICAL'] * 3!r}\n")
+    return u, y
+
+
+STEWART_WS = "x=-20:20,y=-20:20,z=480:520,alpha=-4:4,beta=-4deg:4deg,gamma=-0.07rad:0.07rad"
+
+
+@pytest.fixture(scope="module")
+def stewart(tmp_path_factory):
+    u, y = stewart_files(tmp_path_factory.mktemp("stewart"))
+    text = U.urdf_to_toml(u, y, ee="platform", task="xyz-rpy", workspace=STEWART_WS)
+    return u, y, text, pe.loads_model(text)
+
+
+def stewart_closed_form(m, X):
+    """Leg lengths minus their zero-position lengths (mm): |p + R R0 b_i - a_i| - L0_i,
+    R = Rx Ry Rz (the xyz-rpy preset), R0 the platform's axes in EE axes."""
+    R0 = next(el for el in m.elements if el.name == "L1.ee_frame").placement[:3, :3]
+    out = []
+    for i in range(6):
+        a, b = (v * 1000 for v in _ab(i))
+        L0 = (_leg_rotation(i)[1] - GAP) * 1000
+        q = []
+        for x in X:
+            R = (U.screw.rotx(x[3]) @ U.screw.roty(x[4]) @ U.screw.rotz(x[5]))
+            q.append(np.linalg.norm(x[:3] + R @ R0 @ b - a) - L0)
+        out.append(q)
+    return np.array(out).T
+
+
+def test_stewart_structure(stewart):
+    m = stewart[3]
+    assert len(m.limbs) == 6 and m.n_actuators == 6
+    kinds = {el.name.split(".")[1] for el in m.elements if el.name.count(".") == 2}
+    # every spherical joint is an S: three written-out revolutes and three SPHERICALs
+    assert {f"sa{n}_x" for n in range(1, 7)} | {"sb1_x", "sb2_x", "sb3_x", "sph4", "sph5",
+                                                "sph6"} == kinds
+    assert all(d.startswith("URDF joint '") for d in m.error_docs)
+    # the complete set: six per joint placement (nothing here is out of reach)
+    per = {}
+    for e in m.errors:
+        per[e.element] = per.get(e.element, 0) + 1
+    assert set(per.values()) == {6} and "left out" not in stewart[2]
+    # the legs' spins about their own axes move nothing but the leg: flagged, not dropped
+    assert any("no first-order effect" in d for d in m.error_docs)
+
+
+def test_stewart_ik_fk_closed_form(stewart):
+    m = stewart[3]
+    X = _grid(m, 6)
+    q = pe.inverse_kinematics(m, X)
+    cols = [_act(m, f"mot{n}") for n in range(1, 7)]
+    assert np.max(np.abs(q[:, cols] - stewart_closed_form(m, X))) < 1e-6
+    T = pe.forward_kinematics(m, q)
+    assert np.max(np.abs(T[:, :3, 3] - X[:, :3])) < 1e-6
+
+
+@needs_pin
+def test_stewart_pinocchio(stewart):
+    u, _, _, m = stewart
+    X = _grid(m, 3)
+    sol = kin.solve_ik(m, X)
+    frames = sol.frames(m)[0]
+    e_plat = next(i for i, el in enumerate(m.elements) if el.name.endswith(".plat"))
+    e_top2 = next(i for i, el in enumerate(m.elements) if el.name.endswith(".sb2_x.3"))
+    for k in range(len(X)):
+        vals = _urdf_values(m, sol, k)
+        # the written-out S joints: their three URDF revolutes are the S's three values
+        for n in (1, 2, 3):
+            for leg in ("sa", "sb"):
+                v = [vals.pop(f"{leg}{n}_x.{j}") for j in (1, 2, 3)]
+                vals.update(dict(zip([f"{leg}{n}_x", f"{leg}{n}_y", f"{leg}{n}_z"], v)))
+        ref = _pin_frames(u.read_text(), vals, ["platform", "top2"])
+        assert np.max(np.abs(frames[e_plat][k] - ref["platform"])) < 1e-6
+        assert np.max(np.abs(frames[e_top2][k] - ref["top2"])) < 1e-6

@@ -359,13 +359,11 @@ def tree_frames(u: Urdf, items: list, q: np.ndarray) -> dict:
     for it in items:
         F = T[it.parent] @ it.P
         kinds = ["P"] if it.kind == "P" else ["R"] * it.nq
-        links = it.sub_links + [it.child]
-        if it.kind == "fixed":
-            T[it.child] = F
-            continue
-        for k, (kind, ax) in enumerate(zip(kinds, it.axes)):
+        for k, (kind, ax) in enumerate(zip(kinds, it.axes if it.nq else [])):
             F = F @ _motion(kind, ax, q[it.col + k])
-            T[links[k]] = F
+            if k < len(it.sub_links):
+                T[it.sub_links[k]] = F
+        T[it.child] = F
     return T
 
 
