@@ -345,3 +345,114 @@ def test_stewart_pinocchio(stewart):
         ref = _pin_frames(u.read_text(), vals, ["platform", "top2"])
         assert np.max(np.abs(frames[e_plat][k] - ref["platform"])) < 1e-6
         assert np.max(np.abs(frames[e_top2][k] - ref["top2"])) < 1e-6
+
+
+# --------------------------------------------------------------------------- Delta
+DRB, DRP, DL1, DL2, DW = 0.2, 0.05, 0.3, 0.8, 0.1     # Clavel's Delta, m (as the built-in)
+TH0, TH_URDF = math.radians(30), math.radians(33)     # arm angle at home; the URDF's zero
+
+
+def _T(R=None, p=None):
+    T = np.eye(4)
+    if R is not None:
+        T[:3, :3] = R
+    if p is not None:
+        T[:3, 3] = p
+    return T
+
+
+def _rpy_z_along(d):
+    """rpy (0, theta, psi) of a frame whose z is the unit vector d."""
+    return (0.0, math.acos(np.clip(d[2], -1, 1)), math.atan2(d[1], d[0]))
+
+
+def delta_home_z():
+    return -DL1 * math.sin(TH0) - math.sqrt(DL2 ** 2 - (DRB + DL1 * math.cos(TH0) - DRP) ** 2)
+
+
+def delta_files(tmp_path):
+    """Three arms on the base (actuated R about the tangent), each a parallelogram of two
+    U-rod rods to the platform. The platform hangs on arm 1's rod a through a written-out
+    spherical joint; the five other rods are cut at the platform pins by 3d loops. The U
+    joints are single revolutes made UJOINT_XY by the YAML."""
+    links, joints, pairs, subst = ["base", "platform"], [], [], []
+    p_home = np.array([0, 0, delta_home_z()])
+    for i in range(3):
+        phi, n = 2 * math.pi * i / 3, i + 1
+        Rz = U.screw.rotz(phi)
+        rpy_arm = (0.0, TH_URDF, phi)
+        T_arm = _T(U.rpy_matrix(rpy_arm), Rz @ [DRB, 0, 0])
+        joints.append(joint(f"mot{n}", "revolute", "base", f"arm{n}", Rz @ [DRB, 0, 0],
+                            rpy_arm, "0 1 0"))
+        links.append(f"arm{n}")
+        for s, side in (("a", 1), ("b", -1)):
+            e_arm = np.array([DL1, side * DW / 2, 0])
+            # the rod's z turned to point from the pin up along the home rod, at q = 0
+            E = (_T(U.rpy_matrix((0, TH0, phi)), Rz @ [DRB, 0, 0]) @ np.r_[e_arm, 1])[:3]
+            C = p_home + Rz @ [DRP, side * DW / 2, 0]
+            d = T_arm[:3, :3].T @ (E - C) / DL2
+            rpy_u = _rpy_z_along(d)
+            joints.append(joint(f"u{n}{s}", "revolute", f"arm{n}", f"rod{n}{s}", e_arm, rpy_u,
+                                "1 0 0"))
+            subst.append(f"u{n}{s}")
+            links += [f"rod{n}{s}"]
+            end = [0, 0, -DL2]
+            if n == 1 and s == "a":
+                ml, js = spherical("ps", f"rod{n}{s}", "m_psz_out", end)
+                links += ml + ["m_psz_out"]
+                joints += js
+                T_end = T_arm @ _T(U.rpy_matrix(rpy_u), e_arm) @ _T(p=end)
+                want = _T(p=T_end[:3, 3] - [DRP, DW / 2, 0])
+                X = np.linalg.inv(T_end) @ want
+                joints.append(joint("plat", "fixed", "m_psz_out", "platform", X[:3, 3],
+                                    U.matrix_rpy(X[:3, :3]), "0 0 0"))
+                continue
+            k = len(pairs) + 1
+            links += [f"end{n}{s}", f"pin{n}{s}"]
+            joints += [joint(f"closedloop{k}_A", "fixed", f"rod{n}{s}", f"end{n}{s}", end),
+                       joint(f"closedloop{k}_B", "fixed", "platform", f"pin{n}{s}",
+                             Rz @ [DRP, side * DW / 2, 0])]
+            pairs.append([f"closedloop{k}_A", f"closedloop{k}_B"])
+    u, y = tmp_path / "delta.urdf", tmp_path / "delta.yaml"
+    u.write_text(robot(links, joints, "delta"))
+    y.write_text(f"closed_loop: {pairs!r}\ntype: {['3d'] * 5!r}\nname_mot: ['mot1', 'mot2', "
+                 f"'mot3']\njoint_name: {subst!r}\njoint_type: {['UJOINT_XY'] * 6!r}\n")
+    return u, y
+
+
+def delta_closed_form(X):
+    """Arm angles (rad, below the horizontal) of the Delta at platform positions X (mm):
+    |C_i - E_i(theta)| = l2 solved as a cos + b sin = k, the elbow-out root; minus the
+    URDF's zero offset. Independent of pkmerror."""
+    out = []
+    for i in range(3):
+        phi = 2 * math.pi * i / 3
+        c = (U.screw.rotz(-phi) @ (X / 1000).T).T + [DRP, 0, 0]
+        dx, cy, cz = c[:, 0] - DRB, c[:, 1], c[:, 2]
+        a, b = -2 * dx * DL1, 2 * cz * DL1
+        k = DL2 ** 2 - dx ** 2 - DL1 ** 2 - cy ** 2 - cz ** 2
+        # a cos t + b sin t = k: t = atan2(b, a) +- acos(k / r); the arm's zero is horizontal
+        # radial, positive down, so the elbow-out root is the one with E outside C
+        t = np.arctan2(b, a) + np.arccos(k / np.hypot(a, b)) * np.array([[1], [-1]])
+        Ex = DRB + DL1 * np.cos(t)
+        pick = np.argmax(Ex, axis=0)
+        out.append(t[pick, np.arange(len(X))] - TH_URDF)
+    return np.stack(out, -1)
+
+
+def test_delta_ik_fk_closed_form(tmp_path):
+    u, y = delta_files(tmp_path)
+    z0 = delta_home_z() * 1000
+    m = pe.import_urdf(u, y, ee="platform", task="xyz",
+                       workspace={"x": (-80, 80), "y": (-80, 80), "z": (z0 - 60, z0 + 60)})
+    assert [el.kind for el in m.elements if el.name.startswith("L1.u1a")] == ["R", "R"]
+    assert sum("3d cut" in el.doc for el in m.elements) == 5 * 3        # S = three R
+    X = _grid(m, 6)
+    q = pe.inverse_kinematics(m, X)
+    assert np.max(np.abs(_wrap(q - delta_closed_form(X)[:, [_act(m, f"mot{n}") for n in
+                                                            (1, 2, 3)]]))) < 1e-9
+    T = pe.forward_kinematics(m, q)
+    assert np.max(np.abs(T[:, :3, 3] - X)) < 1e-6
+    # the parallelograms keep the platform's orientation: the free angles stay at home's
+    R = T[:, :3, :3] @ T[0, :3, :3].T
+    assert np.max(np.abs(R - np.eye(3))) < 1e-9
