@@ -456,3 +456,127 @@ def test_delta_ik_fk_closed_form(tmp_path):
     # the parallelograms keep the platform's orientation: the free angles stay at home's
     R = T[:, :3, :3] @ T[0, :3, :3].T
     assert np.max(np.abs(R - np.eye(3))) < 1e-9
+
+
+# --------------------------------------------------------------------------- export, round trip
+def _same_machine(m, m2, X, errors=None):
+    """Max differences of IK actuators and of FK poses between m (with errors) and m2
+    (nominal), actuators matched by name (m2's are the exported URDF joint names)."""
+    names2 = [a.split(".", 1)[1] for a in m2.actuator_names]
+    idx = [names2.index(a.replace(".", "_")) for a in m.actuator_names]
+    q2 = pe.inverse_kinematics(m2, X)[:, idx]
+    T2 = pe.forward_kinematics(m2, pe.inverse_kinematics(m2, X))
+    T1 = pe.forward_kinematics(m, q2, errors)
+    dq = 0.0 if errors is not None else np.max(np.abs(pe.inverse_kinematics(m, X) - q2))
+    return dq, np.max(np.abs(T1 - T2))
+
+
+@pytest.mark.parametrize("name", ["hexapod", "delta", "prs3"])
+def test_export_import_roundtrip(name, tmp_path):
+    m = pe.load_model(name)
+    u, y = pe.export_urdf(m, tmp_path / "out")
+    m2 = pe.import_urdf(u, y)            # the YAML's pkmerror section gives ee, task, W
+    assert m2.task_names == m.task_names and m2.free_names == m.free_names
+    dq, dT = _same_machine(m, m2, _grid(m, 5))
+    assert dq < 1e-9 and dT < 1e-9
+
+
+def test_export_calibrated_folds_errors(tmp_path):
+    m = pe.load_model("hexapod")
+    g = np.random.default_rng(5).normal(0, 0.05, m.n_errors)     # mm: the named errors
+    u, y = pe.export_urdf(m, tmp_path / "cal", errors=dict(zip(m.error_names, g)))
+    m2 = pe.import_urdf(u, y)
+    # the calibrated machine: the exported nominal is the original with its errors
+    _, dT = _same_machine(m, m2, _grid(m, 4), errors=g)
+    assert dT < 1e-9
+    assert "identified errors folded in" in y.read_text()
+
+
+def test_imported_fivebar_roundtrip(fivebar, tmp_path):
+    m = fivebar[3]
+    u, y = pe.export_urdf(m, tmp_path / "again")
+    m2 = pe.import_urdf(u, y)
+    X = _grid(m, 5)
+    names2 = [a.split(".", 1)[1] for a in m2.actuator_names]
+    idx = [names2.index(a.replace(".", "_")) for a in m.actuator_names]
+    assert np.max(np.abs(pe.inverse_kinematics(m, X) - pe.inverse_kinematics(m2, X)[:, idx])) \
+        < 1e-9
+
+
+# --------------------------------------------------------------------------- refusals
+def _write(tmp_path, urdf_text, yaml_text):
+    u, y = tmp_path / "r.urdf", tmp_path / "r.yaml"
+    u.write_text(urdf_text)
+    y.write_text(yaml_text)
+    return u, y
+
+
+def _refusal(tmp_path, edit_urdf=lambda s: s, edit_yaml=lambda s: s, **kw):
+    u, y = fivebar_files(tmp_path)
+    u.write_text(edit_urdf(u.read_text()))
+    y.write_text(edit_yaml(y.read_text()))
+    args = dict(ee="effector", task="xyz", workspace=FIVEBAR_WS) | kw
+    with pytest.raises((InputError, ModelError)) as exc:
+        U.urdf_to_toml(u, y, **args)
+    return str(exc.value)
+
+
+def test_refusals_name_the_element(tmp_path):
+    floating = lambda s: s.replace('<joint name="mot1" type="revolute">',
+                                   '<joint name="mot1" type="floating">')
+    assert "joint 'mot1': a floating base" in _refusal(tmp_path, floating)
+    mimic = lambda s: s.replace('<parent link="A1"/>', '<parent link="A1"/><mimic joint="mot1"/>')
+    assert "joint 'free1': mimic joints are not supported" in _refusal(tmp_path, mimic)
+    lost = lambda s: s.replace("'closedloop1_A'", "'closedloop9_A'")
+    assert "frame 'closedloop9_A' is not found" in _refusal(tmp_path, edit_yaml=lost)
+    msg = _refusal(tmp_path, workspace="x=-60:60,y=420:480,z=-1:1")
+    assert "name_mot lists 2 actuated joints (mot2, mot1) for 3 task coordinates" in msg
+    doctype = lambda s: '<!DOCTYPE r [<!ENTITY a "b">]>\n' + s
+    assert "DOCTYPE/ENTITY declarations are refused" in _refusal(tmp_path, doctype)
+    assert "--ee 'hand'" in _refusal(tmp_path, ee="hand")
+    assert "workspace.y: need finite MIN <= MAX" in _refusal(tmp_path, workspace="x=1:2,y=5:3")
+
+
+def test_workspace_units():
+    ws = U.parse_workspace("x=-5:5,alpha=-10:10deg,beta=-0.1rad:0.1rad")
+    assert ws["x"] == (-5.0, 5.0)
+    assert ws["alpha"][1] == pytest.approx(math.radians(10))       # bare text angles: deg
+    assert ws["beta"] == pytest.approx((-0.1, 0.1))
+    assert U.parse_workspace({"gamma": (-0.2, 0.2)})["gamma"] == (-0.2, 0.2)   # numbers: rad
+
+
+def test_rpy_is_rz_ry_rx():
+    r, p, y = 0.3, -0.4, 1.1
+    c, s = math.cos, math.sin
+    Rz = np.array([[c(y), -s(y), 0], [s(y), c(y), 0], [0, 0, 1]])
+    Ry = np.array([[c(p), 0, s(p)], [0, 1, 0], [-s(p), 0, c(p)]])
+    Rx = np.array([[1, 0, 0], [0, c(r), -s(r)], [0, s(r), c(r)]])
+    assert np.allclose(U.rpy_matrix([r, p, y]), Rz @ Ry @ Rx, atol=1e-15)
+    assert np.allclose(U.matrix_rpy(Rz @ Ry @ Rx), [r, p, y], atol=1e-14)
+
+
+# --------------------------------------------------------------------------- CLI
+def test_cli_import_and_export(tmp_path, monkeypatch):
+    from typer.testing import CliRunner
+    from pkmerror.cli import app
+    monkeypatch.setenv("COLUMNS", "40")
+    u, y = fivebar_files(tmp_path)
+    run = lambda *a: CliRunner().invoke(app, [str(v) for v in a], prog_name="pkmerror")
+    out = tmp_path / "five.toml"
+    r = run("import-urdf", u, "--loops", y, "--ee", "effector", "--task", "xyz",
+            "--workspace", FIVEBAR_WS, "--out", out)
+    assert r.exit_code == 0, r.output
+    import re
+    got = re.search(r"errors: (\d+) \((\d+) with no first-order effect, flagged; (\d+) that "
+                    r"cannot be assembled, left out\)", r.output)
+    assert got, r.output
+    kept, _, dropped = (int(v) for v in got.groups())
+    assert kept + dropped == 6 * 7 and dropped > 0        # 7 URDF joints, a planar machine
+    assert out.read_text().startswith(U.HEADER)
+    r = run("import-urdf", u, "--loops", y, "--ee", "nowhere", "--out", tmp_path / "x.toml",
+            "--workspace", FIVEBAR_WS)
+    assert r.exit_code == 2 and r.output.startswith("error: --ee 'nowhere'")
+    assert "Traceback" not in r.output and not (tmp_path / "x.toml").exists()
+    r = run("export-urdf", out, "--out", tmp_path / "exp")
+    assert r.exit_code == 0, r.output
+    assert (tmp_path / "exp" / "robot.urdf").is_file() and (tmp_path / "exp" / "robot.yaml").is_file()
