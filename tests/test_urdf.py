@@ -580,3 +580,10 @@ def test_cli_import_and_export(tmp_path, monkeypatch):
     r = run("export-urdf", out, "--out", tmp_path / "exp")
     assert r.exit_code == 0, r.output
     assert (tmp_path / "exp" / "robot.urdf").is_file() and (tmp_path / "exp" / "robot.yaml").is_file()
+
+
+def test_stewart_validates(stewart):
+    from pkmerror import validation
+    res = validation.validate(stewart[3], n_poses=2, seed=2)
+    assert res["worst_rel"] < 1e-6
+    assert abs(res["slope_position"] - 2) < 0.2
