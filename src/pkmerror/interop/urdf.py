@@ -583,7 +583,8 @@ def _joint_lines(limb: str, it: Item, parent: str, q: np.ndarray, flags: dict, u
         out.append(f"  origin = {_vec(it.xyz)}   # mm")
     rot = _rot_items(it.rpy)
     if rot:
-        out.append(f"  rot = {rot}   # URDF rpy {_vec(it.rpy)}")
+        out.append(f"  rot = {rot}   # " + ("the URDF origin turned by the frozen value"
+                                           if "frozen" in it.note else f"URDF rpy {_vec(it.rpy)}"))
     if it.kind in ("R", "P"):
         out.append(f"  axis = {_axis_text(it.axes[0])}")
     elif it.kind in ("S", "U"):
@@ -803,11 +804,14 @@ def _limb_lines(imp: _Import, k: int, plan: LimbPlan, flags: dict) -> list:
 
 def _text(imp: _Import, flags: dict) -> str:
     u = imp.u
-    limits = [f"#   {it.urdf[0]}: [{it.limit[0]:.6g}, {it.limit[1]:.6g}] "
-              f"{'mm' if it.kind == 'P' else 'rad'}" for it in imp.items if it.limit]
+    limits = [f"#   {it.urdf[0]}: [{lo:.6g}, {hi:.6g}] {'mm' if it.kind == 'P' else 'deg'}"
+              for it in imp.items if it.limit
+              for lo, hi in [it.limit if it.kind == "P" else np.degrees(it.limit)]]
+    n_loops = len(imp.pairs)
     out = [f"{HEADER} {imp.sources[0]} --loops {imp.sources[1]} --ee {imp.ee} "
            f"--task {imp.preset}",
-           f"# URDF robot {u.name!r}: {len(imp.u.joints)} URDF joints, {len(imp.pairs)} loops "
+           f"# URDF robot {u.name!r}: {len(imp.u.joints)} URDF joints, {n_loops} "
+           f"loop{'' if n_loops == 1 else 's'} "
            f"({', '.join(f'{a}/{b} {t}' for (a, b), t in zip(imp.loops['pairs'], imp.loops['types']))}).",
            "# Units: mm and rad (the URDF's metres times 1000). Each joint's placement is its",
            "# URDF <origin>: rpy = Rz(yaw) Ry(pitch) Rx(roll), written as rot [z, y, x].",
