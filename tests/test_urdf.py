@@ -587,3 +587,12 @@ def test_stewart_validates(stewart):
     res = validation.validate(stewart[3], n_poses=2, seed=2)
     assert res["worst_rel"] < 1e-6
     assert abs(res["slope_position"] - 2) < 0.2
+
+
+def test_docs_example_files_are_the_tested_fivebar(tmp_path):
+    """docs/import.md imports docs/examples/fivebar.{urdf,yaml}: the files tested here."""
+    from pathlib import Path
+    docs = Path(__file__).resolve().parents[1] / "docs" / "examples"
+    u, y = fivebar_files(tmp_path)
+    assert (docs / "fivebar.urdf").read_text() == u.read_text()
+    assert (docs / "fivebar.yaml").read_text() == y.read_text()
