@@ -579,7 +579,7 @@ def test_cli_import_and_export(tmp_path, monkeypatch):
     assert "Traceback" not in r.output and not (tmp_path / "x.toml").exists()
     r = run("export-urdf", out, "--out", tmp_path / "exp")
     assert r.exit_code == 0, r.output
-    assert (tmp_path / "exp" / "robot.urdf").is_file() and (tmp_path / "exp" / "robot.yaml").is_file()
+    assert all((tmp_path / "exp" / f).is_file() for f in ("robot.urdf", "robot.yaml"))
 
 
 def test_stewart_validates(stewart):

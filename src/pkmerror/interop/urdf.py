@@ -808,11 +808,12 @@ def _text(imp: _Import, flags: dict) -> str:
               for it in imp.items if it.limit
               for lo, hi in [it.limit if it.kind == "P" else np.degrees(it.limit)]]
     n_loops = len(imp.pairs)
+    cuts = ", ".join(f"{a}/{b} {t}" for (a, b), t in zip(imp.loops["pairs"], imp.loops["types"]))
     out = [f"{HEADER} {imp.sources[0]} --loops {imp.sources[1]} --ee {imp.ee} "
            f"--task {imp.preset}",
            f"# URDF robot {u.name!r}: {len(imp.u.joints)} URDF joints, {n_loops} "
            f"loop{'' if n_loops == 1 else 's'} "
-           f"({', '.join(f'{a}/{b} {t}' for (a, b), t in zip(imp.loops['pairs'], imp.loops['types']))}).",
+           f"({cuts}).",
            "# Units: mm and rad (the URDF's metres times 1000). Each joint's placement is its",
            "# URDF <origin>: rpy = Rz(yaw) Ry(pitch) Rx(roll), written as rot [z, y, x].",
            "# Errors: the complete set, six per joint placement, each naming its URDF joint.",
@@ -934,9 +935,15 @@ def urdf_to_toml(urdf_path, loops, ee: str | None = None, task: str | None = Non
     free coordinates. The YAML's optional ``pkmerror`` section (written by
     :func:`export_urdf`) supplies any of these not given.
     """
+    from ..errors import SingularPoseError
     imp = _prepare(urdf_path, loops, ee, task, workspace)
     _home_inside(imp)
-    return _text(imp, _flags(_text(imp, {})))
+    try:
+        flags = _flags(_text(imp, {}))
+    except SingularPoseError as exc:
+        raise ModelError(f"URDF {imp.u.name!r}: the machine assembled nearest the URDF's zero "
+                         f"is singular at home ({exc})") from None
+    return _text(imp, flags)
 
 
 def import_urdf(urdf_path, loops, ee: str | None = None, task: str | None = None,
