@@ -107,7 +107,11 @@ def _xml_root(path: Path):
     if re.search(r"<!\s*(DOCTYPE|ENTITY)", text, re.IGNORECASE):
         raise InputError(f"URDF {str(path)!r}: DOCTYPE/ENTITY declarations are refused")
     try:
-        root = ET.fromstring(text)
+        try:                       # defusedxml when installed; the DTD refusal above else
+            from defusedxml.ElementTree import fromstring
+        except ImportError:
+            fromstring = ET.fromstring
+        root = fromstring(text)
     except ET.ParseError as exc:
         raise InputError(f"URDF {str(path)!r}: not well-formed XML ({exc})") from None
     if root.tag != "robot":
