@@ -596,3 +596,12 @@ def test_docs_example_files_are_the_tested_fivebar(tmp_path):
     u, y = fivebar_files(tmp_path)
     assert (docs / "fivebar.urdf").read_text() == u.read_text()
     assert (docs / "fivebar.yaml").read_text() == y.read_text()
+
+
+def test_a_wrong_translation_is_refused(tmp_path, monkeypatch):
+    """The frame check compares the written model with the URDF's own tree: a writer that
+    turned every hinge the wrong way is caught before anything is written."""
+    u, y = fivebar_files(tmp_path)
+    monkeypatch.setattr(U, "_axis_text", lambda a: U._vec(-np.asarray(a), 0))
+    with pytest.raises(ModelError, match="does not reproduce the URDF's frames"):
+        U.urdf_to_toml(u, y, ee="effector", task="xyz", workspace=FIVEBAR_WS)

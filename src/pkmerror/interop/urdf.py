@@ -947,7 +947,38 @@ def urdf_to_toml(urdf_path, loops, ee: str | None = None, task: str | None = Non
     except SingularPoseError as exc:
         raise ModelError(f"URDF {imp.u.name!r}: the machine assembled nearest the URDF's zero "
                          f"is singular at home ({exc})") from None
-    return _text(imp, flags)
+    text = _text(imp, flags)
+    _check_frames(imp, text)
+    return text
+
+
+def _check_frames(imp: _Import, text: str, tol: float = 1e-6) -> None:
+    """The written model, assembled at its home, must put every URDF link where the URDF's
+    own tree puts it at the same joint values (mm): the translation is checked before a
+    file is written."""
+    from .. import kinematics as kin
+    from ..model import loads_model
+    m = loads_model(text)
+    T_ee, q, _ = kin._home(m)
+    frames = kin.element_frames(m, T_ee, q)
+    qt = np.zeros_like(imp.q)
+    where = {}
+    for e, el in enumerate(m.elements):
+        base, _, sub = el.name.split(".", 1)[1].partition(".")
+        where.setdefault(base, []).append(e)
+        it = next((it for it in imp.items if it.name == base), None)
+        if it is not None and el.kind != "fixed":
+            qt[it.col + (int(sub) - 1 if sub else 0)] = q[0, el.joint]
+    T = tree_frames(imp.u, imp.items, qt)
+    worst, at = 0.0, None
+    for it in imp.items:
+        for e in where.get(it.name, [])[-1:]:     # the joint's last element: its child link
+            d = float(np.max(np.abs(frames[e][0] - T[it.child])))
+            if d > worst:
+                worst, at = d, it.urdf[0]
+    if worst > tol * max(1.0, max(np.linalg.norm(it.xyz) for it in imp.items)):
+        raise ModelError(f"URDF {imp.u.name!r}: the model written does not reproduce the URDF's "
+                         f"frames (off by {worst:.3g} at joint {at!r}); nothing written")
 
 
 def import_urdf(urdf_path, loops, ee: str | None = None, task: str | None = None,
