@@ -440,11 +440,23 @@ def delta_closed_form(X):
     return np.stack(out, -1)
 
 
-def test_delta_ik_fk_closed_form(tmp_path):
-    u, y = delta_files(tmp_path)
+@pytest.fixture(scope="module")
+def delta(tmp_path_factory):
+    u, y = delta_files(tmp_path_factory.mktemp("delta"))
     z0 = delta_home_z() * 1000
-    m = pe.import_urdf(u, y, ee="platform", task="xyz",
-                       workspace={"x": (-80, 80), "y": (-80, 80), "z": (z0 - 60, z0 + 60)})
+    return pe.import_urdf(u, y, ee="platform", task="xyz",
+                          workspace={"x": (-80, 80), "y": (-80, 80), "z": (z0 - 60, z0 + 60)})
+
+
+def test_delta_validates(delta):
+    from pkmerror import validation
+    res = validation.validate(delta, n_poses=2, seed=4)
+    assert res["worst_rel"] < 1e-6
+    assert abs(res["slope_position"] - 2) < 0.2
+
+
+def test_delta_ik_fk_closed_form(delta):
+    m = delta
     assert [el.kind for el in m.elements if el.name.startswith("L1.u1a")] == ["R", "R"]
     assert sum("3d cut" in el.doc for el in m.elements) == 5 * 3        # S = three R
     X = _grid(m, 6)
@@ -590,12 +602,13 @@ def test_stewart_validates(stewart):
 
 
 def test_docs_example_files_are_the_tested_fivebar(tmp_path):
-    """docs/import.md imports docs/examples/fivebar.{urdf,yaml}: the files tested here."""
+    """docs/import.md imports docs/examples/{fivebar,stewart,delta}.{urdf,yaml}: the files
+    tested here."""
     from pathlib import Path
     docs = Path(__file__).resolve().parents[1] / "docs" / "examples"
-    u, y = fivebar_files(tmp_path)
-    assert (docs / "fivebar.urdf").read_text() == u.read_text()
-    assert (docs / "fivebar.yaml").read_text() == y.read_text()
+    for files in (fivebar_files, stewart_files, delta_files):
+        for f in files(tmp_path):
+            assert (docs / f.name).read_text() == f.read_text(), f.name
 
 
 def test_a_wrong_translation_is_refused(tmp_path, monkeypatch):

@@ -1,0 +1,5 @@
+closed_loop: [['closedloop1_A', 'closedloop1_B'], ['closedloop2_A', 'closedloop2_B'], ['closedloop3_A', 'closedloop3_B'], ['closedloop4_A', 'closedloop4_B'], ['closedloop5_A', 'closedloop5_B']]
+type: ['3d', '3d', '3d', '3d', '3d']
+name_mot: ['mot1', 'mot2', 'mot3']
+joint_name: ['u1a', 'u1b', 'u2a', 'u2b', 'u3a', 'u3b']
+joint_type: ['UJOINT_XY', 'UJOINT_XY', 'UJOINT_XY', 'UJOINT_XY', 'UJOINT_XY', 'UJOINT_XY']

@@ -1,0 +1,5 @@
+closed_loop: [['closedloop2_A', 'closedloop2_B'], ['closedloop3_B', 'closedloop3_A'], ['closedloop4_B_frame', 'closedloop4_A_frame'], ['closedloop5_B_frame', 'closedloop5_A_frame'], ['closedloop6_B_frame', 'closedloop6_A_frame']]
+type: ['6d', '6d', '6d', '6d', '6d']
+name_mot: ['mot3', 'mot1', 'mot6', 'mot2', 'mot5', 'mot4']
+joint_name: ['sph4', 'sph5', 'sph6']
+joint_type: ['SPHERICAL', 'SPHERICAL', 'SPHERICAL']
