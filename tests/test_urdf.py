@@ -618,3 +618,38 @@ def test_a_wrong_translation_is_refused(tmp_path, monkeypatch):
     monkeypatch.setattr(U, "_axis_text", lambda a: U._vec(-np.asarray(a), 0))
     with pytest.raises(ModelError, match="does not reproduce the URDF's frames"):
         U.urdf_to_toml(u, y, ee="effector", task="xyz", workspace=FIVEBAR_WS)
+
+
+# --------------------------------------------------------------------------- a shared branch
+def turret_files(tmp_path):
+    """A four-bar on a turntable: the loop's two sides both hang on the turntable link T,
+    so the loop branch (the rocker) shares the turntable joint with the EE path."""
+    joints = [
+        joint("mot0", "revolute", "base", "T", [0, 0, 0], None, "0 0 1"),
+        joint("mot1", "revolute", "T", "crank", [0, 0, 0.1], [0, 0.3, 0], "0 1 0"),
+        joint("free1", "revolute", "crank", "coupler", [0.1, 0, 0], [0, -0.3, 0], "0 1 0"),
+        joint("tip", "fixed", "coupler", "tool", [0.3, 0, 0]),
+        joint("closedloop1_B", "fixed", "coupler", "cut_b", [0.2, 0, 0]),
+        joint("r0", "revolute", "T", "rocker", [0.3, 0, -0.05], [0, -math.pi / 2, 0], "0 1 0"),
+        joint("closedloop1_A", "revolute", "rocker", "cut_a", [0.152, 0, 0],
+              [0, math.pi / 2, 0], "0 1 0"),
+    ]
+    links = ["base", "T", "crank", "coupler", "tool", "cut_b", "rocker", "cut_a"]
+    u, y = tmp_path / "turret.urdf", tmp_path / "turret.yaml"
+    u.write_text(robot(links, joints, "turret"))
+    y.write_text("closed_loop: [['closedloop1_A', 'closedloop1_B']]\ntype: ['6d']\n"
+                 "name_mot: ['mot1', 'mot0']\n")
+    return u, y
+
+
+@needs_pin
+def test_loop_branch_sharing_the_ee_path(tmp_path):
+    u, y = turret_files(tmp_path)
+    m = pe.import_urdf(u, y, ee="tool", task="xyz", workspace="x=370:390,y=-10:10")
+    assert len(m.limbs) == 1                       # the loop stays inside the path's limb
+    X = _grid(m, 4)
+    sol = kin.solve_ik(m, X)
+    for k in range(len(X)):
+        ref = _pin_frames(u.read_text(), _urdf_values(m, sol, k), ["tool", "cut_a", "cut_b"])
+        assert np.max(np.abs(ref["tool"][:2, 3] - X[k])) < 1e-6
+        assert np.max(np.abs(ref["cut_a"] - ref["cut_b"])) < 1e-6      # Pinocchio: closed
