@@ -653,3 +653,18 @@ def test_loop_branch_sharing_the_ee_path(tmp_path):
         ref = _pin_frames(u.read_text(), _urdf_values(m, sol, k), ["tool", "cut_a", "cut_b"])
         assert np.max(np.abs(ref["tool"][:2, 3] - X[k])) < 1e-6
         assert np.max(np.abs(ref["cut_a"] - ref["cut_b"])) < 1e-6      # Pinocchio: closed
+
+
+def test_cli_export_with_errors_file(tmp_path):
+    from typer.testing import CliRunner
+    from pkmerror.cli import app
+    m = pe.load_model("hexapod")
+    names = m.error_names[:4]
+    (tmp_path / "e.toml").write_text("[errors]\n" + "".join(f'"{n}" = 0.05\n' for n in names))
+    r = CliRunner().invoke(app, ["export-urdf", "hexapod", "--out", str(tmp_path / "cal"),
+                                 "--errors", str(tmp_path / "e.toml")], prog_name="pkmerror")
+    assert r.exit_code == 0 and "errors folded in" in r.output, r.output
+    m2 = pe.import_urdf(tmp_path / "cal" / "robot.urdf", tmp_path / "cal" / "robot.yaml")
+    g = dict.fromkeys(names, 0.05)                       # all four are lengths: mm
+    _, dT = _same_machine(m, m2, _grid(m, 3), errors=m.error_vector(g))
+    assert dT < 1e-9
