@@ -483,7 +483,7 @@ def _same_machine(m, m2, X, errors=None):
     return dq, np.max(np.abs(T1 - T2))
 
 
-@pytest.mark.parametrize("name", ["hexapod", "delta", "prs3"])
+@pytest.mark.parametrize("name", ["hexapod", "delta", "prs3", "pkmt5"])
 def test_export_import_roundtrip(name, tmp_path):
     m = pe.load_model(name)
     u, y = pe.export_urdf(m, tmp_path / "out")
