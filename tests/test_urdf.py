@@ -516,13 +516,6 @@ def test_imported_fivebar_roundtrip(fivebar, tmp_path):
 
 
 # --------------------------------------------------------------------------- refusals
-def _write(tmp_path, urdf_text, yaml_text):
-    u, y = tmp_path / "r.urdf", tmp_path / "r.yaml"
-    u.write_text(urdf_text)
-    y.write_text(yaml_text)
-    return u, y
-
-
 def _refusal(tmp_path, edit_urdf=lambda s: s, edit_yaml=lambda s: s, **kw):
     u, y = fivebar_files(tmp_path)
     u.write_text(edit_urdf(u.read_text()))

@@ -895,7 +895,7 @@ def _home_inside(imp: _Import) -> None:
     wide = dict(imp.workspace)
     wide.update({c: (min(lo[k], home[k]), max(hi[k], home[k])) for k, c in enumerate(imp.coords)})
     m = loads_model(_text(_replace_ws(imp, wide), {}), check=False)
-    sol = kin_solve(m, centre)
+    sol = _continue_to(m, centre)
     for el in m.elements:
         if el.kind == "fixed":
             continue
@@ -923,7 +923,7 @@ def _replace_ws(imp: _Import, ws: dict) -> _Import:
     return replace(imp, workspace=ws)
 
 
-def kin_solve(m, X):
+def _continue_to(m, X):
     """All joint values at one pose, by continuation from home (reference route)."""
     from .. import kinematics as kin
     return kin.solve_ik(m, np.atleast_2d(X), check=False, route="reference")
