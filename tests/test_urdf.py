@@ -661,3 +661,22 @@ def test_cli_export_with_errors_file(tmp_path):
     g = dict.fromkeys(names, 0.05)                       # all four are lengths: mm
     _, dT = _same_machine(m, m2, _grid(m, 3), errors=m.error_vector(g))
     assert dT < 1e-9
+
+
+@needs_pin
+@pytest.mark.parametrize("name", ["hexapod", "pkmt5"])
+def test_exported_urdf_read_by_pinocchio(name, tmp_path):
+    """Pinocchio reads the exported URDF and, at the model's joint values, puts every
+    element's link and the EE link where pkmerror puts the frames and the EE."""
+    m = pe.load_model(name)
+    u, _ = pe.export_urdf(m, tmp_path / "out")
+    X = _grid(m, 2)
+    sol = kin.solve_ik(m, X)
+    frames = sol.frames(m)[0]
+    links = [f"link_{U._safe(el.name)}" for el in m.elements]
+    for k in range(len(X)):
+        vals = {U._safe(el.name): sol.q[k, el.joint] / (1000.0 if el.kind == "P" else 1.0)
+                for el in m.elements if el.kind != "fixed"}
+        ref = _pin_frames(u.read_text(), vals, links + ["ee"])
+        assert max(np.max(np.abs(frames[e][k] - ref[f])) for e, f in enumerate(links)) < 1e-6
+        assert np.max(np.abs(sol.T_ee[k] - ref["ee"])) < 1e-6
