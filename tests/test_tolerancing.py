@@ -113,6 +113,24 @@ def test_quantile_factor_and_variance_coefficients():
     np.testing.assert_allclose(ap, [[25 / 9, 0]])
 
 
+# --------------------------------------------------------------------------- the draws' law
+@pytest.mark.parametrize("distribution, var_per_t2", [("uniform", 1 / 3), ("normal", 1 / 9)])
+def test_verification_draws_follow_the_stated_law(fivebar, distribution, var_per_t2):
+    """The exact Monte Carlo's mean |dp|^2 at the worst pose equals the linear model's
+    sum_i |J_p,i|^2 Var(g_i): Var = t^2 / 3 for uniform in +-t, (t / 3)^2 for normal (the
+    tolerances are small, so the exact model is linear to well under the 10 % allowed, and
+    4,000 draws give a few % of sampling error). The Dataset states the law."""
+    ds = pe.allocate_tolerances(fivebar, 0.05, 2e-4, n_samples=32, k_worst=1, n_verify=4000,
+                                distribution=distribution)
+    t, X = ds["tolerance"].values, ds["worst_X"].sel(scheme="optimal").values[:1]
+    J = np.asarray(pe.emjm(fivebar, X))[0]
+    linear = float(np.sum(J[:3] ** 2, axis=0) @ (var_per_t2 * t ** 2))
+    exact = float(np.mean(ds["mc_dp"].sel(scheme="optimal").values ** 2))
+    assert exact == pytest.approx(linear, rel=0.1)
+    law = {"uniform": "uniform in [-t_i, +t_i]", "normal": "sigma t_i / 3"}[distribution]
+    assert law in ds.attrs["verification_law"]
+
+
 # --------------------------------------------------------------------------- feasibility
 def test_result_is_feasible_by_independent_exact_monte_carlo(fivebar):
     c = 0.99

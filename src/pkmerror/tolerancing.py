@@ -410,7 +410,13 @@ def rejects(fraction, n_draws: int, confidence: float, alpha: float = ALPHA) -> 
     return p_tail < alpha
 
 
+#: the verification Monte Carlo's law of each error g_i, per distribution (Dataset attribute)
+DRAW_LAWS = {"uniform": "g_i uniform in [-t_i, +t_i]",
+             "normal": "g_i normal, mean 0, sigma t_i / 3"}
+
+
 def _draws(rng, distribution, k, d, n):
+    """Standardised draws xi (k, d, n), g = xi t, in the law of DRAW_LAWS[distribution]."""
     if distribution == "uniform":
         return rng.uniform(-1.0, 1.0, (k, d, n))
     return rng.standard_normal((k, d, n)) / 3.0
@@ -823,6 +829,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
         "target_position_mm": Tp if Tp is not None else "none",
         "target_orientation_rad": To if To is not None else "none",
         "confidence": c, "distribution": distribution,
+        "verification_law": DRAW_LAWS[distribution],
         "cost": cost if isinstance(cost, str) else getattr(cost, "__name__", "callable"),
         "bounds": [lo, hi], "n_samples": int(X.shape[0]), "seed": int(seed),
         "k_worst": k_worst, "n_verify": n_verify,
