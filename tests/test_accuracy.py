@@ -133,6 +133,22 @@ def test_monte_carlo_one_error_matches_uniform_law():
     np.testing.assert_array_equal(ds.mc.sel(quantity="dp_norm_max"), ds.mc.sel(quantity="dp_norm_mean"))
 
 
+def test_monte_carlo_draws_are_signed_uniform():
+    """Two errors with parallel columns at one pose (l1, l2 both moving x by 1 mm/mm), sigma
+    0.2 mm: |dp| = 0.2 |u1 + u2|. For u ~ U(-1, 1), u1 + u2 is triangular on [-2, 2], so
+    E|u1 + u2| = 2/3 and Var = 2/3 - 4/9; draws in U(0, 1) would give E = 1."""
+    Jh = np.zeros((1, 6, len(NAMES)))
+    Jh[0, 0, [NAMES.index("l1"), NAMES.index("l2")]] = 1.0
+    tol = {n: 0.0 for n in NAMES}
+    tol["l1"] = tol["l2"] = 0.2
+    Jh[0, 3, NAMES.index("a1")], tol["a1"] = 1.0, 1e-3       # the orientation maps not all 0
+    K = 4000
+    ds = accuracy_design(M, {}, J=Jh, monte_carlo=K, tolerances=tol, seed=3)
+    s = ds.mc_summary.sel(scenario="baseline", quantity="dp_norm_mean", mc_stat="mean")
+    assert abs(float(s) - 0.2 * 2 / 3) <= 4 * 0.2 * math.sqrt((2 / 3 - 4 / 9) / K)
+    assert "[-sigma_i, +sigma_i]" in ds.attrs["mc_distribution"]
+
+
 def test_monte_carlo_layout_and_reproducibility():
     a = accuracy_design(M, LABELS, J=J, monte_carlo=64, seed=1)
     b = accuracy_design(M, LABELS, J=J, monte_carlo=64, seed=1)

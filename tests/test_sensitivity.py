@@ -89,6 +89,51 @@ def test_lsi_hand_example():
     np.testing.assert_allclose(s[1], [0.5, 0.5])
 
 
+def _signed_hand_J():
+    """Two poses, two length errors along x whose contributions oppose: at pose 1 columns
+    2 and -1 (e = 1), at pose 2 columns 3 and -1 (e = 2); orientation rows equal (1, 1)."""
+    J = np.zeros((2, 6, 2))
+    J[:, 0] = [[2.0, -1.0], [3.0, -1.0]]
+    J[:, 3] = 1.0
+    return J
+
+
+def test_every_seed_index_on_a_hand_worked_signed_example():
+    """LSI_i = c_i . e / |e|^2; GSI mean, VSI std (ddof 0), SSI = |GSI| + VSI, ASI mean SSI,
+    ratio SSI / ASI, worked by hand: LSI (2, -1) and (1.5, -0.5)."""
+    r = seed_indices(_signed_hand_J(), ("length", "length"), kappa=1.2)
+    p = PANELS.index("position/length")
+    np.testing.assert_allclose(r["LSI"][:, p], [[2.0, -1.0], [1.5, -0.5]], rtol=1e-14)
+    np.testing.assert_allclose(r["GSI"][p], [1.75, -0.75], rtol=1e-14)
+    np.testing.assert_allclose(r["VSI"][p], [0.25, 0.25], rtol=1e-14)
+    np.testing.assert_allclose(r["GSI_se"][p], [0.25 / np.sqrt(2)] * 2, rtol=1e-14)
+    np.testing.assert_allclose(r["SSI"][p], [2.0, 1.0], rtol=1e-14)     # |-0.75| + 0.25
+    assert r["ASI"][p] == pytest.approx(1.5, rel=1e-14)
+    np.testing.assert_allclose(r["ratio"][p], [4 / 3, 2 / 3], rtol=1e-14)
+    # orientation/length: equal columns, LSI 1/2 each, no spread: SSI = ASI = 1/2
+    o = PANELS.index("orientation/length")
+    np.testing.assert_allclose(r["SSI"][o], [0.5, 0.5], rtol=1e-14)
+    np.testing.assert_allclose(r["rank_score"], [4 / 3, 1.0], rtol=1e-14)
+    # kappa 1.2: error 0 is vital (4/3 >= 1.2); error 1 neither (1 > 0.12)
+    assert list(r["label"]) == ["vital", ""]
+
+
+def test_every_variance_share_on_a_hand_worked_example():
+    """S_i = sigma_i^2 |c_i|^2 / sum_j sigma_j^2 |c_j|^2 with sigma (0.1, 0.2): position
+    shares (0.04, 0.04) / 0.08 and (0.09, 0.04) / 0.13; score = mean + std (ddof 0)."""
+    v = variance_shares(_signed_hand_J(), [0.1, 0.2])
+    pos = np.array([[0.5, 0.5], [9 / 13, 4 / 13]])
+    np.testing.assert_allclose(v["share"][:, 0], pos, rtol=1e-12)
+    mean, std = pos.mean(axis=0), np.abs(pos[0] - pos[1]) / 2
+    np.testing.assert_allclose(v["share_mean"][0], mean, rtol=1e-12)
+    np.testing.assert_allclose(v["share_std"][0], std, rtol=1e-12)
+    np.testing.assert_allclose(v["score"][0], mean + std, rtol=1e-12)
+    assert v["score_mean"][0] == pytest.approx(np.mean(mean + std), rel=1e-12)
+    # orientation: |c|^2 = (1, 1): shares (0.01, 0.04) / 0.05 at both poses, no spread
+    np.testing.assert_allclose(v["share"][:, 1], [[0.2, 0.8]] * 2, rtol=1e-12)
+    np.testing.assert_allclose(v["rank_score"], np.maximum(mean + std, [0.2, 0.8]), rtol=1e-12)
+
+
 def test_lsi_of_each_panel_sums_to_one_at_every_pose():
     r = seed_indices(fake_J(), KINDS)
     assert r["valid"].all()
