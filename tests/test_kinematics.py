@@ -31,7 +31,11 @@ from pkmerror import screw
 from pkmerror.errors import ConvergenceError, InputError, ModelError, UnreachablePoseError
 from pkmerror.model import BASE, EE
 
-pin = pytest.importorskip("pinocchio")
+try:        # Pinocchio (pin), the independent check: only its comparisons need it
+    import pinocchio as pin
+except ImportError:
+    pin = None
+needs_pin = pytest.mark.skipif(pin is None, reason="the comparison with Pinocchio needs pin")
 
 DEG = np.pi / 180
 M5 = pkmerror.load_model("pkmt5")             # for hypothesis strategies (bounds)
@@ -353,6 +357,7 @@ def _pin_limb(m, limb, g):
     return model, where, qidx
 
 
+@needs_pin
 @pytest.mark.parametrize("error_set", ["named", "complete"])
 @pytest.mark.parametrize("limb", ["L1", "L2", "L3"])
 def test_frames_agree_with_pinocchio(pkmt5, limb, error_set):
@@ -381,6 +386,7 @@ def test_frames_agree_with_pinocchio(pkmt5, limb, error_set):
                                        err_msg=f"{m.elements[i].name}, trial {trial}")
 
 
+@needs_pin
 def test_pinocchio_joint_models_are_the_aligned_ones_where_possible(pkmt5):
     # limb 1 is all R about z / P along z: JointModelRZ and JointModelPZ
     model, _, _ = _pin_limb(pkmt5, pkmt5.limbs[0], np.zeros(pkmt5.n_errors))

@@ -20,7 +20,11 @@ from hypothesis.extra.numpy import arrays
 
 from pkmerror import screw as sc
 
-pin = pytest.importorskip("pinocchio")
+try:        # Pinocchio (pin), the independent check: only its comparisons need it
+    import pinocchio as pin
+except ImportError:
+    pin = None
+needs_pin = pytest.mark.skipif(pin is None, reason="the comparison with Pinocchio needs pin")
 
 SHAPES = [(), (7,), (3, 4)]
 SHAPE_IDS = ["scalar", "7", "3x4"]
@@ -129,7 +133,7 @@ def test_hat_vee_inverse_and_cross(shape):
 
 def test_hat_accepts_lists():
     np.testing.assert_allclose(sc.hat([0, 0, 1]) @ [1, 0, 0], [0.0, 1.0, 0.0])
-    np.testing.assert_allclose(sc.hat([1.0, 2.0, 3.0]), pin.skew(np.array([1.0, 2.0, 3.0])))
+    np.testing.assert_allclose(sc.hat([1.0, 2.0, 3.0]), [[0, -3, 2], [3, 0, -1], [-2, 1, 0]])
 
 
 @HYP
@@ -688,6 +692,7 @@ def test_reciprocal_complement_mixed_rank_raises():
 N_PIN = 25
 
 
+@needs_pin
 def test_exp6_matches_pinocchio():
     rng = np.random.default_rng(60)
     ts = np.concatenate([rand_twist(rng, (N_PIN,), max_angle=np.pi),
@@ -699,6 +704,7 @@ def test_exp6_matches_pinocchio():
         np.testing.assert_allclose(Ti, pin.exp6(t.copy()).homogeneous, atol=1e-10, rtol=1e-12)
 
 
+@needs_pin
 def test_log6_matches_pinocchio():
     rng = np.random.default_rng(61)
     T = np.concatenate([rand_transform(rng, (N_PIN,)),
@@ -712,6 +718,7 @@ def test_log6_matches_pinocchio():
         np.testing.assert_allclose(ti, ref, atol=1e-9)
 
 
+@needs_pin
 def test_so3_matches_pinocchio():
     rng = np.random.default_rng(62)
     w = rand_rotvec(rng, (N_PIN,), max_angle=np.pi - 1e-4)
@@ -721,6 +728,7 @@ def test_so3_matches_pinocchio():
         np.testing.assert_allclose(sc.log_so3(Ri), pin.log3(Ri.copy()), atol=1e-10)
 
 
+@needs_pin
 def test_adjoint_matches_pinocchio_action():
     rng = np.random.default_rng(63)
     T = rand_transform(rng, (N_PIN,))
@@ -736,6 +744,7 @@ def test_adjoint_matches_pinocchio_action():
         np.testing.assert_allclose(sc.inv_transform(Ti), M.inverse().homogeneous, atol=1e-12)
 
 
+@needs_pin
 def test_coadjoint_matches_pinocchio_dual_action():
     rng = np.random.default_rng(64)
     T = rand_transform(rng, (N_PIN,))
@@ -755,6 +764,7 @@ def test_coadjoint_matches_pinocchio_dual_action():
                                    rtol=1e-10, atol=1e-10)
 
 
+@needs_pin
 def test_compose_and_se3_product_match_pinocchio():
     rng = np.random.default_rng(65)
     A = rand_transform(rng, (N_PIN,))
