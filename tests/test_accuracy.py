@@ -149,6 +149,24 @@ def test_monte_carlo_draws_are_signed_uniform():
     assert "[-sigma_i, +sigma_i]" in ds.attrs["mc_distribution"]
 
 
+def test_one_default_tolerance_everywhere(fivebar_path):
+    """0.1 mm and 0.1 deg = pi / 1800 rad: the model without a [tolerances] table, the
+    sensitivity and accuracy defaults (also for a model object without tolerances) and the
+    allocation's reference tolerances are the same numbers."""
+    import pkmerror as pe
+    from pkmerror import tolerancing
+    from pkmerror.sensitivity import model_tolerances, resolve_tolerances
+    expect = np.where(np.array(KINDS) == "angle", math.pi / 1800, 0.1)
+    np.testing.assert_allclose(resolve_tolerances(NAMES, KINDS), expect, rtol=1e-15)
+    np.testing.assert_allclose(model_tolerances(M), expect, rtol=1e-15)
+    np.testing.assert_allclose(baseline_values(NAMES, KINDS), expect, rtol=1e-15)
+    m = pe.load_model(fivebar_path)
+    assert "tolerances" not in m.raw
+    mk = np.where(np.array(m.error_kinds) == "angle", math.pi / 1800, 0.1)
+    for t in (m.tolerances, tolerancing.reference_tolerances(m), model_tolerances(m)):
+        np.testing.assert_allclose(t, mk, rtol=1e-15)
+
+
 def test_monte_carlo_layout_and_reproducibility():
     a = accuracy_design(M, LABELS, J=J, monte_carlo=64, seed=1)
     b = accuracy_design(M, LABELS, J=J, monte_carlo=64, seed=1)

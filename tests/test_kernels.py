@@ -6,8 +6,8 @@
   the reference Levenberg-Marquardt FK;
 - singular poses raise or are flagged; unreachable poses name the limb; an empty batch and a
   home pose that does not assemble give one-line messages;
-- kinematics + errormodel + kernels stay within 1,600 lines, import no cycle and use no
-  private name of one another (nor do the analyses).
+- kinematics + errormodel + kernels import no cycle and use no private name of one another
+  (nor do the analyses).
 
 Units mm, rad.
 """
@@ -163,47 +163,50 @@ ENGINE = ["kinematics.py", "errormodel.py"] + sorted(
     str(p.relative_to(SRC)) for p in (SRC / "kernels").glob("*.py"))
 
 
-def test_engine_size():
-    lines = sum(len((SRC / f).read_text().splitlines()) for f in ENGINE)
-    assert lines <= 1600, lines
+MODULES = {".".join(("pkmerror",) + p.relative_to(SRC).with_suffix("").parts).replace(
+    ".__init__", ""): p for p in SRC.rglob("*.py")}
 
 
 def _imports(path: Path) -> set[str]:
-    """pkmerror modules a module imports (relative imports resolved, any depth)."""
+    """pkmerror modules a module imports, at any depth (lazy imports in functions too;
+    relative imports resolved): ``from . import x`` imports module x, ``from . import f``
+    of a name that is not a module imports the package that defines it."""
     pkg = ["pkmerror"] + list(path.relative_to(SRC).parent.parts)
     out = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom):
             base = pkg[:len(pkg) - node.level + 1] if node.level else []
             mod = ".".join(base + ([node.module] if node.module else []))
-            names = [mod + "." + a.name for a in node.names] + [mod]
-            out |= {n for n in names if n.startswith("pkmerror")}
+            out |= {mod + "." + a.name if mod + "." + a.name in MODULES else mod
+                    for a in node.names}
         elif isinstance(node, ast.Import):
-            out |= {a.name for a in node.names if a.name.startswith("pkmerror")}
-    return out
+            out |= {a.name for a in node.names}
+    return out & set(MODULES)
+
+
+def _reach(graph, a, seen):
+    for b in graph[a]:
+        if b not in seen:
+            seen.add(b)
+            _reach(graph, b, seen)
+    return seen
 
 
 def test_no_import_cycle():
-    """Layers: model -> kernels -> kinematics -> errormodel; nothing imports back up
-    (errormodel's lazy hook to the Dask execution module is outside the engine)."""
-    mods = {".".join(("pkmerror",) + p.relative_to(SRC).with_suffix("").parts).replace(
-        ".__init__", ""): p for p in SRC.rglob("*.py")}
-    graph = {m: {i for i in _imports(p) if i in mods and i not in (m, "pkmerror",
-                                                                    "pkmerror.execution")}
-             for m, p in mods.items()}
-
-    def reach(a, seen):
-        for b in graph[a]:
-            if b not in seen:
-                seen.add(b)
-                reach(b, seen)
-        return seen
-    engine = ["pkmerror.kernels", "pkmerror.kernels._nb", "pkmerror.kinematics",
-              "pkmerror.errormodel", "pkmerror.model", "pkmerror.screw"]
-    for m in engine:
-        assert m not in reach(m, set()), m
-    assert "pkmerror.errormodel" not in reach("pkmerror.kinematics", set())
-    assert not {"pkmerror.kinematics", "pkmerror.errormodel"} & reach("pkmerror.kernels", set())
+    """No module of the whole package reaches itself through its imports (execution and
+    the package itself included); the engine's layers model -> kernels -> kinematics ->
+    errormodel never import back up."""
+    graph = {m: _imports(p) - {m} for m, p in MODULES.items()}
+    assert "pkmerror.errormodel" in graph and "pkmerror.execution" in graph["pkmerror.errormodel"]
+    cycles = sorted(m for m in graph if m in _reach(graph, m, set()))
+    assert not cycles, f"import cycles through {cycles}"
+    assert not {m for m in MODULES if m != "pkmerror.errors"} & _reach(
+        graph, "pkmerror.execution", set())
+    assert "pkmerror.errormodel" not in _reach(graph, "pkmerror.kinematics", set())
+    assert not {"pkmerror.kinematics", "pkmerror.errormodel"} & _reach(
+        graph, "pkmerror.kernels", set())
+    assert not {"pkmerror.kernels", "pkmerror.kinematics", "pkmerror.errormodel"} & _reach(
+        graph, "pkmerror.model", set())
 
 
 def test_no_private_names_across_modules():

@@ -131,6 +131,23 @@ def test_hat_vee_inverse_and_cross(shape):
     np.testing.assert_allclose(sc.hat(mv(R, w)), R @ K @ np.swapaxes(R, -1, -2), atol=ATOL)
 
 
+def test_pose_difference_recovers_a_known_offset():
+    """Ta = (exp(hat w) R_b, p_b + d): pose_difference(Ta, Tb) = (d, w), |w| < pi, with the
+    exponential by scipy's expm of the written-out skew matrix; broadcast over a batch."""
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        w, d = rand_rotvec(rng), rng.normal(scale=50, size=3)
+        K = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+        Rb = scipy.linalg.expm(np.array([[0, -1, 2], [1, 0, -3], [-2, 3, 0]]) * rng.normal())
+        pb = rng.normal(scale=300, size=3)
+        Tb, Ta = np.eye(4), np.eye(4)
+        Tb[:3, :3], Tb[:3, 3] = Rb, pb
+        Ta[:3, :3], Ta[:3, 3] = scipy.linalg.expm(K) @ Rb, pb + d
+        np.testing.assert_allclose(sc.pose_difference(Ta, Tb), np.r_[d, w], atol=1e-9)
+    batch = sc.pose_difference(np.stack([Ta, Tb]), np.stack([Tb, Tb]))
+    np.testing.assert_allclose(batch, [np.r_[d, w], np.zeros(6)], atol=1e-9)
+
+
 def test_hat_accepts_lists():
     np.testing.assert_allclose(sc.hat([0, 0, 1]) @ [1, 0, 0], [0.0, 1.0, 0.0])
     np.testing.assert_allclose(sc.hat([1.0, 2.0, 3.0]), [[0, -3, 2], [3, 0, -1], [-2, 1, 0]])

@@ -11,7 +11,8 @@ from .model import Model, load_model, loads_model
 from .kinematics import (forward_kinematics, inverse_kinematics, pose_error, solve_fk,
                          solve_ik, task_pose)
 from .errormodel import emjm, emjm_full, emjm_implicit
-from . import sanity  # noqa: F401  (registers the J_x-rank-at-home check run on every load)
+from . import model, sanity
+model.set_load_checks(sanity.check_home_rank)    # the J_x rank at home, on every load
 # bound eagerly: a lazy name would be shadowed by the submodule of the same name once any
 # import of pkmerror.sensitivity (e.g. by the accuracy module) sets the package attribute
 from .sensitivity import sensitivity

@@ -22,6 +22,7 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from .errors import InputError
+from .model import DEFAULT_TOLERANCES, default_tolerances
 from .sensitivity import (
     ANGLE,
     LABELS,
@@ -37,8 +38,8 @@ MC_QUANTITIES = ("dp_norm_max", "dp_norm_mean", "dth_norm_max", "dth_norm_mean")
 MC_STATS = ("mean", "p5", "p50", "p95")
 
 #: The seed's baseline: +0.1 deg for angle errors (rad), +0.1 mm for length errors.
-BASELINE_ANGLE = 0.1 * math.pi / 180.0
-BASELINE_LENGTH = 0.1
+BASELINE_ANGLE = DEFAULT_TOLERANCES["angle"]        # the default tolerances, one source
+BASELINE_LENGTH = DEFAULT_TOLERANCES["length"]
 
 # Bound the (draws, poses, 6) Monte Carlo block so memory stays flat for big sweeps.
 _MC_CHUNK_ELEMENTS = 4_000_000
@@ -78,7 +79,7 @@ def baseline_values(error_names, error_kinds, values=None) -> np.ndarray:
     """
     names = tuple(error_names)
     kinds = _check_kinds(error_kinds, len(names))
-    dg = np.where(kinds == ANGLE, BASELINE_ANGLE, BASELINE_LENGTH).astype(float)
+    dg = default_tolerances(kinds)
     if values is None:
         return dg
     if isinstance(values, Mapping):

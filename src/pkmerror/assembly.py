@@ -100,8 +100,7 @@ def virtual_assembly(m: Model, errors, pose=None) -> AssemblyResult:
     ik = kin.solve_ik(m, X[None])
     fk = kin.solve_fk(m, ik.q[:, list(m.actuated)], g, start=ik)
     Tn, Ta = ik.T_ee[0], fk.T_ee[0]
-    dp = Ta[:3, 3] - Tn[:3, 3]
-    dth = screw.log_so3(Ta[:3, :3] @ Tn[:3, :3].T)
+    dX = screw.pose_difference(Ta, Tn)
     lin = emjm(m, X[None], ik=ik)[0] @ g
     points = {}
     pts = m.points or {"O'": np.zeros(3)}
@@ -112,7 +111,7 @@ def virtual_assembly(m: Model, errors, pose=None) -> AssemblyResult:
         pl = pn + lin[:3] + np.cross(lin[3:], pn - Tn[:3, 3])
         points[name] = (pn, pa, pl)
     return AssemblyResult(m, X, g, Tn, Ta, ik.q[0], fk.q[0], float(fk.residual[0]),
-                          np.concatenate([dp, dth]), lin, points)
+                          dX, lin, points)
 
 
 def mechanism_scene(m: Model, T_ee, q, errors=None, color=(200, 40, 40, 255), scene=None,

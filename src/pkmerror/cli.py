@@ -601,9 +601,9 @@ def emjm_cmd(model: str = MODEL_ARG,
                 xv[:] = X
                 cv = f.create_variable("cond", ("pose",), dtype="f8")
                 task = prog.add_task(f"EMJM of {m.name}", total=N)
-                for s0, Jc, c in execution.emjm_chunks(m, X, chunk=blk, client=client,
-                                                       workers=workers, on_singular="flag",
-                                                       dtype="f4" if float32 else None):
+                for s0, Jc, c in errormodel.emjm_chunks(m, X, chunk=blk, client=client,
+                                                        workers=workers, on_singular="flag",
+                                                        dtype="f4" if float32 else None):
                     Xc = X[s0:s0 + blk]
                     J[s0:s0 + len(Xc)] = Jc
                     cv[s0:s0 + len(Xc)] = c

@@ -26,12 +26,12 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import kernels
+from . import execution, kernels
 from . import kinematics as kin
 from .errors import InputError, SingularPoseError, UnreachablePoseError
 from .model import Model
 
-__all__ = ["emjm", "emjm_full", "emjm_implicit", "EMJMResult", "limb_equations",
+__all__ = ["emjm", "emjm_chunks", "emjm_full", "emjm_implicit", "EMJMResult", "limb_equations",
            "SINGULAR_COND"]
 
 SINGULAR_COND = 1e8   # condition number of the dimensionless J_x beyond which a pose is singular
@@ -200,10 +200,10 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
     returned; ``client``: a Dask client to compute the blocks on (``pkmerror.execution``).
     """
     if client is not None:
-        from .execution import emjm_on_client
-        return emjm_on_client(m, X, client=client, route=route, ik=ik, chunk=chunk,
-                              on_singular=on_singular, return_cond=return_cond,
-                              workers=workers, out=out)
+        return execution.pose_on_client(emjm, m, X, client=client, item_shape=(6, m.n_errors),
+                                        route=route, ik=ik, chunk=chunk, out=out,
+                                        on_singular=on_singular, return_cond=return_cond,
+                                        workers=workers)
     X, ik = (X.X, X) if isinstance(X, kin.Configuration) else (X, ik)
     Xf, shape = kin.as_batch(X, len(m.task_names), "X")
     N, n = Xf.shape[0], m.n_errors
@@ -245,6 +245,15 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
         J[sing] = np.nan
     J = out if out is not None else J.reshape(shape + (6, n))
     return (J, cond.reshape(shape)) if return_cond else J
+
+
+def emjm_chunks(m: Model, X, *, chunk: int, client=None, workers: int = 1, ik=None,
+                dtype=None, **kw):
+    """Yield ``(start, J, cond)`` over the chunks of a flat pose batch X (N, n_task), in
+    order: ``emjm(m, X[start:start+chunk], ik=<those poses>, return_cond=True, **kw)``, J
+    cast to ``dtype``; on the workers of ``client`` if given (``execution.pose_chunks``)."""
+    return execution.pose_chunks(emjm, m, X, chunk=chunk, client=client, workers=workers,
+                                 ik=ik, dtype=dtype, **kw)
 
 
 def _projector(m: Model, Xc, ikc, Jc, exact: bool):

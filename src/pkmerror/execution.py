@@ -10,8 +10,10 @@ independently, so a big sample can be cut into chunks and the chunks computed an
   and results come back in order as they finish, so a caller can stream them into a file
   with memory bounded by the window, not by the sample.
 - :func:`map_items` is the same over any list of work items (one design of a sweep each).
-- :func:`emjm_chunks` / :func:`emjm_on_client`: the EMJM over chunks, for
-  ``pkmerror emjm --scheduler`` and ``pe.emjm(m, X, client=...)``.
+- :func:`pose_chunks` / :func:`pose_on_client`: a pose function (one that takes
+  ``ik=`` and ``return_cond=``) over chunks; ``errormodel.emjm`` passes itself, for
+  ``pkmerror emjm --scheduler`` and ``pe.emjm(m, X, client=...)``. This module imports
+  no layer above it.
 - :func:`get_client` turns ``--scheduler ADDRESS|local`` into a client (context manager;
   a LocalCluster it starts is closed on exit).
 
@@ -25,6 +27,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 import logging
 import numbers
 import os
@@ -36,7 +39,7 @@ import numpy as np
 
 from .errors import InputError, PkmError
 
-__all__ = ["map_items", "map_chunks", "emjm_chunks", "emjm_on_client", "get_client",
+__all__ = ["map_items", "map_chunks", "pose_chunks", "pose_on_client", "get_client",
            "n_workers", "check_chunk"]
 
 
@@ -231,22 +234,23 @@ def _ik_pieces(ik, N: int, chunk: int) -> list:
     return [_slice(ik, a, min(N, a + chunk), N) for a in range(0, N, chunk)]
 
 
-def _emjm_piece(m, piece, dtype=None, **kw):
-    from .errormodel import emjm
+def _pose_piece(fn, m, piece, dtype=None, **kw):
     Xc, ikc = piece
-    J, cond = emjm(m, Xc, ik=ikc, return_cond=True, **kw)
-    return (J if dtype is None else J.astype(dtype)), cond
+    V, cond = fn(m, Xc, ik=ikc, return_cond=True, **kw)
+    return (V if dtype is None else V.astype(dtype)), cond
 
 
-def emjm_chunks(m, X, *, chunk: int, client=None, workers: int = 1, ik=None, dtype=None,
-                **kw) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
-    """Yield ``(start, J, cond)`` for the chunks of a flat pose batch ``X`` (N, n_task), in
-    order: ``errormodel.emjm(m, X[start:start+chunk], ik=<those poses of ik>,
-    return_cond=True, **kw)``, J cast to ``dtype`` where computed (float32 halves what a
-    cluster sends back).
+def pose_chunks(fn: Callable, m, X, *, chunk: int, client=None, workers: int = 1, ik=None,
+                dtype=None, **kw) -> Iterator[tuple[int, np.ndarray, np.ndarray]]:
+    """Yield ``(start, V, cond)`` for the chunks of a flat pose batch ``X`` (N, n_task), in
+    order, for a pose function ``fn(m, X, ik=..., return_cond=True, **kw) -> (V, cond)``
+    (e.g. ``errormodel.emjm``, which passes itself): ``fn(m, X[start:start+chunk],
+    ik=<those poses of ik>, return_cond=True, **kw)``, V cast to ``dtype`` where computed
+    (float32 halves what a cluster sends back). ``fn`` must be importable by name (a
+    module-level function) to run on a cluster.
 
-    Without a client each chunk runs here with emjm's own ``workers`` processes; with one,
-    the chunks run on the cluster (the model sent once) and stream back in order.
+    Without a client each chunk runs here with fn's own ``workers`` threads; with one, the
+    chunks run on the cluster (the model sent once) and stream back in order.
     """
     chunk = check_chunk(chunk)
     kw["dtype"] = dtype
@@ -257,9 +261,10 @@ def emjm_chunks(m, X, *, chunk: int, client=None, workers: int = 1, ik=None, dty
         kw["workers"] = workers
     else:
         kw.pop("workers", None)      # one task per chunk; the cluster is the parallelism
-    for a, (J, cond) in map_chunks(_emjm_piece, _Chunks(pieces, chunk, N), chunk,
-                                   client=client, shared=(m,), kwargs=kw):
-        yield a, J, cond
+    for a, (V, cond) in map_chunks(functools.partial(_pose_piece, fn),
+                                   _Chunks(pieces, chunk, N), chunk, client=client,
+                                   shared=(m,), kwargs=kw):
+        yield a, V, cond
 
 
 class _Chunks:
@@ -276,12 +281,12 @@ class _Chunks:
         return self.pieces[s.start // self.chunk]
 
 
-def emjm_on_client(m, X, *, client, chunk: int = 20000, ik=None, out=None,
-                   return_cond: bool = False, **kw):
-    """``errormodel.emjm(m, X, client=client, ...)``: the EMJM of X (..., n_task) computed
-    in chunks of ``chunk`` poses on the workers of ``client``; the same shapes and options
-    as :func:`pkmerror.errormodel.emjm` (``out`` is filled here as the chunks arrive).
-    Each chunk equals serial ``emjm`` of that chunk."""
+def pose_on_client(fn: Callable, m, X, *, client, item_shape: tuple, chunk: int = 20000,
+                   ik=None, out=None, return_cond: bool = False, **kw):
+    """``fn(m, X, ...)`` of X (..., n_task) computed in chunks of ``chunk`` poses on the
+    workers of ``client`` (:func:`pose_chunks`): V (..., *item_shape) and, with
+    ``return_cond``, cond (...); ``out``: a C-contiguous array of V's shape, filled here as
+    the chunks arrive. Each chunk equals serial ``fn`` of that chunk."""
     k = len(m.task_names)
     X = np.asarray(X, dtype=float)
     if X.ndim == 0 or X.shape[-1] != k:
@@ -289,20 +294,21 @@ def emjm_on_client(m, X, *, client, chunk: int = 20000, ik=None, out=None,
                          f"({', '.join(m.task_names)}), got shape {X.shape}")
     shape = X.shape[:-1]
     Xf = X.reshape(-1, k)
-    N, n = Xf.shape[0], m.n_errors
+    N, size = Xf.shape[0], int(np.prod(item_shape))
     if out is not None:
-        J = out.reshape(N, 6, n) if out.size == N * 6 * n else None
-        if J is None or not np.shares_memory(J, out):
-            raise InputError(f"out must have shape (..., 6, {n}) with the poses of X ({N}), "
+        V = out.reshape((N,) + tuple(item_shape)) if out.size == N * size else None
+        if V is None or not np.shares_memory(V, out):
+            dims = ", ".join(str(d) for d in item_shape)
+            raise InputError(f"out must have shape (..., {dims}) with the poses of X ({N}), "
                              f"contiguous; got {out.shape}")
     else:
-        J = np.empty((N, 6, n))
+        V = np.empty((N,) + tuple(item_shape))
     cond = np.empty(N)
-    for a, Jc, cc in emjm_chunks(m, Xf, chunk=chunk, client=client, ik=ik, **kw):
-        J[a:a + len(cc)] = Jc
+    for a, Vc, cc in pose_chunks(fn, m, Xf, chunk=chunk, client=client, ik=ik, **kw):
+        V[a:a + len(cc)] = Vc
         cond[a:a + len(cc)] = cc
-    J = out if out is not None else J.reshape(shape + (6, n))
-    return (J, cond.reshape(shape)) if return_cond else J
+    V = out if out is not None else V.reshape(shape + tuple(item_shape))
+    return (V, cond.reshape(shape)) if return_cond else V
 
 
 # --------------------------------------------------------------------------- clients

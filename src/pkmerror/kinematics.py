@@ -559,6 +559,4 @@ def pose_error(m: Model, X, errors, ik: IKSolution | None = None) -> np.ndarray:
     ik = solve_ik(m, Xf) if ik is None else ik
     g = m.error_vector(errors)
     fk = solve_fk(m, ik.q[:, list(m.actuated)], g, start=ik)
-    Tn, Ta = ik.T_ee, fk.T_ee
-    dth = screw.log_so3(Ta[:, :3, :3] @ np.swapaxes(Tn[:, :3, :3], -1, -2))
-    return np.concatenate([Ta[:, :3, 3] - Tn[:, :3, 3], dth], axis=-1).reshape(shape + (6,))
+    return screw.pose_difference(fk.T_ee, ik.T_ee).reshape(shape + (6,))

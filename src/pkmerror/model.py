@@ -238,7 +238,7 @@ class Model:
     def __post_init__(self):
         # every model has its tolerances (mm / rad), the defaults where the file gives none
         if self.tolerances is None:
-            object.__setattr__(self, "tolerances", _default_tolerances(self.error_kinds))
+            object.__setattr__(self, "tolerances", default_tolerances(self.error_kinds))
 
     @property
     def error_names(self) -> tuple[str, ...]:
@@ -645,20 +645,21 @@ def _expand_patterns(limb_defs: list, params: dict) -> list:
 
 
 # --------------------------------------------------------------------------- tolerances
-# mm, rad: the analyses' defaults (sensitivity.DEFAULT_TOLERANCE, a layer below; the
-# tests check the two agree)
-_DEFAULT_TOL = {"length": 0.1, "angle": math.radians(0.1)}
+#: mm, rad: the tolerance of an error the model file gives none for (0.1 mm, 0.1 deg);
+#: the one source of the defaults of the model, the analyses and the allocation
+DEFAULT_TOLERANCES = {"length": 0.1, "angle": math.radians(0.1)}
 
 
-def _default_tolerances(kinds) -> np.ndarray:
-    return np.array([_DEFAULT_TOL[k] for k in kinds], dtype=float)
+def default_tolerances(kinds) -> np.ndarray:
+    """The default tolerances (n,) of errors of these kinds ("length" / "angle"), mm / rad."""
+    return np.array([DEFAULT_TOLERANCES[k] for k in kinds], dtype=float)
 
 
 def _tolerance_table(table, names, kinds, strict: bool) -> np.ndarray:
     """``[tolerances]``: error name or glob -> value (mm for lengths, deg for angles), in
     file order (a later entry overrides an earlier one). Returns mm / rad per error.
     ``strict``: an entry that matches no error is refused (the named set)."""
-    tol = _default_tolerances(kinds)
+    tol = default_tolerances(kinds)
     if table is None:
         return tol
     if not isinstance(table, dict):
@@ -680,10 +681,15 @@ def _tolerance_table(table, names, kinds, strict: bool) -> np.ndarray:
     return tol
 
 
-#: Checks run on every loaded model after the actuator count (``check=True``). Layers
-#: below the model cannot be imported here (they import this module), so the error model
-#: registers its rank-at-home check itself (:func:`pkmerror.errormodel.check_home_rank`).
+#: Checks run on every loaded model after the actuator count (``check=True``). The
+#: layers above the model cannot be imported here (they import this module): the package
+#: sets them by a plain call, ``set_load_checks(sanity.check_home_rank)`` in __init__.
 LOAD_CHECKS: list[Callable[["Model"], None]] = []
+
+
+def set_load_checks(*checks: Callable[["Model"], None]) -> None:
+    """The checks every load runs after the actuator count (replacing any before)."""
+    LOAD_CHECKS[:] = checks
 
 
 def _check_dof(m: "Model") -> None:

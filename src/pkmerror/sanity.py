@@ -2,8 +2,9 @@
 
 :func:`pkmerror.model.load_model` checks the actuator count against the task degrees of
 freedom itself; the rank of J_x at home needs the home assembly and the wrench rows of the
-error model, which sit in layers below the model. This module registers that check in
-``model.LOAD_CHECKS`` when the package is imported, so the import graph stays one-way.
+error model, which sit in layers above the model. The package's __init__ hands that check
+to the loader by a plain call (``model.set_load_checks(check_home_rank)``); importing this
+module registers nothing, and the import graph stays one-way.
 """
 from __future__ import annotations
 
@@ -41,7 +42,3 @@ def check_home_rank(m: model.Model) -> None:
                          f"number {res.cond[0]:.3g}; {m.n_actuators} actuators for {n_task} "
                          f"task degrees of freedom): the home pose is singular or the "
                          f"constraints leave the EE free")
-
-
-if check_home_rank not in model.LOAD_CHECKS:
-    model.LOAD_CHECKS.append(check_home_rank)

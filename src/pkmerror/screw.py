@@ -20,7 +20,7 @@ __all__ = [
     "hat", "vee", "rotx", "roty", "rotz", "rot_axis", "exp_so3", "log_so3",
     "twist_hat", "twist_vee", "exp_se3", "log_se3", "make_transform", "inv_transform",
     "adjoint", "coadjoint", "move_twist", "reciprocal", "reciprocal_complement",
-    "unit_twist", "compose",
+    "unit_twist", "compose", "pose_difference",
 ]
 
 _EPS = 1e-12
@@ -131,6 +131,15 @@ def log_so3(R: np.ndarray) -> np.ndarray:
         sgn = np.where(sgn == 0, 1.0, sgn)
         w = np.where(near_pi[..., None], (sgn * th_)[..., None] * a, w)
     return w
+
+
+def pose_difference(Ta: np.ndarray, Tb: np.ndarray) -> np.ndarray:
+    """The pose error (..., 6) of Ta relative to Tb (..., 4, 4): (dp, dtheta) = (p_a - p_b,
+    log(R_a R_b^T)), mm and rad in the base axes (the library's one definition)."""
+    Ta, Tb = np.asarray(Ta, dtype=float), np.asarray(Tb, dtype=float)
+    dp = Ta[..., :3, 3] - Tb[..., :3, 3]
+    dth = log_so3(Ta[..., :3, :3] @ np.swapaxes(Tb[..., :3, :3], -1, -2))
+    return np.concatenate([dp, dth], axis=-1)
 
 
 def make_transform(R: np.ndarray, p: np.ndarray) -> np.ndarray:

@@ -26,6 +26,7 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from .errors import InputError, PkmError
+from .model import DEFAULT_TOLERANCES, default_tolerances
 
 ANGLE, LENGTH = "angle", "length"
 GROUPS = (ANGLE, LENGTH)
@@ -36,7 +37,7 @@ COMPONENTS = ("dp_x", "dp_y", "dp_z", "dth_x", "dth_y", "dth_z")
 LABELS = ("vital", "trivial", "")
 
 #: Default tolerances: 0.1 mm for length errors, 0.1 deg (in rad) for angle errors.
-DEFAULT_TOLERANCE = {LENGTH: 0.1, ANGLE: math.radians(0.1)}
+DEFAULT_TOLERANCE = DEFAULT_TOLERANCES      # the model's (0.1 mm, 0.1 deg), one source
 
 #: |e(x)| below this fraction of sum_i |J_o,i(x)| makes a seed panel degenerate at x: the
 #: unit errors cancel, so LSI = J.e/|e|^2 would be noise divided by noise.
@@ -120,7 +121,7 @@ def resolve_tolerances(error_names, error_kinds, tolerances=None) -> np.ndarray:
     """
     names = tuple(error_names)
     kinds = _check_kinds(error_kinds, len(names))
-    sigma = np.array([DEFAULT_TOLERANCE[k] for k in kinds], dtype=float)
+    sigma = default_tolerances(kinds)
     if tolerances is None:
         return sigma
     if isinstance(tolerances, Mapping):

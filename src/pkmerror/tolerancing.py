@@ -115,12 +115,9 @@ def _blas1(fn):
 
 # --------------------------------------------------------------------------- inputs
 def reference_tolerances(m) -> np.ndarray:
-    """t_ref (n,): the model's reference tolerances (``m.tolerances``, model units) or, for a
-    model without them, 0.1 mm for length errors and 0.1 deg (in rad) for angle errors."""
-    ref = getattr(m, "tolerances", None)
-    if ref is None:
-        return np.array([0.1 if k == "length" else math.radians(0.1) for k in m.error_kinds])
-    ref = np.asarray(ref, dtype=float).reshape(-1)
+    """t_ref (n,): the model's reference tolerances (``m.tolerances``, model units; every
+    model has them: its file's, else ``model.DEFAULT_TOLERANCES``)."""
+    ref = np.asarray(m.tolerances, dtype=float).reshape(-1)
     if ref.shape != (m.n_errors,):
         raise InputError(f"model {m.name!r}: expected {m.n_errors} reference tolerances, "
                          f"got {ref.size}")
@@ -443,10 +440,9 @@ def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=N
     G = (xi * np.asarray(tolerances, dtype=float)).reshape(K * D, n)
     fk = kin.solve_fk(m, start.q[:, list(m.actuated)], G, start=start, tol=_FK_TOL,
                       raise_on_fail=False)
-    Tn, Ta = start.T_ee, fk.T_ee
-    dp = np.linalg.norm(Ta[:, :3, 3] - Tn[:, :3, 3], axis=-1).reshape(K, D)
-    dth = np.linalg.norm(screw.log_so3(Ta[:, :3, :3] @ np.swapaxes(Tn[:, :3, :3], -1, -2)),
-                         axis=-1).reshape(K, D)
+    dX = screw.pose_difference(fk.T_ee, start.T_ee)
+    dp = np.linalg.norm(dX[:, :3], axis=-1).reshape(K, D)
+    dth = np.linalg.norm(dX[:, 3:], axis=-1).reshape(K, D)
     ok = fk.converged.reshape(K, D)
     dp[~ok] = np.inf
     dth[~ok] = np.inf

@@ -40,10 +40,7 @@ def finite_difference_emjm(m: Model, X, h_length: float = 1e-2, h_angle: float =
     if np.any(fk.residual > 1e-10):     # 1e-12 can sit below rounding: 1e-10 is accepted
         raise ConvergenceError(f"{m.name}: exact FK failed in the finite-difference "
                                f"validator (residual {fk.residual.max():.3g} mm)")
-    Tn = start.T_ee
-    dp = fk.T_ee[:, :3, 3] - Tn[:, :3, 3]
-    dth = screw.log_so3(fk.T_ee[:, :3, :3] @ np.swapaxes(Tn[:, :3, :3], -1, -2))
-    d = np.concatenate([dp, dth], axis=-1).reshape(N, 2, n, 6)
+    d = screw.pose_difference(fk.T_ee, start.T_ee).reshape(N, 2, n, 6)
     J = (d[:, 0] - d[:, 1]) / (2 * h[None, :, None])
     return np.swapaxes(J, -1, -2).reshape(shape + (6, n))
 
