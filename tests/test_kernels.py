@@ -209,7 +209,51 @@ def test_no_import_cycle():
         graph, "pkmerror.model", set())
 
 
+#: private names a module still takes from another, pending their owner's switch (each
+#: entry names its file and replacement; the list only shrinks)
+PENDING_PRIVATE = {
+    # cli_calibrate.py (the calibration branch's): to cli_common.fail / parse_tolerances
+    "pkmerror.cli_calibrate": {"pkmerror.cli._fail", "pkmerror.cli._tolerances"},
+}
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+def _private_uses(name: str, path: Path, text: str | None = None) -> set[str]:
+    """Private names (``_x``, not dunders) of other pkmerror modules that a module imports
+    (``from m import _x``, a private module of another package) or reads (``m._x`` on a
+    module it imported); a package may import its own private submodules."""
+    pkg = ["pkmerror"] + list(path.relative_to(SRC).parent.parts)
+    tree = ast.parse(path.read_text() if text is None else text)
+    modules, out = {}, set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            base = pkg[:len(pkg) - node.level + 1] if node.level else []
+            mod = ".".join(base + ([node.module] if node.module else []))
+            for a in node.names if mod in MODULES else ():
+                full = mod + "." + a.name
+                if full in MODULES:
+                    modules[a.asname or a.name] = full
+                if _private(a.name) and mod != name:
+                    out.add(full)
+        elif isinstance(node, ast.Import):
+            modules.update({a.asname or a.name: a.name for a in node.names if a.name in MODULES})
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                and modules.get(node.value.id, name) != name and _private(node.attr)):
+            out.add(f"{modules[node.value.id]}.{node.attr}")
+    return out
+
+
 def test_no_private_names_across_modules():
-    alias = re.compile(r"\b(kin|kinematics|em|errormodel|kernels|_nb)\.(_[a-z]\w*)")
-    for p in SRC.rglob("*.py"):
-        assert not alias.findall(p.read_text()), (p.name, alias.findall(p.read_text()))
+    """Over the whole package: no module uses another's private names."""
+    found = {m: _private_uses(m, p) - PENDING_PRIVATE.get(m, set()) for m, p in MODULES.items()}
+    assert not {m: u for m, u in found.items() if u}
+    # the check sees both forms (a module that did either would be caught)
+    probe = SRC / "kinematics.py"
+    assert "pkmerror.sensitivity._x" in _private_uses(
+        "pkmerror.cli", probe, "from .sensitivity import _x\n")
+    assert "pkmerror.kinematics._home" in _private_uses(
+        "pkmerror.cli", probe, "from . import kinematics as kin\nkin._home(m)\n")

@@ -570,3 +570,23 @@ def test_fivebar_hooks(fivebar_text, monkeypatch):
 @pytest.fixture(scope="module")
 def fivebar_text(fivebar_path):
     return fivebar_path.read_text()
+
+
+# --------------------------------------------------------------------------- caches
+def test_per_model_caches_are_keyed_by_what_they_read(pkmt5):
+    """Two loads of one machine share the warm grid (the fingerprint, not the object); a
+    copy with another task box gets its own grid, spanning that box; the same geometry
+    with its errors in another order gets its own error layout."""
+    import dataclasses
+
+    again = pkmerror.load_model("pkmt5")
+    assert again is not pkmt5 and kin.warm_start(again) is kin.warm_start(pkmt5)
+    hi = pkmt5.workspace_upper.copy()
+    hi[0] -= 0.5 * (hi[0] - pkmt5.workspace_lower[0])
+    narrow = dataclasses.replace(pkmt5, workspace_upper=hi)
+    assert narrow.fingerprint == pkmt5.fingerprint
+    W = kin.warm_start(narrow)
+    assert W is not kin.warm_start(pkmt5)
+    np.testing.assert_allclose(W.X.max(axis=0), hi)
+    rev = dataclasses.replace(pkmt5, errors=tuple(reversed(pkmt5.errors)))
+    assert kin.layout_key(rev) != kin.layout_key(pkmt5)

@@ -26,8 +26,8 @@ from .model import DEFAULT_TOLERANCES, default_tolerances
 from .sensitivity import (
     ANGLE,
     LABELS,
-    _check_kinds,
-    _evaluate,
+    check_kinds,
+    evaluate_sample,
     model_tolerances,
 )
 
@@ -78,7 +78,7 @@ def baseline_values(error_names, error_kinds, values=None) -> np.ndarray:
     finite) or a sequence of n_errors values. Unknown names raise InputError naming them.
     """
     names = tuple(error_names)
-    kinds = _check_kinds(error_kinds, len(names))
+    kinds = check_kinds(error_kinds, len(names))
     dg = default_tolerances(kinds)
     if values is None:
         return dg
@@ -221,7 +221,7 @@ def accuracy_design(
     import xarray as xr
 
     names = tuple(m.error_names)
-    kinds = _check_kinds(m.error_kinds, len(names))
+    kinds = check_kinds(m.error_kinds, len(names))
     lab = resolve_labels(names, labels)
     sigma = model_tolerances(m, tolerances)
     # the seed's convention: every error at +its tolerance, unless values are given
@@ -231,7 +231,7 @@ def accuracy_design(
         raise InputError(f"monte_carlo must be an integer >= 0, got {monte_carlo!r}")
     K = int(monte_carlo)
 
-    X, J, source = _evaluate(m, X, J, n_samples, seed, sampler, jacobian)
+    X, J, source = evaluate_sample(m, X, J, n_samples, seed, sampler, jacobian)
     N = J.shape[0]
 
     scale = np.ones((len(SCENARIOS), len(names)))

@@ -4,11 +4,12 @@ The only layer (with :mod:`pkmerror.report`) that prints or touches files.
 
 Output rules, for every command (including those of the ``cli_*.py`` modules):
 
-- a user error is one plain line ``error: ...`` on stderr and exit code 2 (:func:`_fail`);
+- a user error is one plain line ``error: ...`` on stderr and exit code 2
+  (:func:`pkmerror.cli_common.fail`);
   click's own usage errors (a non-integer ``--samples``...) follow the same form;
 - nothing printed depends on the terminal width: help is plain click text, Rich markup
   and emoji codes are never interpreted (``console`` has them off), and when stdout is not
-  a terminal tables are printed at their natural width (:func:`_print_table`);
+  a terminal tables are printed at their natural width (``cli_common.print_table``);
 - the progress bar goes to stderr and only when stderr is a terminal.
 """
 from __future__ import annotations
@@ -20,8 +21,6 @@ from typing import List, Optional
 
 import numpy as np
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 from typer.core import TyperGroup
 
@@ -33,6 +32,9 @@ except ImportError:                # pragma: no cover - older typer uses click i
     from click.exceptions import Abort as _Abort
 
 from . import __version__, errormodel, execution, kinematics, validation
+# the helpers every command module shares, public in cli_common (local names kept here)
+from .cli_common import (console, fail as _fail, parse_tolerances as _tolerances,
+                         print_table as _print_table, progress as _progress)
 from .errors import InputError, PkmError
 from .model import load_model
 
@@ -90,57 +92,7 @@ def _main_options(version: bool = typer.Option(False, "--version", callback=_ver
     pass
 
 
-# no markup, no emoji codes, no highlighting: user text (paths, names) prints as it is
-console = Console(soft_wrap=True, markup=False, emoji=False, highlight=False)
-err_console = Console(stderr=True, markup=False, emoji=False, highlight=False)
-
 MODEL_HELP = "built-in model name (pkmt5, prs3, ...) or path of a model file (.toml)"
-
-
-def _fail(exc: Exception) -> None:
-    """A user error: one plain-text line on stderr (never Rich markup, never wrapped), exit 2."""
-    msg = " ".join(str(exc).split())
-    sys.stderr.write(f"error: {msg}\n")
-    sys.stderr.flush()
-    raise typer.Exit(code=2)
-
-
-def _isatty(stream) -> bool:
-    """Whether ``stream`` really is a terminal. Rich's ``is_terminal`` also says yes under
-    FORCE_COLOR; the layout (progress bar, table width) follows the real file instead."""
-    try:
-        return bool(stream.isatty())
-    except (AttributeError, ValueError, OSError):
-        return False
-
-
-def _progress() -> Progress:
-    """A progress bar on stderr; silent (disabled) when stderr is not a terminal, so that
-    logs and captured output hold no bar fragments."""
-    return Progress(TextColumn("{task.description}"), BarColumn(),
-                    TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
-                    console=err_console, transient=False,
-                    disable=not _isatty(sys.stderr))
-
-
-def _print_table(t: Table) -> None:
-    """Print a table; when stdout is not a terminal, at its natural width (never wrapped
-    nor cropped whatever COLUMNS says), so that piped output can be read by a program."""
-    if _isatty(console.file):
-        console.print(t)
-        return
-    from rich.cells import cell_len
-    from rich.measure import Measurement
-    title = cell_len(str(t.title)) if t.title else 0
-    t.min_width = max(t.min_width or 0, title)
-    wide = console.options.update_width(1 << 16)
-    width = max(Measurement.get(console, wide, t).maximum, title)
-    saved = console.width
-    console.width = width
-    try:
-        console.print(t)
-    finally:
-        console.width = saved
 
 
 def _at_least(option: str, value, low) -> None:
@@ -614,26 +566,6 @@ def emjm_cmd(model: str = MODEL_ARG,
         _fail(exc)
     console.print(f"{out}: J ({N} poses x 6 x {n}, {'float32' if float32 else 'float64'}), "
                   f"{singular} singular pose(s) flagged")
-
-
-def _tolerances(m, items: List[str]):
-    """--tolerance NAME=VALUE items -> {name: sigma in mm / rad}, or None for the defaults."""
-    from .sensitivity import resolve_tolerances
-    if not items:
-        return None
-    tol = {}
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise PkmError(f"--tolerance {item!r}: expected NAME=VALUE, e.g. L2.rail.ry=0.05")
-        i = m.error_index(name.strip())
-        try:
-            v = float(value)
-        except ValueError:
-            raise PkmError(f"--tolerance {item!r}: {value!r} is not a number") from None
-        tol[name.strip()] = np.radians(v) if m.error_kinds[i] == "angle" else v
-    resolve_tolerances(m.error_names, m.error_kinds, tol)   # negative or non-finite: refused
-    return tol
 
 
 def _summary(st) -> None:

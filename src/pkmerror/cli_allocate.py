@@ -19,7 +19,8 @@ from typing import List, Optional, Tuple
 import numpy as np
 import typer
 
-from .cli import _fail, _print_table, _progress, app, console
+from .cli import app
+from .cli_common import console, fail, print_table, progress
 from .errors import InputError, PkmError
 
 _NUM = r"([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)"
@@ -276,7 +277,7 @@ def allocate(model: str,
         if weights is not None and not weights.is_file():
             raise InputError(f"--weights {str(weights)!r}: no such file")
         outputs.check_output_dir(out, force)
-        with _progress() as prog:
+        with progress() as prog:
             task = prog.add_task("starting", total=100)
             ds = allocate_tolerances(
                 m, tp, to, confidence=confidence, distribution=distribution, cost=cost,
@@ -301,7 +302,7 @@ def allocate(model: str,
             (tmp / "summary.md").write_text(summary_markdown(ds, command))
             (tmp / "report.html").write_text(_html(ds, rows, command))
     except PkmError as exc:
-        _fail(exc)
+        fail(exc)
     _print(ds, rows, out)
 
 
@@ -313,7 +314,7 @@ def _print(ds, rows, out: Path) -> None:
     for r in rows:
         t.add_row(r["error"], f"{r['tolerance']:.4g}", r["unit"], f"{r['multiple']:.3g}",
                   f"{r['cost']:.4g}", r["bound"])
-    _print_table(t)
+    print_table(t)
     p = lambda s: console.print(s, soft_wrap=True, markup=False, highlight=False)
     for r in _scheme_rows(ds):
         p(f"{r['design']}: cost {r['cost']:.5g}, min verified fraction "

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import typer
 
-from .cli import _fail, app
+from .cli import app
+from .cli_common import fail
 from .errors import PkmError
 from .model import load_model
 
@@ -35,7 +36,7 @@ def errors_cmd(model: str):
         m = load_model(model)
         lines = error_lines(m)
     except PkmError as exc:
-        _fail(exc)
+        fail(exc)
     typer.echo("\n".join(lines))
     typer.echo(f"{m.n_errors} errors ({m.error_kinds.count('angle')} angle, "
                f"{m.error_kinds.count('length')} length) in {m.name}")

@@ -1,7 +1,8 @@
 """``pkmerror models``: the built-in machines, one plain line each."""
 from __future__ import annotations
 
-from .cli import _fail, app, console
+from .cli import app
+from .cli_common import console, fail
 from .errors import PkmError
 from .model import MACHINES, load_model
 
@@ -15,7 +16,7 @@ def models() -> None:
             m = load_model(path.stem)
             rows.append((m.name, str(len(m.task_names)), str(m.n_errors), m.title))
     except PkmError as exc:
-        _fail(exc)
+        fail(exc)
     w = max(len(r[0]) for r in rows)
     # plain lines (no table): nothing depends on the terminal width
     console.print(f"{'name':<{w}}  DoF  errors  title", soft_wrap=True, markup=False,

@@ -15,7 +15,8 @@ from typing import List, Optional
 import numpy as np
 import typer
 
-from .cli import _fail, _progress, _tolerances, app, scheduler_option, tolerance_option
+from .cli import app, scheduler_option, tolerance_option
+from .cli_common import fail, parse_tolerances, progress
 from .errors import InputError, PkmError
 from .model import load_model
 
@@ -218,10 +219,10 @@ def sweep_cmd(model: str,
                 raise InputError(f"--param {name!r} is given twice")
             params[name] = values
         sweep.design_grid(m, params)                     # unknown names: before any work
-        tolerances = _tolerances(m, tolerance)
+        tolerances = parse_tolerances(m, tolerance)
         outputs.check_output_dir(out, force)
         n_designs = int(np.prod([len(v) for v in params.values()]))
-        with execution.get_client(scheduler) as client, _progress() as prog:
+        with execution.get_client(scheduler) as client, progress() as prog:
             task = prog.add_task(f"designs of {m.name}", total=n_designs)
             ds = sweep.sweep(m, params, n_samples=samples, seed=seed,
                              monte_carlo=monte_carlo, tolerances=tolerances,
@@ -239,7 +240,7 @@ def sweep_cmd(model: str,
             _figure(ds, tmp / "worst_dp.png")
             (tmp / "summary.md").write_text(_summary(ds, rows, command))
     except PkmError as exc:
-        _fail(exc)
+        fail(exc)
     best = int(ds.attrs["best"])
     for r in rows:
         vals = ", ".join(f"{n}={r[n]}" for n in params)

@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 
@@ -53,7 +52,6 @@ class EMJMResult:
     ik: object = None
 
 
-@lru_cache(maxsize=64)
 def _limb_layout(m: Model):
     """Per limb: closure terms, passive/active joint columns and its error columns."""
     out = []
@@ -66,6 +64,9 @@ def _limb_layout(m: Model):
         errs = sorted({m.elements[e].slots[k].error for _, _, sl in closures for e, k, _ in sl})
         out.append((closures, passive, active, errs))
     return tuple(out)
+
+
+_limb_layout = kin.ModelCache(_limb_layout, kin.layout_key, maxsize=64)   # per machine
 
 
 def limb_equations(m: Model, frames, pre, ref, li: int):

@@ -14,8 +14,10 @@ Units: mm, rad. Twists are (v, w) at a reference point, in base axes.
 """
 from __future__ import annotations
 
+import functools
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 
@@ -28,7 +30,7 @@ __all__ = ["task_pose", "solve", "solve_ik", "inverse_kinematics", "solve_fk",
            "forward_kinematics", "pose_error", "element_frames", "Configuration", "IKSolution",
            "FKSolution", "check_workspace", "solve_ik_with_errors", "closure_residuals",
            "closure_terms", "closure_list", "joint_twist", "error_twist", "as_batch",
-           "warm_start", "home_configuration"]
+           "warm_start", "home_configuration", "ModelCache", "layout_key"]
 
 
 # --------------------------------------------------------------------------- helpers
@@ -275,7 +277,64 @@ class Configuration:
 IKSolution = Configuration
 
 
-@lru_cache(maxsize=64)
+# --------------------------------------------------------------------------- caches
+def layout_key(m: Model) -> tuple:
+    """What per-model work reads beyond ``m.fingerprint`` (geometry by name, in no order):
+    the order of elements and their joint indices, of errors, limbs and actuators."""
+    return (tuple((el.name, el.limb, el.joint) for el in m.elements), m.error_names,
+            tuple(lb.name for lb in m.limbs), tuple(m.actuated))
+
+
+def _home_key(m: Model) -> tuple:
+    """The layout, and the inputs of the home assembly the geometry leaves out."""
+    return layout_key(m) + (np.asarray(m.home, float).tobytes(),
+                            tuple(float(el.init) for el in m.elements),
+                            tuple(m.free_init), float(m.length_scale))
+
+
+def _grid_key(m: Model) -> tuple:
+    """The home's inputs and the task box the warm grid spans."""
+    return _home_key(m) + (np.asarray(m.workspace_lower, float).tobytes(),
+                           np.asarray(m.workspace_upper, float).tobytes())
+
+
+class ModelCache:
+    """Per-model results of ``fn(m)``, keyed by ``(m.fingerprint, *extra(m))``: what the
+    result is computed from, never ``id(m)`` (an id is reused once a model is freed), so
+    two loads of one machine share it. Least recently used out beyond ``maxsize``."""
+
+    def __init__(self, fn, extra, maxsize: int):
+        self.fn, self.extra, self.maxsize = fn, extra, int(maxsize)
+        self._store: OrderedDict = OrderedDict()
+        self._lock = threading.Lock()
+        functools.update_wrapper(self, fn)
+
+    def key(self, m: Model) -> tuple:
+        return (m.fingerprint,) + tuple(self.extra(m))
+
+    def __call__(self, m: Model):
+        k = self.key(m)
+        with self._lock:
+            if k in self._store:
+                self._store.move_to_end(k)
+                return self._store[k]
+        value = self.fn(m)              # outside the lock: it may call other caches
+        with self._lock:
+            self._store[k] = value
+            while len(self._store) > self.maxsize:
+                self._store.popitem(last=False)
+        return value
+
+    def clear(self) -> None:
+        with self._lock:
+            self._store.clear()
+
+
+def _cached(extra, maxsize: int):
+    return lambda fn: ModelCache(fn, extra, maxsize)
+
+
+@_cached(_home_key, maxsize=64)
 def _home(m: Model):
     """Solve the home pose from the model's initial joint values (cached)."""
     X, q0 = m.home[None, :], np.zeros((1, m.n_joints))
@@ -305,13 +364,14 @@ def _steps(m: Model) -> int:
     return 3 if m.task_hook is not None else 4      # the reference's continuation steps
 
 
-@lru_cache(maxsize=16)
+@_cached(_grid_key, maxsize=16)
 def warm_start(m: Model) -> kernels.Grid:
-    """The model's warm-start grid for the kernels (built once per model object)."""
+    """The model's warm-start grid for the kernels (built once per machine: its geometry,
+    home and task box)."""
     return kernels.build_grid(m, home_configuration(m), _steps(m))
 
 
-@lru_cache(maxsize=16)
+@_cached(_grid_key, maxsize=16)
 def _actuator_inverse(m: Model) -> np.ndarray:
     """Per warm-grid node, the pseudo-inverse (d, n_act) of d(actuators)/dX."""
     return np.linalg.pinv(warm_start(m).D[:, list(m.actuated), :].astype(float))

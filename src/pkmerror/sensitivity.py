@@ -81,7 +81,7 @@ def _check_J(J, n_errors: int | None = None) -> np.ndarray:
     return J
 
 
-def _check_kinds(kinds, n: int) -> np.ndarray:
+def check_kinds(kinds, n: int) -> np.ndarray:
     kinds = np.asarray(tuple(kinds), dtype=object)
     if kinds.shape != (n,):
         raise InputError(f"expected {n} error kinds, got {kinds.shape[0]}")
@@ -120,7 +120,7 @@ def resolve_tolerances(error_names, error_kinds, tolerances=None) -> np.ndarray:
     A zero tolerance is allowed: that error is held exactly (its share is 0).
     """
     names = tuple(error_names)
-    kinds = _check_kinds(error_kinds, len(names))
+    kinds = check_kinds(error_kinds, len(names))
     sigma = default_tolerances(kinds)
     if tolerances is None:
         return sigma
@@ -335,7 +335,7 @@ def seed_indices(
     _check_on_degenerate(on_degenerate)
     J = _check_J(J)
     N, _, n = J.shape
-    kinds = _check_kinds(kinds, n)
+    kinds = check_kinds(kinds, n)
     P = len(PANELS)
     out = {
         "LSI": np.full((N, P, n), np.nan),
@@ -495,7 +495,7 @@ def variance_shares(
 # --------------------------------------------------------------------------- public API
 
 
-def _evaluate(m, X=None, J=None, n_samples=512, seed=0, sampler="sobol", jacobian=None):
+def evaluate_sample(m, X=None, J=None, n_samples=512, seed=0, sampler="sobol", jacobian=None):
     """The pose sample and its EMJM: (X or None, J (N, 6, n_errors), source string).
 
     J given: used as is (X, if given too, only labels the poses). X given: J = jacobian(m, X).
@@ -534,7 +534,7 @@ def _evaluate(m, X=None, J=None, n_samples=512, seed=0, sampler="sobol", jacobia
 
 def _error_coords(m) -> dict:
     names = tuple(m.error_names)
-    kinds = _check_kinds(m.error_kinds, len(names))
+    kinds = check_kinds(m.error_kinds, len(names))
     if len(names) != m.n_errors or len(set(names)) != len(names):
         raise InputError("model error names must be unique and n_errors long")
     return {"error": list(names), "kind": ("error", [str(k) for k in kinds])}
@@ -619,7 +619,7 @@ def sensitivity(
     coords = _error_coords(m)
     sigma = model_tolerances(m, tolerances) if method == "variance" else None
 
-    X, J, source = _evaluate(m, X, J, n_samples, seed, sampler, jacobian)
+    X, J, source = evaluate_sample(m, X, J, n_samples, seed, sampler, jacobian)
     if X is not None:
         coords["task"] = list(m.task_names)
 

@@ -43,6 +43,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from .errors import ConvergenceError, InputError
+from .model import default_tolerances
 
 __all__ = ["allocate_tolerances", "solve_allocation", "reference_tolerances", "quantile_factor",
            "variance_coefficients", "verify_exact", "read_tolerances", "write_tolerances",
@@ -115,9 +116,11 @@ def _blas1(fn):
 
 # --------------------------------------------------------------------------- inputs
 def reference_tolerances(m) -> np.ndarray:
-    """t_ref (n,): the model's reference tolerances (``m.tolerances``, model units; every
-    model has them: its file's, else ``model.DEFAULT_TOLERANCES``)."""
-    ref = np.asarray(m.tolerances, dtype=float).reshape(-1)
+    """t_ref (n,): the model's reference tolerances (``m.tolerances``, model units: its
+    file's, else ``model.DEFAULT_TOLERANCES``; those too for an object without any)."""
+    ref = getattr(m, "tolerances", None)
+    ref = np.asarray(default_tolerances(m.error_kinds) if ref is None else ref,
+                     dtype=float).reshape(-1)
     if ref.shape != (m.n_errors,):
         raise InputError(f"model {m.name!r}: expected {m.n_errors} reference tolerances, "
                          f"got {ref.size}")

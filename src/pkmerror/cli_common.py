@@ -1,0 +1,89 @@
+"""The helpers every command module shares (``pkmerror/cli.py`` and ``cli_*.py``): the
+plain consoles, the one-line user error, the progress bar, width-independent tables, and
+``--tolerance NAME=VALUE`` parsing. Output rules: see :mod:`pkmerror.cli`.
+"""
+from __future__ import annotations
+
+import sys
+from typing import List
+
+import numpy as np
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from .errors import PkmError
+
+__all__ = ["console", "err_console", "fail", "isatty", "progress", "print_table",
+           "parse_tolerances"]
+
+# no markup, no emoji codes, no highlighting: user text (paths, names) prints as it is
+console = Console(soft_wrap=True, markup=False, emoji=False, highlight=False)
+err_console = Console(stderr=True, markup=False, emoji=False, highlight=False)
+
+
+def fail(exc: Exception) -> None:
+    """A user error: one plain-text line on stderr (never Rich markup, never wrapped), exit 2."""
+    msg = " ".join(str(exc).split())
+    sys.stderr.write(f"error: {msg}\n")
+    sys.stderr.flush()
+    raise typer.Exit(code=2)
+
+
+def isatty(stream) -> bool:
+    """Whether ``stream`` really is a terminal. Rich's ``is_terminal`` also says yes under
+    FORCE_COLOR; the layout (progress bar, table width) follows the real file instead."""
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError, OSError):
+        return False
+
+
+def progress() -> Progress:
+    """A progress bar on stderr; silent (disabled) when stderr is not a terminal, so that
+    logs and captured output hold no bar fragments."""
+    return Progress(TextColumn("{task.description}"), BarColumn(),
+                    TextColumn("{task.completed}/{task.total}"), TimeElapsedColumn(),
+                    console=err_console, transient=False,
+                    disable=not isatty(sys.stderr))
+
+
+def print_table(t: Table) -> None:
+    """Print a table; when stdout is not a terminal, at its natural width (never wrapped
+    nor cropped whatever COLUMNS says), so that piped output can be read by a program."""
+    if isatty(console.file):
+        console.print(t)
+        return
+    from rich.cells import cell_len
+    from rich.measure import Measurement
+    title = cell_len(str(t.title)) if t.title else 0
+    t.min_width = max(t.min_width or 0, title)
+    wide = console.options.update_width(1 << 16)
+    width = max(Measurement.get(console, wide, t).maximum, title)
+    saved = console.width
+    console.width = width
+    try:
+        console.print(t)
+    finally:
+        console.width = saved
+
+
+def parse_tolerances(m, items: List[str]):
+    """--tolerance NAME=VALUE items -> {name: sigma in mm / rad}, or None for the defaults."""
+    from .sensitivity import resolve_tolerances
+    if not items:
+        return None
+    tol = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise PkmError(f"--tolerance {item!r}: expected NAME=VALUE, e.g. L2.rail.ry=0.05")
+        i = m.error_index(name.strip())
+        try:
+            v = float(value)
+        except ValueError:
+            raise PkmError(f"--tolerance {item!r}: {value!r} is not a number") from None
+        tol[name.strip()] = np.radians(v) if m.error_kinds[i] == "angle" else v
+    resolve_tolerances(m.error_names, m.error_kinds, tol)   # negative or non-finite: refused
+    return tol
