@@ -232,21 +232,40 @@ def accuracy_design(
     K = int(monte_carlo)
 
     X, J, source = evaluate_sample(m, X, J, n_samples, seed, sampler, jacobian)
-    N = J.shape[0]
-
-    scale = np.ones((len(SCENARIOS), len(names)))
+    scale = np.ones((len(SCENARIOS), len(names)))      # per scenario, the errors' factors
     scale[1, lab == "trivial"] = f
     scale[2, lab == "vital"] = f
-    dg = scale * dg0
-    dX = np.einsum("nri,si->snr", J, dg)  # (scenario, pose, 6)
-    maps = _maps(dX)  # (scenario, pose, 8)
+    coords = _coords(m, X, names, kinds)
+    data = _scenario_vars(J, scale * dg0, lab, dg0, sigma)
+    attrs = _attrs(m, J.shape[0], source, seed, f, lab, K)
+    if K > 0:
+        coords.update({"quantity": list(MC_QUANTITIES), "mc_stat": list(MC_STATS),
+                       "bound": ["lo", "hi"]})
+        data.update(_monte_carlo_vars(_monte_carlo(J, sigma * scale, K, seed), seed))
+        attrs["mc_distribution"] = "independent uniform in [-sigma_i, +sigma_i], same draws in every scenario"
+    return xr.Dataset(data, coords=coords, attrs=attrs)
 
-    absmaps = np.abs(maps)
-    summary = np.stack([absmaps.max(axis=1), absmaps.mean(axis=1)], axis=-1)  # (S, 8, 2)
-    impr = improvement(summary, summary[0:1])
-    defined = summary[0:1] > 0
-    defined = np.broadcast_to(defined, impr.shape)
 
+def _attrs(m, N: int, source: str, seed: int, f: float, lab, K: int) -> dict:
+    """The Dataset's attributes: the sample, the factor, the counts and the model."""
+    return {
+        "model": str(getattr(m, "name", "")),
+        "n_samples": int(N),
+        "sample_source": source,
+        "seed": int(seed),
+        "factor": f,
+        "n_vital": int((lab == "vital").sum()),
+        "n_trivial": int((lab == "trivial").sum()),
+        "pose_error_model": "linear, dX = J dg",
+        "summary_note": "max and mean over the pose sample of the absolute value of each map "
+                        "(components and norms); improvement = 100 (1 - new/baseline) percent",
+        "monte_carlo": K,
+    }
+
+
+def _coords(m, X, names, kinds) -> dict:
+    """Scenario, map, stat and error coordinates; per task coordinate one along ``pose``
+    when the poses are known (``X_<name>`` if the name collides)."""
     coords = {
         "scenario": list(SCENARIOS),
         "map": list(MAPS),
@@ -259,7 +278,17 @@ def accuracy_design(
         for j, t in enumerate(m.task_names):
             cname = t if t not in reserved else f"X_{t}"
             coords[cname] = ("pose", X[:, j], {"long_name": f"task coordinate {t}"})
+    return coords
 
+
+def _scenario_vars(J, dg, lab, dg0, sigma) -> dict:
+    """The scenarios' linear pose-error maps dX = J dg (scenario, pose), their summaries
+    over the poses (absolute values) and improvements over the baseline."""
+    maps = _maps(np.einsum("nri,si->snr", J, dg))  # (scenario, pose, 8)
+    absmaps = np.abs(maps)
+    summary = np.stack([absmaps.max(axis=1), absmaps.mean(axis=1)], axis=-1)  # (S, 8, 2)
+    impr = improvement(summary, summary[0:1])
+    defined = np.broadcast_to(summary[0:1] > 0, impr.shape)
     sp = ("scenario", "pose")
     units = {"dp": "mm", "dth": "rad"}
     data = {
@@ -280,51 +309,44 @@ def accuracy_design(
             "tolerance": ("error", sigma, {"units": "mm (length) / rad (angle)"}),
         }
     )
+    return data
 
-    attrs = {
-        "model": str(getattr(m, "name", "")),
-        "n_samples": int(N),
-        "sample_source": source,
-        "seed": int(seed),
-        "factor": f,
-        "n_vital": int((lab == "vital").sum()),
-        "n_trivial": int((lab == "trivial").sum()),
-        "pose_error_model": "linear, dX = J dg",
-        "summary_note": "max and mean over the pose sample of the absolute value of each map "
-                        "(components and norms); improvement = 100 (1 - new/baseline) percent",
-        "monte_carlo": K,
-    }
 
-    if K > 0:
-        # A stream of its own: default_rng(seed) alone would replay the "random" sampler's
-        # numbers, correlating the draws with the poses.
-        rng = np.random.default_rng([int(seed), 0x6D63])
-        U = rng.uniform(-1.0, 1.0, size=(K, len(names)))
-        mc = np.empty((len(SCENARIOS), K, len(MC_QUANTITIES)))
-        chunk = max(1, _MC_CHUNK_ELEMENTS // (6 * N))
-        for s in range(len(SCENARIOS)):
-            g = U * (sigma * scale[s])  # (K, n)
-            for a in range(0, K, chunk):
-                d = np.einsum("nri,ki->knr", J, g[a:a + chunk])
-                dp = np.linalg.norm(d[..., :3], axis=-1)
-                dth = np.linalg.norm(d[..., 3:], axis=-1)
-                mc[s, a:a + chunk] = np.stack([dp.max(1), dp.mean(1), dth.max(1), dth.mean(1)], axis=-1)
-        mcs = np.stack([mc.mean(axis=1), *np.percentile(mc, [5, 50, 95], axis=1)], axis=-1)
-        coords["quantity"] = list(MC_QUANTITIES)
-        coords["mc_stat"] = list(MC_STATS)
-        data["mc"] = (("scenario", "draw", "quantity"), mc,
-                      {"long_name": "workspace max / mean of |dp| (mm) and |dth| (rad) per draw"})
-        data["mc_summary"] = (("scenario", "quantity", "mc_stat"), mcs,
-                              {"long_name": "mean and 5/50/95 percentiles over draws"})
-        data["mc_improvement"] = (("scenario", "quantity"), improvement(mcs[..., 0], mcs[0:1, :, 0]),
-                                  {"long_name": "100 (1 - mean/baseline mean)", "units": "percent"})
-        data["mc_rms"] = (("scenario", "quantity"), np.sqrt(np.mean(mc**2, axis=1)),
-                          {"long_name": "root mean square over draws", "units": "mm (dp) / rad (dth)"})
-        coords["bound"] = ["lo", "hi"]
-        data["mc_improvement_ci95"] = (
+def _monte_carlo(J, spread, K: int, seed: int) -> np.ndarray:
+    """(scenario, draw, quantity): K error vectors u * spread[s], u uniform in [-1, 1]^n, the
+    same u in every scenario (common random numbers); per draw the workspace max and mean
+    of |dp| and |dth| of the linear model."""
+    # A stream of its own: default_rng(seed) alone would replay the "random" sampler's
+    # numbers, correlating the draws with the poses.
+    rng = np.random.default_rng([int(seed), 0x6D63])
+    U = rng.uniform(-1.0, 1.0, size=(K, J.shape[-1]))
+    N = J.shape[0]
+    mc = np.empty((len(SCENARIOS), K, len(MC_QUANTITIES)))
+    chunk = max(1, _MC_CHUNK_ELEMENTS // (6 * N))
+    for s in range(len(SCENARIOS)):
+        g = U * spread[s]  # (K, n)
+        for a in range(0, K, chunk):
+            d = np.einsum("nri,ki->knr", J, g[a:a + chunk])
+            dp = np.linalg.norm(d[..., :3], axis=-1)
+            dth = np.linalg.norm(d[..., 3:], axis=-1)
+            mc[s, a:a + chunk] = np.stack([dp.max(1), dp.mean(1), dth.max(1), dth.mean(1)], axis=-1)
+    return mc
+
+
+def _monte_carlo_vars(mc: np.ndarray, seed: int) -> dict:
+    """The Monte Carlo's draws, their summary, improvement (with its 95 % interval) and RMS."""
+    mcs = np.stack([mc.mean(axis=1), *np.percentile(mc, [5, 50, 95], axis=1)], axis=-1)
+    return {
+        "mc": (("scenario", "draw", "quantity"), mc,
+               {"long_name": "workspace max / mean of |dp| (mm) and |dth| (rad) per draw"}),
+        "mc_summary": (("scenario", "quantity", "mc_stat"), mcs,
+                       {"long_name": "mean and 5/50/95 percentiles over draws"}),
+        "mc_improvement": (("scenario", "quantity"), improvement(mcs[..., 0], mcs[0:1, :, 0]),
+                           {"long_name": "100 (1 - mean/baseline mean)", "units": "percent"}),
+        "mc_rms": (("scenario", "quantity"), np.sqrt(np.mean(mc**2, axis=1)),
+                   {"long_name": "root mean square over draws", "units": "mm (dp) / rad (dth)"}),
+        "mc_improvement_ci95": (
             ("scenario", "quantity", "bound"), improvement_ci(mc, seed=seed),
             {"long_name": "95 % interval of mc_improvement: paired percentile bootstrap over "
-                          f"draws ({BOOTSTRAP} resamples)", "units": "percent"})
-        attrs["mc_distribution"] = "independent uniform in [-sigma_i, +sigma_i], same draws in every scenario"
-
-    return xr.Dataset(data, coords=coords, attrs=attrs)
+                          f"draws ({BOOTSTRAP} resamples)", "units": "percent"}),
+    }

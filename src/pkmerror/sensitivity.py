@@ -296,15 +296,8 @@ def _pose_stats(values: np.ndarray, keep: np.ndarray):
 # --------------------------------------------------------------------------- array cores
 
 
-def seed_indices(
-    J,
-    kinds,
-    kappa=None,
-    top: int = 10,
-    bottom: int | None = None,
-    on_degenerate: str = "raise",
-    rtol: float = DEGENERATE_RTOL,
-) -> dict:
+def seed_indices(J, kinds, kappa=None, top: int = 10, bottom: int | None = None,
+                 on_degenerate: str = "raise", rtol: float = DEGENERATE_RTOL) -> dict:
     """The seed paper's LSI / GSI / VSI / SSI / ASI for an EMJM sample (docs/method.md s. 2).
 
     Parameters
@@ -351,36 +344,10 @@ def seed_indices(
     }
     lsi_sum_error = 0.0
     for p, panel in enumerate(PANELS):
-        output, group = panel.split("/")
-        cols = np.flatnonzero(kinds == group)
-        if cols.size == 0:
-            continue  # e.g. a model without angle errors: the panel does not exist
-        Jo = J[:, _ROWS[output]][:, :, cols]  # (N, 3, nG)
-        e = Jo.sum(axis=-1)  # (N, 3): every error of the group at one unit
-        e2 = np.einsum("nc,nc->n", e, e)
-        scale = np.linalg.norm(Jo, axis=1).sum(axis=-1)
-        bad = np.sqrt(e2) <= rtol * scale  # also catches an all-zero panel (0 <= 0)
-        _degenerate(bad, panel, on_degenerate, "the unit errors cancel (|e| ~ 0)")
-        keep = ~bad
-        lsi = np.full((N, cols.size), np.nan)
-        lsi[keep] = np.einsum("nci,nc->ni", Jo[keep], e[keep]) / e2[keep, None]
-        out["LSI"][:, p, cols] = lsi
-        out["n_degenerate"][p] = int(bad.sum())
-        mean, std, se, n_used = _pose_stats(lsi, keep)
-        out["n_used"][p] = n_used
-        if n_used == 0:
-            continue
-        lsi_sum_error = max(lsi_sum_error, float(np.abs(lsi[keep].sum(axis=1) - 1).max()))
-        ssi = np.abs(mean) + std
-        out["GSI"][p, cols] = mean
-        out["VSI"][p, cols] = std
-        out["GSI_se"][p, cols] = se
-        out["SSI"][p, cols] = ssi
-        # sum_i GSI_i = 1, so ASI >= 1/nG > 0: the ratio below never divides by zero.
-        out["ASI"][p] = ssi.mean()
-        out["valid"][p] = True
-        out["member"][p, cols] = True
-
+        cols = np.flatnonzero(kinds == panel.split("/")[1])
+        if cols.size:  # else e.g. a model without angle errors: the panel does not exist
+            lsi_sum_error = max(lsi_sum_error, _seed_panel(out, p, J, cols, on_degenerate,
+                                                           rtol))
     out["ratio"] = out["SSI"] / np.where(out["valid"], out["ASI"], np.nan)[:, None]
     with np.errstate(invalid="ignore"):
         has = out["member"].any(axis=0)
@@ -398,14 +365,39 @@ def seed_indices(
     return out
 
 
-def variance_shares(
-    J,
-    tolerances,
-    kappa=None,
-    top: int = 10,
-    bottom: int | None = None,
-    on_degenerate: str = "raise",
-) -> dict:
+def _seed_panel(out: dict, p: int, J, cols, on_degenerate: str, rtol: float) -> float:
+    """Panel p's LSI (into out["LSI"]) and its statistics GSI, VSI, GSI_se, SSI, ASI over
+    the usable poses (the error columns ``cols`` of its group); max |sum_i LSI_i - 1|."""
+    panel = PANELS[p]
+    Jo = J[:, _ROWS[panel.split("/")[0]]][:, :, cols]  # (N, 3, nG)
+    e = Jo.sum(axis=-1)  # (N, 3): every error of the group at one unit
+    e2 = np.einsum("nc,nc->n", e, e)
+    scale = np.linalg.norm(Jo, axis=1).sum(axis=-1)
+    bad = np.sqrt(e2) <= rtol * scale  # also catches an all-zero panel (0 <= 0)
+    _degenerate(bad, panel, on_degenerate, "the unit errors cancel (|e| ~ 0)")
+    keep = ~bad
+    lsi = np.full((J.shape[0], cols.size), np.nan)
+    lsi[keep] = np.einsum("nci,nc->ni", Jo[keep], e[keep]) / e2[keep, None]
+    out["LSI"][:, p, cols] = lsi
+    out["n_degenerate"][p] = int(bad.sum())
+    mean, std, se, n_used = _pose_stats(lsi, keep)
+    out["n_used"][p] = n_used
+    if n_used == 0:
+        return 0.0
+    ssi = np.abs(mean) + std
+    out["GSI"][p, cols] = mean
+    out["VSI"][p, cols] = std
+    out["GSI_se"][p, cols] = se
+    out["SSI"][p, cols] = ssi
+    # sum_i GSI_i = 1, so ASI >= 1/nG > 0: the ratio SSI / ASI never divides by zero.
+    out["ASI"][p] = ssi.mean()
+    out["valid"][p] = True
+    out["member"][p, cols] = True
+    return float(np.abs(lsi[keep].sum(axis=1) - 1).max())
+
+
+def variance_shares(J, tolerances, kappa=None, top: int = 10, bottom: int | None = None,
+                    on_degenerate: str = "raise") -> dict:
     """Tolerance-weighted variance shares (docs/method.md s. 2b).
 
     ``S_o,i(x) = sigma_i^2 |J_o,i(x)|^2 / sum_j sigma_j^2 |J_o,j(x)|^2`` for o in
@@ -478,18 +470,25 @@ def variance_shares(
     with np.errstate(invalid="ignore"):
         rs = np.where(valid[:, None], out["score"], -np.inf).max(axis=0)
     out["rank_score"] = np.where(valid.any(), rs, np.nan)
+    _classify_shares(out, kappa, top, bottom)
+    return out
+
+
+def _classify_shares(out: dict, kappa, top: int, bottom: int | None) -> None:
+    """``label``, ``tie`` and ``cuts`` of the variance shares: top-N / bottom-N by
+    rank_score, or by the factor kappa on score / score_mean (either output vital, both
+    trivial)."""
+    valid = out["valid"]
     if kappa is None:
         out["label"] = classify_top(out["rank_score"], top, bottom)
-    else:
-        ratio = out["score"] / out["score_mean"][:, None]
-        member = np.broadcast_to(valid[:, None], ratio.shape)
-        out["label"] = classify_by_factor(ratio, member, kappa)
-        with np.errstate(invalid="ignore"):
-            decision = np.where(member, ratio, -np.inf).max(axis=0)
-        out["tie"], out["cuts"] = ties_factor(np.where(valid.any(), decision, np.nan), kappa)
-    if kappa is None:
         out["tie"], out["cuts"] = ties_top(out["rank_score"], top, bottom)
-    return out
+        return
+    ratio = out["score"] / out["score_mean"][:, None]
+    member = np.broadcast_to(valid[:, None], ratio.shape)
+    out["label"] = classify_by_factor(ratio, member, kappa)
+    with np.errstate(invalid="ignore"):
+        decision = np.where(member, ratio, -np.inf).max(axis=0)
+    out["tie"], out["cuts"] = ties_factor(np.where(valid.any(), decision, np.nan), kappa)
 
 
 # --------------------------------------------------------------------------- public API
@@ -546,22 +545,10 @@ def _pose_vars(m, X) -> dict:
     return {"X": (("pose", "task"), X, {"long_name": "pose sample", "units": "mm / rad"})}
 
 
-def sensitivity(
-    m,
-    method: str = "seed",
-    n_samples: int = 512,
-    seed: int = 0,
-    kappa=None,
-    top: int = 10,
-    tolerances=None,
-    sampler: str = "sobol",
-    X=None,
-    J=None,
-    *,
-    bottom: int | None = None,
-    jacobian: Callable | None = None,
-    on_degenerate: str = "raise",
-):
+def sensitivity(m, method: str = "seed", n_samples: int = 512, seed: int = 0, kappa=None,
+                top: int = 10, tolerances=None, sampler: str = "sobol", X=None, J=None, *,
+                bottom: int | None = None, jacobian: Callable | None = None,
+                on_degenerate: str = "raise"):
     """Sensitivity indices of model ``m`` over its workspace, as an ``xarray.Dataset``.
 
     Parameters
@@ -623,94 +610,100 @@ def sensitivity(
     if X is not None:
         coords["task"] = list(m.task_names)
 
-    attrs = {
-        "model": str(getattr(m, "name", "")),
-        "method": method,
-        "n_samples": int(J.shape[0]),
-        "sample_source": source,
-        "sampler": sampler if source.startswith("workspace") else "none",
-        "seed": int(seed),
-        "classification": "baseline factor kappa" if kappa_v is not None else "top-N / bottom-N",
-        "kappa": kappa_v if kappa_v is not None else "none",
-        "top": top,
-        "bottom": bottom,
-        "on_degenerate": on_degenerate,
-    }
-    lab_attrs = {"long_name": "classification", "values": "vital, trivial or '' (neither)"}
-    tie_attrs = {"long_name": f"score within {TIE_RTOL:.0%} of a classification cut: the "
-                              "label could flip with another sample"}
-
+    attrs = {"model": str(getattr(m, "name", "")), "method": method,
+             "n_samples": int(J.shape[0]), "sample_source": source,
+             "sampler": sampler if source.startswith("workspace") else "none",
+             "seed": int(seed), **_classification_options(kappa_v, top, bottom),
+             "on_degenerate": on_degenerate}
     if method == "seed":
         r = seed_indices(J, m.error_kinds, kappa_v, top, bottom, on_degenerate)
-        coords["panel"] = list(PANELS)
-        coords["output"] = ("panel", [p.split("/")[0] for p in PANELS])
-        coords["group"] = ("panel", [p.split("/")[1] for p in PANELS])
-        pe = ("panel", "error")
-        nan_note = "NaN where the error is not in the panel's group or the panel is not valid"
-        data = {
-            "LSI_mean": (pe, r["GSI"], {"long_name": "workspace mean of LSI (= GSI)", "units": "1", "note": nan_note}),
-            "GSI": (pe, r["GSI"], {"long_name": "global sensitivity index (mean LSI)", "units": "1", "note": nan_note}),
-            "GSI_se": (pe, r["GSI_se"], {"long_name": "standard error of GSI, VSI/sqrt(N)", "units": "1"}),
-            "VSI": (pe, r["VSI"], {"long_name": "std of LSI over the workspace (ddof=0)", "units": "1"}),
-            "SSI": (pe, r["SSI"], {"long_name": "|GSI| + VSI", "units": "1"}),
-            "ratio": (pe, r["ratio"], {"long_name": "SSI / ASI", "units": "1"}),
-            "ASI": ("panel", r["ASI"], {"long_name": "panel mean of SSI (baseline)", "units": "1"}),
-            "n_degenerate": ("panel", r["n_degenerate"], {"long_name": "poses dropped, |e| ~ 0"}),
-            "panel_valid": ("panel", r["valid"], {"long_name": "panel has errors and usable poses"}),
-            "rank_score": ("error", r["rank_score"], {"long_name": "max over the error's panels of SSI/ASI"}),
-            "label": ("error", r["label"], lab_attrs),
-            "tie": ("error", r["tie"], tie_attrs),
-        }
-        attrs["lsi_sum_max_error"] = float(r["lsi_sum_error"])
-        attrs["note"] = (
-            "LSI_i = J_o,i . e / |e|^2 with e = sum of the panel's columns (all errors at one "
-            "unit); each error belongs to the position and orientation panels of its kind"
-        )
+        data = _seed_vars(r, coords, attrs)
     else:
         r = variance_shares(J, sigma, kappa_v, top, bottom, on_degenerate)
-        coords["output"] = list(OUTPUTS)
-        eo = ("error", "output")
-        data = {
-            "share_mean": (eo, r["share_mean"].T, {"long_name": "workspace mean of the variance share", "units": "1"}),
-            "share_std": (eo, r["share_std"].T, {"long_name": "std of the share over the workspace (ddof=0)", "units": "1"}),
-            "share_se": (eo, r["share_se"].T, {"long_name": "standard error of share_mean", "units": "1"}),
-            "score": (eo, r["score"].T, {"long_name": "share_mean + share_std", "units": "1"}),
-            "score_mean": ("output", r["score_mean"], {"long_name": "mean score over errors (kappa baseline)"}),
-            "n_degenerate": ("output", r["n_degenerate"], {"long_name": "poses dropped, zero variance"}),
-            "rank_score": ("error", r["rank_score"], {"long_name": "max(position score, orientation score)"}),
-            "tolerance": ("error", sigma, {"long_name": "tolerance sigma", "units": "mm (length) / rad (angle)"}),
-            "label": ("error", r["label"], lab_attrs),
-            "tie": ("error", r["tie"], tie_attrs),
-        }
-        attrs["note"] = (
-            "share S_o,i = sigma_i^2 |J_o,i|^2 / sum_j sigma_j^2 |J_o,j|^2; invariant to error signs"
-        )
+        data = _variance_vars(r, sigma, coords, attrs)
     data.update(_pose_vars(m, X))
-    for k, c in r["cuts"].items():
-        attrs[f"cut_{k}"] = "none" if c is None else float(c)
-    attrs["tie_rtol"] = TIE_RTOL
-    attrs["n_ties"] = int(np.sum(r["tie"]))
-    attrs["n_vital"] = int((r["label"] == "vital").sum())
-    attrs["n_trivial"] = int((r["label"] == "trivial").sum())
+    attrs.update(_classification_counts(r))
     return xr.Dataset(data, coords=coords, attrs=attrs)
+
+
+def _classification_options(kappa_v, top: int, bottom: int) -> dict:
+    return {"classification": "baseline factor kappa" if kappa_v is not None
+            else "top-N / bottom-N", "kappa": kappa_v if kappa_v is not None else "none",
+            "top": top, "bottom": bottom}
+
+
+def _classification_counts(r: dict) -> dict:
+    """The cuts, ties and label counts of a classification, as Dataset attributes."""
+    out = {f"cut_{k}": "none" if c is None else float(c) for k, c in r["cuts"].items()}
+    out.update({"tie_rtol": TIE_RTOL, "n_ties": int(np.sum(r["tie"])),
+                "n_vital": int((r["label"] == "vital").sum()),
+                "n_trivial": int((r["label"] == "trivial").sum())})
+    return out
+
+
+_LABEL_ATTRS = {"long_name": "classification", "values": "vital, trivial or '' (neither)"}
+_TIE_ATTRS = {"long_name": f"score within {TIE_RTOL:.0%} of a classification cut: the "
+                           "label could flip with another sample"}
+
+
+def _seed_vars(r: dict, coords: dict, attrs: dict) -> dict:
+    """The seed indices as Dataset variables over (panel, error); adds the panel
+    coordinates to ``coords`` and the LSI check and note to ``attrs``."""
+    coords["panel"] = list(PANELS)
+    coords["output"] = ("panel", [p.split("/")[0] for p in PANELS])
+    coords["group"] = ("panel", [p.split("/")[1] for p in PANELS])
+    pe = ("panel", "error")
+    nan_note = "NaN where the error is not in the panel's group or the panel is not valid"
+    attrs["lsi_sum_max_error"] = float(r["lsi_sum_error"])
+    attrs["note"] = (
+        "LSI_i = J_o,i . e / |e|^2 with e = sum of the panel's columns (all errors at one "
+        "unit); each error belongs to the position and orientation panels of its kind"
+    )
+    return {
+        "LSI_mean": (pe, r["GSI"], {"long_name": "workspace mean of LSI (= GSI)", "units": "1", "note": nan_note}),
+        "GSI": (pe, r["GSI"], {"long_name": "global sensitivity index (mean LSI)", "units": "1", "note": nan_note}),
+        "GSI_se": (pe, r["GSI_se"], {"long_name": "standard error of GSI, VSI/sqrt(N)", "units": "1"}),
+        "VSI": (pe, r["VSI"], {"long_name": "std of LSI over the workspace (ddof=0)", "units": "1"}),
+        "SSI": (pe, r["SSI"], {"long_name": "|GSI| + VSI", "units": "1"}),
+        "ratio": (pe, r["ratio"], {"long_name": "SSI / ASI", "units": "1"}),
+        "ASI": ("panel", r["ASI"], {"long_name": "panel mean of SSI (baseline)", "units": "1"}),
+        "n_degenerate": ("panel", r["n_degenerate"], {"long_name": "poses dropped, |e| ~ 0"}),
+        "panel_valid": ("panel", r["valid"], {"long_name": "panel has errors and usable poses"}),
+        "rank_score": ("error", r["rank_score"], {"long_name": "max over the error's panels of SSI/ASI"}),
+        "label": ("error", r["label"], _LABEL_ATTRS),
+        "tie": ("error", r["tie"], _TIE_ATTRS),
+    }
+
+
+def _variance_vars(r: dict, sigma, coords: dict, attrs: dict) -> dict:
+    """The variance shares as Dataset variables over (error, output); adds the output
+    coordinate to ``coords`` and the note to ``attrs``."""
+    coords["output"] = list(OUTPUTS)
+    eo = ("error", "output")
+    attrs["note"] = (
+        "share S_o,i = sigma_i^2 |J_o,i|^2 / sum_j sigma_j^2 |J_o,j|^2; invariant to error signs"
+    )
+    return {
+        "share_mean": (eo, r["share_mean"].T, {"long_name": "workspace mean of the variance share", "units": "1"}),
+        "share_std": (eo, r["share_std"].T, {"long_name": "std of the share over the workspace (ddof=0)", "units": "1"}),
+        "share_se": (eo, r["share_se"].T, {"long_name": "standard error of share_mean", "units": "1"}),
+        "score": (eo, r["score"].T, {"long_name": "share_mean + share_std", "units": "1"}),
+        "score_mean": ("output", r["score_mean"], {"long_name": "mean score over errors (kappa baseline)"}),
+        "n_degenerate": ("output", r["n_degenerate"], {"long_name": "poses dropped, zero variance"}),
+        "rank_score": ("error", r["rank_score"], {"long_name": "max(position score, orientation score)"}),
+        "tolerance": ("error", sigma, {"long_name": "tolerance sigma", "units": "mm (length) / rad (angle)"}),
+        "label": ("error", r["label"], _LABEL_ATTRS),
+        "tie": ("error", r["tie"], _TIE_ATTRS),
+    }
 
 
 # --------------------------------------------------------------------------- SALib cross-check
 
 
-def salib_sobol_check(
-    m,
-    X_pose,
-    tolerances=None,
-    n_base: int = 1024,
-    seed: int = 0,
-    model_fn: Callable | None = None,
-    *,
-    J=None,
-    jacobian: Callable | None = None,
-    num_resamples: int = 100,
-    conf_level: float = 0.95,
-):
+def salib_sobol_check(m, X_pose, tolerances=None, n_base: int = 1024, seed: int = 0,
+                      model_fn: Callable | None = None, *, J=None,
+                      jacobian: Callable | None = None, num_resamples: int = 100,
+                      conf_level: float = 0.95):
     """Cross-check the variance shares at one pose against SALib's Sobol indices.
 
     The errors are independent and uniform in [-sigma_i, +sigma_i]; the model is the exact
@@ -747,8 +740,6 @@ def salib_sobol_check(
     (component, in mm^2 / rad^2). Errors with sigma = 0 are left out of the design; their
     indices are exactly 0.
     """
-    import xarray as xr
-    from SALib.analyze import sobol as sobol_analyze
     from SALib.sample import sobol as sobol_sample
 
     n_base = _check_count(n_base, "n_base")
@@ -760,34 +751,15 @@ def salib_sobol_check(
     X_pose = np.asarray(X_pose, dtype=float).reshape(-1)
     if X_pose.size != len(tuple(m.task_names)) or not np.all(np.isfinite(X_pose)):
         raise InputError(f"X_pose must be {len(tuple(m.task_names))} finite task coordinates")
-
-    if J is None:
-        if jacobian is None:
-            from . import errormodel
-
-            jacobian = errormodel.emjm
-        J = jacobian(m, X_pose[None])
-    J = _check_J(np.asarray(J, dtype=float).reshape(-1, 6, n)[:1], n)
-    share = variance_shares(J, sigma)["share"][0]  # (2, n)
-
+    share = variance_shares(_pose_emjm(m, X_pose, J, jacobian), sigma)["share"][0]  # (2, n)
     model_source = "given model_fn" if model_fn is not None else "kinematics.pose_error"
-    if model_fn is None:
-        from . import kinematics
-
-        def model_fn(G, chunk=4096):
-            # pose_error is batched over (pose, error vector) pairs: repeat the pose.
-            out = []
-            for a in range(0, G.shape[0], chunk):
-                g = G[a:a + chunk]
-                out.append(kinematics.pose_error(m, np.broadcast_to(X_pose, (g.shape[0], X_pose.size)), g))
-            return np.concatenate(out)
+    model_fn = _exact_pose_error(m, X_pose) if model_fn is None else model_fn
 
     active = np.flatnonzero(sigma > 0)
-    D = active.size
-    if D == 0:
+    if active.size == 0:
         raise InputError("every tolerance is 0; nothing varies")
     problem = {
-        "num_vars": D,
+        "num_vars": active.size,
         "names": [names[i] for i in active],
         "bounds": [[-sigma[i], sigma[i]] for i in active],
     }
@@ -797,11 +769,74 @@ def salib_sobol_check(
     Y = np.asarray(model_fn(G), dtype=float)
     if Y.shape != (G.shape[0], 6) or not np.all(np.isfinite(Y)):
         raise InputError(f"model_fn must return finite values of shape ({G.shape[0]}, 6), got {Y.shape}")
+    S1c, S1c_conf, var_c, boots = _sobol_components(problem, Y, active, n, seed,
+                                                    num_resamples, conf_level)
+    S1, S1_conf = _generalized_first_order(S1c, var_c, boots, conf_level)
+
+    attrs = {"model": str(getattr(m, "name", "")), "X_pose": X_pose, "n_base": n_base,
+             "n_evaluations": int(G.shape[0]), "seed": int(seed),
+             "distribution": "independent uniform in [-sigma, +sigma]",
+             "model_fn": model_source, "conf_level": conf_level}
+    return _sobol_dataset(m, share, S1, S1_conf, S1c, S1c_conf, var_c, sigma, attrs)
+
+
+def _sobol_dataset(m, share, S1, S1_conf, S1c, S1c_conf, var_c, sigma, attrs):
+    """The cross-check as a Dataset over (error, output) and (error, component)."""
+    import xarray as xr
+    conf_level = attrs["conf_level"]
+    coords = {"error": list(m.error_names), "output": list(OUTPUTS),
+              "component": list(COMPONENTS), "kind": ("error", [str(k) for k in m.error_kinds])}
+    eo = ("error", "output")
+    return xr.Dataset(
+        {
+            "share": (eo, share.T, {"long_name": "variance share of the linear model"}),
+            "S1": (eo, S1.T, {"long_name": "generalized first-order Sobol index (SALib)"}),
+            "S1_conf": (eo, S1_conf.T, {"long_name": f"half-width of the {conf_level:.0%} bootstrap interval"}),
+            "within_ci": (eo, (np.abs(S1 - share) <= S1_conf).T),
+            "S1_component": (("error", "component"), S1c.T),
+            "S1_component_conf": (("error", "component"), S1c_conf.T),
+            "var_component": ("component", var_c, {"units": "mm^2 (dp) / rad^2 (dth)"}),
+            "tolerance": ("error", sigma, {"units": "mm (length) / rad (angle)"}),
+        },
+        coords=coords, attrs=attrs)
+
+
+def _pose_emjm(m, X_pose, J, jacobian) -> np.ndarray:
+    """The EMJM (1, 6, n) at one pose: J as given, else ``jacobian`` (default emjm)."""
+    if J is None:
+        if jacobian is None:
+            from . import errormodel
+
+            jacobian = errormodel.emjm
+        J = jacobian(m, X_pose[None])
+    n = m.n_errors
+    return _check_J(np.asarray(J, dtype=float).reshape(-1, 6, n)[:1], n)
+
+
+def _exact_pose_error(m, X_pose) -> Callable:
+    """G (M, n) -> (M, 6): the exact pose error at X_pose, in chunks of 4096 rows."""
+    from . import kinematics
+
+    def model_fn(G, chunk=4096):
+        # pose_error is batched over (pose, error vector) pairs: repeat the pose.
+        out = []
+        for a in range(0, G.shape[0], chunk):
+            g = G[a:a + chunk]
+            out.append(kinematics.pose_error(m, np.broadcast_to(X_pose, (g.shape[0], X_pose.size)), g))
+        return np.concatenate(out)
+    return model_fn
+
+
+def _sobol_components(problem, Y, active, n, seed, num_resamples, conf_level):
+    """SALib's first-order indices per pose-error component: S1 (6, n), their half-widths,
+    the component variances SALib divides by (6,) and its bootstrap resamples (6, R, n);
+    zero for the errors outside ``active`` and the components no error moves."""
+    from SALib.analyze import sobol as sobol_analyze
 
     # SALib's analyze() falls back to the global RNG when seed is falsy (0); derive a
     # non-zero seed so the bootstrap is reproducible and shared by all components.
     boot_seed = int(np.random.default_rng(seed).integers(1, 2**31 - 1))
-    step = D + 2
+    step = active.size + 2
     S1c = np.zeros((6, n))
     S1c_conf = np.zeros((6, n))
     var_c = np.zeros(6)
@@ -819,10 +854,16 @@ def salib_sobol_check(
         S1c[c, active] = res["S1"]
         S1c_conf[c, active] = res["S1_conf"]
         boots[c][:, active] = res["S1_conf_all"]
+    return S1c, S1c_conf, var_c, boots
 
+
+def _generalized_first_order(S1c, var_c, boots, conf_level):
+    """Per output, sum_c Var_c S1_c,i / sum_c Var_c over its three components, and the
+    half-width of its bootstrap interval (the same weights on every resample)."""
     from scipy.stats import norm
 
     z = norm.ppf(0.5 + conf_level / 2)
+    n = S1c.shape[1]
     S1 = np.zeros((2, n))
     S1_conf = np.zeros((2, n))
     for k, output in enumerate(OUTPUTS):
@@ -835,30 +876,4 @@ def salib_sobol_check(
         w = w / w.sum()
         S1[k] = np.einsum("c,ci->i", w, S1c[rows])
         S1_conf[k] = z * np.einsum("c,cri->ri", w, boots[rows]).std(axis=0, ddof=1)
-
-    coords = {"error": list(names), "output": list(OUTPUTS), "component": list(COMPONENTS),
-              "kind": ("error", [str(k) for k in m.error_kinds])}
-    eo = ("error", "output")
-    return xr.Dataset(
-        {
-            "share": (eo, share.T, {"long_name": "variance share of the linear model"}),
-            "S1": (eo, S1.T, {"long_name": "generalized first-order Sobol index (SALib)"}),
-            "S1_conf": (eo, S1_conf.T, {"long_name": f"half-width of the {conf_level:.0%} bootstrap interval"}),
-            "within_ci": (eo, (np.abs(S1 - share) <= S1_conf).T),
-            "S1_component": (("error", "component"), S1c.T),
-            "S1_component_conf": (("error", "component"), S1c_conf.T),
-            "var_component": ("component", var_c, {"units": "mm^2 (dp) / rad^2 (dth)"}),
-            "tolerance": ("error", sigma, {"units": "mm (length) / rad (angle)"}),
-        },
-        coords=coords,
-        attrs={
-            "model": str(getattr(m, "name", "")),
-            "X_pose": X_pose,
-            "n_base": n_base,
-            "n_evaluations": int(G.shape[0]),
-            "seed": int(seed),
-            "distribution": "independent uniform in [-sigma, +sigma]",
-            "model_fn": model_source,
-            "conf_level": conf_level,
-        },
-    )
+    return S1, S1_conf

@@ -37,6 +37,7 @@ import functools
 import math
 import numbers
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping
 
@@ -461,7 +462,8 @@ class _Problem:
     """The allocation on one workspace sample: rows = (pose, output) constraints
     kappa^2 a . u <= (gamma T)^2, scaled to the free multiples r = t / t_ref."""
 
-    def __init__(self, ap, ao, tref, Tp, To, kp, ko):
+    def __init__(self, ap, ao, tref, Tp, To, kp, ko, risk=float("nan")):
+        self.ap, self.ao, self.kp, self.ko, self.risk = ap, ao, kp, ko, risk
         self.rows, self.out, self.pose = [], [], []
         for o, (a, T, k) in enumerate(((ap, Tp, kp), (ao, To, ko))):
             if T is None:
@@ -588,13 +590,55 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
     (rad) (scheme, draw). Raises :class:`InfeasibleTargetError` (an InputError) when the
     target cannot be met within the bounds, naming the best achievable values.
     """
-    import xarray as xr
-
-    from . import workspace
-    from .errormodel import emjm
     t_start = time.perf_counter()
     say = progress or (lambda msg, frac: None)
-    # ---- options, all checked before any kinematics
+    spec = _allocation_spec(m, target_position, target_orientation, confidence, distribution,
+                            cost, weights, bounds, fixed, solver, k_worst, n_verify,
+                            max_rounds, seed_top, seed)
+    say("workspace sample and EMJM", 0.02)
+    X, J = _sample_and_emjm(m, X, J, n_samples, seed)
+    prob = _allocation_problem(m, spec, J)
+    xi = _draws(np.random.default_rng(seed), spec.distribution, spec.k_worst, spec.n_verify,
+                m.n_errors)
+    opt = _optimal_design(m, spec, prob, X, xi, say)
+    n = m.n_errors
+    uni = _scaled_design(m, spec, prob, X, xi, np.ones(n), "uniform", 0.7, say)
+    vital = _seed_vital(m, spec, X, J)
+    seed_r = _scaled_design(m, spec, prob, X, xi, np.where(vital, 0.1, 1.0), "seed recipe",
+                            0.85, say)
+    say("assembling the dataset", 0.97)
+    designs = {"optimal": opt, "uniform": uni, "seed_recipe": seed_r}
+    return _allocation_dataset(m, spec, prob, X, designs, vital, time.perf_counter() - t_start)
+
+
+@dataclass
+class _Spec:
+    """The checked options of one allocation (targets mm / rad; t_ref model units)."""
+    Tp: float | None
+    To: float | None
+    confidence: float
+    distribution: str
+    cost: object
+    w: np.ndarray
+    tref: np.ndarray
+    lo: float
+    hi: float
+    fixed_idx: dict
+    fixed_mask: np.ndarray
+    r_fixed: np.ndarray
+    cvals: Callable
+    use_cvxpy: bool
+    k_worst: int
+    n_verify: int
+    max_rounds: int
+    seed_top: int
+    seed: int
+
+
+def _allocation_spec(m, target_position, target_orientation, confidence, distribution, cost,
+                     weights, bounds, fixed, solver, k_worst, n_verify, max_rounds, seed_top,
+                     seed) -> _Spec:
+    """Every option checked before any kinematics (InputError naming the option)."""
     if target_position is None and target_orientation is None:
         raise InputError("give target_position (mm) or target_orientation (rad), or both")
     Tp = None if target_position is None else _positive(target_position, "target_position", "mm")
@@ -615,184 +659,213 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
     k_worst = _check_int(k_worst, "k_worst", 1)
     n_verify = _check_int(n_verify, "n_verify", 1)
     max_rounds = _check_int(max_rounds, "max_rounds", 1)
-    n = m.n_errors
-    names = list(m.error_names)
-    kinds = list(m.error_kinds)
     tref = reference_tolerances(m)
     w = _resolve_weights(m, weights)
     fixed_idx = _resolve_fixed(m, fixed)
-    cvals, cdx = _cost_model(cost, w, tref)
-    fixed_mask = np.zeros(n, bool)
-    r_fixed = np.ones(n)
+    cvals, _ = _cost_model(cost, w, tref)
+    fixed_mask, r_fixed = np.zeros(m.n_errors, bool), np.ones(m.n_errors)
     for i, v in fixed_idx.items():
-        fixed_mask[i] = True
-        r_fixed[i] = v / tref[i]
+        fixed_mask[i], r_fixed[i] = True, v / tref[i]
     if solver == "cvxpy" and callable(cost):
         raise InputError("solver='cvxpy' takes the built-in cost models only; use "
                          "solver='scipy' for a callable cost")
-    # ---- the sample and its EMJM
-    say("workspace sample and EMJM", 0.02)
+    return _Spec(Tp, To, c, distribution, cost, w, tref, lo, hi, fixed_idx, fixed_mask,
+                 r_fixed, cvals, solver == "cvxpy", k_worst, n_verify, max_rounds, seed_top,
+                 seed)
+
+
+def _sample_and_emjm(m, X, J, n_samples, seed):
+    """The pose sample (N, n_task) and its EMJM (N, 6, n): given, or Sobol and computed."""
+    from . import workspace
+    from .errormodel import emjm
     if J is not None and X is None:
         raise InputError("J needs the poses X it was computed at (the exact Monte Carlo "
                          "runs at them)")
     if X is None:
         X = workspace.sample(m, _check_int(n_samples, "n_samples", 1), "sobol", seed)
     X = np.atleast_2d(np.asarray(X, dtype=float))
-    if J is None:
-        J = emjm(m, X)
-    J = np.asarray(J, dtype=float)
-    if J.shape != (X.shape[0], 6, n):
-        raise InputError(f"J must have shape ({X.shape[0]}, 6, {n}), got {J.shape}")
-    ap, ao = variance_coefficients(J, distribution)
-    delta = 1.0 - c
-    both = Tp is not None and To is not None
-    risk = delta / 2 if both else delta
-    kp = quantile_factor(risk) if Tp is not None else float("nan")
-    ko = quantile_factor(risk) if To is not None else float("nan")
-    prob = _Problem(ap, ao, tref, Tp, To, kp, ko)
-    # ---- feasibility at the lower bounds
-    r_lo = np.where(fixed_mask, r_fixed, lo)
-    if np.any(prob.utilization(r_lo) > 1.0):
-        raise _infeasible_message(m, prob, r_lo, Tp, To, c, lo)
-    # ---- the optimum, verified on the exact model
-    rng = np.random.default_rng(seed)
-    xi = _draws(rng, distribution, k_worst, n_verify, n)
-    use_cvxpy = solver == "cvxpy"
-    solver = "cvxpy" if use_cvxpy else "scipy"
-    solve_time = 0.0
-    rounds = 0
-    stats = {}
+    J = np.asarray(emjm(m, X) if J is None else J, dtype=float)
+    if J.shape != (X.shape[0], 6, m.n_errors):
+        raise InputError(f"J must have shape ({X.shape[0]}, 6, {m.n_errors}), got {J.shape}")
+    return X, J
+
+
+def _allocation_problem(m, spec: _Spec, J) -> _Problem:
+    """The deterministic rows kappa^2 a . u <= T^2 (risk split over two targets), refused
+    with the best achievable targets when the lower bounds cannot meet them."""
+    ap, ao = variance_coefficients(J, spec.distribution)
+    delta = 1.0 - spec.confidence
+    risk = delta / 2 if spec.Tp is not None and spec.To is not None else delta
+    kp = quantile_factor(risk) if spec.Tp is not None else float("nan")
+    ko = quantile_factor(risk) if spec.To is not None else float("nan")
+    prob = _Problem(ap, ao, spec.tref, spec.Tp, spec.To, kp, ko, risk)
+    if np.any(prob.utilization(_r_lo(spec)) > 1.0):
+        raise _infeasible_message(m, prob, _r_lo(spec), spec.Tp, spec.To, spec.confidence,
+                                  spec.lo)
+    return prob
+
+
+def _r_lo(spec: _Spec) -> np.ndarray:
+    """Every free multiple at its lower bound, the fixed ones at their values."""
+    return np.where(spec.fixed_mask, spec.r_fixed, spec.lo)
+
+
+def _optimal_design(m, spec: _Spec, prob: _Problem, X, xi, say) -> dict:
+    """The cost optimum, verified by the exact Monte Carlo at its worst poses; poses that
+    fail are tightened by _TIGHTEN and the problem solved again (max_rounds)."""
+    solve_time, rounds, stats, c = 0.0, 0, {}, spec.confidence
     while True:
         rounds += 1
         say(f"optimising (round {rounds})", 0.1 + 0.1 * rounds)
         g2 = prob.gamma[prob.pose] ** 2
-        if np.any(prob.B @ (r_lo ** 2) > g2):
-            raise _infeasible_message(m, prob, r_lo, Tp, To, c, lo)
+        if np.any(prob.B @ (_r_lo(spec) ** 2) > g2):
+            raise _infeasible_message(m, prob, _r_lo(spec), spec.Tp, spec.To, c, spec.lo)
         t0 = time.perf_counter()
-        r, stats = solve_allocation.__wrapped__(prob.B, g2, tref, w, cost, (lo, hi),
-                                                solver, {i: r_fixed[i] for i in fixed_idx})
+        r, stats = solve_allocation.__wrapped__(
+            prob.B, g2, spec.tref, spec.w, spec.cost, (spec.lo, spec.hi),
+            "cvxpy" if spec.use_cvxpy else "scipy", {i: spec.r_fixed[i] for i in spec.fixed_idx})
         solve_time += time.perf_counter() - t0
-        util = prob.utilization(r) / prob.gamma
-        worst = _worst(util, k_worst)
+        worst = _worst(prob.utilization(r) / prob.gamma, spec.k_worst)
         say(f"exact Monte Carlo at {len(worst)} poses (round {rounds})", 0.3 + 0.1 * rounds)
-        ver = verify_exact(m, X[worst], r * tref, Tp, To, xi[:len(worst)])
-        failed = worst[rejects(ver["fraction"], n_verify, c)]
+        ver = verify_exact(m, X[worst], r * spec.tref, spec.Tp, spec.To, xi[:len(worst)])
+        failed = worst[rejects(ver["fraction"], spec.n_verify, c)]
         if failed.size == 0:
             break
-        if rounds >= max_rounds:
+        if rounds >= spec.max_rounds:
+            low = ver["fraction"][rejects(ver["fraction"], spec.n_verify, c)]
             raise ConvergenceError(
                 f"tolerance allocation: the exact Monte Carlo still fails at pose(s) "
                 f"{failed.tolist()} after {rounds} rounds of tightening (fractions "
-                f"{np.round(ver['fraction'][rejects(ver['fraction'], n_verify, c)], 4).tolist()}"
-                f", significantly below {c:g})")
+                f"{np.round(low, 4).tolist()}, significantly below {c:g})")
         prob.gamma[failed] *= _TIGHTEN
-    r_opt, ver_opt, worst_opt, util_opt = r, ver, worst, prob.utilization(r)
-    rounds_opt = rounds
-    gamma_opt = prob.gamma.copy()
+    return {"r": r, "ver": ver, "worst": worst, "util": prob.utilization(r), "rounds": rounds,
+            "gamma": prob.gamma.copy(), "solve_time": solve_time, "stats": stats,
+            "passed": True}
 
-    # ---- the comparison designs: a common scaling, verified the same way
-    def scaled(shape, label, frac0):
-        gamma = np.ones(prob.N)
-        rounds = 0
-        while True:
-            rounds += 1
-            say(f"{label}: scaling and exact Monte Carlo", frac0)
-            s, rr = _scale_design(prob, shape, fixed_mask, r_fixed, lo, hi, gamma)
-            if s is None:
-                return None
-            u = prob.utilization(rr)
-            wst = _worst(u, k_worst)
-            v = verify_exact(m, X[wst], rr * tref, Tp, To, xi[:len(wst)])
-            bad = wst[rejects(v["fraction"], n_verify, c)]
-            if bad.size == 0 or rounds >= max_rounds:
-                return {"scale": s, "r": rr, "worst": wst, "util": u, "ver": v,
-                        "rounds": rounds, "passed": bad.size == 0}
-            gamma[bad] *= _TIGHTEN
 
-    uni = scaled(np.ones(n), "uniform", 0.7)
+def _scaled_design(m, spec: _Spec, prob: _Problem, X, xi, shape, label, frac0, say):
+    """A comparison design: the largest common scaling of ``shape`` t_ref within the
+    bounds, verified the same way (its own per-pose tightening); None if infeasible."""
+    gamma, rounds = np.ones(prob.N), 0
+    while True:
+        rounds += 1
+        say(f"{label}: scaling and exact Monte Carlo", frac0)
+        s, rr = _scale_design(prob, shape, spec.fixed_mask, spec.r_fixed, spec.lo, spec.hi,
+                              gamma)
+        if s is None:
+            return None
+        u = prob.utilization(rr)
+        wst = _worst(u, spec.k_worst)
+        v = verify_exact(m, X[wst], rr * spec.tref, spec.Tp, spec.To, xi[:len(wst)])
+        bad = wst[rejects(v["fraction"], spec.n_verify, spec.confidence)]
+        if bad.size == 0 or rounds >= spec.max_rounds:
+            return {"scale": s, "r": rr, "worst": wst, "util": u, "ver": v,
+                    "rounds": rounds, "passed": bad.size == 0}
+        gamma[bad] *= _TIGHTEN
+
+
+def _seed_vital(m, spec: _Spec, X, J) -> np.ndarray:
+    """(n,) bool: the seed recipe's vital errors, the top of the variance-share ranking at
+    t_ref (seed_top of them; at most a fifth of the errors on smaller models)."""
     from .sensitivity import sensitivity
-    vital = np.zeros(n, bool)
-    if seed_top > 0:
-        # the seed's 10 of 53; a fifth of the errors on smaller models
-        top = min(seed_top, max(1, n // 5))
-        lab = sensitivity(m, "variance", X=X, J=J, top=top, tolerances=tref,
-                          on_degenerate="drop")["label"].values
-        vital = lab == "vital"
-    seed_r = scaled(np.where(vital, 0.1, 1.0), "seed recipe", 0.85)
-    say("assembling the dataset", 0.97)
+    if spec.seed_top <= 0:
+        return np.zeros(m.n_errors, bool)
+    top = min(spec.seed_top, max(1, m.n_errors // 5))
+    lab = sensitivity(m, "variance", X=X, J=J, top=top, tolerances=spec.tref,
+                      on_degenerate="drop")["label"].values
+    return lab == "vital"
 
-    # ---- the dataset
-    cost_opt = cvals(r_opt)
-    total = float(cost_opt.sum())
-    ucost = float(cvals(uni["r"]).sum()) if uni else float("nan")
-    scost = float(cvals(seed_r["r"]).sum()) if seed_r else float("nan")
-    wp = worst_opt[0]
+
+def _allocation_dataset(m, spec: _Spec, prob: _Problem, X, designs, vital, seconds):
+    """The allocation as a Dataset (variables: allocate_tolerances' docstring)."""
+    import xarray as xr
+    data = {**_error_vars(m, spec, prob, designs, vital), **_scheme_vars(m, spec, X, designs),
+            "X": (("pose", "task"), X, {"long_name": "workspace sample", "units": "mm / rad"}),
+            "tightening": ("pose", designs["optimal"]["gamma"], {
+                "long_name": "per-pose target factor after the verification rounds",
+                "units": "1"})}
+    kinds = list(m.error_kinds)
+    coords = {"error": list(m.error_names), "kind": ("error", kinds),
+              "unit": ("error", ["deg" if k == "angle" else "mm" for k in kinds]),
+              "output": list(OUTPUTS), "scheme": list(SCHEMES),
+              "rank": np.arange(len(designs["optimal"]["worst"])), "task": list(m.task_names)}
+    return xr.Dataset(data, coords=coords,
+                      attrs=_allocation_attrs(m, spec, prob, X, designs, seconds))
+
+
+def _error_vars(m, spec: _Spec, prob: _Problem, designs, vital) -> dict:
+    """The per-error variables and the designs' scalar costs and scales."""
+    opt, uni, seed_r = designs["optimal"], designs["uniform"], designs["seed_recipe"]
+    r_opt, tref, n, lo, hi = opt["r"], spec.tref, m.n_errors, spec.lo, spec.hi
     share = np.zeros((n, 2))
-    for o, a in enumerate((ap, ao)):
-        q = a[wp] * (r_opt * tref) ** 2
+    for o, a in enumerate((prob.ap, prob.ao)):       # at the optimum's worst pose
+        q = a[opt["worst"][0]] * (r_opt * tref) ** 2
         share[:, o] = q / q.sum() if q.sum() > 0 else np.nan
-    at_bound = np.array([("fixed" if fixed_mask[i] else
+    at_bound = np.array([("fixed" if spec.fixed_mask[i] else
                           "lower" if r_opt[i] <= lo * (1 + 1e-6) else
-                          "upper" if r_opt[i] >= hi * (1 - 1e-6) else "")
-                         for i in range(n)])
+                          "upper" if r_opt[i] >= hi * (1 - 1e-6) else "") for i in range(n)])
     t = r_opt * tref
-    disp = np.where(np.array(kinds) == "angle", np.degrees(t), t)
-    units = ["deg" if k == "angle" else "mm" for k in kinds]
-    K = len(worst_opt)
-    results = {"optimal": {"worst": worst_opt, "util": util_opt, "ver": ver_opt}}
-    for key, d in (("uniform", uni), ("seed_recipe", seed_r)):
-        results[key] = d
-
-    def per_scheme(fn, fill, dtype=float):
-        a = np.full((3, K), fill, dtype=dtype)
-        for s, key in enumerate(SCHEMES):
-            d = results[key]
-            if d is not None:
-                v = np.asarray(fn(d))
-                a[s, :v.size] = v
-        return a
-
-    worst_idx = per_scheme(lambda d: d["worst"], -1, int)
-    wX = np.full((3, K, X.shape[1]), np.nan)
-    for s in range(3):
-        ok = worst_idx[s] >= 0
-        wX[s, ok] = X[worst_idx[s, ok]]
-    mc_dp = np.full((3, n_verify), np.nan)
-    mc_dth = np.full((3, n_verify), np.nan)
-    for s, key in enumerate(SCHEMES):
-        d = results[key]
-        if d is not None:
-            mc_dp[s], mc_dth[s] = d["ver"]["dp"][0], d["ver"]["dth"][0]
-    uni_t = uni["r"] * tref if uni else np.full(n, np.nan)
-    seed_t = seed_r["r"] * tref if seed_r else np.full(n, np.nan)
-    sk = ("scheme", "rank")
+    disp = np.where(np.array(m.error_kinds) == "angle", np.degrees(t), t)
     eu = "mm (length) / rad (angle)"
-    data = {
+    cost_of = lambda d: float(spec.cvals(d["r"]).sum()) if d else float("nan")
+    t_of = lambda d: d["r"] * tref if d else np.full(n, np.nan)
+    return {
         "tolerance": ("error", t, {"long_name": "allocated tolerance (+-)", "units": eu}),
         "tolerance_display": ("error", disp, {"long_name": "allocated tolerance (+-)",
                                               "units": "mm (length) / deg (angle)"}),
         "tolerance_ref": ("error", tref, {"long_name": "reference tolerance t_ref",
                                           "units": eu}),
         "multiple": ("error", r_opt, {"long_name": "tolerance / t_ref", "units": "1"}),
-        "weight": ("error", w, {"long_name": "cost weight w_i", "units": "1"}),
-        "cost": ("error", cost_opt, {"long_name": "cost of the tolerance", "units": "1"}),
-        "fixed": ("error", fixed_mask, {"long_name": "held at a given value"}),
+        "weight": ("error", spec.w, {"long_name": "cost weight w_i", "units": "1"}),
+        "cost": ("error", spec.cvals(r_opt), {"long_name": "cost of the tolerance",
+                                              "units": "1"}),
+        "fixed": ("error", spec.fixed_mask, {"long_name": "held at a given value"}),
         "at_bound": ("error", at_bound, {"long_name": "lower, upper, fixed or '' (interior)"}),
         "variance_share": (("error", "output"), share,
                            {"long_name": "share of E|dp|^2 / E|dtheta|^2 at the worst pose",
                             "units": "1"}),
-        "uniform_tolerance": ("error", uni_t, {"long_name": "uniform design", "units": eu}),
-        "seed_recipe_tolerance": ("error", seed_t, {"long_name": "seed recipe design",
-                                                    "units": eu}),
+        "uniform_tolerance": ("error", t_of(uni), {"long_name": "uniform design", "units": eu}),
+        "seed_recipe_tolerance": ("error", t_of(seed_r), {"long_name": "seed recipe design",
+                                                          "units": eu}),
         "seed_vital": ("error", vital, {"long_name": "vital in the variance-share ranking "
                                                      "at t_ref (cut to a tenth in the recipe)"}),
-        "total_cost": ((), total, {"long_name": "total cost of the optimal design"}),
-        "uniform_cost": ((), ucost, {"long_name": "cost of the best common scaling of t_ref "
-                                                  "(NaN: infeasible within the bounds)"}),
-        "seed_recipe_cost": ((), scost, {"long_name": "cost of t_ref with the vital errors at "
-                                                      "a tenth, best common scaling"}),
+        "total_cost": ((), float(spec.cvals(r_opt).sum()),
+                       {"long_name": "total cost of the optimal design"}),
+        "uniform_cost": ((), cost_of(uni), {"long_name": "cost of the best common scaling of "
+                                                         "t_ref (NaN: infeasible within the "
+                                                         "bounds)"}),
+        "seed_recipe_cost": ((), cost_of(seed_r), {"long_name": "cost of t_ref with the vital "
+                                                                "errors at a tenth, best "
+                                                                "common scaling"}),
         "uniform_scale": ((), uni["scale"] if uni else np.nan, {"units": "1"}),
         "seed_recipe_scale": ((), seed_r["scale"] if seed_r else np.nan, {"units": "1"}),
+    }
+
+
+def _scheme_vars(m, spec: _Spec, X, designs) -> dict:
+    """Per scheme (optimal, uniform, seed_recipe) and rank of its worst poses: where they
+    are, the predicted utilisation and the exact Monte Carlo's verdict; its draws at the
+    worst pose."""
+    K = len(designs["optimal"]["worst"])
+
+    def per_scheme(fn, fill, dtype=float):
+        a = np.full((3, K), fill, dtype=dtype)
+        for s, key in enumerate(SCHEMES):
+            if designs[key] is not None:
+                v = np.asarray(fn(designs[key]))
+                a[s, :v.size] = v
+        return a
+
+    worst_idx = per_scheme(lambda d: d["worst"], -1, int)
+    wX = np.full((3, K, X.shape[1]), np.nan)
+    mc_dp, mc_dth = np.full((3, spec.n_verify), np.nan), np.full((3, spec.n_verify), np.nan)
+    for s, key in enumerate(SCHEMES):
+        ok = worst_idx[s] >= 0
+        wX[s, ok] = X[worst_idx[s, ok]]
+        if designs[key] is not None:
+            mc_dp[s], mc_dth[s] = designs[key]["ver"]["dp"][0], designs[key]["ver"]["dth"][0]
+    sk, ver = ("scheme", "rank"), lambda q: per_scheme(lambda d: d["ver"][q], np.nan)
+    return {
         "worst_index": (sk, worst_idx, {"long_name": "index of the worst poses in the sample "
                                                      "(highest predicted utilisation first)"}),
         "worst_X": (("scheme", "rank", "task"), wX, {"long_name": "worst poses",
@@ -800,13 +873,11 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
         "predicted_utilization": (sk, per_scheme(lambda d: d["util"][d["worst"]], np.nan),
                                   {"long_name": "kappa RMS / target (linear model)",
                                    "units": "1"}),
-        "verified_fraction": (sk, per_scheme(lambda d: d["ver"]["fraction"], np.nan),
+        "verified_fraction": (sk, ver("fraction"),
                               {"long_name": "exact Monte Carlo fraction within both targets",
                                "units": "1"}),
-        "verified_fraction_position": (sk, per_scheme(lambda d: d["ver"]["fraction_position"],
-                                                      np.nan), {"units": "1"}),
-        "verified_fraction_orientation": (sk, per_scheme(
-            lambda d: d["ver"]["fraction_orientation"], np.nan), {"units": "1"}),
+        "verified_fraction_position": (sk, ver("fraction_position"), {"units": "1"}),
+        "verified_fraction_orientation": (sk, ver("fraction_orientation"), {"units": "1"}),
         "verified_max_dp": (sk, per_scheme(lambda d: d["ver"]["dp"].max(axis=1), np.nan),
                             {"long_name": "largest exact |dp| over the draws", "units": "mm"}),
         "verified_max_dth": (sk, per_scheme(lambda d: d["ver"]["dth"].max(axis=1), np.nan),
@@ -816,37 +887,38 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
                                               "units": "mm"}),
         "mc_dth": (("scheme", "draw"), mc_dth, {"long_name": "exact |dtheta| at the worst pose",
                                                 "units": "rad"}),
-        "X": (("pose", "task"), X, {"long_name": "workspace sample", "units": "mm / rad"}),
-        "tightening": ("pose", gamma_opt, {"long_name": "per-pose target factor after the "
-                                                        "verification rounds", "units": "1"}),
     }
-    coords = {"error": names, "kind": ("error", kinds), "unit": ("error", units),
-              "output": list(OUTPUTS), "scheme": list(SCHEMES), "rank": np.arange(K),
-              "task": list(m.task_names)}
-    attrs = {
+
+
+def _allocation_attrs(m, spec: _Spec, prob: _Problem, X, designs, seconds) -> dict:
+    """The options, the method and the run's statistics, as Dataset attributes."""
+    opt, uni, seed_r = designs["optimal"], designs["uniform"], designs["seed_recipe"]
+    cost = spec.cost
+    return {
         "model": str(m.name),
-        "target_position_mm": Tp if Tp is not None else "none",
-        "target_orientation_rad": To if To is not None else "none",
-        "confidence": c, "distribution": distribution,
-        "verification_law": DRAW_LAWS[distribution],
+        "target_position_mm": spec.Tp if spec.Tp is not None else "none",
+        "target_orientation_rad": spec.To if spec.To is not None else "none",
+        "confidence": spec.confidence, "distribution": spec.distribution,
+        "verification_law": DRAW_LAWS[spec.distribution],
         "cost": cost if isinstance(cost, str) else getattr(cost, "__name__", "callable"),
-        "bounds": [lo, hi], "n_samples": int(X.shape[0]), "seed": int(seed),
-        "k_worst": k_worst, "n_verify": n_verify,
-        "kappa_position": kp, "kappa_orientation": ko, "risk_per_output": risk,
-        "solver": "cvxpy/Clarabel" if use_cvxpy else "scipy/SLSQP (log tolerances, active set)",
-        "solver_seconds": solve_time, "solver_iterations": int(stats.get("iterations", 0)),
-        "active_rows": int(stats.get("active_rows", 0)),
-        "rounds": rounds_opt,
+        "bounds": [spec.lo, spec.hi], "n_samples": int(X.shape[0]), "seed": int(spec.seed),
+        "k_worst": spec.k_worst, "n_verify": spec.n_verify,
+        "kappa_position": prob.kp, "kappa_orientation": prob.ko, "risk_per_output": prob.risk,
+        "solver": ("cvxpy/Clarabel" if spec.use_cvxpy
+                   else "scipy/SLSQP (log tolerances, active set)"),
+        "solver_seconds": opt["solve_time"],
+        "solver_iterations": int(opt["stats"].get("iterations", 0)),
+        "active_rows": int(opt["stats"].get("active_rows", 0)),
+        "rounds": opt["rounds"],
         "uniform_rounds": uni["rounds"] if uni else 0,
         "seed_recipe_rounds": seed_r["rounds"] if seed_r else 0,
         "uniform_verified": int(bool(uni and uni["passed"])),
         "seed_recipe_verified": int(bool(seed_r and seed_r["passed"])),
-        "seconds": time.perf_counter() - t_start,
+        "seconds": seconds,
         "method": "min sum c_i(t_i) s.t. kappa^2 a(x).u <= T^2 at every pose (u = t^2, "
                   "kappa = z_{1-risk/2}, risk = (1-c)/2 per output with two targets), then "
                   "exact Monte Carlo at the worst poses; failing poses tightened by 0.9",
     }
-    return xr.Dataset(data, coords=coords, attrs=attrs)
 
 
 # --------------------------------------------------------------------------- TOML file
