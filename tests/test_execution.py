@@ -95,6 +95,24 @@ def test_map_chunks_threads_and_cluster_agree_in_order(client):
         list(execution.map_chunks(f, X, 0))
 
 
+def _scaled_rows(m, X, ik=None, return_cond=False, workers=1, dtype=None, scale=1.0):
+    """A pose function of the shape execution chunks: values (N, 2) and a cond (N,)."""
+    V = np.stack([scale * X[:, 0], X[:, 0] + len(X)], axis=-1)
+    return (V, X[:, 1]) if return_cond else V
+
+
+def test_execution_chunks_any_pose_function(pkmt5):
+    """pose_chunks takes the function it runs (execution imports no layer above it): each
+    chunk, in order, is that function of that chunk with the keywords passed through."""
+    X = np.column_stack([np.arange(10.0), -np.arange(10.0)])
+    got = list(execution.pose_chunks(_scaled_rows, pkmt5, X, chunk=4, scale=2.0))
+    assert [a for a, _, _ in got] == [0, 4, 8]
+    V = np.concatenate([v for _, v, _ in got])
+    sizes = np.repeat([4, 4, 2], [4, 4, 2])               # each row sees its chunk's length
+    np.testing.assert_array_equal(V, np.column_stack([2 * X[:, 0], X[:, 0] + sizes]))
+    np.testing.assert_array_equal(np.concatenate([c for _, _, c in got]), X[:, 1])
+
+
 def test_bad_scheduler_addresses_are_one_line_user_errors(tmp_path):
     for addr, why in (("tcp://127.0.0.1:1", "cannot connect"), ("nonsense", "port"),
                       ("foo://x:1", "scheme")):

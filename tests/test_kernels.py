@@ -159,8 +159,6 @@ def test_empty_batches_and_a_home_pose_that_does_not_assemble(pkmt5, fivebar_pat
 
 
 # --------------------------------------------------------------------------- structure
-ENGINE = ["kinematics.py", "errormodel.py"] + sorted(
-    str(p.relative_to(SRC)) for p in (SRC / "kernels").glob("*.py"))
 
 
 MODULES = {".".join(("pkmerror",) + p.relative_to(SRC).with_suffix("").parts).replace(

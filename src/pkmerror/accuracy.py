@@ -24,7 +24,6 @@ import numpy as np
 from .errors import InputError
 from .model import DEFAULT_TOLERANCES, default_tolerances
 from .sensitivity import (
-    ANGLE,
     LABELS,
     check_kinds,
     evaluate_sample,
