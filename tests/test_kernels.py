@@ -255,3 +255,20 @@ def test_no_private_names_across_modules():
         "pkmerror.cli", probe, "from .sensitivity import _x\n")
     assert "pkmerror.kinematics._home" in _private_uses(
         "pkmerror.cli", probe, "from . import kinematics as kin\nkin._home(m)\n")
+
+
+def test_load_checks_are_set_by_a_plain_call_not_by_importing():
+    """The package hands the J_x-rank check to the loader (model.set_load_checks in
+    __init__); importing sanity again registers nothing."""
+    import importlib
+
+    from pkmerror import model, sanity
+    assert model.LOAD_CHECKS == [sanity.check_home_rank]
+    before = list(model.LOAD_CHECKS)
+    model.LOAD_CHECKS.clear()
+    try:
+        importlib.reload(sanity)
+        assert model.LOAD_CHECKS == []
+    finally:
+        model.set_load_checks(*before)
+    assert model.LOAD_CHECKS == before
