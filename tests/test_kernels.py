@@ -6,8 +6,8 @@
   the reference Levenberg-Marquardt FK;
 - singular poses raise or are flagged; unreachable poses name the limb; an empty batch and a
   home pose that does not assemble give one-line messages;
-- kinematics + errormodel + kernels import no cycle and use no private name of one another
-  (nor do the analyses).
+- the whole package imports no cycle (execution included), the engine never imports back
+  up, no module uses another's private names, and the load checks are a plain call.
 
 Units mm, rad.
 """
