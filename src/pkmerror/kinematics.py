@@ -15,7 +15,9 @@ Units: mm, rad. Twists are (v, w) at a reference point, in base axes.
 from __future__ import annotations
 
 import functools
+import hashlib
 import threading
+import weakref
 from collections import OrderedDict
 from dataclasses import dataclass, field
 
@@ -299,18 +301,26 @@ def _grid_key(m: Model) -> tuple:
 
 
 class ModelCache:
-    """Per-model results of ``fn(m)``, keyed by ``(m.fingerprint, *extra(m))``: what the
+    """Per-model results of ``fn(m)``, keyed by ``m.fingerprint`` and ``extra(m)``: what the
     result is computed from, never ``id(m)`` (an id is reused once a model is freed), so
-    two loads of one machine share it. Least recently used out beyond ``maxsize``."""
+    two loads of one machine share it. Least recently used out beyond ``maxsize``. Each
+    model object's key is computed once (held weakly: it goes with the model)."""
 
     def __init__(self, fn, extra, maxsize: int):
         self.fn, self.extra, self.maxsize = fn, extra, int(maxsize)
         self._store: OrderedDict = OrderedDict()
+        self._keys: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
         self._lock = threading.Lock()
         functools.update_wrapper(self, fn)
 
-    def key(self, m: Model) -> tuple:
-        return (m.fingerprint,) + tuple(self.extra(m))
+    def key(self, m: Model) -> tuple[str, str]:
+        """(fingerprint, sha256 of repr(extra(m))): two strings, cheap to hash per call
+        (repr is exact for floats and bytes)."""
+        k = self._keys.get(m)
+        if k is None:
+            extra = hashlib.sha256(repr(tuple(self.extra(m))).encode()).hexdigest()
+            k = self._keys[m] = (m.fingerprint, extra)
+        return k
 
     def __call__(self, m: Model):
         k = self.key(m)
