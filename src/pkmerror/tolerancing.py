@@ -458,7 +458,7 @@ def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=N
 
 
 # --------------------------------------------------------------------------- the analysis
-class _Problem:
+class _Allocation:
     """The allocation on one workspace sample: rows = (pose, output) constraints
     kappa^2 a . u <= (gamma T)^2, scaled to the free multiples r = t / t_ref."""
 
@@ -690,7 +690,7 @@ def _sample_and_emjm(m, X, J, n_samples, seed):
     return X, J
 
 
-def _allocation_problem(m, spec: _Spec, J) -> _Problem:
+def _allocation_problem(m, spec: _Spec, J) -> _Allocation:
     """The deterministic rows kappa^2 a . u <= T^2 (risk split over two targets), refused
     with the best achievable targets when the lower bounds cannot meet them."""
     ap, ao = variance_coefficients(J, spec.distribution)
@@ -698,7 +698,7 @@ def _allocation_problem(m, spec: _Spec, J) -> _Problem:
     risk = delta / 2 if spec.Tp is not None and spec.To is not None else delta
     kp = quantile_factor(risk) if spec.Tp is not None else float("nan")
     ko = quantile_factor(risk) if spec.To is not None else float("nan")
-    prob = _Problem(ap, ao, spec.tref, spec.Tp, spec.To, kp, ko, risk)
+    prob = _Allocation(ap, ao, spec.tref, spec.Tp, spec.To, kp, ko, risk)
     if np.any(prob.utilization(_r_lo(spec)) > 1.0):
         raise _infeasible_message(m, prob, _r_lo(spec), spec.Tp, spec.To, spec.confidence,
                                   spec.lo)
@@ -710,7 +710,7 @@ def _r_lo(spec: _Spec) -> np.ndarray:
     return np.where(spec.fixed_mask, spec.r_fixed, spec.lo)
 
 
-def _optimal_design(m, spec: _Spec, prob: _Problem, X, xi, say) -> dict:
+def _optimal_design(m, spec: _Spec, prob: _Allocation, X, xi, say) -> dict:
     """The cost optimum, verified by the exact Monte Carlo at its worst poses; poses that
     fail are tightened by _TIGHTEN and the problem solved again (max_rounds)."""
     solve_time, rounds, stats, c = 0.0, 0, {}, spec.confidence
@@ -743,7 +743,7 @@ def _optimal_design(m, spec: _Spec, prob: _Problem, X, xi, say) -> dict:
             "passed": True}
 
 
-def _scaled_design(m, spec: _Spec, prob: _Problem, X, xi, shape, label, frac0, say):
+def _scaled_design(m, spec: _Spec, prob: _Allocation, X, xi, shape, label, frac0, say):
     """A comparison design: the largest common scaling of ``shape`` t_ref within the
     bounds, verified the same way (its own per-pose tightening); None if infeasible."""
     gamma, rounds = np.ones(prob.N), 0
@@ -776,7 +776,7 @@ def _seed_vital(m, spec: _Spec, X, J) -> np.ndarray:
     return lab == "vital"
 
 
-def _allocation_dataset(m, spec: _Spec, prob: _Problem, X, designs, vital, seconds):
+def _allocation_dataset(m, spec: _Spec, prob: _Allocation, X, designs, vital, seconds):
     """The allocation as a Dataset (variables: allocate_tolerances' docstring)."""
     import xarray as xr
     data = {**_error_vars(m, spec, prob, designs, vital), **_scheme_vars(m, spec, X, designs),
@@ -793,7 +793,7 @@ def _allocation_dataset(m, spec: _Spec, prob: _Problem, X, designs, vital, secon
                       attrs=_allocation_attrs(m, spec, prob, X, designs, seconds))
 
 
-def _error_vars(m, spec: _Spec, prob: _Problem, designs, vital) -> dict:
+def _error_vars(m, spec: _Spec, prob: _Allocation, designs, vital) -> dict:
     """The per-error variables and the designs' scalar costs and scales."""
     opt, uni, seed_r = designs["optimal"], designs["uniform"], designs["seed_recipe"]
     r_opt, tref, n, lo, hi = opt["r"], spec.tref, m.n_errors, spec.lo, spec.hi
@@ -890,7 +890,7 @@ def _scheme_vars(m, spec: _Spec, X, designs) -> dict:
     }
 
 
-def _allocation_attrs(m, spec: _Spec, prob: _Problem, X, designs, seconds) -> dict:
+def _allocation_attrs(m, spec: _Spec, prob: _Allocation, X, designs, seconds) -> dict:
     """The options, the method and the run's statistics, as Dataset attributes."""
     opt, uni, seed_r = designs["optimal"], designs["uniform"], designs["seed_recipe"]
     cost = spec.cost
