@@ -133,6 +133,40 @@ def test_monte_carlo_one_error_matches_uniform_law():
     np.testing.assert_array_equal(ds.mc.sel(quantity="dp_norm_max"), ds.mc.sel(quantity="dp_norm_mean"))
 
 
+def test_monte_carlo_draws_are_signed_uniform():
+    """Two errors with parallel columns at one pose (l1, l2 both moving x by 1 mm/mm), sigma
+    0.2 mm: |dp| = 0.2 |u1 + u2|. For u ~ U(-1, 1), u1 + u2 is triangular on [-2, 2], so
+    E|u1 + u2| = 2/3 and Var = 2/3 - 4/9; draws in U(0, 1) would give E = 1."""
+    Jh = np.zeros((1, 6, len(NAMES)))
+    Jh[0, 0, [NAMES.index("l1"), NAMES.index("l2")]] = 1.0
+    tol = {n: 0.0 for n in NAMES}
+    tol["l1"] = tol["l2"] = 0.2
+    Jh[0, 3, NAMES.index("a1")], tol["a1"] = 1.0, 1e-3       # the orientation maps not all 0
+    K = 4000
+    ds = accuracy_design(M, {}, J=Jh, monte_carlo=K, tolerances=tol, seed=3)
+    s = ds.mc_summary.sel(scenario="baseline", quantity="dp_norm_mean", mc_stat="mean")
+    assert abs(float(s) - 0.2 * 2 / 3) <= 4 * 0.2 * math.sqrt((2 / 3 - 4 / 9) / K)
+    assert "[-sigma_i, +sigma_i]" in ds.attrs["mc_distribution"]
+
+
+def test_one_default_tolerance_everywhere(fivebar_path):
+    """0.1 mm and 0.1 deg = pi / 1800 rad: the model without a [tolerances] table, the
+    sensitivity and accuracy defaults (also for a model object without tolerances) and the
+    allocation's reference tolerances are the same numbers."""
+    import pkmerror as pe
+    from pkmerror import tolerancing
+    from pkmerror.sensitivity import model_tolerances, resolve_tolerances
+    expect = np.where(np.array(KINDS) == "angle", math.pi / 1800, 0.1)
+    np.testing.assert_allclose(resolve_tolerances(NAMES, KINDS), expect, rtol=1e-15)
+    np.testing.assert_allclose(model_tolerances(M), expect, rtol=1e-15)
+    np.testing.assert_allclose(baseline_values(NAMES, KINDS), expect, rtol=1e-15)
+    m = pe.load_model(fivebar_path)
+    assert "tolerances" not in m.raw
+    mk = np.where(np.array(m.error_kinds) == "angle", math.pi / 1800, 0.1)
+    for t in (m.tolerances, tolerancing.reference_tolerances(m), model_tolerances(m)):
+        np.testing.assert_allclose(t, mk, rtol=1e-15)
+
+
 def test_monte_carlo_layout_and_reproducibility():
     a = accuracy_design(M, LABELS, J=J, monte_carlo=64, seed=1)
     b = accuracy_design(M, LABELS, J=J, monte_carlo=64, seed=1)

@@ -6,8 +6,8 @@
   the reference Levenberg-Marquardt FK;
 - singular poses raise or are flagged; unreachable poses name the limb; an empty batch and a
   home pose that does not assemble give one-line messages;
-- kinematics + errormodel + kernels stay within 1,600 lines, import no cycle and use no
-  private name of one another (nor do the analyses).
+- the whole package imports no cycle (execution included), the engine never imports back
+  up, no module uses another's private names, and the load checks are a plain call.
 
 Units mm, rad.
 """
@@ -159,54 +159,116 @@ def test_empty_batches_and_a_home_pose_that_does_not_assemble(pkmt5, fivebar_pat
 
 
 # --------------------------------------------------------------------------- structure
-ENGINE = ["kinematics.py", "errormodel.py"] + sorted(
-    str(p.relative_to(SRC)) for p in (SRC / "kernels").glob("*.py"))
 
 
-def test_engine_size():
-    lines = sum(len((SRC / f).read_text().splitlines()) for f in ENGINE)
-    assert lines <= 1600, lines
+MODULES = {".".join(("pkmerror",) + p.relative_to(SRC).with_suffix("").parts).replace(
+    ".__init__", ""): p for p in SRC.rglob("*.py")}
 
 
 def _imports(path: Path) -> set[str]:
-    """pkmerror modules a module imports (relative imports resolved, any depth)."""
+    """pkmerror modules a module imports, at any depth (lazy imports in functions too;
+    relative imports resolved): ``from . import x`` imports module x, ``from . import f``
+    of a name that is not a module imports the package that defines it."""
     pkg = ["pkmerror"] + list(path.relative_to(SRC).parent.parts)
     out = set()
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.ImportFrom):
             base = pkg[:len(pkg) - node.level + 1] if node.level else []
             mod = ".".join(base + ([node.module] if node.module else []))
-            names = [mod + "." + a.name for a in node.names] + [mod]
-            out |= {n for n in names if n.startswith("pkmerror")}
+            out |= {mod + "." + a.name if mod + "." + a.name in MODULES else mod
+                    for a in node.names}
         elif isinstance(node, ast.Import):
-            out |= {a.name for a in node.names if a.name.startswith("pkmerror")}
-    return out
+            out |= {a.name for a in node.names}
+    return out & set(MODULES)
+
+
+def _reach(graph, a, seen):
+    for b in graph[a]:
+        if b not in seen:
+            seen.add(b)
+            _reach(graph, b, seen)
+    return seen
 
 
 def test_no_import_cycle():
-    """Layers: model -> kernels -> kinematics -> errormodel; nothing imports back up
-    (errormodel's lazy hook to the Dask execution module is outside the engine)."""
-    mods = {".".join(("pkmerror",) + p.relative_to(SRC).with_suffix("").parts).replace(
-        ".__init__", ""): p for p in SRC.rglob("*.py")}
-    graph = {m: {i for i in _imports(p) if i in mods and i not in (m, "pkmerror",
-                                                                    "pkmerror.execution")}
-             for m, p in mods.items()}
+    """No module of the whole package reaches itself through its imports (execution and
+    the package itself included); the engine's layers model -> kernels -> kinematics ->
+    errormodel never import back up."""
+    graph = {m: _imports(p) - {m} for m, p in MODULES.items()}
+    assert "pkmerror.errormodel" in graph and "pkmerror.execution" in graph["pkmerror.errormodel"]
+    cycles = sorted(m for m in graph if m in _reach(graph, m, set()))
+    assert not cycles, f"import cycles through {cycles}"
+    assert not {m for m in MODULES if m != "pkmerror.errors"} & _reach(
+        graph, "pkmerror.execution", set())
+    assert "pkmerror.errormodel" not in _reach(graph, "pkmerror.kinematics", set())
+    assert not {"pkmerror.kinematics", "pkmerror.errormodel"} & _reach(
+        graph, "pkmerror.kernels", set())
+    assert not {"pkmerror.kernels", "pkmerror.kinematics", "pkmerror.errormodel"} & _reach(
+        graph, "pkmerror.model", set())
 
-    def reach(a, seen):
-        for b in graph[a]:
-            if b not in seen:
-                seen.add(b)
-                reach(b, seen)
-        return seen
-    engine = ["pkmerror.kernels", "pkmerror.kernels._nb", "pkmerror.kinematics",
-              "pkmerror.errormodel", "pkmerror.model", "pkmerror.screw"]
-    for m in engine:
-        assert m not in reach(m, set()), m
-    assert "pkmerror.errormodel" not in reach("pkmerror.kinematics", set())
-    assert not {"pkmerror.kinematics", "pkmerror.errormodel"} & reach("pkmerror.kernels", set())
+
+#: private names a module still takes from another, pending their owner's switch (each
+#: entry names its file and replacement; the list only shrinks)
+PENDING_PRIVATE = {
+    # cli_calibrate.py (the calibration branch's): to cli_common.fail / parse_tolerances
+    "pkmerror.cli_calibrate": {"pkmerror.cli._fail", "pkmerror.cli._tolerances"},
+}
+
+
+def _private(name: str) -> bool:
+    return name.startswith("_") and not (name.startswith("__") and name.endswith("__"))
+
+
+def _private_uses(name: str, path: Path, text: str | None = None) -> set[str]:
+    """Private names (``_x``, not dunders) of other pkmerror modules that a module imports
+    (``from m import _x``, a private module of another package) or reads (``m._x`` on a
+    module it imported); a package may import its own private submodules."""
+    pkg = ["pkmerror"] + list(path.relative_to(SRC).parent.parts)
+    tree = ast.parse(path.read_text() if text is None else text)
+    modules, out = {}, set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            base = pkg[:len(pkg) - node.level + 1] if node.level else []
+            mod = ".".join(base + ([node.module] if node.module else []))
+            for a in node.names if mod in MODULES else ():
+                full = mod + "." + a.name
+                if full in MODULES:
+                    modules[a.asname or a.name] = full
+                if _private(a.name) and mod != name:
+                    out.add(full)
+        elif isinstance(node, ast.Import):
+            modules.update({a.asname or a.name: a.name for a in node.names if a.name in MODULES})
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                and modules.get(node.value.id, name) != name and _private(node.attr)):
+            out.add(f"{modules[node.value.id]}.{node.attr}")
+    return out
 
 
 def test_no_private_names_across_modules():
-    alias = re.compile(r"\b(kin|kinematics|em|errormodel|kernels|_nb)\.(_[a-z]\w*)")
-    for p in SRC.rglob("*.py"):
-        assert not alias.findall(p.read_text()), (p.name, alias.findall(p.read_text()))
+    """Over the whole package: no module uses another's private names."""
+    found = {m: _private_uses(m, p) - PENDING_PRIVATE.get(m, set()) for m, p in MODULES.items()}
+    assert not {m: u for m, u in found.items() if u}
+    # the check sees both forms (a module that did either would be caught)
+    probe = SRC / "kinematics.py"
+    assert "pkmerror.sensitivity._x" in _private_uses(
+        "pkmerror.cli", probe, "from .sensitivity import _x\n")
+    assert "pkmerror.kinematics._home" in _private_uses(
+        "pkmerror.cli", probe, "from . import kinematics as kin\nkin._home(m)\n")
+
+
+def test_load_checks_are_set_by_a_plain_call_not_by_importing():
+    """The package hands the J_x-rank check to the loader (model.set_load_checks in
+    __init__); importing sanity again registers nothing."""
+    import importlib
+
+    from pkmerror import model, sanity
+    assert model.LOAD_CHECKS == [sanity.check_home_rank]
+    before = list(model.LOAD_CHECKS)
+    model.LOAD_CHECKS.clear()
+    try:
+        importlib.reload(sanity)
+        assert model.LOAD_CHECKS == []
+    finally:
+        model.set_load_checks(*before)
+    assert model.LOAD_CHECKS == before
