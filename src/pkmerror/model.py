@@ -306,7 +306,8 @@ class Model:
     def geometry(self) -> dict:
         """The machine's geometry as flat ``{key: value}`` (mm, rad): what makes it this machine.
 
-        Element placements, joint kinds and axes, parents, closures, actuators, the task
+        Element placements, joint kinds and axes, parents, closures, the order of elements,
+        joints and errors, actuators, the task
         pose spec, the error definitions (name, element, motion, sign) and the hooks' names.
         Not the tolerances, docs, titles or workspace. Floats are rounded to 12 significant
         digits so that the same file read twice, or on another platform, gives the same keys
@@ -331,6 +332,10 @@ class Model:
         for lb in self.limbs:
             g[f"limb {lb.name}.closures"] = [[self.elements[a].name, self.elements[b].name]
                                             for a, b in lb.closures]
+        # the order of elements, joints and errors is part of the machine's layout (J's columns)
+        g["elements"] = [el.name for el in self.elements]
+        g["joints"] = list(self.joint_names)
+        g["errors"] = list(self.error_names)
         g["actuators"] = list(self.actuator_names)
         g["task"] = list(self.task_names)
         g["pose_spec"] = [[int(mo), v if isinstance(v, str) else num(v)]
