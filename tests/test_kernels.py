@@ -152,9 +152,9 @@ def test_empty_batches_and_a_home_pose_that_does_not_assemble(pkmt5, fivebar_pat
             call()
     text = fivebar_path.read_text().replace('origin = ["d", 0, 0]', 'origin = ["d + 2000", 0, 0]')
     m = pe.loads_model(text)                           # limb LB's base is out of its reach
-    with pytest.raises(pe.ConvergenceError, match=r"limb 'LB' does not close at the home pose "
-                                                  r"\(residual [0-9.e+]+ mm\); adjust its "
-                                                  r"'init' values"):
+    with pytest.raises(pe.ConvergenceError, match=r"limb 'LB' does not close at the home pose: "
+                                                  r"the geometry cannot close, limb 'LB' misses "
+                                                  r"by [0-9.e+]+ mm"):
         kin.solve(m, m.home)
 
 

@@ -243,8 +243,9 @@ def test_singular_home_is_refused_on_load_with_the_rank():
                      'ph = ["-ta", "ta", "120*deg - ta", "120*deg + ta", "240*deg - ta", '
                      '"240*deg + ta"]'))
     assert text != HEXAPOD
-    with pytest.raises(pe.ModelError, match=r"J_x at home has rank 3, needs 6 .*6 actuators "
-                                            r"for 6 task degrees of freedom"):
+    with pytest.raises(pe.ModelError, match=r"J_x at home is singular, rank 3 of 6: the 6 "
+                                            r"actuators control 3 of its 6 task degrees of "
+                                            r"freedom \(x, y, z, alpha, beta, gamma\)"):
         pe.loads_model(text)
     assert pe.loads_model(text, check=False).n_actuators == 6
 

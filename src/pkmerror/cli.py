@@ -33,7 +33,7 @@ except ImportError:                # pragma: no cover - older typer uses click i
     from click.exceptions import Abort as _Abort
 
 from . import __version__, errormodel, execution, kinematics, validation
-from .errors import InputError, PkmError
+from .errors import InputError, PkmError, PkmWarning
 from .model import load_model
 
 
@@ -43,12 +43,47 @@ def _plain_error(message: str, code: int = 2):
     sys.exit(code)
 
 
+def _plain_warnings():
+    """A context in which every PkmWarning prints as one plain ``warning: ...`` line on
+    stderr, each text once a run (a sweep rebuilds the model per design); other warnings
+    keep Python's own form."""
+    import warnings
+    seen: set[str] = set()
+    ctx = warnings.catch_warnings()
+    show = warnings.showwarning
+
+    def _show(message, category, filename, lineno, file=None, line=None):
+        if not issubclass(category, PkmWarning):
+            return show(message, category, filename, lineno, file, line)
+        text = " ".join(str(message).split())
+        if text not in seen:
+            seen.add(text)
+            sys.stderr.write(f"warning: {text}\n")
+            sys.stderr.flush()
+
+    class _Ctx:
+        def __enter__(self):
+            ctx.__enter__()
+            warnings.simplefilter("always", PkmWarning)
+            warnings.showwarning = _show
+
+        def __exit__(self, *exc):
+            return ctx.__exit__(*exc)
+    return _Ctx()
+
+
 class _Group(TyperGroup):
     """The command group, with every error turned into one plain line: click's usage
-    errors, PkmError a command forgot to catch, MemoryError (exit 2)."""
+    errors, PkmError a command forgot to catch, MemoryError (exit 2); and every
+    PkmWarning into one ``warning: ...`` line (:func:`_plain_warnings`)."""
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
              **extra):
+        with _plain_warnings():
+            return self._main(args, prog_name, complete_var, standalone_mode, **extra)
+
+    def _main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
+              **extra):
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode, **extra)
         try:
@@ -67,7 +102,8 @@ class _Group(TyperGroup):
         except PkmError as exc:
             _plain_error(exc)
         except MemoryError:
-            _plain_error("out of memory; use fewer --samples (or a smaller --chunk)")
+            _plain_error("out of memory; make the run smaller (fewer --samples or designs, "
+                         "or a smaller --chunk)")
         sys.exit(rv if isinstance(rv, int) else 0)
 
 

@@ -150,7 +150,9 @@ def _summary(ds, rows, command: str) -> str:
              f"({ds.attrs['units']}); {ds.attrs['n_samples']} Sobol poses of W per design, "
              f"{ds.attrs['monte_carlo']} Monte Carlo draws uniform in ±tolerance (the same "
              f"draws for every design).", "",
-             "Designs: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v) + ".", ""]
+             "Designs: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v) + ".", "",
+             f"The same tolerances for every design, {tolerance_line(ds)[len('tolerances: '):]}"
+             f" (each error's in the table at the end).", ""]
     best = int(ds.attrs["best"])
     if best >= 0:
         r = rows[best]
@@ -173,6 +175,11 @@ def _summary(ds, rows, command: str) -> str:
         lines.append("| " + " | ".join([str(r["design"]), *(r[n] for n in names), r["status"],
                                         r["reach"], r["cond_max"], r["mc_dp_max_mean_mm"],
                                         r["mc_dth_max_mean_deg"], r["top1"]]) + " |")
+    from .report import tolerance_display
+    lines += ["", "| error | kind | tolerance |", "|---|---|---|"]
+    for e, k, sg in zip(ds.error.values, _kinds(ds), ds.tolerance.values):
+        v, unit = tolerance_display(k, sg)
+        lines.append(f"| {e} | {k} | {v:g} {unit} |")
     return "\n".join(lines) + "\n"
 
 
@@ -188,6 +195,10 @@ def sweep_cmd(model: str,
               monte_carlo: int = typer.Option(100, "--monte-carlo", help="error draws per design"),
               seed: int = typer.Option(0, "--seed", help="random seed"),
               tolerance: List[str] = tolerance_option(),
+              tolerances_file: Optional[Path] = typer.Option(None, "--tolerances", help="a "
+                                                             "tolerances.toml (pkmerror "
+                                                             "allocate); --tolerance items "
+                                                             "override it"),
               verify_poses: int = typer.Option(3, "--verify-poses", help="worst poses of the "
                                                "best design checked by exact FK (0: none)"),
               verify_draws: int = typer.Option(20, "--verify-draws", help="error draws of "
@@ -213,21 +224,28 @@ def sweep_cmd(model: str,
                 raise InputError(f"{name} must be >= {low}, got {value}")
         params = {}
         for spec in param:
-            name, values = sweep.parse_param(spec)
+            name, values = sweep.parse_param(spec, m)
             if name in params:
                 raise InputError(f"--param {name!r} is given twice")
             params[name] = values
         sweep.design_grid(m, params)                     # unknown names: before any work
-        tolerances = _tolerances(m, tolerance)
+        tolerances, source = _sweep_tolerances(m, tolerance, tolerances_file)
         outputs.check_output_dir(out, force)
         n_designs = int(np.prod([len(v) for v in params.values()]))
+        say = _Estimate(f"designs of {m.name}", n_designs)
+        say.start()
         with execution.get_client(scheduler) as client, _progress() as prog:
             task = prog.add_task(f"designs of {m.name}", total=n_designs)
+
+            def progress(i, n):
+                prog.update(task, completed=i)
+                if prog.disable:                 # no bar (not a terminal): plain lines
+                    say(i)
             ds = sweep.sweep(m, params, n_samples=samples, seed=seed,
                              monte_carlo=monte_carlo, tolerances=tolerances,
                              verify_poses=verify_poses, verify_draws=verify_draws,
-                             client=client,
-                             progress=lambda i, n: prog.update(task, completed=i))
+                             client=client, progress=progress)
+        ds.attrs["tolerances_source"] = source
         rows = _rows(ds)
         with outputs.output_dir(out, force=force) as tmp:
             with open(tmp / "designs.csv", "w", newline="") as fh:
@@ -255,4 +273,82 @@ def sweep_cmd(model: str,
                    f"{ds.attrs['verify_dp_max_exact']:.4g} mm, linear "
                    f"{ds.attrs['verify_dp_max_linear']:.4g} mm (relative difference "
                    f"{ds.attrs['verify_rel_diff']:.1e})")
+    typer.echo(tolerance_line(ds))
     typer.echo(f"written: {out}/designs.csv, sweep.nc, worst_dp.png, summary.md")
+
+
+def _sweep_tolerances(m, items: List[str], path: Optional[Path]):
+    """(sigma of every error, mm / rad; where it comes from, in words): the model file's
+    ``[tolerances]``, then a --tolerances file, then --tolerance items, as analyze."""
+    from .sensitivity import model_tolerances
+    tol: dict = {}
+    src = ["the model file's [tolerances]" if "tolerances" in m.raw else
+           "the defaults 0.1 mm / 0.1 deg (the model file has no [tolerances])"]
+    if path is not None:
+        from .tolerancing import read_tolerances
+        tol.update(read_tolerances(m, path))
+        src.append(f"{len(tol)} from --tolerances {str(path)!r}")
+    cli = _tolerances(m, items) or {}
+    tol.update(cli)
+    if cli:
+        src.append(f"{len(cli)} from --tolerance")
+    return model_tolerances(m, tol or None), ", then ".join(src)
+
+
+def tolerance_line(ds) -> str:
+    """One line: where the sweep's tolerances come from and their range per kind."""
+    from .report import tolerance_display
+    parts = []
+    kinds = _kinds(ds)
+    for kind in ("length", "angle"):
+        vals = [tolerance_display(k, s)[0] for k, s in zip(kinds, ds.tolerance.values)
+                if k == kind]
+        if vals:
+            unit = "deg" if kind == "angle" else "mm"
+            parts.append(f"{kind} {min(vals):g} to {max(vals):g} {unit}" if min(vals) !=
+                         max(vals) else f"{kind} {vals[0]:g} {unit}")
+    return (f"tolerances: {ds.attrs.get('tolerances_source', 'given')}; "
+            + ", ".join(parts))
+
+
+def _kinds(ds) -> list[str]:
+    return [str(k) for k in ds.error_kind.values]
+
+
+class _Estimate:
+    """Plain progress lines on stderr when there is no bar (stderr not a terminal): one at
+    the start, one after the first design with an estimate of the time left, then at most
+    one every ``every`` seconds, and the last."""
+
+    def __init__(self, what: str, total: int, every: float = 10.0):
+        import time
+        self.what, self.total, self.every, self.clock = what, total, every, time.monotonic
+        self.t0 = self.last = self.clock()
+
+    def start(self) -> None:
+        import sys
+        from .cli import _isatty
+        if not _isatty(sys.stderr):
+            self._write(f"{self.what}: {self.total} to evaluate")
+
+    def __call__(self, done: int) -> None:
+        now = self.clock()
+        if done not in (1, self.total) and now - self.last < self.every:
+            return
+        self.last = now
+        el = now - self.t0
+        left = el / done * (self.total - done) if done else float("nan")
+        self._write(f"{self.what}: {done}/{self.total} done in {_dur(el)}"
+                    + (f", about {_dur(left)} left" if done < self.total else ""))
+
+    @staticmethod
+    def _write(line: str) -> None:
+        import sys
+        sys.stderr.write(line + "\n")
+        sys.stderr.flush()
+
+
+def _dur(seconds: float) -> str:
+    s = int(round(seconds))
+    return f"{s} s" if s < 120 else f"{s // 60} min {s % 60:02d} s" if s < 7200 else \
+        f"{s // 3600} h {s % 3600 // 60:02d} min"

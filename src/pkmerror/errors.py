@@ -42,3 +42,8 @@ class SingularPoseError(PkmError):
         super().__init__(message)
         self.cond = cond
         self.indices = indices
+
+
+class PkmWarning(UserWarning):
+    """A model or input that is accepted but probably not what was meant (an angle bound
+    in degrees, a home outside W, ...); the CLI prints it as one ``warning: ...`` line."""

@@ -29,6 +29,7 @@ import importlib
 import math
 import operator
 import tomllib
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -36,7 +37,8 @@ from typing import Any, Callable
 import numpy as np
 
 from . import screw
-from .errors import InputError, ModelError
+from .errors import InputError, ModelError, PkmWarning
+from .numeric import MAX_TOLERANCE as _MAX_TOL, real_array, real_scalar
 
 MOTIONS = ("tx", "ty", "tz", "rx", "ry", "rz")
 JOINT_TYPES = {"fixed": [], "R": ["R"], "P": ["P"], "U": ["R", "R"], "S": ["R", "R", "R"],
@@ -54,32 +56,89 @@ _FUN = {"sqrt": np.sqrt, "sin": np.sin, "cos": np.cos, "tan": np.tan, "atan2": n
         "asin": np.arcsin, "acos": np.arccos, "radians": np.radians, "abs": np.abs}
 
 
+# Input limits of a model file, checked before anything is built (docs/model-format.md,
+# "Input limits"): no real machine comes near them, and past them the loader would run out
+# of time, memory or stack instead of naming the field.
+MAX_INTEGER = 10 ** 15          # |integer| in the file: beyond float's exact integers
+MAX_EXPRESSION_LENGTH = 1000    # characters of one expression string
+MAX_EXPRESSION_DEPTH = 50       # nesting of operators, calls and lists in one expression
+MAX_LIST_LENGTH = 1000          # values of one list (a vector, a pattern's values)
+MAX_PATTERN_COUNT = 1000        # instances of one limb pattern
+MAX_ELEMENTS = 5000             # elements (frames) of the expanded model
+
+
+def _number(value: int | float, where: str) -> float:
+    """A plain TOML number as a float: refused (naming ``where``) if it is an integer too
+    large to hold exactly, NaN or infinite."""
+    if isinstance(value, int) and abs(value) > MAX_INTEGER:
+        raise ModelError(f"{where}: the integer {_short(value)} is too large (at most "
+                         f"{MAX_INTEGER:.0e} in size)")
+    v = float(value)
+    if not math.isfinite(v):
+        raise ModelError(f"{where}: {v} is not a finite number")
+    return v
+
+
+def _short(value) -> str:
+    """A number for an error message: a 400-digit integer is not printed whole."""
+    text = str(value) if not isinstance(value, int) or value.bit_length() < 200 else \
+        f"of {len(str(abs(value)))} digits"
+    return text if len(text) <= 40 else text[:20] + "..." + text[-8:]
+
+
+def _depth(tree: ast.AST) -> int:
+    """Nesting depth of an expression tree, iteratively (no recursion to overflow)."""
+    deepest, todo = 0, [(tree, 1)]
+    while todo:
+        node, d = todo.pop()
+        deepest = max(deepest, d)
+        if d > MAX_EXPRESSION_DEPTH:
+            break
+        todo.extend((c, d + 1) for c in ast.iter_child_nodes(node))
+    return deepest
+
+
 def evaluate(expr: Any, params: dict[str, Any], where: str) -> Any:
     """Evaluate a number, a list, or an arithmetic expression string over ``params``.
 
     Names available: the model's parameters, ``pi`` and ``deg`` (= pi/180), and the
     functions sqrt, sin, cos, tan, asin, acos, atan2, radians, abs. ``where`` names the
-    field for error messages.
+    field for error messages. Every result is a finite real number (or array of them);
+    integers, lists and expressions are bounded (``MAX_INTEGER``, ``MAX_LIST_LENGTH``,
+    ``MAX_EXPRESSION_LENGTH``, ``MAX_EXPRESSION_DEPTH``).
     """
     if isinstance(expr, bool):
         raise ModelError(f"{where}: expected a number, got a boolean")
     if isinstance(expr, (int, float)):
-        return float(expr)
+        return _number(expr, where)
     if isinstance(expr, list):
+        if len(expr) > MAX_LIST_LENGTH:
+            raise ModelError(f"{where}: a list of {len(expr)} values is too long (at most "
+                             f"{MAX_LIST_LENGTH})")
         return np.array([evaluate(e, params, f"{where}[{i}]") for i, e in enumerate(expr)])
     if not isinstance(expr, str):
         raise ModelError(f"{where}: expected a number or expression, got {type(expr).__name__}")
+    if len(expr) > MAX_EXPRESSION_LENGTH:
+        raise ModelError(f"{where}: an expression of {len(expr)} characters is too long (at "
+                         f"most {MAX_EXPRESSION_LENGTH})")
     names = {"pi": math.pi, "deg": math.pi / 180.0, **params}
     try:
         tree = ast.parse(expr, mode="eval")
     except SyntaxError as exc:
         raise ModelError(f"{where}: cannot parse expression {expr!r}: {exc.msg}") from None
+    except (RecursionError, MemoryError):
+        raise ModelError(f"{where}: the expression is nested too deeply (at most "
+                         f"{MAX_EXPRESSION_DEPTH} levels)") from None
+    if _depth(tree) > MAX_EXPRESSION_DEPTH:
+        raise ModelError(f"{where}: the expression is nested too deeply (at most "
+                         f"{MAX_EXPRESSION_DEPTH} levels)")
 
     def ev(node):
         if isinstance(node, ast.Expression):
             return ev(node.body)
-        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)):
-            return float(node.value)
+        if isinstance(node, ast.Constant) and isinstance(node.value, (int, float)) \
+                and not isinstance(node.value, bool):
+            return _number(node.value, where)
         if isinstance(node, ast.Name):
             if node.id not in names:
                 raise ModelError(f"{where}: unknown name {node.id!r} in {expr!r} "
@@ -148,16 +207,63 @@ def _rotation(spec: dict, params, where) -> np.ndarray:
     return R
 
 
+class Hook:
+    """A model file's hook (``module:function``), called guarded: an exception that is not
+    a PkmError, or a result of the wrong shape, becomes one ModelError line naming the
+    hook. ``kind`` is "task" (``f(m, X (N, n_task)) -> T (N, 4, 4)``) or "ik"
+    (``f(m, T (N, 4, 4)) -> q (N, n_act)``). Picklable (the function by reference)."""
+
+    def __init__(self, fn: Callable, path: str, kind: str):
+        self.fn, self.path, self.kind = fn, path, kind
+        # what Model.geometry() names the hook by, as for the bare function
+        self.__module__ = getattr(fn, "__module__", None) or path.split(":", 1)[0]
+        self.__qualname__ = getattr(fn, "__qualname__", None) or path.split(":", 1)[1]
+        self.__name__ = getattr(fn, "__name__", self.__qualname__)
+
+    def __call__(self, m, arg):
+        from .errors import PkmError
+        where = f"{'task' if self.kind == 'task' else 'ik'}.hook {self.path!r}"
+        try:
+            out = self.fn(m, arg)
+        except PkmError:
+            raise
+        except Exception as exc:          # a hook's own bug or wrong signature: one line
+            raise ModelError(f"{where} failed: {type(exc).__name__}: "
+                             f"{' '.join(str(exc).split())}") from None
+        N = np.shape(arg)[0]
+        want = (N, 4, 4) if self.kind == "task" else (N, m.n_actuators)
+        try:
+            a = np.asarray(out)
+        except Exception:
+            a = np.asarray(None, dtype=object)
+        if a.dtype.kind not in "iuf" or a.shape != want:
+            got = f"shape {a.shape}" if a.dtype.kind in "iufcb" else type(out).__name__
+            raise ModelError(f"{where} returned {got}; expected an array of shape {want} "
+                             f"({'EE poses' if self.kind == 'task' else 'actuator values'})")
+        return a.astype(float, copy=False)
+
+    def __repr__(self) -> str:
+        return f"Hook({self.path!r})"
+
+
 def _load_hook(path: str | None, where: str) -> Callable | None:
+    """Import a hook ``module:function``: the module is imported (and so run) on load, as a
+    Python script would be; a model file that names a hook is code."""
     if path is None:
         return None
     if not isinstance(path, str) or ":" not in path:
         raise ModelError(f"{where}: expected 'module:function', got {path!r}")
     mod, fn = path.split(":", 1)
     try:
-        return getattr(importlib.import_module(mod), fn)
+        f = getattr(importlib.import_module(mod), fn)
     except (ImportError, AttributeError) as exc:
         raise ModelError(f"{where}: cannot import {path!r}: {exc}") from None
+    except Exception as exc:              # the module itself fails on import
+        raise ModelError(f"{where}: importing {mod!r} failed: {type(exc).__name__}: "
+                         f"{' '.join(str(exc).split())}") from None
+    if not callable(f):
+        raise ModelError(f"{where}: {path!r} is a {type(f).__name__}, not a function")
+    return Hook(f, path, "task" if where.startswith("task") else "ik")
 
 
 # --------------------------------------------------------------------------- data types
@@ -287,9 +393,9 @@ class Model:
         if isinstance(errors, dict):
             g = np.zeros(self.n_errors)
             for k, v in errors.items():
-                g[self.error_index(k)] = v
+                g[self.error_index(k)] = real_scalar(v, f"error {k!r}")
         else:
-            g = np.asarray(errors, dtype=float)
+            g = real_array(errors, "error vector")
             if g.shape[-1:] != (self.n_errors,):
                 raise ModelError(f"error vector has shape {g.shape}, expected (..., "
                                  f"{self.n_errors}) for model {self.name!r}")
@@ -409,11 +515,9 @@ def load_model(source: str | Path, error_set: str = "named", check: bool = True)
             known = sorted(p.stem for p in MACHINES.glob("*.toml"))
             raise ModelError(f"no built-in model {source!r} (built-in: {', '.join(known)})")
     try:
-        raw = tomllib.loads(path.read_text())
+        raw = _parse_toml(path.read_text(), str(path))
     except FileNotFoundError:
         raise ModelError(f"model file {str(path)!r} not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ModelError(f"{path}: invalid TOML: {exc}") from None
     except IsADirectoryError:
         raise ModelError(f"model file {str(path)!r} is a directory") from None
     except UnicodeDecodeError as exc:
@@ -427,14 +531,26 @@ def load_model(source: str | Path, error_set: str = "named", check: bool = True)
 def loads_model(text: str, error_set: str = "named", check: bool = True) -> Model:
     """Load a model from TOML text (for tests and generated models); ``check`` as in
     :func:`load_model`."""
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ModelError(f"invalid TOML: {exc}") from None
+    raw = _parse_toml(text, "")
     m = _build(raw, "<string>", error_set)
     if check:
         _check_dof(m)
     return m
+
+
+def _parse_toml(text: str, where: str) -> dict:
+    """The TOML document, or one ModelError line: a syntax error, an integer of thousands
+    of digits (Python refuses to read it) or arrays nested past the parser's stack."""
+    pre = f"{where}: " if where else ""
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ModelError(f"{pre}invalid TOML: {exc}") from None
+    except ValueError as exc:           # int("...") past sys.get_int_max_str_digits()
+        raise ModelError(f"{pre}invalid TOML: a number too large to read "
+                         f"({' '.join(str(exc).split())[:80]})") from None
+    except (RecursionError, MemoryError):
+        raise ModelError(f"{pre}invalid TOML: arrays or tables nested too deeply") from None
 
 
 def _req(d: dict, key: str, where: str):
@@ -566,6 +682,50 @@ def _substitute(obj, i: int):
     return obj
 
 
+def _instances(ld: dict) -> int:
+    """Instances of one limb table before expansion: its pattern's count, placements or
+    values (their agreement is checked on expansion), 1 without a pattern."""
+    pat = ld.get("pattern")
+    if not isinstance(pat, dict):
+        return 1
+    c = pat.get("count")
+    if isinstance(c, int) and not isinstance(c, bool):
+        return max(c, 1)
+    for key in ("placements", *(f"values.{k}" for k in (pat.get("values") or {}))):
+        v = pat.get(key) if key == "placements" else pat["values"][key.split(".", 1)[1]]
+        if isinstance(v, list):
+            return max(len(v), 1)
+    return 1
+
+
+def _check_element_count(limb_defs: list) -> None:
+    """Refuse, before any pattern is expanded, a model of more than ``MAX_ELEMENTS``
+    frames: estimated from every limb's joints (U, S, C count 2, 3, 2) times its
+    pattern's instances, mirrors counted as their source."""
+    if not isinstance(limb_defs, list):
+        return
+    by_name = {ld.get("name"): ld for ld in limb_defs if isinstance(ld, dict)}
+    total = 0
+    for li, ld in enumerate(limb_defs):
+        if not isinstance(ld, dict):
+            continue
+        src = by_name.get(ld.get("mirror_of"), ld) if "mirror_of" in ld else ld
+        joints = src.get("joint", []) if isinstance(src, dict) else []
+        per = sum(max(len(JOINT_TYPES.get(jd.get("type", "fixed"), [])), 1)
+                  if isinstance(jd, dict) else 1 for jd in (joints if isinstance(joints, list)
+                                                            else []))
+        k = _instances(ld)
+        if k > MAX_PATTERN_COUNT:
+            name = f" ({ld['name']})" if "name" in ld else ""
+            raise ModelError(f"limb[{li}]{name}.pattern: {_short(k)} instances is too many "
+                             f"(at most {MAX_PATTERN_COUNT} a pattern)")
+        total += per * k
+        if total > MAX_ELEMENTS:
+            raise ModelError(f"limb: the model would have more than {MAX_ELEMENTS} elements "
+                             f"(frames) once its patterns are expanded (limb[{li}] reaches "
+                             f"{total}); split it or use fewer instances")
+
+
 def _expand_patterns(limb_defs: list, params: dict) -> list:
     """Limb tables with every ``pattern`` expanded into its instances.
 
@@ -589,7 +749,7 @@ def _expand_patterns(limb_defs: list, params: dict) -> list:
         if "count" in pat:
             c = pat["count"]
             if isinstance(c, bool) or not isinstance(c, int) or c < 1:
-                raise ModelError(f"{where}.count: expected an integer >= 1, got {c!r}")
+                raise ModelError(f"{where}.count: expected an integer >= 1, got {_short(c)}")
             counts["count"] = c
         if placements is not None:
             if not isinstance(placements, list) or not placements:
@@ -601,6 +761,10 @@ def _expand_patterns(limb_defs: list, params: dict) -> list:
             counts[f"values.{k}"] = len(v)
         if not counts:
             raise ModelError(f"{where}: give 'count', 'placements' or 'values'")
+        for key, c in counts.items():
+            if c > MAX_PATTERN_COUNT:
+                raise ModelError(f"{where}.{key}: {_short(c)} instances is too many (at most "
+                                 f"{MAX_PATTERN_COUNT} a pattern)")
         if len(set(counts.values())) != 1:
             raise ModelError(f"{where}: the instance counts disagree ("
                              + ", ".join(f"{k} {v}" for k, v in counts.items()) + ")")
@@ -648,6 +812,8 @@ def _expand_patterns(limb_defs: list, params: dict) -> list:
 # mm, rad: the analyses' defaults (sensitivity.DEFAULT_TOLERANCE, a layer below; the
 # tests check the two agree)
 _DEFAULT_TOL = {"length": 0.1, "angle": math.radians(0.1)}
+#: The largest tolerance a ``[tolerances]`` entry may give, in the table's units (mm, deg)
+MAX_TOLERANCE = {"length": _MAX_TOL["length"], "angle": math.degrees(_MAX_TOL["angle"])}
 
 
 def _default_tolerances(kinds) -> np.ndarray:
@@ -667,10 +833,16 @@ def _tolerance_table(table, names, kinds, strict: bool) -> np.ndarray:
         where = f"tolerances.{key}" if "*" not in key and "?" not in key else f"tolerances.{key!r}"
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ModelError(f"{where}: expected a number (mm or deg), got {value!r}")
-        v = float(value)
-        if not math.isfinite(v) or v < 0:
+        v = _number(value, where)
+        if v < 0:
             raise ModelError(f"{where}: a tolerance must be finite and >= 0, got {v}")
         hits = [j for j, n in enumerate(names) if fnmatch.fnmatchcase(n, key)]
+        for j in hits:
+            bound = MAX_TOLERANCE[kinds[j]]
+            if v > bound:
+                unit = "deg" if kinds[j] == "angle" else "mm"
+                raise ModelError(f"{where}: {v:g} {unit} is not a plausible tolerance of the "
+                                 f"{kinds[j]} error {names[j]!r} (at most {bound:g} {unit})")
         if not hits and strict:
             close = difflib.get_close_matches(key, names, n=1)
             hint = f"; did you mean {close[0]!r}?" if close else ""
@@ -755,11 +927,13 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
     home = np.atleast_1d(np.asarray(home, dtype=float))
     if home.shape != (len(coords),):
         raise ModelError(f"workspace.home: expected {len(coords)} values")
+    _warn_workspace(coords, kinds, np.array(lower), np.array(upper), home, ws)
 
     # ---- limbs (mirrors expanded), elements
     limb_defs = _req(raw, "limb", "model")
     if not isinstance(limb_defs, list) or not limb_defs:
         raise ModelError("limb: at least one [[limb]] is required")
+    _check_element_count(limb_defs)
     limb_defs = _expand_patterns(limb_defs, params)
     by_name = {}
     for li, ld in enumerate(limb_defs):
@@ -972,6 +1146,12 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
     scale = machine.get("length_scale")
     if scale is None:
         scale = max([np.linalg.norm(e.placement[:3, 3]) for e in elements] + [1.0])
+    else:
+        if isinstance(scale, bool) or not isinstance(scale, (int, float)):
+            raise ModelError(f"machine.length_scale: expected a number (mm), got {scale!r}")
+        scale = _number(scale, "machine.length_scale")
+        if scale <= 0:
+            raise ModelError(f"machine.length_scale: must be > 0 (mm), got {scale:g}")
     return Model(
         name=name, title=machine.get("title", name), parameters=params,
         elements=tuple(elements), limbs=tuple(limbs), n_joints=len(joint_names),
@@ -982,6 +1162,29 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
         task_hook=task_hook, ik_hook=_load_hook(raw.get("ik", {}).get("hook"), "ik.hook"),
         points=points, length_scale=float(scale), source=source, raw=raw, tolerances=tol,
         reference=str(machine.get("reference", "")))
+
+
+def _warn_workspace(coords, kinds, lower, upper, home, ws: dict) -> None:
+    """PkmWarning for a workspace that is accepted but probably not meant: an angle bound
+    beyond one turn (degrees written as rad: ``phi = [-10, 10]`` is +-573 deg), a home pose
+    outside the box."""
+    for c, k, lo, hi in zip(coords, kinds, lower, upper):
+        if k == "angle" and max(abs(lo), abs(hi)) > 2 * math.pi:
+            given = ws[c]
+            hint = ", ".join(f'"{v}*deg"' if isinstance(v, (int, float)) else repr(v)
+                             for v in given)
+            warnings.warn(f"workspace.{c}: [{lo:g}, {hi:g}] rad is [{math.degrees(lo):.0f}, "
+                          f"{math.degrees(hi):.0f}] deg, more than one turn; angles are in "
+                          f"rad: for degrees write [{hint}]", PkmWarning, stacklevel=4)
+    out = [(c, k, h, lo, hi) for c, k, h, lo, hi in zip(coords, kinds, home, lower, upper)
+           if not lo - 1e-9 * (1 + abs(lo)) <= h <= hi + 1e-9 * (1 + abs(hi))]
+    if out:
+        c, k, h, lo, hi = out[0]
+        f, unit = (math.degrees, "deg") if k == "angle" else ((lambda v: v), "mm")
+        warnings.warn(f"workspace.home: {c} = {f(h):.6g} {unit} is outside the workspace "
+                      f"[{f(lo):.6g}, {f(hi):.6g}] {unit}"
+                      + (f" ({len(out)} coordinates are outside)" if len(out) > 1 else ""),
+                      PkmWarning, stacklevel=4)
 
 
 def _replace(el: Element, **kw) -> Element:

@@ -7,16 +7,20 @@ error model, which sit in layers below the model. This module registers that che
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from . import errormodel, kinematics, model
-from .errors import ConvergenceError, ModelError, SingularPoseError, UnreachablePoseError
+from .errors import (ConvergenceError, ModelError, PkmWarning, SingularPoseError,
+                     UnreachablePoseError)
 
 __all__ = ["check_home_rank"]
 
 
 def check_home_rank(m: model.Model) -> None:
-    """Refuse (ModelError, with the counts) a model whose J_x is rank-deficient at home.
+    """Refuse (ModelError, with the counts) a model whose J_x is rank-deficient at home;
+    warn (PkmWarning) on a prismatic actuator that is negative at home.
 
     A home pose that does not assemble is left to the first kinematic call, which names
     the limb and its residual (the frames of such a model are still usable).
@@ -26,6 +30,7 @@ def check_home_rank(m: model.Model) -> None:
         ik = kinematics.solve_ik(m, m.home[None], check=False)
     except (ConvergenceError, UnreachablePoseError):
         return
+    _warn_negative_prismatic(m, ik.q[0])
     try:
         res = errormodel.emjm_full(m, m.home[None], ik=ik, on_singular="flag")
     except SingularPoseError as exc:      # fewer than 6 wrench rows act on the EE
@@ -33,14 +38,58 @@ def check_home_rank(m: model.Model) -> None:
                          f"({m.n_actuators} actuators for {n_task} task degrees of freedom)"
                          ) from None
     if res.singular[0]:
-        S = res.Jx[0] * np.array([1, 1, 1, 1 / m.length_scale, 1 / m.length_scale,
-                                  1 / m.length_scale])
-        S = S / np.linalg.norm(S, axis=-1, keepdims=True)
-        rank = int(np.linalg.matrix_rank(S, tol=1e-8 * np.linalg.norm(S, 2)))
-        raise ModelError(f"model {m.name!r}: J_x at home has rank {rank}, needs 6 (condition "
-                         f"number {res.cond[0]:.3g}; {m.n_actuators} actuators for {n_task} "
-                         f"task degrees of freedom): the home pose is singular or the "
-                         f"constraints leave the EE free")
+        raise ModelError(f"model {m.name!r}: J_x at home is singular, {_rank_text(m, res)} "
+                         f"(condition number {res.cond[0]:.3g})")
+
+
+def _rank(S: np.ndarray) -> int:
+    """Numerical rank of wrench rows (already scaled to unit rows)."""
+    if S.shape[0] == 0:
+        return 0
+    return int(np.linalg.matrix_rank(S, tol=1e-8 * max(np.linalg.norm(S, 2), 1e-300)))
+
+
+def _rank_text(m: model.Model, res) -> str:
+    """Which rows of J_x at home lack rank, against the machine's task DoF: the actuators
+    must control its n_task coordinates, the constraints fix the other 6 - n_task
+    directions of the EE."""
+    n_task = len(m.task_names)
+    S = res.Jx[0] * np.array([1, 1, 1, 1 / m.length_scale, 1 / m.length_scale,
+                              1 / m.length_scale])
+    S = S / np.maximum(np.linalg.norm(S, axis=-1, keepdims=True), 1e-300)
+    kinds = np.array([k for limb in res.wrench_kind for k in limb])
+    total, rc = _rank(S), _rank(S[kinds == "constraint"])
+    parts = [f"rank {total} of 6"]
+    if rc < 6 - n_task:
+        parts.append(f"the constraints fix {rc} of the {6 - n_task} EE directions a "
+                     f"{n_task}-DoF machine must hold")
+    ra = total - rc
+    if ra < n_task:
+        parts.append(f"the {m.n_actuators} actuators control {ra} of its {n_task} task "
+                     f"degrees of freedom ({', '.join(m.task_names)})")
+    if len(parts) == 1:                 # rank is full but the conditioning is not
+        parts.append(f"its {m.n_actuators} actuators for {n_task} task degrees of freedom "
+                     f"are nearly dependent")
+    return parts[0] + ": " + "; ".join(parts[1:]) + \
+        ": the home pose is singular or the constraints leave the EE free"
+
+
+def _warn_negative_prismatic(m: model.Model, q: np.ndarray) -> None:
+    """A prismatic actuator negative at home has its axis reversed against its travel: its
+    ``zero`` error then means the opposite (a longer leg reads shorter). Solved without
+    ``init``, a leg can land there; the model format has no strokes to refuse it. A
+    negative ``init`` says the file means it (a carriage on a rail: pkmt5's sliders)."""
+    init = {el.joint: el.init for el in m.elements if el.joint >= 0}
+    neg = [(m.joint_names[j], q[j]) for j, k in zip(m.actuated, m.actuator_kinds)
+           if k == "P" and q[j] < 0 and init[j] >= 0]
+    if neg:
+        name, v = neg[0]
+        warnings.warn(f"model {m.name!r}: the prismatic actuator {name!r} is {v:.6g} mm at "
+                      f"home (negative): the leg extends against its axis, so the sign of "
+                      f"its errors reverses; give it a positive 'init' (or a negative one if "
+                      f"this is meant)"
+                      + (f" ({len(neg)} actuators are negative)" if len(neg) > 1 else ""),
+                      PkmWarning, stacklevel=5)
 
 
 if check_home_rank not in model.LOAD_CHECKS:

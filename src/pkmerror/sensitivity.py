@@ -26,6 +26,7 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from .errors import InputError, PkmError
+from .numeric import MAX_TOLERANCE, real_array, real_scalar
 
 ANGLE, LENGTH = "angle", "length"
 GROUPS = (ANGLE, LENGTH)
@@ -128,12 +129,12 @@ def resolve_tolerances(error_names, error_kinds, tolerances=None) -> np.ndarray:
         for nm, value in tolerances.items():
             if nm not in index:
                 raise InputError(f"tolerances: unknown error name {nm!r}")
-            sigma[index[nm]] = _check_tolerance(nm, value)
+            sigma[index[nm]] = _check_tolerance(nm, value, kinds[index[nm]])
         return sigma
-    values = np.asarray(tolerances, dtype=float).reshape(-1)
+    values = real_array(tolerances, "tolerances").reshape(-1)
     if values.size != len(names):
         raise InputError(f"tolerances: expected {len(names)} values, got {values.size}")
-    return np.array([_check_tolerance(nm, v) for nm, v in zip(names, values)])
+    return np.array([_check_tolerance(nm, v, k) for nm, v, k in zip(names, values, kinds)])
 
 
 def model_tolerances(m, tolerances=None) -> np.ndarray:
@@ -151,20 +152,23 @@ def model_tolerances(m, tolerances=None) -> np.ndarray:
         for nm, value in tolerances.items():
             if nm not in index:
                 raise InputError(f"tolerances: unknown error name {nm!r}")
-            sigma[index[nm]] = _check_tolerance(nm, value)
+            sigma[index[nm]] = _check_tolerance(nm, value, m.error_kinds[index[nm]])
         return sigma
     return resolve_tolerances(m.error_names, m.error_kinds, tolerances)
 
 
-def _check_tolerance(name, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"tolerance of error {name!r} is not a number: {value!r}") from None
+def _check_tolerance(name, value, kind: str) -> float:
+    """One tolerance (mm / rad): a real number, finite, >= 0 and at most MAX_TOLERANCE."""
+    v = real_scalar(value, f"tolerance of error {name!r}")
     if not math.isfinite(v):
         raise InputError(f"tolerance of error {name!r} is not finite: {v}")
     if v < 0:
         raise InputError(f"tolerance of error {name!r} is negative: {v}")
+    if v > MAX_TOLERANCE[kind]:
+        shown = (f"{math.degrees(v):g} deg", f"{math.degrees(MAX_TOLERANCE[kind]):g} deg") \
+            if kind == "angle" else (f"{v:g} mm", f"{MAX_TOLERANCE[kind]:g} mm")
+        raise InputError(f"tolerance of error {name!r} is {shown[0]}: not a plausible "
+                         f"tolerance of a {kind} error (at most {shown[1]})")
     return v
 
 

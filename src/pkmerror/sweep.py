@@ -9,7 +9,9 @@ and hooks follow) and evaluates it on a Sobol sample of its workspace W:
 - **reach**: the fraction of the sample where IK converges and J_x is not singular;
 - **condition number** of the dimensionless J_x: median and max over the reached poses;
 - **variance shares** (tolerance-weighted, docs/method.md section 2b) of every error, and its ranking;
-- **Monte Carlo pose error** under the tolerances: K error vectors drawn uniformly in
+- **Monte Carlo pose error** under the tolerances (the model file's ``[tolerances]``, as
+  ``analyze`` takes them, with the ``tolerances`` argument on top): K error vectors drawn
+  uniformly in
   +-sigma_i (the same draws for every design, so designs differ by design, not by
   sampling noise), pushed through the linear model dX = J dg; per draw the max and mean of
   |dp| (mm) and max of |dtheta| (rad) over the reached poses; their mean and 95th
@@ -42,7 +44,8 @@ from . import errormodel, execution, kinematics, workspace
 from .errors import (ConvergenceError, InputError, ModelError, PkmError,
                      UnreachablePoseError)
 from .model import Model
-from .sensitivity import resolve_tolerances, sensitivity
+from .numeric import real_array
+from .sensitivity import model_tolerances, sensitivity
 
 __all__ = ["sweep", "parse_param", "design_grid", "design_model", "evaluate_design",
            "parameter_unit", "STATUS"]
@@ -67,11 +70,40 @@ def _number(text: str, spec: str) -> float:
     return v
 
 
-def parse_param(spec: str) -> tuple[str, np.ndarray]:
+#: The most designs one sweep evaluates (each is a model build and a workspace sample)
+MAX_DESIGNS = 100_000
+
+
+def parse_param(spec: str, m: Model | None = None) -> tuple[str, np.ndarray]:
     """``"l2=1200:1400:5"`` -> ("l2", 5 values from 1200 to 1400 inclusive);
     ``"b=500,550,700"`` -> those values; ``"b=600"`` -> one value. ``NAME[i]`` names
     component i of a vector parameter (``A1[2]=250:350:3``). Values are in the model's
-    units (mm, rad); ``10deg`` is read as degrees."""
+    units (mm, rad); ``10deg`` is read as degrees. A range of COUNT 1 needs START = STOP.
+    With the model ``m``, ``deg`` is refused on a parameter that is not an angle
+    (:func:`parameter_unit`), and an angle beyond one turn warns (degrees written as rad)."""
+    name, values = _parse(spec)
+    if m is not None:
+        _check_units(m, spec, name, values)
+    return name, values
+
+
+def _check_units(m: Model, spec: str, name: str, values: np.ndarray) -> None:
+    """``deg`` only on angle parameters; an angle beyond 2 pi rad is probably degrees."""
+    _check_name(m, name)
+    unit = parameter_unit(m, name)
+    if unit == "mm" and "deg" in spec.partition("=")[2]:
+        raise InputError(f"--param {spec!r}: {name} is a length of model {m.name!r} (mm: the "
+                         f"model file writes it without deg, pi or rad), so 'deg' does not "
+                         f"apply; give it in mm")
+    if unit == "rad" and np.any(np.abs(values) > 2 * math.pi):
+        import warnings
+        from .errors import PkmWarning
+        warnings.warn(f"--param {spec!r}: {name} is an angle (rad); {np.abs(values).max():g} "
+                      f"rad is more than one turn: for degrees write e.g. "
+                      f"{name}={values.flat[0]:g}deg", PkmWarning, stacklevel=3)
+
+
+def _parse(spec: str) -> tuple[str, np.ndarray]:
     name, sep, rhs = spec.partition("=")
     name = name.strip()
     if not sep or not _NAME.match(name) or not rhs.strip():
@@ -84,13 +116,31 @@ def parse_param(spec: str) -> tuple[str, np.ndarray]:
         try:
             count = int(parts[2])
         except ValueError:
-            raise InputError(f"--param {spec!r}: COUNT {parts[2]!r} is not an integer") from None
+            try:                                  # 1e3: an integer written as a float
+                c = float(parts[2])
+            except ValueError:
+                c = math.nan
+            if not (math.isfinite(c) and c.is_integer()):
+                raise InputError(f"--param {spec!r}: COUNT {parts[2]!r} is not an "
+                                 f"integer") from None
+            count = int(c)
         if count < 1:
             raise InputError(f"--param {spec!r}: COUNT must be >= 1, got {count}")
+        if count > MAX_DESIGNS:
+            raise InputError(f"--param {spec!r}: COUNT {count} is more than the {MAX_DESIGNS} "
+                             f"designs a sweep evaluates; use fewer designs (a smaller COUNT)")
         a, b = _number(parts[0], spec), _number(parts[1], spec)
+        if count == 1 and a != b:
+            raise InputError(f"--param {spec!r}: a range of COUNT 1 from {parts[0].strip()} "
+                             f"to {parts[1].strip()} has no one value; give COUNT >= 2, or "
+                             f"one value as {name}=VALUE")
         values = np.linspace(a, b, count) if count > 1 else np.array([a])
     else:
-        values = np.array([_number(v, spec) for v in rhs.split(",")])
+        items = rhs.split(",")
+        if len(items) > MAX_DESIGNS:
+            raise InputError(f"--param {spec!r}: {len(items)} values is more than the "
+                             f"{MAX_DESIGNS} designs a sweep evaluates; use fewer designs")
+        values = np.array([_number(v, spec) for v in items])
     return name, values
 
 
@@ -136,10 +186,15 @@ def design_grid(m: Model, params: Mapping[str, object]) -> tuple[list[str], np.n
         if n in seen:                                    # pragma: no cover - dict keys
             raise InputError(f"parameter {n!r} is given twice")
         seen.add(n)
-    axes = [np.atleast_1d(np.asarray(params[n], dtype=float)) for n in names]
+    axes = [np.atleast_1d(real_array(params[n], f"parameter {n!r}")) for n in names]
     for n, a in zip(names, axes):
         if a.ndim != 1 or a.size == 0 or not np.all(np.isfinite(a)):
             raise InputError(f"parameter {n!r}: expected a non-empty list of finite values")
+    count = math.prod(a.size for a in axes)
+    if count > MAX_DESIGNS:
+        raise InputError(f"the sweep would have {count} designs ("
+                         + " x ".join(str(a.size) for a in axes) + f"), more than "
+                         f"{MAX_DESIGNS}; use fewer designs (smaller COUNTs or fewer values)")
     grid = np.array(list(itertools.product(*axes)), dtype=float).reshape(-1, len(names))
     return names, grid
 
@@ -244,8 +299,8 @@ def evaluate_design(m0: Model, overrides: Mapping[str, float], *, n_samples: int
             return res
         Jr, Xr = J[ok], X[ok]
         res.update(cond_median=float(np.median(cond[ok])), cond_max=float(np.max(cond[ok])))
-        sigma = resolve_tolerances(m.error_names, m.error_kinds, tolerances)
-        v = sensitivity(m, "variance", X=Xr, J=Jr, tolerances=tolerances, seed=seed,
+        sigma = model_tolerances(m, tolerances)
+        v = sensitivity(m, "variance", X=Xr, J=Jr, tolerances=sigma, seed=seed,
                         on_degenerate="drop")
         res["share_mean"] = v["share_mean"].values.copy()
         res["rank_score"] = v["rank_score"].values.copy()
@@ -281,7 +336,7 @@ def verify_design(m0: Model, X: np.ndarray, *, overrides: Mapping[str, float],
     m = design_model(m0, overrides)
     X = np.asarray(X, dtype=float)
     V, D = X.shape[0], int(draws)
-    sigma = resolve_tolerances(m.error_names, m.error_kinds, tolerances)
+    sigma = model_tolerances(m, tolerances)
     g = _draws(m.n_errors, D, seed) * sigma                      # (D, n)
     J = errormodel.emjm(m, X)                                    # (V, 6, n)
     lin = np.linalg.norm(np.einsum("vri,di->dvr", J, g)[..., :3], axis=-1)
@@ -325,6 +380,10 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
     (verify_draw, verify_pose, mm). ``attrs["best"]`` is the best design's index (-1:
     none fully evaluated); ``attrs["grid_shape"]`` the number of values per parameter.
 
+    ``tolerances``: None (the model's own, ``m.tolerances``: its ``[tolerances]`` table,
+    else 0.1 mm / 0.1 deg), a mapping name -> value (mm / rad) over those, or a full
+    sequence (:func:`pkmerror.sensitivity.model_tolerances`).
+
     ``client``: a ``distributed.Client`` the designs run on (one task each); without one,
     ``workers`` threads of this process. ``progress(done, total)`` is told per design.
     """
@@ -335,7 +394,10 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
                              (verify_draws, "verify_draws", 0)):
         if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
             raise InputError(f"{what} must be an integer >= {low}, got {value!r}")
-    sigma = resolve_tolerances(m.error_names, m.error_kinds, tolerances)   # bad names: now
+    # the model file's [tolerances] with ``tolerances`` on top, as analyze takes them; the
+    # designs get the resolved array, so a rebuilt design cannot fall back to defaults
+    sigma = model_tolerances(m, tolerances)                    # bad names: now
+    tolerances = sigma
     names, grid = design_grid(m, params)
     D = grid.shape[0]
     items = [dict(zip(names, row)) for row in grid]
@@ -372,6 +434,8 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
                           {"long_name": "max(position, orientation) share score"})
     data["tolerance"] = ("error", sigma, {"long_name": "tolerance sigma of every design",
                                           "units": "mm (length) / rad (angle)"})
+    data["error_kind"] = ("error", np.array(m.error_kinds, dtype=str),
+                          {"long_name": "length (mm) or angle (rad)"})
     attrs = {"model": m.name, "source": m.source, "parameters": ", ".join(names),
              "units": ", ".join(f"{n}: {parameter_unit(m, n)}" for n in names),
              "grid_shape": [int(np.atleast_1d(np.asarray(params[n], dtype=float)).size)

@@ -43,6 +43,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from .errors import ConvergenceError, InputError
+from .numeric import real_scalar
 
 __all__ = ["allocate_tolerances", "solve_allocation", "reference_tolerances", "quantile_factor",
            "variance_coefficients", "verify_exact", "read_tolerances", "write_tolerances",
@@ -149,10 +150,7 @@ def variance_coefficients(J, distribution: str = "uniform"):
 
 
 def _positive(value, what: str, unit: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{what} must be a number > 0 ({unit}), got {value!r}") from None
+    v = real_scalar(value, f"{what} ({unit})")
     if not math.isfinite(v) or v <= 0:
         raise InputError(f"{what} must be finite and > 0 ({unit}), got {value!r}")
     return v

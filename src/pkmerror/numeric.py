@@ -1,0 +1,85 @@
+"""The public boundary's number conversions: every pose, error vector, tolerance and target
+a user passes goes through :func:`real_array` or :func:`real_scalar` once.
+
+numpy would read ``True`` as 1 (mm or rad), a numeric string as its number, and a complex
+value as its real part with only a warning; each is refused here with InputError naming
+the argument. No other check (shape, finiteness, sign) is made: the callers know those.
+"""
+from __future__ import annotations
+
+import numbers
+
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["real_array", "real_scalar"]
+
+
+def _bad_item(value) -> str | None:
+    """What is wrong with one Python item of a nested list (None: a real number)."""
+    if isinstance(value, (bool, np.bool_)):
+        return f"a boolean ({value!r})"
+    if isinstance(value, (str, bytes)):
+        return f"a string ({value!r})"
+    if isinstance(value, (complex, np.complexfloating)):
+        return f"a complex number ({value!r})"
+    return None
+
+
+def _scan(value, depth: int = 0) -> str | None:
+    """The first non-real item of a nested list / tuple (Python level only: an ndarray's
+    dtype says it all)."""
+    if isinstance(value, (list, tuple)) and depth < 32:
+        for v in value:
+            bad = _scan(v, depth + 1)
+            if bad:
+                return bad
+        return None
+    return None if isinstance(value, np.ndarray) else _bad_item(value)
+
+
+def real_array(value, what: str) -> np.ndarray:
+    """``value`` as a float ndarray; InputError naming ``what`` for booleans, strings,
+    complex numbers or other objects, at any depth of a nested list."""
+    bad = _scan(value)
+    if bad is None:
+        try:
+            a = np.asarray(value)
+        except (TypeError, ValueError) as exc:      # ragged lists
+            raise InputError(f"{what}: expected an array of real numbers "
+                             f"({' '.join(str(exc).split())})") from None
+        kind = a.dtype.kind
+        if kind in "biuf":
+            if kind != "b":
+                return a.astype(float, copy=False)
+            bad = "booleans"
+        elif kind == "c":
+            bad = "complex numbers"
+        elif kind in "SU":
+            bad = "strings"
+        else:
+            bad = f"values of type {a.dtype}" if kind != "O" else \
+                f"objects ({type(a.flat[0]).__name__ if a.size else 'none'})"
+    raise InputError(f"{what}: expected real numbers, got {bad} (write numbers: mm, rad)")
+
+
+def real_scalar(value, what: str) -> float:
+    """``value`` as a float; InputError naming ``what`` for a boolean, a string, a complex
+    number or anything that is not one real number."""
+    bad = _bad_item(value)
+    if bad is None and isinstance(value, np.ndarray):
+        if value.ndim == 0 and value.dtype.kind in "iuf":
+            return float(value)
+        bad = f"an array of shape {value.shape} and type {value.dtype}"
+    if bad is None and isinstance(value, numbers.Real):
+        return float(value)
+    if bad is None:
+        bad = f"a {type(value).__name__}"
+    raise InputError(f"{what}: expected a real number, got {bad}")
+
+
+#: The largest tolerance accepted anywhere (model file, --tolerance, API), mm for length
+#: errors and rad for angle errors (100 mm, 10 deg): far beyond any machined part, and far
+#: beyond where the first-order error model holds; a larger one is a unit slip.
+MAX_TOLERANCE = {"length": 100.0, "angle": float(np.radians(10.0))}
