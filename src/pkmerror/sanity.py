@@ -26,10 +26,12 @@ def check_home_rank(m: model.Model) -> None:
     the limb and its residual (the frames of such a model are still usable).
     """
     n_task = len(m.task_names)
+    _call_hook(m, m.task_hook, m.home[None])
     try:
         ik = kinematics.solve_ik(m, m.home[None], check=False)
     except (ConvergenceError, UnreachablePoseError):
         return
+    _call_hook(m, m.ik_hook, ik.T_ee)
     _warn_negative_prismatic(m, ik.q[0])
     try:
         res = errormodel.emjm_full(m, m.home[None], ik=ik, on_singular="flag")
@@ -40,6 +42,18 @@ def check_home_rank(m: model.Model) -> None:
     if res.singular[0]:
         raise ModelError(f"model {m.name!r}: J_x at home is singular, {_rank_text(m, res)} "
                          f"(condition number {res.cond[0]:.3g})")
+
+
+def _call_hook(m: model.Model, hook, arg) -> None:
+    """Call a hook of the model once at home, so that a wrong signature or return is named
+    on load (ModelError from :class:`pkmerror.model.Hook`), not at the first analysis. A
+    home the hook finds unreachable is left to the kinematics, as for the solvers."""
+    if hook is None:
+        return
+    try:
+        hook(m, arg)
+    except (ConvergenceError, UnreachablePoseError):
+        pass
 
 
 def _rank(S: np.ndarray) -> int:
