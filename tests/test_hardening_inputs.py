@@ -89,7 +89,7 @@ FILE_CASES = {
                                ["tolerances.'L?.R1.zero': 45 deg is not a plausible tolerance "
                                 "of the angle error 'LA.R1.zero' (at most 10 deg)"]),
     "tolerance nan": (FIVEBAR + '\n[tolerances]\n"LA.A.x" = nan\n',
-                      ["tolerances.LA.A.x: nan is not a finite number"]),
+                      ["tolerances.LA.A.x: a tolerance must be finite and >= 0, got nan"]),
     "hook of the wrong signature": (edit(FIVEBAR, "[workspace]", '[ik]\nhook = "os:getcwd"\n\n'
                                                                  "[workspace]"),
                                     ["ik.hook 'os:getcwd' failed: TypeError:"]),

@@ -77,6 +77,22 @@ class _Group(TyperGroup):
     errors, PkmError a command forgot to catch, MemoryError (exit 2); and every
     PkmWarning into one ``warning: ...`` line (:func:`_plain_warnings`)."""
 
+    def format_commands(self, ctx, formatter) -> None:
+        """The command list with each command's whole one-line description: click cuts
+        them to the terminal width with "..."; here nothing depends on the width."""
+        rows = []
+        for name in self.list_commands(ctx):
+            cmd = self.get_command(ctx, name)
+            if cmd is not None and not cmd.hidden:
+                rows.append((name, cmd.get_short_help_str(limit=1 << 16)))
+        if not rows:
+            return
+        width = max(len(n) for n, _ in rows)
+        formatter.write_paragraph()
+        formatter.write_heading("Commands")
+        for name, text in rows:
+            formatter.write(f"  {name.ljust(width)}  {' '.join(text.split())}\n")
+
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
              **extra):
         with _plain_warnings():

@@ -23,13 +23,12 @@ from . import kernels, screw
 from .errors import ConvergenceError, InputError, UnreachablePoseError
 from .kernels import closure_terms
 from .model import BASE, EE, Model
-from .numeric import real_array
+from .numeric import as_batch, check_actuators
 
 __all__ = ["task_pose", "solve", "solve_ik", "inverse_kinematics", "solve_fk",
            "forward_kinematics", "pose_error", "element_frames", "Configuration", "IKSolution",
            "FKSolution", "check_workspace", "solve_ik_with_errors", "closure_residuals",
            "closure_terms", "closure_list", "joint_twist", "error_twist", "as_batch",
-           "check_actuators", "model_size",
            "warm_start", "home_configuration"]
 
 
@@ -103,16 +102,6 @@ def _pose_from_coords(m: Model, X: np.ndarray, F: np.ndarray, with_twists: bool 
             twists.append((m.free_names.index(arg), T.copy(), mi))
         T = T @ _motion(mi, val)
     return (T, twists) if with_twists else T
-
-
-def as_batch(X: np.ndarray, width: int, what: str):
-    """(flat (N, width) float batch, leading shape); InputError on a bad or empty batch."""
-    X = real_array(X, what)
-    if X.ndim == 0 or X.shape[-1] != width:
-        raise InputError(f"{what} must have shape (..., {width}), got {X.shape}")
-    if X.size == 0:
-        raise InputError(f"{what} holds no poses (shape {X.shape}); give at least one")
-    return X.reshape(-1, width), X.shape[:-1]
 
 
 def _poses(m: Model, X, check: bool):
@@ -275,6 +264,7 @@ class Configuration:
 
 
 IKSolution = Configuration
+HOME_FAILURE: list = []     # called (m, X, q0, F0, res) where the home does not close
 
 
 @lru_cache(maxsize=64)
@@ -286,63 +276,18 @@ def _home(m: Model):
     F0 = np.array([m.free_init]).reshape(1, -1)
     T, q, F, res, ok = _lm(m, _pose_from_coords(m, X, F0), q0, None, closure_list(m),
                            np.arange(m.n_joints), "free", X=X, F=F0, max_iter=200)
-    if not ok[0]:
-        _home_failure(m, X, q0, F0, res)
-    return T, q, F
-
-
-def _limb_misses(m: Model, T, q) -> np.ndarray:
-    """(N, n_limbs) the largest distance (mm) between the origins of two frames a closure
-    of the limb ties together."""
-    frames = element_frames(m, T, q)
-    out = np.zeros((q.shape[0], len(m.limbs)))
-    for li, a, b, *_ in closure_list(m):
-        d = np.linalg.norm(frames[a][:, :3, 3] - frames[b][:, :3, 3], axis=-1)
-        out[:, li] = np.maximum(out[:, li], d)
-    return out
-
-
-# Starts tried when the home pose does not close from the file's init values
-_HOME_STARTS = 16
-
-
-def _home_failure(m: Model, X, q0, F0, res):
-    """Say why the home pose does not close: from other starting joint values (random
-    angles, prismatic values within the length scale) either some start closes it (the
-    init values are at fault) or none does, and the geometry cannot close: the limb
-    that misses by the most, by how much at best over the starts."""
-    rng = np.random.default_rng(0)
-    K = _HOME_STARTS
-    q = np.repeat(q0, K, 0)
-    for el in m.elements:
-        if el.kind == "R":
-            q[1:, el.joint] = rng.uniform(-np.pi, np.pi, K - 1)
-        elif el.kind == "P":
-            q[1:, el.joint] = rng.uniform(-1.0, 1.0, K - 1) * 2 * m.length_scale
-    Xk, Fk = np.repeat(X, K, 0), np.repeat(F0, K, 0)
-    T, q, F, resk, ok = _lm(m, _pose_from_coords(m, Xk, Fk), q, None, closure_list(m),
-                            np.arange(m.n_joints), "free", X=Xk, F=Fk, max_iter=200)
-    miss = _limb_misses(m, T, q)                  # (K, n_limbs)
-    if np.any(ok[1:]):
-        k = 1 + int(np.flatnonzero(ok[1:])[0])
-        r = np.abs(closure_residuals(m, T[:1], q[:1])[0])
-        r[:, 3:] *= m.length_scale                # the residual of the file's start
-        limb = np.array([c[0] for c in closure_list(m)])
-        per = [r[limb == i].max() for i in range(len(m.limbs))]
+    if not ok[0]:               # name the limb that stays furthest from closing (mm)
+        for diagnose in HOME_FAILURE:   # pkmerror.sanity: init values or the geometry?
+            diagnose(m, X, q0, F0, res)
+        r = np.abs(closure_residuals(m, T, q)[0])
+        r[:, 3:] *= m.length_scale
+        limb = [c[0] for c in closure_list(m)]
+        per = [r[np.array(limb) == li].max() for li in range(len(m.limbs))]
         li = int(np.argmax(per))
-        raise ConvergenceError(
-            f"{m.name}: limb {m.limbs[li].name!r} does not close at the home pose from its "
-            f"'init' values (residual {per[li]:.3g} mm), but it does from other joint "
-            f"values: adjust its 'init' values (e.g. "
-            + ", ".join(f"{m.joint_names[j]} = {q[k, j]:.4g}" for j in m.limbs[li].joints)
-            + ")", residual=res)
-    best = miss.min(axis=0)                       # per limb, its best over the starts
-    li = int(np.argmax(best))
-    raise ConvergenceError(
-        f"{m.name}: limb {m.limbs[li].name!r} does not close at the home pose: the geometry "
-        f"cannot close, limb {m.limbs[li].name!r} misses by {best[li]:.4g} mm at best (over "
-        f"{K} starting joint values); check its dimensions (parameters, origins) against "
-        f"the home pose", residual=res)
+        raise ConvergenceError(f"{m.name}: limb {m.limbs[li].name!r} does not close at the home "
+                               f"pose (residual {per[li]:.3g} mm); adjust its 'init' values",
+                               residual=res)
+    return T, q, F
 
 
 def home_configuration(m: Model) -> np.ndarray:
@@ -534,8 +479,7 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
     from home in ``steps`` straight steps of actuators and errors ("reference") or first
     from the nominal configuration the warm grid predicts ("kernel").
     """
-    qa = as_batch(np.atleast_2d(real_array(qa, "actuator values")), m.n_actuators,
-                  "actuator values")[0]
+    qa = as_batch(qa, m.n_actuators, "actuator values")[0]
     check_actuators(m, qa)
     if route not in ("kernel", "reference"):
         raise InputError(f"unknown FK route {route!r} (kernel, reference)")
@@ -574,43 +518,6 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
     return FKSolution(T, q, res, ok)
 
 
-#: The largest actuator value exact FK accepts: R actuators, turns; P actuators, times the
-#: machine's size (its largest placement origin, workspace length bound or length scale).
-MAX_ACTUATOR_TURNS = 10
-MAX_ACTUATOR_SIZES = 1000
-
-
-def model_size(m: Model) -> float:
-    """A length typical of the whole machine (mm): its largest placement origin, length
-    workspace bound or length scale."""
-    lengths = [np.linalg.norm(el.placement[:3, 3]) for el in m.elements] + [m.length_scale]
-    lengths += [abs(v) for k, lo, hi in zip(m.task_kinds, m.workspace_lower,
-                                            m.workspace_upper) if k == "length"
-                for v in (lo, hi)]
-    return float(max(lengths + [1.0]))
-
-
-def check_actuators(m: Model, qa: np.ndarray) -> None:
-    """Refuse (InputError naming the actuator, the first configuration at fault) actuator
-    values (N, n_act) that no machine could take: non-finite, an R actuator beyond
-    ``MAX_ACTUATOR_TURNS`` turns, a P actuator beyond ``MAX_ACTUATOR_SIZES`` times the
-    machine's size. A value of 1e308 is no position: FK would return a pose of rounding."""
-    P = np.array([k == "P" for k in m.actuator_kinds])
-    bound = np.where(P, MAX_ACTUATOR_SIZES * model_size(m), MAX_ACTUATOR_TURNS * 2 * np.pi)
-    with np.errstate(invalid="ignore"):
-        bad = ~(np.abs(qa) <= bound)
-    if np.any(bad):
-        i, j = np.argwhere(bad)[0]
-        v, name = qa[i, j], m.actuator_names[j]
-        shown, lim = ((f"{v:.6g} mm", f"{bound[j]:.6g} mm, {MAX_ACTUATOR_SIZES} times the "
-                       f"machine's size") if P[j] else
-                      (f"{np.degrees(v):.6g} deg", f"{MAX_ACTUATOR_TURNS * 360} deg, "
-                       f"{MAX_ACTUATOR_TURNS} turns"))
-        at = f" (configuration {i})" if qa.shape[0] > 1 else ""
-        raise InputError(f"actuator {name!r} = {shown}{at} is not a plausible value of "
-                         f"{m.name!r}: at most +-{lim}")
-
-
 def _fk_start(m: Model, qa: np.ndarray):
     """Configurations (T_ee, q) near actuator values qa: task poses X from the warm grid's
     first-order model of the actuators, inverted at the nearest node (fixed-point steps
@@ -632,8 +539,7 @@ def _fk_start(m: Model, qa: np.ndarray):
 
 def forward_kinematics(m: Model, q, errors=None) -> np.ndarray:
     """EE pose (..., 4, 4) from actuator values q (..., n_act), with optional errors."""
-    qa = np.asarray(q, dtype=float)
-    qf, shape = as_batch(qa, m.n_actuators, "q")
+    qf, shape = as_batch(q, m.n_actuators, "q")
     return solve_fk(m, qf, errors).T_ee.reshape(shape + (4, 4))
 
 

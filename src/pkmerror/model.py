@@ -833,8 +833,8 @@ def _tolerance_table(table, names, kinds, strict: bool) -> np.ndarray:
         where = f"tolerances.{key}" if "*" not in key and "?" not in key else f"tolerances.{key!r}"
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ModelError(f"{where}: expected a number (mm or deg), got {value!r}")
-        v = _number(value, where)
-        if v < 0:
+        v = _number(value, where) if isinstance(value, int) else float(value)
+        if not math.isfinite(v) or v < 0:
             raise ModelError(f"{where}: a tolerance must be finite and >= 0, got {v}")
         hits = [j for j, n in enumerate(names) if fnmatch.fnmatchcase(n, key)]
         for j in hits:

@@ -13,7 +13,8 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["real_array", "real_scalar"]
+__all__ = ["real_array", "real_scalar", "as_batch", "check_actuators", "model_size",
+           "MAX_TOLERANCE", "MAX_ACTUATOR_TURNS", "MAX_ACTUATOR_SIZES"]
 
 
 def _bad_item(value) -> str | None:
@@ -83,3 +84,51 @@ def real_scalar(value, what: str) -> float:
 #: errors and rad for angle errors (100 mm, 10 deg): far beyond any machined part, and far
 #: beyond where the first-order error model holds; a larger one is a unit slip.
 MAX_TOLERANCE = {"length": 100.0, "angle": float(np.radians(10.0))}
+
+
+def as_batch(X, width: int, what: str):
+    """(flat (N, width) float batch, leading shape); InputError on a bad or empty batch
+    (not real numbers, the wrong last axis, no poses). ``pkmerror.kinematics.as_batch``."""
+    X = real_array(X, what)
+    if X.ndim == 0 or X.shape[-1] != width:
+        raise InputError(f"{what} must have shape (..., {width}), got {X.shape}")
+    if X.size == 0:
+        raise InputError(f"{what} holds no poses (shape {X.shape}); give at least one")
+    return X.reshape(-1, width), X.shape[:-1]
+
+
+#: The largest actuator value exact FK accepts: R actuators, turns; P actuators, times the
+#: machine's size (its largest placement origin, workspace length bound or length scale).
+MAX_ACTUATOR_TURNS = 10
+MAX_ACTUATOR_SIZES = 1000
+
+
+def model_size(m) -> float:
+    """A length typical of the whole machine (mm): its largest placement origin, length
+    workspace bound or length scale."""
+    lengths = [np.linalg.norm(el.placement[:3, 3]) for el in m.elements] + [m.length_scale]
+    lengths += [abs(v) for k, lo, hi in zip(m.task_kinds, m.workspace_lower,
+                                            m.workspace_upper) if k == "length"
+                for v in (lo, hi)]
+    return float(max(lengths + [1.0]))
+
+
+def check_actuators(m, qa: np.ndarray) -> None:
+    """Refuse (InputError naming the actuator, the first configuration at fault) actuator
+    values (N, n_act) that no machine could take: non-finite, an R actuator beyond
+    ``MAX_ACTUATOR_TURNS`` turns, a P actuator beyond ``MAX_ACTUATOR_SIZES`` times the
+    machine's size. A value of 1e308 is no position: FK would return a pose of rounding."""
+    P = np.array([k == "P" for k in m.actuator_kinds])
+    bound = np.where(P, MAX_ACTUATOR_SIZES * model_size(m), MAX_ACTUATOR_TURNS * 2 * np.pi)
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(qa) <= bound)
+    if np.any(bad):
+        i, j = np.argwhere(bad)[0]
+        v, name = qa[i, j], m.actuator_names[j]
+        shown, lim = ((f"{v:.6g} mm", f"{bound[j]:.6g} mm, {MAX_ACTUATOR_SIZES} times the "
+                       f"machine's size") if P[j] else
+                      (f"{np.degrees(v):.6g} deg", f"{MAX_ACTUATOR_TURNS * 360} deg, "
+                       f"{MAX_ACTUATOR_TURNS} turns"))
+        at = f" (configuration {i})" if qa.shape[0] > 1 else ""
+        raise InputError(f"actuator {name!r} = {shown}{at} is not a plausible value of "
+                         f"{m.name!r}: at most +-{lim}")

@@ -1,4 +1,5 @@
-"""Model sanity checks that need the kinematics and the error model, run on every load.
+"""Model sanity checks that need the kinematics and the error model, run on every load,
+and the diagnosis of a home pose that does not close (:func:`home_failure`).
 
 :func:`pkmerror.model.load_model` checks the actuator count against the task degrees of
 freedom itself; the rank of J_x at home needs the home assembly and the wrench rows of the
@@ -15,7 +16,7 @@ from . import errormodel, kinematics, model
 from .errors import (ConvergenceError, ModelError, PkmWarning, SingularPoseError,
                      UnreachablePoseError)
 
-__all__ = ["check_home_rank"]
+__all__ = ["check_home_rank", "home_failure"]
 
 
 def check_home_rank(m: model.Model) -> None:
@@ -106,5 +107,64 @@ def _warn_negative_prismatic(m: model.Model, q: np.ndarray) -> None:
                       PkmWarning, stacklevel=5)
 
 
+def _limb_misses(m: model.Model, T, q) -> np.ndarray:
+    """(N, n_limbs) the largest distance (mm) between the origins of two frames a closure
+    of the limb ties together."""
+    frames = kinematics.element_frames(m, T, q)
+    out = np.zeros((q.shape[0], len(m.limbs)))
+    for li, a, b, *_ in kinematics.closure_list(m):
+        d = np.linalg.norm(frames[a][:, :3, 3] - frames[b][:, :3, 3], axis=-1)
+        out[:, li] = np.maximum(out[:, li], d)
+    return out
+
+
+# Starts tried when the home pose does not close from the file's init values
+_HOME_STARTS = 16
+
+
+def home_failure(m: model.Model, X, q0, F0, res):
+    """Say why the home pose does not close: from other starting joint values (random
+    angles, prismatic values within the length scale) either some start closes it (the
+    init values are at fault) or none does, and the geometry cannot close: the limb
+    that misses by the most, by how much at best over the starts."""
+    rng = np.random.default_rng(0)
+    K = _HOME_STARTS
+    q = np.repeat(q0, K, 0)
+    for el in m.elements:
+        if el.kind == "R":
+            q[1:, el.joint] = rng.uniform(-np.pi, np.pi, K - 1)
+        elif el.kind == "P":
+            q[1:, el.joint] = rng.uniform(-1.0, 1.0, K - 1) * 2 * m.length_scale
+    Xk, Fk = np.repeat(X, K, 0), np.repeat(F0, K, 0)
+    closures = kinematics.closure_list(m)
+    # the solve of kinematics._home itself, from K starts at once
+    T, q, F, resk, ok = kinematics._lm(m, kinematics._pose_from_coords(m, Xk, Fk), q, None,
+                                       closures, np.arange(m.n_joints), "free", X=Xk, F=Fk,
+                                       max_iter=200)
+    miss = _limb_misses(m, T, q)                  # (K, n_limbs)
+    if np.any(ok[1:]):
+        k = 1 + int(np.flatnonzero(ok[1:])[0])
+        r = np.abs(kinematics.closure_residuals(m, T[:1], q[:1])[0])
+        r[:, 3:] *= m.length_scale                # the residual of the file's start
+        limb = np.array([c[0] for c in closures])
+        per = [r[limb == i].max() for i in range(len(m.limbs))]
+        li = int(np.argmax(per))
+        raise ConvergenceError(
+            f"{m.name}: limb {m.limbs[li].name!r} does not close at the home pose from its "
+            f"'init' values (residual {per[li]:.3g} mm), but it does from other joint "
+            f"values: adjust its 'init' values (e.g. "
+            + ", ".join(f"{m.joint_names[j]} = {q[k, j]:.4g}" for j in m.limbs[li].joints)
+            + ")", residual=res)
+    best = miss.min(axis=0)                       # per limb, its best over the starts
+    li = int(np.argmax(best))
+    raise ConvergenceError(
+        f"{m.name}: limb {m.limbs[li].name!r} does not close at the home pose: the geometry "
+        f"cannot close, limb {m.limbs[li].name!r} misses by {best[li]:.4g} mm at best (over "
+        f"{K} starting joint values); check its dimensions (parameters, origins) against "
+        f"the home pose", residual=res)
+
+
 if check_home_rank not in model.LOAD_CHECKS:
     model.LOAD_CHECKS.append(check_home_rank)
+if home_failure not in kinematics.HOME_FAILURE:
+    kinematics.HOME_FAILURE.append(home_failure)
