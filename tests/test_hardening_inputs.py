@@ -172,6 +172,8 @@ def test_error_values_and_targets_must_be_real_numbers(fivebar):
     with pytest.raises(InputError, match=r"^target_position \(mm\): expected a real number, "
                                          r"got a string"):
         pe.allocate_tolerances(fivebar, target_position="0.05")
+    with pytest.raises(InputError, match=r"^confidence: expected a real number, got a string"):
+        pe.allocate_tolerances(fivebar, target_position=0.05, confidence="0.9")
     names, kinds = fivebar.error_names, fivebar.error_kinds
     with pytest.raises(InputError, match=r"tolerance of error 'LA.A.x': expected a real "
                                          r"number, got a boolean"):
@@ -181,6 +183,13 @@ def test_error_values_and_targets_must_be_real_numbers(fivebar):
     with pytest.raises(InputError, match=r"tolerance of error 'LA.A.x' is 1e\+300 mm: not a "
                                          r"plausible tolerance of a length error"):
         resolve_tolerances(names, kinds, {"LA.A.x": 1e300})
+
+
+def test_an_absurd_tolerance_on_the_command_line_is_one_line(tmp_path):
+    one_error_line(invoke("sweep", "fivebar", "--param", "d=200", "--tolerance",
+                          "LA.A.x=1e300", "--out", tmp_path / "o"),
+                   "tolerance of error 'LA.A.x' is 1e+300 mm: not a plausible tolerance")
+    assert not (tmp_path / "o").exists()
 
 
 def test_real_numbers_still_pass_in_every_form(fivebar):
@@ -344,3 +353,30 @@ def test_sweep_cli_takes_a_tolerances_file_and_states_what_it_used(tmp_path):
     assert "designs of fivebar: 2 to evaluate" in r.output
     assert re.search(r"designs of fivebar: 1/2 done in \d+ s, about \d+ s left", r.output)
     assert re.search(r"designs of fivebar: 2/2 done in \d+ s", r.output)
+
+
+# --------------------------------------------------------------------------- text
+def test_help_shows_every_commands_whole_description_at_any_width():
+    import typer.main
+    group = typer.main.get_command(app)
+    for width in ("40", "200"):
+        r = CliRunner().invoke(app, ["--help"], prog_name="pkmerror", env={"COLUMNS": width})
+        assert r.exit_code == 0, r.output
+        lines = r.output.splitlines()
+        for name in group.list_commands(None):
+            whole = " ".join(group.get_command(None, name).get_short_help_str(1 << 16).split())
+            assert any(ln.split()[:1] == [name] and ln.endswith(whole) for ln in lines), \
+                (name, whole, r.output)
+        assert "…" not in r.output
+
+
+def test_the_ci_run_of_the_cli_tests_prints_its_count_line():
+    """pyproject's addopts hold -q; a second -q in .ci/run hides pytest's count line."""
+    import tomllib
+    root = Path(__file__).resolve().parents[1]
+    addopts = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["pytest"][
+        "ini_options"]["addopts"].split()
+    line = [ln for ln in (root / ".ci" / "run").read_text().splitlines()
+            if "pytest" in ln and "COLUMNS=40" in ln]
+    assert len(line) == 1
+    assert addopts.count("-q") + line[0].split().count("-q") <= 1

@@ -264,7 +264,7 @@ class Configuration:
 
 
 IKSolution = Configuration
-HOME_FAILURE: list = []     # called (m, X, q0, F0, res) where the home does not close
+HOME_FAILURE: list = []     # called (m, q0, solve) where the home does not close
 
 
 @lru_cache(maxsize=64)
@@ -274,11 +274,15 @@ def _home(m: Model):
     joints = [el for el in m.elements if el.kind != "fixed"]
     q0[0, [el.joint for el in joints]] = [el.init for el in joints]
     F0 = np.array([m.free_init]).reshape(1, -1)
-    T, q, F, res, ok = _lm(m, _pose_from_coords(m, X, F0), q0, None, closure_list(m),
-                           np.arange(m.n_joints), "free", X=X, F=F0, max_iter=200)
+
+    def solve(q):               # the home pose from joint values q (K, n_joints)
+        Xk, Fk = np.repeat(X, len(q), 0), np.repeat(F0, len(q), 0)
+        return _lm(m, _pose_from_coords(m, Xk, Fk), q, None, closure_list(m),
+                   np.arange(m.n_joints), "free", X=Xk, F=Fk, max_iter=200)
+    T, q, F, res, ok = solve(q0)
     if not ok[0]:               # name the limb that stays furthest from closing (mm)
         for diagnose in HOME_FAILURE:   # pkmerror.sanity: init values or the geometry?
-            diagnose(m, X, q0, F0, res)
+            diagnose(m, q0, solve)
         r = np.abs(closure_residuals(m, T, q)[0])
         r[:, 3:] *= m.length_scale
         limb = [c[0] for c in closure_list(m)]

@@ -691,11 +691,9 @@ def _instances(ld: dict) -> int:
     c = pat.get("count")
     if isinstance(c, int) and not isinstance(c, bool):
         return max(c, 1)
-    for key in ("placements", *(f"values.{k}" for k in (pat.get("values") or {}))):
-        v = pat.get(key) if key == "placements" else pat["values"][key.split(".", 1)[1]]
-        if isinstance(v, list):
-            return max(len(v), 1)
-    return 1
+    values = pat.get("values")
+    lists = [pat.get("placements"), *(values.values() if isinstance(values, dict) else ())]
+    return max([len(v) for v in lists if isinstance(v, list)] + [1])
 
 
 def _check_element_count(limb_defs: list) -> None:
@@ -1143,15 +1141,7 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
     points = {k: _vec3(v, params, f"points.{k}") for k, v in raw.get("points", {}).items()}
     tol = _tolerance_table(raw.get("tolerances"), [e.name for e in errors],
                            [e.kind for e in errors], strict=error_set == "named")
-    scale = machine.get("length_scale")
-    if scale is None:
-        scale = max([np.linalg.norm(e.placement[:3, 3]) for e in elements] + [1.0])
-    else:
-        if isinstance(scale, bool) or not isinstance(scale, (int, float)):
-            raise ModelError(f"machine.length_scale: expected a number (mm), got {scale!r}")
-        scale = _number(scale, "machine.length_scale")
-        if scale <= 0:
-            raise ModelError(f"machine.length_scale: must be > 0 (mm), got {scale:g}")
+    scale = _length_scale(machine.get("length_scale"), elements)
     return Model(
         name=name, title=machine.get("title", name), parameters=params,
         elements=tuple(elements), limbs=tuple(limbs), n_joints=len(joint_names),
@@ -1162,6 +1152,18 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
         task_hook=task_hook, ik_hook=_load_hook(raw.get("ik", {}).get("hook"), "ik.hook"),
         points=points, length_scale=float(scale), source=source, raw=raw, tolerances=tol,
         reference=str(machine.get("reference", "")))
+
+
+def _length_scale(scale, elements) -> float:
+    """``[machine] length_scale`` (mm, finite, > 0), or the largest placement origin."""
+    if scale is None:
+        return max([np.linalg.norm(e.placement[:3, 3]) for e in elements] + [1.0])
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)):
+        raise ModelError(f"machine.length_scale: expected a number (mm), got {scale!r}")
+    scale = _number(scale, "machine.length_scale")
+    if scale <= 0:
+        raise ModelError(f"machine.length_scale: must be > 0 (mm), got {scale:g}")
+    return scale
 
 
 def _warn_workspace(coords, kinds, lower, upper, home, ws: dict) -> None:

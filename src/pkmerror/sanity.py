@@ -122,11 +122,12 @@ def _limb_misses(m: model.Model, T, q) -> np.ndarray:
 _HOME_STARTS = 16
 
 
-def home_failure(m: model.Model, X, q0, F0, res):
-    """Say why the home pose does not close: from other starting joint values (random
-    angles, prismatic values within the length scale) either some start closes it (the
-    init values are at fault) or none does, and the geometry cannot close: the limb
-    that misses by the most, by how much at best over the starts."""
+def home_failure(m: model.Model, q0: np.ndarray, solve) -> None:
+    """Say why the home pose does not close from the joint values ``q0`` (1, n_joints), the
+    file's init values: ``solve(q)`` is the home solve from K starts at once, tried from
+    other starting joint values (random angles, prismatic values within twice the length
+    scale). Either some start closes it (the init values are at fault) or none does, and
+    the geometry cannot close: the limb that misses by the most, by how much at best."""
     rng = np.random.default_rng(0)
     K = _HOME_STARTS
     q = np.repeat(q0, K, 0)
@@ -135,18 +136,13 @@ def home_failure(m: model.Model, X, q0, F0, res):
             q[1:, el.joint] = rng.uniform(-np.pi, np.pi, K - 1)
         elif el.kind == "P":
             q[1:, el.joint] = rng.uniform(-1.0, 1.0, K - 1) * 2 * m.length_scale
-    Xk, Fk = np.repeat(X, K, 0), np.repeat(F0, K, 0)
-    closures = kinematics.closure_list(m)
-    # the solve of kinematics._home itself, from K starts at once
-    T, q, F, resk, ok = kinematics._lm(m, kinematics._pose_from_coords(m, Xk, Fk), q, None,
-                                       closures, np.arange(m.n_joints), "free", X=Xk, F=Fk,
-                                       max_iter=200)
+    T, q, F, res, ok = solve(q)
     miss = _limb_misses(m, T, q)                  # (K, n_limbs)
     if np.any(ok[1:]):
         k = 1 + int(np.flatnonzero(ok[1:])[0])
         r = np.abs(kinematics.closure_residuals(m, T[:1], q[:1])[0])
         r[:, 3:] *= m.length_scale                # the residual of the file's start
-        limb = np.array([c[0] for c in closures])
+        limb = np.array([c[0] for c in kinematics.closure_list(m)])
         per = [r[limb == i].max() for i in range(len(m.limbs))]
         li = int(np.argmax(per))
         raise ConvergenceError(
@@ -154,14 +150,14 @@ def home_failure(m: model.Model, X, q0, F0, res):
             f"'init' values (residual {per[li]:.3g} mm), but it does from other joint "
             f"values: adjust its 'init' values (e.g. "
             + ", ".join(f"{m.joint_names[j]} = {q[k, j]:.4g}" for j in m.limbs[li].joints)
-            + ")", residual=res)
+            + ")", residual=res[:1])
     best = miss.min(axis=0)                       # per limb, its best over the starts
     li = int(np.argmax(best))
     raise ConvergenceError(
         f"{m.name}: limb {m.limbs[li].name!r} does not close at the home pose: the geometry "
         f"cannot close, limb {m.limbs[li].name!r} misses by {best[li]:.4g} mm at best (over "
         f"{K} starting joint values); check its dimensions (parameters, origins) against "
-        f"the home pose", residual=res)
+        f"the home pose", residual=res[:1])
 
 
 if check_home_rank not in model.LOAD_CHECKS:

@@ -157,10 +157,7 @@ def _positive(value, what: str, unit: str) -> float:
 
 
 def _check_confidence(c) -> float:
-    try:
-        v = float(c)
-    except (TypeError, ValueError):
-        raise InputError(f"confidence must be a number in (0, 1), got {c!r}") from None
+    v = real_scalar(c, "confidence")
     if not (0.0 < v < 1.0):
         raise InputError(f"confidence must lie strictly between 0 and 1, got {c!r}")
     return v
