@@ -56,6 +56,11 @@ FILE_CASES = {
         edit(FIVEBAR, "d = 200.0", "d = 1" + "0" * 4999), ["invalid TOML: a number too large"]),
     "integer inside an expression": (edit(FIVEBAR, "d = 200.0", f'd = "{BIG} * 2"'),
                                      ["parameters.d: the integer of 400 digits"]),
+    "1e300 mm": (edit(FIVEBAR, "d = 200.0", "d = 1e300"),
+                 ["parameters.d: 1e+300 is too large to be a dimension (at most 1e+12"]),
+    "1e300 mm by an expression": (edit(FIVEBAR, "l1 = 300.0", 'l1 = "1e6 * 1e7"'),
+                                  ["parameters.l1: '1e6 * 1e7' is too large to be a "
+                                   "dimension"]),
     "20,000 terms": (edit(FIVEBAR, "l1 = 300.0", 'l1 = "' + "1+" * 20000 + '300"'),
                      ["parameters.l1: an expression of 40003 characters is too long"]),
     "deep nesting": (edit(FIVEBAR, "l1 = 300.0", 'l1 = "' + "-" * 300 + '300"'),
@@ -90,6 +95,9 @@ FILE_CASES = {
                                 "of the angle error 'LA.R1.zero' (at most 10 deg)"]),
     "tolerance nan": (FIVEBAR + '\n[tolerances]\n"LA.A.x" = nan\n',
                       ["tolerances.LA.A.x: a tolerance must be finite and >= 0, got nan"]),
+    "400-digit sign": (edit(FIVEBAR, '{ name = "A.x", motion = "tx", kind = "length" }',
+                            f'{{ name = "A.x", motion = "tx", kind = "length", sign = {BIG} }}'),
+                       ["(R1).errors[0] (A.x).sign: must be +1 or -1"]),
     "hook of the wrong signature": (edit(FIVEBAR, "[workspace]", '[ik]\nhook = "os:getcwd"\n\n'
                                                                  "[workspace]"),
                                     ["ik.hook 'os:getcwd' failed: TypeError:"]),

@@ -60,6 +60,7 @@ _FUN = {"sqrt": np.sqrt, "sin": np.sin, "cos": np.cos, "tan": np.tan, "atan2": n
 # "Input limits"): no real machine comes near them, and past them the loader would run out
 # of time, memory or stack instead of naming the field.
 MAX_INTEGER = 10 ** 15          # |integer| in the file: beyond float's exact integers
+MAX_MAGNITUDE = 1e12            # |any value| (mm, rad): 1000 km; larger is no dimension
 MAX_EXPRESSION_LENGTH = 1000    # characters of one expression string
 MAX_EXPRESSION_DEPTH = 50       # nesting of operators, calls and lists in one expression
 MAX_LIST_LENGTH = 1000          # values of one list (a vector, a pattern's values)
@@ -76,6 +77,9 @@ def _number(value: int | float, where: str) -> float:
     v = float(value)
     if not math.isfinite(v):
         raise ModelError(f"{where}: {v} is not a finite number")
+    if abs(v) > MAX_MAGNITUDE:
+        raise ModelError(f"{where}: {v:g} is too large to be a dimension (at most "
+                         f"{MAX_MAGNITUDE:g} in size, mm or rad)")
     return v
 
 
@@ -165,6 +169,9 @@ def evaluate(expr: Any, params: dict[str, Any], where: str) -> Any:
         raise ModelError(f"{where}: cannot evaluate {expr!r}: {exc}") from None
     if np.iscomplexobj(value) or not np.all(np.isfinite(value)):
         raise ModelError(f"{where}: {expr!r} is not a finite real number")
+    if np.any(np.abs(value) > MAX_MAGNITUDE):
+        raise ModelError(f"{where}: {expr!r} is too large to be a dimension (at most "
+                         f"{MAX_MAGNITUDE:g} in size, mm or rad)")
     return value
 
 
@@ -1034,9 +1041,11 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
                     raise ModelError(f"{w} ({ename}).kind: motion {motion!r} is "
                                      f"{'an' if expect == 'angle' else 'a'} {expect} error, "
                                      f"not {kind!r}")
-                sign = float(es.get("sign", 1.0))
-                if sign not in (1.0, -1.0):
+                sign = es.get("sign", 1.0)
+                if isinstance(sign, bool) or not isinstance(sign, (int, float)) or \
+                        sign not in (1, -1):
                     raise ModelError(f"{w} ({ename}).sign: must be +1 or -1")
+                sign = float(sign)
                 mi = MOTIONS.index(motion)
                 if S is not None:  # mirror: v -> S v, w -> -S w (reflections flip rotations)
                     k = mi % 3
@@ -1087,6 +1096,8 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
         # order of this limb's named errors
         order = src.get("order")
         if order is not None:
+            if not isinstance(order, list) or not all(isinstance(o, str) for o in order):
+                raise ModelError(f"{where_l}.order: expected a list of error names")
             names_here = [e.name.split(".", 1)[1] for e in limb_errs]
             if sorted(order) != sorted(names_here) or len(set(order)) != len(order):
                 missing = set(names_here) - set(order)
