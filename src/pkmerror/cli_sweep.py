@@ -222,13 +222,7 @@ def sweep_cmd(model: str,
                                  (verify_draws, "--verify-draws", 0)):
             if value < low:
                 raise InputError(f"{name} must be >= {low}, got {value}")
-        params = {}
-        for spec in param:
-            name, values = sweep.parse_param(spec, m)
-            if name in params:
-                raise InputError(f"--param {name!r} is given twice")
-            params[name] = values
-        sweep.design_grid(m, params)                     # unknown names: before any work
+        params = _params(m, param)
         tolerances, source = _sweep_tolerances(m, tolerance, tolerances_file)
         outputs.check_output_dir(out, force)
         n_designs = int(np.prod([len(v) for v in params.values()]))
@@ -275,6 +269,19 @@ def sweep_cmd(model: str,
                    f"{ds.attrs['verify_rel_diff']:.1e})")
     typer.echo(tolerance_line(ds))
     typer.echo(f"written: {out}/designs.csv, sweep.nc, worst_dp.png, summary.md")
+
+
+def _params(m, specs: List[str]) -> dict:
+    """The --param items, {name: values}, checked against the model before any work."""
+    from . import sweep
+    params = {}
+    for spec in specs:
+        name, values = sweep.parse_param(spec, m)
+        if name in params:
+            raise InputError(f"--param {name!r} is given twice")
+        params[name] = values
+    sweep.design_grid(m, params)                     # unknown names, too many designs
+    return params
 
 
 def _sweep_tolerances(m, items: List[str], path: Optional[Path]):

@@ -483,7 +483,7 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
     from home in ``steps`` straight steps of actuators and errors ("reference") or first
     from the nominal configuration the warm grid predicts ("kernel").
     """
-    qa = as_batch(qa, m.n_actuators, "actuator values")[0]
+    qa = as_batch(qa, m.n_actuators, "actuator values", at_least_2d=True)[0]
     check_actuators(m, qa)
     if route not in ("kernel", "reference"):
         raise InputError(f"unknown FK route {route!r} (kernel, reference)")

@@ -86,10 +86,12 @@ def real_scalar(value, what: str) -> float:
 MAX_TOLERANCE = {"length": 100.0, "angle": float(np.radians(10.0))}
 
 
-def as_batch(X, width: int, what: str):
+def as_batch(X, width: int, what: str, at_least_2d: bool = False):
     """(flat (N, width) float batch, leading shape); InputError on a bad or empty batch
-    (not real numbers, the wrong last axis, no poses). ``pkmerror.kinematics.as_batch``."""
+    (not real numbers, the wrong last axis, no poses). ``at_least_2d``: one row is (1,
+    width) in the message too. ``pkmerror.kinematics.as_batch``."""
     X = real_array(X, what)
+    X = np.atleast_2d(X) if at_least_2d else X
     if X.ndim == 0 or X.shape[-1] != width:
         raise InputError(f"{what} must have shape (..., {width}), got {X.shape}")
     if X.size == 0:

@@ -166,12 +166,13 @@ def _check_name(m: Model, name: str) -> tuple[str, int | None]:
 
 
 def parameter_unit(m: Model, name: str) -> str:
-    """"rad" when the model file writes the parameter with ``deg`` / ``pi`` / ``rad``
-    (an angle), else "mm": the file declares no units, lengths are mm and angles rad."""
+    """"rad" when the model file writes the parameter with the word ``deg``, ``pi``,
+    ``rad`` or ``radians`` (an angle; ``radius`` is no such word), else "mm": the file
+    declares no units, lengths are mm and angles rad."""
     base = _NAME.match(name).group(1)
     raw = m.raw.get("parameters", {}).get(base)
     text = str(raw)
-    return "rad" if re.search(r"deg|pi|rad", text) else "mm"
+    return "rad" if re.search(r"\b(deg|pi|rad|radians)\b", text) else "mm"
 
 
 def design_grid(m: Model, params: Mapping[str, object]) -> tuple[list[str], np.ndarray]:
@@ -363,6 +364,13 @@ _ATTRS = {
 }
 
 
+def _check_counts(**items) -> None:
+    """``name=(value, low)``: each value an integer >= low (InputError naming it)."""
+    for what, (value, low) in items.items():
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+            raise InputError(f"{what} must be an integer >= {low}, got {value!r}")
+
+
 def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed: int = 0,
           monte_carlo: int = 100, tolerances=None, verify_poses: int = 3,
           verify_draws: int = 20, client=None, workers: int = 1,
@@ -380,24 +388,18 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
     (verify_draw, verify_pose, mm). ``attrs["best"]`` is the best design's index (-1:
     none fully evaluated); ``attrs["grid_shape"]`` the number of values per parameter.
 
-    ``tolerances``: None (the model's own, ``m.tolerances``: its ``[tolerances]`` table,
-    else 0.1 mm / 0.1 deg), a mapping name -> value (mm / rad) over those, or a full
-    sequence (:func:`pkmerror.sensitivity.model_tolerances`).
+    ``tolerances``: over the model's own (``m.tolerances``), as in
+    :func:`pkmerror.sensitivity.model_tolerances`.
 
     ``client``: a ``distributed.Client`` the designs run on (one task each); without one,
     ``workers`` threads of this process. ``progress(done, total)`` is told per design.
     """
     import xarray as xr
 
-    for value, what, low in ((n_samples, "n_samples", 1), (monte_carlo, "monte_carlo", 1),
-                             (verify_poses, "verify_poses", 0),
-                             (verify_draws, "verify_draws", 0)):
-        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
-            raise InputError(f"{what} must be an integer >= {low}, got {value!r}")
-    # the model file's [tolerances] with ``tolerances`` on top, as analyze takes them; the
-    # designs get the resolved array, so a rebuilt design cannot fall back to defaults
-    sigma = model_tolerances(m, tolerances)                    # bad names: now
-    tolerances = sigma
+    _check_counts(n_samples=(n_samples, 1), monte_carlo=(monte_carlo, 1),
+                  verify_poses=(verify_poses, 0), verify_draws=(verify_draws, 0))
+    # the model's own tolerances under ``tolerances``, resolved once for every design
+    tolerances = sigma = model_tolerances(m, tolerances)       # bad names: now
     names, grid = design_grid(m, params)
     D = grid.shape[0]
     items = [dict(zip(names, row)) for row in grid]
