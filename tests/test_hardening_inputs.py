@@ -165,6 +165,18 @@ def test_poses_must_be_real_numbers(fivebar, X, what):
         pe.inverse_kinematics(fivebar, X)
 
 
+def test_every_public_entry_point_refuses_complex_poses(fivebar):
+    X = np.array([[0, 450 + 1e-3j]])
+    calls = {"emjm": lambda: pe.emjm(fivebar, X),
+             "sensitivity": lambda: pe.sensitivity(fivebar, "variance", X=X),
+             "virtual_assembly": lambda: pe.virtual_assembly(fivebar, None, pose=X[0]),
+             "allocate_tolerances": lambda: pe.allocate_tolerances(fivebar, 0.05, X=X),
+             "forward_kinematics": lambda: pe.forward_kinematics(fivebar, X)}
+    for name, call in calls.items():
+        with pytest.raises(InputError, match=r"expected real numbers, got complex"):
+            call()
+
+
 def test_error_values_and_targets_must_be_real_numbers(fivebar):
     with pytest.raises(InputError, match=r"^error 'LA.A.x': expected a real number, got a "
                                          r"boolean"):

@@ -17,6 +17,7 @@ from . import kinematics as kin
 from . import screw
 from .errormodel import emjm
 from .errors import InputError
+from .numeric import real_array
 from .model import BASE, EE, Model
 
 __all__ = ["virtual_assembly", "AssemblyResult", "mechanism_scene"]
@@ -92,7 +93,7 @@ def virtual_assembly(m: Model, errors, pose=None) -> AssemblyResult:
     ``pose`` defaults to the model's home. The actuators hold the nominal IK values of the
     pose; exact FK of the machine with errors gives the actual EE pose.
     """
-    X = np.asarray(m.home if pose is None else pose, dtype=float)
+    X = real_array(m.home if pose is None else pose, "pose")
     if X.shape != (len(m.task_names),):
         raise InputError(f"pose must have {len(m.task_names)} coordinates "
                          f"({', '.join(m.task_names)}), got shape {X.shape}")

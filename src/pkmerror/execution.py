@@ -35,6 +35,7 @@ from collections.abc import Callable, Iterator, Sequence
 import numpy as np
 
 from .errors import InputError, PkmError
+from .numeric import real_array
 
 __all__ = ["map_items", "map_chunks", "emjm_chunks", "emjm_on_client", "get_client",
            "n_workers", "check_chunk"]
@@ -283,7 +284,7 @@ def emjm_on_client(m, X, *, client, chunk: int = 20000, ik=None, out=None,
     as :func:`pkmerror.errormodel.emjm` (``out`` is filled here as the chunks arrive).
     Each chunk equals serial ``emjm`` of that chunk."""
     k = len(m.task_names)
-    X = np.asarray(X, dtype=float)
+    X = real_array(X, "X")
     if X.ndim == 0 or X.shape[-1] != k:
         raise InputError(f"X: the last axis must hold the {k} task coordinates "
                          f"({', '.join(m.task_names)}), got shape {X.shape}")

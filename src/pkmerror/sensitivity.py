@@ -506,7 +506,7 @@ def _evaluate(m, X=None, J=None, n_samples=512, seed=0, sampler="sobol", jacobia
     """
     n_task = len(tuple(m.task_names))
     if X is not None:
-        X = np.asarray(X, dtype=float)
+        X = real_array(X, "X")
         if X.ndim == 1:
             X = X[None]
         if X.ndim != 2 or X.shape[1] != n_task or X.shape[0] == 0:
@@ -760,7 +760,7 @@ def salib_sobol_check(
     names = tuple(m.error_names)
     n = len(names)
     sigma = model_tolerances(m, tolerances)
-    X_pose = np.asarray(X_pose, dtype=float).reshape(-1)
+    X_pose = real_array(X_pose, "X_pose").reshape(-1)
     if X_pose.size != len(tuple(m.task_names)) or not np.all(np.isfinite(X_pose)):
         raise InputError(f"X_pose must be {len(tuple(m.task_names))} finite task coordinates")
 

@@ -43,7 +43,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from .errors import ConvergenceError, InputError
-from .numeric import real_scalar
+from .numeric import real_array, real_scalar
 
 __all__ = ["allocate_tolerances", "solve_allocation", "reference_tolerances", "quantile_factor",
            "variance_coefficients", "verify_exact", "read_tolerances", "write_tolerances",
@@ -627,7 +627,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
                          "runs at them)")
     if X is None:
         X = workspace.sample(m, _check_int(n_samples, "n_samples", 1), "sobol", seed)
-    X = np.atleast_2d(np.asarray(X, dtype=float))
+    X = np.atleast_2d(real_array(X, "X"))
     if J is None:
         J = emjm(m, X)
     J = np.asarray(J, dtype=float)
