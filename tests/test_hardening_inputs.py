@@ -400,3 +400,15 @@ def test_the_ci_run_of_the_cli_tests_prints_its_count_line():
             if "pytest" in ln and "COLUMNS=40" in ln]
     assert len(line) == 1
     assert addopts.count("-q") + line[0].split().count("-q") <= 1
+
+
+def test_named_errors_are_counted_before_the_patterns_are_expanded():
+    """The hexapod leg names 7 errors; 16 more on its platform frame make 23 a leg: 700
+    legs (4900 elements, within the bound) name 16,100 errors, more than 5000."""
+    extra = ", ".join(f'{{ name = "e{k}", motion = "tx", kind = "length" }}' for k in range(16))
+    z = ('{ name = "B.z", motion = "tz", kind = "length", '
+         'doc = "platform joint b_{i}: z\' position" },')
+    text = edit(pattern_text(700), z, z + " " + extra + ",")
+    with pytest.raises(ModelError, match=r"^limb: the model would have more than 5000 named "
+                                         r"errors .*limb\[0\] reaches 16100"):
+        pe.loads_model(text, check=False)

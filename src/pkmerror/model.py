@@ -66,6 +66,7 @@ MAX_EXPRESSION_DEPTH = 50       # nesting of operators, calls and lists in one e
 MAX_LIST_LENGTH = 1000          # values of one list (a vector, a pattern's values)
 MAX_PATTERN_COUNT = 1000        # instances of one limb pattern
 MAX_ELEMENTS = 5000             # elements (frames) of the expanded model
+MAX_ERRORS = 5000               # named errors of the expanded model
 
 
 def _number(value: int | float, where: str) -> float:
@@ -705,12 +706,12 @@ def _instances(ld: dict) -> int:
 
 def _check_element_count(limb_defs: list) -> None:
     """Refuse, before any pattern is expanded, a model of more than ``MAX_ELEMENTS``
-    frames: estimated from every limb's joints (U, S, C count 2, 3, 2) times its
-    pattern's instances, mirrors counted as their source."""
+    frames or ``MAX_ERRORS`` named errors: estimated from every limb's joints (U, S, C
+    count 2, 3, 2) times its pattern's instances, mirrors counted as their source."""
     if not isinstance(limb_defs, list):
         return
     by_name = {ld.get("name"): ld for ld in limb_defs if isinstance(ld, dict)}
-    total = 0
+    total = n_errors = 0
     for li, ld in enumerate(limb_defs):
         if not isinstance(ld, dict):
             continue
@@ -720,6 +721,8 @@ def _check_element_count(limb_defs: list) -> None:
                   if isinstance(jd, dict) else 1 for jd in (joints if isinstance(joints, list)
                                                             else []))
         k = _instances(ld)
+        n_errors += k * sum(len(jd.get("errors") or []) if isinstance(jd, dict) else 0
+                            for jd in (joints if isinstance(joints, list) else []))
         if k > MAX_PATTERN_COUNT:
             name = f" ({ld['name']})" if "name" in ld else ""
             raise ModelError(f"limb[{li}]{name}.pattern: {_short(k)} instances is too many "
@@ -729,6 +732,9 @@ def _check_element_count(limb_defs: list) -> None:
             raise ModelError(f"limb: the model would have more than {MAX_ELEMENTS} elements "
                              f"(frames) once its patterns are expanded (limb[{li}] reaches "
                              f"{total}); split it or use fewer instances")
+        if n_errors > MAX_ERRORS:
+            raise ModelError(f"limb: the model would have more than {MAX_ERRORS} named errors "
+                             f"once its patterns are expanded (limb[{li}] reaches {n_errors})")
 
 
 def _expand_patterns(limb_defs: list, params: dict) -> list:
