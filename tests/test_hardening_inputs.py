@@ -100,7 +100,8 @@ FILE_CASES = {
                        ["(R1).errors[0] (A.x).sign: must be +1 or -1"]),
     "hook of the wrong signature": (edit(FIVEBAR, "[workspace]", '[ik]\nhook = "os:getcwd"\n\n'
                                                                  "[workspace]"),
-                                    ["ik.hook 'os:getcwd' failed: TypeError:", "takes no arguments (2 given)"]),
+                                    ["ik.hook 'os:getcwd' failed: TypeError:",
+                                     "takes no arguments (2 given)"]),
     "hook that is no function": (edit(FIVEBAR, "[workspace]", '[ik]\nhook = "os:sep"\n\n'
                                                               "[workspace]"),
                                  ["ik.hook: 'os:sep' is a str, not a function"]),
