@@ -413,3 +413,25 @@ def test_named_errors_are_counted_before_the_patterns_are_expanded():
     with pytest.raises(ModelError, match=r"^limb: the model would have more than 5000 named "
                                          r"errors .*limb\[0\] reaches 16100"):
         pe.loads_model(text, check=False)
+
+
+def test_init_values_at_fault_are_told_apart_from_the_geometry():
+    """The planar 3-RRR with every init at 0 (the elbows straight): the home pose does not
+    close from there, but it does from other joint values. The message says so and
+    suggests values from a start that closed; written back as the limbs' init values
+    (every leg is the same by the pattern's symmetry at home) they assemble the home."""
+    base = (MACHINES / "planar3rrr.toml").read_text()
+    text = edit(edit(base, 'init = "th0"', "init = 0"), 'init = "2*(pi - th0)"', "init = 0")
+    m = pe.loads_model(text, check=False)
+    with pytest.raises(pe.ConvergenceError) as info:
+        kin.home_configuration(m)
+    msg = str(info.value)
+    assert "limb 'L1' does not close at the home pose from its 'init' values" in msg
+    assert "but it does from other joint values: adjust its 'init' values" in msg
+    assert "geometry" not in msg
+    r1 = float(re.search(r"L1\.R1 = (-?[0-9.e+]+)", msg).group(1))
+    r2 = float(re.search(r"L1\.R2 = (-?[0-9.e+]+)", msg).group(1))
+    fixed = pe.loads_model(edit(edit(text, "init = 0", f"init = {r1}"), "init = 0",
+                                f"init = {r2}"), check=False)
+    q = kin.home_configuration(fixed)
+    assert np.all(np.isfinite(q))
