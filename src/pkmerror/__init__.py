@@ -5,14 +5,15 @@
 >>> q = pe.inverse_kinematics(m, m.home)          # actuator values, mm
 >>> J = pe.emjm(m, m.home)                        # (6, 51) error mapping Jacobian
 """
-from .errors import (ConvergenceError, InputError, ModelError, PkmError, SingularPoseError,
-                     UnreachablePoseError)
+from .errors import (ConvergenceError, InputError, ModelError, PkmError, PkmWarning,
+                     SingularPoseError, UnreachablePoseError)
 from .model import Model, load_model, loads_model
 from .kinematics import (forward_kinematics, inverse_kinematics, pose_error, solve_fk,
                          solve_ik, task_pose)
 from .errormodel import emjm, emjm_full, emjm_implicit
-from . import model, sanity
+from . import kinematics, model, sanity
 model.set_load_checks(sanity.check_home_rank)    # the J_x rank at home, on every load
+kinematics.HOME_FAILURE[:] = [sanity.home_failure]   # why a home does not close
 # bound eagerly: a lazy name would be shadowed by the submodule of the same name once any
 # import of pkmerror.sensitivity (e.g. by the accuracy module) sets the package attribute
 from .sensitivity import sensitivity
@@ -25,7 +26,7 @@ __all__ = ["Model", "load_model", "loads_model", "inverse_kinematics", "forward_
            "sample_workspace", "allocate_tolerances", "calibrate", "Calibration",
            "load_calibration", "plan_measurements", "simulate_measurements", "PkmError",
            "ModelError", "InputError", "UnreachablePoseError",
-           "ConvergenceError", "SingularPoseError"]
+           "ConvergenceError", "SingularPoseError", "PkmWarning"]
 
 
 def __getattr__(name):

@@ -35,7 +35,7 @@ from . import __version__, errormodel, execution, kinematics, validation
 # the helpers every command module shares, public in cli_common (local names kept here)
 from .cli_common import (console, fail as _fail, parse_tolerances as _tolerances,
                          print_table as _print_table, progress as _progress)
-from .errors import InputError, PkmError
+from .errors import InputError, PkmError, PkmWarning
 from .model import load_model
 
 
@@ -45,12 +45,63 @@ def _plain_error(message: str, code: int = 2):
     sys.exit(code)
 
 
+def _plain_warnings():
+    """A context in which every PkmWarning prints as one plain ``warning: ...`` line on
+    stderr, each text once a run (a sweep rebuilds the model per design); other warnings
+    keep Python's own form."""
+    import warnings
+    seen: set[str] = set()
+    ctx = warnings.catch_warnings()
+    show = warnings.showwarning
+
+    def _show(message, category, filename, lineno, file=None, line=None):
+        if not issubclass(category, PkmWarning):
+            return show(message, category, filename, lineno, file, line)
+        text = " ".join(str(message).split())
+        if text not in seen:
+            seen.add(text)
+            sys.stderr.write(f"warning: {text}\n")
+            sys.stderr.flush()
+
+    class _Ctx:
+        def __enter__(self):
+            ctx.__enter__()
+            warnings.simplefilter("always", PkmWarning)
+            warnings.showwarning = _show
+
+        def __exit__(self, *exc):
+            return ctx.__exit__(*exc)
+    return _Ctx()
+
+
 class _Group(TyperGroup):
     """The command group, with every error turned into one plain line: click's usage
-    errors, PkmError a command forgot to catch, MemoryError (exit 2)."""
+    errors, PkmError a command forgot to catch, MemoryError (exit 2); and every
+    PkmWarning into one ``warning: ...`` line (:func:`_plain_warnings`)."""
+
+    def format_commands(self, ctx, formatter) -> None:
+        """The command list with each command's whole one-line description: click cuts
+        them to the terminal width with "..."; here nothing depends on the width."""
+        rows = []
+        for name in self.list_commands(ctx):
+            cmd = self.get_command(ctx, name)
+            if cmd is not None and not cmd.hidden:
+                rows.append((name, cmd.get_short_help_str(limit=1 << 16)))
+        if not rows:
+            return
+        width = max(len(n) for n, _ in rows)
+        formatter.write_paragraph()
+        formatter.write_heading("Commands")
+        for name, text in rows:
+            formatter.write(f"  {name.ljust(width)}  {' '.join(text.split())}\n")
 
     def main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
              **extra):
+        with _plain_warnings():
+            return self._main(args, prog_name, complete_var, standalone_mode, **extra)
+
+    def _main(self, args=None, prog_name=None, complete_var=None, standalone_mode=True,
+              **extra):
         if not standalone_mode:
             return super().main(args, prog_name, complete_var, standalone_mode, **extra)
         try:
@@ -69,7 +120,8 @@ class _Group(TyperGroup):
         except PkmError as exc:
             _plain_error(exc)
         except MemoryError:
-            _plain_error("out of memory; use fewer --samples (or a smaller --chunk)")
+            _plain_error("out of memory; make the run smaller (fewer --samples or designs, "
+                         "or a smaller --chunk)")
         sys.exit(rv if isinstance(rv, int) else 0)
 
 

@@ -38,6 +38,7 @@ from collections.abc import Callable, Iterator, Sequence
 import numpy as np
 
 from .errors import InputError, PkmError
+from .numeric import real_array
 
 __all__ = ["map_items", "map_chunks", "pose_chunks", "pose_on_client", "get_client",
            "n_workers", "check_chunk"]
@@ -288,7 +289,7 @@ def pose_on_client(fn: Callable, m, X, *, client, item_shape: tuple, chunk: int 
     ``return_cond``, cond (...); ``out``: a C-contiguous array of V's shape, filled here as
     the chunks arrive. Each chunk equals serial ``fn`` of that chunk."""
     k = len(m.task_names)
-    X = np.asarray(X, dtype=float)
+    X = real_array(X, "X")
     if X.ndim == 0 or X.shape[-1] != k:
         raise InputError(f"X: the last axis must hold the {k} task coordinates "
                          f"({', '.join(m.task_names)}), got shape {X.shape}")

@@ -27,6 +27,7 @@ from . import kernels, screw
 from .errors import ConvergenceError, InputError, UnreachablePoseError
 from .kernels import closure_terms
 from .model import BASE, EE, Model
+from .numeric import as_batch, check_actuators
 
 __all__ = ["task_pose", "solve", "solve_ik", "inverse_kinematics", "solve_fk",
            "forward_kinematics", "pose_error", "element_frames", "Configuration", "IKSolution",
@@ -105,16 +106,6 @@ def _pose_from_coords(m: Model, X: np.ndarray, F: np.ndarray, with_twists: bool 
             twists.append((m.free_names.index(arg), T.copy(), mi))
         T = T @ _motion(mi, val)
     return (T, twists) if with_twists else T
-
-
-def as_batch(X: np.ndarray, width: int, what: str):
-    """(flat (N, width) float batch, leading shape); InputError on a bad or empty batch."""
-    X = np.asarray(X, dtype=float)
-    if X.ndim == 0 or X.shape[-1] != width:
-        raise InputError(f"{what} must have shape (..., {width}), got {X.shape}")
-    if X.size == 0:
-        raise InputError(f"{what} holds no poses (shape {X.shape}); give at least one")
-    return X.reshape(-1, width), X.shape[:-1]
 
 
 def _poses(m: Model, X, check: bool):
@@ -277,6 +268,7 @@ class Configuration:
 
 
 IKSolution = Configuration
+HOME_FAILURE: list = []     # called (m, q0, solve) where the home does not close
 
 
 # --------------------------------------------------------------------------- caches
@@ -351,9 +343,15 @@ def _home(m: Model):
     joints = [el for el in m.elements if el.kind != "fixed"]
     q0[0, [el.joint for el in joints]] = [el.init for el in joints]
     F0 = np.array([m.free_init]).reshape(1, -1)
-    T, q, F, res, ok = _lm(m, _pose_from_coords(m, X, F0), q0, None, closure_list(m),
-                           np.arange(m.n_joints), "free", X=X, F=F0, max_iter=200)
+
+    def solve(q):               # the home pose from joint values q (K, n_joints)
+        Xk, Fk = np.repeat(X, len(q), 0), np.repeat(F0, len(q), 0)
+        return _lm(m, _pose_from_coords(m, Xk, Fk), q, None, closure_list(m),
+                   np.arange(m.n_joints), "free", X=Xk, F=Fk, max_iter=200)
+    T, q, F, res, ok = solve(q0)
     if not ok[0]:               # name the limb that stays furthest from closing (mm)
+        for diagnose in HOME_FAILURE:   # pkmerror.sanity: init values or the geometry?
+            diagnose(m, q0, solve)
         r = np.abs(closure_residuals(m, T, q)[0])
         r[:, 3:] *= m.length_scale
         limb = [c[0] for c in closure_list(m)]
@@ -555,7 +553,8 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
     from home in ``steps`` straight steps of actuators and errors ("reference") or first
     from the nominal configuration the warm grid predicts ("kernel").
     """
-    qa = as_batch(np.atleast_2d(qa), m.n_actuators, "actuator values")[0]
+    qa = as_batch(qa, m.n_actuators, "actuator values", at_least_2d=True)[0]
+    check_actuators(m, qa)
     if route not in ("kernel", "reference"):
         raise InputError(f"unknown FK route {route!r} (kernel, reference)")
     g, N, act = m.error_vector(errors), qa.shape[0], list(m.actuated)
@@ -576,7 +575,7 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
                 res[bad] = kernels.fk(m, qa[bad], g2[bad] if len(g2) > 1 else g2, Tb, qb,
                                            steps, tol, max_iter)
                 T[bad], q[bad] = Tb, qb
-        ok = res < tol
+        ok = (res < tol) & np.all(np.isfinite(T), axis=(1, 2))
     else:
         q0 = q[:, act].copy()
         for s in range(1, n + 1):
@@ -614,8 +613,7 @@ def _fk_start(m: Model, qa: np.ndarray):
 
 def forward_kinematics(m: Model, q, errors=None) -> np.ndarray:
     """EE pose (..., 4, 4) from actuator values q (..., n_act), with optional errors."""
-    qa = np.asarray(q, dtype=float)
-    qf, shape = as_batch(qa, m.n_actuators, "q")
+    qf, shape = as_batch(q, m.n_actuators, "q")
     return solve_fk(m, qf, errors).T_ee.reshape(shape + (4, 4))
 
 

@@ -45,6 +45,7 @@ import numpy as np
 
 from .errors import ConvergenceError, InputError
 from .model import default_tolerances
+from .numeric import real_array, real_scalar
 
 __all__ = ["allocate_tolerances", "solve_allocation", "reference_tolerances", "quantile_factor",
            "variance_coefficients", "verify_exact", "read_tolerances", "write_tolerances",
@@ -150,20 +151,14 @@ def variance_coefficients(J, distribution: str = "uniform"):
 
 
 def _positive(value, what: str, unit: str) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise InputError(f"{what} must be a number > 0 ({unit}), got {value!r}") from None
+    v = real_scalar(value, f"{what} ({unit})")
     if not math.isfinite(v) or v <= 0:
         raise InputError(f"{what} must be finite and > 0 ({unit}), got {value!r}")
     return v
 
 
 def _check_confidence(c) -> float:
-    try:
-        v = float(c)
-    except (TypeError, ValueError):
-        raise InputError(f"confidence must be a number in (0, 1), got {c!r}") from None
+    v = real_scalar(c, "confidence")
     if not (0.0 < v < 1.0):
         raise InputError(f"confidence must lie strictly between 0 and 1, got {c!r}")
     return v
@@ -683,7 +678,7 @@ def _sample_and_emjm(m, X, J, n_samples, seed):
                          "runs at them)")
     if X is None:
         X = workspace.sample(m, _check_int(n_samples, "n_samples", 1), "sobol", seed)
-    X = np.atleast_2d(np.asarray(X, dtype=float))
+    X = np.atleast_2d(real_array(X, "X"))
     J = np.asarray(emjm(m, X) if J is None else J, dtype=float)
     if J.shape != (X.shape[0], 6, m.n_errors):
         raise InputError(f"J must have shape ({X.shape[0]}, 6, {m.n_errors}), got {J.shape}")
