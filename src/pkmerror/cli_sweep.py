@@ -335,8 +335,8 @@ class _Estimate:
 
     def start(self) -> None:
         import sys
-        from .cli import _isatty
-        if not _isatty(sys.stderr):
+        from .cli_common import isatty
+        if not isatty(sys.stderr):
             self._write(f"{self.what}: {self.total} to evaluate")
 
     def __call__(self, done: int) -> None:
