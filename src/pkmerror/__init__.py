@@ -5,8 +5,8 @@
 >>> q = pe.inverse_kinematics(m, m.home)          # actuator values, mm
 >>> J = pe.emjm(m, m.home)                        # (6, 51) error mapping Jacobian
 """
-from .errors import (ConvergenceError, InputError, ModelError, PkmError, SingularPoseError,
-                     UnreachablePoseError)
+from .errors import (CalibrationError, ConvergenceError, InputError, ModelError, PkmError,
+                     SingularPoseError, UnreachablePoseError)
 from .model import Model, load_model, loads_model
 from .kinematics import (forward_kinematics, inverse_kinematics, pose_error, solve_fk,
                          solve_ik, task_pose)
@@ -24,7 +24,7 @@ __all__ = ["Model", "load_model", "loads_model", "inverse_kinematics", "forward_
            "sample_workspace", "allocate_tolerances", "calibrate", "Calibration",
            "load_calibration", "plan_measurements", "simulate_measurements", "PkmError",
            "ModelError", "InputError", "UnreachablePoseError",
-           "ConvergenceError", "SingularPoseError"]
+           "ConvergenceError", "SingularPoseError", "CalibrationError"]
 
 
 def __getattr__(name):

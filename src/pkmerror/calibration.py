@@ -54,6 +54,10 @@ __all__ = ["calibrate", "Calibration", "load_calibration", "plan_measurements",
 
 #: measurement noise std (mm per axis, rad per axis)
 DEFAULT_SIGMA = (0.01, 2e-5)
+#: Huber constant of the robust loss, in sigma (of one normal variate; see huber_threshold)
+HUBER_C = 3.0
+#: a row whose normalized residual exceeds this (in sigma) after the fit is an outlier
+OUTLIER_Z = 4.0
 #: rank threshold of the base-parameter analysis, relative to the largest |R_ii| of the QR
 RANK_RTOL = 1e-10
 _FD_STEP = {"length": 1e-3, "angle": 1e-5}       # mm, rad (central differences)
@@ -176,6 +180,10 @@ class _Problem:
     identify_points: bool
     point_sigma: float
     jacobian: str
+    loss: str = "linear"
+    huber_c: float = None
+    datum: tuple | None = None     # (base (j, 3), measured (j, 3)), mm
+    datum_sigma: float = 0.01
 
     @property
     def n_reg(self):
@@ -280,21 +288,23 @@ def _fd_pose_jacobian(pb, g, fk):
     return np.swapaxes(D, 1, 2)
 
 
-# The nominal FK and EMJM at the measured commands depend on (model, q) only; repeated
-# calibrations from the same commands (noise studies, several subsets) reuse the last ones.
+# The nominal FK and EMJM at the measured commands depend on (geometry, q) only; repeated
+# calibrations from the same commands (noise studies, several subsets, cross-validation)
+# reuse the last ones. Keyed by the model's geometry fingerprint, never by id(): two
+# objects of the same machine share entries, and a changed geometry never hits.
 _NOMINAL_CACHE: dict = {}
 
 
 def _cache_key(m, q, what):
-    return (what, id(m), q.shape, q.tobytes())
+    return (what, m.fingerprint, q.shape, q.tobytes())
 
 
 def _cached(key, make, m):
     if key not in _NOMINAL_CACHE:
-        if len(_NOMINAL_CACHE) >= 4:
+        if len(_NOMINAL_CACHE) >= 8:
             _NOMINAL_CACHE.pop(next(iter(_NOMINAL_CACHE)))
-        _NOMINAL_CACHE[key] = (make(), m)      # holding m keeps its id from being reused
-    return _NOMINAL_CACHE[key][0]
+        _NOMINAL_CACHE[key] = make()
+    return _NOMINAL_CACHE[key]
 
 
 def _nominal_fk(m, q):
@@ -339,92 +349,169 @@ def _apply(theta_reg, Treg):
     return out
 
 
-def _solve(pb, max_iter, tol=1e-6):
-    m = pb.m
+def _datum_rows(pb, Treg):
+    """Whitened datum residual (3j,) and Jacobian (3j, n_par), unscaled columns: the
+    fiducials measured_j ~ T_reg base_j (only the registration enters)."""
+    if pb.datum is None:
+        return np.zeros(0), np.zeros((0, pb.n_par))
+    base, meas = pb.datum
+    pred = base @ Treg[:3, :3].T + Treg[:3, 3]
     ns = len(pb.sel)
-    S = pb.scale()
-    P = pb.priored().astype(float)
-    w = pb.whiten()
+    J = np.zeros((len(base), 3, pb.n_par))
+    J[:, :, ns:ns + 3] = np.eye(3)
+    J[:, :, ns + 3:ns + 6] = -_skew_rows(pred)
+    return (meas - pred).reshape(-1) / pb.datum_sigma, J.reshape(-1, pb.n_par) / pb.datum_sigma
+
+
+def huber_threshold(k: int, c: float = None) -> float:
+    """Huber constant on the whitened norm of a k-component row: the norm whose chi-square
+    tail probability (k components) equals that of |z| = c for one normal variate, so
+    that ``c`` (default :data:`HUBER_C`, in sigma) means the same for poses and targets."""
+    from scipy import stats
+    c = HUBER_C if c is None else c
+    return float(np.sqrt(stats.chi2.isf(stats.chi2.sf(c * c, 1), k)))
+
+
+def _row_weights(d, c):
+    """IRLS weights of the Huber loss on the rows' whitened norms d (c = inf: linear)."""
+    return np.where(d <= c, 1.0, c / np.maximum(d, 1e-300))
+
+
+def _robust_cost(d, c):
+    if not np.isfinite(c):
+        return float(np.sum(d * d))
+    return float(np.sum(np.where(d <= c, d * d, 2 * c * d - c * c)))
+
+
+def _state0(pb):
+    """The starting point: nominal FK (cached), initial registration, zero offsets."""
+    m = pb.m
     nominal = _nominal_fk(m, pb.q)
     fk0 = kin.solve_fk(m, pb.q, pb.g_fixed, start=_start(nominal.T_ee, nominal.q,
                                                           len(m.task_names))) \
         if np.any(pb.g_fixed) else nominal
-    Treg = _initial_registration(pb, fk0.T_ee)
     d = np.zeros((0 if pb.points is None else len(pb.points), 3))
     g_s = pb.g_fixed[pb.sel].copy()          # start: the fixed values (zeros by default)
-    u = g_s / pb.prior                        # scaled state of the priored parameters
-    fk = fk0
-    Jnom = _nominal_pose_jacobian(pb, nominal) if pb.jacobian == "nominal" else None
+    return dict(u=g_s / pb.prior, g_s=g_s, Treg=_initial_registration(pb, fk0.T_ee), d=d,
+                up=np.zeros(3 * len(d)) if pb.n_pts else np.zeros(0), fk=fk0,
+                nominal=nominal)
 
-    def cost_of(fk_, Treg_, d_, u_s, u_p):
-        pred_ = _predict(pb, fk_.T_ee, Treg_, d_)
-        r_ = _residual(pb, pb.measured, pred_) * w
-        return float(np.sum(r_ ** 2) + np.sum(u_s ** 2) + np.sum(u_p ** 2)), r_, pred_
 
-    up = d.reshape(-1) / pb.point_sigma
-    cost, r, pred = cost_of(fk, Treg, d, u, up if pb.n_pts else np.zeros(0))
-    r_before = r / w
-    lam = 0.0
-    history = [cost]
-    converged = False
-    it = 0
+def _evaluate(pb, st, c):
+    """Cost (robust data term + prior), whitened residual rows and prediction at st."""
+    w = pb.whiten()
+    pred = _predict(pb, st["fk"].T_ee, st["Treg"], st["d"])
+    r = _residual(pb, pb.measured, pred) * w
+    rd, _ = _datum_rows(pb, st["Treg"])
+    data = _robust_cost(np.linalg.norm(r, axis=1), c)
+    cost = data + float(np.sum(rd ** 2) + np.sum(st["u"] ** 2) + np.sum(st["up"] ** 2))
+    return cost, r, pred
+
+
+def _system(pb, st, r, pred, Jnom, c):
+    """Whitened, scaled Jacobian A (rows, p) and residual b with the IRLS row weights of
+    the loss at the current residual (datum rows at weight 1)."""
+    S = pb.scale()
+    w = pb.whiten()
+    Jp = Jnom if Jnom is not None else _fd_pose_jacobian(pb, pb.g_full(st["g_s"]), st["fk"])
+    J = _jac_rows(pb, Jp, st["fk"].T_ee, st["Treg"], st["d"], pred) * w[None, :, None]
+    sw = np.sqrt(_row_weights(np.linalg.norm(r, axis=1), c))
+    A = (J * sw[:, None, None]).reshape(-1, pb.n_par)
+    b = (r * sw[:, None]).reshape(-1)
+    rd, Jd = _datum_rows(pb, st["Treg"])
+    return np.concatenate([A, Jd]) * S, np.concatenate([b, rd])
+
+
+def _step(pb, st, du):
+    """The state after a scaled step du (None when the exact FK fails there)."""
+    ns, S = len(pb.sel), pb.scale()
+    new = dict(st)
+    new["u"] = st["u"] + du[:ns]
+    new["g_s"] = new["u"] * pb.prior
+    if pb.n_reg:
+        new["Treg"] = _apply(du[ns:ns + pb.n_reg] * S[ns:ns + pb.n_reg], st["Treg"])
+    if pb.n_pts:
+        new["up"] = st["up"] + du[ns + pb.n_reg:]
+        new["d"] = new["up"].reshape(-1, 3) * pb.point_sigma
+    try:
+        new["fk"] = _fk(pb, pb.g_full(new["g_s"]), _start(st["fk"].T_ee, st["fk"].q,
+                                                           len(pb.m.task_names)))
+    except ConvergenceError:
+        return None
+    return new
+
+
+def _iterate(pb, st, max_iter, c, tol=1e-6):
+    """Levenberg-Marquardt on the MAP cost with the loss of constant c (inf: linear) from
+    state st; each step solves the IRLS-weighted normal equations."""
+    P = pb.priored().astype(float)
+    Jnom = _nominal_pose_jacobian(pb, st["nominal"]) if pb.jacobian == "nominal" else None
+    cost, r, pred = _evaluate(pb, st, c)
+    lam, history, converged, it = 0.0, [cost], False, 0
     for it in range(1, max_iter + 1):
-        Jp = Jnom if Jnom is not None else _fd_pose_jacobian(pb, pb.g_full(g_s), fk)
-        J = _jac_rows(pb, Jp, fk.T_ee, Treg, d, pred)               # (N, rows, p)
-        A = (J * w[None, :, None]).reshape(-1, pb.n_par) * S        # whitened, scaled
-        b = r.reshape(-1)
-        state = np.concatenate([u, np.zeros(pb.n_reg), up if pb.n_pts else []])
+        A, b = _system(pb, st, r, pred, Jnom, c)
+        state = np.concatenate([st["u"], np.zeros(pb.n_reg), st["up"]])
         H = A.T @ A + np.diag(P)
         grad = A.T @ b - P * state
-        accepted = False
+        new = None
         for _ in range(8):                       # LM: raise the damping until the cost falls
             du = np.linalg.solve(H + lam * np.diag(np.diag(H) + 1e-12), grad)
-            u_new = u + du[:ns]
-            Treg_new = _apply(du[ns:ns + pb.n_reg] * S[ns:ns + pb.n_reg], Treg) \
-                if pb.n_reg else Treg
-            up_new = (up + du[ns + pb.n_reg:]) if pb.n_pts else up
-            d_new = up_new.reshape(-1, 3) * pb.point_sigma if pb.n_pts else d
-            g_new = u_new * pb.prior
-            try:
-                fk_new = _fk(pb, pb.g_full(g_new), _start(fk.T_ee, fk.q, len(m.task_names)))
-                c_new, r_new, pred_new = cost_of(fk_new, Treg_new, d_new, u_new,
-                                                 up_new if pb.n_pts else np.zeros(0))
-            except ConvergenceError:
-                c_new = np.inf
+            new = _step(pb, st, du)
+            c_new = np.inf if new is None else _evaluate(pb, new, c)[0]
             # a rise at the level of rounding is no rise (the FK solves to ~1e-10 mm)
             if c_new <= cost * (1 + 1e-10):
-                accepted = True
                 break
             lam = max(1e-3, lam * 10)
-        if not accepted:
+        else:
             if it == 1 and not np.isfinite(c_new):
-                raise ConvergenceError(f"calibration: the exact FK of {m.name!r} fails at "
+                raise ConvergenceError(f"calibration: the exact FK of {pb.m.name!r} fails at "
                                        f"every step from the start; check the measurements")
             converged = True                     # no descent left: at the minimum
             break
         lam = lam / 10 if lam >= 1e-2 else 0.0
-        step = float(np.max(np.abs(du)))
         drop = cost - c_new
-        u, Treg, up, d, fk, cost, r, pred = u_new, Treg_new, up_new, d_new, fk_new, c_new, \
-            r_new, pred_new
-        g_s = g_new
+        st = new
+        cost, r, pred = _evaluate(pb, st, c)
         history.append(cost)
-        if step < tol or drop <= 1e-7 * cost:       # a chi^2 change far below 1
+        if float(np.max(np.abs(du))) < tol or drop <= 1e-7 * cost:   # a chi^2 change << 1
             converged = True
             break
-    # posterior at the solution (Jacobian of the exact model there)
-    Jp = Jnom if Jnom is not None else _fd_pose_jacobian(pb, pb.g_full(g_s), fk)
-    J = _jac_rows(pb, Jp, fk.T_ee, Treg, d, pred)
-    A = (J * w[None, :, None]).reshape(-1, pb.n_par) * S
-    H = A.T @ A + np.diag(P)
-    Cu = np.linalg.inv(H)
+    return st, dict(cost=cost, r=r, pred=pred, iterations=it, converged=converged,
+                    history=history, Jnom=Jnom)
+
+
+def _solve(pb, max_iter, tol=1e-6):
+    """Least squares from the start, then (loss "huber") the robust fit from there: a
+    least-squares start keeps the IRLS weights of the first steps meaningful."""
+    st = _state0(pb)
+    r_before = _evaluate(pb, st, np.inf)[1] / pb.whiten()
+    st, it = _iterate(pb, st, max_iter, np.inf, tol)
+    c = np.inf if pb.loss == "linear" else huber_threshold(pb.rows, pb.huber_c)
+    iterations = it["iterations"]
+    if np.isfinite(c):
+        st, it2 = _iterate(pb, st, max_iter, c, tol)
+        it2["iterations"] += iterations
+        it2["history"] = it["history"] + it2["history"]
+        it = it2
+    return _posterior(pb, st, it, r_before, c)
+
+
+def _posterior(pb, st, it, r_before, c):
+    """Posterior at the solution (Jacobian of the exact model there, the rows at their
+    final IRLS weights) and the first-order Jacobian of the base-parameter analysis."""
+    S, w, P = pb.scale(), pb.whiten(), pb.priored().astype(float)
+    A, _ = _system(pb, st, it["r"], it["pred"], it["Jnom"], c)
+    Cu = np.linalg.inv(A.T @ A + np.diag(P))
     cov = Cu * S[:, None] * S[None, :]
-    # base-parameter analysis on the first-order (nominal EMJM) Jacobian
-    Jn = Jnom if Jnom is not None else _nominal_pose_jacobian(pb, nominal)
-    An = (_jac_rows(pb, Jn, fk.T_ee, Treg, d, pred) * w[None, :, None]).reshape(-1, pb.n_par) * S
-    return dict(g_s=g_s, Treg=Treg, d=d, fk=fk, r_before=r_before, r_after=r / w, cov=cov,
-                A=A, A_nom=An, scale=S, iterations=it, converged=converged, history=history,
-                cost=cost)
+    Jn = it["Jnom"] if it["Jnom"] is not None else _nominal_pose_jacobian(pb, st["nominal"])
+    J1 = _jac_rows(pb, Jn, st["fk"].T_ee, st["Treg"], st["d"], it["pred"]) * w[None, :, None]
+    _, Jd = _datum_rows(pb, st["Treg"])
+    An = np.concatenate([J1.reshape(-1, pb.n_par), Jd]) * S
+    return dict(g_s=st["g_s"], Treg=st["Treg"], d=st["d"], fk=st["fk"], r_before=r_before,
+                r_after=it["r"] / w, cov=cov, A=A, A_nom=An, scale=S,
+                iterations=it["iterations"], converged=it["converged"],
+                history=it["history"], cost=it["cost"], huber_threshold=c,
+                weights=_row_weights(np.linalg.norm(it["r"], axis=1), c))
 
 
 # --------------------------------------------------------------------------- base params
@@ -499,6 +586,16 @@ class Calibration:
     #: the combinations the data determine, one per independent column:
     #: {name: coefficient} (mm and rad), value = sum(coefficient * parameter)
     combinations: list = field(default_factory=list)
+    #: measurements whose normalized residual exceeds OUTLIER_Z after the fit, by index:
+    #: dicts {index, z (sigma), residual_mm (position norm; max over targets)}
+    outliers: list = field(default_factory=list)
+    #: the consistency test: chi2_dof, dof, p_value, rms_before, rms_after (mm),
+    #: condition_number, outlier_fraction, passed, failures, diagnosis
+    fit: dict = field(default_factory=dict)
+    #: warnings about the data (rank deficiency, near-duplicate poses, prior)
+    warnings: list = field(default_factory=list)
+    #: what the registration means for compensation: the datum, or the gauge statement
+    frame_statement: str = ""
 
     @property
     def error_vector(self) -> np.ndarray:
@@ -635,9 +732,65 @@ def _check_inputs(m, q, measured, points):
     return q, meas, points
 
 
+LOSSES = ("huber", "linear")
+
+
+def _check_options(frame, jacobian, loss, identify_points, points, sigma, max_iter):
+    if frame not in ("base", "unknown"):
+        raise InputError(f"frame must be 'base' or 'unknown', got {frame!r}")
+    if jacobian not in ("exact", "nominal"):
+        raise InputError(f"jacobian must be 'exact' or 'nominal', got {jacobian!r}")
+    if loss not in LOSSES:
+        raise InputError(f"loss must be one of {', '.join(LOSSES)}, got {loss!r}")
+    if identify_points and points is None:
+        raise InputError("identify_points=True needs points (the target coordinates)")
+    try:
+        sp, sr = (float(s) for s in sigma)
+    except (TypeError, ValueError):
+        raise InputError(f"sigma must be (mm, rad), got {sigma!r}") from None
+    if not (sp > 0 and sr > 0 and np.isfinite(sp) and np.isfinite(sr)):
+        raise InputError(f"sigma must be two positive numbers (mm, rad), got {sigma!r}")
+    if not (isinstance(max_iter, int) and max_iter >= 1):
+        raise InputError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+    return sp, sr
+
+
+def _check_datum(datum, frame, datum_sigma, sp):
+    """(base (j, 3), measured (j, 3)) of the fiducials, and their noise std (mm)."""
+    if datum is None:
+        return None, sp
+    if frame != "unknown":
+        raise InputError("datum: fiducials fix an unknown instrument frame; use "
+                         "frame='unknown' with a datum")
+    try:
+        base, meas = (np.asarray(a, dtype=float) for a in datum)
+    except (TypeError, ValueError):
+        raise InputError("datum must be (base_points, measured_points), two (j, 3) arrays "
+                         "of mm") from None
+    if base.ndim != 2 or base.shape[1] != 3 or base.shape != meas.shape:
+        raise InputError(f"datum: base and measured points must both have shape (j, 3), got "
+                         f"{base.shape} and {meas.shape}")
+    for what, a in (("base", base), ("measured", meas)):
+        bad = ~np.isfinite(a).all(1)
+        if np.any(bad):
+            raise InputError(f"datum: {what} point {int(np.flatnonzero(bad)[0]) + 1} is not "
+                             f"finite")
+    c = base - base.mean(0)
+    sv = np.linalg.svd(c, compute_uv=False) if len(base) >= 3 else np.zeros(2)
+    if len(base) < 3 or sv[1] <= 1e-6 * max(sv[0], 1e-300):
+        raise InputError(f"datum: {len(base)} fiducial(s) given; at least 3 non-collinear "
+                         f"points are needed to fix a frame")
+    ds = sp if datum_sigma is None else float(datum_sigma)
+    if not (np.isfinite(ds) and ds > 0):
+        raise InputError(f"datum_sigma must be a positive number (mm), got {datum_sigma!r}")
+    return (base, meas), ds
+
+
 def calibrate(m, q, measured, *, points=None, frame: str = "base", sigma=DEFAULT_SIGMA,
               prior=None, errors=None, identify_points: bool = False, max_iter: int = 50,
-              point_sigma: float = 0.5, jacobian: str = "nominal") -> Calibration:
+              point_sigma: float = 0.5, jacobian: str = "nominal", loss: str = "huber",
+              check: bool = True, datum=None, datum_sigma=None,
+              huber_c: float = HUBER_C, _diagnose: bool = True) -> Calibration:
     """Identify the geometric errors of the machine from measurements at N poses.
 
     ``q`` (N, n_act) commands (mm, rad); ``measured``: (N, 4, 4) EE poses when ``points`` is
@@ -649,22 +802,39 @@ def calibrate(m, q, measured, *, points=None, frame: str = "base", sigma=DEFAULT
     the errors to identify (default all; the others stay at 0). ``identify_points``: also
     the target offsets, prior std ``point_sigma`` mm. ``jacobian``: "exact" (central
     differences of the exact FK at every iterate) or "nominal" (the nominal EMJM).
+
+    ``loss``: "huber" (robust: rows beyond ``huber_c`` sigma are down-weighted; default) or
+    "linear" (least squares). ``datum``: (base_points, measured_points), j >= 3 fiducials
+    with known base-frame coordinates as the instrument measured them (mm), noise
+    ``datum_sigma`` (default sigma[0]); with ``frame="unknown"`` they fix the
+    registration. ``check``: run the consistency test (:attr:`Calibration.fit`) and raise
+    :class:`~pkmerror.errors.CalibrationError` naming the likely cause when it fails.
     """
-    if frame not in ("base", "unknown"):
-        raise InputError(f"frame must be 'base' or 'unknown', got {frame!r}")
-    if jacobian not in ("exact", "nominal"):
-        raise InputError(f"jacobian must be 'exact' or 'nominal', got {jacobian!r}")
-    if identify_points and points is None:
-        raise InputError("identify_points=True needs points (the target coordinates)")
-    try:
-        sp, sr = (float(s) for s in sigma)
-    except (TypeError, ValueError):
-        raise InputError(f"sigma must be (mm, rad), got {sigma!r}") from None
-    if not (sp > 0 and sr > 0 and np.isfinite(sp) and np.isfinite(sr)):
-        raise InputError(f"sigma must be two positive numbers (mm, rad), got {sigma!r}")
-    if not (isinstance(max_iter, int) and max_iter >= 1):
-        raise InputError(f"max_iter must be an integer >= 1, got {max_iter!r}")
+    from . import calibration_checks as K
+    sp, sr = _check_options(frame, jacobian, loss, identify_points, points, sigma, max_iter)
     q, meas, points = _check_inputs(m, q, measured, points)
+    dat, dsig = _check_datum(datum, frame, datum_sigma, sp)
+    names = _identified_names(m, prior, errors)
+    sel = np.array([m.error_names.index(n) for n in names], dtype=int)
+    pb = _Problem(m, q, meas, points, frame, (sp, sr), names, sel, np.zeros(m.n_errors),
+                  _prior_std(m, prior, names), identify_points, float(point_sigma), jacobian,
+                  loss, float(huber_c), dat, dsig)
+    units = K.unit_verdict(pb)
+    if check and units:
+        raise K.CalibrationError(units)
+    sol = _solve(pb, max_iter)
+    cal = _result(pb, sol)
+    K.assess(pb, sol, cal, units, dict(points=points, frame=frame, sigma=(sp, sr), prior=prior,
+                                  errors=errors, identify_points=identify_points,
+                                  max_iter=max_iter, point_sigma=point_sigma,
+                                  jacobian=jacobian, loss=loss, datum=datum,
+                                  datum_sigma=datum_sigma, huber_c=huber_c), _diagnose)
+    if check and not cal.fit["passed"]:
+        raise K.CalibrationError(cal.fit["diagnosis"])
+    return cal
+
+
+def _identified_names(m, prior, errors):
     if errors is None:
         # every named error, except those whose prior std is exactly 0: held at 0 (the
         # convention of the tolerances elsewhere in pkmerror)
@@ -677,11 +847,7 @@ def calibrate(m, q, measured, *, points=None, frame: str = "base", sigma=DEFAULT
             raise InputError(f"errors: unknown error name {n!r} in model {m.name!r}")
     if len(set(names)) != len(names):
         raise InputError("errors: an error is named twice")
-    sel = np.array([m.error_names.index(n) for n in names], dtype=int)
-    pb = _Problem(m, q, meas, points, frame, (sp, sr), names, sel, np.zeros(m.n_errors),
-                  _prior_std(m, prior, names), identify_points, float(point_sigma), jacobian)
-    sol = _solve(pb, max_iter)
-    return _result(pb, sol)
+    return names
 
 
 def _param_names(pb):

@@ -42,3 +42,15 @@ class SingularPoseError(PkmError):
         super().__init__(message)
         self.cond = cond
         self.indices = indices
+
+
+class CalibrationError(PkmError):
+    """A calibration failed its consistency test; the message names the likely cause.
+
+    ``calibration`` holds the failed fit (None when refused before fitting, e.g. for
+    rotations in the wrong units).
+    """
+
+    def __init__(self, message: str, calibration=None):
+        super().__init__(message)
+        self.calibration = calibration
