@@ -819,16 +819,17 @@ def calibrate(m, q, measured, *, points=None, frame: str = "base", sigma=DEFAULT
     pb = _Problem(m, q, meas, points, frame, (sp, sr), names, sel, np.zeros(m.n_errors),
                   _prior_std(m, prior, names), identify_points, float(point_sigma), jacobian,
                   loss, float(huber_c), dat, dsig)
-    units = K.unit_verdict(pb)
+    kwargs = dict(points=points, frame=frame, sigma=(sp, sr), prior=prior, errors=errors,
+                  identify_points=identify_points, max_iter=max_iter,
+                  point_sigma=point_sigma, jacobian=jacobian, loss=loss, datum=datum,
+                  datum_sigma=datum_sigma, huber_c=huber_c)
+    # judged before the fit: a fit in wrong units or the wrong frame is wrong everywhere
+    units = K.unit_verdict(pb) or (K.frame_verdict(pb, kwargs) if check else "")
     if check and units:
         raise K.CalibrationError(units)
     sol = _solve(pb, max_iter)
     cal = _result(pb, sol)
-    K.assess(pb, sol, cal, units, dict(points=points, frame=frame, sigma=(sp, sr), prior=prior,
-                                  errors=errors, identify_points=identify_points,
-                                  max_iter=max_iter, point_sigma=point_sigma,
-                                  jacobian=jacobian, loss=loss, datum=datum,
-                                  datum_sigma=datum_sigma, huber_c=huber_c), _diagnose)
+    K.assess(pb, sol, cal, units, kwargs, _diagnose)
     if check and not cal.fit["passed"]:
         raise K.CalibrationError(cal.fit["diagnosis"])
     return cal

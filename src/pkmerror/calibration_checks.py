@@ -124,6 +124,37 @@ def unit_verdict(pb) -> str:
     return ""
 
 
+def _nominal_positions(pb):
+    from . import calibration as C
+    T = C._nominal_fk(pb.m, pb.q).T_ee
+    if pb.points is None:
+        return T[:, None, :3, 3], pb.measured[:, None, :3, 3]
+    return np.einsum("nij,kj->nki", T[:, :3, :3], pb.points) + T[:, None, :3, 3], pb.measured
+
+
+def frame_verdict(pb, kwargs) -> str:
+    """With frame="base", before the fit: "" unless the measurements sit far from the
+    nominal machine but close to a rigid motion of it (Kabsch), and a fit with
+    frame="unknown" explains them; then the line that says so."""
+    from .calibration import _kabsch
+    if pb.frame != "base" or pb.datum is not None:
+        return ""
+    Pn, Pm = (a.reshape(-1, 3) for a in _nominal_positions(pb))
+    r0 = float(np.sqrt(np.mean(np.sum((Pm - Pn) ** 2, 1))))
+    T = _kabsch(Pn, Pm)
+    r1 = float(np.sqrt(np.mean(np.sum((Pm - Pn @ T[:3, :3].T - T[:3, 3]) ** 2, 1))))
+    if not (r0 > 20.0 and r0 > 10 * r1):            # mm: errors move a machine by a few mm
+        return ""
+    alt = _refit(pb, kwargs, frame="unknown", datum=None)
+    if _failures(alt.fit):
+        return ""
+    return (f"the data fit far better with frame='unknown': the measurements sit {r0:.4g} mm "
+            f"from the nominal machine in the base frame, {r1:.3g} mm after a rigid motion, "
+            f"and an unknown-frame fit gives chi2/dof {alt.fit['chi2_dof']:.3g}; the "
+            f"instrument is not in the machine's base frame: use --frame unknown (and "
+            f"--datum to fix the frame)")
+
+
 # --------------------------------------------------------------------------- the test
 def _statistics(pb, sol, cal, z):
     from scipy import stats
@@ -145,6 +176,8 @@ def _statistics(pb, sol, cal, z):
     return dict(chi2=chi2, dof=dof, chi2_dof=chi2 / dof, p_value=float(stats.chi2.sf(chi2, dof)),
                 rms_before=_rms_pos(sol["r_before"], pb.points),
                 rms_after=_rms_pos(sol["r_after"], pb.points),
+                rms_before_inliers=_rms_pos(sol["r_before"][inl], pb.points) if inl.any()
+                else float("nan"),
                 rms_after_inliers=_rms_pos(sol["r_after"][inl], pb.points) if inl.any()
                 else float("nan"),
                 condition_number=float(s[0] / s[min(rank, len(s)) - 1]),
@@ -163,7 +196,8 @@ def _failures(st) -> list:
         out.append("chi2")
     if st["outlier_fraction"] > OUTLIER_FRACTION:
         out.append("outliers")
-    if st["rms_after"] > st["rms_before"]:
+    # on the inliers: outliers set aside keep their residual, before and after
+    if not st["rms_after_inliers"] <= st["rms_before_inliers"]:
         out.append("worse")
     return out
 
@@ -186,6 +220,10 @@ def assess(pb, sol, cal, units, kwargs, diagnose: bool = True) -> None:
                                                          if diagnose else "not diagnosed"))
     cal.fit = st
     cal.warnings = _warnings(pb, sol, cal)
+    pull = prior_pull(pb, sol)
+    st["prior_pull"] = pull
+    if st["passed"] and pull:
+        cal.warnings.append(pull)
     cal.frame_statement = _frame_statement(pb, cal)
     for w in cal.warnings:
         warnings.warn(w, stacklevel=3)
@@ -216,6 +254,14 @@ def _diagnose(pb, cal, st, kwargs) -> str:
                     f"{alt.fit['chi2_dof']:.3g} against {st['chi2_dof']:.3g}): the "
                     f"instrument is not in the machine's base frame; use --frame unknown "
                     f"(and --datum to fix the frame)")
+    if pb.loss == "linear":
+        alt = _refit(pb, kwargs, loss="huber")
+        if _better(alt, st) or not _failures(alt.fit):
+            rows = ", ".join(str(o["index"]) for o in alt.outliers[:8])
+            return (f"{len(alt.outliers)} outlier(s) spoil the least-squares fit "
+                    f"(measurements {rows}{', ...' if len(alt.outliers) > 8 else ''}); "
+                    f"the robust loss='huber' fits the rest (chi2/dof "
+                    f"{alt.fit['chi2_dof']:.3g})")
     msg = _prior_conflict(pb, cal, st, kwargs)
     if msg:
         return msg
@@ -225,17 +271,23 @@ def _diagnose(pb, cal, st, kwargs) -> str:
     return _generic(pb, st)
 
 
-def _prior_conflict(pb, cal, st, kwargs) -> str:
+def _prior_conflict(pb, cal, st, kwargs, passed: bool = False) -> str:
+    """Refit with 10x wider tolerances: the prior conflicts with the data when that fit
+    explains them (a failed fit) or moves a data-determined error beyond PRIOR_Z prior std
+    and by more than 3 of its std (a passing fit: a warning)."""
     from .calibration import _prior_std
     m = pb.m
     wide = _prior_std(m, kwargs["prior"], m.error_names, check=False) * 10
     alt = _refit(pb, kwargs, prior=wide, errors=list(pb.names))
-    if _failures(alt.fit) or alt.fit["chi2_dof"] > 0.5 * st["chi2_dof"]:
+    if _failures(alt.fit) or (not passed and alt.fit["chi2_dof"] > 0.5 * st["chi2_dof"]):
         return ""
     g = np.array([alt.errors[n] for n in pb.names])
+    here = np.array([cal.errors[n] for n in pb.names])
     zp = np.abs(g) / pb.prior
     post = alt.identifiability["posterior_std"].values
     zp[post >= 0.5 * pb.prior * 10] = 0             # only what the data determine
+    if passed:
+        zp[np.abs(g - here) <= 3 * post] = 0
     j = int(np.argmax(zp))
     if zp[j] <= PRIOR_Z:
         return ""
@@ -243,8 +295,9 @@ def _prior_conflict(pb, cal, st, kwargs) -> str:
     ang = m.error_kinds[m.error_index(n)] == "angle"
     f, u = (np.degrees, "deg") if ang else ((lambda x: x), "mm")
     return (f"the prior conflicts with the data: with 10x wider tolerances {n} = "
-            f"{f(g[j]):.3g} {u}, {zp[j]:.3g} prior std ({f(pb.prior[j]):.3g} {u}) from 0, and "
-            f"chi2/dof {alt.fit['chi2_dof']:.3g} instead of {st['chi2_dof']:.3g}: your "
+            f"{f(g[j]):.3g} {u} (here {f(here[j]):.3g}), {zp[j]:.3g} prior std "
+            f"({f(pb.prior[j]):.3g} {u}) from 0, chi2/dof {alt.fit['chi2_dof']:.3g} "
+            f"(here {st['chi2_dof']:.3g}): your "
             f"tolerances are tighter than this machine's errors (widen them: --tolerance "
             f"NAME=VALUE or the model's tolerances)")
 
@@ -268,8 +321,8 @@ def _sigma_too_small(pb, st, kwargs) -> str:
 
 def _generic(pb, st) -> str:
     if "worse" in st["failures"]:
-        return (f"the fit is worse after than before (position rms {st['rms_after']:.4g} mm "
-                f"against {st['rms_before']:.4g} mm): the model does not describe these "
+        return (f"the fit is worse after than before (position rms of the inliers "
+                f"{st['rms_after_inliers']:.4g} mm against {st['rms_before_inliers']:.4g} mm): the model does not describe these "
                 f"data; check the model, the commands' columns and --points")
     if "outliers" in st["failures"]:
         return (f"{st['n_outliers']} of {round(st['n_outliers'] / st['outlier_fraction'])} "
@@ -279,6 +332,37 @@ def _generic(pb, st) -> str:
     return (f"the inliers' chi2/dof is {st['chi2_dof']:.3g} (limit {CHI2_LIMIT:g}): the "
             f"residuals exceed the noise sigma and no simple cause explains them (errors "
             f"the model does not name, thermal drift, a wrong model?)")
+
+
+def prior_pull(pb, sol) -> str:
+    """First-order test of the prior against the data, "" when they agree. In scaled
+    units (errors / prior std) the prior is N(0, I); over the directions v_k the data
+    dominate (eigenvalues l_k of A'A above the unit prior), the data alone put the
+    combination v_k.u at v_k.u + v_k.(A'A)^+ P u, with std 1/sqrt(l_k). A combination the
+    data put beyond PRIOR_Z prior std, even 2 of its std nearer to 0, means that the
+    tolerances hold the estimate back."""
+    ns = len(pb.sel)
+    A = sol["A"]
+    ev, V = np.linalg.eigh(A.T @ A)
+    keep = ev > 1.0
+    if not keep.any():
+        return ""
+    u = np.concatenate([sol["g_s"] / pb.prior, np.zeros(A.shape[1] - ns)])
+    Vk = V[:ns, keep] / np.maximum(np.linalg.norm(V[:ns, keep], axis=0), 1e-300)
+    here = Vk.T @ u[:ns]
+    data = here + (V[:, keep].T @ (pb.priored() * u))[:] / ev[keep]
+    sd = 1 / np.sqrt(ev[keep])
+    bad = np.abs(data) > PRIOR_Z + 2 * sd          # beyond PRIOR_Z even 2 data std nearer
+    if not bad.any():
+        return ""
+    k = int(np.argmax(np.where(bad, np.abs(data), -1)))
+    top = np.argsort(-np.abs(Vk[:, k]))[:3]
+    combo = " ".join(f"{'-' if Vk[i, k] < 0 else '+'} {abs(Vk[i, k]):.2f}*{pb.names[i]}"
+                     for i in top).lstrip("+ ")
+    return (f"the prior holds the data back: the data alone put the combination {combo} "
+            f"... at {abs(data[k]):.3g} prior std (the fit: {abs(here[k]):.3g}, data std "
+            f"{sd[k]:.2g}): your tolerances are tighter than this machine's errors; widen "
+            f"them (--tolerance NAME=VALUE or the model's tolerances)")
 
 
 # --------------------------------------------------------------------------- warnings
