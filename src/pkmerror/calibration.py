@@ -615,6 +615,13 @@ class Calibration:
         P = P @ self.registration[:3, :3].T + self.registration[:3, 3]
         return P.reshape(qa.shape[:-1] + self.points.shape)
 
+    def validate(self, q, measured) -> dict:
+        """Errors at validation commands q (N, n_act) against their measurements, before
+        and after, ISO 9283-style pose accuracy and repeatability: see
+        :func:`pkmerror.calibration_validate.validate`."""
+        from .calibration_validate import validate
+        return validate(self, q, measured)
+
     def to_dataset(self):
         import xarray as xr
         m = self.model
@@ -637,7 +644,7 @@ class Calibration:
                 object if self.identifiability[v].dtype.kind in "OU" else float))
         ds = ds.assign_coords(error_id=list(self.identifiability["error"].values))
         for v in self.residuals.data_vars:
-            ds[f"res_{v}"] = (("measurement", "component"), self.residuals[v].values)
+            ds[f"res_{v}"] = (self.residuals[v].dims, self.residuals[v].values)
         ds = ds.assign_coords(component=list(self.residuals["component"].values))
         for k, v in self.info.items():
             if isinstance(v, (int, float, str, np.integer, np.floating)):
@@ -646,6 +653,12 @@ class Calibration:
         ds.attrs["combinations"] = json.dumps(self.combinations)
         ds.attrs["model_name"] = m.name
         ds.attrs["model_source"] = str(m.source)
+        ds.attrs["model_fingerprint"] = m.fingerprint
+        ds.attrs["model_geometry"] = json.dumps(m.geometry(), sort_keys=True)
+        ds.attrs["fit"] = json.dumps(self.fit, default=float)
+        ds.attrs["outliers"] = json.dumps(self.outliers)
+        ds.attrs["warnings"] = json.dumps(self.warnings)
+        ds.attrs["frame_statement"] = self.frame_statement
         return ds
 
     def errors_toml(self) -> str:
@@ -667,10 +680,14 @@ class Calibration:
 
 
 def load_calibration(path, model=None) -> Calibration:
-    """A :class:`Calibration` saved by :meth:`Calibration.save`; ``model`` defaults to
-    the model the file names (built-in name or path)."""
+    """A :class:`Calibration` saved by :meth:`Calibration.save`.
+
+    ``model``: the machine it is applied to; refused (InputError naming the first key and
+    value that differ) when its geometry is not the one calibrated. Without ``model``, the
+    model the file names is loaded only when that cannot import code the file names: a
+    built-in model, or a model file without hooks; its geometry must match too.
+    """
     import xarray as xr
-    from .model import load_model
     path = Path(path)
     try:
         ds = xr.load_dataset(path, engine="h5netcdf")
@@ -678,16 +695,59 @@ def load_calibration(path, model=None) -> Calibration:
         raise InputError(f"calibration {str(path)!r} cannot be read: {exc}") from None
     if "value" not in ds or "registration" not in ds:
         raise InputError(f"calibration {str(path)!r} is not a pkmerror calibration file")
-    if model is None:
-        src = ds.attrs.get("model_source", ds.attrs.get("model_name"))
-        try:
-            model = load_model(src)
-        except Exception:
-            model = load_model(ds.attrs.get("model_name"))
+    model = model if model is not None else _model_of(ds, path)
     names = [str(e) for e in ds["error"].values]
     if tuple(names) != tuple(model.error_names):
         raise InputError(f"calibration {str(path)!r} was made for other errors than those of "
                          f"model {model.name!r}")
+    _check_geometry(ds, model, path)
+    return _from_dataset(ds, model)
+
+
+def _model_of(ds, path):
+    """The model a saved calibration names, never importing a hook (code) it names."""
+    import tomllib
+    from .model import MACHINES, load_model
+    name = str(ds.attrs.get("model_name", ""))
+    src = str(ds.attrs.get("model_source", ""))
+    builtin = MACHINES / f"{name}.toml"
+    if src and Path(src).resolve() == builtin.resolve() or (not src and builtin.exists()):
+        return load_model(name)
+    try:
+        raw = tomllib.loads(Path(src).read_text())
+    except (OSError, ValueError) as exc:
+        raise InputError(f"calibration {str(path)!r}: its model file {src!r} cannot be read "
+                         f"({exc}); pass the model: load_calibration(path, model)") from None
+    if any(isinstance(raw.get(t), dict) and "hook" in raw[t] for t in ("task", "ik")):
+        raise InputError(f"calibration {str(path)!r}: its model file {src!r} names hooks "
+                         f"(Python code); load that model yourself and pass it: "
+                         f"load_calibration(path, model)")
+    return load_model(src)
+
+
+def _check_geometry(ds, model, path):
+    """Refuse a model whose geometry differs from the calibrated one, naming the first
+    key (sorted) whose value differs."""
+    fp = ds.attrs.get("model_fingerprint")
+    if fp is None:
+        raise InputError(f"calibration {str(path)!r} records no geometry fingerprint (an "
+                         f"older file): calibrate again to use it on {model.name!r}")
+    if fp == model.fingerprint:
+        return
+    saved = json.loads(ds.attrs.get("model_geometry", "{}"))
+    here = json.loads(json.dumps(model.geometry()))
+    for k in sorted(set(saved) | set(here)):
+        if saved.get(k, "(absent)") != here.get(k, "(absent)"):
+            raise InputError(f"calibration {str(path)!r} was made for another geometry than "
+                             f"model {model.name!r}: {k} is {saved.get(k, '(absent)')} there, "
+                             f"{here.get(k, '(absent)')} here")
+    raise InputError(f"calibration {str(path)!r} was made for another geometry than model "
+                     f"{model.name!r} (fingerprints differ)")
+
+
+def _from_dataset(ds, model):
+    import xarray as xr
+    names = [str(e) for e in ds["error"].values]
     errors = dict(zip(names, (float(v) for v in ds["value"].values)))
     cov = xr.DataArray(ds["covariance"].values, dims=("param", "param2"),
                        coords={"param": ds["param"].values, "param2": ds["param2"].values})
@@ -699,13 +759,18 @@ def load_calibration(path, model=None) -> Calibration:
     res = xr.Dataset(coords={"component": ds["component"].values})
     for v in ds.data_vars:
         if v.startswith("res_"):
-            res[v[4:]] = (("measurement", "component"), ds[v].values)
+            res[v[4:]] = (ds[v].dims, ds[v].values)
     pts = ds["points"].values if "points" in ds else None
     info = {k: (v.item() if hasattr(v, "item") and np.ndim(v) == 0 else v)
             for k, v in ds.attrs.items()}
     combos = json.loads(info.pop("combinations", "[]"))
+    extra = dict(fit=json.loads(info.pop("fit", "{}")),
+                 outliers=json.loads(info.pop("outliers", "[]")),
+                 warnings=json.loads(info.pop("warnings", "[]")),
+                 frame_statement=str(info.pop("frame_statement", "")))
+    info.pop("model_geometry", None)
     return Calibration(model, errors, ds["registration"].values, pts, cov, idn, res, info,
-                       combos)
+                       combos, **extra)
 
 
 # --------------------------------------------------------------------------- calibrate
@@ -1148,25 +1213,51 @@ def parse_cell(cell: str, where: str) -> float:
     return v
 
 
-def parse_measurements(m, text: str, source: str = "measurements", check_range=True):
-    """Parse a measurement file's text. Returns dict(q (N, n_act) mm/rad, measured
-    ((N, 4, 4) poses or (N, k, 3) points, mm), kind ("pose" | "point" | "points"), k,
-    rows (the file row of each measurement)). Every defect raises InputError naming the
-    row and the column."""
-    import csv
-    lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines())
-             if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
-        raise InputError(f"{source}: the file is empty (no header row)")
-    rows = list(csv.reader([ln for _, ln in lines]))
-    lineno = [i for i, _ in lines]
-    header = [c.strip() for c in rows[0]]
-    kind, k, ai, mi, mnames = _columns_kind(m, header, source, lineno[0])
-    body = rows[1:]
-    if not body:
-        raise InputError(f"{source}: no measurement rows after the header")
-    N = len(body)
-    vals = np.empty((N, len(header)))
+#: units a header cell may declare, "x [m]": to mm (lengths) or rad (angles)
+LENGTH_UNITS = {"mm": 1.0, "m": 1000.0, "cm": 10.0, "um": 1e-3, "µm": 1e-3, "in": 25.4}
+ANGLE_UNITS = {"deg": np.pi / 180, "rad": 1.0}
+
+
+def parse_units(text, source: str = "--units"):
+    """Default units "LENGTH,ANGLE" (e.g. "mm,deg", "m,rad") -> (length, angle) names."""
+    if text is None:
+        return "mm", "deg"
+    if isinstance(text, (tuple, list)):
+        parts = [str(t).strip() for t in text]
+    else:
+        parts = [t.strip() for t in str(text).split(",")]
+    if len(parts) != 2 or parts[0] not in LENGTH_UNITS or parts[1] not in ANGLE_UNITS:
+        raise InputError(f"{source} {text!r}: expected LENGTH,ANGLE with LENGTH one of "
+                         f"{', '.join(LENGTH_UNITS)} and ANGLE one of "
+                         f"{', '.join(ANGLE_UNITS)}, e.g. mm,deg")
+    return parts[0], parts[1]
+
+
+def _split_units(header, where):
+    """Header cells "name [unit]" -> (names, units or None per column)."""
+    import re
+    names, units = [], []
+    for j, c in enumerate(header):
+        mt = re.fullmatch(r"(.*?)\s*\[\s*([^\]]*?)\s*\]", c)
+        names.append(mt.group(1) if mt else c)
+        units.append(mt.group(2) if mt else None)
+    return names, units
+
+
+def _column_scale(m, name, unit, default, where):
+    """Factor from the file's unit of column ``name`` to mm or rad."""
+    angle = name in ("rx", "ry", "rz") or (
+        name in m.actuator_names and m.actuator_kinds[m.actuator_names.index(name)] == "R")
+    table = ANGLE_UNITS if angle else LENGTH_UNITS
+    u = (default[1] if angle else default[0]) if unit is None else unit
+    if u not in table:
+        raise InputError(f"{where}: column {name!r}: unknown unit {u!r} (an "
+                         f"{'angle: ' if angle else 'length: '}{', '.join(table)})")
+    return table[u]
+
+
+def _read_body(body, lineno, header, source):
+    vals = np.empty((len(body), len(header)))
     for r, row in enumerate(body):
         ln = lineno[r + 1]
         if len(row) != len(header):
@@ -1174,34 +1265,72 @@ def parse_measurements(m, text: str, source: str = "measurements", check_range=T
                              f"{len(header)}")
         for j, cell in enumerate(row):
             vals[r, j] = parse_cell(cell, f"{source}: row {ln}, column {header[j]!r}")
-    deg = np.array([kd == "R" for kd in m.actuator_kinds])
-    q = vals[:, ai].copy()
-    q[:, deg] = np.radians(q[:, deg])
-    if check_range:
-        lo, hi = actuator_range(m)
-        out = (q < lo) | (q > hi)
-        if np.any(out):
-            r, a = (int(v[0]) for v in np.nonzero(out))
-            f = np.degrees if deg[a] else (lambda x: x)
-            u = "deg" if deg[a] else "mm"
-            raise InputError(f"{source}: row {lineno[r + 1]}, column "
-                             f"{m.actuator_names[a]!r}: {f(q[r, a]):.6g} {u} is outside the "
-                             f"actuator range [{f(lo[a]):.6g}, {f(hi[a]):.6g}] {u} (the range "
-                             f"over the workspace, {RANGE_MARGIN:.0%} margin)")
+    return vals
+
+
+def _check_range(m, q, lineno, source):
+    lo, hi = actuator_range(m)
+    out = (q < lo) | (q > hi)
+    if np.any(out):
+        deg = np.array([kd == "R" for kd in m.actuator_kinds])
+        r, a = (int(v[0]) for v in np.nonzero(out))
+        f = np.degrees if deg[a] else (lambda x: x)
+        u = "deg" if deg[a] else "mm"
+        raise InputError(f"{source}: row {lineno[r + 1]}, column "
+                         f"{m.actuator_names[a]!r}: {f(q[r, a]):.6g} {u} is outside the "
+                         f"actuator range [{f(lo[a]):.6g}, {f(hi[a]):.6g}] {u} (the range "
+                         f"over the workspace, {RANGE_MARGIN:.0%} margin)")
+
+
+def _check_repeats(m, q, lineno, source):
     # duplicate rows: the same commands twice (a copy-paste error, or a stuck logger)
     seen = {}
-    for r in range(N):
-        key = tuple(np.round(vals[r, ai], 9))
+    for r, row in enumerate(q):
+        key = tuple(np.round(row, 9))
         if key in seen:
             raise InputError(f"{source}: row {lineno[r + 1]} repeats the actuator values of "
                              f"row {lineno[seen[key] + 1]} (columns "
                              f"{', '.join(m.actuator_names)})")
         seen[key] = r
+
+
+def parse_measurements(m, text: str, source: str = "measurements", check_range=True,
+                       units=None, allow_repeats: bool = False):
+    """Parse a measurement file's text. Returns dict(q (N, n_act) mm/rad, measured
+    ((N, 4, 4) poses or (N, k, 3) points, mm), kind ("pose" | "point" | "points"), k,
+    rows (the file row of each measurement)). Every defect raises InputError naming the
+    row and the column. A UTF-8 byte-order mark is ignored. A header cell may declare its
+    unit, ``x [m]``, ``rx [rad]`` (:data:`LENGTH_UNITS`, :data:`ANGLE_UNITS`); ``units``
+    ("LENGTH,ANGLE") is the default of the others (mm,deg). ``allow_repeats``: the same
+    commands may recur (validation files, for repeatability)."""
+    import csv
+    default = parse_units(units)
+    text = text.lstrip("\ufeff")
+    lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines())
+             if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise InputError(f"{source}: the file is empty (no header row)")
+    rows = list(csv.reader([ln for _, ln in lines]))
+    lineno = [i for i, _ in lines]
+    where = f"{source}: header (row {lineno[0]})"
+    header, cell_units = _split_units([c.strip() for c in rows[0]], where)
+    kind, k, ai, mi, mnames = _columns_kind(m, header, source, lineno[0])
+    scale = np.array([_column_scale(m, c, u, default, where)
+                      for c, u in zip(header, cell_units)])
+    if not rows[1:]:
+        raise InputError(f"{source}: no measurement rows after the header")
+    vals = _read_body(rows[1:], lineno, header, source) * scale
+    N = len(vals)
+    q = vals[:, ai].copy()
+    if check_range:
+        _check_range(m, q, lineno, source)
+    if not allow_repeats:
+        _check_repeats(m, q, lineno, source)
     M = vals[:, mi]
     if kind == "pose":
         T = np.repeat(np.eye(4)[None], N, 0)
         T[:, :3, 3] = M[:, :3]
-        T[:, :3, :3] = screw.exp_so3(np.radians(M[:, 3:6]))
+        T[:, :3, :3] = screw.exp_so3(M[:, 3:6])
         measured = T
     else:
         measured = M.reshape(N, k, 3)
