@@ -6,7 +6,6 @@ anything is written.
 """
 from __future__ import annotations
 
-import html
 import sys
 import tomllib
 from pathlib import Path
@@ -96,59 +95,177 @@ def calibrate(model: str, measurements: Path,
                                                   "(repeatable; 0 holds it at 0; default "
                                                   "the model's tolerances or 0.1 mm / "
                                                   "0.1 deg)"),
+              loss: str = typer.Option("huber", "--loss", help="huber (robust) | linear"),
+              accept_poor_fit: bool = typer.Option(False, "--accept-poor-fit", help="write a "
+                                                   "fit that fails the consistency test"),
+              datum: Optional[Path] = typer.Option(None, "--datum", help="fiducials CSV: "
+                                                   "name,base.x,base.y,base.z,x,y,z (mm)"),
+              datum_sigma: Optional[float] = typer.Option(None, "--datum-sigma",
+                                                          help="fiducial noise std, mm "
+                                                          "(default the position sigma)"),
+              validate: Optional[Path] = typer.Option(None, "--validate", help="measurements "
+                                                      "at poses not used in the fit (CSV)"),
+              cv: Optional[int] = typer.Option(None, "--cv", help="K: k-fold cross-"
+                                               "validation (without --validate)"),
+              units: Optional[str] = typer.Option(None, "--units", help="LENGTH,ANGLE of "
+                                                  "columns without [unit] (default mm,deg)"),
               force: bool = typer.Option(False, "--force", help="write beside foreign files")):
     """Identify the machine's errors from measurements: pkmerror calibrate MODEL M.csv --out DIR."""
-    from . import calibration as C
     from .outputs import output_dir
     try:
         m = load_model(model)
-        sig = parse_sigma(sigma)
-        frame = _check_frame(frame)
-        if max_iter < 1:
-            raise InputError(f"--max-iter must be >= 1, got {max_iter}")
-        pts = parse_points(points)
-        prior = _tolerances(m, tolerance)
-        src = str(measurements)
-        data = C.parse_measurements(m, _read_text(measurements, "MEASUREMENTS"), src)
-        if data["kind"] == "pose":
-            if pts is not None:
-                raise InputError(f"{src}: the file holds full poses (x,y,z,rx,ry,rz); "
-                                 f"--points is for target measurements")
-        else:
-            if pts is None:
-                raise InputError(f"{src}: the file holds {data['k']} target(s); give their "
-                                 f"EE coordinates with --points \"x,y,z;...\"")
-            if len(pts) != data["k"]:
-                raise InputError(f"--points gives {len(pts)} target(s), the file {src!r} "
-                                 f"has {data['k']}")
-        if identify_points and pts is None:
-            raise InputError("--identify-points needs target measurements and --points")
-        N, per = len(data["q"]), data["measured"][0].size if pts is not None else 6
-        need = C.identifiable_count(m, pts, frame)
-        if N * per < need + (3 * len(pts) if identify_points else 0):
-            raise InputError(f"{src}: {N} measurement rows give {N * per} values, fewer than "
-                             f"the {need} parameters such measurements can identify; "
-                             f"measure at more poses")
+        args, data = _calibrate_inputs(m, measurements, points, frame, sigma,
+                                       identify_points, max_iter, tolerance, loss, datum,
+                                       datum_sigma, units)
+        val_data = _validation_inputs(m, validate, cv, units, args, data)
         with _status("calibrating"):
-            cal = C.calibrate(m, data["q"], data["measured"], points=pts, frame=frame,
-                              sigma=sig, prior=prior, identify_points=identify_points,
-                              max_iter=max_iter)
+            cal = _fit(m, data, args, accept_poor_fit)
+            val = _validation(m, cal, data, args, val_data, cv)
         command = "pkmerror calibrate " + " ".join(sys.argv[2:]) \
-            if sys.argv[1:2] == ["calibrate"] else f"pkmerror calibrate {model} {src}"
+            if sys.argv[1:2] == ["calibrate"] else f"pkmerror calibrate {model} {measurements}"
         with output_dir(out, force=force) as tmp:
-            _write_calibration(cal, data, tmp, command)
+            _write_calibration(cal, data, tmp, command, val)
     except PkmError as exc:
         _fail(exc)
+    _summary(m, cal, data, val, validate, out)
+
+
+def _calibrate_inputs(m, measurements, points, frame, sigma, identify_points, max_iter,
+                      tolerance, loss, datum, datum_sigma, units):
+    """Every input of calibrate read and checked: (calibrate kwargs, parsed file)."""
+    from . import calibration as C
+    from .calibration_io import parse_datum
+    sig = parse_sigma(sigma)
+    frame = _check_frame(frame)
+    if max_iter < 1:
+        raise InputError(f"--max-iter must be >= 1, got {max_iter}")
+    if loss not in C.LOSSES:
+        raise InputError(f"--loss must be one of {', '.join(C.LOSSES)}, got {loss!r}")
+    C.parse_units(units)
+    pts = parse_points(points)
+    prior = _tolerances(m, tolerance)
+    src = str(measurements)
+    data = C.parse_measurements(m, _read_text(measurements, "MEASUREMENTS"), src, units=units)
+    _check_kind(data, pts, src, identify_points)
+    N, per = len(data["q"]), data["measured"][0].size if pts is not None else 6
+    need = C.identifiable_count(m, pts, frame)
+    if N * per < need + (3 * len(pts) if identify_points else 0):
+        raise InputError(f"{src}: {N} measurement rows give {N * per} values, fewer than "
+                         f"the {need} parameters such measurements can identify; "
+                         f"measure at more poses")
+    dat = None
+    if datum is not None:
+        if frame != "unknown":
+            raise InputError("--datum fixes an unknown instrument frame: use it with "
+                             "--frame unknown")
+        base, meas, _ = parse_datum(_read_text(datum, "--datum"), str(datum), units)
+        dat = (base, meas)
+    if datum_sigma is not None and not (np.isfinite(datum_sigma) and datum_sigma > 0):
+        raise InputError(f"--datum-sigma must be a positive number (mm), got {datum_sigma}")
+    args = dict(points=pts, frame=frame, sigma=sig, prior=prior,
+                identify_points=identify_points, max_iter=max_iter, loss=loss, datum=dat,
+                datum_sigma=datum_sigma)
+    return args, data
+
+
+def _check_kind(data, pts, src, identify_points):
+    if data["kind"] == "pose":
+        if pts is not None:
+            raise InputError(f"{src}: the file holds full poses (x,y,z,rx,ry,rz); "
+                             f"--points is for target measurements")
+    else:
+        if pts is None:
+            raise InputError(f"{src}: the file holds {data['k']} target(s); give their "
+                             f"EE coordinates with --points \"x,y,z;...\"")
+        if len(pts) != data["k"]:
+            raise InputError(f"--points gives {len(pts)} target(s), the file {src!r} "
+                             f"has {data['k']}")
+    if identify_points and pts is None:
+        raise InputError("--identify-points needs target measurements and --points")
+
+
+def _validation_inputs(m, validate, cv, units, args, data):
+    from . import calibration as C
+    if validate is not None and cv is not None:
+        raise InputError("--validate and --cv: give one (--cv is for when there is no "
+                         "validation file)")
+    if cv is not None and not 2 <= cv <= len(data["q"]):
+        raise InputError(f"--cv must be from 2 to the number of measurements "
+                         f"({len(data['q'])}), got {cv}")
+    if validate is None:
+        return None
+    src = str(validate)
+    val = C.parse_measurements(m, _read_text(validate, "--validate"), src, units=units,
+                               allow_repeats=True)
+    if val["kind"] != data["kind"] or val["k"] != data["k"]:
+        raise InputError(f"--validate {src!r} holds {val['kind']} measurements "
+                         f"({val['k']}), the calibration file {data['kind']} ({data['k']})")
+    return val
+
+
+def _fit(m, data, args, accept):
+    """The calibration; a failed consistency test raises, unless ``accept``: then the
+    fit is returned and carries its diagnosis (cal.fit)."""
+    from . import calibration as C
+    from .errors import CalibrationError
+    try:
+        return C.calibrate(m, data["q"], data["measured"], **args)
+    except CalibrationError:
+        if not accept:
+            raise
+    cal = C.calibrate(m, data["q"], data["measured"], check=False, **args)
+    cal.fit["accepted"] = True
+    return cal
+
+
+def _validation(m, cal, data, args, val_data, cv):
+    from .calibration_validate import cross_validate
+    if val_data is not None:
+        v = cal.validate(val_data["q"], val_data["measured"])
+        for p in v["poses"]:
+            p["file_row"] = int(val_data["rows"][p["row"]])
+        v["source_rows"] = val_data["rows"]
+        return v
+    if cv is not None:
+        return cross_validate(m, data["q"], data["measured"], cv, **args)
+    return None
+
+
+def _summary(m, cal, data, val, validate, out):
     idn = cal.identifiability
-    a = cal.residuals["after"].values
-    b = cal.residuals["before"].values
-    _say(f"{m.name}: {len(a)} measurements, {cal.info['iterations']} iterations, "
-                  f"rank {idn.attrs['rank']} of {idn.attrs['n_parameters']} parameters")
-    _say(f"position residual rms: before {_rms_pos(b, cal):.4g} mm, after "
-                  f"{_rms_pos(a, cal):.4g} mm")
+    f = cal.fit
+    _say(f"{m.name}: {len(data['q'])} measurements, {cal.info['iterations']} iterations, "
+         f"rank {idn.attrs['rank']} of {idn.attrs['n_parameters']} parameters")
+    _say(f"position residual rms: before {f['rms_before']:.4g} mm, after "
+         f"{f['rms_after']:.4g} mm (inliers {f['rms_after_inliers']:.4g} mm)")
+    _say(f"fit: {f['loss']} loss, chi2/dof {f['chi2_dof']:.3g} (p {f['p_value']:.3g}), "
+         f"condition number {f['condition_number']:.3g}")
+    if cal.outliers:
+        _say(f"outliers (beyond 4 sigma): " + ", ".join(
+            f"row {int(data['rows'][o['index']])} ({o['z']:.3g} sigma, "
+            f"{o['residual_mm']:.3g} mm)" for o in cal.outliers))
+    else:
+        _say("outliers: none")
     counts = {s: int(np.sum(idn['status'].values == s))
               for s in ("identifiable", "combined", "unidentifiable")}
     _say("errors: " + ", ".join(f"{v} {k}" for k, v in counts.items()))
+    _say(cal.frame_statement)
+    for w in cal.warnings:
+        _say(f"warning: {w}")
+    if not f["passed"]:
+        _say(f"warning: the fit fails the consistency test, written on --accept-poor-fit: "
+             f"{f['diagnosis']}")
+    if val is not None:
+        what = f"{val['k']}-fold cross-validation" if "k" in val else \
+            f"validation ({validate}, {val['n']} measurements)"
+        _say(f"{what}: position error rms before {val['before']['rms']:.4g} mm, after "
+             f"{val['after']['rms']:.4g} mm; max {val['after']['max']:.4g} mm, p95 "
+             f"{val['after']['p95']:.4g} mm")
+        if "poses" in val:
+            rp = val["repeatability"]
+            _say(f"pose accuracy AP (ISO 9283) largest: before {val['ap_before_max']:.4g} mm, "
+                 f"after {val['ap_after_max']:.4g} mm; repeatability RP "
+                 + ("n/a (no pose repeated)" if np.isnan(rp) else f"{rp:.4g} mm"))
     _say(f"written: {out}")
 
 
@@ -164,126 +281,9 @@ class _status:
         return False
 
 
-def _rms_pos(r, cal):
-    """rms of the position residual norms (mm): per target, or the pose's dp."""
-    if cal.points is None:
-        return float(np.sqrt(np.mean(np.sum(r[:, :3] ** 2, 1))))
-    return float(np.sqrt(np.mean(np.sum(r.reshape(len(r), -1, 3) ** 2, -1))))
-
-
-def _norms(r, cal):
-    if cal.points is None:
-        return np.linalg.norm(r[:, :3], axis=1)
-    return np.linalg.norm(r.reshape(len(r), -1, 3), axis=-1).max(1)
-
-
-def _write_calibration(cal, data, tmp: Path, command: str) -> None:
-    cal.save(tmp / "calibration.nc")
-    idn = cal.identifiability
-    lines = ["error,kind,value,unit,posterior_std,prior_std,status"]
-    for i, n in enumerate(idn["error"].values):
-        k = str(idn["kind"].values[i])
-        f = np.degrees if k == "angle" else (lambda x: x)
-        lines.append(f"{n},{k},{f(idn['value'].values[i]):.9g},{'deg' if k == 'angle' else 'mm'},"
-                     f"{f(idn['posterior_std'].values[i]):.6g},{f(idn['prior_std'].values[i]):.6g},"
-                     f"{idn['status'].values[i]}")
-    (tmp / "errors.csv").write_text("\n".join(lines) + "\n")
-    lines = ["error,status,posterior_over_prior_std,combination"]
-    for i, n in enumerate(idn["error"].values):
-        combo = str(idn["combination"].values[i]).replace('"', "'")
-        lines.append(f"{n},{idn['status'].values[i]},{idn['std_ratio'].values[i]:.4g},\"{combo}\"")
-    (tmp / "identifiability.csv").write_text("\n".join(lines) + "\n")
-    b, a = cal.residuals["before"].values, cal.residuals["after"].values
-    comps = list(cal.residuals["component"].values)
-    lines = ["row," + ",".join(f"before.{c}" for c in comps) + "," +
-             ",".join(f"after.{c}" for c in comps) + ",before_norm_mm,after_norm_mm"]
-    nb, na = _norms(b, cal), _norms(a, cal)
-    for r in range(len(a)):
-        lines.append(",".join([str(int(data["rows"][r]))] + [f"{v:.6g}" for v in b[r]] +
-                              [f"{v:.6g}" for v in a[r]] + [f"{nb[r]:.6g}", f"{na[r]:.6g}"]))
-    (tmp / "residuals.csv").write_text("\n".join(lines) + "\n")
-    _figures(cal, data, nb, na, tmp)
-    _report(cal, tmp, command, nb, na)
-
-
-def _figures(cal, data, nb, na, tmp):
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    what = "|dp|" if cal.points is None else "max target |dp|"
-    fig, ax = plt.subplots(1, 2, figsize=(9, 3.5))
-    ax[0].hist(nb, bins=20, color="tab:red")
-    ax[0].set_xlabel(f"{what} before (mm)")
-    ax[0].set_ylabel("measurements")
-    ax[1].hist(na * 1000, bins=20, color="tab:blue")
-    ax[1].set_xlabel(f"{what} after (µm)")
-    ax[1].set_ylabel("measurements")
-    fig.tight_layout()
-    fig.savefig(tmp / "residual_histogram.png", dpi=110)
-    plt.close(fig)
-    fig, ax = plt.subplots(2, 1, figsize=(9, 5), sharex=True)
-    ax[0].plot(data["rows"], nb, "o-", color="tab:red", ms=3)
-    ax[0].set_ylabel(f"{what} before (mm)")
-    ax[1].plot(data["rows"], na * 1000, "o-", color="tab:blue", ms=3)
-    ax[1].set_ylabel(f"{what} after (µm)")
-    ax[1].set_xlabel("file row")
-    fig.tight_layout()
-    fig.savefig(tmp / "residual_per_measurement.png", dpi=110)
-    plt.close(fig)
-    from . import calibration as C
-    from . import kinematics as kin
-    m = cal.model
-    # against the pose: the nominal task coordinates of each measurement's commands
-    X = C.task_coordinates(m, kin.solve_fk(m, data["q"]).T_ee)
-    fig, ax = plt.subplots(1, len(m.task_names), figsize=(2.6 * len(m.task_names), 3),
-                           sharey=True, squeeze=False)
-    for j, a in enumerate(ax[0]):
-        ang = m.task_kinds[j] == "angle"
-        a.plot(np.degrees(X[:, j]) if ang else X[:, j], na * 1000, "o", ms=3,
-               color="tab:blue")
-        a.set_xlabel(f"{m.task_names[j]} ({'deg' if ang else 'mm'})")
-    ax[0][0].set_ylabel(f"{what} after (µm)")
-    fig.tight_layout()
-    fig.savefig(tmp / "residual_vs_pose.png", dpi=110)
-    plt.close(fig)
-
-
-def _report(cal, tmp, command, nb, na):
-    idn = cal.identifiability
-    m = cal.model
-    rows = []
-    for i, n in enumerate(idn["error"].values):
-        k = str(idn["kind"].values[i])
-        f, u = (np.degrees, "deg") if k == "angle" else ((lambda x: x), "mm")
-        rows.append(f"<tr><td>{html.escape(str(n))}</td><td>{f(idn['value'].values[i]):.5g} {u}"
-                    f"</td><td>{f(idn['posterior_std'].values[i]):.3g}</td>"
-                    f"<td>{idn['std_ratio'].values[i]:.3f}</td><td>{idn['status'].values[i]}"
-                    f"</td><td>{html.escape(str(idn['combination'].values[i]))}</td></tr>")
-    R = cal.registration
-    page = f"""<!doctype html><html><head><meta charset="utf-8">
-<title>{html.escape(m.name)}: calibration</title>
-<style>body{{font-family:sans-serif;max-width:70em;margin:2em auto}}
-td,th{{padding:2px 8px;border-bottom:1px solid #ddd;font-size:90%}}</style></head><body>
-<h1>{html.escape(m.name)}: calibration</h1>
-<p>Command: <code>{html.escape(command)}</code></p>
-<p>{len(na)} measurements ({html.escape(cal.info['measurement'])}, frame
-{html.escape(cal.info['frame'])}, noise {cal.info['sigma_mm']} mm / {cal.info['sigma_rad']} rad),
-{cal.info['iterations']} Gauss-Newton iterations ({'converged' if cal.info['converged'] else
-'NOT converged'}). Identifiable rank {idn.attrs['rank']} of {idn.attrs['n_parameters']}
-parameters.</p>
-<p>Residual (position) rms: before {np.sqrt(np.mean(nb ** 2)):.4g} mm, after
-{np.sqrt(np.mean(na ** 2)) * 1000:.4g} µm; max after {na.max() * 1000:.4g} µm.</p>
-<p>Registration (instrument &lt;- base):</p><pre>{html.escape(np.array2string(R, precision=6, suppress_small=True))}</pre>
-<img src="residual_histogram.png"><img src="residual_per_measurement.png">
-<img src="residual_vs_pose.png">
-<h2>Identified errors</h2>
-<table><tr><th>error</th><th>value</th><th>posterior std</th><th>posterior / prior std</th>
-<th>status</th><th>combinations</th></tr>{''.join(rows)}</table>
-<p>Files: calibration.nc (everything, netCDF), calibration.toml (errors, mm and deg; use
-with <code>pkmerror ik {html.escape(m.name)} --pose ... --calibration calibration.nc</code>),
-errors.csv, identifiability.csv, residuals.csv.</p></body></html>
-"""
-    (tmp / "report.html").write_text(page)
+def _write_calibration(cal, data, tmp: Path, command: str, validation=None) -> None:
+    from .calibration_report import write_report
+    write_report(cal, data, tmp, command, validation)
 
 
 # --------------------------------------------------------------------------- plan
