@@ -339,8 +339,9 @@ def prior_pull(pb, sol) -> str:
     units (errors / prior std) the prior is N(0, I); over the directions v_k the data
     dominate (eigenvalues l_k of A'A above the unit prior), the data alone put the
     combination v_k.u at v_k.u + v_k.(A'A)^+ P u, with std 1/sqrt(l_k). A combination the
-    data put beyond PRIOR_Z prior std, even 2 of its std nearer to 0, means that the
-    tolerances hold the estimate back."""
+    data put beyond PRIOR_Z prior std (even 2 of its std nearer to 0), where the fit stays
+    more than 2 of those std short of it, means that the tolerances hold the estimate
+    back."""
     ns = len(pb.sel)
     A = sol["A"]
     ev, V = np.linalg.eigh(A.T @ A)
@@ -352,7 +353,8 @@ def prior_pull(pb, sol) -> str:
     here = Vk.T @ u[:ns]
     data = here + (V[:, keep].T @ (pb.priored() * u))[:] / ev[keep]
     sd = 1 / np.sqrt(ev[keep])
-    bad = np.abs(data) > PRIOR_Z + 2 * sd          # beyond PRIOR_Z even 2 data std nearer
+    # beyond PRIOR_Z even 2 data std nearer to 0, and the fit held 2 data std short of it
+    bad = (np.abs(data) > PRIOR_Z + 2 * sd) & (np.abs(data - here) > 2 * sd)
     if not bad.any():
         return ""
     k = int(np.argmax(np.where(bad, np.abs(data), -1)))

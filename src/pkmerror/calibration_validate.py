@@ -93,7 +93,7 @@ def cross_validate(m, q, measured, k: int, **kwargs) -> dict:
     """k-fold cross-validation: row i is in fold i mod k; each fold is predicted by a
     calibration on the others (``kwargs`` as for calibrate, check=False). Returns dict(k,
     before, after (pooled rms / max / p95 over every held-out row, mm), folds (rms after
-    per fold, mm), errors_after (N, k) of each row and target, mm)."""
+    per fold, mm), errors_before / errors_after (N, k) of each row and target, mm)."""
     from .calibration import calibrate
     q = np.asarray(q, float)
     N = len(q)
@@ -113,4 +113,4 @@ def cross_validate(m, q, measured, k: int, **kwargs) -> dict:
         folds.append(v["after"]["rms"])
     eb, ea = np.array(eb), np.array(ea)
     return dict(k=int(k), before=position_stats(eb), after=position_stats(ea), folds=folds,
-                errors_after=ea)
+                errors_before=eb, errors_after=ea)

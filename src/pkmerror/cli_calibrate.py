@@ -206,14 +206,17 @@ def _validation_inputs(m, validate, cv, units, args, data):
 def _fit(m, data, args, accept):
     """The calibration; a failed consistency test raises, unless ``accept``: then the
     fit is returned and carries its diagnosis (cal.fit)."""
+    import warnings
     from . import calibration as C
     from .errors import CalibrationError
-    try:
-        return C.calibrate(m, data["q"], data["measured"], **args)
-    except CalibrationError:
-        if not accept:
-            raise
-    cal = C.calibrate(m, data["q"], data["measured"], check=False, **args)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")             # cal.warnings: printed by _summary
+        try:
+            return C.calibrate(m, data["q"], data["measured"], **args)
+        except CalibrationError:
+            if not accept:
+                raise
+        cal = C.calibrate(m, data["q"], data["measured"], check=False, **args)
     cal.fit["accepted"] = True
     return cal
 
