@@ -242,8 +242,13 @@ def test_three_targets_with_offsets_in_an_unknown_frame(pkmt5):
     e = np.linalg.norm(cal.predict(qh) - Pt, axis=-1)
     assert np.sqrt(np.mean(e ** 2)) < 0.015
     # without the offsets identified the same data fit worse
-    cal0 = pe.calibrate(pkmt5, q, meas, points=nominal, frame="unknown")
+    cal0 = pe.calibrate(pkmt5, q, meas, points=nominal, frame="unknown", check=False)
     assert cal0.info["cost"] > 1.5 * cal.info["cost"]
+    # ... so much worse that the consistency test fails, and names the offsets
+    assert cal.fit["passed"] and not cal0.fit["passed"]
+    assert "--identify-points" in cal0.fit["diagnosis"]
+    with pytest.raises(pe.CalibrationError, match="identify-points"):
+        pe.calibrate(pkmt5, q, meas, points=nominal, frame="unknown")
     assert "reg.x" in list(cal.covariance["param"].values)
 
 
@@ -290,10 +295,11 @@ def test_full_poses_in_an_unknown_frame(pkmt5):
 
 
 def test_save_and_load(pkmt5, tmp_path):
-    g = _random_errors(pkmt5, 7, 0.2)
+    l2 = [n for n in pkmt5.error_names if n.startswith("L2.")]
+    g = _random_errors(pkmt5, 7, 0.2) * np.isin(pkmt5.error_names, l2)
     q = _commands(pkmt5, 10, 14, "sobol")
     cal = pe.calibrate(pkmt5, q, C.simulate_measurements(pkmt5, q, g, sigma=SIGMA, seed=1),
-                       errors=[n for n in pkmt5.error_names if n.startswith("L2.")])
+                       errors=l2)
     cal.save(tmp_path / "cal.nc")
     back = pe.load_calibration(tmp_path / "cal.nc")
     qh = _commands(pkmt5, 5, 15)

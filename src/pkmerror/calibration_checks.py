@@ -234,7 +234,9 @@ def _refit(pb, kwargs, **change):
     from .calibration import calibrate
     args = dict(kwargs)
     args.update(change, check=False, _diagnose=False)
-    return calibrate(pb.m, pb.q, pb.measured, **args)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")              # an alternative's warnings are not ours
+        return calibrate(pb.m, pb.q, pb.measured, **args)
 
 
 def _better(alt, st):
@@ -265,6 +267,20 @@ def _diagnose(pb, cal, st, kwargs) -> str:
     msg = _prior_conflict(pb, cal, st, kwargs)
     if msg:
         return msg
+    if pb.points is not None and not pb.identify_points:
+        alt = _refit(pb, kwargs, identify_points=True)
+        if _better(alt, st):
+            off = np.linalg.norm(alt.points - pb.points, axis=1)
+            return (f"the targets are not where --points puts them: with their offsets "
+                    f"identified (--identify-points) the fit is consistent (chi2/dof "
+                    f"{alt.fit['chi2_dof']:.3g} against {st['chi2_dof']:.3g}; offsets up to "
+                    f"{off.max():.3g} mm)")
+    if kwargs.get("errors") is not None:
+        alt = _refit(pb, kwargs, errors=None)
+        if _better(alt, st):
+            return (f"the data need errors that were not identified: with every error of "
+                    f"the model the fit is consistent (chi2/dof {alt.fit['chi2_dof']:.3g} "
+                    f"against {st['chi2_dof']:.3g}); identify them all or fix the others")
     msg = _sigma_too_small(pb, st, kwargs)
     if msg:
         return msg
