@@ -19,7 +19,14 @@ with the true errors). Prints the machine, then:
 - planning: 20 D-optimal poses against 20 random ones, 10 noise draws;
 - time of ``calibrate`` on 64 poses, median of ``--repeats``, with the nominal EMJM as the
   Jacobian (default) and with central differences of the exact FK at every iterate (the
-  baseline, measured in the same run), and their iterations;
+  baseline, measured in the same run), and their iterations; the default loss is "huber",
+  and the least-squares fit ("linear") is timed and compared in the same run;
+- outliers (issue 17): the 64 full poses with 3 rows shifted by 2 mm, held-out rms / max
+  with the robust default and with least squares, and the rows each names;
+- datum (issue 17): the tool tip in an unknown tracker frame, 64 poses, with 4 fiducials
+  at the rail-bed corners (0.01 mm noise): the largest miss of the true tool tip at 100
+  compensated held-out poses, in the machine frame, with the datum, without it, and with
+  the exact registration given (frame base after mapping the data back);
 - a table of the targets with PASS / MISS.
 """
 from __future__ import annotations
@@ -92,6 +99,12 @@ def main():
         t = time.perf_counter()
         cal_x = pe.calibrate(m, q, meas, jacobian="exact")
         times_exact.append(time.perf_counter() - t)
+    times_lin = []
+    for _ in range(a.repeats):
+        C._NOMINAL_CACHE.clear()
+        t = time.perf_counter()
+        cal_lin = pe.calibrate(m, q, meas, loss="linear")
+        times_lin.append(time.perf_counter() - t)
     Tp = cal.predict(qh)
     res["pose_rms"], res["pose_max"] = pos_stats(Tp[:, :3, 3], Th[:, :3, 3])
     dth = np.linalg.norm(screw.log_so3(Tp[:, :3, :3] @ np.swapaxes(Th[:, :3, :3], 1, 2)), axis=1)
@@ -107,6 +120,11 @@ def main():
           f"{np.median(times_exact) / np.median(times):.1f}x; predictions differ by "
           f"{pos_stats(Tp[:, :3, 3], Tx[:, :3, 3])[1] * 1e3:.3f} um at most")
     res["time"] = float(np.median(times))
+    print(f"  loss: huber (default) {np.median(times):.2f} s, linear {np.median(times_lin):.2f}"
+          f" s (medians of {a.repeats}), ratio {np.median(times) / np.median(times_lin):.2f}x;"
+          f" predictions differ by {pos_stats(Tp[:, :3, 3], cal_lin.predict(qh)[:, :3, 3])[1] * 1e3:.4f}"
+          f" um at most; chi2/dof {cal.fit['chi2_dof']:.3f}, outliers {len(cal.outliers)}")
+    outliers_case(m, g, q, qh, Th, res)
     idn = cal.identifiability
     r = int(idn.attrs["rank"])
     Xq = C.task_coordinates(m, kin.solve_fk(m, q).T_ee)
@@ -135,6 +153,7 @@ def main():
     Treg = screw.make_transform(screw.exp_so3(np.array([0.3, -0.2, 1.0])),
                                 np.array([1500.0, -300.0, 200.0]))
     mt = C.simulate_measurements(m, q, g, points=tool, registration=Treg, sigma=SIGMA, seed=4)
+    datum_case(m, g, q, Xh[:100], tool, Treg, mt, res)
     t = time.perf_counter()
     cal_t = pe.calibrate(m, q, mt, points=tool, frame="unknown")
     tt = time.perf_counter() - t
@@ -204,7 +223,10 @@ def main():
                ("tool tip, unknown frame: rms <= 0.015 mm", res["tool_rms"], 0.015, "mm"),
                ("tool tip, unknown frame: max <= 0.04 mm", res["tool_max"], 0.04, "mm"),
                ("compensation: max <= 0.02 mm", res["comp_max"], 0.02, "mm"),
-               ("calibrate 64 poses < 10 s (wall)", res["time"], 10.0, "s")]
+               ("calibrate 64 poses < 10 s (wall)", res["time"], 10.0, "s"),
+               ("3 rows off by 2 mm, huber: rms <= 0.010 mm", res["out_rms"], 0.010, "mm"),
+               ("3 rows off by 2 mm, huber: max <= 0.020 mm", res["out_max"], 0.020, "mm"),
+               ("datum: compensated tool tip max <= 0.04 mm", res["datum_max"], 0.04, "mm")]
     print("\n| target | measured | |\n|---|---|---|")
     for name, v, lim, u in targets:
         ok = "" if lim is None else ("PASS" if v <= lim else "MISS")
@@ -212,6 +234,47 @@ def main():
     if "wins" in res:
         print(f"| planning: planned better in >= 8 of 10 draws | {res['wins']} of 10 | "
               f"{'PASS' if res['wins'] >= 8 else 'MISS'} |")
+
+
+def outliers_case(m, g, q, qh, Th, res):
+    meas = C.simulate_measurements(m, q, g, sigma=SIGMA, seed=3)
+    rows = [5, 20, 41]
+    rng = np.random.default_rng(11)
+    for r in rows:
+        d = rng.normal(size=3)
+        meas[r, :3, 3] += 2.0 * d / np.linalg.norm(d)
+    hub = pe.calibrate(m, q, meas)
+    lin = pe.calibrate(m, q, meas, loss="linear", check=False)
+    res["out_rms"], res["out_max"] = pos_stats(hub.predict(qh)[:, :3, 3], Th[:, :3, 3])
+    lr, lm = pos_stats(lin.predict(qh)[:, :3, 3], Th[:, :3, 3])
+    print(f"outliers, rows {rows} of 64 shifted by 2 mm: huber rms {res['out_rms'] * 1e3:.2f} "
+          f"um, max {res['out_max'] * 1e3:.2f} um, names rows "
+          f"{[o['index'] for o in hub.outliers]}; linear rms {lr * 1e3:.1f} um, max "
+          f"{lm * 1e3:.1f} um, its test: {lin.fit['diagnosis']}")
+
+
+def datum_case(m, g, q, X, tool, Treg, mt, res):
+    base = np.array([[-200.0, -700, 0], [-200, 700, 0], [1800, -700, 0], [1800, 700, 0]])
+    fid = base @ Treg[:3, :3].T + Treg[:3, 3] + \
+        np.random.default_rng(8).normal(0, 0.01, base.shape)
+    Tx = kin.task_pose(m, X)
+    target = Tx[:, :3, :3] @ tool[0] + Tx[:, :3, 3]
+
+    def miss(cal):
+        Tc = kin.solve_fk(m, pe.inverse_kinematics(m, X, errors=cal.errors), g).T_ee
+        return float(np.linalg.norm(Tc[:, :3, :3] @ tool[0] + Tc[:, :3, 3] - target,
+                                    axis=1).max())
+    with_d = pe.calibrate(m, q, mt, points=tool, frame="unknown", datum=(base, fid))
+    free = pe.calibrate(m, q, mt, points=tool, frame="unknown")
+    Ti = np.linalg.inv(Treg)
+    exact = pe.calibrate(m, q, mt @ Ti[:3, :3].T + Ti[:3, 3], points=tool)
+    res["datum_max"] = miss(with_d)
+    D = np.linalg.inv(free.registration) @ Treg
+    print(f"datum, tool tip in an unknown frame, 64 poses, 4 fiducials: compensated max miss "
+          f"{res['datum_max'] * 1e3:.1f} um with the datum, {miss(free) * 1e3:.1f} um without "
+          f"(registration off by {np.linalg.norm(D[:3, 3]):.3f} mm / "
+          f"{np.linalg.norm(screw.log_so3(D[:3, :3])):.1e} rad), {miss(exact) * 1e3:.1f} um "
+          f"with the exact registration; without: {free.frame_statement}")
 
 
 if __name__ == "__main__":

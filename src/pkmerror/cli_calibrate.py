@@ -401,8 +401,9 @@ def read_errors_toml(m, path: Path, option: str = "--errors") -> dict:
 def simulate_measurements(model: str,
                           errors: Path = typer.Option(..., "--errors", help="TOML of errors "
                                                       "(mm, deg), e.g. a calibration.toml"),
-                          poses: Path = typer.Option(..., "--poses", help="CSV with the "
-                                                     "actuator columns (e.g. from plan)"),
+                          poses: Optional[Path] = typer.Option(None, "--poses", help="CSV "
+                                                               "with the actuator columns "
+                                                               "(e.g. from plan)"),
                           out: Path = typer.Option(..., "--out", help="measurement CSV"),
                           sigma: str = typer.Option("0.01,2e-5", "--sigma",
                                                     help="noise std MM,RAD"),
@@ -414,6 +415,9 @@ def simulate_measurements(model: str,
                               None, "--registration", help="instrument frame: "
                               "\"x,y,z,rx,ry,rz\" (mm, rotation vector deg); default base"),
                           seed: int = typer.Option(0, "--seed", help="noise seed"),
+                          fiducials: Optional[str] = typer.Option(
+                              None, "--fiducials", help="\"x,y,z;...\" base-frame points "
+                              "(mm): write their measurement, a --datum file, instead"),
                           force: bool = typer.Option(False, "--force",
                                                      help="replace a foreign file")):
     """Measurements of a machine with given errors, for trying calibrate without a machine."""
@@ -424,7 +428,9 @@ def simulate_measurements(model: str,
         m = load_model(model)
         sig = parse_sigma(sigma)
         g = read_errors_toml(m, errors)
-        q = _read_poses(m, poses)
+        if (poses is None) == (fiducials is None):
+            raise InputError("give --poses (measurements at poses) or --fiducials (a "
+                             "datum file), one of them")
         pts = parse_points(points)
         Treg = None
         if registration is not None:
@@ -436,13 +442,30 @@ def simulate_measurements(model: str,
                 raise InputError(f"--registration {registration!r}: expected six numbers "
                                  f"x,y,z,rx,ry,rz (mm, deg)")
             Treg = screw.make_transform(screw.exp_so3(np.radians(v[3:])), np.array(v[:3]))
-        meas = C.simulate_measurements(m, q, g, points=pts, registration=Treg, sigma=sig,
-                                       seed=seed)
-        text = C.format_measurements(m, q, meas, comment=(
-            f"pkmerror simulate-measurements of {m.name}: errors {errors}, noise "
-            f"{sig[0]} mm / {sig[1]} rad, seed {seed}"))
+        comment = (f"pkmerror simulate-measurements of {m.name}: errors {errors}, noise "
+                   f"{sig[0]} mm / {sig[1]} rad, seed {seed}")
+        if fiducials is not None:
+            text, n = _datum_text(parse_points(fiducials), Treg, sig, seed, comment)
+        else:
+            q = _read_poses(m, poses)
+            n = len(q)
+            meas = C.simulate_measurements(m, q, g, points=pts, registration=Treg, sigma=sig,
+                                           seed=seed)
+            text = C.format_measurements(m, q, meas, comment=comment)
         with output_file(out, force=force, suffix=".csv", recognise=_ours) as tmp:
             Path(tmp).write_text(text)
     except PkmError as exc:
         _fail(exc)
-    _say(f"{m.name}: {len(q)} simulated measurements written: {out}")
+    what = "fiducial measurements (a --datum file)" if fiducials else "measurements"
+    _say(f"{m.name}: {n} simulated {what} written: {out}")
+
+
+def _datum_text(base, Treg, sig, seed, comment):
+    """A datum file: fiducials at base-frame points, measured in the frame Treg."""
+    T = np.eye(4) if Treg is None else Treg
+    meas = base @ T[:3, :3].T + T[:3, 3] + np.random.default_rng(seed).normal(0, sig[0],
+                                                                               base.shape)
+    lines = [f"# {comment}", "name,base.x,base.y,base.z,x,y,z"]
+    for i, (b, mm) in enumerate(zip(base, meas)):
+        lines.append(f"F{i + 1}," + ",".join(f"{v:.10g}" for v in np.concatenate([b, mm])))
+    return "\n".join(lines) + "\n", len(base)
