@@ -123,7 +123,8 @@ def main():
     print(f"  loss: huber (default) {np.median(times):.2f} s, linear {np.median(times_lin):.2f}"
           f" s (medians of {a.repeats}), ratio {np.median(times) / np.median(times_lin):.2f}x;"
           f" predictions differ by {pos_stats(Tp[:, :3, 3], cal_lin.predict(qh)[:, :3, 3])[1] * 1e3:.4f}"
-          f" um at most; chi2/dof {cal.fit['chi2_dof']:.3f}, outliers {len(cal.outliers)}")
+          f" um at most; chi2/dof {cal.fit['chi2_dof']:.3f}, outliers {len(cal.outliers)}, "
+          f"largest normalized residual {float(cal.residuals['z'].max()):.2f} sigma")
     outliers_case(m, g, q, qh, Th, res)
     idn = cal.identifiability
     r = int(idn.attrs["rank"])
