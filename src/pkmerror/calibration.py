@@ -896,7 +896,7 @@ def calibrate(m, q, measured, *, points=None, frame: str = "base", sigma=DEFAULT
     cal = _result(pb, sol)
     K.assess(pb, sol, cal, units, kwargs, _diagnose)
     if check and not cal.fit["passed"]:
-        raise K.CalibrationError(cal.fit["diagnosis"])
+        raise K.CalibrationError(cal.fit["diagnosis"], cal)
     return cal
 
 

@@ -338,7 +338,8 @@ def _sigma_too_small(pb, st, kwargs) -> str:
 def _generic(pb, st) -> str:
     if "worse" in st["failures"]:
         return (f"the fit is worse after than before (position rms of the inliers "
-                f"{st['rms_after_inliers']:.4g} mm against {st['rms_before_inliers']:.4g} mm): the model does not describe these "
+                f"{st['rms_after_inliers']:.4g} mm against {st['rms_before_inliers']:.4g} mm): "
+                f"the model does not describe these "
                 f"data; check the model, the commands' columns and --points")
     if "outliers" in st["failures"]:
         return (f"{st['n_outliers']} of {round(st['n_outliers'] / st['outlier_fraction'])} "
@@ -399,7 +400,8 @@ def _warnings(pb, sol, cal) -> list:
     An = sol["A_nom"][:, :ns]
     s = np.linalg.svd(An, compute_uv=False)
     rank = int(np.sum(s > C.RANK_RTOL * s[0])) if s.size and s[0] > 0 else 0
-    X = __import__("pkmerror.workspace", fromlist=["sample"]).sample(pb.m, 64, "sobol", 0)
+    from . import workspace
+    X = workspace.sample(pb.m, 64, "sobol", 0)        # the rank W offers (identifiable_count)
     A, ok, _, _ = C._candidate_blocks(pb.m, X, pb.points, pb.frame, pb.sigma, None)
     cols = list(pb.sel) + list(range(pb.m.n_errors, pb.m.n_errors + pb.n_reg))
     sw = np.linalg.svd(A[ok][..., cols].reshape(-1, len(cols)), compute_uv=False)
