@@ -409,5 +409,10 @@ def test_bom_and_units_in_the_header(pkmt5, pose_data):
         body.append(",".join(f))
     met = C.parse_measurements(pkmt5, "\n".join([head] + body))
     np.testing.assert_allclose(met["measured"], ref["measured"], atol=1e-9)
+    # actuators in metres: out of range, and the message says what they look like
+    met_q = "\n".join([lines[0]] + [",".join([repr(float(v) / 1000) for v in ln.split(",")[:5]]
+                                              + ln.split(",")[5:]) for ln in lines[1:]])
+    with pytest.raises(pe.InputError, match="outside the actuator range.*looks like m:"):
+        C.parse_measurements(pkmt5, met_q)
     with pytest.raises(pe.InputError, match="unknown unit 'furlong'"):
         C.parse_measurements(pkmt5, text.replace(",x,", ",x [furlong],", 1))

@@ -1279,7 +1279,20 @@ def _check_range(m, q, lineno, source):
         raise InputError(f"{source}: row {lineno[r + 1]}, column "
                          f"{m.actuator_names[a]!r}: {f(q[r, a]):.6g} {u} is outside the "
                          f"actuator range [{f(lo[a]):.6g}, {f(hi[a]):.6g}] {u} (the range "
-                         f"over the workspace, {RANGE_MARGIN:.0%} margin)")
+                         f"over the workspace, {RANGE_MARGIN:.0%} margin)"
+                         + _unit_hint(q[:, a], lo[a], hi[a], deg[a]))
+
+
+def _unit_hint(col, lo, hi, angle):
+    """"; the column looks like UNIT" when the whole column (as read: mm, rad) fits the
+    range once read in that unit instead."""
+    table = {"rad": 180 / np.pi} if angle else {u: f for u, f in LENGTH_UNITS.items()
+                                                if f != 1.0}
+    for unit, f in table.items():
+        if np.all((col * f >= lo) & (col * f <= hi)):
+            return (f"; the column looks like {unit}: declare it in the header "
+                    f"('NAME [{unit}]') or with --units")
+    return ""
 
 
 def _check_repeats(m, q, lineno, source):
