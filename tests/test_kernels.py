@@ -209,10 +209,7 @@ def test_no_import_cycle():
 
 #: private names a module still takes from another, pending their owner's switch (each
 #: entry names its file and replacement; the list only shrinks)
-PENDING_PRIVATE = {
-    # cli_calibrate.py (the calibration branch's): to cli_common.fail / parse_tolerances
-    "pkmerror.cli_calibrate": {"pkmerror.cli._fail", "pkmerror.cli._tolerances"},
-}
+PENDING_PRIVATE: dict = {}
 
 
 def _private(name: str) -> bool:

@@ -47,3 +47,15 @@ class SingularPoseError(PkmError):
 class PkmWarning(UserWarning):
     """A model or input that is accepted but probably not what was meant (an angle bound
     in degrees, a home outside W, ...); the CLI prints it as one ``warning: ...`` line."""
+
+
+class CalibrationError(PkmError):
+    """A calibration failed its consistency test; the message names the likely cause.
+
+    ``calibration`` holds the failed fit (None when refused before fitting, e.g. for
+    rotations in the wrong units).
+    """
+
+    def __init__(self, message: str, calibration=None):
+        super().__init__(message)
+        self.calibration = calibration
