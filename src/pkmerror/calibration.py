@@ -67,15 +67,10 @@ _FD_STEP = {"length": 1e-3, "angle": 1e-5}       # mm, rad (central differences)
 def _prior_std(m, prior, names, check: bool = True) -> np.ndarray:
     """Prior std of each error in ``names`` (model units)."""
     idx = [m.error_names.index(n) for n in names]
-    kinds = np.array(m.error_kinds)
-    base = getattr(m, "tolerances", None)
-    if base is None:
-        full = np.where(kinds == "angle", np.radians(0.1), 0.1)
-    else:
-        full = np.asarray(base, dtype=float).reshape(-1)
-        if full.size != m.n_errors:
-            raise InputError(f"model tolerances have {full.size} values, expected {m.n_errors}")
-    full = full.copy()
+    # every Model has its tolerances (the file's, else model.DEFAULT_TOLERANCES)
+    full = np.array(m.tolerances, dtype=float).reshape(-1)
+    if full.size != m.n_errors:
+        raise InputError(f"model tolerances have {full.size} values, expected {m.n_errors}")
     if prior is not None:
         if isinstance(prior, dict):
             for k, v in prior.items():
@@ -116,13 +111,6 @@ def _rep(sol, k):
                           np.repeat(sol.q, k, 0), np.repeat(sol.residual, k, 0))
 
 
-def _pose_diff(Ta, Tb):
-    """(dp, dth) (..., 6) of Ta relative to Tb: p_a - p_b, log(R_a R_b^T)."""
-    dp = Ta[..., :3, 3] - Tb[..., :3, 3]
-    dth = screw.log_so3(Ta[..., :3, :3] @ np.swapaxes(Tb[..., :3, :3], -1, -2))
-    return np.concatenate([dp, dth], -1)
-
-
 def task_coordinates(m, T, iters: int = 30) -> np.ndarray:
     """Task coordinates X (N, n_task) of EE poses T (N, 4, 4) of the nominal machine, by
     Gauss-Newton on ``task_pose(m, X)`` against T (finite-difference Jacobian in X)."""
@@ -134,12 +122,12 @@ def task_coordinates(m, T, iters: int = 30) -> np.ndarray:
     h = np.where(np.array(m.task_kinds) == "angle", 1e-6, 1e-4)
     for _ in range(iters):
         T0 = kin.task_pose(m, X)
-        r = _pose_diff(T, T0) * w
+        r = screw.pose_difference(T, T0) * w
         J = np.empty((N, 6, d))
         for a in range(d):
             Xp = X.copy()
             Xp[:, a] += h[a]
-            J[:, :, a] = _pose_diff(kin.task_pose(m, Xp), T0) * w / h[a]
+            J[:, :, a] = screw.pose_difference(kin.task_pose(m, Xp), T0) * w / h[a]
         # least squares per pose (6 equations, n_task unknowns)
         Jt = np.swapaxes(J, 1, 2)
         dX = np.linalg.solve(Jt @ J, Jt @ r[..., None])[..., 0]
@@ -235,7 +223,7 @@ def _predict(pb, T, Treg, d):
 def _residual(pb, meas, pred):
     """Residual rows (N, rows), unwhitened: measured - predicted."""
     if pb.points is None:
-        return _pose_diff(meas, pred)
+        return screw.pose_difference(meas, pred)
     return (meas - pred).reshape(len(meas), -1)
 
 
@@ -284,7 +272,7 @@ def _fd_pose_jacobian(pb, g, fk):
     st = _rep(_start(fk.T_ee, fk.q, len(m.task_names)), 2 * ns)
     sol = kin.solve_fk(m, qb, Gb, start=st)
     T = sol.T_ee.reshape(N, 2, ns, 4, 4)
-    D = _pose_diff(T[:, 0], T[:, 1]) / (2 * h[:, None])         # (N, ns, 6)
+    D = screw.pose_difference(T[:, 0], T[:, 1]) / (2 * h[:, None])         # (N, ns, 6)
     return np.swapaxes(D, 1, 2)
 
 
@@ -863,7 +851,7 @@ def calibrate(m, q, measured, *, points=None, frame: str = "base", sigma=DEFAULT
     ``points`` (k, 3), mm, in the instrument frame. ``frame``: "base" (the instrument frame
     is the base frame) or "unknown" (its registration is identified too). ``sigma``:
     noise std (mm per axis, rad per axis). ``prior``: per-error std (dict, (n,) or
-    (n_s,)); default the model's tolerances, else 0.1 mm / 0.1 deg. ``errors``: names of
+    (n_s,)); default the model's tolerances. ``errors``: names of
     the errors to identify (default all; the others stay at 0). ``identify_points``: also
     the target offsets, prior std ``point_sigma`` mm. ``jacobian``: "exact" (central
     differences of the exact FK at every iterate) or "nominal" (the nominal EMJM).
