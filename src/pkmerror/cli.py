@@ -498,7 +498,8 @@ def analyze(model: str = MODEL_ARG,
         _check_size("--validate-poses", validate_poses,
                     memory=ANALYZE_MEMORY_FACTOR * per_pose * samples
                     + VALIDATE_MEMORY_FACTOR * per_pose * validate_poses)
-        with outputs.output_dir(out, force=force) as tmp, \
+        with outputs.output_dir(out, force=force, command="analyze",
+                                inputs=[model, tolerances_file]) as tmp, \
                 execution.get_client(scheduler) as client, _progress() as prog:
             task = prog.add_task("starting", total=100)
 
@@ -575,8 +576,8 @@ def emjm_cmd(model: str = MODEL_ARG,
                     memory=2 * N * k * 8 + EMJM_BLOCK_FACTOR * blk * 6 * n * 8,
                     disk=N * (6 * n * item + k * 8 + 8), where=out)
         singular = 0
-        with outputs.output_file(out, force=force, suffix=".nc",
-                                 recognise=_is_pkmerror_nc) as tmp:
+        with outputs.output_file(out, force=force, suffix=".nc", recognise=_is_pkmerror_nc,
+                                 command="emjm", inputs=[model]) as tmp:
             X = workspace.sample(m, samples, sampler, seed)
             with h5netcdf.File(tmp, "w") as f, _progress() as prog, \
                     execution.get_client(scheduler, workers if workers > 1 else None) as client:

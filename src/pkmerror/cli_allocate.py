@@ -8,7 +8,6 @@ Writes into ``--out``: ``tolerances.csv`` (the table, mm and deg, hardest first)
 """
 from __future__ import annotations
 
-import csv
 import html
 import math
 import re
@@ -85,11 +84,9 @@ def table_rows(ds) -> list[dict]:
 
 
 def _write_csv(path: Path, rows: list[dict]) -> None:
-    with open(path, "w", newline="") as fh:
-        wr = csv.DictWriter(fh, fieldnames=list(rows[0]))
-        wr.writeheader()
-        for r in rows:
-            wr.writerow({k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    from .outputs import write_csv
+    write_csv(path, [{k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()}
+                     for r in rows])
 
 
 def _plt():
@@ -275,7 +272,7 @@ def allocate(model: str,
         fx = _fixed(m, fixed)
         if weights is not None and not weights.is_file():
             raise InputError(f"--weights {str(weights)!r}: no such file")
-        outputs.check_output_dir(out, force)
+        outputs.check_output_dir(out, force, command="allocate", inputs=[model, weights])
         with _progress() as prog:
             task = prog.add_task("starting", total=100)
             ds = allocate_tolerances(
@@ -287,7 +284,8 @@ def allocate(model: str,
                                                     description=msg))
             prog.update(task, completed=100, description="writing")
         rows = table_rows(ds)
-        with outputs.output_dir(out, force=force) as tmp:
+        with outputs.output_dir(out, force=force, command="allocate",
+                                inputs=[model, weights]) as tmp:
             _write_csv(tmp / "tolerances.csv", rows)
             (tmp / "tolerances.toml").write_text(format_tolerances(
                 m, ds["tolerance"].values, header=f"written by {command}"))

@@ -135,7 +135,8 @@ def calibrate(model: str, measurements: Path,
                               max_iter=max_iter)
         command = "pkmerror calibrate " + " ".join(sys.argv[2:]) \
             if sys.argv[1:2] == ["calibrate"] else f"pkmerror calibrate {model} {src}"
-        with output_dir(out, force=force) as tmp:
+        with output_dir(out, force=force, command="calibrate",
+                        inputs=[model, measurements]) as tmp:
             _write_calibration(cal, data, tmp, command)
     except PkmError as exc:
         _fail(exc)
@@ -187,12 +188,12 @@ def _write_calibration(cal, data, tmp: Path, command: str) -> None:
         lines.append(f"{n},{k},{f(idn['value'].values[i]):.9g},{'deg' if k == 'angle' else 'mm'},"
                      f"{f(idn['posterior_std'].values[i]):.6g},{f(idn['prior_std'].values[i]):.6g},"
                      f"{idn['status'].values[i]}")
-    (tmp / "errors.csv").write_text("\n".join(lines) + "\n")
+    _write_lines(tmp / "errors.csv", lines)
     lines = ["error,status,posterior_over_prior_std,combination"]
     for i, n in enumerate(idn["error"].values):
         combo = str(idn["combination"].values[i]).replace('"', "'")
         lines.append(f"{n},{idn['status'].values[i]},{idn['std_ratio'].values[i]:.4g},\"{combo}\"")
-    (tmp / "identifiability.csv").write_text("\n".join(lines) + "\n")
+    _write_lines(tmp / "identifiability.csv", lines)
     b, a = cal.residuals["before"].values, cal.residuals["after"].values
     comps = list(cal.residuals["component"].values)
     lines = ["row," + ",".join(f"before.{c}" for c in comps) + "," +
@@ -201,9 +202,18 @@ def _write_calibration(cal, data, tmp: Path, command: str) -> None:
     for r in range(len(a)):
         lines.append(",".join([str(int(data["rows"][r]))] + [f"{v:.6g}" for v in b[r]] +
                               [f"{v:.6g}" for v in a[r]] + [f"{nb[r]:.6g}", f"{na[r]:.6g}"]))
-    (tmp / "residuals.csv").write_text("\n".join(lines) + "\n")
+    _write_lines(tmp / "residuals.csv", lines)
     _figures(cal, data, nb, na, tmp)
     _report(cal, tmp, command, nb, na)
+
+
+def _write_lines(path: Path, lines: list[str]) -> None:
+    """CSV text lines written through outputs.write_csv (formula-like cells prefixed)."""
+    import csv
+
+    from .outputs import write_csv
+    rows = list(csv.reader(lines))
+    write_csv(path, rows[1:], header=rows[0])
 
 
 def _figures(cal, data, nb, na, tmp):
@@ -315,7 +325,8 @@ def plan(model: str,
         ds = C.plan_measurements(m, n, candidates=candidates, criterion=criterion, points=pts,
                                  frame=frame, seed=seed)
         text = _plan_text(m, ds)
-        with output_file(out, force=force, suffix=".csv", recognise=_ours) as tmp:
+        with output_file(out, force=force, suffix=".csv", recognise=_ours,
+                         command="plan", inputs=[model]) as tmp:
             Path(tmp).write_text(text)
     except PkmError as exc:
         _fail(exc)
@@ -438,7 +449,9 @@ def simulate_measurements(model: str,
         text = C.format_measurements(m, q, meas, comment=(
             f"pkmerror simulate-measurements of {m.name}: errors {errors}, noise "
             f"{sig[0]} mm / {sig[1]} rad, seed {seed}"))
-        with output_file(out, force=force, suffix=".csv", recognise=_ours) as tmp:
+        with output_file(out, force=force, suffix=".csv", recognise=_ours,
+                         command="simulate-measurements",
+                         inputs=[model, errors, poses]) as tmp:
             Path(tmp).write_text(text)
     except PkmError as exc:
         _fail(exc)

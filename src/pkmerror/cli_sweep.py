@@ -8,7 +8,6 @@ two parameters, a line for one, a strip over the design index for more) and
 """
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 from typing import List, Optional
 
@@ -219,7 +218,7 @@ def sweep_cmd(model: str,
             params[name] = values
         sweep.design_grid(m, params)                     # unknown names: before any work
         tolerances = _tolerances(m, tolerance)
-        outputs.check_output_dir(out, force)
+        outputs.check_output_dir(out, force, command="sweep", inputs=[model])
         n_designs = int(np.prod([len(v) for v in params.values()]))
         with execution.get_client(scheduler) as client, _progress() as prog:
             task = prog.add_task(f"designs of {m.name}", total=n_designs)
@@ -229,11 +228,8 @@ def sweep_cmd(model: str,
                              client=client,
                              progress=lambda i, n: prog.update(task, completed=i))
         rows = _rows(ds)
-        with outputs.output_dir(out, force=force) as tmp:
-            with open(tmp / "designs.csv", "w", newline="") as fh:
-                w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-                w.writeheader()
-                w.writerows(rows)
+        with outputs.output_dir(out, force=force, command="sweep", inputs=[model]) as tmp:
+            outputs.write_csv(tmp / "designs.csv", rows)
             ds.attrs["command"] = command
             ds.to_netcdf(tmp / "sweep.nc", engine="h5netcdf")
             _figure(ds, tmp / "worst_dp.png")

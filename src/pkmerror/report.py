@@ -6,7 +6,6 @@ the end, so an interrupted or failed run leaves nothing half-written.
 from __future__ import annotations
 
 import base64
-import csv
 import html
 import time
 from pathlib import Path
@@ -230,13 +229,8 @@ def figure_mechanism(m, asm, path, exaggerate: float = 200.0):
 
 # --------------------------------------------------------------------------- tables
 def _write_csv(path, rows):
-    if not rows:
-        return
-    keys = list(rows[0])
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
+    from .outputs import write_csv
+    write_csv(path, rows)     # formula-like text cells prefixed (CSV injection)
 
 
 def _zero(x: float, scale: float = 1.0) -> float:
@@ -587,7 +581,7 @@ def write_report(study, out, command: str = "", progress=None, tmp: Path | None 
         _write_files(study, Path(tmp), command, progress or (lambda msg: None))
         return out
     from .outputs import output_dir
-    with output_dir(out) as t:
+    with output_dir(out, command="analyze") as t:
         _write_files(study, t, command, progress or (lambda msg: None))
     return out
 
