@@ -291,9 +291,9 @@ def allocate(model: str,
                 m, ds["tolerance"].values, header=f"written by {command}"))
             ds.attrs["command"] = command
             # booleans as int8: netCDF has no bool type
-            ds.assign(fixed=ds["fixed"].astype("int8"),
-                      seed_vital=ds["seed_vital"].astype("int8")).to_netcdf(
-                tmp / "allocation.nc", engine="h5netcdf")
+            outputs.write_netcdf(ds.assign(fixed=ds["fixed"].astype("int8"),
+                                           seed_vital=ds["seed_vital"].astype("int8")),
+                                 tmp / "allocation.nc")
             figure_costs(ds, tmp / "cost.png")
             figure_verification(ds, tmp / "verification.png")
             (tmp / "summary.md").write_text(summary_markdown(ds, command))

@@ -179,7 +179,10 @@ def _norms(r, cal):
 
 
 def _write_calibration(cal, data, tmp: Path, command: str) -> None:
-    cal.save(tmp / "calibration.nc")
+    from .outputs import write_netcdf
+    # cal.save's two files, the netCDF built in memory (a full disk never reaches HDF5)
+    write_netcdf(cal.to_dataset(), tmp / "calibration.nc")
+    (tmp / "calibration.toml").write_text(cal.errors_toml())
     idn = cal.identifiability
     lines = ["error,kind,value,unit,posterior_std,prior_std,status"]
     for i, n in enumerate(idn["error"].values):

@@ -231,7 +231,7 @@ def sweep_cmd(model: str,
         with outputs.output_dir(out, force=force, command="sweep", inputs=[model]) as tmp:
             outputs.write_csv(tmp / "designs.csv", rows)
             ds.attrs["command"] = command
-            ds.to_netcdf(tmp / "sweep.nc", engine="h5netcdf")
+            outputs.write_netcdf(ds, tmp / "sweep.nc")
             _figure(ds, tmp / "worst_dp.png")
             (tmp / "summary.md").write_text(_summary(ds, rows, command))
     except PkmError as exc:

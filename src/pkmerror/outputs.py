@@ -56,7 +56,7 @@ from .errors import InputError
 
 __all__ = ["MANIFEST", "output_dir", "output_file", "check_output_dir", "read_manifest",
            "manifest_command", "stop_if_signalled", "write_csv", "csv_cell", "check_space",
-           "clean_stale"]
+           "clean_stale", "reserve", "write_netcdf"]
 
 MANIFEST = ".pkmerror-manifest.json"
 
@@ -221,15 +221,60 @@ def _written(path: Path) -> int:
 
 
 def _full_error(option: str, out: Path, tmp: Path, exc: OSError) -> InputError:
-    name = getattr(exc, "filename", None) or tmp
+    name = out                             # the path the user gave, not our temporary
+    with contextlib.suppress(TypeError, ValueError):
+        rel = Path(os.path.abspath(exc.filename)).relative_to(os.path.abspath(tmp))
+        name = out / rel if tmp.is_dir() else out
     try:
         done = _written(tmp)
+        free = shutil.disk_usage(tmp.parent).free
     except OSError:
-        done = 0
-    why = {errno.EFBIG: "the file size limit (ulimit -f) was reached"}.get(
-        exc.errno, "the disk is full")
-    return InputError(f"{option} {str(out)!r}: {why} while writing {str(name)!r}; the run "
-                      f"needs more than the {_size(done)} written; nothing was written")
+        done, free = 0, 0
+    efbig = exc.errno == errno.EFBIG or f"errno = {errno.EFBIG}," in str(exc)
+    if efbig:
+        why = (f"a file exceeds the file size limit of this process "
+               f"({_size(_file_limit())}, ulimit -f)")
+    else:
+        why = f"the disk is full ({_size(free)} free); the run needs more than {_size(done)}"
+    return InputError(f"{option} {str(out)!r}: writing {str(name)!r}: {why}; nothing "
+                      f"was written")
+
+
+def reserve(path, nbytes: float, option: str = "--out", shown=None) -> None:
+    """Allocate ``nbytes`` on disk for the file ``path`` (posix_fallocate) before a writer
+    that cannot survive a failing write (HDF5) fills it; InputError naming ``shown`` and
+    the bytes if the disk or the file size limit cannot hold them. A no-op where the
+    system has no fallocate."""
+    if not hasattr(os, "posix_fallocate") or nbytes <= 0:
+        return
+    fd = os.open(path, os.O_WRONLY)
+    try:
+        os.posix_fallocate(fd, 0, int(nbytes))
+    except OSError as exc:
+        if exc.errno not in _FULL:
+            if exc.errno in (errno.EOPNOTSUPP, errno.EINVAL, getattr(errno, "ENOTSUP", 95)):
+                return                     # the file system cannot reserve: go on
+            raise
+        shown = path if shown is None else shown
+        raise InputError(f"{option} {str(shown)!r}: the file needs about {_size(nbytes)}, "
+                         f"more than the disk or the file size limit of this process "
+                         f"(ulimit -f) allows; nothing was written") from None
+    finally:
+        os.close(fd)
+
+
+def write_netcdf(ds, path, option: str = "--out") -> None:
+    """Write the xarray Dataset ``ds`` as netCDF-4 (h5netcdf) at ``path``: built in memory,
+    then written with plain file writes, so that a full disk or a file size limit is an
+    ordinary OSError (caught by :func:`output_dir`) and never reaches HDF5, which does not
+    survive a failing write (tracebacks, then a segmentation fault)."""
+    import io
+    buf = io.BytesIO()
+    ds.to_netcdf(buf, engine="h5netcdf")
+    data = buf.getbuffer()
+    check_space(path, len(data), option=option)
+    with open(path, "wb") as fh:
+        fh.write(data)
 
 
 # --------------------------------------------------------------------------- CSV

@@ -643,11 +643,12 @@ def _write_files(study, tmp: Path, command: str, say) -> None:
                 "task": list(m.task_names)},
         attrs={"model": m.name, "description": "error mapping Jacobian over the sample; "
                "units mm/mm, mm/rad, rad/mm, rad/rad", "command": command})
-    J.to_netcdf(dat / "emjm.nc", engine="h5netcdf")
-    study.seed.to_netcdf(dat / "sensitivity_seed.nc", engine="h5netcdf")
-    study.variance.to_netcdf(dat / "sensitivity_variance.nc", engine="h5netcdf")
+    from .outputs import write_netcdf
+    write_netcdf(J, dat / "emjm.nc")
+    write_netcdf(study.seed, dat / "sensitivity_seed.nc")
+    write_netcdf(study.variance, dat / "sensitivity_variance.nc")
     for cls in ("seed", "variance"):
-        study.accuracy[cls].to_netcdf(dat / f"accuracy_{cls}.nc", engine="h5netcdf")
+        write_netcdf(study.accuracy[cls], dat / f"accuracy_{cls}.nc")
     study.assembly[("variance", "vital")].export(dat / "assembly_vital.glb")
     study.assembly[("variance", "trivial")].export(dat / "assembly_trivial.glb")
     say("report.html")
