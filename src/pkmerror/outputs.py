@@ -231,13 +231,23 @@ def _full_error(option: str, out: Path, tmp: Path, exc: OSError) -> InputError:
     except OSError:
         done, free = 0, 0
     efbig = exc.errno == errno.EFBIG or f"errno = {errno.EFBIG}," in str(exc)
+    need = getattr(exc, "needed", None)
     if efbig:
-        why = (f"a file exceeds the file size limit of this process "
-               f"({_size(_file_limit())}, ulimit -f)")
+        why = (f"a file {'of about ' + _size(need) + ' ' if need else ''}exceeds the file "
+               f"size limit of this process ({_size(_file_limit())}, ulimit -f)")
     else:
-        why = f"the disk is full ({_size(free)} free); the run needs more than {_size(done)}"
+        why = (f"the disk is full ({_size(free)} free); the run needs "
+               f"{'about ' + _size(done + need) if need else 'more than ' + _size(done)}")
     return InputError(f"{option} {str(out)!r}: writing {str(name)!r}: {why}; nothing "
                       f"was written")
+
+
+class _NoRoom(OSError):
+    """A write refused before it starts: ``needed`` bytes do not fit."""
+
+    def __init__(self, code: int, path, needed: int):
+        super().__init__(code, os.strerror(code), str(path))
+        self.needed = needed
 
 
 def reserve(path, nbytes: float, option: str = "--out", shown=None) -> None:
@@ -263,16 +273,24 @@ def reserve(path, nbytes: float, option: str = "--out", shown=None) -> None:
         os.close(fd)
 
 
-def write_netcdf(ds, path, option: str = "--out") -> None:
+def write_netcdf(ds, path) -> None:
     """Write the xarray Dataset ``ds`` as netCDF-4 (h5netcdf) at ``path``: built in memory,
     then written with plain file writes, so that a full disk or a file size limit is an
     ordinary OSError (caught by :func:`output_dir`) and never reaches HDF5, which does not
-    survive a failing write (tracebacks, then a segmentation fault)."""
+    survive a failing write (tracebacks, then a segmentation fault). Bytes that do not fit
+    raise OSError (ENOSPC / EFBIG) before anything is written."""
     import io
     buf = io.BytesIO()
     ds.to_netcdf(buf, engine="h5netcdf")
     data = buf.getbuffer()
-    check_space(path, len(data), option=option)
+    if len(data) > _file_limit():
+        raise _NoRoom(errno.EFBIG, path, len(data))
+    try:
+        free = shutil.disk_usage(Path(path).parent).free
+    except OSError:
+        free = float("inf")
+    if len(data) > free:
+        raise _NoRoom(errno.ENOSPC, path, len(data))
     with open(path, "wb") as fh:
         fh.write(data)
 
