@@ -19,6 +19,7 @@ import numpy as np
 
 from ..model import EE, Model
 from . import _nb
+from .cache import call      # a damaged numba cache is repaired, not fatal
 
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
            "Grid"]
@@ -135,10 +136,10 @@ def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
     c = lambda a, shape: np.zeros(shape) if a is None else np.ascontiguousarray(a, float)
     cond, res, fail = np.full(N, np.nan), np.zeros(N), np.full(N, -1, np.int64)
     with threads(1 if N < _SERIAL else numba.get_num_threads()):
-        _nb.run(compile_model(m), no_grid(m) if grid is None else grid, int(mode),
-                c(X, (1, d)), c(X0, d), c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
-                int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
-                np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
+        call(_nb.run, compile_model(m), no_grid(m) if grid is None else grid, int(mode),
+             c(X, (1, d)), c(X0, d), c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
+             int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
+             np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
     return cond, res, fail
 
 
