@@ -202,17 +202,23 @@ def _available_disk(path: Path) -> float | None:
 
 
 def _check_size(option: str, value, memory: float = 0.0, disk: float = 0.0,
-                where: Path | None = None) -> None:
-    """Refuse a run whose estimated memory or output size (bytes) exceeds what is free,
-    before anything is allocated or written; the message gives both in GB."""
+                where: Path | None = None, largest: float | None = None) -> None:
+    """Refuse a run whose estimated memory or output size (bytes) exceeds what is free, or
+    whose largest file (``largest``, default ``disk``) exceeds the file size limit of the
+    process (ulimit -f), before anything is allocated or written."""
+    from .outputs import _file_limit, _size
     short = []
     mem = _available_memory() if memory else None
     if mem is not None and memory > mem:
         short.append(f"about {memory / GB:.1f} GB of memory ({mem / GB:.1f} GB available)")
     free = _available_disk(where) if disk and where is not None else None
     if free is not None and disk > free:
-        short.append(f"about {disk / GB:.1f} GB of disk for {str(where)!r} "
-                     f"({free / GB:.1f} GB free)")
+        gb = lambda b: f"{b / GB:.1f} GB" if b >= 0.1 * GB else _size(b)
+        short.append(f"about {gb(disk)} of disk for {str(where)!r} ({gb(free)} free)")
+    big = disk if largest is None else largest
+    if disk and where is not None and big > _file_limit():
+        short.append(f"a file of about {_size(big)} for {str(where)!r} (the file size limit "
+                     f"of this process is {_size(_file_limit())}, ulimit -f)")
     if short:
         raise InputError(f"{option} {value}: the run needs {' and '.join(short)}; "
                          f"use fewer {option}")
@@ -494,7 +500,8 @@ def analyze(model: str = MODEL_ARG,
             tolerances = {**read_tolerances(m, tolerances_file), **(tolerances or {})}
         per_pose = 6 * m.n_errors * 8
         _check_size("--samples", samples, memory=ANALYZE_MEMORY_FACTOR * per_pose * samples,
-                    disk=ANALYZE_DISK_FACTOR * per_pose * samples, where=out)
+                    disk=ANALYZE_DISK_FACTOR * per_pose * samples, where=out,
+                    largest=per_pose * samples)
         _check_size("--validate-poses", validate_poses,
                     memory=ANALYZE_MEMORY_FACTOR * per_pose * samples
                     + VALIDATE_MEMORY_FACTOR * per_pose * validate_poses)
