@@ -358,3 +358,57 @@ def test_report_tables_prefix_a_doc_string_formula(tmp_path):
     report._write_csv(tmp_path / "errors.csv", rows)
     got = list(csv.DictReader((tmp_path / "errors.csv").open(newline="")))
     assert [r["doc"] for r in got] == ["'" + ATTACK, "-0.5"]
+
+
+def test_a_full_disk_during_the_run_is_a_clean_error_leaving_nothing(tmp_path):
+    """ENOSPC from a write inside the block (a full file system): one line naming the
+    path and the bytes, no temporary, no report."""
+    import errno
+    work = tmp_path / "work"
+    work.mkdir()
+    with pytest.raises(InputError) as e:
+        with output_dir(work / "rep", command="analyze") as tmp:
+            (tmp / "tables").mkdir()
+            (tmp / "tables" / "a.csv").write_bytes(b"x" * 5000)
+            raise OSError(errno.ENOSPC, "No space left on device", str(tmp / "tables/b.csv"))
+    msg = str(e.value)
+    assert "disk is full" in msg and "rep/tables/b.csv" in msg and "5000 bytes" in msg
+    assert "\n" not in msg and list(work.iterdir()) == []
+
+
+def test_write_netcdf_refuses_what_the_disk_cannot_hold_before_writing(tmp_path,
+                                                                        monkeypatch):
+    import shutil
+    from collections import namedtuple
+
+    import numpy as np
+    import xarray as xr
+    ds = xr.Dataset({"J": (("pose", "error"), np.ones((200, 50)))})
+    real = shutil.disk_usage
+    usage = namedtuple("usage", "total used free")
+    monkeypatch.setattr(shutil, "disk_usage", lambda p: usage(10 ** 6, 10 ** 6 - 1000, 1000))
+    work = tmp_path / "work"
+    work.mkdir()
+    with pytest.raises(InputError) as e:
+        with output_dir(work / "rep", command="sweep") as tmp:
+            outputs.write_netcdf(ds, tmp / "sweep.nc")
+    msg = str(e.value)
+    assert "rep/sweep.nc" in msg and "(1000 bytes) free" in msg and "needs about" in msg
+    assert list(work.iterdir()) == []
+    monkeypatch.setattr(shutil, "disk_usage", real)
+    with output_dir(work / "rep", command="sweep") as tmp:
+        outputs.write_netcdf(ds, tmp / "sweep.nc")
+    back = xr.load_dataset(work / "rep" / "sweep.nc", engine="h5netcdf")
+    assert np.array_equal(back["J"].values, ds["J"].values)
+
+
+def test_reserve_refuses_a_file_over_the_size_limit(tmp_path):
+    code = ("import sys; from pkmerror import outputs; from pkmerror.errors import InputError\n"
+            "open(sys.argv[1], 'w').close()\n"
+            "outputs.reserve(sys.argv[1], 1000)\n"
+            "try:\n outputs.reserve(sys.argv[1], 10 ** 6, shown='J.nc')\n"
+            "except InputError as e:\n print(e); sys.exit(2)\n")
+    r = subprocess.run([sys.executable, "-c", code, str(tmp_path / "f")], env=ENV, text=True,
+                       capture_output=True, preexec_fn=limit_files(40 * 1024), timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "'J.nc'" in r.stdout and "1000000 bytes" in r.stdout and "Traceback" not in r.stderr
