@@ -332,7 +332,7 @@ ATTACK = "=2+5+cmd|' /C calc'!A0"
 @pytest.mark.parametrize("cell, expected", [
     (ATTACK, "'" + ATTACK), ("+1+1", "'+1+1"), ("-2+3", "'-2+3"), ("@SUM(A1)", "'@SUM(A1)"),
     ("\tx", "'\tx"), ("\rx", "'\rx"), ("-0.5", "-0.5"), ("+3", "+3"), ("-1e-3", "-1e-3"),
-    ("plain", "plain"), ("a=b", "a=b"), ("", ""), ("- 5", "'- 5"), (-0.5, -0.5), (3, 3)])
+    ("plain", "plain"), ("-inf", "'-inf"), ("-1e", "'-1e"), ("--5", "'--5"), ("a=b", "a=b"), ("", ""), ("- 5", "'- 5"), (-0.5, -0.5), (3, 3)])
 def test_csv_cells_that_a_spreadsheet_would_run_are_prefixed(cell, expected):
     assert outputs.csv_cell(cell) == expected
 

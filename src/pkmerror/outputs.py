@@ -299,18 +299,18 @@ def write_netcdf(ds, path) -> None:
 _FORMULA = ("=", "+", "-", "@", "\t", "\r")
 
 
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?")
+
+
 def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return text.strip() == text and "_" not in text
+    """A plain decimal number (``-0.5``, ``+3``, ``-1e-3``); not ``-inf`` nor ``-1+2``."""
+    return _NUMBER.fullmatch(text) is not None
 
 
 def csv_cell(value):
     """``value`` as a CSV cell a spreadsheet will not run: a text starting with
     ``= + - @``, TAB or CR gets a leading ``'`` (OWASP); numbers, and texts that are plain
-    numbers (``-0.5``, ``-inf``), stay as they are."""
+    decimal numbers (``-0.5``, ``+3``, ``-1e-3``), stay as they are."""
     if not isinstance(value, str):
         return value
     if value.startswith(_FORMULA) and not _is_number(value):
@@ -330,7 +330,7 @@ def write_csv(path, rows, header=None) -> None:
         w = csv.writer(fh)
         w.writerow([csv_cell(h) for h in header])
         for r in rows:
-            vals = [r[k] for k in header] if isinstance(r, dict) else list(r)
+            vals = [r.get(k, "") for k in header] if isinstance(r, dict) else list(r)
             w.writerow([csv_cell(v) for v in vals])
 
 
