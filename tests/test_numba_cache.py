@@ -92,11 +92,15 @@ def test_a_damaged_cache_is_repaired_and_the_call_answers(cached, damage):
 
 
 def test_a_damaged_callee_cache_is_repaired(cached):
+    """Only the callee's index is damaged; the caller recompiles (its source changed) and
+    so loads the callee's cache: the callee's two files go, the caller's stay."""
     cache_file(cached, "_square", ".nbi").write_bytes(b"")
-    cache_file(cached, "entry", ".nbi").write_bytes(b"")   # the caller must recompile too
+    with open(cached / "tinykernel.py", "a") as fh:
+        fh.write("# changed: the caller's cache is stale\n")
     r = run(cached, "2")
     assert r.returncode == 0 and r.stdout.strip() == "5.0", r.stderr
-    assert "damaged" in r.stderr and r.stderr.count("\n") == 1
+    assert "damaged" in r.stderr and "removed 2 file(s)" in r.stderr, r.stderr
+    assert r.stderr.count("\n") == 1
 
 
 def test_a_cache_that_cannot_be_written_falls_back_to_no_cache(tmp_path):
