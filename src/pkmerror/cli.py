@@ -583,19 +583,21 @@ def emjm_cmd(model: str = MODEL_ARG,
                     memory=2 * N * k * 8 + EMJM_BLOCK_FACTOR * blk * 6 * n * 8,
                     disk=N * (6 * n * item + k * 8 + 8), where=out)
         singular = 0
-        # the file: J, X, cond, and (margin) HDF5's metadata and the name strings
-        size = N * (6 * n * item + k * 8 + 8) * 1.06 + 64 * (n + k + 6) + 262144
-        outputs.check_space(out, size, size)
+        # the file: J, X, cond (``data``, reserved: the file is at least that large), and
+        # a margin for HDF5's metadata and the name strings (checked)
+        data = N * (6 * n * item + k * 8 + 8)
+        need = data * 1.06 + 64 * (n + k + 6) + 262144
+        outputs.check_space(out, need, largest=need)
         with outputs.output_file(out, force=force, suffix=".nc", recognise=_is_pkmerror_nc,
                                  command="emjm", inputs=[model]) as tmp:
             X = workspace.sample(m, samples, sampler, seed)
             # HDF5 does not survive a failing write (tracebacks, then a segmentation
             # fault): the space is reserved before it writes anything (checked before it
             # opens the file, reserved again once it has truncated it)
-            outputs.reserve(tmp, size, shown=out)
+            outputs.reserve(tmp, data, shown=out)
             with h5netcdf.File(tmp, "w") as f, _progress() as prog, \
                     execution.get_client(scheduler, workers if workers > 1 else None) as client:
-                outputs.reserve(tmp, size, shown=out)
+                outputs.reserve(tmp, data, shown=out)
                 f.dimensions = {"pose": N, "component": 6, "error": n, "task": k}
                 strs = h5py.string_dtype()
                 for name, dim, vals in (
