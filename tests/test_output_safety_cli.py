@@ -117,3 +117,35 @@ def test_a_file_size_limit_is_a_clean_exit_leaving_nothing(tmp_path, model, comm
     line = one_error_line(r, "res", "bytes")
     assert "ulimit -f" in line
     assert list(work.iterdir()) == []         # no report, no temporary
+
+
+RAW_HDF5 = """
+import sys
+from pkmerror import outputs
+# the size checks switched off: HDF5 itself meets the file size limit mid-run
+outputs.check_space = lambda *a, **k: None
+outputs.reserve = lambda *a, **k: None
+from pkmerror import cli
+cli._check_size = lambda *a, **k: None
+sys.argv = ["pkmerror"] + sys.argv[1:]
+cli.app()
+"""
+
+
+def test_hdf5_meeting_the_limit_mid_run_is_a_clean_exit_not_a_crash(tmp_path, model):
+    """Without the estimates (a disk filled by another program after them): HDF5's own
+    failing writes end in one line and exit 2, never a traceback or rc 139."""
+    work = tmp_path / "work"
+    work.mkdir()
+    script = tmp_path / "raw.py"
+    script.write_text(RAW_HDF5)
+    env = dict(os.environ, PYTHONPATH=SRC + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    r = subprocess.run([sys.executable, str(script), "emjm", str(model), "--out", "res.nc",
+                        "--samples", "3000", "--chunk", "500"], cwd=work, env=env,
+                       capture_output=True, text=True, timeout=600, stdin=subprocess.DEVNULL,
+                       preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_FSIZE,
+                                                             (40 * 1024, 40 * 1024)))
+    assert r.returncode not in (-11, 139), r.stderr[-2000:]
+    line = one_error_line(r, "res.nc", "ulimit -f")
+    assert "writing 'res.nc'" in line                  # HDF5's failure, not an estimate
+    assert "h5py" not in r.stderr and list(work.iterdir()) == []

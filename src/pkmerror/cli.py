@@ -13,6 +13,7 @@ Output rules, for every command (including those of the ``cli_*.py`` modules):
 """
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -102,6 +103,10 @@ def _fail(exc: Exception) -> None:
     msg = " ".join(str(exc).split())
     sys.stderr.write(f"error: {msg}\n")
     sys.stderr.flush()
+    from .outputs import hdf5_broken
+    if hdf5_broken():                      # HDF5 failed on a full disk: it would crash at
+        sys.stdout.flush()                 # exit (segmentation fault), so end here
+        os._exit(2)
     raise typer.Exit(code=2)
 
 
@@ -595,7 +600,7 @@ def emjm_cmd(model: str = MODEL_ARG,
             # fault): the space is reserved before it writes anything (checked before it
             # opens the file, reserved again once it has truncated it)
             outputs.reserve(tmp, data, shown=out)
-            with h5netcdf.File(tmp, "w") as f, _progress() as prog, \
+            with outputs.hdf5_guard(tmp), h5netcdf.File(tmp, "w") as f, _progress() as prog, \
                     execution.get_client(scheduler, workers if workers > 1 else None) as client:
                 outputs.reserve(tmp, data, shown=out)
                 f.dimensions = {"pose": N, "component": 6, "error": n, "task": k}

@@ -56,7 +56,7 @@ from .errors import InputError
 
 __all__ = ["MANIFEST", "output_dir", "output_file", "check_output_dir", "read_manifest",
            "manifest_command", "stop_if_signalled", "write_csv", "csv_cell", "check_space",
-           "clean_stale", "reserve", "write_netcdf"]
+           "clean_stale", "reserve", "write_netcdf", "hdf5_guard", "hdf5_broken"]
 
 MANIFEST = ".pkmerror-manifest.json"
 
@@ -206,12 +206,7 @@ def check_space(where, total: float, largest: float | None = None, option: str =
 
 
 def _disk_full(exc: BaseException) -> bool:
-    if not isinstance(exc, OSError):
-        return False
-    if exc.errno in _FULL:
-        return True
-    text = str(exc)                        # h5py's messages carry the errno in the text
-    return any(f"errno = {e}," in text for e in _FULL)
+    return isinstance(exc, OSError) and _full_code(exc) is not None
 
 
 def _written(path: Path) -> int:
@@ -271,6 +266,62 @@ def reserve(path, nbytes: float, option: str = "--out", shown=None) -> None:
                          f"(ulimit -f) allows; nothing was written") from None
     finally:
         os.close(fd)
+
+
+_HDF5_BROKEN: list[str] = []              # files whose HDF5 writer failed on a full disk
+
+
+def _full_code(exc) -> int | None:
+    """The errno (ENOSPC, EFBIG, EDQUOT) of a failed write, from an OSError or from the
+    text of an HDF5 (h5py) error, else None."""
+    if isinstance(exc, OSError) and exc.errno in _FULL:
+        return exc.errno
+    m = re.search(r"errno = (\d+),", str(exc))
+    return int(m[1]) if m and int(m[1]) in _FULL else None
+
+
+@contextlib.contextmanager
+def hdf5_guard(path):
+    """Around an HDF5 (h5py, h5netcdf) writer of ``path``: a write that fails on a full disk
+    or the file size limit, raised by HDF5 as any exception or only reported while it
+    deallocates, becomes one OSError (ENOSPC / EFBIG, filename ``path``) for
+    :func:`output_dir` / :func:`output_file`. HDF5 is then left in a state that crashes the
+    interpreter at exit: :func:`hdf5_broken` tells the CLI to end the process at once."""
+    seen = []
+    old, old_except = sys.unraisablehook, sys.excepthook
+
+    def hook(u):
+        if _full_code(u.exc_value) is not None:
+            seen.append(u.exc_value)       # HDF5's "Exception ignored": ours to report
+        else:
+            old(u)
+
+    def except_hook(kind, value, tb):      # h5py's deallocators print through it too
+        if _full_code(value) is not None:
+            seen.append(value)
+        else:
+            old_except(kind, value, tb)
+    sys.unraisablehook, sys.excepthook = hook, except_hook
+    try:
+        yield
+    except Exception as exc:               # noqa: BLE001 - re-raised unless a full disk
+        code = _full_code(exc) or (_full_code(seen[0]) if seen else None)
+        if code is None:
+            raise
+        _HDF5_BROKEN.append(str(path))
+        raise OSError(code, os.strerror(code), str(path)) from None
+    finally:
+        sys.unraisablehook, sys.excepthook = old, old_except
+    if seen:
+        _HDF5_BROKEN.append(str(path))
+        code = _full_code(seen[0])
+        raise OSError(code, os.strerror(code), str(path))
+
+
+def hdf5_broken() -> bool:
+    """True once an HDF5 writer failed on a full disk in this process (see
+    :func:`hdf5_guard`)."""
+    return bool(_HDF5_BROKEN)
 
 
 def write_netcdf(ds, path) -> None:
