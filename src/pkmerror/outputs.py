@@ -227,6 +227,11 @@ def _full_error(option: str, out: Path, tmp: Path, exc: OSError) -> InputError:
         done, free = 0, 0
     efbig = exc.errno == errno.EFBIG or f"errno = {errno.EFBIG}," in str(exc)
     need = getattr(exc, "needed", None)
+    if efbig and name == out and tmp.is_dir():
+        # the write did not say which file: the one that reached the limit
+        with contextlib.suppress(OSError, StopIteration):
+            name = out / next(p.relative_to(tmp) for p in sorted(tmp.rglob("*"))
+                              if p.is_file() and p.stat().st_size >= _file_limit())
     if efbig:
         why = (f"a file {'of about ' + _size(need) + ' ' if need else ''}exceeds the file "
                f"size limit of this process ({_size(_file_limit())}, ulimit -f)")

@@ -18,11 +18,10 @@ import numba
 import numpy as np
 
 from ..model import EE, Model
+from ..numba_cache import call      # a damaged numba cache is repaired, not fatal
 from . import _nb
-from .cache import call      # a damaged numba cache is repaired, not fatal
 
-__all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
-           "Grid"]
+__all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads", "Grid"]
 
 _INT = ("e_par", "e_pi", "e_rid", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "c_a",
         "c_b", "c_ee", "c_jptr", "c_jel", "c_sptr", "c_sel", "c_sk", "l_cptr", "l_eptr",
