@@ -4,6 +4,7 @@ cached module in a temporary folder stands for the kernels (compiles in about a 
 from __future__ import annotations
 
 import os
+import pickle
 import resource
 import subprocess
 import sys
@@ -72,10 +73,13 @@ def snapshot(folder: Path, func: str) -> dict:
             if p.name.startswith(f"tinykernel.{func}-")}
 
 
-@pytest.mark.parametrize("damage", ["random nbc", "empty nbi", "truncated nbi"])
+@pytest.mark.parametrize("damage", ["random nbc", "empty nbi", "truncated nbi",
+                                    "wrong pickle nbc"])
 def test_a_damaged_cache_is_repaired_and_the_call_answers(cached, damage):
     if damage == "random nbc":
         cache_file(cached, "entry", ".1.nbc").write_bytes(os.urandom(300))
+    elif damage == "wrong pickle nbc":              # unpickles, but is no compiled code
+        cache_file(cached, "entry", ".1.nbc").write_bytes(pickle.dumps((1, "x")))
     else:
         nbi = cache_file(cached, "entry", ".nbi")
         nbi.write_bytes(b"" if damage == "empty nbi" else nbi.read_bytes()[:7])

@@ -11,8 +11,9 @@ someone deletes the files.
 :func:`call` runs any cached njit function (a numba dispatcher) ``fn(*args)``. When the call
 fails inside numba's cache code (the traceback passes through ``numba/core/caching.py``),
 it checks the cache files of every cached function of ``fn``'s module (the functions it
-calls have their own files), removes the index and data files of those that do not load,
-and only those, says so in one line on stderr, and calls again: numba recompiles and
+calls have their own files), removes the index and data files of those that do not load
+and of the function whose cache raised (a data file may unpickle but not rebuild), only
+those, says so in one line on stderr, and calls again: numba recompiles and
 writes them anew. If the cache still fails (a read-only folder, a full disk while
 saving), caching is switched off for those functions in this process (they compile in
 memory, one line on stderr says so) and the call is made once more. Any other exception
@@ -78,17 +79,32 @@ def damaged_files(fn) -> list[str]:
     return bad
 
 
-def repair(fn) -> list[str]:
-    """Remove the damaged cache files of ``fn``'s module (see :func:`damaged_files`);
-    return those removed."""
+def _failing_files(exc: BaseException) -> list[str]:
+    """The cache files of the function whose cache code raised ``exc`` (from the
+    traceback: a data file that unpickles but does not rebuild is found only so)."""
+    out = []
+    tb = exc.__traceback__
+    while tb is not None:
+        if tb.tb_frame.f_code.co_filename.endswith(_CACHING):
+            obj = tb.tb_frame.f_locals.get("self")
+            cf = obj if hasattr(obj, "_index_path") else getattr(obj, "_cache_file", None)
+            if hasattr(cf, "_index_path"):
+                index, data = _files(cf)
+                out += [index] + data
+        tb = tb.tb_next
+    return out
+
+
+def repair(fn, exc: BaseException | None = None) -> list[str]:
+    """Remove the damaged cache files of ``fn``'s module (see :func:`damaged_files`), and
+    those of the function whose cache raised ``exc``; return those removed."""
     removed = []
-    for path in damaged_files(fn):
+    paths = damaged_files(fn) + (_failing_files(exc) if exc is not None else [])
+    for path in dict.fromkeys(paths):
         try:
             os.unlink(path)
             removed.append(path)
-        except FileNotFoundError:          # another process repaired it first
-            removed.append(path)
-        except OSError:
+        except OSError:                    # gone already (another process), or read-only
             pass
     return removed
 
@@ -114,7 +130,7 @@ def call(fn, *args):
             raise
         first = exc
     name = getattr(fn, "__name__", "kernel")
-    removed = repair(fn)
+    removed = repair(fn, first)
     if removed:
         _say(f"the numba cache of {name} was damaged ({type(first).__name__}); removed "
              f"{len(removed)} file(s) in {os.path.dirname(removed[0])}; recompiling")
