@@ -97,9 +97,8 @@ def _proc_start(pid: int) -> int | None:
     try:
         with open(f"/proc/{pid}/stat", "rb") as fh:
             fields = fh.read().rsplit(b")", 1)[1].split()
-    except FileNotFoundError:
-        return None if os.path.isdir("/proc/self") else (0 if _pid_exists(pid) else None)
     except (OSError, IndexError):
+        # no /proc, or a process /proc hides (hidepid): alive if the kernel says so
         return 0 if _pid_exists(pid) else None
     if fields[0] in (b"Z", b"X"):          # killed, not yet reaped: gone
         return None
