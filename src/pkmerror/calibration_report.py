@@ -8,6 +8,7 @@ datum or gauge statement. Every axis states its unit.
 """
 from __future__ import annotations
 
+import csv
 import html
 import json
 from pathlib import Path
@@ -15,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .calibration_checks import CHI2_LIMIT, OUTLIER_FRACTION, position_norms
+from .outputs import write_csv, write_netcdf
 
 __all__ = ["write_report", "combination_correlation"]
 
@@ -164,13 +166,13 @@ def _write_tables(cal, data, tmp, nb, na):
         lines.append(f"{n},{k},{f(idn['value'].values[i]):.9g},{u},"
                      f"{f(idn['posterior_std'].values[i]):.6g},"
                      f"{f(idn['prior_std'].values[i]):.6g},{idn['status'].values[i]}")
-    (tmp / "errors.csv").write_text("\n".join(lines) + "\n")
+    _write_lines(tmp / "errors.csv", lines)
     lines = ["error,status,posterior_over_prior_std,combination"]
     for i, n in enumerate(idn["error"].values):
         combo = str(idn["combination"].values[i]).replace('"', "'")
         lines.append(f"{n},{idn['status'].values[i]},{idn['std_ratio'].values[i]:.4g},"
                      f"\"{combo}\"")
-    (tmp / "identifiability.csv").write_text("\n".join(lines) + "\n")
+    _write_lines(tmp / "identifiability.csv", lines)
     b, a = cal.residuals["before"].values, cal.residuals["after"].values
     z, wt = cal.residuals["z"].values, cal.residuals["weight"].values
     out = {o["index"] for o in cal.outliers}
@@ -183,7 +185,7 @@ def _write_tables(cal, data, tmp, nb, na):
                               [f"{v:.6g}" for v in a[r]] +
                               [f"{nb[r]:.6g}", f"{na[r]:.6g}", f"{z[r]:.4g}", f"{wt[r]:.4g}",
                                "yes" if r in out else "no"]))
-    (tmp / "residuals.csv").write_text("\n".join(lines) + "\n")
+    _write_lines(tmp / "residuals.csv", lines)
     (tmp / "fit.json").write_text(json.dumps(dict(
         fit=cal.fit, outliers=[dict(o, row=int(data["rows"][o["index"]]))
                                for o in cal.outliers],
@@ -196,12 +198,20 @@ def _write_validation(val, tmp):
         rp = "" if np.isnan(p["rp"]) else f"{p['rp']:.6g}"
         lines.append(f"{p.get('file_row', p['row'])},{p['repeats']},{p['ap_before']:.6g},"
                      f"{p['ap_after']:.6g},{rp}")
-    (tmp / "validation.csv").write_text("\n".join(lines) + "\n")
+    _write_lines(tmp / "validation.csv", lines)
+
+
+def _write_lines(path: Path, lines: list[str]) -> None:
+    """CSV text lines written through outputs.write_csv (formula-like cells prefixed)."""
+    rows = list(csv.reader(lines))
+    write_csv(path, rows[1:], header=rows[0])
 
 
 def write_report(cal, data, tmp: Path, command: str, validation=None) -> None:
     """Every file of the calibrate output folder ``tmp`` (see docs/calibration.md)."""
-    cal.save(tmp / "calibration.nc")
+    # cal.save's two files, the netCDF built in memory (a full disk never reaches HDF5)
+    write_netcdf(cal.to_dataset(), tmp / "calibration.nc")
+    (tmp / "calibration.toml").write_text(cal.errors_toml())
     nb = position_norms(cal.residuals["before"].values, cal.points)
     na = position_norms(cal.residuals["after"].values, cal.points)
     _write_tables(cal, data, tmp, nb, na)

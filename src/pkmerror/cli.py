@@ -14,6 +14,7 @@ Output rules, for every command (including those of the ``cli_*.py`` modules):
 """
 from __future__ import annotations
 
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -206,17 +207,23 @@ def _available_disk(path: Path) -> float | None:
 
 
 def _check_size(option: str, value, memory: float = 0.0, disk: float = 0.0,
-                where: Path | None = None) -> None:
-    """Refuse a run whose estimated memory or output size (bytes) exceeds what is free,
-    before anything is allocated or written; the message gives both in GB."""
+                where: Path | None = None, largest: float | None = None) -> None:
+    """Refuse a run whose estimated memory or output size (bytes) exceeds what is free, or
+    whose largest file (``largest``, default ``disk``) exceeds the file size limit of the
+    process (ulimit -f), before anything is allocated or written."""
+    from .outputs import _file_limit, _size
     short = []
     mem = _available_memory() if memory else None
     if mem is not None and memory > mem:
         short.append(f"about {memory / GB:.1f} GB of memory ({mem / GB:.1f} GB available)")
     free = _available_disk(where) if disk and where is not None else None
     if free is not None and disk > free:
-        short.append(f"about {disk / GB:.1f} GB of disk for {str(where)!r} "
-                     f"({free / GB:.1f} GB free)")
+        gb = lambda b: f"{b / GB:.1f} GB" if b >= 0.1 * GB else _size(b)
+        short.append(f"about {gb(disk)} of disk for {str(where)!r} ({gb(free)} free)")
+    big = disk if largest is None else largest
+    if disk and where is not None and big > _file_limit():
+        short.append(f"a file of about {_size(big)} for {str(where)!r} (the file size limit "
+                     f"of this process is {_size(_file_limit())}, ulimit -f)")
     if short:
         raise InputError(f"{option} {value}: the run needs {' and '.join(short)}; "
                          f"use fewer {option}")
@@ -498,11 +505,13 @@ def analyze(model: str = MODEL_ARG,
             tolerances = {**read_tolerances(m, tolerances_file), **(tolerances or {})}
         per_pose = 6 * m.n_errors * 8
         _check_size("--samples", samples, memory=ANALYZE_MEMORY_FACTOR * per_pose * samples,
-                    disk=ANALYZE_DISK_FACTOR * per_pose * samples, where=out)
+                    disk=ANALYZE_DISK_FACTOR * per_pose * samples, where=out,
+                    largest=per_pose * samples)
         _check_size("--validate-poses", validate_poses,
                     memory=ANALYZE_MEMORY_FACTOR * per_pose * samples
                     + VALIDATE_MEMORY_FACTOR * per_pose * validate_poses)
-        with outputs.output_dir(out, force=force) as tmp, \
+        with outputs.output_dir(out, force=force, command="analyze",
+                                inputs=[model, tolerances_file]) as tmp, \
                 execution.get_client(scheduler) as client, _progress() as prog:
             task = prog.add_task("starting", total=100)
 
@@ -579,11 +588,21 @@ def emjm_cmd(model: str = MODEL_ARG,
                     memory=2 * N * k * 8 + EMJM_BLOCK_FACTOR * blk * 6 * n * 8,
                     disk=N * (6 * n * item + k * 8 + 8), where=out)
         singular = 0
-        with outputs.output_file(out, force=force, suffix=".nc",
-                                 recognise=_is_pkmerror_nc) as tmp:
+        # the file: J, X, cond (``data``, reserved: the file is at least that large), and
+        # a margin for HDF5's metadata and the name strings (checked)
+        data = N * (6 * n * item + k * 8 + 8)
+        need = data * 1.06 + 64 * (n + k + 6) + 262144
+        outputs.check_space(out, need, largest=need)
+        with outputs.output_file(out, force=force, suffix=".nc", recognise=_is_pkmerror_nc,
+                                 command="emjm", inputs=[model]) as tmp:
             X = workspace.sample(m, samples, sampler, seed)
-            with h5netcdf.File(tmp, "w") as f, _progress() as prog, \
+            # HDF5 does not survive a failing write (tracebacks, then a segmentation
+            # fault): the space is reserved before it writes anything (checked before it
+            # opens the file, reserved again once it has truncated it)
+            outputs.reserve(tmp, data, shown=out)
+            with outputs.hdf5_guard(tmp), h5netcdf.File(tmp, "w") as f, _progress() as prog, \
                     execution.get_client(scheduler, workers if workers > 1 else None) as client:
+                outputs.reserve(tmp, data, shown=out)
                 f.dimensions = {"pose": N, "component": 6, "error": n, "task": k}
                 strs = h5py.string_dtype()
                 for name, dim, vals in (

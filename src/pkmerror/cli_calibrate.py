@@ -124,7 +124,8 @@ def calibrate(model: str, measurements: Path,
             val = _validation(m, cal, data, args, val_data, cv)
         command = "pkmerror calibrate " + " ".join(sys.argv[2:]) \
             if sys.argv[1:2] == ["calibrate"] else f"pkmerror calibrate {model} {measurements}"
-        with output_dir(out, force=force) as tmp:
+        with output_dir(out, force=force, command="calibrate",
+                        inputs=[model, measurements, datum, validate]) as tmp:
             _write_calibration(cal, data, tmp, command, val)
     except PkmError as exc:
         fail(exc)
@@ -319,7 +320,8 @@ def plan(model: str,
         ds = C.plan_measurements(m, n, candidates=candidates, criterion=criterion, points=pts,
                                  frame=frame, seed=seed)
         text = _plan_text(m, ds)
-        with output_file(out, force=force, suffix=".csv", recognise=_ours) as tmp:
+        with output_file(out, force=force, suffix=".csv", recognise=_ours,
+                         command="plan", inputs=[model]) as tmp:
             Path(tmp).write_text(text)
     except PkmError as exc:
         fail(exc)
@@ -453,7 +455,9 @@ def simulate_measurements(model: str,
             meas = C.simulate_measurements(m, q, g, points=pts, registration=Treg, sigma=sig,
                                            seed=seed)
             text = C.format_measurements(m, q, meas, comment=comment)
-        with output_file(out, force=force, suffix=".csv", recognise=_ours) as tmp:
+        with output_file(out, force=force, suffix=".csv", recognise=_ours,
+                         command="simulate-measurements",
+                         inputs=[model, errors, poses]) as tmp:
             Path(tmp).write_text(text)
     except PkmError as exc:
         fail(exc)

@@ -4,6 +4,7 @@ plain consoles, the one-line user error, the progress bar, width-independent tab
 """
 from __future__ import annotations
 
+import os
 import sys
 from typing import List
 
@@ -28,6 +29,10 @@ def fail(exc: Exception) -> None:
     msg = " ".join(str(exc).split())
     sys.stderr.write(f"error: {msg}\n")
     sys.stderr.flush()
+    from .outputs import hdf5_broken
+    if hdf5_broken():                      # HDF5 failed on a full disk: it would crash at
+        sys.stdout.flush()                 # exit (segmentation fault), so end here
+        os._exit(2)
     raise typer.Exit(code=2)
 
 

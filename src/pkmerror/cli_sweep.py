@@ -8,7 +8,6 @@ two parameters, a line for one, a strip over the design index for more) and
 """
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 from typing import List, Optional
 
@@ -225,7 +224,7 @@ def sweep_cmd(model: str,
                 raise InputError(f"{name} must be >= {low}, got {value}")
         params = _params(m, param)
         tolerances, source = _sweep_tolerances(m, tolerance, tolerances_file)
-        outputs.check_output_dir(out, force)
+        outputs.check_output_dir(out, force, command="sweep", inputs=[model, tolerances_file])
         n_designs = int(np.prod([len(v) for v in params.values()]))
         say = _Estimate(f"designs of {m.name}", n_designs)
         say.start()
@@ -242,13 +241,10 @@ def sweep_cmd(model: str,
                              client=client, progress=on_design)
         ds.attrs["tolerances_source"] = source
         rows = _rows(ds)
-        with outputs.output_dir(out, force=force) as tmp:
-            with open(tmp / "designs.csv", "w", newline="") as fh:
-                w = csv.DictWriter(fh, fieldnames=list(rows[0]))
-                w.writeheader()
-                w.writerows(rows)
+        with outputs.output_dir(out, force=force, command="sweep", inputs=[model]) as tmp:
+            outputs.write_csv(tmp / "designs.csv", rows)
             ds.attrs["command"] = command
-            ds.to_netcdf(tmp / "sweep.nc", engine="h5netcdf")
+            outputs.write_netcdf(ds, tmp / "sweep.nc")
             _figure(ds, tmp / "worst_dp.png")
             (tmp / "summary.md").write_text(_summary(ds, rows, command))
     except PkmError as exc:

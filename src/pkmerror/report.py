@@ -6,7 +6,6 @@ the end, so an interrupted or failed run leaves nothing half-written.
 from __future__ import annotations
 
 import base64
-import csv
 import html
 import time
 from pathlib import Path
@@ -230,13 +229,8 @@ def figure_mechanism(m, asm, path, exaggerate: float = 200.0):
 
 # --------------------------------------------------------------------------- tables
 def _write_csv(path, rows):
-    if not rows:
-        return
-    keys = list(rows[0])
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=keys)
-        w.writeheader()
-        w.writerows(rows)
+    from .outputs import write_csv
+    write_csv(path, rows)     # formula-like text cells prefixed (CSV injection)
 
 
 def _zero(x: float, scale: float = 1.0) -> float:
@@ -587,7 +581,7 @@ def write_report(study, out, command: str = "", progress=None, tmp: Path | None 
         _write_files(study, Path(tmp), command, progress or (lambda msg: None))
         return out
     from .outputs import output_dir
-    with output_dir(out) as t:
+    with output_dir(out, command="analyze") as t:
         _write_files(study, t, command, progress or (lambda msg: None))
     return out
 
@@ -649,11 +643,12 @@ def _write_files(study, tmp: Path, command: str, say) -> None:
                 "task": list(m.task_names)},
         attrs={"model": m.name, "description": "error mapping Jacobian over the sample; "
                "units mm/mm, mm/rad, rad/mm, rad/rad", "command": command})
-    J.to_netcdf(dat / "emjm.nc", engine="h5netcdf")
-    study.seed.to_netcdf(dat / "sensitivity_seed.nc", engine="h5netcdf")
-    study.variance.to_netcdf(dat / "sensitivity_variance.nc", engine="h5netcdf")
+    from .outputs import write_netcdf
+    write_netcdf(J, dat / "emjm.nc")
+    write_netcdf(study.seed, dat / "sensitivity_seed.nc")
+    write_netcdf(study.variance, dat / "sensitivity_variance.nc")
     for cls in ("seed", "variance"):
-        study.accuracy[cls].to_netcdf(dat / f"accuracy_{cls}.nc", engine="h5netcdf")
+        write_netcdf(study.accuracy[cls], dat / f"accuracy_{cls}.nc")
     study.assembly[("variance", "vital")].export(dat / "assembly_vital.glb")
     study.assembly[("variance", "trivial")].export(dat / "assembly_trivial.glb")
     say("report.html")
