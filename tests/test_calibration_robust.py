@@ -277,8 +277,8 @@ def test_load_without_a_model_never_imports_a_hook(tmp_path, pkmt5):
 def test_nominal_cache_is_keyed_by_the_geometry(pkmt5, tmp_path, fivebar_path):
     q = _commands(pkmt5, 4, 1)
     C._NOMINAL_CACHE.clear()
-    C._nominal_fk(pkmt5, q)
-    C._nominal_fk(pe.load_model("pkmt5"), q)                 # another object, same machine
+    C.nominal_fk(pkmt5, q)
+    C.nominal_fk(pe.load_model("pkmt5"), q)                 # another object, same machine
     assert len(C._NOMINAL_CACHE) == 1
     assert next(iter(C._NOMINAL_CACHE))[1] == pkmt5.fingerprint
 

@@ -19,7 +19,7 @@ kinematics.HOME_FAILURE[:] = [sanity.home_failure]   # why a home does not close
 # import of pkmerror.sensitivity (e.g. by the accuracy module) sets the package attribute
 from .sensitivity import sensitivity
 
-__version__ = "0.1.0"
+from .version import __version__  # noqa: E402
 
 __all__ = ["Model", "load_model", "loads_model", "inverse_kinematics", "forward_kinematics",
            "pose_error", "solve_ik", "solve_fk", "task_pose", "emjm", "emjm_full",

@@ -64,7 +64,7 @@ _FD_STEP = {"length": 1e-3, "angle": 1e-5}       # mm, rad (central differences)
 
 
 # --------------------------------------------------------------------------- helpers
-def _prior_std(m, prior, names, check: bool = True) -> np.ndarray:
+def prior_stds(m, prior, names, check: bool = True) -> np.ndarray:
     """Prior std of each error in ``names`` (model units)."""
     idx = [m.error_names.index(n) for n in names]
     # every Model has its tolerances (the file's, else model.DEFAULT_TOLERANCES)
@@ -137,7 +137,7 @@ def task_coordinates(m, T, iters: int = 30) -> np.ndarray:
     return X
 
 
-def _kabsch(A, B):
+def kabsch(A, B):
     """Rigid T (4x4) minimising sum |T a - b|^2 over point sets A, B (n, 3)."""
     ca, cb = A.mean(0), B.mean(0)
     H = (A - ca).T @ (B - cb)
@@ -295,7 +295,7 @@ def _cached(key, make, m):
     return _NOMINAL_CACHE[key]
 
 
-def _nominal_fk(m, q):
+def nominal_fk(m, q):
     return _cached(_cache_key(m, q, "fk"), lambda: kin.solve_fk(m, q), m)
 
 
@@ -318,14 +318,14 @@ def _initial_registration(pb, T0):
     if pb.frame == "base":
         return np.eye(4)
     if pb.points is None:
-        Treg = _kabsch(T0[:, :3, 3], pb.measured[:, :3, 3])
+        Treg = kabsch(T0[:, :3, 3], pb.measured[:, :3, 3])
         # average rotation offset refines the orientation (positions may be near-collinear)
         dR = screw.log_so3(pb.measured[:, :3, :3] @ np.swapaxes(Treg[:3, :3] @ T0[:, :3, :3],
                                                                   -1, -2)).mean(0)
         Treg[:3, :3] = screw.exp_so3(dR) @ Treg[:3, :3]
         return Treg
     P0 = _predict(pb, T0, np.eye(4), np.zeros_like(pb.points))
-    return _kabsch(P0.reshape(-1, 3), pb.measured.reshape(-1, 3))
+    return kabsch(P0.reshape(-1, 3), pb.measured.reshape(-1, 3))
 
 
 def _apply(theta_reg, Treg):
@@ -337,7 +337,7 @@ def _apply(theta_reg, Treg):
     return out
 
 
-def _datum_rows(pb, Treg):
+def datum_rows(pb, Treg):
     """Whitened datum residual (3j,) and Jacobian (3j, n_par), unscaled columns: the
     fiducials measured_j ~ T_reg base_j (only the registration enters)."""
     if pb.datum is None:
@@ -374,7 +374,7 @@ def _robust_cost(d, c):
 def _state0(pb):
     """The starting point: nominal FK (cached), initial registration, zero offsets."""
     m = pb.m
-    nominal = _nominal_fk(m, pb.q)
+    nominal = nominal_fk(m, pb.q)
     fk0 = kin.solve_fk(m, pb.q, pb.g_fixed, start=_start(nominal.T_ee, nominal.q,
                                                           len(m.task_names))) \
         if np.any(pb.g_fixed) else nominal
@@ -390,7 +390,7 @@ def _evaluate(pb, st, c):
     w = pb.whiten()
     pred = _predict(pb, st["fk"].T_ee, st["Treg"], st["d"])
     r = _residual(pb, pb.measured, pred) * w
-    rd, _ = _datum_rows(pb, st["Treg"])
+    rd, _ = datum_rows(pb, st["Treg"])
     data = _robust_cost(np.linalg.norm(r, axis=1), c)
     cost = data + float(np.sum(rd ** 2) + np.sum(st["u"] ** 2) + np.sum(st["up"] ** 2))
     return cost, r, pred
@@ -406,7 +406,7 @@ def _system(pb, st, r, pred, Jnom, c):
     sw = np.sqrt(_row_weights(np.linalg.norm(r, axis=1), c))
     A = (J * sw[:, None, None]).reshape(-1, pb.n_par)
     b = (r * sw[:, None]).reshape(-1)
-    rd, Jd = _datum_rows(pb, st["Treg"])
+    rd, Jd = datum_rows(pb, st["Treg"])
     return np.concatenate([A, Jd]) * S, np.concatenate([b, rd])
 
 
@@ -493,7 +493,7 @@ def _posterior(pb, st, it, r_before, c):
     cov = Cu * S[:, None] * S[None, :]
     Jn = it["Jnom"] if it["Jnom"] is not None else _nominal_pose_jacobian(pb, st["nominal"])
     J1 = _jac_rows(pb, Jn, st["fk"].T_ee, st["Treg"], st["d"], it["pred"]) * w[None, :, None]
-    _, Jd = _datum_rows(pb, st["Treg"])
+    _, Jd = datum_rows(pb, st["Treg"])
     An = np.concatenate([J1.reshape(-1, pb.n_par), Jd]) * S
     return dict(g_s=st["g_s"], Treg=st["Treg"], d=st["d"], fk=st["fk"], r_before=r_before,
                 r_after=it["r"] / w, cov=cov, A=A, A_nom=An, scale=S,
@@ -762,7 +762,7 @@ def _from_dataset(ds, model):
 
 
 # --------------------------------------------------------------------------- calibrate
-def _check_inputs(m, q, measured, points):
+def check_inputs(m, q, measured, points):
     q = np.asarray(q, dtype=float)
     if q.ndim != 2 or q.shape[1] != m.n_actuators:
         raise InputError(f"q must have shape (N, {m.n_actuators}) ({', '.join(m.actuator_names)})"
@@ -865,12 +865,12 @@ def calibrate(m, q, measured, *, points=None, frame: str = "base", sigma=DEFAULT
     """
     from . import calibration_checks as K
     sp, sr = _check_options(frame, jacobian, loss, identify_points, points, sigma, max_iter)
-    q, meas, points = _check_inputs(m, q, measured, points)
+    q, meas, points = check_inputs(m, q, measured, points)
     dat, dsig = _check_datum(datum, frame, datum_sigma, sp)
     names = _identified_names(m, prior, errors)
     sel = np.array([m.error_names.index(n) for n in names], dtype=int)
     pb = _Problem(m, q, meas, points, frame, (sp, sr), names, sel, np.zeros(m.n_errors),
-                  _prior_std(m, prior, names), identify_points, float(point_sigma), jacobian,
+                  prior_stds(m, prior, names), identify_points, float(point_sigma), jacobian,
                   loss, float(huber_c), dat, dsig)
     kwargs = dict(points=points, frame=frame, sigma=(sp, sr), prior=prior, errors=errors,
                   identify_points=identify_points, max_iter=max_iter,
@@ -892,7 +892,7 @@ def _identified_names(m, prior, errors):
     if errors is None:
         # every named error, except those whose prior std is exactly 0: held at 0 (the
         # convention of the tolerances elsewhere in pkmerror)
-        full = _prior_std(m, prior, m.error_names, check=False)
+        full = prior_stds(m, prior, m.error_names, check=False)
         names = tuple(n for n, sd in zip(m.error_names, full) if sd != 0)
     else:
         names = tuple(errors)
@@ -983,7 +983,7 @@ def simulate_measurements(m, q, errors=None, *, points=None, registration=None,
 CRITERIA = ("D", "E", "O1")
 
 
-def _candidate_blocks(m, X, points, frame, sigma, prior):
+def candidate_blocks(m, X, points, frame, sigma, prior):
     """Whitened, prior-scaled identification rows (N, rows, p) at nominal poses X."""
     ik = kin.solve_ik(m, X)
     J = errormodel.emjm(m, X, ik=ik, on_singular="flag")
@@ -991,7 +991,7 @@ def _candidate_blocks(m, X, points, frame, sigma, prior):
     names = tuple(m.error_names)
     pb = _Problem(m, ik.actuators, None, None if points is None else
                   np.asarray(points, float).reshape(-1, 3), frame, sigma, names,
-                  np.arange(m.n_errors), np.zeros(m.n_errors), _prior_std(m, prior, names),
+                  np.arange(m.n_errors), np.zeros(m.n_errors), prior_stds(m, prior, names),
                   False, 0.5, "nominal")
     T = ik.T_ee
     pred = _predict(pb, T, np.eye(4), np.zeros((0 if pb.points is None else len(pb.points), 3)))
@@ -1041,7 +1041,7 @@ def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D"
     if candidates < n:
         raise InputError(f"candidates ({candidates}) must be >= n ({n})")
     Xc = workspace.sample(m, candidates, "sobol", seed)
-    A, ok, priored, ik = _candidate_blocks(m, Xc, points, frame, sigma, prior)
+    A, ok, priored, ik = candidate_blocks(m, Xc, points, frame, sigma, prior)
     A, Xc, qc = A[ok], Xc[ok], ik.actuators[ok]
     if len(Xc) < n:
         raise InputError(f"only {len(Xc)} non-singular candidates for n = {n}")
@@ -1221,7 +1221,7 @@ def parse_units(text, source: str = "--units"):
     return parts[0], parts[1]
 
 
-def _split_units(header, where):
+def split_units(header, where):
     """Header cells "name [unit]" -> (names, units or None per column)."""
     import re
     names, units = [], []
@@ -1314,7 +1314,7 @@ def parse_measurements(m, text: str, source: str = "measurements", check_range=T
     rows = list(csv.reader([ln for _, ln in lines]))
     lineno = [i for i, _ in lines]
     where = f"{source}: header (row {lineno[0]})"
-    header, cell_units = _split_units([c.strip() for c in rows[0]], where)
+    header, cell_units = split_units([c.strip() for c in rows[0]], where)
     kind, k, ai, mi, mnames = _columns_kind(m, header, source, lineno[0])
     scale = np.array([_column_scale(m, c, u, default, where)
                       for c, u in zip(header, cell_units)])
@@ -1369,7 +1369,7 @@ def identifiable_count(m, points=None, frame: str = "base", n: int = 64) -> int:
     frame: the number of parameters such measurements can determine at all."""
     from . import workspace
     X = workspace.sample(m, n, "sobol", 0)
-    A, ok, _, _ = _candidate_blocks(m, X, points, frame, DEFAULT_SIGMA, None)
+    A, ok, _, _ = candidate_blocks(m, X, points, frame, DEFAULT_SIGMA, None)
     A = A[ok].reshape(-1, A.shape[-1])
     s = np.linalg.svd(A, compute_uv=False)
     return int(np.sum(s > RANK_RTOL * s[0]))

@@ -85,7 +85,7 @@ def unit_verdict(pb) -> str:
     from . import screw
     if len(pb.q) < 3:
         return ""
-    T = C._nominal_fk(pb.m, pb.q).T_ee
+    T = C.nominal_fk(pb.m, pb.q).T_ee
     a, b = _pairs(len(pb.q))
     if pb.points is None:
         Pn, Pm = T[:, None, :3, 3], pb.measured[:, None, :3, 3]
@@ -126,7 +126,7 @@ def unit_verdict(pb) -> str:
 
 def _nominal_positions(pb):
     from . import calibration as C
-    T = C._nominal_fk(pb.m, pb.q).T_ee
+    T = C.nominal_fk(pb.m, pb.q).T_ee
     if pb.points is None:
         return T[:, None, :3, 3], pb.measured[:, None, :3, 3]
     return np.einsum("nij,kj->nki", T[:, :3, :3], pb.points) + T[:, None, :3, 3], pb.measured
@@ -136,12 +136,12 @@ def frame_verdict(pb, kwargs) -> str:
     """With frame="base", before the fit: "" unless the measurements sit far from the
     nominal machine but close to a rigid motion of it (Kabsch), and a fit with
     frame="unknown" explains them; then the line that says so."""
-    from .calibration import _kabsch
+    from .calibration import kabsch
     if pb.frame != "base" or pb.datum is not None:
         return ""
     Pn, Pm = (a.reshape(-1, 3) for a in _nominal_positions(pb))
     r0 = float(np.sqrt(np.mean(np.sum((Pm - Pn) ** 2, 1))))
-    T = _kabsch(Pn, Pm)
+    T = kabsch(Pn, Pm)
     r1 = float(np.sqrt(np.mean(np.sum((Pm - Pn @ T[:3, :3].T - T[:3, 3]) ** 2, 1))))
     if not (r0 > 20.0 and r0 > 10 * r1):            # mm: errors move a machine by a few mm
         return ""
@@ -163,8 +163,8 @@ def _statistics(pb, sol, cal, z):
     rd_n = 0 if pb.datum is None else 3 * len(pb.datum[0])
     chi2 = float(np.sum(rw[inl] ** 2))
     if pb.datum is not None:
-        from .calibration import _datum_rows
-        chi2 += float(np.sum(_datum_rows(pb, sol["Treg"])[0] ** 2))
+        from .calibration import datum_rows
+        chi2 += float(np.sum(datum_rows(pb, sol["Treg"])[0] ** 2))
     A, P = sol["A"], pb.priored().astype(float)
     AtA = A.T @ A
     used = float(np.trace(np.linalg.solve(AtA + np.diag(P), AtA)))   # parameters the data fix
@@ -291,9 +291,9 @@ def _prior_conflict(pb, cal, st, kwargs, passed: bool = False) -> str:
     """Refit with 10x wider tolerances: the prior conflicts with the data when that fit
     explains them (a failed fit) or moves a data-determined error beyond PRIOR_Z prior std
     and by more than 3 of its std (a passing fit: a warning)."""
-    from .calibration import _prior_std
+    from .calibration import prior_stds
     m = pb.m
-    wide = _prior_std(m, kwargs["prior"], m.error_names, check=False) * 10
+    wide = prior_stds(m, kwargs["prior"], m.error_names, check=False) * 10
     alt = _refit(pb, kwargs, prior=wide, errors=list(pb.names))
     if _failures(alt.fit) or (not passed and alt.fit["chi2_dof"] > 0.5 * st["chi2_dof"]):
         return ""
@@ -402,7 +402,7 @@ def _warnings(pb, sol, cal) -> list:
     rank = int(np.sum(s > C.RANK_RTOL * s[0])) if s.size and s[0] > 0 else 0
     from . import workspace
     X = workspace.sample(pb.m, 64, "sobol", 0)        # the rank W offers (identifiable_count)
-    A, ok, _, _ = C._candidate_blocks(pb.m, X, pb.points, pb.frame, pb.sigma, None)
+    A, ok, _, _ = C.candidate_blocks(pb.m, X, pb.points, pb.frame, pb.sigma, None)
     cols = list(pb.sel) + list(range(pb.m.n_errors, pb.m.n_errors + pb.n_reg))
     sw = np.linalg.svd(A[ok][..., cols].reshape(-1, len(cols)), compute_uv=False)
     reach = int(np.sum(sw > C.RANK_RTOL * sw[0]))

@@ -22,7 +22,7 @@ DATUM_COLUMNS = ("base.x", "base.y", "base.z", "x", "y", "z")
 def parse_datum(text: str, source: str = "datum", units=None):
     """(base (j, 3), measured (j, 3)) mm, and the names of the fiducials, from a datum
     file's text; InputError naming the row and the column of any defect."""
-    from .calibration import LENGTH_UNITS, _split_units, parse_cell, parse_units
+    from .calibration import LENGTH_UNITS, split_units, parse_cell, parse_units
     length = parse_units(units, "--units")[0]
     text = text.lstrip("\ufeff")
     lines = [(i + 1, ln) for i, ln in enumerate(text.splitlines())
@@ -31,7 +31,7 @@ def parse_datum(text: str, source: str = "datum", units=None):
         raise InputError(f"{source}: expected a header and one row per fiducial")
     rows = list(csv.reader([ln for _, ln in lines]))
     where = f"{source}: header (row {lines[0][0]})"
-    header, cell_units = _split_units([c.strip() for c in rows[0]], where)
+    header, cell_units = split_units([c.strip() for c in rows[0]], where)
     for c in DATUM_COLUMNS:
         if c not in header:
             raise InputError(f"{where}: missing column {c!r} (a datum file's columns are "

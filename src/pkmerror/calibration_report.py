@@ -284,7 +284,7 @@ def _ident_html(cal):
 
 
 def _validation_html(val, tmp):
-    from .report import _img
+    from .report import img_tag
     if val is None:
         return ("<p>No validation: give --validate FILE.csv (poses not used in the fit) "
                 "or --cv K.</p>")
@@ -303,11 +303,11 @@ def _validation_html(val, tmp):
                 f"{val['ap_after_max']:.4g} mm. Repeatability RP: "
                 f"{'no pose is repeated' if np.isnan(rp) else f'{rp:.4g} mm (largest)'}; per "
                 f"pose in validation.csv.</p>")
-    return out + _img(tmp / "validation.png")
+    return out + img_tag(tmp / "validation.png")
 
 
 def _page(cal, data, tmp, command, val, nb, na, figs, corr):
-    from .report import _img
+    from .report import img_tag
     m, idn = cal.model, cal.identifiability
     warn = "".join(f"<li>{html.escape(w)}</li>" for w in cal.warnings)
     return f"""<!doctype html><html><head><meta charset="utf-8">
@@ -325,11 +325,11 @@ def _page(cal, data, tmp, command, val, nb, na, figs, corr):
 <p>Registration (instrument &lt;- base, mm):</p>
 <pre>{html.escape(np.array2string(cal.registration, precision=6, suppress_small=True))}</pre>
 <h2>Residuals</h2>{_outliers_html(cal, data)}
-{''.join(_img(tmp / f) for f in figs)}
+{''.join(img_tag(tmp / f) for f in figs)}
 <h2>Validation</h2>{_validation_html(val, tmp)}
 <h2>Identified errors and identifiability</h2>{_ident_html(cal)}
 <h2>Correlation of the identified combinations</h2>
-{_img(tmp / "combination_correlation.png") if corr else '<p>none</p>'}
+{img_tag(tmp / "combination_correlation.png") if corr else '<p>none</p>'}
 <p>Files: calibration.nc (everything, netCDF), calibration.toml (errors, mm and deg; use
 with <code>pkmerror ik {html.escape(m.name)} --pose ... --calibration DIR</code>),
 errors.csv, identifiability.csv, residuals.csv, fit.json

@@ -64,9 +64,9 @@ def validate(cal, q, measured) -> dict:
     command: row, repeats, ap_before, ap_after, rp, mm), repeatability (largest RP, mm,
     or nan when nothing is repeated), errors_before / errors_after (N, k) per row and
     target, rotation_rms_before / _after (rad, full poses))."""
-    from .calibration import Calibration, _check_inputs
+    from .calibration import Calibration, check_inputs
     m = cal.model
-    q, meas, _ = _check_inputs(m, q, measured, cal.points)
+    q, meas, _ = check_inputs(m, q, measured, cal.points)
     nominal = Calibration(m, dict.fromkeys(m.error_names, 0.0), cal.registration,
                           cal.points, cal.covariance, cal.identifiability, cal.residuals)
     Tb, Ta = nominal.predict(q), cal.predict(q)
@@ -81,9 +81,9 @@ def validate(cal, q, measured) -> dict:
                ap_before_max=float(max(p["ap_before"] for p in poses)),
                errors_before=eb, errors_after=ea)
     if cal.points is None:
-        from .calibration import _pose_diff
-        rb = np.linalg.norm(_pose_diff(meas, Tb)[:, 3:], axis=1)
-        ra = np.linalg.norm(_pose_diff(meas, Ta)[:, 3:], axis=1)
+        from .screw import pose_difference
+        rb = np.linalg.norm(pose_difference(meas, Tb)[:, 3:], axis=1)
+        ra = np.linalg.norm(pose_difference(meas, Ta)[:, 3:], axis=1)
         out["rotation_rms_before"] = float(np.sqrt(np.mean(rb ** 2)))
         out["rotation_rms_after"] = float(np.sqrt(np.mean(ra ** 2)))
     return out

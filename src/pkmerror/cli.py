@@ -34,7 +34,8 @@ except ImportError:                # pragma: no cover - older typer uses click i
 
 from . import __version__, errormodel, execution, kinematics, validation
 # the helpers every command module shares, public in cli_common (local names kept here)
-from .cli_common import (console, fail as _fail, parse_tolerances as _tolerances,
+from .cli_common import (console, fail as _fail, load_model_arg as _load,
+                         parse_tolerances as _tolerances,
                          print_table as _print_table, progress as _progress)
 from .errors import InputError, PkmError, PkmWarning
 from .model import load_model
@@ -154,27 +155,6 @@ def _at_least(option: str, value, low) -> None:
         raise InputError(f"{option} must be >= {low}, got {value}")
 
 
-def _load(model: str):
-    """load_model with the CLI's messages: a folder or unreadable file named, no traceback."""
-    from .model import MACHINES
-    p = Path(model)
-    if p.is_dir():
-        builtin = MACHINES / f"{model}.toml"
-        if p.suffix or not builtin.is_file():
-            raise InputError(f"MODEL {model!r} is a folder; give a model file (.toml) or a "
-                             f"built-in name")
-        # a folder named like a built-in (e.g. the report of 'analyze pkmt5 --out pkmt5')
-        # does not hide the built-in model
-        model = str(builtin)
-    try:
-        return load_model(model)
-    except OSError as exc:
-        raise InputError(f"MODEL {model!r}: cannot read the model file: "
-                         f"{exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise InputError(f"MODEL {model!r} is not a text (TOML) model file") from None
-
-
 GB = 1e9
 
 
@@ -211,19 +191,19 @@ def _check_size(option: str, value, memory: float = 0.0, disk: float = 0.0,
     """Refuse a run whose estimated memory or output size (bytes) exceeds what is free, or
     whose largest file (``largest``, default ``disk``) exceeds the file size limit of the
     process (ulimit -f), before anything is allocated or written."""
-    from .outputs import _file_limit, _size
+    from .outputs import file_limit, size_text
     short = []
     mem = _available_memory() if memory else None
     if mem is not None and memory > mem:
         short.append(f"about {memory / GB:.1f} GB of memory ({mem / GB:.1f} GB available)")
     free = _available_disk(where) if disk and where is not None else None
     if free is not None and disk > free:
-        gb = lambda b: f"{b / GB:.1f} GB" if b >= 0.1 * GB else _size(b)
+        gb = lambda b: f"{b / GB:.1f} GB" if b >= 0.1 * GB else size_text(b)
         short.append(f"about {gb(disk)} of disk for {str(where)!r} ({gb(free)} free)")
     big = disk if largest is None else largest
-    if disk and where is not None and big > _file_limit():
-        short.append(f"a file of about {_size(big)} for {str(where)!r} (the file size limit "
-                     f"of this process is {_size(_file_limit())}, ulimit -f)")
+    if disk and where is not None and big > file_limit():
+        short.append(f"a file of about {size_text(big)} for {str(where)!r} (the file size limit "
+                     f"of this process is {size_text(file_limit())}, ulimit -f)")
     if short:
         raise InputError(f"{option} {value}: the run needs {' and '.join(short)}; "
                          f"use fewer {option}")

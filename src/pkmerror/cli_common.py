@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import sys
+from pathlib import Path
 from typing import List
 
 import numpy as np
@@ -14,10 +15,10 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
-from .errors import PkmError
+from .errors import InputError, PkmError
 
 __all__ = ["console", "err_console", "fail", "isatty", "progress", "print_table",
-           "parse_tolerances"]
+           "parse_tolerances", "load_model_arg"]
 
 # no markup, no emoji codes, no highlighting: user text (paths, names) prints as it is
 console = Console(soft_wrap=True, markup=False, emoji=False, highlight=False)
@@ -92,3 +93,25 @@ def parse_tolerances(m, items: List[str]):
         tol[name.strip()] = np.radians(v) if m.error_kinds[i] == "angle" else v
     resolve_tolerances(m.error_names, m.error_kinds, tol)   # negative or non-finite: refused
     return tol
+
+
+def load_model_arg(model: str):
+    """load_model with the CLI's messages: a folder or unreadable file named, no traceback."""
+    from .model import MACHINES
+    p = Path(model)
+    if p.is_dir():
+        builtin = MACHINES / f"{model}.toml"
+        if p.suffix or not builtin.is_file():
+            raise InputError(f"MODEL {model!r} is a folder; give a model file (.toml) or a "
+                             f"built-in name")
+        # a folder named like a built-in (e.g. the report of 'analyze pkmt5 --out pkmt5')
+        # does not hide the built-in model
+        model = str(builtin)
+    from .model import load_model
+    try:
+        return load_model(model)
+    except OSError as exc:
+        raise InputError(f"MODEL {model!r}: cannot read the model file: "
+                         f"{exc.strerror or exc}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"MODEL {model!r} is not a text (TOML) model file") from None

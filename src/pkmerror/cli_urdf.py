@@ -7,7 +7,8 @@ from typing import Optional
 
 import typer
 
-from .cli import MODEL_ARG, _fail, _load, app, console
+from .cli import MODEL_ARG, app
+from .cli_common import console, fail, load_model_arg
 from .errors import InputError, PkmError
 
 
@@ -47,7 +48,7 @@ def import_urdf_cmd(
         with output_file(out, force=force, suffix=".toml", recognise=_is_imported) as tmp:
             tmp.write_text(text)
     except PkmError as exc:
-        _fail(exc)
+        fail(exc)
     flagged = text.count("(no first-order effect")
     dropped = sum(len(line.split(":", 1)[1].split(",")) for line in text.splitlines()
                   if line.strip().startswith("# left out"))
@@ -71,7 +72,7 @@ def export_urdf_cmd(
     """Write a model as URDF + YAML loop file, nominal or with identified errors."""
     from .interop.urdf import export_urdf
     try:
-        m = _load(model)
+        m = load_model_arg(model)
         if calibration is not None and errors is not None:
             raise InputError("give --calibration or --errors, not both")
         g = None
@@ -83,5 +84,5 @@ def export_urdf_cmd(
             g = read_errors_toml(m, errors)
         paths = export_urdf(m, out, errors=g, force=force)
     except PkmError as exc:
-        _fail(exc)
+        fail(exc)
     _say(f"wrote {paths[0]} and {paths[1]} ({'nominal' if g is None else 'errors folded in'})")

@@ -363,6 +363,12 @@ def _home(m: Model):
     return T, q, F
 
 
+def home_solution(m: Model):
+    """The home assembly (cached): T_ee (1, 4, 4), joint values q (1, n_joints) (mm, rad)
+    and free task coordinates (1, n_free)."""
+    return _home(m)
+
+
 def home_configuration(m: Model) -> np.ndarray:
     """The home pose's joint values and free coordinates (n_joints + n_free,)."""
     return np.concatenate([_home(m)[1][0], _home(m)[2][0]])

@@ -166,14 +166,14 @@ def clean_stale(parent) -> list[str]:
 _FULL = (errno.ENOSPC, errno.EFBIG, getattr(errno, "EDQUOT", errno.ENOSPC))
 
 
-def _size(n: float) -> str:
+def size_text(n: float) -> str:
     for unit, f in (("GB", 1e9), ("MB", 1e6), ("kB", 1e3)):
         if n >= f:
             return f"{n / f:.1f} {unit} ({int(n)} bytes)"
     return f"{int(n)} bytes"
 
 
-def _file_limit() -> float:
+def file_limit() -> float:
     """The largest file this process may write (RLIMIT_FSIZE, ``ulimit -f``), bytes."""
     try:
         import resource
@@ -195,13 +195,13 @@ def check_space(where, total: float, largest: float | None = None, option: str =
     except OSError:
         free = None
     if free is not None and total > free:
-        raise InputError(f"{option} {str(where)!r}: the run needs about {_size(total)} of "
-                         f"disk, {_size(free)} free")
-    limit = _file_limit()
+        raise InputError(f"{option} {str(where)!r}: the run needs about {size_text(total)} of "
+                         f"disk, {size_text(free)} free")
+    limit = file_limit()
     big = total if largest is None else largest
     if big > limit:
-        raise InputError(f"{option} {str(where)!r}: a file of about {_size(big)} exceeds "
-                         f"the file size limit of this process ({_size(limit)}, ulimit -f)")
+        raise InputError(f"{option} {str(where)!r}: a file of about {size_text(big)} exceeds "
+                         f"the file size limit of this process ({size_text(limit)}, ulimit -f)")
 
 
 def _disk_full(exc: BaseException) -> bool:
@@ -230,13 +230,13 @@ def _full_error(option: str, out: Path, tmp: Path, exc: OSError) -> InputError:
         # the write did not say which file: the one that reached the limit
         with contextlib.suppress(OSError, StopIteration):
             name = out / next(p.relative_to(tmp) for p in sorted(tmp.rglob("*"))
-                              if p.is_file() and p.stat().st_size >= _file_limit())
+                              if p.is_file() and p.stat().st_size >= file_limit())
     if efbig:
-        why = (f"a file {'of about ' + _size(need) + ' ' if need else ''}exceeds the file "
-               f"size limit of this process ({_size(_file_limit())}, ulimit -f)")
+        why = (f"a file {'of about ' + size_text(need) + ' ' if need else ''}exceeds the file "
+               f"size limit of this process ({size_text(file_limit())}, ulimit -f)")
     else:
-        why = (f"the disk is full ({_size(free)} free); the run needs "
-               f"{'about ' + _size(done + need) if need else 'more than ' + _size(done)}")
+        why = (f"the disk is full ({size_text(free)} free); the run needs "
+               f"{'about ' + size_text(done + need) if need else 'more than ' + size_text(done)}")
     return InputError(f"{option} {str(out)!r}: writing {str(name)!r}: {why}; nothing "
                       f"was written")
 
@@ -265,7 +265,7 @@ def reserve(path, nbytes: float, option: str = "--out", shown=None) -> None:
                 return                     # the file system cannot reserve: go on
             raise
         shown = path if shown is None else shown
-        raise InputError(f"{option} {str(shown)!r}: the file needs about {_size(nbytes)}, "
+        raise InputError(f"{option} {str(shown)!r}: the file needs about {size_text(nbytes)}, "
                          f"more than the disk or the file size limit of this process "
                          f"(ulimit -f) allows; nothing was written") from None
     finally:
@@ -338,7 +338,7 @@ def write_netcdf(ds, path) -> None:
     buf = io.BytesIO()
     ds.to_netcdf(buf, engine="h5netcdf")
     data = buf.getbuffer()
-    if len(data) > _file_limit():
+    if len(data) > file_limit():
         raise _NoRoom(errno.EFBIG, path, len(data))
     try:
         free = shutil.disk_usage(Path(path).parent).free
@@ -652,7 +652,7 @@ def _listing(folder: Path) -> list[str]:
 
 
 def _write_manifest(folder: Path, files: list[str], command: str | None) -> None:
-    from . import __version__
+    from .version import __version__
     data = {"written_by": f"pkmerror {__version__}", "files": files}
     if command:
         data["command"] = command

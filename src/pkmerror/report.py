@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .version import __version__
+
 __all__ = ["write_report", "figure_ssi", "figure_variance", "figure_maps",
            "figure_comparison", "figure_mechanism"]
 
@@ -385,7 +387,7 @@ def _html_table(rows, floatfmt="{:.4g}", max_rows=None):
     return "\n".join(out)
 
 
-def _img(path):
+def img_tag(path):
     data = base64.b64encode(Path(path).read_bytes()).decode()
     return f'<img src="data:image/png;base64,{data}" alt="{Path(path).stem}">'
 
@@ -706,7 +708,7 @@ img{{max-width:100%;border:1px solid #ddd;margin:4px 0}}code{{background:#f4f4f4
 <h1>Accuracy study of <code>{html.escape(m.name)}</code></h1>
 <p>{html.escape(m.title)}</p>
 <p>Made by <code>{html.escape(command)}</code> on {time.strftime('%Y-%m-%d %H:%M:%S')},
-pkmerror {__import__('pkmerror').__version__}. Workspace sample: {o['n_samples']} scrambled
+pkmerror {__version__}. Workspace sample: {o['n_samples']} scrambled
 Sobol poses of W (seed {o['seed']}); classification {html.escape(facts['cls'])};
 tolerances used: {html.escape(facts['tol'])}; Monte Carlo {o['monte_carlo']} draws.
 {m.n_errors} named errors ({m.error_kinds.count('angle')} angle, {m.error_kinds.count('length')}
@@ -740,20 +742,20 @@ classification cut).</p>
 <p>Each error's share of the mean squared pose error, with the tolerances above; invariant to
 sign conventions (dimensionless; rounding-level shares print as 0). Vital:
 {html.escape(vit(var, 'vital'))}.<br>Trivial: {html.escape(vit(var, 'trivial'))}.</p>
-{_img(fig / 'variance_shares.png')}
+{img_tag(fig / 'variance_shares.png')}
 {_html_table(variance_rows(var, getattr(m, 'error_docs', None))[:15])}
 <h2>5. Sensitivity: the seed's indices</h2>
 <p>LSI, GSI, VSI, SSI and ASI per panel (position / orientation error × angle / length
 errors), all dimensionless. Vital: {html.escape(vit(sd, 'vital'))}.<br>Trivial:
 {html.escape(vit(sd, 'trivial'))}.</p>
-{_img(fig / 'fig4_ssi_panels.png')}
+{img_tag(fig / 'fig4_ssi_panels.png')}
 <h2>6. Accuracy design</h2>
 <h3>Monte Carlo (the headline's data)</h3>""")
     for cls in ("variance", "seed"):
         if (fig / f"monte_carlo_{cls}.png").exists():
             parts.append(f"<h4>{cls} classification</h4>"
                          f"{_html_table(mc_rows(study.accuracy[cls]))}"
-                         f"{_img(fig / f'monte_carlo_{cls}.png')}")
+                         f"{img_tag(fig / f'monte_carlo_{cls}.png')}")
     parts.append(f"""<h3>The seed's convention: every error at +tolerance</h3>
 <p>The seed paper's deterministic scenarios: one error vector with every error at +its
 tolerance. Kept for comparison with the paper; a warning appears when this vector cancels
@@ -762,11 +764,11 @@ tolerance. Kept for comparison with the paper; a warning appears when this vecto
         parts.append(f'<p class="warn">{html.escape(w)}</p>')
     parts.append(f"""<h4>Variance classification</h4>{_html_table(deterministic_rows(c, 'variance'))}
 {_html_table(keep(acc_v))}
-{_img(fig / 'fig8_comparison_variance.png')}
-{_img(figs[('variance', 'baseline')])}{_img(figs[('variance', 'trivial')])}
-{_img(figs[('variance', 'vital')])}{_img(fig / 'histograms_variance.png')}
+{img_tag(fig / 'fig8_comparison_variance.png')}
+{img_tag(figs[('variance', 'baseline')])}{img_tag(figs[('variance', 'trivial')])}
+{img_tag(figs[('variance', 'vital')])}{img_tag(fig / 'histograms_variance.png')}
 <h4>Seed classification</h4>{_html_table(deterministic_rows(c, 'seed'))}{_html_table(keep(acc_s))}
-{_img(fig / 'fig8_comparison_seed.png')}{_img(figs[('seed', 'vital')])}""")
+{img_tag(fig / 'fig8_comparison_seed.png')}{img_tag(figs[('seed', 'vital')])}""")
     if study.convention:
         parts.append(f"""<h2>7. The seed index and sign conventions</h2>
 <p>The same machine, two sign conventions: the model file's (mirror limbs' errors as mirror
@@ -782,7 +784,7 @@ prediction J·dg beside it. 3-D scenes: <code>data/assembly_vital.glb</code>,
 <code>data/assembly_trivial.glb</code>.</p>
 {_html_table(assembly_summary(study), "{:.5g}")}
 {_html_table([r for r in assembly_rows(study) if r.get('point') != 'pose error'], "{:.4f}")}
-{_img(fig / 'mechanism.png')}
+{img_tag(fig / 'mechanism.png')}
 <h2>9. Definitions</h2>
 {_glossary_html()}
 <p>The pkmerror documentation (docs/method.md, docs/glossary.md, docs/report.md) has the

@@ -959,7 +959,7 @@ def _check_frames(imp: _Import, text: str, tol: float = 1e-6) -> None:
     from .. import kinematics as kin
     from ..model import loads_model
     m = loads_model(text)
-    T_ee, q, _ = kin._home(m)
+    T_ee, q, _ = kin.home_solution(m)
     frames = kin.element_frames(m, T_ee, q)
     qt = np.zeros_like(imp.q)
     where = {}
