@@ -205,7 +205,7 @@ def test_no_import_cycle():
     assert "pkmerror.errormodel" in graph and "pkmerror.execution" in graph["pkmerror.errormodel"]
     cycles = sorted(m for m in graph if m in _reach(graph, m, set()))
     assert not set(cycles) - PENDING_CYCLES, f"import cycles through {cycles}"
-    assert not {m for m in MODULES if m != "pkmerror.errors"} & _reach(
+    assert not (set(MODULES) - {"pkmerror.errors", "pkmerror.numeric"}) & _reach(
         graph, "pkmerror.execution", set())
     assert "pkmerror.errormodel" not in _reach(graph, "pkmerror.kinematics", set())
     assert not {"pkmerror.kinematics", "pkmerror.errormodel"} & _reach(

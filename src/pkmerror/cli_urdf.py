@@ -45,7 +45,8 @@ def import_urdf_cmd(
         text = urdf_to_toml(urdf, loops, ee=ee, task=task, workspace=workspace)
         m = loads_model(text)           # refuses a model that does not load or check
         from .outputs import output_file
-        with output_file(out, force=force, suffix=".toml", recognise=_is_imported) as tmp:
+        with output_file(out, force=force, suffix=".toml", recognise=_is_imported,
+                         command="import-urdf", inputs=[urdf, loops]) as tmp:
             tmp.write_text(text)
     except PkmError as exc:
         fail(exc)

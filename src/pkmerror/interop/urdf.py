@@ -1141,7 +1141,7 @@ def export_urdf(m, out_dir, errors=None, force: bool = False) -> tuple:
     from ..outputs import output_dir
     urdf, yml = urdf_texts(m, errors)
     out = Path(out_dir)
-    with output_dir(out, force=force) as tmp:
+    with output_dir(out, force=force, command="export-urdf") as tmp:
         (tmp / "robot.urdf").write_text(urdf)
         (tmp / "robot.yaml").write_text(yml)
     return out / "robot.urdf", out / "robot.yaml"
