@@ -15,24 +15,15 @@ import numpy as np
 import typer
 
 from .cli import app
-from .cli_common import console, fail, parse_tolerances
+from .cli_common import console, fail, parse_tolerances, say as _say, starts_with
 from .errors import InputError, PkmError
 from .model import load_model
 
 _WRITTEN = "# pkmerror"
 
 
-def _say(text: str) -> None:
-    """One plain line on stdout: no markup, never wrapped at the terminal width."""
-    console.print(text, markup=False, highlight=False, soft_wrap=True)
-
-
 def _ours(path: Path) -> bool:
-    try:
-        with open(path) as fh:
-            return fh.readline().startswith(_WRITTEN)
-    except OSError:
-        return False
+    return starts_with(path, _WRITTEN)
 
 
 def _read_text(path: Path, option: str) -> str:

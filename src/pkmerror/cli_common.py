@@ -18,11 +18,26 @@ from rich.table import Table
 from .errors import InputError, PkmError
 
 __all__ = ["console", "err_console", "fail", "isatty", "progress", "print_table",
-           "parse_tolerances", "load_model_arg"]
+           "parse_tolerances", "load_model_arg", "say", "starts_with"]
 
 # no markup, no emoji codes, no highlighting: user text (paths, names) prints as it is
 console = Console(soft_wrap=True, markup=False, emoji=False, highlight=False)
 err_console = Console(stderr=True, markup=False, emoji=False, highlight=False)
+
+
+def say(text: str) -> None:
+    """One plain line on stdout: no markup, never wrapped at the terminal width."""
+    console.print(text, markup=False, highlight=False, soft_wrap=True)
+
+
+def starts_with(path: Path, header: str) -> bool:
+    """Whether the text file ``path`` begins with ``header`` (how a command recognises a
+    file it wrote before replacing it); False for an unreadable or binary file."""
+    try:
+        with open(path) as fh:
+            return fh.readline().startswith(header)
+    except (OSError, UnicodeDecodeError):
+        return False
 
 
 def fail(exc: Exception) -> None:

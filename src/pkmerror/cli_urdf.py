@@ -8,21 +8,13 @@ from typing import Optional
 import typer
 
 from .cli import MODEL_ARG, app
-from .cli_common import console, fail, load_model_arg
+from .cli_common import fail, load_model_arg, say as _say, starts_with
 from .errors import InputError, PkmError
-
-
-def _say(text: str) -> None:
-    console.print(text, soft_wrap=True, markup=False, highlight=False)
 
 
 def _is_imported(path: Path) -> bool:
     from .interop.urdf import HEADER
-    try:
-        with open(path) as f:
-            return f.readline().startswith(HEADER)
-    except (OSError, UnicodeDecodeError):
-        return False
+    return starts_with(path, HEADER)
 
 
 @app.command("import-urdf")
