@@ -15,7 +15,7 @@ import numpy as np
 import typer
 
 from .cli import app
-from .cli_common import console, fail, parse_tolerances, say as _say, starts_with
+from .cli_common import fail, parse_tolerances, say as _say, starts_with
 from .errors import InputError, PkmError
 from .model import load_model
 
