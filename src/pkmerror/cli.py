@@ -32,7 +32,7 @@ except ImportError:                # pragma: no cover - older typer uses click i
     from click import exceptions as _cx
     from click.exceptions import Abort as _Abort
 
-from . import __version__, errormodel, execution, kinematics, validation
+from . import __version__, errormodel, execution, kinematics, toolpoint, validation
 from .errors import InputError, PkmError
 from .model import load_model
 
@@ -253,6 +253,19 @@ def tolerance_option():
                         "0.1 deg)")
 
 
+def tool_option():
+    """``--tool x,y,z``: the point where dp is evaluated and ranked (EE axes, mm)."""
+    return typer.Option(None, "--tool", metavar="X,Y,Z", help="the tool point, EE axes, mm, "
+                        "where dp is evaluated and ranked (default: the model's [tool], "
+                        "else O')")
+
+
+def _with_tool(m, tool: Optional[str]):
+    """The model with ``--tool x,y,z`` as its tool point (unchanged when not given)."""
+    r = toolpoint.parse_tool(tool)
+    return m if r is None else m.with_tool(r)
+
+
 def scheduler_option(where: str = "", runs: str = "the blocks run there"):
     """``--scheduler ADDRESS|local``: where a command's Dask work runs."""
     return typer.Option(None, "--scheduler", help=f"Dask scheduler ADDRESS, or 'local' for a "
@@ -328,7 +341,8 @@ def _cond_text(c: float) -> str:
 @app.command()
 def check(model: str = MODEL_ARG,
           samples: int = typer.Option(2000, help="workspace samples (>= 1)"),
-          seed: int = typer.Option(0, help=SEED_HELP)):
+          seed: int = typer.Option(0, help=SEED_HELP),
+          tool: Optional[str] = tool_option()):
     """Validate a model, sample its workspace, report reach and condition numbers.
 
     Exit code 0: every sampled pose is reachable and regular; 1: some pose is unreachable
@@ -337,7 +351,7 @@ def check(model: str = MODEL_ARG,
     try:
         _at_least("--samples", samples, 1)
         _at_least("--seed", seed, 0)
-        m = _load(model)
+        m = _with_tool(_load(model), tool)
         # the poses and their condition numbers are held whole; the blocks are small
         _check_size("--samples", samples, memory=samples * (2 * len(m.task_names) * 8 + 9))
     except PkmError as exc:
@@ -346,6 +360,8 @@ def check(model: str = MODEL_ARG,
     console.print(f"  limbs {[l.name for l in m.limbs]}, {m.n_joints} joints, actuators "
                   f"{list(m.actuator_names)}, {m.n_errors} named errors "
                   f"({m.error_kinds.count('angle')} angle, {m.error_kinds.count('length')} length)")
+    n_lim = int(np.isfinite(m.limits).any(axis=1).sum())
+    console.print(f"  joint limits on {n_lim} of {m.n_joints} joints; {toolpoint.text(m)}")
     rng = np.random.default_rng(seed)
     lo, hi = m.workspace_lower, m.workspace_upper
     X = lo + rng.random((samples, lo.size)) * (hi - lo)
@@ -357,28 +373,20 @@ def check(model: str = MODEL_ARG,
         task = prog.add_task("IK + J_x over the workspace", total=samples)
         for s0 in range(0, samples, chunk):
             Xc = X[s0:s0 + chunk]
-            try:
-                ik = kinematics.solve_ik(m, Xc)
-                _, c = errormodel.emjm(m, Xc, ik=ik, on_singular="flag", return_cond=True)
-                reached[s0:s0 + chunk] = True
-                cond[s0:s0 + chunk] = c
-            except PkmError:
-                # fall back pose by pose so that one bad pose does not hide the others
-                for i, x in enumerate(Xc):
-                    try:
-                        ik = kinematics.solve_ik(m, x[None])
-                        _, c = errormodel.emjm(m, x[None], ik=ik, on_singular="flag",
-                                               return_cond=True)
-                        reached[s0 + i] = True
-                        cond[s0 + i] = c[0]
-                    except PkmError as exc:
-                        key = type(exc).__name__ + (f" ({exc.limb})" if getattr(exc, "limb", None) else "")
-                        fails[key] = fails.get(key, 0) + 1
+            # the shared reach test: W, every loop closed, every joint within its limits
+            ik, ok, why = kinematics.reach(m, Xc)
+            reached[s0:s0 + chunk] = ok
+            for w in why[~ok]:
+                fails[w] = fails.get(w, 0) + 1
+            if ok.any():
+                _, c = errormodel.emjm(m, Xc[ok], ik=ik, on_singular="flag", return_cond=True)
+                cond[s0 + np.flatnonzero(ok)] = c
             prog.advance(task, len(Xc))
     t = Table(title=f"{m.name}: workspace check ({samples} uniform random poses, seed {seed})")
     t.add_column("quantity")
     t.add_column("value", justify="right")
     t.add_row("reachable poses", f"{reached.sum()} / {samples}")
+    t.add_row("reachable fraction of W", f"{reached.mean():.4f}")
     # a NaN condition number is a pose J_x could not even be factored at: singular too
     singular = reached & ~(np.nan_to_num(cond, nan=np.inf) < errormodel.SINGULAR_COND)
     ok = reached & ~np.isnan(cond)
@@ -387,8 +395,8 @@ def check(model: str = MODEL_ARG,
         t.add_row("condition number of J_x: median", _cond_text(np.median(cond[ok])))
         t.add_row("condition number of J_x: max", _cond_text(np.max(cond[ok])))
     t.add_row("singular poses (cond ≥ 1e8)", f"{singular.sum()} / {reached.sum()}")
-    for k, v in fails.items():
-        t.add_row(f"failed: {k}", str(v))
+    for k, v in sorted(fails.items(), key=lambda kv: -kv[1]):
+        t.add_row(f"unreachable: {k}", str(v))
     _print_table(t)
     if singular.any():
         console.print(f"{m.name}: J_x is singular at {singular.sum()} of {reached.sum()} "
@@ -471,7 +479,8 @@ def analyze(model: str = MODEL_ARG,
                                                            "override it"),
             scheduler: Optional[str] = scheduler_option(runs="the sample's EMJM runs there"),
             force: bool = typer.Option(False, "--force", help="write into a non-empty folder "
-                                       "pkmerror did not write (its files are never deleted)")):
+                                       "pkmerror did not write (its files are never deleted)"),
+            tool: Optional[str] = tool_option()):
     """The whole study: sensitivity, accuracy design, virtual assembly, report.html."""
     from . import outputs, report, study
     import shlex
@@ -484,7 +493,7 @@ def analyze(model: str = MODEL_ARG,
         _at_least("--validate-poses", validate_poses, 0)
         if kappa is not None and not (np.isfinite(kappa) and kappa > 0):
             raise InputError(f"--kappa must be > 0, got {kappa}")
-        m = _load(model)
+        m = _with_tool(_load(model), tool)
         if not 1 <= top <= m.n_errors:
             raise InputError(f"--top must be between 1 and the number of errors of {m.name} "
                              f"({m.n_errors}), got {top}")
@@ -514,6 +523,10 @@ def analyze(model: str = MODEL_ARG,
     except PkmError as exc:
         _fail(exc)
     _summary(st)
+    ex = st.options["excluded"]
+    console.print(f"{toolpoint.text(m)}; {ex['of'] - ex['count']} of {ex['of']} sampled "
+                  f"poses reachable" + (f", {ex['count']} excluded ({'; '.join(ex['reasons'])})"
+                                        if ex["count"] else ""))
     console.print(f"report: {out / 'report.html'}")
 
 

@@ -234,11 +234,43 @@ class Model:
     raw: dict = field(repr=False, default_factory=dict)
     tolerances: np.ndarray | None = field(repr=False, default=None)
     reference: str = ""                   # where the geometry comes from (``[machine]``)
+    # the point where dp is evaluated and ranked ([tool], EE axes, mm); zeros: O'
+    tool: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    tool_name: str = "O'"
+    # (n_joints, 2) joint ranges ([limits], mm for P, rad for R), -inf/+inf where none
+    limits: np.ndarray | None = field(repr=False, default=None)
 
     def __post_init__(self):
         # every model has its tolerances (mm / rad), the defaults where the file gives none
         if self.tolerances is None:
             object.__setattr__(self, "tolerances", _default_tolerances(self.error_kinds))
+        if self.limits is None:
+            object.__setattr__(self, "limits", np.tile([-np.inf, np.inf], (self.n_joints, 1)))
+
+    @property
+    def joint_kinds(self) -> tuple[str, ...]:
+        """"P" or "R" per joint, in joint order (mm or rad)."""
+        kind = {e.joint: e.kind for e in self.elements if e.joint >= 0}
+        return tuple(kind[j] for j in range(self.n_joints))
+
+    @property
+    def has_limits(self) -> bool:
+        """True if some joint has a finite range (``[limits]``)."""
+        return bool(np.isfinite(self.limits).any())
+
+    def with_tool(self, point, name: str = "tool") -> "Model":
+        """The same machine with its tool point at ``point`` (3,) (EE axes, mm).
+
+        Every analysis evaluates and ranks dp there (:mod:`pkmerror.toolpoint`); the
+        kinematics and the fingerprint do not change. A zero point is called O'.
+        """
+        import dataclasses
+        r = np.asarray(point, dtype=float).reshape(-1)
+        if r.shape != (3,) or not np.all(np.isfinite(r)):
+            raise InputError(f"tool point: expected three finite numbers x, y, z (mm, EE "
+                             f"axes), got {point!r}")
+        nm = "O'" if not np.any(r) else str(name)
+        return dataclasses.replace(self, tool=r, tool_name=nm)
 
     @property
     def error_names(self) -> tuple[str, ...]:
@@ -361,7 +393,14 @@ class Model:
 
     def with_error_set(self, error_set: str) -> "Model":
         """The same mechanism with another error set: "named" or "complete"."""
-        return _build(self.raw, self.source, error_set)
+        return self._same_tool(_build(self.raw, self.source, error_set))
+
+    def _same_tool(self, other: "Model") -> "Model":
+        # a tool point set by with_tool (the command line's --tool) survives a rebuild
+        if np.array_equal(other.tool, self.tool) and other.tool_name == self.tool_name:
+            return other
+        import dataclasses
+        return dataclasses.replace(other, tool=self.tool, tool_name=self.tool_name)
 
     def __repr__(self) -> str:
         return (f"Model({self.name!r}, limbs={[l.name for l in self.limbs]}, "
@@ -390,7 +429,7 @@ class Model:
             else:
                 a = np.asarray(v, dtype=float)
                 params[k] = a.tolist() if a.ndim else float(a)
-        return _build(raw, self.source, self.error_set)
+        return self._same_tool(_build(raw, self.source, self.error_set))
 
 
 # --------------------------------------------------------------------------- loading
@@ -453,7 +492,9 @@ def _mirror_matrix(plane: str, where: str) -> np.ndarray:
 
 
 _KEYS = {
-    "": {"machine", "parameters", "task", "ik", "workspace", "points", "limb", "tolerances"},
+    "": {"machine", "parameters", "task", "ik", "workspace", "points", "limb", "tolerances",
+         "tool", "limits"},
+    "tool": {"point", "name"},
     "machine": {"name", "title", "length_scale", "description", "reference"},
     "task": {"coordinates", "kinds", "pose", "free", "free_init", "hook", "preset"},
     "ik": {"hook"},
@@ -483,7 +524,7 @@ def _check_keys(d, kind: str, where: str, extra=()) -> None:
 
 def _check_all_keys(raw: dict) -> None:
     _check_keys(raw, "", "")
-    for sec in ("machine", "task", "ik"):
+    for sec in ("machine", "task", "ik", "tool"):
         if sec in raw:
             _check_keys(raw[sec], sec, sec)
     try:
@@ -969,6 +1010,8 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
     points = {k: _vec3(v, params, f"points.{k}") for k, v in raw.get("points", {}).items()}
     tol = _tolerance_table(raw.get("tolerances"), [e.name for e in errors],
                            [e.kind for e in errors], strict=error_set == "named")
+    tool, tool_name = _tool_point(raw.get("tool"), params)
+    limits = _limit_table(raw.get("limits"), joint_names, elements)
     scale = machine.get("length_scale")
     if scale is None:
         scale = max([np.linalg.norm(e.placement[:3, 3]) for e in elements] + [1.0])
@@ -981,7 +1024,52 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
         workspace_lower=np.array(lower), workspace_upper=np.array(upper), home=home,
         task_hook=task_hook, ik_hook=_load_hook(raw.get("ik", {}).get("hook"), "ik.hook"),
         points=points, length_scale=float(scale), source=source, raw=raw, tolerances=tol,
-        reference=str(machine.get("reference", "")))
+        reference=str(machine.get("reference", "")), tool=tool, tool_name=tool_name,
+        limits=limits)
+
+
+def _tool_point(table, params) -> tuple[np.ndarray, str]:
+    """``[tool]``: ``point = [x, y, z]`` (EE axes, mm, expressions allowed) and an optional
+    ``name``. Without the table the point is O', the EE origin."""
+    if table is None:
+        return np.zeros(3), "O'"
+    if "point" not in table:
+        raise ModelError("tool: missing required field 'point' ([x, y, z], mm, EE axes)")
+    r = _vec3(table["point"], params, "tool.point")
+    name = table.get("name", "tool")
+    if not isinstance(name, str) or not name:
+        raise ModelError(f"tool.name: expected a non-empty string, got {name!r}")
+    return r, ("O'" if not np.any(r) else name)
+
+
+def _limit_table(table, joint_names, elements) -> np.ndarray:
+    """``[limits]``: joint name (or glob) -> [min, max], mm for P joints and deg for R joints
+    (as ``[tolerances]``), in file order (a later entry overrides an earlier one). Returns
+    (n_joints, 2) in mm / rad, -inf / +inf where no entry applies. An entry that matches
+    no joint is refused, with the closest name."""
+    n = len(joint_names)
+    lim = np.tile([-np.inf, np.inf], (n, 1))
+    if table is None:
+        return lim
+    if not isinstance(table, dict):
+        raise ModelError("limits: expected a table of joint name (or glob) = [min, max]")
+    kind = {e.joint: e.kind for e in elements if e.joint >= 0}
+    for key, value in table.items():
+        where = f"limits.{key}" if "*" not in key and "?" not in key else f"limits.{key!r}"
+        if not (isinstance(value, list) and len(value) == 2) or any(
+                isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+            raise ModelError(f"{where}: expected [min, max] (mm or deg), got {value!r}")
+        lo, hi = float(value[0]), float(value[1])
+        if math.isnan(lo) or math.isnan(hi) or not lo < hi:
+            raise ModelError(f"{where}: min {lo} must be below max {hi}")
+        hits = [j for j, nm in enumerate(joint_names) if fnmatch.fnmatchcase(nm, key)]
+        if not hits:
+            close = difflib.get_close_matches(key, list(joint_names), n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else ""
+            raise ModelError(f"{where}: matches no joint of the model{hint}")
+        for j in hits:
+            lim[j] = np.radians([lo, hi]) if kind[j] == "R" else (lo, hi)
+    return lim
 
 
 def _replace(el: Element, **kw) -> Element:

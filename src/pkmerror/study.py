@@ -19,7 +19,7 @@ from typing import Callable
 
 import numpy as np
 
-from . import errormodel, kinematics, validation, workspace
+from . import errormodel, kinematics, toolpoint, validation, workspace
 from .accuracy import accuracy_design
 from .assembly import virtual_assembly
 from .errors import InputError
@@ -66,6 +66,29 @@ def _slice_grid(m: Model, nx: int = 41, ny: int = 31, fixed=None):
     X[:, 0], X[:, 1] = gx.ravel(), gy.ravel()
     return X, {"shape": (ny, nx), "x": xs, "y": ys, "fixed": fixed,
                "names": m.task_names[:2], "kinds": m.task_kinds[:2]}
+
+
+def tally(why) -> list[str]:
+    """Reasons of unreachable poses counted, most frequent first: ["3: joint L1.P4 ..."]."""
+    from collections import Counter
+    return [f"{n}: {w}" for w, n in Counter(str(w) for w in why).most_common()]
+
+
+def _grid_emjm(m: Model, Xg: np.ndarray, r_tool):
+    """The EMJM at the tool point over the reachable poses of the slice grid, and the mask."""
+    ik, ok, _ = kinematics.reach(m, Xg)
+    if not ok.any():
+        raise InputError(f"no pose of the x-y slice of W of {m.name!r} is reachable")
+    J = errormodel.emjm(m, Xg[ok], ik=ik)
+    return toolpoint.shift(J, ik.T_ee, r_tool, axis=-2), ok
+
+
+def _on_grid(ds, ok: np.ndarray):
+    """A dataset over the reached grid poses, spread back over the whole grid (NaN where
+    the machine does not reach), so the maps keep their shape."""
+    if ok.all():
+        return ds
+    return ds.assign_coords(pose=np.flatnonzero(ok)).reindex(pose=np.arange(ok.size))
 
 
 def convention_study(m: Model, J: np.ndarray, flips, kappa=None, top: int = 10,
@@ -132,9 +155,13 @@ def study_tolerances(m: Model, tolerances=None) -> np.ndarray:
 def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: int = 10,
               tolerances=None, monte_carlo: int = 200, factor: float = 0.1,
               validate_poses: int = 10, grid=(41, 31),
-              progress: Callable[[str, float], None] | None = None, client=None) -> Study:
+              progress: Callable[[str, float], None] | None = None, client=None,
+              tool=None) -> Study:
     """Run every analysis on model ``m``. ``progress(message, fraction)`` is told as it goes.
-    ``client``: a ``distributed.Client`` the sample's EMJM is computed on."""
+    ``client``: a ``distributed.Client`` the sample's EMJM is computed on. ``tool``: the
+    point (3,) (EE axes, mm) where dp is evaluated and ranked; default the model's
+    (``[tool]``, else O'). Poses of the sample that the machine cannot reach (a joint
+    limit, a loop that does not close) are excluded and counted (``options["excluded"]``)."""
     import time
 
     if kappa is not None:
@@ -146,10 +173,17 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
     t = {}
     t0 = time.perf_counter()
     say("sampling the workspace and solving IK", 0.02)
-    X = workspace.sample(m, n_samples, "sobol", seed)
-    ik = kinematics.solve_ik(m, X)
+    r_tool = toolpoint.tool_point(m, tool)
+    X0 = workspace.sample(m, n_samples, "sobol", seed)
+    ik, ok, why = kinematics.reach(m, X0)
+    reasons = tally(why[~ok])
+    X = X0[ok]
+    if len(X) < 2:
+        raise InputError(f"only {len(X)} of {len(X0)} sampled poses of {m.name!r} are "
+                         f"reachable ({'; '.join(reasons)}); the study needs at least 2")
     say("error mapping Jacobian over the sample", 0.25)
     J, cond = errormodel.emjm(m, X, ik=ik, return_cond=True, client=client)
+    J = toolpoint.shift(J, ik.T_ee, r_tool, axis=-2)
     t["emjm"] = time.perf_counter() - t0
     say("sensitivity indices", 0.40)
     # drop: on a symmetric machine a seed panel's all-+1 baseline can cancel at every pose
@@ -160,14 +194,14 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
     s_var = sensitivity(m, "variance", X=X, J=J, top=top, tolerances=sigma, seed=seed)
     say("accuracy design and Monte Carlo", 0.50)
     Xg, info = _slice_grid(m, *grid)
-    Jg = errormodel.emjm(m, Xg)
+    Jg, okg = _grid_emjm(m, Xg, r_tool)
     acc, maps = {}, {}
     for name, ds in (("seed", s_seed), ("variance", s_var)):
         # the seed's deterministic scenarios put every error at +tolerance
         acc[name] = accuracy_design(m, ds["label"], X=X, J=J, monte_carlo=monte_carlo,
                                     seed=seed, tolerances=sigma, values=sigma, factor=factor)
-        maps[name] = accuracy_design(m, ds["label"], X=Xg, J=Jg, factor=factor, values=sigma,
-                                     tolerances=sigma)
+        maps[name] = _on_grid(accuracy_design(m, ds["label"], X=Xg[okg], J=Jg, factor=factor,
+                                              values=sigma, tolerances=sigma), okg)
     say("virtual assemblies at home", 0.70)
     g0 = sigma
     asm = {}
@@ -186,7 +220,9 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
     opts = {"n_samples": n_samples, "seed": seed, "kappa": kappa, "top": top,
             "monte_carlo": monte_carlo, "factor": factor, "tolerances": tolerances,
             "sigma": sigma,
-            "validate_poses": validate_poses, "grid": list(grid)}
+            "validate_poses": validate_poses, "grid": list(grid),
+            "tool": toolpoint.describe(m, tool),
+            "excluded": {"count": int((~ok).sum()), "of": int(len(X0)), "reasons": reasons}}
     return Study(m, opts, X, J, cond, s_seed, s_var, acc, maps, info, asm, conv, val, t)
 
 
@@ -272,6 +308,9 @@ def conclusions(st: Study) -> dict:
                     "top": int(o["top"]),
                     "monte_carlo": int(o["monte_carlo"]), "factor": float(o["factor"]),
                     "tie_rtol": TIE_RTOL, "cancel_fraction": CANCEL_FRACTION},
+        "tool_point": o.get("tool", toolpoint.describe(m)),
+        "unreachable_poses": o.get("excluded", {"count": 0, "of": int(o["n_samples"]),
+                                                "reasons": []}),
     }
     for name, ds in (("variance", st.variance), ("seed", st.seed)):
         out[name] = _ranking_conclusions(ds, st.accuracy[name])
