@@ -188,7 +188,9 @@ def summary_markdown(ds, command: str) -> str:
              f"pose of {ds.attrs['n_samples']} Sobol poses of W; errors {ds.attrs['distribution']}, "
              f"cost {ds.attrs['cost']}, bounds {ds.attrs['bounds'][0]:g}-{ds.attrs['bounds'][1]:g}"
              f" x reference. Verified by exact-model Monte Carlo, {ds.attrs['n_verify']} draws "
-             f"at each of the {ds.sizes['rank']} worst poses.", "",
+             f"at each of the {ds.sizes['rank']} worst poses. Point: "
+             f"{ds.attrs.get('tool_point', 'O')}; unreachable sampled poses left out: "
+             f"{ds.attrs.get('unreachable_poses', 0)}.", "",
              "| design | cost | min verified fraction | worst poses (sample index) |",
              "|---|---|---|---|"]
     for r in _scheme_rows(ds):
@@ -249,7 +251,11 @@ def allocate(model: str,
              verify: int = typer.Option(4000, "--verify", help="exact Monte Carlo draws a pose"),
              worst: int = typer.Option(5, "--worst", help="worst poses verified"),
              solver: str = typer.Option("auto", "--solver", help="auto | scipy | cvxpy"),
-             force: bool = typer.Option(False, "--force", help="write beside foreign files")):
+             force: bool = typer.Option(False, "--force", help="write beside foreign files"),
+             tool: Optional[str] = typer.Option(None, "--tool", metavar="X,Y,Z",
+                                                help="the point whose |dp| the target bounds, "
+                                                "EE axes, mm (default: the model's [tool], "
+                                                "else O')")):
     """Cheapest tolerances meeting an accuracy target over W, verified on the exact model."""
     from . import outputs
     from .model import load_model
@@ -271,7 +277,8 @@ def allocate(model: str,
         for v, what in ((tp, "--position"), (to, "--orientation")):
             if v is not None and not v > 0:
                 raise InputError(f"{what} must be > 0, got {position if what == '--position' else orientation}")
-        m = load_model(model)
+        from .cli import _with_tool
+        m = _with_tool(load_model(model), tool)
         fx = _fixed(m, fixed)
         if weights is not None and not weights.is_file():
             raise InputError(f"--weights {str(weights)!r}: no such file")
@@ -319,4 +326,5 @@ def _print(ds, rows, out: Path) -> None:
         p(f"{r['design']}: cost {r['cost']:.5g}, min verified fraction "
           f"{r['min verified fraction']:.4f} at poses {r['worst poses (sample index)']}")
     p(f"total_cost / uniform_cost = {float(ds['total_cost']) / float(ds['uniform_cost']):.3f}")
+    p(ds.attrs.get("tool_point", ""))
     p(f"report: {out / 'report.html'}")

@@ -125,7 +125,7 @@ def figure_maps(ds, info, scenario, path, title, limits=None):
                        vmin=vmin, vmax=vmax)
         cb = fig.colorbar(im, ax=ax, shrink=0.85)
         cb.set_label(MAP_TITLES[mp], fontsize=8)
-        ax.set_title(f"{MAP_TITLES[mp]}: max |·| {np.max(np.abs(Z)):.4g}", fontsize=9)
+        ax.set_title(f"{MAP_TITLES[mp]}: max |·| {np.nanmax(np.abs(Z)):.4g}", fontsize=9)
         ax.set_xlabel(labels[0])
         ax.set_ylabel(labels[1])
     _save(fig, path, title, dpi=100)
@@ -675,7 +675,14 @@ def _header_facts(study, c) -> dict:
     cls = (f"by baseline factor κ = {float(o['kappa']):g} (seed indices; variance shares top-"
            f"{o['top']} / bottom-{o['top']})" if o["kappa"] is not None
            else f"top-{o['top']} / bottom-{o['top']}")
-    return {"cls": cls, "tol": tolerance_text(m, o["sigma"]), "K": o["monte_carlo"]}
+    tp = c.get("tool_point") or {"name": "O'", "ee_axes_mm": [0.0, 0.0, 0.0]}
+    ex = c.get("unreachable_poses") or {"count": 0, "of": o["n_samples"], "reasons": []}
+    point = (f"dp at {tp['name']} (" + ", ".join(f"{v:g}" for v in tp["ee_axes_mm"])
+             + ") mm, EE axes")
+    reach = (f"{ex['of'] - ex['count']} of {ex['of']} sampled poses reachable"
+             + (f", {ex['count']} excluded ({'; '.join(ex['reasons'])})" if ex["count"] else ""))
+    return {"cls": cls, "tol": tolerance_text(m, o["sigma"]), "K": o["monte_carlo"],
+            "point": point, "reach": reach}
 
 
 def _html(study, tmp: Path, command: str, figs, c=None):
@@ -713,7 +720,8 @@ img{{max-width:100%;border:1px solid #ddd;margin:4px 0}}code{{background:#f4f4f4
 <p>Made by <code>{html.escape(command)}</code> on {time.strftime('%Y-%m-%d %H:%M:%S')},
 pkmerror {__import__('pkmerror').__version__}. Workspace sample: {o['n_samples']} scrambled
 Sobol poses of W (seed {o['seed']}); classification {html.escape(facts['cls'])};
-tolerances used: {html.escape(facts['tol'])}; Monte Carlo {o['monte_carlo']} draws.
+tolerances used: {html.escape(facts['tol'])}; Monte Carlo {o['monte_carlo']} draws;
+{html.escape(facts['point'])}; {html.escape(facts['reach'])}.
 {m.n_errors} named errors ({m.error_kinds.count('angle')} angle, {m.error_kinds.count('length')}
 length). Time: EMJM over the sample {study.timings.get('emjm', 0):.1f} s, whole study
 {study.timings.get('total', 0):.1f} s. Terms are defined in section 9 (Definitions).</p>
@@ -819,7 +827,8 @@ def summary_markdown(study, command: str = "", c=None) -> str:
     facts = _header_facts(study, c)
     lines = [f"Produced by `{command}`. Sample: {o['n_samples']} Sobol poses of W (seed "
              f"{o['seed']}). Classification: {facts['cls']}. Tolerances: {facts['tol']}. "
-             f"Monte Carlo: {o['monte_carlo']} draws.", ""]
+             f"Monte Carlo: {o['monte_carlo']} draws. Point: {facts['point']}. Reach: "
+             f"{facts['reach']}.", ""]
     if o["monte_carlo"]:
         lines += ["**Headline (Monte Carlo).** Every error uniform in ±its tolerance, random "
                   "signs, the same draws in every scenario. Baseline cells: the mean over the "

@@ -416,7 +416,8 @@ def _draws(rng, distribution, k, d, n):
     return rng.standard_normal((k, d, n)) / 3.0
 
 
-def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=None):
+def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=None,
+                 tool=None):
     """Monte Carlo of the exact model at poses X (K, n_task) with errors xi * t.
 
     ``xi`` (K, D, n): standardised draws (uniform in +-1, or normal / 3); ``tolerances`` (n,)
@@ -424,8 +425,11 @@ def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=N
     nominal actuator values of its pose. Returns dict: ``fraction`` (K,) within both targets,
     ``fraction_position``, ``fraction_orientation`` (K,), ``dp`` (K, D) |dp| mm, ``dth``
     (K, D) |dtheta| rad, ``unconverged`` (K,) draws whose FK failed (counted as outside).
+    dp is the displacement of the tool point (``tool`` (3,), EE axes, mm; default the
+    model's, O' without a ``[tool]``), from the exact poses.
     """
     from . import kinematics as kin
+    from .toolpoint import tool_point
     from . import screw
     X = np.atleast_2d(np.asarray(X, dtype=float))
     K, D, n = xi.shape
@@ -438,7 +442,9 @@ def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=N
     fk = kin.solve_fk(m, start.q[:, list(m.actuated)], G, start=start, tol=_FK_TOL,
                       raise_on_fail=False)
     Tn, Ta = start.T_ee, fk.T_ee
-    dp = np.linalg.norm(Ta[:, :3, 3] - Tn[:, :3, 3], axis=-1).reshape(K, D)
+    r = tool_point(m, tool)
+    dp = np.linalg.norm((Ta[:, :3, :3] - Tn[:, :3, :3]) @ r + Ta[:, :3, 3] - Tn[:, :3, 3],
+                        axis=-1).reshape(K, D)
     dth = np.linalg.norm(screw.log_so3(Ta[:, :3, :3] @ np.swapaxes(Tn[:, :3, :3], -1, -2)),
                          axis=-1).reshape(K, D)
     ok = fk.converged.reshape(K, D)
@@ -541,7 +547,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
                         bounds=(0.01, 10.0), fixed=None, n_samples=1024, seed=0, *,
                         X=None, J=None, k_worst: int = 5, n_verify: int = 4000,
                         solver: str = "auto", max_rounds: int = 6, seed_top: int = 10,
-                        progress: Callable | None = None):
+                        progress: Callable | None = None, tool=None):
     """Cost-optimal tolerances meeting an accuracy target over the workspace.
 
     Parameters
@@ -630,11 +636,19 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
     if J is not None and X is None:
         raise InputError("J needs the poses X it was computed at (the exact Monte Carlo "
                          "runs at them)")
+    from . import toolpoint
+    from .kinematics import reach
+    r_tool = toolpoint.tool_point(m, tool)
+    n_out = 0
     if X is None:
         X = workspace.sample(m, _check_int(n_samples, "n_samples", 1), "sobol", seed)
+        _, ok, _ = reach(m, X)
+        X, n_out = X[ok], int((~ok).sum())
+        if len(X) == 0:
+            raise InputError(f"no sampled pose of {m.name!r} is reachable (joint limits)")
     X = np.atleast_2d(np.asarray(X, dtype=float))
     if J is None:
-        J = emjm(m, X)
+        J = toolpoint.emjm_at(m, X, tool=r_tool)
     J = np.asarray(J, dtype=float)
     if J.shape != (X.shape[0], 6, n):
         raise InputError(f"J must have shape ({X.shape[0]}, 6, {n}), got {J.shape}")
@@ -670,7 +684,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
         util = prob.utilization(r) / prob.gamma
         worst = _worst(util, k_worst)
         say(f"exact Monte Carlo at {len(worst)} poses (round {rounds})", 0.3 + 0.1 * rounds)
-        ver = verify_exact(m, X[worst], r * tref, Tp, To, xi[:len(worst)])
+        ver = verify_exact(m, X[worst], r * tref, Tp, To, xi[:len(worst)], tool=r_tool)
         failed = worst[rejects(ver["fraction"], n_verify, c)]
         if failed.size == 0:
             break
@@ -697,7 +711,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
                 return None
             u = prob.utilization(rr)
             wst = _worst(u, k_worst)
-            v = verify_exact(m, X[wst], rr * tref, Tp, To, xi[:len(wst)])
+            v = verify_exact(m, X[wst], rr * tref, Tp, To, xi[:len(wst)], tool=r_tool)
             bad = wst[rejects(v["fraction"], n_verify, c)]
             if bad.size == 0 or rounds >= max_rounds:
                 return {"scale": s, "r": rr, "worst": wst, "util": u, "ver": v,
@@ -820,6 +834,8 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
               "task": list(m.task_names)}
     attrs = {
         "model": str(m.name),
+        "tool_point": toolpoint.text(m, tool),
+        "unreachable_poses": n_out,
         "target_position_mm": Tp if Tp is not None else "none",
         "target_orientation_rad": To if To is not None else "none",
         "confidence": c, "distribution": distribution,

@@ -1,0 +1,1 @@
+"""Interoperability: URDF import and export, toolpaths."""
