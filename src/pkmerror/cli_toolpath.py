@@ -98,13 +98,15 @@ class _Stats:
         self.n, self.sum2, self.max, self.worst = 0, 0.0, -1.0, None
         self.keep, self.step, self.seen = [], 1, 0
 
-    def add(self, X, lines, e):
+    def add(self, X, lines, e, cols):
         self.n += len(e)
         self.sum2 += float(np.sum(e ** 2))
         i = int(np.argmax(e))
         if e[i] > self.max:
             self.max, self.worst = float(e[i]), int(lines[i])
-        for x, v in zip(X[:, :3], e):
+        X3 = np.zeros((len(X), 3))             # a planar path is drawn at 0 on missing axes
+        X3[:, :len(cols)] = X[:, cols]
+        for x, v in zip(X3, e):
             if self.seen % self.step == 0:
                 self.keep.append((*x, v))
             self.seen += 1
@@ -121,7 +123,8 @@ def _plot(m, st: _Stats, path: Path, label: str, point: str) -> None:
     ax = fig.add_subplot(projection="3d")
     ax.plot(P[:, 0], P[:, 1], P[:, 2], color="#bbb", lw=0.5)
     sc = ax.scatter(P[:, 0], P[:, 1], P[:, 2], c=P[:, 3], s=4, cmap="viridis")
-    names = m.task_names[:3]
+    names = [*(n for n, k in zip(m.task_names, m.task_kinds) if k == "length"), "-", "-",
+             "-"][:3]
     ax.set_xlabel(f"{names[0]} (mm)")
     ax.set_ylabel(f"{names[1]} (mm)")
     ax.set_zlabel(f"{names[2]} (mm)")
@@ -134,6 +137,7 @@ def _plot(m, st: _Stats, path: Path, label: str, point: str) -> None:
 def _run(m, program, mode, t, g, origin, tmp: Path, say) -> _Stats:
     from .interop.toolpath import read_blocks, evaluate_chunk
     st = _Stats()
+    cols = [j for j, k in enumerate(m.task_kinds) if k == "length"][:3]
     key = "dp_bound" if mode == "tolerances" else "dp"
     with open(tmp / "points.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -145,7 +149,7 @@ def _run(m, program, mode, t, g, origin, tmp: Path, say) -> _Stats:
             lines = np.array([b.line for b in buf])
             r = evaluate_chunk(m, X, lines, m.tool, tolerances=t, errors=g)
             w.writerows(_rows(m, X, lines, r, mode))
-            st.add(X, lines, r[key])
+            st.add(X, lines, r[key], cols)
             buf.clear()
             say(st.n)
         for b in read_blocks(program, m, origin):

@@ -151,6 +151,10 @@ def _gcode_blocks(lines, m, origin, where: str) -> Iterator[Block]:
 def _csv_blocks(lines, m, origin, where: str) -> Iterator[Block]:
     rows = csv.reader(lines)
     header = None
+    off = np.zeros(len(m.task_names))          # the origin on the coordinates x, y, z
+    for L, v in zip("XYZ", origin):
+        if _LETTER[L] in m.task_names:
+            off[m.task_names.index(_LETTER[L])] = v
     for ln, row in enumerate(rows, 1):
         if not row or row[0].lstrip().startswith("#"):
             continue
@@ -172,8 +176,7 @@ def _csv_blocks(lines, m, origin, where: str) -> Iterator[Block]:
                                  f"{row[c] if c < len(row) else ''!r}") from None
             if not np.isfinite(v):
                 raise InputError(f"{where}: line {ln}: column {header[c]!r} is not finite")
-            X[j] = np.radians(v) if k == "angle" else v + (origin[j] if j < 3 and
-                                                            m.task_names[j] in "xyz" else 0)
+            X[j] = np.radians(v) if k == "angle" else v + off[j]
         yield Block(ln, X)
 
 

@@ -1,0 +1,157 @@
+"""pkmerror toolpath: the G-code subset, the per-point predictions against pe.emjm and the
+exact model, the worst line, and the refusals (named by line, exit 2, nothing written)."""
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import pkmerror as pe
+from pkmerror.cli import app
+from pkmerror.errors import InputError
+from pkmerror.interop.toolpath import read_blocks
+
+ROOT = Path(__file__).resolve().parents[1]
+POCKET = ROOT / "docs" / "examples" / "pkmt5_pocket.nc"
+TOOL = np.array([0.0, 0.0, -250.0])
+runner = CliRunner()
+
+
+def run(*args):
+    return runner.invoke(app, [str(a) for a in args], prog_name="pkmerror")
+
+
+def read_csv(path):
+    with open(path, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def write(tmp_path, name, text):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def test_modal_words_incremental_inches_and_comments(tmp_path):
+    m = pe.load_model("fivebar")
+    p = write(tmp_path, "a.nc", "%\n(start) G21 G90\nN1 G0 X10 Y450 ; first\nN2 G1 Y460 F100\n"
+                                "G91 X5 (relative)\nG20 Y1\nM30\n%\n")
+    blocks = list(read_blocks(p, m))
+    assert [b.line for b in blocks] == [3, 4, 5, 6]
+    X = np.array([b.X for b in blocks])
+    assert np.allclose(X, [[10, 450], [10, 460], [15, 460], [15, 460 + 25.4]])
+    # the origin shifts X Y Z of absolute moves only
+    X0 = np.array([b.X for b in read_blocks(p, m, origin=(1.0, -2.0, 0.0))])
+    assert np.allclose(X0 - X, [[1, -2]] * 4)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("G1 X1 Y450\nG1 X2 Q5\n", "line 2: unknown word Q5"),
+    ("G2 X1 Y450\n", "line 1: unsupported word G2"),
+    ("G1 X1\n", "line 1: missing axis Y"),
+    ("G1 X1 Y450 A5\n", "line 1: axis A (alpha) is not a task coordinate of 'fivebar'"),
+    ("G1 X1 Y450 (open\n", "line 1: unclosed comment"),
+])
+def test_bad_programs_are_named_by_line(tmp_path, text, message):
+    p = write(tmp_path, "bad.nc", text)
+    with pytest.raises(InputError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        list(read_blocks(p, pe.load_model("fivebar")))
+
+
+def test_unreachable_block_exit_2_named_by_line_nothing_written(tmp_path):
+    p = write(tmp_path, "far.nc", "G1 X0 Y450\nG1 X0 Y460\nG1 X500 Y450\n")
+    out = tmp_path / "out"
+    r = run("toolpath", "fivebar", p, "--out", out)
+    assert r.exit_code == 2
+    assert "line 3: unreachable block (x=500, y=450)" in r.output
+    assert "Traceback" not in r.output and not out.exists()
+
+
+@pytest.fixture(scope="module")
+def pocket(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tp") / "pocket"
+    r = run("toolpath", "pkmt5", POCKET, "--out", out, "--origin", "0,0,-800",
+            "--tool", "0,0,-250")
+    assert r.exit_code == 0, r.output
+    return out, r.output
+
+
+def test_pocket_csv_matches_the_emjm_at_the_same_poses(pocket):
+    out, _ = pocket
+    m = pe.load_model("pkmt5")
+    rows = read_csv(out / "points.csv")
+    assert len(rows) > 1000
+    cols = [f"{n}_{'deg' if k == 'angle' else 'mm'}" for n, k in zip(m.task_names, m.task_kinds)]
+    X = np.array([[float(r[c]) for c in cols] for r in rows])
+    X[:, 3:] = np.radians(X[:, 3:])
+    # the tilted passes are there: B = 30 and 45 deg, A = 10 deg
+    assert {0.0, 30.0, 45.0} <= set(np.round(np.degrees(X[:, 4]), 6))
+    sub = np.arange(0, len(X), 97)
+    J = pe.emjm(m, X[sub])
+    R = pe.task_pose(m, X[sub])[:, :3, :3]
+    r = R @ TOOL                                               # tool point, base axes
+    Jp = J[:, :3] - np.cross(r[:, :, None], J[:, 3:], axis=1)  # dp + dtheta x r, per column
+    rms = np.sqrt(np.sum((Jp * m.tolerances) ** 2, axis=(1, 2)) / 3.0)
+    got = np.array([float(rows[i]["dp_rms_mm"]) for i in sub])
+    assert np.allclose(got, rms, rtol=1e-5)
+    bound = np.array([float(rows[i]["dp_bound_mm"]) for i in sub])
+    assert np.allclose(bound / got, 2.9677, rtol=1e-3)        # z_{1-0.0015}
+
+
+def test_the_rms_law_agrees_with_monte_carlo_of_the_linear_model(pocket):
+    out, _ = pocket
+    m = pe.load_model("pkmt5").with_tool(TOOL)
+    row = read_csv(out / "points.csv")[500]
+    x = np.array([float(row[f"{n}_{'deg' if k == 'angle' else 'mm'}"])
+                  for n, k in zip(m.task_names, m.task_kinds)])
+    x[3:] = np.radians(x[3:])
+    from pkmerror import toolpoint
+    J = toolpoint.emjm_at(m, x[None])[0]
+    g = np.random.default_rng(0).uniform(-1, 1, (20000, m.n_errors)) * m.tolerances
+    dp = g @ J[:3].T
+    assert np.sqrt(np.mean(np.sum(dp ** 2, 1))) == pytest.approx(float(row["dp_rms_mm"]),
+                                                                  rel=0.02)
+
+
+def test_worst_line_is_named_and_is_the_csv_maximum(pocket):
+    out, output = pocket
+    rows = read_csv(out / "points.csv")
+    s = json.loads((out / "summary.json").read_text())
+    b = np.array([float(r["dp_bound_mm"]) for r in rows])
+    lines = np.array([int(r["line"]) for r in rows])
+    # the CSV holds 6 digits: the named line is a maximum of it (ties within rounding)
+    assert b[lines == s["worst_line"]][0] >= b.max() * (1 - 1e-5)
+    assert s["max"] == pytest.approx(b.max(), rel=1e-5)
+    assert s["rms"] == pytest.approx(np.sqrt(np.mean(b ** 2)), rel=1e-5)
+    assert f"at line {s['worst_line']}" in output
+    assert s["tool_point"] == {"name": "tool", "ee_axes_mm": [0.0, 0.0, -250.0]}
+    line = POCKET.read_text().splitlines()[s["worst_line"] - 1]
+    assert line.startswith("N") and "G1" in line
+    assert (out / "path.png").stat().st_size > 10000
+
+
+def test_given_errors_give_the_exact_tool_point_deviation(tmp_path):
+    m = pe.load_model("fivebar")
+    p = write(tmp_path, "p.csv", "# a CSV of poses\nx,y\n-50,420\n0,450\n60,480\n")
+    errs = write(tmp_path, "e.toml", "[errors]\n" + "".join(
+        f'"{n}" = {0.05 * (-1) ** i}\n' for i, n in enumerate(m.error_names)))
+    out = tmp_path / "out"
+    r = run("toolpath", "fivebar", p, "--out", out, "--errors", errs, "--tool", "30,0,0")
+    assert r.exit_code == 0, r.output
+    rows = read_csv(out / "points.csv")
+    assert [int(x["line"]) for x in rows] == [3, 4, 5]
+    X = np.array([[-50, 420], [0, 450], [60, 480]], float)
+    g = np.array([0.05 * (-1) ** i for i in range(m.n_errors)])
+    g = np.where(np.array(m.error_kinds) == "angle", np.radians(g), g)
+    ik = pe.solve_ik(m, X)
+    Ta = pe.solve_fk(m, ik.actuators, g, start=ik).T_ee
+    tip = np.array([30.0, 0, 0])
+    exact = (Ta[:, :3, :3] @ tip + Ta[:, :3, 3]) - (ik.T_ee[:, :3, :3] @ tip + ik.T_ee[:, :3, 3])
+    got = np.array([[float(x[f"dp_{c}_mm"]) for c in "xyz"] for x in rows])
+    # the CSV's deviation is the exact pose error moved by dtheta x r: second-order close
+    assert np.abs(got - exact).max() < 1e-3 * np.abs(exact).max()
+    assert np.abs(exact).max() > 1e-3
