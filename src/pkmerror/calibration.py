@@ -821,6 +821,10 @@ def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D"
     if candidates < n:
         raise InputError(f"candidates ({candidates}) must be >= n ({n})")
     Xc = workspace.sample(m, candidates, "sobol", seed)
+    Xc = Xc[kin.reach(m, Xc)[1]]                   # candidates the machine reaches (limits)
+    if len(Xc) < n:
+        raise InputError(f"only {len(Xc)} of {candidates} candidates are reachable (joint "
+                         f"limits) for n = {n}")
     A, ok, priored, ik = _candidate_blocks(m, Xc, points, frame, sigma, prior)
     A, Xc, qc = A[ok], Xc[ok], ik.actuators[ok]
     if len(Xc) < n:
@@ -902,9 +906,12 @@ RANGE_MARGIN = 0.05
 
 def actuator_range(m, n: int = 1024):
     """(lower, upper) (n_act,) of the actuator values over W (IK at a Sobol sample and the
-    corners of the task box), widened by RANGE_MARGIN of the span on each side; mm / rad."""
+    corners of the task box), widened by RANGE_MARGIN of the span on each side; mm / rad.
+    An actuator with a stroke in the model's ``[limits]`` has that stroke instead."""
     lo, hi = _actuator_range(m, n)
-    return lo.copy(), hi.copy()
+    lim = m.limits[list(m.actuated)]
+    return (np.where(np.isfinite(lim[:, 0]), lim[:, 0], lo),
+            np.where(np.isfinite(lim[:, 1]), lim[:, 1], hi))
 
 
 @lru_cache(maxsize=8)
@@ -1019,8 +1026,11 @@ def parse_measurements(m, text: str, source: str = "measurements", check_range=T
             u = "deg" if deg[a] else "mm"
             raise InputError(f"{source}: row {lineno[r + 1]}, column "
                              f"{m.actuator_names[a]!r}: {f(q[r, a]):.6g} {u} is outside the "
-                             f"actuator range [{f(lo[a]):.6g}, {f(hi[a]):.6g}] {u} (the range "
-                             f"over the workspace, {RANGE_MARGIN:.0%} margin)")
+                             f"actuator range [{f(lo[a]):.6g}, {f(hi[a]):.6g}] {u} ("
+                             + ("its stroke in the model's [limits]"
+                                if np.isfinite(m.limits[m.actuated[a]]).all() else
+                                f"the range over the workspace, {RANGE_MARGIN:.0%} margin")
+                             + ")")
     # duplicate rows: the same commands twice (a copy-paste error, or a stuck logger)
     seen = {}
     for r in range(N):

@@ -365,6 +365,16 @@ def check(model: str = MODEL_ARG,
     rng = np.random.default_rng(seed)
     lo, hi = m.workspace_lower, m.workspace_upper
     X = lo + rng.random((samples, lo.size)) * (hi - lo)
+    if m.workspace_shape != "box":        # uniform in the cylinder / sphere: the first hits
+        from . import workspace
+        k = samples
+        while True:
+            k *= 2
+            Y = lo + np.random.default_rng(seed).random((k, lo.size)) * (hi - lo)
+            Y = Y[workspace.inside(m, Y)]
+            if len(Y) >= samples:
+                X = Y[:samples]
+                break
     chunk = max(1, samples // 20)
     reached = np.zeros(samples, bool)
     cond = np.full(samples, np.nan)
@@ -382,7 +392,9 @@ def check(model: str = MODEL_ARG,
                 _, c = errormodel.emjm(m, Xc[ok], ik=ik, on_singular="flag", return_cond=True)
                 cond[s0 + np.flatnonzero(ok)] = c
             prog.advance(task, len(Xc))
-    t = Table(title=f"{m.name}: workspace check ({samples} uniform random poses, seed {seed})")
+    shape = "" if m.workspace_shape == "box" else f" of the {m.workspace_shape}"
+    t = Table(title=f"{m.name}: workspace check ({samples} uniform random poses{shape}, "
+                    f"seed {seed})")
     t.add_column("quantity")
     t.add_column("value", justify="right")
     t.add_row("reachable poses", f"{reached.sum()} / {samples}")

@@ -136,6 +136,17 @@ def check_workspace(m: Model, X: np.ndarray, tol: float = 1e-9) -> None:
             f"{f(Xf[i, j]):.6g} {unit}, allowed [{f(m.workspace_lower[j]):.6g}, "
             f"{f(m.workspace_upper[j]):.6g}] {unit} ({int(bad.any(1).sum())} pose(s) outside)",
             indices=np.flatnonzero(bad.any(1)))
+    if m.workspace_shape != "box":
+        from .workspace import inside
+        out = ~inside(m, Xf)
+        if np.any(out):
+            i = int(np.flatnonzero(out)[0])
+            names = ", ".join(m.task_names[j] for j in m.workspace_round)
+            raise UnreachablePoseError(
+                f"pose {i} is outside the workspace of {m.name!r}: ({names}) = "
+                f"{np.array2string(Xf[i, list(m.workspace_round)], precision=6)} mm is "
+                f"outside its {m.workspace_shape} ({int(out.sum())} pose(s) outside)",
+                indices=np.flatnonzero(out))
 
 
 # --------------------------------------------------------------------------- the solver

@@ -239,6 +239,10 @@ class Model:
     tool_name: str = "O'"
     # (n_joints, 2) joint ranges ([limits], mm for P, rad for R), -inf/+inf where none
     limits: np.ndarray | None = field(repr=False, default=None)
+    # W inside its box: "box", "cylinder" or "sphere" (inscribed in the box), with the
+    # indices of the task coordinates of its round section
+    workspace_shape: str = "box"
+    workspace_round: tuple[int, ...] = ()
 
     def __post_init__(self):
         # every model has its tolerances (mm / rad), the defaults where the file gives none
@@ -505,7 +509,7 @@ _KEYS = {
               "actuated", "init", "errors", "doc"},
     "error": {"name", "motion", "kind", "sign", "doc"},
     "closure": {"a", "b"},
-    "workspace": {"home"},
+    "workspace": {"home", "shape", "axis"},
 }
 
 
@@ -1011,6 +1015,7 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
     tol = _tolerance_table(raw.get("tolerances"), [e.name for e in errors],
                            [e.kind for e in errors], strict=error_set == "named")
     tool, tool_name = _tool_point(raw.get("tool"), params)
+    shape, round_ = _workspace_shape(ws, coords, kinds, lower, upper)
     limits = _limit_table(raw.get("limits"), joint_names, elements)
     scale = machine.get("length_scale")
     if scale is None:
@@ -1025,7 +1030,40 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
         task_hook=task_hook, ik_hook=_load_hook(raw.get("ik", {}).get("hook"), "ik.hook"),
         points=points, length_scale=float(scale), source=source, raw=raw, tolerances=tol,
         reference=str(machine.get("reference", "")), tool=tool, tool_name=tool_name,
-        limits=limits)
+        limits=limits, workspace_shape=shape, workspace_round=round_)
+
+
+def _workspace_shape(ws: dict, coords, kinds, lower, upper):
+    """``[workspace] shape``: "box" (default), "cylinder" (``axis`` = the length coordinate
+    along it, default "z"; the section is the disc inscribed in the box of the other two of
+    x, y, z) or "sphere" (the ball inscribed in the box of x, y, z). The round coordinates
+    must be lengths with equal ranges. Returns (shape, indices of the round coordinates)."""
+    shape = ws.get("shape", "box")
+    if shape not in ("box", "cylinder", "sphere"):
+        raise ModelError(f"workspace.shape: expected 'box', 'cylinder' or 'sphere', got "
+                         f"{shape!r}")
+    if "axis" in ws and shape != "cylinder":
+        raise ModelError("workspace.axis: only a cylinder has an axis")
+    if shape == "box":
+        return "box", ()
+    if shape == "cylinder":
+        axis = ws.get("axis", "z")
+        if axis not in ("x", "y", "z"):
+            raise ModelError(f"workspace.axis: expected 'x', 'y' or 'z', got {axis!r}")
+        names = [c for c in ("x", "y", "z") if c != axis]
+    else:
+        names = ["x", "y", "z"]
+    for c in names:
+        if c not in coords or kinds[coords.index(c)] != "length":
+            raise ModelError(f"workspace.shape: a {shape} needs the length coordinate {c!r} "
+                             f"(task coordinates: {', '.join(coords)})")
+    idx = tuple(coords.index(c) for c in names)
+    half = [(upper[i] - lower[i]) / 2 for i in idx]
+    if not np.allclose(half, half[0], rtol=1e-9):
+        raise ModelError(f"workspace.shape: the {shape} is inscribed in the box, so "
+                         f"{', '.join(names)} need equal ranges (half-widths "
+                         f"{', '.join(f'{h:g}' for h in half)} mm)")
+    return shape, idx
 
 
 def _tool_point(table, params) -> tuple[np.ndarray, str]:

@@ -178,6 +178,14 @@ def _reached_emjm(m: Model, X: np.ndarray):
     ok = np.ones(N, bool)
     reasons: list[str] = []
     todo = np.arange(N)
+    if m.has_limits:        # the strokes need the joint values: the shared reach test first
+        from collections import Counter
+        cfg, okr, why = kinematics.reach(m, X)
+        ok &= okr
+        reasons += [f"{c} {w}" for w, c in Counter(why[~okr]).most_common()]
+        if okr.any():
+            J[okr], cond[okr] = errormodel.emjm(m, cfg, on_singular="flag", return_cond=True)
+        todo = np.empty(0, int)
     for _ in range(8):
         if todo.size == 0:
             break

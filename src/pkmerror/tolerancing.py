@@ -639,6 +639,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
     from . import toolpoint
     from .kinematics import reach
     r_tool = toolpoint.tool_point(m, tool)
+    at_tool = {} if tool is None else {"tool": r_tool}     # None: verify_exact uses m.tool
     n_out = 0
     if X is None:
         X = workspace.sample(m, _check_int(n_samples, "n_samples", 1), "sobol", seed)
@@ -684,7 +685,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
         util = prob.utilization(r) / prob.gamma
         worst = _worst(util, k_worst)
         say(f"exact Monte Carlo at {len(worst)} poses (round {rounds})", 0.3 + 0.1 * rounds)
-        ver = verify_exact(m, X[worst], r * tref, Tp, To, xi[:len(worst)], tool=r_tool)
+        ver = verify_exact(m, X[worst], r * tref, Tp, To, xi[:len(worst)], **at_tool)
         failed = worst[rejects(ver["fraction"], n_verify, c)]
         if failed.size == 0:
             break
@@ -711,7 +712,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
                 return None
             u = prob.utilization(rr)
             wst = _worst(u, k_worst)
-            v = verify_exact(m, X[wst], rr * tref, Tp, To, xi[:len(wst)], tool=r_tool)
+            v = verify_exact(m, X[wst], rr * tref, Tp, To, xi[:len(wst)], **at_tool)
             bad = wst[rejects(v["fraction"], n_verify, c)]
             if bad.size == 0 or rounds >= max_rounds:
                 return {"scale": s, "r": rr, "worst": wst, "util": u, "ver": v,

@@ -50,6 +50,34 @@ def box(m) -> tuple[np.ndarray, np.ndarray]:
     return lower, upper
 
 
+def inside(m, X, tol: float = 1e-9) -> np.ndarray:
+    """(N,) True where the poses X (N, n_task) lie in the round section of W (a cylinder or
+    sphere inscribed in the box, ``[workspace] shape``); all True for a box. The box bounds
+    themselves are checked by :func:`pkmerror.kinematics.check_workspace`."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    idx = list(getattr(m, "workspace_round", ()))
+    if not idx:
+        return np.ones(len(X), bool)
+    lo, hi = np.asarray(m.workspace_lower)[idx], np.asarray(m.workspace_upper)[idx]
+    c, r = (lo + hi) / 2, (hi - lo) / 2
+    return np.sum(((X[:, idx] - c) / r) ** 2, axis=1) <= 1.0 + tol
+
+
+def _unit_points(m, n, method, seed, d):
+    """n points of [0, 1)^d by ``method`` (sobol / random)."""
+    if method == "random":
+        return np.random.default_rng(seed).random((n, d))
+    from scipy.stats import qmc
+    sobol = qmc.Sobol(d=d, scramble=True, seed=seed)
+    if n & (n - 1) == 0:
+        return sobol.random_base2(int(n).bit_length() - 1)
+    # A non power of two loses Sobol's balance property; scipy warns about it on every
+    # call. The caller chose n, so say it once in the docs, not per call.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*balance properties.*")
+        return sobol.random(n)
+
+
 def _check_count(n, what: str) -> int:
     # bool is an Integral; reject it so sample(m, True) is not silently one pose.
     if isinstance(n, bool) or not isinstance(n, numbers.Integral):
@@ -89,6 +117,9 @@ def sample(m, n: int, method: str = "sobol", seed: int = 0) -> np.ndarray:
     lower, upper = box(m)
     d = lower.size
 
+    if method == "grid" and getattr(m, "workspace_shape", "box") != "box":
+        raise InputError(f"method='grid' samples a box; the workspace of "
+                         f"{getattr(m, 'name', '?')!r} is a {m.workspace_shape}: use 'sobol'")
     if method == "grid":
         if n ** d > MAX_GRID_POSES:
             raise InputError(
@@ -101,19 +132,14 @@ def sample(m, n: int, method: str = "sobol", seed: int = 0) -> np.ndarray:
         mesh = np.meshgrid(*axes, indexing="ij")
         return np.stack([g.reshape(-1) for g in mesh], axis=-1)
 
-    if method == "random":
-        u = np.random.default_rng(seed).random((n, d))
-    else:
-        from scipy.stats import qmc
-
-        sobol = qmc.Sobol(d=d, scramble=True, seed=seed)
-        if n & (n - 1) == 0:
-            u = sobol.random_base2(int(n).bit_length() - 1)
-        else:
-            # A non power of two loses Sobol's balance property; scipy warns about it
-            # on every call. The caller chose n, so say it once in the docs, not per call.
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=".*balance properties.*")
-                u = sobol.random(n)
-    # qmc points lie in [0, 1); the affine map keeps them strictly inside the upper bound.
-    return lower + u * (upper - lower)
+    if getattr(m, "workspace_shape", "box") == "box":
+        # qmc points lie in [0, 1); the affine map keeps them strictly inside the upper bound.
+        return lower + _unit_points(m, n, method, seed, d) * (upper - lower)
+    # a cylinder or sphere: the first n points of a larger sequence that fall inside it
+    k = n
+    while True:
+        k *= 2
+        X = lower + _unit_points(m, k, method, seed, d) * (upper - lower)
+        X = X[inside(m, X)]
+        if len(X) >= n:
+            return X[:n]
