@@ -32,7 +32,7 @@ except ImportError:                # pragma: no cover - older typer uses click i
     from click import exceptions as _cx
     from click.exceptions import Abort as _Abort
 
-from . import __version__, errormodel, execution, kinematics, toolpoint, validation
+from . import __version__, errormodel, execution, kinematics, toolpoint, validation, workspace
 from .errors import InputError, PkmError
 from .model import load_model
 
@@ -260,6 +260,13 @@ def tool_option():
                         "else O')")
 
 
+def poses_option():
+    """``--poses FILE``: a workspace given as a CSV list of poses."""
+    return typer.Option(None, "--poses", metavar="FILE", help="a CSV of poses (header: task "
+                        "names or X,Y,Z,A,B; mm, deg) to use as the workspace instead of "
+                        "sampling it")
+
+
 def _with_tool(m, tool: Optional[str]):
     """The model with ``--tool x,y,z`` as its tool point (unchanged when not given)."""
     r = toolpoint.parse_tool(tool)
@@ -342,7 +349,8 @@ def _cond_text(c: float) -> str:
 def check(model: str = MODEL_ARG,
           samples: int = typer.Option(2000, help="workspace samples (>= 1)"),
           seed: int = typer.Option(0, help=SEED_HELP),
-          tool: Optional[str] = tool_option()):
+          tool: Optional[str] = tool_option(),
+          poses: Optional[Path] = poses_option()):
     """Validate a model, sample its workspace, report reach and condition numbers.
 
     Exit code 0: every sampled pose is reachable and regular; 1: some pose is unreachable
@@ -352,6 +360,7 @@ def check(model: str = MODEL_ARG,
         _at_least("--samples", samples, 1)
         _at_least("--seed", seed, 0)
         m = _with_tool(_load(model), tool)
+        given = None if poses is None else workspace.read_poses(m, poses)
         # the poses and their condition numbers are held whole; the blocks are small
         _check_size("--samples", samples, memory=samples * (2 * len(m.task_names) * 8 + 9))
     except PkmError as exc:
@@ -365,8 +374,9 @@ def check(model: str = MODEL_ARG,
     rng = np.random.default_rng(seed)
     lo, hi = m.workspace_lower, m.workspace_upper
     X = lo + rng.random((samples, lo.size)) * (hi - lo)
-    if m.workspace_shape != "box":        # uniform in the cylinder / sphere: the first hits
-        from . import workspace
+    if given is not None:
+        X, samples = given, len(given)
+    elif m.workspace_shape != "box":        # uniform in the cylinder / sphere: the first hits
         k = samples
         while True:
             k *= 2
@@ -394,7 +404,8 @@ def check(model: str = MODEL_ARG,
             prog.advance(task, len(Xc))
     shape = "" if m.workspace_shape == "box" else f" of the {m.workspace_shape}"
     t = Table(title=f"{m.name}: workspace check ({samples} uniform random poses{shape}, "
-                    f"seed {seed})")
+                    f"seed {seed})" if given is None else
+              f"{m.name}: workspace check ({samples} poses of {str(poses)!r})")
     t.add_column("quantity")
     t.add_column("value", justify="right")
     t.add_row("reachable poses", f"{reached.sum()} / {samples}")
@@ -492,7 +503,8 @@ def analyze(model: str = MODEL_ARG,
             scheduler: Optional[str] = scheduler_option(runs="the sample's EMJM runs there"),
             force: bool = typer.Option(False, "--force", help="write into a non-empty folder "
                                        "pkmerror did not write (its files are never deleted)"),
-            tool: Optional[str] = tool_option()):
+            tool: Optional[str] = tool_option(),
+            poses: Optional[Path] = poses_option()):
     """The whole study: sensitivity, accuracy design, virtual assembly, report.html."""
     from . import outputs, report, study
     import shlex
@@ -506,6 +518,10 @@ def analyze(model: str = MODEL_ARG,
         if kappa is not None and not (np.isfinite(kappa) and kappa > 0):
             raise InputError(f"--kappa must be > 0, got {kappa}")
         m = _with_tool(_load(model), tool)
+        given = None if poses is None else workspace.read_poses(m, poses)
+        if given is not None:
+            samples = len(given)
+            _at_least("--poses (rows)", samples, 2)
         if not 1 <= top <= m.n_errors:
             raise InputError(f"--top must be between 1 and the number of errors of {m.name} "
                              f"({m.n_errors}), got {top}")
@@ -529,7 +545,8 @@ def analyze(model: str = MODEL_ARG,
 
             st = study.run_study(m, n_samples=samples, seed=seed, kappa=kappa, top=top,
                                  monte_carlo=monte_carlo, validate_poses=validate_poses,
-                                 tolerances=tolerances, progress=say, client=client)
+                                 tolerances=tolerances, progress=say, client=client,
+                                 X=given)
             prog.update(task, description="writing the report")
             report.write_report(st, out, command=command, tmp=tmp)
     except PkmError as exc:

@@ -185,7 +185,7 @@ def summary_markdown(ds, command: str) -> str:
         tgt.append(f"|dθ| <= {to:g} rad ({math.degrees(to):.4g} deg)")
     lines = [f"Produced by `{command}`.", "",
              f"Target: {' and '.join(tgt)} with probability {ds.attrs['confidence']:g} at every "
-             f"pose of {ds.attrs['n_samples']} Sobol poses of W; errors {ds.attrs['distribution']}, "
+             f"pose of {ds.attrs['n_samples']} {ds.attrs.get('poses', 'Sobol poses of W')}; errors {ds.attrs['distribution']}, "
              f"cost {ds.attrs['cost']}, bounds {ds.attrs['bounds'][0]:g}-{ds.attrs['bounds'][1]:g}"
              f" x reference. Verified by exact-model Monte Carlo, {ds.attrs['n_verify']} draws "
              f"at each of the {ds.sizes['rank']} worst poses. Point: "
@@ -255,7 +255,10 @@ def allocate(model: str,
              tool: Optional[str] = typer.Option(None, "--tool", metavar="X,Y,Z",
                                                 help="the point whose |dp| the target bounds, "
                                                 "EE axes, mm (default: the model's [tool], "
-                                                "else O')")):
+                                                "else O')"),
+             poses: Optional[Path] = typer.Option(None, "--poses", metavar="FILE",
+                                                  help="a CSV of poses (task names or "
+                                                  "X,Y,Z,A,B; mm, deg) as the workspace")):
     """Cheapest tolerances meeting an accuracy target over W, verified on the exact model."""
     from . import outputs
     from .model import load_model
@@ -280,6 +283,8 @@ def allocate(model: str,
         from .cli import _with_tool
         m = _with_tool(load_model(model), tool)
         fx = _fixed(m, fixed)
+        from .workspace import read_poses
+        given = None if poses is None else read_poses(m, poses)
         if weights is not None and not weights.is_file():
             raise InputError(f"--weights {str(weights)!r}: no such file")
         outputs.check_output_dir(out, force)
@@ -289,7 +294,7 @@ def allocate(model: str,
                 m, tp, to, confidence=confidence, distribution=distribution, cost=cost,
                 weights=None if weights is None else str(weights), bounds=bounds,
                 fixed=fx or None, n_samples=samples, seed=seed, k_worst=worst,
-                n_verify=verify, solver=solver,
+                n_verify=verify, solver=solver, X=given,
                 progress=lambda msg, f: prog.update(task, completed=int(100 * f),
                                                     description=msg))
             prog.update(task, completed=100, description="writing")

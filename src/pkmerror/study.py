@@ -156,17 +156,19 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
               tolerances=None, monte_carlo: int = 200, factor: float = 0.1,
               validate_poses: int = 10, grid=(41, 31),
               progress: Callable[[str, float], None] | None = None, client=None,
-              tool=None) -> Study:
+              tool=None, X=None) -> Study:
     """Run every analysis on model ``m``. ``progress(message, fraction)`` is told as it goes.
     ``client``: a ``distributed.Client`` the sample's EMJM is computed on. ``tool``: the
     point (3,) (EE axes, mm) where dp is evaluated and ranked; default the model's
     (``[tool]``, else O'). Poses of the sample that the machine cannot reach (a joint
-    limit, a loop that does not close) are excluded and counted (``options["excluded"]``)."""
+    limit, a loop that does not close) are excluded and counted (``options["excluded"]``).
+    ``X`` (N, n_task): a given list of poses as the workspace (mm / rad) instead of the
+    Sobol sample of ``n_samples``."""
     import time
 
     if kappa is not None:
         check_kappa(kappa)
-    if n_samples < 2:
+    if X is None and n_samples < 2:
         raise InputError(f"n_samples must be at least 2, got {n_samples}")
     say = progress or (lambda msg, frac: None)
     sigma = study_tolerances(m, tolerances)
@@ -174,7 +176,11 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
     t0 = time.perf_counter()
     say("sampling the workspace and solving IK", 0.02)
     r_tool = toolpoint.tool_point(m, tool)
-    X0 = workspace.sample(m, n_samples, "sobol", seed)
+    if X is not None:
+        X0 = kinematics.as_batch(X, len(m.task_names), "X")[0]
+        n_samples = len(X0)
+    else:
+        X0 = workspace.sample(m, n_samples, "sobol", seed)
     ik, ok, why = kinematics.reach(m, X0)
     reasons = tally(why[~ok])
     X = X0[ok]

@@ -641,13 +641,16 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
     r_tool = toolpoint.tool_point(m, tool)
     at_tool = {} if tool is None else {"tool": r_tool}     # None: verify_exact uses m.tool
     n_out = 0
+    sampled = X is None
     if X is None:
         X = workspace.sample(m, _check_int(n_samples, "n_samples", 1), "sobol", seed)
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    if J is None:          # a given J was computed at reachable poses: keep them all
         _, ok, _ = reach(m, X)
         X, n_out = X[ok], int((~ok).sum())
         if len(X) == 0:
-            raise InputError(f"no sampled pose of {m.name!r} is reachable (joint limits)")
-    X = np.atleast_2d(np.asarray(X, dtype=float))
+            raise InputError(f"no pose of the sample of {m.name!r} is reachable (workspace, "
+                             f"loops, joint limits)")
     if J is None:
         J = toolpoint.emjm_at(m, X, tool=r_tool)
     J = np.asarray(J, dtype=float)
@@ -837,6 +840,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
         "model": str(m.name),
         "tool_point": toolpoint.text(m, tool),
         "unreachable_poses": n_out,
+        "poses": "Sobol poses of W" if sampled else "given poses",
         "target_position_mm": Tp if Tp is not None else "none",
         "target_orientation_rad": To if To is not None else "none",
         "confidence": c, "distribution": distribution,

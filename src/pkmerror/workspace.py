@@ -143,3 +143,44 @@ def sample(m, n: int, method: str = "sobol", seed: int = 0) -> np.ndarray:
         X = X[inside(m, X)]
         if len(X) >= n:
             return X[:n]
+
+
+def read_poses(m, path, option: str = "--poses") -> np.ndarray:
+    """A workspace given as a list of poses: a CSV file with a header of task names
+    (``x,y,z,alpha,beta``) or axis letters (``X,Y,Z,A,B``: A alpha, B beta, C gamma), one
+    pose a row, mm and deg; ``#`` lines are comments. Returns X (N, n_task), mm / rad.
+    InputError names the file and row of a missing column or a bad number."""
+    import csv
+    from pathlib import Path
+    letters = {"X": "x", "Y": "y", "Z": "z", "A": "alpha", "B": "beta", "C": "gamma"}
+    where = f"{option} {str(path)!r}"
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{where}: cannot read: {getattr(exc, 'strerror', None) or exc}") \
+            from None
+    rows, header, cols = [], None, None
+    for ln, row in enumerate(csv.reader(text.splitlines()), 1):
+        if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
+            continue
+        if header is None:
+            header = [letters.get(h.strip(), h.strip()) for h in row]
+            missing = [n for n in m.task_names if n not in header]
+            if missing:
+                raise InputError(f"{where}: row {ln}: missing column(s) {', '.join(missing)} "
+                                 f"(task coordinates {', '.join(m.task_names)})")
+            cols = [header.index(n) for n in m.task_names]
+            continue
+        x = []
+        for c, n, k in zip(cols, m.task_names, m.task_kinds):
+            try:
+                v = float(row[c])
+            except (ValueError, IndexError):
+                raise InputError(f"{where}: row {ln}, column {n!r}: not a number") from None
+            if not np.isfinite(v):
+                raise InputError(f"{where}: row {ln}, column {n!r}: not finite")
+            x.append(np.radians(v) if k == "angle" else v)
+        rows.append(x)
+    if not rows:
+        raise InputError(f"{where}: no poses in the file")
+    return np.array(rows)
