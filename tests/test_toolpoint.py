@@ -100,3 +100,32 @@ def test_the_study_ranks_at_the_tool_point_and_states_it():
     c = conclusions(st)
     assert c["tool_point"] == {"name": "tool", "ee_axes_mm": [0.0, 0.0, -150.0]}
     assert c["unreachable_poses"]["count"] == 0
+
+
+def test_validate_checks_the_emjm_at_the_tool_point_against_the_exact_model():
+    from pkmerror import validation
+    m = pkmerror.load_model("prs3").with_tool([20.0, 0.0, -200.0])
+    res = validation.validate(m, n_poses=4, seed=1)
+    assert res["worst_rel"] < 1e-6
+    assert abs(res["slope_position"] - 2) < 0.1
+    # the finite differences are of the tool point's exact motion: they differ from O''s
+    J0 = validation.finite_difference_emjm(pkmerror.load_model("prs3"), res["X"])
+    Jt = validation.finite_difference_emjm(m, res["X"])
+    assert np.abs(Jt[:, :3] - J0[:, :3]).max() > 1e-2
+
+
+def test_analyze_states_the_point_in_every_report(tmp_path):
+    import json
+    from typer.testing import CliRunner
+    from pkmerror.cli import app
+    out = tmp_path / "rep"
+    r = CliRunner().invoke(app, ["analyze", "prs3", "--out", str(out), "--samples", "8",
+                                 "--monte-carlo", "0", "--validate-poses", "0", "--top", "2",
+                                 "--tool", "0,0,-150"], env={"COLUMNS": "40"})
+    assert r.exit_code == 0, r.output
+    line = "dp at tool (0, 0, -150) mm, EE axes"
+    assert line in r.output
+    s = json.loads((out / "summary.json").read_text())
+    assert s["tool_point"] == {"name": "tool", "ee_axes_mm": [0.0, 0.0, -150.0]}
+    assert line in (out / "summary.md").read_text()
+    assert line in (out / "report.html").read_text()

@@ -436,12 +436,13 @@ VALIDATE_MEMORY_FACTOR = 2000
 @app.command()
 def validate(model: str = MODEL_ARG,
              poses: int = typer.Option(50, "--poses", help="random poses of W (>= 1)"),
-             seed: int = typer.Option(0, help=SEED_HELP)):
+             seed: int = typer.Option(0, help=SEED_HELP),
+             tool: Optional[str] = tool_option()):
     """Compare the EMJM with central differences of the exact model, and the s^2 law."""
     try:
         _at_least("--poses", poses, 1)
         _at_least("--seed", seed, 0)
-        m = _load(model)
+        m = _with_tool(_load(model), tool)
         _check_size("--poses", poses, memory=VALIDATE_MEMORY_FACTOR * 6 * m.n_errors * 8 * poses)
         with _progress() as prog:
             task = prog.add_task("validating", total=7)
@@ -450,6 +451,7 @@ def validate(model: str = MODEL_ARG,
                                                                        description=msg))
     except PkmError as exc:
         _fail(exc)
+    console.print(toolpoint.text(m))
     t = Table(title=f"{m.name}: EMJM vs central differences of exact FK at {poses} poses")
     t.add_column("error")
     t.add_column("max |J col|", justify="right")

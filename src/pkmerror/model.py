@@ -1016,7 +1016,7 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
                            [e.kind for e in errors], strict=error_set == "named")
     tool, tool_name = _tool_point(raw.get("tool"), params)
     shape, round_ = _workspace_shape(ws, coords, kinds, lower, upper)
-    limits = _limit_table(raw.get("limits"), joint_names, elements)
+    limits = _limit_table(raw.get("limits"), joint_names, elements, params)
     scale = machine.get("length_scale")
     if scale is None:
         scale = max([np.linalg.norm(e.placement[:3, 3]) for e in elements] + [1.0])
@@ -1080,7 +1080,7 @@ def _tool_point(table, params) -> tuple[np.ndarray, str]:
     return r, ("O'" if not np.any(r) else name)
 
 
-def _limit_table(table, joint_names, elements) -> np.ndarray:
+def _limit_table(table, joint_names, elements, params) -> np.ndarray:
     """``[limits]``: joint name (or glob) -> [min, max], mm for P joints and deg for R joints
     (as ``[tolerances]``), in file order (a later entry overrides an earlier one). Returns
     (n_joints, 2) in mm / rad, -inf / +inf where no entry applies. An entry that matches
@@ -1094,10 +1094,10 @@ def _limit_table(table, joint_names, elements) -> np.ndarray:
     kind = {e.joint: e.kind for e in elements if e.joint >= 0}
     for key, value in table.items():
         where = f"limits.{key}" if "*" not in key and "?" not in key else f"limits.{key!r}"
-        if not (isinstance(value, list) and len(value) == 2) or any(
-                isinstance(v, bool) or not isinstance(v, (int, float)) for v in value):
+        if not (isinstance(value, list) and len(value) == 2):
             raise ModelError(f"{where}: expected [min, max] (mm or deg), got {value!r}")
-        lo, hi = float(value[0]), float(value[1])
+        # numbers or expressions of the parameters: a stroke may follow the geometry
+        lo, hi = (float(evaluate(v, params, where)) for v in value)
         if math.isnan(lo) or math.isnan(hi) or not lo < hi:
             raise ModelError(f"{where}: min {lo} must be below max {hi}")
         hits = [j for j, nm in enumerate(joint_names) if fnmatch.fnmatchcase(nm, key)]

@@ -168,6 +168,15 @@ def _why(exc: PkmError, count: int) -> str:
     return f"{count}: {type(exc).__name__}"
 
 
+def _reason(why: str, count: int) -> str:
+    """A reason of ``kinematics.reach`` in the words of :func:`_why`."""
+    if why.startswith("limb ") and why.endswith(" does not close"):
+        return f"{count} not closed by {why[:-len(' does not close')]}"
+    if why == "outside the workspace":
+        return f"{count} outside the box of W"
+    return f"{count} {why}"
+
+
 def _reached_emjm(m: Model, X: np.ndarray):
     """EMJM and condition number over X, NaN where IK fails or J_x is singular, and the
     reasons. Failing poses are found from the errors' indices; a failure without indices
@@ -182,7 +191,7 @@ def _reached_emjm(m: Model, X: np.ndarray):
         from collections import Counter
         cfg, okr, why = kinematics.reach(m, X)
         ok &= okr
-        reasons += [f"{c} {w}" for w, c in Counter(why[~okr]).most_common()]
+        reasons += [_reason(w, c) for w, c in Counter(why[~okr]).most_common()]
         if okr.any():
             J[okr], cond[okr] = errormodel.emjm(m, cfg, on_singular="flag", return_cond=True)
         todo = np.empty(0, int)
@@ -236,7 +245,7 @@ def evaluate_design(m0: Model, overrides: Mapping[str, float], *, n_samples: int
            "rank_score": np.full(n, np.nan), "worst_X": None}
     try:
         m = design_model(m0, overrides)
-        kinematics.solve_ik(m, m.home[None])             # does the home pose close?
+        kinematics.solve_ik(m, m.home[None], check=False)  # does the home pose close?
     except (ModelError, ConvergenceError, UnreachablePoseError) as exc:
         res.update(status="does not assemble", reason=" ".join(str(exc).split()))
         return res

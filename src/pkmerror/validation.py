@@ -6,6 +6,9 @@
   whose log-log slope is 2 for a correct first-order model;
 - :func:`validate`: both at random poses of W (``pkmerror validate``).
 
+Position rows are those of the model's tool point (``m.tool``, O' by default): the exact
+side moves that point with the exact FK poses, the linear side is :mod:`pkmerror.toolpoint`.
+
 Kept apart from :mod:`pkmerror.errormodel` (which it checks) so that the specification and
 its checks do not share a module. Units: mm and rad.
 """
@@ -14,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import kinematics as kin
-from . import screw
+from . import screw, toolpoint
 from .errormodel import emjm
 from .errors import ConvergenceError
 from .model import Model
@@ -41,11 +44,16 @@ def finite_difference_emjm(m: Model, X, h_length: float = 1e-2, h_angle: float =
         raise ConvergenceError(f"{m.name}: exact FK failed in the finite-difference "
                                f"validator (residual {fk.residual.max():.3g} mm)")
     Tn = start.T_ee
-    dp = fk.T_ee[:, :3, 3] - Tn[:, :3, 3]
+    dp = _point_motion(Tn, fk.T_ee, toolpoint.tool_point(m))
     dth = screw.log_so3(fk.T_ee[:, :3, :3] @ np.swapaxes(Tn[:, :3, :3], -1, -2))
     d = np.concatenate([dp, dth], axis=-1).reshape(N, 2, n, 6)
     J = (d[:, 0] - d[:, 1]) / (2 * h[None, :, None])
     return np.swapaxes(J, -1, -2).reshape(shape + (6, n))
+
+
+def _point_motion(Tn, Ta, r):
+    """Exact displacement (N, 3) mm of the EE point r (EE axes) from pose Tn to pose Ta."""
+    return (Ta[:, :3, :3] - Tn[:, :3, :3]) @ r + Ta[:, :3, 3] - Tn[:, :3, 3]
 
 
 def validate(m: Model, n_poses: int = 50, seed: int = 0, sizes=None, progress=None) -> dict:
@@ -62,7 +70,7 @@ def validate(m: Model, n_poses: int = 50, seed: int = 0, sizes=None, progress=No
     lo, hi = m.workspace_lower, m.workspace_upper
     X = lo + rng.random((n_poses, lo.size)) * (hi - lo)
     ik = kin.solve_ik(m, X)
-    J = emjm(m, X, ik=ik)
+    J = toolpoint.emjm_at(m, X, ik=ik)
     if progress:
         progress("EMJM done; finite differences of the exact model")
     Jfd = finite_difference_emjm(m, X, ik=ik)
@@ -86,11 +94,15 @@ def second_order_gaps(m: Model, X, direction, sizes, J=None, ik=None, progress=N
     correct first-order model)."""
     Xf, _ = kin.as_batch(X, len(m.task_names), "X")
     ik = kin.solve_ik(m, Xf) if ik is None else ik
-    J = emjm(m, Xf, ik=ik) if J is None else J
+    J = toolpoint.emjm_at(m, Xf, ik=ik) if J is None else J
     sizes, gaps = np.asarray(sizes, dtype=float), []
+    r = toolpoint.tool_point(m)
     for s in sizes:
         g = s * np.asarray(direction, dtype=float)
         d = kin.pose_error(m, Xf, g, ik=ik) - J @ g
+        if np.any(r):            # the exact motion of the tool point, from the exact poses
+            Ta = kin.solve_fk(m, ik.q[:, list(m.actuated)], g, start=ik).T_ee
+            d[:, :3] = _point_motion(ik.T_ee, Ta, r) - (J @ g)[:, :3]
         gaps.append([np.max(np.linalg.norm(d[:, :3], axis=1)),
                      np.max(np.linalg.norm(d[:, 3:], axis=1))])
         if progress:
