@@ -97,6 +97,22 @@ def top_shares(m, n_samples: int, top: int = 10):
              dict(zip(outs, share[i]))) for i in order]
 
 
+def stroke_text(m) -> str:
+    """The actuators' strokes of the model's ``[limits]`` as one sentence (mm, deg)."""
+    parts = []
+    for j, name, kind in zip(m.actuated, m.actuator_names, m.actuator_kinds):
+        lo, hi = m.limits[j]
+        if not (np.isfinite(lo) and np.isfinite(hi)):
+            continue
+        lo, hi, u = (np.degrees(lo), np.degrees(hi), "deg") if kind == "R" else (lo, hi, "mm")
+        parts.append(f"`{name}` {lo:g} to {hi:g} {u}")
+    if not parts:
+        return "No actuator strokes (`[limits]`)."
+    return ("Actuator strokes (`[limits]`; `python scripts/strokes.py`: the range over W plus "
+            "10 % of it on each side, rounded outward; a pose that needs more is "
+            "unreachable): " + ", ".join(parts) + ".")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--samples", type=int, default=512, help="Sobol workspace samples")
@@ -130,6 +146,7 @@ def main() -> None:
                 + (f"; free (solved): {', '.join(m.free_names)}" if m.free_names else "")
                 + f". {m.n_actuators} actuators, {m.n_errors} named errors. "
                 f"`pkmerror validate {m.name} --poses 50` checks its EMJM.", "",
+                stroke_text(m), "",
                 f"![{m.name} at home](img/{m.name}.png)", "",
                 f"Variance-share top {len(rows)} ({args.samples} poses):", "",
                 "| rank | error | what it is | tolerance | position share | "

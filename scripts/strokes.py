@@ -3,7 +3,9 @@
 For each built-in model: the actuator values over W (IK at 4096 Sobol poses and every corner
 of the task box), widened by MARGIN of the span on each side and rounded outward (to 5 mm for
 prismatic, 1 deg for revolute actuators). Prints the ``[limits]`` table of each model and a
-Markdown table for docs/machines.md. Run: ``python scripts/strokes.py [MODEL ...]``.
+Markdown table. Run: ``python scripts/strokes.py [MODEL ...]``. The model files carry these
+numbers (the hexapod, whose six legs are the same actuator, the union of its legs as one
+glob, ``"L*.leg"``); docs/machines.md states them (``scripts/gallery.py``).
 """
 from __future__ import annotations
 

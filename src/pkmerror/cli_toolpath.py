@@ -95,15 +95,15 @@ class _Stats:
     decimated copy of the path for the plot (every k-th point; k doubles when full)."""
 
     def __init__(self):
-        self.n, self.sum2, self.max, self.worst = 0, 0.0, -1.0, None
+        self.n, self.sum2, self.max, self.worst, self.worst_n = 0, 0.0, -1.0, None, -1
         self.keep, self.step, self.seen = [], 1, 0
 
-    def add(self, X, lines, e, cols):
+    def add(self, X, lines, e, cols, nwords):
         self.n += len(e)
         self.sum2 += float(np.sum(e ** 2))
         i = int(np.argmax(e))
         if e[i] > self.max:
-            self.max, self.worst = float(e[i]), int(lines[i])
+            self.max, self.worst, self.worst_n = float(e[i]), int(lines[i]), int(nwords[i])
         X3 = np.zeros((len(X), 3))             # a planar path is drawn at 0 on missing axes
         X3[:, :len(cols)] = X[:, cols]
         for x, v in zip(X3, e):
@@ -149,7 +149,7 @@ def _run(m, program, mode, t, g, origin, tmp: Path, say) -> _Stats:
             lines = np.array([b.line for b in buf])
             r = evaluate_chunk(m, X, lines, m.tool, tolerances=t, errors=g)
             w.writerows(_rows(m, X, lines, r, mode))
-            st.add(X, lines, r[key], cols)
+            st.add(X, lines, r[key], cols, [b.n for b in buf])
             buf.clear()
             say(st.n)
         for b in read_blocks(program, m, origin):
@@ -175,7 +175,7 @@ def _summary(m, st: _Stats, mode, what, command) -> dict:
     return {"model": m.name, "command": command, "source": what, "law": law,
             "tool_point": toolpoint.describe(m), "quantity": label, "units": "mm",
             "blocks": st.n, "max": st.max, "rms": math.sqrt(st.sum2 / st.n),
-            "worst_line": st.worst}
+            "worst_line": st.worst, "worst_block": None if st.worst_n < 0 else f"N{st.worst_n}"}
 
 
 @app.command("toolpath")
@@ -218,7 +218,8 @@ def toolpath(model: str = typer.Argument(..., metavar="MODEL"),
         _fail(exc)
     p = lambda x: console.print(x, soft_wrap=True, markup=False, highlight=False)
     p(f"{m.name}: {st.n} blocks, {s['quantity']} at {s['tool_point']['name']}: max "
-      f"{s['max']:.4g} mm at line {s['worst_line']}, rms {s['rms']:.4g} mm")
+      f"{s['max']:.4g} mm at line {s['worst_line']}"
+      + (f" ({s['worst_block']})" if s["worst_block"] else "") + f", rms {s['rms']:.4g} mm")
     p(f"written: {out}")
 
 
@@ -228,5 +229,6 @@ def _markdown(s) -> str:
             f"Model {s['model']}; {s['blocks']} blocks; errors from {s['source']}.\n"
             f"Point: {s['tool_point']['name']} ({xyz}) mm, EE axes. Quantity: "
             f"{s['quantity']}, mm. Law: {s['law']}.\n\n"
-            f"| max (mm) | rms over the path (mm) | worst line |\n|---|---|---|\n"
-            f"| {s['max']:.4g} | {s['rms']:.4g} | {s['worst_line']} |\n")
+            f"| max (mm) | rms over the path (mm) | worst line | worst block |\n"
+            f"|---|---|---|---|\n| {s['max']:.4g} | {s['rms']:.4g} | {s['worst_line']} | "
+            f"{s['worst_block'] or '-'} |\n")

@@ -51,9 +51,11 @@ _WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)")
 
 @dataclass
 class Block:
-    """One move: its line number (1-based, in the file) and the pose X (n_task,), mm / rad."""
+    """One move: its line number (1-based, in the file), the pose X (n_task,), mm / rad, and
+    its block number (the N word, -1 without one)."""
     line: int
     X: np.ndarray
+    n: int = -1
 
 
 def axis_map(m) -> dict[str, int]:
@@ -125,9 +127,12 @@ def _gcode_blocks(lines, m, origin, where: str) -> Iterator[Block]:
         if line.strip().startswith("%"):
             continue
         words = _words(line, ln, where)
-        moved = False
+        moved, nword = False, -1
         for L, v in words:
-            if L == "N" or L in _IGNORED:
+            if L == "N":
+                nword = int(v)
+                continue
+            if L in _IGNORED:
                 continue
             if L == "G":
                 st.g_word(v, ln, where)
@@ -145,7 +150,7 @@ def _gcode_blocks(lines, m, origin, where: str) -> Iterator[Block]:
             letters = [k for k, n in _LETTER.items() if n in missing]
             raise InputError(f"{where}: line {ln}: missing axis {', '.join(letters)} "
                              f"({', '.join(missing)}): no value given yet")
-        yield Block(ln, st.pose.copy())
+        yield Block(ln, st.pose.copy(), nword)
 
 
 def _csv_blocks(lines, m, origin, where: str) -> Iterator[Block]:
