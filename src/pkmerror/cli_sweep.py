@@ -149,7 +149,7 @@ def _summary(ds, rows, command: str) -> str:
              f"Produced by `{command}`: {len(rows)} designs over {', '.join(names)} "
              f"({ds.attrs['units']}); {ds.attrs['n_samples']} Sobol poses of W per design, "
              f"{ds.attrs['monte_carlo']} Monte Carlo draws uniform in ±tolerance (the same "
-             f"draws for every design).", "",
+             f"draws for every design). Point: {ds.attrs.get('tool_point', 'O')}.", "",
              "Designs: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v) + ".", ""]
     best = int(ds.attrs["best"])
     if best >= 0:
@@ -194,7 +194,11 @@ def sweep_cmd(model: str,
                                                "that exact check"),
               scheduler: Optional[str] = scheduler_option(runs="the designs run there"),
               force: bool = typer.Option(False, "--force", help="write into a folder that "
-                                         "holds files pkmerror did not write")):
+                                         "holds files pkmerror did not write"),
+              tool: Optional[str] = typer.Option(None, "--tool", metavar="X,Y,Z",
+                                                 help="the tool point, EE axes, mm, where dp "
+                                                 "is evaluated and ranked (default: the "
+                                                 "model's [tool], else O')")):
     """Sweep model parameters: reach, cond(J_x), variance shares and Monte Carlo |dp| per
     design, a table, a heat map and netCDF; the best design checked by exact FK."""
     import sys
@@ -203,7 +207,8 @@ def sweep_cmd(model: str,
     command = "pkmerror sweep " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["sweep"] \
         else f"pkmerror sweep {model} " + " ".join(f"--param {p}" for p in param)
     try:
-        m = load_model(model)
+        from .cli import _with_tool
+        m = _with_tool(load_model(model), tool)
         if not param:
             raise InputError("--param is required, e.g. --param l2=1200:1400:5")
         for value, name, low in ((samples, "--samples", 1), (monte_carlo, "--monte-carlo", 1),

@@ -519,9 +519,9 @@ def _evaluate(m, X=None, J=None, n_samples=512, seed=0, sampler="sobol", jacobia
         source = "given J"
     if J is None:
         if jacobian is None:
-            from . import errormodel  # lazy: the error-model layer is optional at import
+            from . import toolpoint  # lazy: the error-model layer is optional at import
 
-            jacobian = errormodel.emjm
+            jacobian = toolpoint.emjm_at      # the EMJM with dp at the model's tool point
         J = jacobian(m, X)
     else:
         source = "given J" + (" at given X" if X is not None else "")

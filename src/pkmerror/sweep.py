@@ -38,7 +38,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from . import errormodel, execution, kinematics, workspace
+from . import errormodel, execution, kinematics, toolpoint, workspace
 from .errors import (ConvergenceError, InputError, ModelError, PkmError,
                      UnreachablePoseError)
 from .model import Model
@@ -187,13 +187,14 @@ def _reached_emjm(m: Model, X: np.ndarray):
     ok = np.ones(N, bool)
     reasons: list[str] = []
     todo = np.arange(N)
-    if m.has_limits:        # the strokes need the joint values: the shared reach test first
+    if m.has_limits or np.any(m.tool):   # strokes and a tool point need the joint values
         from collections import Counter
         cfg, okr, why = kinematics.reach(m, X)
         ok &= okr
         reasons += [_reason(w, c) for w, c in Counter(why[~okr]).most_common()]
         if okr.any():
-            J[okr], cond[okr] = errormodel.emjm(m, cfg, on_singular="flag", return_cond=True)
+            Jr, cond[okr] = errormodel.emjm(m, cfg, on_singular="flag", return_cond=True)
+            J[okr] = toolpoint.shift(Jr, cfg.T_ee, m.tool, axis=-2)     # dp at [tool]
         todo = np.empty(0, int)
     for _ in range(8):
         if todo.size == 0:
@@ -300,13 +301,16 @@ def verify_design(m0: Model, X: np.ndarray, *, overrides: Mapping[str, float],
     V, D = X.shape[0], int(draws)
     sigma = resolve_tolerances(m.error_names, m.error_kinds, tolerances)
     g = _draws(m.n_errors, D, seed) * sigma                      # (D, n)
-    J = errormodel.emjm(m, X)                                    # (V, 6, n)
+    J = toolpoint.emjm_at(m, X)                                  # (V, 6, n), at [tool]
     lin = np.linalg.norm(np.einsum("vri,di->dvr", J, g)[..., :3], axis=-1)
     # every (draw, pose) pair in one batch: pose v with error vector d
     Xb = np.broadcast_to(X, (D, V, X.shape[1])).reshape(-1, X.shape[1])
     gb = np.broadcast_to(g[:, None, :], (D, V, m.n_errors)).reshape(-1, m.n_errors)
-    ex = kinematics.pose_error(m, Xb, gb).reshape(D, V, 6)
-    return {"dp_linear": lin, "dp_exact": np.linalg.norm(ex[..., :3], axis=-1)}
+    ik = kinematics.solve_ik(m, Xb)
+    Ta = kinematics.solve_fk(m, ik.actuators, gb, start=ik).T_ee
+    r = m.tool                         # the exact motion of the tool point (O' by default)
+    ex = (Ta[:, :3, :3] - ik.T_ee[:, :3, :3]) @ r + Ta[:, :3, 3] - ik.T_ee[:, :3, 3]
+    return {"dp_linear": lin, "dp_exact": np.linalg.norm(ex.reshape(D, V, 3), axis=-1)}
 
 
 # --------------------------------------------------------------------------- the sweep
@@ -390,6 +394,7 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
     data["tolerance"] = ("error", sigma, {"long_name": "tolerance sigma of every design",
                                           "units": "mm (length) / rad (angle)"})
     attrs = {"model": m.name, "source": m.source, "parameters": ", ".join(names),
+             "tool_point": toolpoint.text(m),
              "units": ", ".join(f"{n}: {parameter_unit(m, n)}" for n in names),
              "grid_shape": [int(np.atleast_1d(np.asarray(params[n], dtype=float)).size)
                             for n in names],
