@@ -129,3 +129,15 @@ def test_analyze_states_the_point_in_every_report(tmp_path):
     assert s["tool_point"] == {"name": "tool", "ee_axes_mm": [0.0, 0.0, -150.0]}
     assert line in (out / "summary.md").read_text()
     assert line in (out / "report.html").read_text()
+
+
+def test_sweep_verifies_designs_at_the_tool_point():
+    from pkmerror import sweep
+    m0 = pkmerror.load_model("prs3")
+    m = m0.with_tool([0.0, 0.0, -150.0])
+    X = workspace.sample(m, 3, "random", seed=0)
+    v = sweep.verify_design(m, X, overrides={}, draws=4)
+    v0 = sweep.verify_design(m0, X, overrides={}, draws=4)
+    # the linear model at the tool point against the exact motion of that point
+    assert np.allclose(v["dp_exact"], v["dp_linear"], rtol=2e-2)
+    assert np.abs(v["dp_exact"] - v0["dp_exact"]).max() > 1e-2

@@ -797,6 +797,15 @@ def information_criterion(M, criterion, n_meas, prior: bool = True):
     return np.exp(0.5 * np.mean(np.log(np.maximum(ev, 1e-300)), -1)) / np.sqrt(max(n_meas, 1))
 
 
+def _reachable(m, Xc, n: int):
+    """The candidate poses the machine reaches (W, loops, joint limits); at least n."""
+    ok = kin.reach(m, Xc)[1]
+    if ok.sum() < n:
+        raise InputError(f"only {int(ok.sum())} of {len(Xc)} candidates are reachable "
+                         f"(workspace, loops, joint limits) for n = {n}")
+    return Xc[ok]
+
+
 def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D",
                       points=None, frame: str = "base", seed: int = 0, sigma=DEFAULT_SIGMA,
                       prior=None, exchange_passes: int = 2):
@@ -820,11 +829,7 @@ def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D"
         raise InputError(f"n must be an integer >= 1, got {n!r}")
     if candidates < n:
         raise InputError(f"candidates ({candidates}) must be >= n ({n})")
-    Xc = workspace.sample(m, candidates, "sobol", seed)
-    Xc = Xc[kin.reach(m, Xc)[1]]                   # candidates the machine reaches (limits)
-    if len(Xc) < n:
-        raise InputError(f"only {len(Xc)} of {candidates} candidates are reachable (joint "
-                         f"limits) for n = {n}")
+    Xc = _reachable(m, workspace.sample(m, candidates, "sobol", seed), n)
     A, ok, priored, ik = _candidate_blocks(m, Xc, points, frame, sigma, prior)
     A, Xc, qc = A[ok], Xc[ok], ik.actuators[ok]
     if len(Xc) < n:

@@ -19,7 +19,9 @@ from typing import List, Optional, Tuple
 import numpy as np
 import typer
 
-from .cli import _fail, _print_table, _progress, app, console
+from .cli import (_fail, _print_table, _progress, _with_tool, app, console, poses_option,
+                  tool_option)
+from .workspace import read_poses
 from .errors import InputError, PkmError
 
 _NUM = r"([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)"
@@ -252,13 +254,7 @@ def allocate(model: str,
              worst: int = typer.Option(5, "--worst", help="worst poses verified"),
              solver: str = typer.Option("auto", "--solver", help="auto | scipy | cvxpy"),
              force: bool = typer.Option(False, "--force", help="write beside foreign files"),
-             tool: Optional[str] = typer.Option(None, "--tool", metavar="X,Y,Z",
-                                                help="the point whose |dp| the target bounds, "
-                                                "EE axes, mm (default: the model's [tool], "
-                                                "else O')"),
-             poses: Optional[Path] = typer.Option(None, "--poses", metavar="FILE",
-                                                  help="a CSV of poses (task names or "
-                                                  "X,Y,Z,A,B; mm, deg) as the workspace")):
+             tool: Optional[str] = tool_option(), poses: Optional[Path] = poses_option()):
     """Cheapest tolerances meeting an accuracy target over W, verified on the exact model."""
     from . import outputs
     from .model import load_model
@@ -280,10 +276,8 @@ def allocate(model: str,
         for v, what in ((tp, "--position"), (to, "--orientation")):
             if v is not None and not v > 0:
                 raise InputError(f"{what} must be > 0, got {position if what == '--position' else orientation}")
-        from .cli import _with_tool
         m = _with_tool(load_model(model), tool)
         fx = _fixed(m, fixed)
-        from .workspace import read_poses
         given = None if poses is None else read_poses(m, poses)
         if weights is not None and not weights.is_file():
             raise InputError(f"--weights {str(weights)!r}: no such file")

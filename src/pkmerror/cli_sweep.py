@@ -15,7 +15,8 @@ from typing import List, Optional
 import numpy as np
 import typer
 
-from .cli import _fail, _progress, _tolerances, app, scheduler_option, tolerance_option
+from .cli import (_fail, _progress, _tolerances, _with_tool, app, scheduler_option,
+                  tolerance_option, tool_option)
 from .errors import InputError, PkmError
 from .model import load_model
 
@@ -195,10 +196,7 @@ def sweep_cmd(model: str,
               scheduler: Optional[str] = scheduler_option(runs="the designs run there"),
               force: bool = typer.Option(False, "--force", help="write into a folder that "
                                          "holds files pkmerror did not write"),
-              tool: Optional[str] = typer.Option(None, "--tool", metavar="X,Y,Z",
-                                                 help="the tool point, EE axes, mm, where dp "
-                                                 "is evaluated and ranked (default: the "
-                                                 "model's [tool], else O')")):
+              tool: Optional[str] = tool_option()):
     """Sweep model parameters: reach, cond(J_x), variance shares and Monte Carlo |dp| per
     design, a table, a heat map and netCDF; the best design checked by exact FK."""
     import sys
@@ -207,7 +205,6 @@ def sweep_cmd(model: str,
     command = "pkmerror sweep " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["sweep"] \
         else f"pkmerror sweep {model} " + " ".join(f"--param {p}" for p in param)
     try:
-        from .cli import _with_tool
         m = _with_tool(load_model(model), tool)
         if not param:
             raise InputError("--param is required, e.g. --param l2=1200:1400:5")
