@@ -155,3 +155,23 @@ def test_given_errors_give_the_exact_tool_point_deviation(tmp_path):
     # the CSV's deviation is the exact pose error moved by dtheta x r: second-order close
     assert np.abs(got - exact).max() < 1e-3 * np.abs(exact).max()
     assert np.abs(exact).max() > 1e-3
+
+
+def test_a_calibration_gives_the_deviation_of_the_identified_machine(tmp_path):
+    from pkmerror import workspace
+    m = pe.load_model("fivebar")
+    q = pe.inverse_kinematics(m, workspace.sample(m, 30, "sobol", 1))
+    g = np.random.default_rng(0).uniform(-1, 1, m.n_errors) * m.tolerances
+    cal = pe.calibrate(m, q, pe.simulate_measurements(m, q, g, sigma=(1e-6, 1e-8), seed=0))
+    (tmp_path / "cal").mkdir()
+    cal.save(tmp_path / "cal" / "calibration.nc")
+    p = write(tmp_path, "p.csv", "X,Y\n-40,430\n30,470\n")
+    out = tmp_path / "out"
+    r = run("toolpath", "fivebar", p, "--out", out, "--calibration", tmp_path / "cal")
+    assert r.exit_code == 0, r.output
+    got = np.array([float(x["dp_mm"]) for x in read_csv(out / "points.csv")])
+    X = np.array([[-40, 430], [30, 470]], float)
+    exact = np.linalg.norm(pe.pose_error(m, X, m.error_vector(cal.errors))[:, :3], axis=1)
+    assert np.allclose(got, exact, rtol=1e-5) and exact.min() > 1e-3
+    s = json.loads((out / "summary.json").read_text())
+    assert s["source"].startswith("calibration ") and s["quantity"] == "exact |dp|"
