@@ -74,12 +74,16 @@ def test_builtin_strokes_cover_their_workspace_with_a_margin():
         X = np.concatenate([workspace.sample(m, 256, "sobol", seed=5), corners])
         q = actuator_values(m, X)
         lim = m.limits[list(m.actuated)]
-        span = q.max(0) - q.min(0)
         assert np.all(lim[:, 0] < q.min(0)) and np.all(lim[:, 1] > q.max(0)), name
+        # actuators with the same stroke (the hexapod's six legs) share the range of them all
+        same = np.all(lim[:, None, :] == lim[None, :, :], axis=-1)          # (a, a)
+        qlo = np.array([q[:, row].min() for row in same])
+        qhi = np.array([q[:, row].max() for row in same])
+        span = qhi - qlo
         # a margin, not a wide-open range: at most 10 % of the span plus the rounding
         step = np.where(np.array(m.actuator_kinds) == "R", np.radians(1.0), 5.0)
-        assert np.all(q.min(0) - lim[:, 0] <= 0.1 * span * 1.3 + step), name
-        assert np.all(lim[:, 1] - q.max(0) <= 0.1 * span * 1.3 + step), name
+        assert np.all(qlo - lim[:, 0] <= 0.1 * span * 1.3 + step), name
+        assert np.all(lim[:, 1] - qhi <= 0.1 * span * 1.3 + step), name
 
 
 def test_check_reports_the_reachable_fraction(tmp_path):
