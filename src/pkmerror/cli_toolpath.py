@@ -21,7 +21,7 @@ from .cli import _fail, _load, _with_tool, app, console, tool_option
 from .errors import InputError, PkmError
 
 CHUNK = 4096          # poses a chunk: J is 6 x n_errors doubles a pose
-PLOT_POINTS = 20000   # the plot keeps at most about this many points (every k-th)
+PLOT_POINTS = 4000    # the plot keeps 4,000 to 8,000 points (every k-th): its memory is bounded
 
 
 def _origin(text: Optional[str]):
