@@ -88,8 +88,9 @@ def test_pocket_csv_matches_the_emjm_at_the_same_poses(pocket):
     cols = [f"{n}_{'deg' if k == 'angle' else 'mm'}" for n, k in zip(m.task_names, m.task_kinds)]
     X = np.array([[float(r[c]) for c in cols] for r in rows])
     X[:, 3:] = np.radians(X[:, 3:])
-    # the tilted passes are there: B = 30 and 45 deg, A = 10 deg
-    assert {0.0, 30.0, 45.0} <= set(np.round(np.degrees(X[:, 4]), 6))
+    # the tilted passes are there: B = 20 and 25 deg, A = 10 deg
+    assert {0.0, 20.0, 25.0} <= set(np.round(np.degrees(X[:, 4]), 6))
+    assert {0.0, 10.0} == set(np.round(np.degrees(X[:, 3]), 6))
     sub = np.arange(0, len(X), 97)
     J = pe.emjm(m, X[sub])
     R = pe.task_pose(m, X[sub])[:, :3, :3]
@@ -130,7 +131,7 @@ def test_worst_line_is_named_and_is_the_csv_maximum(pocket):
     assert f"at line {s['worst_line']}" in output
     assert s["tool_point"] == {"name": "tool", "ee_axes_mm": [0.0, 0.0, -250.0]}
     line = POCKET.read_text().splitlines()[s["worst_line"] - 1]
-    assert line.startswith("N") and "G1" in line
+    assert line.startswith(s["worst_block"] + " ") and "G1" in line
     assert (out / "path.png").stat().st_size > 10000
 
 
@@ -175,3 +176,21 @@ def test_a_calibration_gives_the_deviation_of_the_identified_machine(tmp_path):
     assert np.allclose(got, exact, rtol=1e-5) and exact.min() > 1e-3
     s = json.loads((out / "summary.json").read_text())
     assert s["source"].startswith("calibration ") and s["quantity"] == "exact |dp|"
+
+
+def test_the_tool_tip_traces_the_same_pocket_at_every_tilt(pocket):
+    # the program writes O' = tip - R r + (0, 0, 250): the CSV's poses put the tip (from the
+    # exact EE poses) on the pocket grid of scripts/make_pocket.py, 5 mm steps
+    out, _ = pocket
+    m = pe.load_model("pkmt5")
+    rows = read_csv(out / "points.csv")
+    cols = [f"{n}_{'deg' if k == 'angle' else 'mm'}" for n, k in zip(m.task_names, m.task_kinds)]
+    X = np.array([[float(r[c]) for c in cols] for r in rows])
+    X[:, 3:] = np.radians(X[:, 3:])
+    T = pe.task_pose(m, X)
+    tip = T[:, :3, :3] @ TOOL + T[:, :3, 3] - [0, 0, -800 - 250]
+    tip = tip[tip[:, 2] < 0]                        # the cutting moves, below the part top
+    assert np.allclose(tip[:, :2] / 5, np.round(tip[:, :2] / 5), atol=2e-4)
+    assert set(np.round(tip[:, 2], 2)) == {-5.0, -10.0, -15.0, -20.0}
+    assert tip[:, 0].min() == pytest.approx(-80, abs=1e-3)
+    assert tip[:, 1].max() == pytest.approx(60, abs=1e-3)

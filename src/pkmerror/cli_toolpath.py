@@ -92,21 +92,20 @@ def _rows(m, X, lines, r, mode):
 
 class _Stats:
     """Running max / rms of the predicted error over the path, its worst line, and a
-    decimated copy of the path for the plot (every k-th point; k doubles when full)."""
+    decimated copy of the tool point's path (base frame, mm) for the plot (every k-th
+    point; k doubles when full)."""
 
     def __init__(self):
         self.n, self.sum2, self.max, self.worst, self.worst_n = 0, 0.0, -1.0, None, -1
         self.keep, self.step, self.seen = [], 1, 0
 
-    def add(self, X, lines, e, cols, nwords):
+    def add(self, P, lines, e, nwords):
         self.n += len(e)
         self.sum2 += float(np.sum(e ** 2))
         i = int(np.argmax(e))
         if e[i] > self.max:
             self.max, self.worst, self.worst_n = float(e[i]), int(lines[i]), int(nwords[i])
-        X3 = np.zeros((len(X), 3))             # a planar path is drawn at 0 on missing axes
-        X3[:, :len(cols)] = X[:, cols]
-        for x, v in zip(X3, e):
+        for x, v in zip(P, e):
             if self.seen % self.step == 0:
                 self.keep.append((*x, v))
             self.seen += 1
@@ -123,13 +122,12 @@ def _plot(m, st: _Stats, path: Path, label: str, point: str) -> None:
     ax = fig.add_subplot(projection="3d")
     ax.plot(P[:, 0], P[:, 1], P[:, 2], color="#bbb", lw=0.5)
     sc = ax.scatter(P[:, 0], P[:, 1], P[:, 2], c=P[:, 3], s=4, cmap="viridis")
-    names = [*(n for n, k in zip(m.task_names, m.task_kinds) if k == "length"), "-", "-",
-             "-"][:3]
-    ax.set_xlabel(f"{names[0]} (mm)")
-    ax.set_ylabel(f"{names[1]} (mm)")
-    ax.set_zlabel(f"{names[2]} (mm)")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_zlabel("z (mm)")
     fig.colorbar(sc, ax=ax, shrink=0.7, label=f"{label} (mm)")
-    ax.set_title(f"{m.name}: {label} along the path\n{point}", fontsize=9)
+    ax.set_title(f"{m.name}: {label} along the path of the point, base frame\n{point}",
+                 fontsize=9)
     fig.savefig(path, dpi=100)
     plt.close(fig)
 
@@ -137,7 +135,6 @@ def _plot(m, st: _Stats, path: Path, label: str, point: str) -> None:
 def _run(m, program, mode, t, g, origin, tmp: Path, say) -> _Stats:
     from .interop.toolpath import read_blocks, evaluate_chunk
     st = _Stats()
-    cols = [j for j, k in enumerate(m.task_kinds) if k == "length"][:3]
     key = "dp_bound" if mode == "tolerances" else "dp"
     with open(tmp / "points.csv", "w", newline="") as f:
         w = csv.writer(f)
@@ -149,7 +146,7 @@ def _run(m, program, mode, t, g, origin, tmp: Path, say) -> _Stats:
             lines = np.array([b.line for b in buf])
             r = evaluate_chunk(m, X, lines, m.tool, tolerances=t, errors=g)
             w.writerows(_rows(m, X, lines, r, mode))
-            st.add(X, lines, r[key], cols, [b.n for b in buf])
+            st.add(r["point"], lines, r[key], [b.n for b in buf])
             buf.clear()
             say(st.n)
         for b in read_blocks(program, m, origin):

@@ -236,7 +236,8 @@ def evaluate_chunk(m, X, lines, r_tool, tolerances=None, errors=None) -> dict:
     """Everything the CSV holds for a chunk of poses X (N, n_task) at lines (N,).
 
     Exactly one of ``tolerances`` (n,) (mm / rad, uniform in +-t) or ``errors`` (n,) (mm /
-    rad). Returns arrays: cond, margin, margin_joint, then ``dp_rms``, ``dp_bound``,
+    rad). Returns arrays: cond, margin, margin_joint, point (N, 3) (the tool point, base
+    frame, mm), then ``dp_rms``, ``dp_bound``,
     ``dp_rms_xyz`` (N, 3) (tolerances) or ``dp``, ``dp_xyz`` (N, 3), ``dth`` (errors), and
     ``top`` (N, TOP) error indices with ``top_value`` (N, TOP): shares of E|dp|^2, or
     |J_j g_j| in mm. Raises InputError naming the line of an unreachable block."""
@@ -251,7 +252,8 @@ def evaluate_chunk(m, X, lines, r_tool, tolerances=None, errors=None) -> dict:
                          f"{cond[i]:.3g}); the error model does not hold")
     Jt = toolpoint.shift(J, ik.T_ee, r_tool, axis=-2)
     margin, mj = _limit_margin(m, ik.q)
-    out = {"cond": cond, "margin": margin, "margin_joint": mj}
+    out = {"cond": cond, "margin": margin, "margin_joint": mj,
+           "point": ik.T_ee[:, :3, :3] @ np.asarray(r_tool, float) + ik.T_ee[:, :3, 3]}
     if errors is None:
         c = (Jt[:, :3] * tolerances) ** 2 / 3.0                 # (N, 3, n) variance terms
         var = c.sum(axis=2)
