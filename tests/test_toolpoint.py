@@ -141,3 +141,16 @@ def test_sweep_verifies_designs_at_the_tool_point():
     # the linear model at the tool point against the exact motion of that point
     assert np.allclose(v["dp_exact"], v["dp_linear"], rtol=2e-2)
     assert np.abs(v["dp_exact"] - v0["dp_exact"]).max() > 1e-2
+
+
+def test_allocation_verifies_the_tool_point_with_the_exact_model():
+    from pkmerror import tolerancing as tl
+    m = pkmerror.load_model("fivebar").with_tool([25.0, 10.0, 0.0])
+    X = workspace.sample(m, 3, "random", seed=4)
+    xi = np.random.default_rng(0).uniform(-1, 1, (3, 50, m.n_errors))
+    v = tl.verify_exact(m, X, m.tolerances, 1.0, None, xi)
+    G = (xi * m.tolerances).reshape(-1, m.n_errors)
+    exact = exact_tool_error(m, np.repeat(X, 50, axis=0), G, m.tool)
+    assert np.allclose(v["dp"].reshape(-1), np.linalg.norm(exact, axis=1), rtol=1e-6)
+    ds = pkmerror.allocate_tolerances(m, 0.2, X=X, k_worst=2, n_verify=100)
+    assert ds.attrs["tool_point"] == "dp at tool (25, 10, 0) mm, EE axes"

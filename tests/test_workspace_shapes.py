@@ -86,3 +86,15 @@ def test_the_study_on_a_list_of_poses():
     X = np.array([[0, 450], [50, 480], [-50, 420], [20, 410]], float)
     st = run_study(m, X=X, monte_carlo=0, validate_poses=0, grid=(4, 3))
     assert np.array_equal(st.X, X) and st.options["n_samples"] == 4
+
+
+def test_check_samples_the_cylinder(tmp_path):
+    text = PKMT5.replace("y = [-150, 150]", "y = [-200, 200]").replace(
+        "[workspace]", '[workspace]\nshape = "cylinder"\n', 1)
+    path = tmp_path / "cyl.toml"
+    path.write_text(text)
+    r = runner.invoke(app, ["check", str(path), "--samples", "40"], env={"COLUMNS": "200"})
+    assert r.exit_code in (0, 1), r.output
+    assert "workspace check (40 uniform random poses of the cylinder, seed 0)" in r.output
+    # none of the poses is refused as outside W: they were drawn inside the disc
+    assert "outside the workspace" not in r.output
