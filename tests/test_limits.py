@@ -8,6 +8,7 @@ from typer.testing import CliRunner
 
 import pkmerror as pe
 from pkmerror import kinematics, workspace
+from pkmerror.reach import reach
 from pkmerror.cli import app
 from pkmerror.errors import ModelError, UnreachablePoseError
 from pkmerror.model import MACHINES
@@ -57,9 +58,13 @@ def test_solve_refuses_a_pose_outside_a_stroke_naming_joint_and_value():
     outside = q[:, 0] > cut
     with pytest.raises(UnreachablePoseError, match=r"joint 'L1.P' = [\d.]+ mm is outside its "
                                                    r"limits \[0, [\d.]+\] mm") as e:
-        kinematics.solve(m, X)
+        kinematics.solve_ik(m, X)
+    # the reference route (numpy continuation) refuses the same poses
+    with pytest.raises(UnreachablePoseError, match="joint 'L1.P'") as e2:
+        kinematics.solve_ik(m, X, route="reference")
+    assert set(e2.value.indices) == set(np.flatnonzero(outside))
     assert set(e.value.indices) == set(np.flatnonzero(outside))
-    cfg, ok, why = kinematics.reach(m, X)
+    cfg, ok, why = reach(m, X)
     assert np.array_equal(ok, ~outside)
     assert set(why[~ok]) == {"joint L1.P outside its limits"}
     assert np.allclose(cfg.actuators, q[~outside])

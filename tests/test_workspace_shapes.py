@@ -31,7 +31,7 @@ def test_cylinder_samples_fill_the_inscribed_disc():
     assert rho.max() > 190 and np.all(X[:, 2] >= -900) and np.all(X[:, 2] <= -700)
     with pytest.raises(UnreachablePoseError, match=r"\(x, y\) = \[190\. 190\.\] mm is outside "
                                                    r"its cylinder"):
-        kinematics.check_workspace(m, [[190.0, 190.0, -800.0, 0.0, 0.2]])
+        kinematics.solve_ik(m, [[190.0, 190.0, -800.0, 0.0, 0.2]])
     with pytest.raises(InputError, match="samples a box"):
         workspace.sample(m, 3, "grid")
 

@@ -799,7 +799,8 @@ def information_criterion(M, criterion, n_meas, prior: bool = True):
 
 def _reachable(m, Xc, n: int):
     """The candidate poses the machine reaches (W, loops, joint limits); at least n."""
-    ok = kin.reach(m, Xc)[1]
+    from .reach import reach
+    ok = reach(m, Xc)[1]
     if ok.sum() < n:
         raise InputError(f"only {int(ok.sum())} of {len(Xc)} candidates are reachable "
                          f"(workspace, loops, joint limits) for n = {n}")

@@ -32,8 +32,10 @@ except ImportError:                # pragma: no cover - older typer uses click i
     from click import exceptions as _cx
     from click.exceptions import Abort as _Abort
 
-from . import __version__, errormodel, execution, kinematics, toolpoint, validation, workspace
+from . import (__version__, errormodel, execution, kinematics, toolpoint, validation,
+               workspace)
 from .errors import InputError, PkmError
+from .reach import reach
 from .model import load_model
 
 
@@ -394,7 +396,7 @@ def check(model: str = MODEL_ARG,
         for s0 in range(0, samples, chunk):
             Xc = X[s0:s0 + chunk]
             # the shared reach test: W, every loop closed, every joint within its limits
-            ik, ok, why = kinematics.reach(m, Xc)
+            ik, ok, why = reach(m, Xc)
             reached[s0:s0 + chunk] = ok
             for w in why[~ok]:
                 fails[w] = fails.get(w, 0) + 1

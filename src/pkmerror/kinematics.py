@@ -19,7 +19,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from . import kernels, screw
+from . import kernels, limits, screw
 from .errors import ConvergenceError, InputError, UnreachablePoseError
 from .kernels import closure_terms
 from .model import BASE, EE, Model
@@ -28,7 +28,7 @@ __all__ = ["task_pose", "solve", "solve_ik", "inverse_kinematics", "solve_fk",
            "forward_kinematics", "pose_error", "element_frames", "Configuration", "IKSolution",
            "FKSolution", "check_workspace", "solve_ik_with_errors", "closure_residuals",
            "closure_terms", "closure_list", "joint_twist", "error_twist", "as_batch",
-           "warm_start", "home_configuration", "check_limits", "reach"]
+           "warm_start", "home_configuration"]
 
 
 # --------------------------------------------------------------------------- helpers
@@ -136,17 +136,7 @@ def check_workspace(m: Model, X: np.ndarray, tol: float = 1e-9) -> None:
             f"{f(Xf[i, j]):.6g} {unit}, allowed [{f(m.workspace_lower[j]):.6g}, "
             f"{f(m.workspace_upper[j]):.6g}] {unit} ({int(bad.any(1).sum())} pose(s) outside)",
             indices=np.flatnonzero(bad.any(1)))
-    if m.workspace_shape != "box":
-        from .workspace import inside
-        out = ~inside(m, Xf)
-        if np.any(out):
-            i = int(np.flatnonzero(out)[0])
-            names = ", ".join(m.task_names[j] for j in m.workspace_round)
-            raise UnreachablePoseError(
-                f"pose {i} is outside the workspace of {m.name!r}: ({names}) = "
-                f"{np.array2string(Xf[i, list(m.workspace_round)], precision=6)} mm is "
-                f"outside its {m.workspace_shape} ({int(out.sum())} pose(s) outside)",
-                indices=np.flatnonzero(out))
+    limits.check_shape(m, Xf)                  # a cylinder or sphere inscribed in the box
 
 
 # --------------------------------------------------------------------------- the solver
@@ -337,36 +327,11 @@ def _raise_failures(m: Model, Xf, fail, res):
                            m.limbs[first].name if first < len(m.limbs) else None)
 
 
-def check_limits(m: Model, X: np.ndarray, q: np.ndarray) -> None:
-    """Raise :class:`UnreachablePoseError` naming the first pose, joint and value outside the
-    model's joint ranges (``[limits]``, ``m.limits`` mm / rad); ``indices``: every such
-    pose, ``joint``: the joint's name. q (N, n_joints) at the task poses X (N, n_task)."""
-    if not m.has_limits:
-        return
-    lo, hi = m.limits[:, 0], m.limits[:, 1]
-    tol = 1e-9 * (1 + np.abs(m.limits))
-    bad = (q < lo - tol[:, 0]) | (q > hi + tol[:, 1])
-    if not np.any(bad):
-        return
-    i, j = np.argwhere(bad)[0]
-    deg = m.joint_kinds[j] == "R"
-    f, unit = (np.degrees, "deg") if deg else ((lambda v: v), "mm")
-    name = m.joint_names[j]
-    exc = UnreachablePoseError(
-        f"pose {i} X = {np.array2string(X[i], precision=4)} is not reachable by {m.name!r}: "
-        f"joint {name!r} = {f(q[i, j]):.6g} {unit} is outside its limits [{f(lo[j]):.6g}, "
-        f"{f(hi[j]):.6g}] {unit} ({int(bad.any(1).sum())} pose(s) outside a joint limit)",
-        limb=name.split(".", 1)[0], indices=np.flatnonzero(bad.any(1)))
-    exc.joint = name
-    raise exc
-
-
 def solve(m: Model, X, check: bool = True, workers: int | None = None) -> Configuration:
     """The nominal :class:`Configuration` at task poses X (..., n_task), flat (N,): the
     kernels' IK from the warm grid's prediction (poses it misses by continuation from
-    home, the reference's branch) to 1e-10 mm. Raises UnreachablePoseError naming the limb;
-    with ``check``, also for a pose outside the workspace or a joint outside its limits
-    (:func:`check_limits`, naming the joint and its value)."""
+    home, the reference's branch) to 1e-10 mm. Raises UnreachablePoseError naming the limb.
+    """
     Xf, _ = _poses(m, X, check)
     with kernels.threads(workers):
         U, res, fail = kernels.ik(m, Xf, grid=warm_start(m))
@@ -376,65 +341,8 @@ def solve(m: Model, X, check: bool = True, workers: int | None = None) -> Config
                 m, Xf[bad], np.repeat(home_configuration(m)[None], bad.size, 0), None,
                 _steps(m), m.home)
     _raise_failures(m, Xf, fail, res)
-    if check:
-        check_limits(m, Xf, U[:, :m.n_joints])
     T = m.task_hook(m, Xf) if m.task_hook else _pose_from_coords(m, Xf, U[:, m.n_joints:])
     return Configuration(Xf, T, np.ascontiguousarray(U[:, :m.n_joints]), res, m.actuated)
-
-
-def _why(exc) -> str:
-    """A pose's reason of failure, without counts: what ``reach`` tallies."""
-    joint = getattr(exc, "joint", None)
-    if joint:
-        return f"joint {joint} outside its limits"
-    if isinstance(exc, UnreachablePoseError) and "outside the workspace" in str(exc):
-        return "outside the workspace"
-    limb = getattr(exc, "limb", None)
-    return f"limb {limb} does not close" if limb else type(exc).__name__
-
-
-def reach(m: Model, X, workers: int | None = None):
-    """Which task poses X (N, n_task) the machine reaches: inside W, every loop closed, every
-    joint within its limits. Returns (the :class:`Configuration` of the reached poses, ok
-    (N,) bool, why (N,) str: "" where reached, else the reason, e.g. "joint L1.P4 outside
-    its limits"). Failing poses are found from the errors' indices; one without indices
-    falls back to one pose at a time."""
-    from .errors import ConvergenceError as _CE
-    Xf, _ = as_batch(X, len(m.task_names), "X")
-    N = Xf.shape[0]
-    ok, why = np.ones(N, bool), np.full(N, "", dtype=object)
-    todo, cfg = np.arange(N), None
-    while todo.size:
-        try:
-            cfg = solve(m, Xf[todo], workers=workers)
-            break
-        except (UnreachablePoseError, _CE) as exc:
-            idx = getattr(exc, "indices", None)
-            idx = np.asarray([] if idx is None else idx, dtype=int).reshape(-1)
-            if idx.size == 0 or todo.size == 1:
-                if todo.size == 1:
-                    ok[todo], why[todo] = False, _why(exc)
-                    todo = todo[:0]
-                break
-            ok[todo[idx]], why[todo[idx]] = False, _why(exc)
-            todo = np.delete(todo, idx)
-    parts = []
-    if todo.size and cfg is None:          # no indices: one pose at a time
-        for i in todo:
-            try:
-                parts.append(solve(m, Xf[i:i + 1], workers=workers))
-            except (UnreachablePoseError, _CE) as exc:
-                ok[i], why[i] = False, _why(exc)
-        cfg = _join(parts, m) if parts else None
-    if cfg is None:
-        cfg = Configuration(Xf[:0], np.empty((0, 4, 4)), np.empty((0, m.n_joints)),
-                            np.empty(0), m.actuated)
-    return cfg, ok, why
-
-
-def _join(parts, m: Model) -> Configuration:
-    return Configuration(*(np.concatenate([getattr(p, k) for p in parts])
-                           for k in ("X", "T_ee", "q", "residual")), m.actuated)
 
 
 def task_pose(m: Model, X, method: str = "auto") -> np.ndarray:
@@ -495,23 +403,18 @@ def solve_ik(m: Model, X, check: bool = True, steps: int = 3, task: str = "auto"
     :func:`solve`. ``"reference"`` (or ``task="numerical"``: the free coordinates solved
     even with a task hook): batched Levenberg-Marquardt by continuation from home, so that
     every pose stays on home's assembly branch, each limb on its own in ``steps`` steps
-    (all limbs with the free coordinates in 4 without a hook). ``check``: refuse poses
-    outside the workspace box."""
+    (all limbs at once in 4 without a hook). ``check``: refuse poses outside W or limits."""
     if route not in ("kernel", "reference"):
         raise InputError(f"unknown IK route {route!r} (kernel, reference)")
     Xf, _ = _poses(m, X, check)
     if route == "kernel" and task == "auto":
-        return solve(m, Xf, check=check)
+        return limits.checked(m, solve(m, Xf, check=False), check)
     if task == "numerical" or m.task_hook is None:
-        sol = _continuation(m, Xf, 4, True)
-    else:
-        parts = [_continuation(m, Xf[s0:s0 + chunk], steps, False)
-                 for s0 in range(0, len(Xf), chunk)]
-        sol = IKSolution(Xf, *(np.concatenate([getattr(p, k) for p in parts])
-                               for k in ("T_ee", "q", "residual")), m.actuated)
-    if check:
-        check_limits(m, Xf, sol.q)
-    return sol
+        return limits.checked(m, _continuation(m, Xf, 4, True), check)
+    parts = [_continuation(m, Xf[s0:s0 + chunk], steps, False)
+             for s0 in range(0, len(Xf), chunk)]
+    return limits.checked(m, IKSolution(Xf, *(np.concatenate([getattr(p, k) for p in parts])
+                          for k in ("T_ee", "q", "residual")), m.actuated), check)
 
 
 def solve_ik_with_errors(m: Model, X, errors, nominal: IKSolution | None = None,

@@ -24,6 +24,7 @@ from .accuracy import accuracy_design
 from .assembly import virtual_assembly
 from .errors import InputError
 from .model import Model
+from .reach import reach
 from .sensitivity import TIE_RTOL, check_kappa, model_tolerances, sensitivity
 
 __all__ = ["run_study", "Study", "convention_study", "study_tolerances", "conclusions",
@@ -76,7 +77,7 @@ def tally(why) -> list[str]:
 
 def _grid_emjm(m: Model, Xg: np.ndarray, r_tool):
     """The EMJM at the tool point over the reachable poses of the slice grid, and the mask."""
-    ik, ok, _ = kinematics.reach(m, Xg)
+    ik, ok, _ = reach(m, Xg)
     if not ok.any():
         raise InputError(f"no pose of the x-y slice of W of {m.name!r} is reachable")
     J = errormodel.emjm(m, Xg[ok], ik=ik)
@@ -181,7 +182,7 @@ def run_study(m: Model, n_samples: int = 1024, seed: int = 0, kappa=None, top: i
         n_samples = len(X0)
     else:
         X0 = workspace.sample(m, n_samples, "sobol", seed)
-    ik, ok, why = kinematics.reach(m, X0)
+    ik, ok, why = reach(m, X0)
     reasons = tally(why[~ok])
     X = X0[ok]
     if len(X) < 2:

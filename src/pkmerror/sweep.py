@@ -42,6 +42,7 @@ from . import errormodel, execution, kinematics, toolpoint, workspace
 from .errors import (ConvergenceError, InputError, ModelError, PkmError,
                      UnreachablePoseError)
 from .model import Model
+from .reach import reach
 from .sensitivity import resolve_tolerances, sensitivity
 
 __all__ = ["sweep", "parse_param", "design_grid", "design_model", "evaluate_design",
@@ -169,7 +170,7 @@ def _why(exc: PkmError, count: int) -> str:
 
 
 def _reason(why: str, count: int) -> str:
-    """A reason of ``kinematics.reach`` in the words of :func:`_why`."""
+    """A reason of ``reach.reach`` in the words of :func:`_why`."""
     if why.startswith("limb ") and why.endswith(" does not close"):
         return f"{count} not closed by {why[:-len(' does not close')]}"
     if why == "outside the workspace":
@@ -189,7 +190,7 @@ def _reached_emjm(m: Model, X: np.ndarray):
     todo = np.arange(N)
     if m.has_limits or np.any(m.tool):   # strokes and a tool point need the joint values
         from collections import Counter
-        cfg, okr, why = kinematics.reach(m, X)
+        cfg, okr, why = reach(m, X)
         ok &= okr
         reasons += [_reason(w, c) for w, c in Counter(why[~okr]).most_common()]
         if okr.any():

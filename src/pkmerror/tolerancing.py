@@ -637,7 +637,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
         raise InputError("J needs the poses X it was computed at (the exact Monte Carlo "
                          "runs at them)")
     from . import toolpoint
-    from .kinematics import reach
+    from .reach import reach
     r_tool = toolpoint.tool_point(m, tool)
     at_tool = {} if tool is None else {"tool": r_tool}     # None: verify_exact uses m.tool
     n_out = 0

@@ -12,7 +12,7 @@ Reading (:func:`read_blocks`, a generator: the program is never held whole)
     A CSV of poses (``.csv``) has a header of task names (``x,y,z,alpha,beta``; angles in
     deg) or axis letters (``X,Y,Z,A,B``), one pose a row.
 Computing (:func:`evaluate_chunk`, per block of poses)
-    reach (W, loops, joint limits: ``kinematics.reach``; an unreachable block is refused
+    reach (W, loops, joint limits: ``reach.reach``; an unreachable block is refused
     with its line), the condition number of J_x, the tightest joint-limit margin, and at
     the tool point (:mod:`pkmerror.toolpoint`) either
     - under tolerances t (uniform in +-t_j): the linear rms ``rms_i = sqrt(sum_j
@@ -36,6 +36,7 @@ import numpy as np
 
 from .. import errormodel, kinematics, toolpoint
 from ..errors import InputError, PkmError
+from ..reach import reach
 
 __all__ = ["read_blocks", "axis_map", "evaluate_chunk", "Block", "BOUND_CONFIDENCE",
            "TOP"]
@@ -242,7 +243,7 @@ def evaluate_chunk(m, X, lines, r_tool, tolerances=None, errors=None) -> dict:
     ``top`` (N, TOP) error indices with ``top_value`` (N, TOP): shares of E|dp|^2, or
     |J_j g_j| in mm. Raises InputError naming the line of an unreachable block."""
     from ..tolerancing import quantile_factor
-    ik, ok, why = kinematics.reach(m, X)
+    ik, ok, why = reach(m, X)
     if not ok.all():
         raise _unreachable(m, lines, X, why, ok)
     J, cond = errormodel.emjm(m, X, ik=ik, on_singular="flag", return_cond=True)
