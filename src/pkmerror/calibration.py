@@ -1017,6 +1017,16 @@ def information_criterion(M, criterion, n_meas, prior: bool = True):
     return np.exp(0.5 * np.mean(np.log(np.maximum(ev, 1e-300)), -1)) / np.sqrt(max(n_meas, 1))
 
 
+def _reachable(m, Xc, n: int):
+    """The candidate poses the machine reaches (W, loops, joint limits); at least n."""
+    from .reach import reach
+    ok = reach(m, Xc)[1]
+    if ok.sum() < n:
+        raise InputError(f"only {int(ok.sum())} of {len(Xc)} candidates are reachable "
+                         f"(workspace, loops, joint limits) for n = {n}")
+    return Xc[ok]
+
+
 def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D",
                       points=None, frame: str = "base", seed: int = 0, sigma=DEFAULT_SIGMA,
                       prior=None, exchange_passes: int = 2):
@@ -1040,7 +1050,7 @@ def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D"
         raise InputError(f"n must be an integer >= 1, got {n!r}")
     if candidates < n:
         raise InputError(f"candidates ({candidates}) must be >= n ({n})")
-    Xc = workspace.sample(m, candidates, "sobol", seed)
+    Xc = _reachable(m, workspace.sample(m, candidates, "sobol", seed), n)
     A, ok, priored, ik = candidate_blocks(m, Xc, points, frame, sigma, prior)
     A, Xc, qc = A[ok], Xc[ok], ik.actuators[ok]
     if len(Xc) < n:
@@ -1122,9 +1132,12 @@ RANGE_MARGIN = 0.05
 
 def actuator_range(m, n: int = 1024):
     """(lower, upper) (n_act,) of the actuator values over W (IK at a Sobol sample and the
-    corners of the task box), widened by RANGE_MARGIN of the span on each side; mm / rad."""
+    corners of the task box), widened by RANGE_MARGIN of the span on each side; mm / rad.
+    An actuator with a stroke in the model's ``[limits]`` has that stroke instead."""
     lo, hi = _actuator_range(m, n)
-    return lo.copy(), hi.copy()
+    lim = m.limits[list(m.actuated)]
+    return (np.where(np.isfinite(lim[:, 0]), lim[:, 0], lo),
+            np.where(np.isfinite(lim[:, 1]), lim[:, 1], hi))
 
 
 @lru_cache(maxsize=8)
@@ -1266,9 +1279,11 @@ def _check_range(m, q, lineno, source):
         u = "deg" if deg[a] else "mm"
         raise InputError(f"{source}: row {lineno[r + 1]}, column "
                          f"{m.actuator_names[a]!r}: {f(q[r, a]):.6g} {u} is outside the "
-                         f"actuator range [{f(lo[a]):.6g}, {f(hi[a]):.6g}] {u} (the range "
-                         f"over the workspace, {RANGE_MARGIN:.0%} margin)"
-                         + _unit_hint(q[:, a], lo[a], hi[a], deg[a]))
+                         f"actuator range [{f(lo[a]):.6g}, {f(hi[a]):.6g}] {u} ("
+                         + ("its stroke in the model's [limits]"
+                            if np.isfinite(m.limits[m.actuated[a]]).all() else
+                            f"the range over the workspace, {RANGE_MARGIN:.0%} margin")
+                         + ")" + _unit_hint(q[:, a], lo[a], hi[a], deg[a]))
 
 
 def _unit_hint(col, lo, hi, angle):

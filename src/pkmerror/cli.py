@@ -32,12 +32,13 @@ except ImportError:                # pragma: no cover - older typer uses click i
     from click import exceptions as _cx
     from click.exceptions import Abort as _Abort
 
-from . import __version__, errormodel, execution, kinematics, validation
+from . import __version__, errormodel, execution, kinematics, toolpoint, validation, workspace
 # the helpers every command module shares, public in cli_common (local names kept here)
 from .cli_common import (console, fail as _fail, load_model_arg as _load,
-                         parse_tolerances as _tolerances,
-                         print_table as _print_table, progress as _progress)
+                         parse_tolerances as _tolerances, print_table as _print_table,
+                         progress as _progress, with_tool as _with_tool)
 from .errors import InputError, PkmError, PkmWarning
+from .reach import reach
 from .model import load_model
 
 
@@ -244,6 +245,20 @@ def tolerance_option():
                         "0.1 deg)")
 
 
+def tool_option():
+    """``--tool x,y,z``: the point where dp is evaluated and ranked (EE axes, mm)."""
+    return typer.Option(None, "--tool", metavar="X,Y,Z", help="the tool point, EE axes, mm, "
+                        "where dp is evaluated and ranked (default: the model's [tool], "
+                        "else O')")
+
+
+def poses_option():
+    """``--poses FILE``: a workspace given as a CSV list of poses."""
+    return typer.Option(None, "--poses", metavar="FILE", help="a CSV of poses (header: task "
+                        "names or X,Y,Z,A,B; mm, deg) to use as the workspace instead of "
+                        "sampling it")
+
+
 def scheduler_option(where: str = "", runs: str = "the blocks run there"):
     """``--scheduler ADDRESS|local``: where a command's Dask work runs."""
     return typer.Option(None, "--scheduler", help=f"Dask scheduler ADDRESS, or 'local' for a "
@@ -319,7 +334,9 @@ def _cond_text(c: float) -> str:
 @app.command()
 def check(model: str = MODEL_ARG,
           samples: int = typer.Option(2000, help="workspace samples (>= 1)"),
-          seed: int = typer.Option(0, help=SEED_HELP)):
+          seed: int = typer.Option(0, help=SEED_HELP),
+          tool: Optional[str] = tool_option(),
+          poses: Optional[Path] = poses_option()):
     """Validate a model, sample its workspace, report reach and condition numbers.
 
     Exit code 0: every sampled pose is reachable and regular; 1: some pose is unreachable
@@ -328,7 +345,8 @@ def check(model: str = MODEL_ARG,
     try:
         _at_least("--samples", samples, 1)
         _at_least("--seed", seed, 0)
-        m = _load(model)
+        m = _with_tool(_load(model), tool)
+        given = None if poses is None else workspace.read_poses(m, poses)
         # the poses and their condition numbers are held whole; the blocks are small
         _check_size("--samples", samples, memory=samples * (2 * len(m.task_names) * 8 + 9))
     except PkmError as exc:
@@ -337,9 +355,22 @@ def check(model: str = MODEL_ARG,
     console.print(f"  limbs {[l.name for l in m.limbs]}, {m.n_joints} joints, actuators "
                   f"{list(m.actuator_names)}, {m.n_errors} named errors "
                   f"({m.error_kinds.count('angle')} angle, {m.error_kinds.count('length')} length)")
+    n_lim = int(np.isfinite(m.limits).any(axis=1).sum())
+    console.print(f"  joint limits on {n_lim} of {m.n_joints} joints; {toolpoint.text(m)}")
     rng = np.random.default_rng(seed)
     lo, hi = m.workspace_lower, m.workspace_upper
     X = lo + rng.random((samples, lo.size)) * (hi - lo)
+    if given is not None:
+        X, samples = given, len(given)
+    elif m.workspace_shape != "box":        # uniform in the cylinder / sphere: the first hits
+        k = samples
+        while True:
+            k *= 2
+            Y = lo + np.random.default_rng(seed).random((k, lo.size)) * (hi - lo)
+            Y = Y[workspace.inside(m, Y)]
+            if len(Y) >= samples:
+                X = Y[:samples]
+                break
     chunk = max(1, samples // 20)
     reached = np.zeros(samples, bool)
     cond = np.full(samples, np.nan)
@@ -348,28 +379,23 @@ def check(model: str = MODEL_ARG,
         task = prog.add_task("IK + J_x over the workspace", total=samples)
         for s0 in range(0, samples, chunk):
             Xc = X[s0:s0 + chunk]
-            try:
-                ik = kinematics.solve_ik(m, Xc)
-                _, c = errormodel.emjm(m, Xc, ik=ik, on_singular="flag", return_cond=True)
-                reached[s0:s0 + chunk] = True
-                cond[s0:s0 + chunk] = c
-            except PkmError:
-                # fall back pose by pose so that one bad pose does not hide the others
-                for i, x in enumerate(Xc):
-                    try:
-                        ik = kinematics.solve_ik(m, x[None])
-                        _, c = errormodel.emjm(m, x[None], ik=ik, on_singular="flag",
-                                               return_cond=True)
-                        reached[s0 + i] = True
-                        cond[s0 + i] = c[0]
-                    except PkmError as exc:
-                        key = type(exc).__name__ + (f" ({exc.limb})" if getattr(exc, "limb", None) else "")
-                        fails[key] = fails.get(key, 0) + 1
+            # the shared reach test: W, every loop closed, every joint within its limits
+            ik, ok, why = reach(m, Xc)
+            reached[s0:s0 + chunk] = ok
+            for w in why[~ok]:
+                fails[w] = fails.get(w, 0) + 1
+            if ok.any():
+                _, c = errormodel.emjm(m, Xc[ok], ik=ik, on_singular="flag", return_cond=True)
+                cond[s0 + np.flatnonzero(ok)] = c
             prog.advance(task, len(Xc))
-    t = Table(title=f"{m.name}: workspace check ({samples} uniform random poses, seed {seed})")
+    shape = "" if m.workspace_shape == "box" else f" of the {m.workspace_shape}"
+    t = Table(title=f"{m.name}: workspace check ({samples} uniform random poses{shape}, "
+                    f"seed {seed})" if given is None else
+              f"{m.name}: workspace check ({samples} poses of {str(poses)!r})")
     t.add_column("quantity")
     t.add_column("value", justify="right")
     t.add_row("reachable poses", f"{reached.sum()} / {samples}")
+    t.add_row("reachable fraction of W", f"{reached.mean():.4f}")
     # a NaN condition number is a pose J_x could not even be factored at: singular too
     singular = reached & ~(np.nan_to_num(cond, nan=np.inf) < errormodel.SINGULAR_COND)
     ok = reached & ~np.isnan(cond)
@@ -378,8 +404,8 @@ def check(model: str = MODEL_ARG,
         t.add_row("condition number of J_x: median", _cond_text(np.median(cond[ok])))
         t.add_row("condition number of J_x: max", _cond_text(np.max(cond[ok])))
     t.add_row("singular poses (cond ≥ 1e8)", f"{singular.sum()} / {reached.sum()}")
-    for k, v in fails.items():
-        t.add_row(f"failed: {k}", str(v))
+    for k, v in sorted(fails.items(), key=lambda kv: -kv[1]):
+        t.add_row(f"unreachable: {k}", str(v))
     _print_table(t)
     if singular.any():
         console.print(f"{m.name}: J_x is singular at {singular.sum()} of {reached.sum()} "
@@ -396,12 +422,13 @@ VALIDATE_MEMORY_FACTOR = 2000
 @app.command()
 def validate(model: str = MODEL_ARG,
              poses: int = typer.Option(50, "--poses", help="random poses of W (>= 1)"),
-             seed: int = typer.Option(0, help=SEED_HELP)):
+             seed: int = typer.Option(0, help=SEED_HELP),
+             tool: Optional[str] = tool_option()):
     """Compare the EMJM with central differences of the exact model, and the s^2 law."""
     try:
         _at_least("--poses", poses, 1)
         _at_least("--seed", seed, 0)
-        m = _load(model)
+        m = _with_tool(_load(model), tool)
         _check_size("--poses", poses, memory=VALIDATE_MEMORY_FACTOR * 6 * m.n_errors * 8 * poses)
         with _progress() as prog:
             task = prog.add_task("validating", total=7)
@@ -410,6 +437,7 @@ def validate(model: str = MODEL_ARG,
                                                                        description=msg))
     except PkmError as exc:
         _fail(exc)
+    console.print(toolpoint.text(m))
     t = Table(title=f"{m.name}: EMJM vs central differences of exact FK at {poses} poses")
     t.add_column("error")
     t.add_column("max |J col|", justify="right")
@@ -462,7 +490,9 @@ def analyze(model: str = MODEL_ARG,
                                                            "override it"),
             scheduler: Optional[str] = scheduler_option(runs="the sample's EMJM runs there"),
             force: bool = typer.Option(False, "--force", help="write into a non-empty folder "
-                                       "pkmerror did not write (its files are never deleted)")):
+                                       "pkmerror did not write (its files are never deleted)"),
+            tool: Optional[str] = tool_option(),
+            poses: Optional[Path] = poses_option()):
     """The whole study: sensitivity, accuracy design, virtual assembly, report.html."""
     from . import outputs, report, study
     import shlex
@@ -475,7 +505,11 @@ def analyze(model: str = MODEL_ARG,
         _at_least("--validate-poses", validate_poses, 0)
         if kappa is not None and not (np.isfinite(kappa) and kappa > 0):
             raise InputError(f"--kappa must be > 0, got {kappa}")
-        m = _load(model)
+        m = _with_tool(_load(model), tool)
+        given = None if poses is None else workspace.read_poses(m, poses)
+        if given is not None:
+            samples = len(given)
+            _at_least("--poses (rows)", samples, 2)
         if not 1 <= top <= m.n_errors:
             raise InputError(f"--top must be between 1 and the number of errors of {m.name} "
                              f"({m.n_errors}), got {top}")
@@ -501,12 +535,17 @@ def analyze(model: str = MODEL_ARG,
 
             st = study.run_study(m, n_samples=samples, seed=seed, kappa=kappa, top=top,
                                  monte_carlo=monte_carlo, validate_poses=validate_poses,
-                                 tolerances=tolerances, progress=say, client=client)
+                                 tolerances=tolerances, progress=say, client=client,
+                                 X=given)
             prog.update(task, description="writing the report")
             report.write_report(st, out, command=command, tmp=tmp)
     except PkmError as exc:
         _fail(exc)
     _summary(st)
+    ex = st.options["excluded"]
+    console.print(f"{toolpoint.text(m)}; {ex['of'] - ex['count']} of {ex['of']} sampled "
+                  f"poses reachable" + (f", {ex['count']} excluded ({'; '.join(ex['reasons'])})"
+                                        if ex["count"] else ""))
     console.print(f"report: {out / 'report.html'}")
 
 

@@ -18,8 +18,9 @@ from typing import List, Optional, Tuple
 import numpy as np
 import typer
 
-from .cli import app
-from .cli_common import console, fail, print_table, progress
+from .cli import app, poses_option, tool_option
+from .cli_common import console, fail, print_table, progress, with_tool
+from .workspace import read_poses
 from .errors import InputError, PkmError
 
 _NUM = r"([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)"
@@ -183,10 +184,12 @@ def summary_markdown(ds, command: str) -> str:
         tgt.append(f"|dθ| <= {to:g} rad ({math.degrees(to):.4g} deg)")
     lines = [f"Produced by `{command}`.", "",
              f"Target: {' and '.join(tgt)} with probability {ds.attrs['confidence']:g} at every "
-             f"pose of {ds.attrs['n_samples']} Sobol poses of W; errors {ds.attrs['distribution']}, "
+             f"pose of {ds.attrs['n_samples']} {ds.attrs.get('poses', 'Sobol poses of W')}; errors {ds.attrs['distribution']}, "
              f"cost {ds.attrs['cost']}, bounds {ds.attrs['bounds'][0]:g}-{ds.attrs['bounds'][1]:g}"
              f" x reference. Verified by exact-model Monte Carlo, {ds.attrs['n_verify']} draws "
-             f"at each of the {ds.sizes['rank']} worst poses.", "",
+             f"at each of the {ds.sizes['rank']} worst poses. Point: "
+             f"{ds.attrs.get('tool_point', 'O')}; unreachable sampled poses left out: "
+             f"{ds.attrs.get('unreachable_poses', 0)}.", "",
              "| design | cost | min verified fraction | worst poses (sample index) |",
              "|---|---|---|---|"]
     for r in _scheme_rows(ds):
@@ -247,7 +250,8 @@ def allocate(model: str,
              verify: int = typer.Option(4000, "--verify", help="exact Monte Carlo draws a pose"),
              worst: int = typer.Option(5, "--worst", help="worst poses verified"),
              solver: str = typer.Option("auto", "--solver", help="auto | scipy | cvxpy"),
-             force: bool = typer.Option(False, "--force", help="write beside foreign files")):
+             force: bool = typer.Option(False, "--force", help="write beside foreign files"),
+             tool: Optional[str] = tool_option(), poses: Optional[Path] = poses_option()):
     """Cheapest tolerances meeting an accuracy target over W, verified on the exact model."""
     from . import outputs
     from .model import load_model
@@ -269,8 +273,9 @@ def allocate(model: str,
         for v, what in ((tp, "--position"), (to, "--orientation")):
             if v is not None and not v > 0:
                 raise InputError(f"{what} must be > 0, got {position if what == '--position' else orientation}")
-        m = load_model(model)
+        m = with_tool(load_model(model), tool)
         fx = _fixed(m, fixed)
+        given = None if poses is None else read_poses(m, poses)
         if weights is not None and not weights.is_file():
             raise InputError(f"--weights {str(weights)!r}: no such file")
         outputs.check_output_dir(out, force, command="allocate", inputs=[model, weights])
@@ -280,7 +285,7 @@ def allocate(model: str,
                 m, tp, to, confidence=confidence, distribution=distribution, cost=cost,
                 weights=None if weights is None else str(weights), bounds=bounds,
                 fixed=fx or None, n_samples=samples, seed=seed, k_worst=worst,
-                n_verify=verify, solver=solver,
+                n_verify=verify, solver=solver, X=given,
                 progress=lambda msg, f: prog.update(task, completed=int(100 * f),
                                                     description=msg))
             prog.update(task, completed=100, description="writing")
@@ -318,4 +323,5 @@ def _print(ds, rows, out: Path) -> None:
         p(f"{r['design']}: cost {r['cost']:.5g}, min verified fraction "
           f"{r['min verified fraction']:.4f} at poses {r['worst poses (sample index)']}")
     p(f"total_cost / uniform_cost = {float(ds['total_cost']) / float(ds['uniform_cost']):.3f}")
+    p(ds.attrs.get("tool_point", ""))
     p(f"report: {out / 'report.html'}")

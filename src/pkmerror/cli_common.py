@@ -18,7 +18,7 @@ from rich.table import Table
 from .errors import InputError, PkmError
 
 __all__ = ["console", "err_console", "fail", "isatty", "progress", "print_table",
-           "parse_tolerances", "load_model_arg", "say", "starts_with"]
+           "parse_tolerances", "load_model_arg", "say", "starts_with", "with_tool"]
 
 # no markup, no emoji codes, no highlighting: user text (paths, names) prints as it is
 console = Console(soft_wrap=True, markup=False, emoji=False, highlight=False)
@@ -130,3 +130,11 @@ def load_model_arg(model: str):
                          f"{exc.strerror or exc}") from None
     except UnicodeDecodeError:
         raise InputError(f"MODEL {model!r} is not a text (TOML) model file") from None
+
+
+def with_tool(m, tool):
+    """The model with ``--tool x,y,z`` (EE axes, mm) as its tool point; unchanged when the
+    option is not given."""
+    from .toolpoint import parse_tool
+    r = parse_tool(tool)
+    return m if r is None else m.with_tool(r)

@@ -14,8 +14,8 @@ from typing import List, Optional
 import numpy as np
 import typer
 
-from .cli import app, scheduler_option, tolerance_option
-from .cli_common import fail, parse_tolerances, progress
+from .cli import app, scheduler_option, tolerance_option, tool_option
+from .cli_common import fail, parse_tolerances, progress, with_tool
 from .errors import InputError, PkmError
 from .model import load_model
 
@@ -149,7 +149,7 @@ def _summary(ds, rows, command: str) -> str:
              f"Produced by `{command}`: {len(rows)} designs over {', '.join(names)} "
              f"({ds.attrs['units']}); {ds.attrs['n_samples']} Sobol poses of W per design, "
              f"{ds.attrs['monte_carlo']} Monte Carlo draws uniform in ±tolerance (the same "
-             f"draws for every design).", "",
+             f"draws for every design). Point: {ds.attrs.get('tool_point', 'O')}.", "",
              "Designs: " + ", ".join(f"{v} {k}" for k, v in counts.items() if v) + ".", "",
              f"The same tolerances for every design, {tolerance_line(ds)[len('tolerances: '):]}"
              f" (each error's in the table at the end).", ""]
@@ -205,7 +205,8 @@ def sweep_cmd(model: str,
                                                "that exact check"),
               scheduler: Optional[str] = scheduler_option(runs="the designs run there"),
               force: bool = typer.Option(False, "--force", help="write into a folder that "
-                                         "holds files pkmerror did not write")):
+                                         "holds files pkmerror did not write"),
+              tool: Optional[str] = tool_option()):
     """Sweep model parameters: reach, cond(J_x), variance shares and Monte Carlo |dp| per
     design, a table, a heat map and netCDF; the best design checked by exact FK."""
     import sys
@@ -214,7 +215,7 @@ def sweep_cmd(model: str,
     command = "pkmerror sweep " + " ".join(sys.argv[2:]) if sys.argv[1:2] == ["sweep"] \
         else f"pkmerror sweep {model} " + " ".join(f"--param {p}" for p in param)
     try:
-        m = load_model(model)
+        m = with_tool(load_model(model), tool)
         if not param:
             raise InputError("--param is required, e.g. --param l2=1200:1400:5")
         for value, name, low in ((samples, "--samples", 1), (monte_carlo, "--monte-carlo", 1),

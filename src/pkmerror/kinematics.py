@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import kernels, screw
+from . import kernels, limits, screw
 from .errors import ConvergenceError, InputError, UnreachablePoseError
 from .kernels import closure_terms
 from .model import BASE, EE, Model
@@ -131,6 +131,7 @@ def check_workspace(m: Model, X: np.ndarray, tol: float = 1e-9) -> None:
             f"{f(Xf[i, j]):.6g} {unit}, allowed [{f(m.workspace_lower[j]):.6g}, "
             f"{f(m.workspace_upper[j]):.6g}] {unit} ({int(bad.any(1).sum())} pose(s) outside)",
             indices=np.flatnonzero(bad.any(1)))
+    limits.check_shape(m, Xf)                  # a cylinder or sphere inscribed in the box
 
 
 # --------------------------------------------------------------------------- the solver
@@ -476,19 +477,18 @@ def solve_ik(m: Model, X, check: bool = True, steps: int = 3, task: str = "auto"
     :func:`solve`. ``"reference"`` (or ``task="numerical"``: the free coordinates solved
     even with a task hook): batched Levenberg-Marquardt by continuation from home, so that
     every pose stays on home's assembly branch, each limb on its own in ``steps`` steps
-    (all limbs with the free coordinates in 4 without a hook). ``check``: refuse poses
-    outside the workspace box."""
+    (all limbs at once in 4 without a hook). ``check``: refuse poses outside W or limits."""
     if route not in ("kernel", "reference"):
         raise InputError(f"unknown IK route {route!r} (kernel, reference)")
     Xf, _ = _poses(m, X, check)
     if route == "kernel" and task == "auto":
-        return solve(m, Xf, check=False)
+        return limits.checked(m, solve(m, Xf, check=False), check)
     if task == "numerical" or m.task_hook is None:
-        return _continuation(m, Xf, 4, True)
+        return limits.checked(m, _continuation(m, Xf, 4, True), check)
     parts = [_continuation(m, Xf[s0:s0 + chunk], steps, False)
              for s0 in range(0, len(Xf), chunk)]
-    return IKSolution(Xf, *(np.concatenate([getattr(p, k) for p in parts])
-                            for k in ("T_ee", "q", "residual")), m.actuated)
+    return limits.checked(m, IKSolution(Xf, *(np.concatenate([getattr(p, k) for p in parts])
+                          for k in ("T_ee", "q", "residual")), m.actuated), check)
 
 
 def solve_ik_with_errors(m: Model, X, errors, nominal: IKSolution | None = None,

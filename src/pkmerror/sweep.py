@@ -40,12 +40,13 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from . import errormodel, execution, kinematics, workspace
+from . import errormodel, execution, kinematics, toolpoint, workspace
 from .errors import (ConvergenceError, InputError, ModelError, PkmError,
                      UnreachablePoseError)
 from .model import Model
 from .numeric import real_array
-from .sensitivity import model_tolerances, sensitivity
+from .reach import reach
+from .sensitivity import model_tolerances, resolve_tolerances, sensitivity
 
 __all__ = ["sweep", "parse_param", "design_grid", "design_model", "evaluate_design",
            "parameter_unit", "STATUS"]
@@ -224,6 +225,15 @@ def _why(exc: PkmError, count: int) -> str:
     return f"{count}: {type(exc).__name__}"
 
 
+def _reason(why: str, count: int) -> str:
+    """A reason of ``reach.reach`` in the words of :func:`_why`."""
+    if why.startswith("limb ") and why.endswith(" does not close"):
+        return f"{count} not closed by {why[:-len(' does not close')]}"
+    if why == "outside the workspace":
+        return f"{count} outside the box of W"
+    return f"{count} {why}"
+
+
 def _reached_emjm(m: Model, X: np.ndarray):
     """EMJM and condition number over X, NaN where IK fails or J_x is singular, and the
     reasons. Failing poses are found from the errors' indices; a failure without indices
@@ -234,6 +244,15 @@ def _reached_emjm(m: Model, X: np.ndarray):
     ok = np.ones(N, bool)
     reasons: list[str] = []
     todo = np.arange(N)
+    if m.has_limits or np.any(m.tool):   # strokes and a tool point need the joint values
+        from collections import Counter
+        cfg, okr, why = reach(m, X)
+        ok &= okr
+        reasons += [_reason(w, c) for w, c in Counter(why[~okr]).most_common()]
+        if okr.any():
+            Jr, cond[okr] = errormodel.emjm(m, cfg, on_singular="flag", return_cond=True)
+            J[okr] = toolpoint.shift(Jr, cfg.T_ee, m.tool, axis=-2)     # dp at [tool]
+        todo = np.empty(0, int)
     for _ in range(8):
         if todo.size == 0:
             break
@@ -284,7 +303,7 @@ def evaluate_design(m0: Model, overrides: Mapping[str, float], *, n_samples: int
            "rank_score": np.full(n, np.nan), "worst_X": None}
     try:
         m = design_model(m0, overrides)
-        kinematics.solve_ik(m, m.home[None])             # does the home pose close?
+        kinematics.solve_ik(m, m.home[None], check=False)  # does the home pose close?
     except (ModelError, ConvergenceError, UnreachablePoseError) as exc:
         res.update(status="does not assemble", reason=" ".join(str(exc).split()))
         return res
@@ -339,13 +358,16 @@ def verify_design(m0: Model, X: np.ndarray, *, overrides: Mapping[str, float],
     V, D = X.shape[0], int(draws)
     sigma = model_tolerances(m, tolerances)
     g = _draws(m.n_errors, D, seed) * sigma                      # (D, n)
-    J = errormodel.emjm(m, X)                                    # (V, 6, n)
+    J = toolpoint.emjm_at(m, X)                                  # (V, 6, n), at [tool]
     lin = np.linalg.norm(np.einsum("vri,di->dvr", J, g)[..., :3], axis=-1)
     # every (draw, pose) pair in one batch: pose v with error vector d
     Xb = np.broadcast_to(X, (D, V, X.shape[1])).reshape(-1, X.shape[1])
     gb = np.broadcast_to(g[:, None, :], (D, V, m.n_errors)).reshape(-1, m.n_errors)
-    ex = kinematics.pose_error(m, Xb, gb).reshape(D, V, 6)
-    return {"dp_linear": lin, "dp_exact": np.linalg.norm(ex[..., :3], axis=-1)}
+    ik = kinematics.solve_ik(m, Xb)
+    Ta = kinematics.solve_fk(m, ik.actuators, gb, start=ik).T_ee
+    r = m.tool                         # the exact motion of the tool point (O' by default)
+    ex = (Ta[:, :3, :3] - ik.T_ee[:, :3, :3]) @ r + Ta[:, :3, 3] - ik.T_ee[:, :3, 3]
+    return {"dp_linear": lin, "dp_exact": np.linalg.norm(ex.reshape(D, V, 3), axis=-1)}
 
 
 # --------------------------------------------------------------------------- the sweep
@@ -439,6 +461,7 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
     data["error_kind"] = ("error", np.array(m.error_kinds, dtype=str),
                           {"long_name": "length (mm) or angle (rad)"})
     attrs = {"model": m.name, "source": m.source, "parameters": ", ".join(names),
+             "tool_point": toolpoint.text(m),
              "units": ", ".join(f"{n}: {parameter_unit(m, n)}" for n in names),
              "grid_shape": [int(np.atleast_1d(np.asarray(params[n], dtype=float)).size)
                             for n in names],

@@ -418,7 +418,8 @@ def _draws(rng, distribution, k, d, n):
     return rng.standard_normal((k, d, n)) / 3.0
 
 
-def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=None):
+def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=None,
+                 tool=None):
     """Monte Carlo of the exact model at poses X (K, n_task) with errors xi * t.
 
     ``xi`` (K, D, n): standardised draws (uniform in +-1, or normal / 3); ``tolerances`` (n,)
@@ -426,6 +427,8 @@ def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=N
     nominal actuator values of its pose. Returns dict: ``fraction`` (K,) within both targets,
     ``fraction_position``, ``fraction_orientation`` (K,), ``dp`` (K, D) |dp| mm, ``dth``
     (K, D) |dtheta| rad, ``unconverged`` (K,) draws whose FK failed (counted as outside).
+    dp is the displacement of the tool point (``tool`` (3,), EE axes, mm; default the
+    model's, O' without a ``[tool]``), from the exact poses.
     """
     from . import kinematics as kin
     from . import screw
@@ -439,7 +442,11 @@ def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=N
     G = (xi * np.asarray(tolerances, dtype=float)).reshape(K * D, n)
     fk = kin.solve_fk(m, start.q[:, list(m.actuated)], G, start=start, tol=_FK_TOL,
                       raise_on_fail=False)
+    from .toolpoint import tool_point
     dX = screw.pose_difference(fk.T_ee, start.T_ee)
+    r = tool_point(m, tool)                 # the tool point's displacement, exact poses
+    Tn, Ta = start.T_ee, fk.T_ee
+    dX[:, :3] += (Ta[:, :3, :3] - Tn[:, :3, :3]) @ r
     dp = np.linalg.norm(dX[:, :3], axis=-1).reshape(K, D)
     dth = np.linalg.norm(dX[:, 3:], axis=-1).reshape(K, D)
     ok = fk.converged.reshape(K, D)
@@ -543,7 +550,7 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
                         bounds=(0.01, 10.0), fixed=None, n_samples=1024, seed=0, *,
                         X=None, J=None, k_worst: int = 5, n_verify: int = 4000,
                         solver: str = "auto", max_rounds: int = 6, seed_top: int = 10,
-                        progress: Callable | None = None):
+                        progress: Callable | None = None, tool=None):
     """Cost-optimal tolerances meeting an accuracy target over the workspace.
 
     Parameters
@@ -570,6 +577,9 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
         shrink by 0.9 and the problem is solved again.
     seed_top : number of vital errors (variance-share ranking at t_ref) cut to a tenth in
         the seed recipe; at most a fifth of the errors.
+    tool : (3,) the point (EE axes, mm) whose |dp| the target bounds; default the model's
+        ``[tool]``, else O'. Sampled poses that are not reachable (loops, ``[limits]``) are
+        left out and counted (``unreachable_poses``).
 
     Returns
     -------
@@ -589,9 +599,9 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
     say = progress or (lambda msg, frac: None)
     spec = _allocation_spec(m, target_position, target_orientation, confidence, distribution,
                             cost, weights, bounds, fixed, solver, k_worst, n_verify,
-                            max_rounds, seed_top, seed)
+                            max_rounds, seed_top, seed, tool)
     say("workspace sample and EMJM", 0.02)
-    X, J = _sample_and_emjm(m, X, J, n_samples, seed)
+    X, J = _sample_and_emjm(m, spec, X, J, n_samples, seed)
     prob = _allocation_problem(m, spec, J)
     xi = _draws(np.random.default_rng(seed), spec.distribution, spec.k_worst, spec.n_verify,
                 m.n_errors)
@@ -628,11 +638,15 @@ class _Spec:
     max_rounds: int
     seed_top: int
     seed: int
+    tool: np.ndarray                 # the tool point (EE axes, mm)
+    at_tool: dict                    # verify_exact's tool argument ({}: the model's own)
+    unreachable: int = 0             # sampled poses left out (not reachable)
+    sampled: bool = True             # X was sampled here, not given
 
 
 def _allocation_spec(m, target_position, target_orientation, confidence, distribution, cost,
                      weights, bounds, fixed, solver, k_worst, n_verify, max_rounds, seed_top,
-                     seed) -> _Spec:
+                     seed, tool=None) -> _Spec:
     """Every option checked before any kinematics (InputError naming the option)."""
     if target_position is None and target_orientation is None:
         raise InputError("give target_position (mm) or target_orientation (rad), or both")
@@ -664,22 +678,32 @@ def _allocation_spec(m, target_position, target_orientation, confidence, distrib
     if solver == "cvxpy" and callable(cost):
         raise InputError("solver='cvxpy' takes the built-in cost models only; use "
                          "solver='scipy' for a callable cost")
+    from .toolpoint import tool_point
+    r_tool = tool_point(m, tool)
     return _Spec(Tp, To, c, distribution, cost, w, tref, lo, hi, fixed_idx, fixed_mask,
                  r_fixed, cvals, solver == "cvxpy", k_worst, n_verify, max_rounds, seed_top,
-                 seed)
+                 seed, r_tool, {} if tool is None else {"tool": r_tool})
 
 
-def _sample_and_emjm(m, X, J, n_samples, seed):
-    """The pose sample (N, n_task) and its EMJM (N, 6, n): given, or Sobol and computed."""
-    from . import workspace
-    from .errormodel import emjm
+def _sample_and_emjm(m, spec: _Spec, X, J, n_samples, seed):
+    """The pose sample (N, n_task) and its EMJM at the tool point (N, 6, n): given, or Sobol
+    and computed (unreachable poses left out and counted in ``spec.unreachable``)."""
+    from . import toolpoint, workspace
+    from .reach import reach
     if J is not None and X is None:
         raise InputError("J needs the poses X it was computed at (the exact Monte Carlo "
                          "runs at them)")
+    spec.sampled = X is None
     if X is None:
         X = workspace.sample(m, _check_int(n_samples, "n_samples", 1), "sobol", seed)
     X = np.atleast_2d(real_array(X, "X"))
-    J = np.asarray(emjm(m, X) if J is None else J, dtype=float)
+    if J is None:          # a given J was computed at reachable poses: keep them all
+        _, ok, _ = reach(m, X)
+        X, spec.unreachable = X[ok], int((~ok).sum())
+        if len(X) == 0:
+            raise InputError(f"no pose of the sample of {m.name!r} is reachable (workspace, "
+                             f"loops, joint limits)")
+    J = np.asarray(toolpoint.emjm_at(m, X, tool=spec.tool) if J is None else J, dtype=float)
     if J.shape != (X.shape[0], 6, m.n_errors):
         raise InputError(f"J must have shape ({X.shape[0]}, 6, {m.n_errors}), got {J.shape}")
     return X, J
@@ -722,7 +746,8 @@ def _optimal_design(m, spec: _Spec, prob: _Allocation, X, xi, say) -> dict:
         solve_time += time.perf_counter() - t0
         worst = _worst(prob.utilization(r) / prob.gamma, spec.k_worst)
         say(f"exact Monte Carlo at {len(worst)} poses (round {rounds})", 0.3 + 0.1 * rounds)
-        ver = verify_exact(m, X[worst], r * spec.tref, spec.Tp, spec.To, xi[:len(worst)])
+        ver = verify_exact(m, X[worst], r * spec.tref, spec.Tp, spec.To, xi[:len(worst)],
+                           **spec.at_tool)
         failed = worst[rejects(ver["fraction"], spec.n_verify, c)]
         if failed.size == 0:
             break
@@ -751,7 +776,8 @@ def _scaled_design(m, spec: _Spec, prob: _Allocation, X, xi, shape, label, frac0
             return None
         u = prob.utilization(rr)
         wst = _worst(u, spec.k_worst)
-        v = verify_exact(m, X[wst], rr * spec.tref, spec.Tp, spec.To, xi[:len(wst)])
+        v = verify_exact(m, X[wst], rr * spec.tref, spec.Tp, spec.To, xi[:len(wst)],
+                         **spec.at_tool)
         bad = wst[rejects(v["fraction"], spec.n_verify, spec.confidence)]
         if bad.size == 0 or rounds >= spec.max_rounds:
             return {"scale": s, "r": rr, "worst": wst, "util": u, "ver": v,
@@ -885,12 +911,21 @@ def _scheme_vars(m, spec: _Spec, X, designs) -> dict:
     }
 
 
+def _tool_text(m, spec: _Spec) -> str:
+    """The point the targets bound, as the reports state it."""
+    from . import toolpoint
+    return toolpoint.text(m, spec.at_tool.get("tool"))
+
+
 def _allocation_attrs(m, spec: _Spec, prob: _Allocation, X, designs, seconds) -> dict:
     """The options, the method and the run's statistics, as Dataset attributes."""
     opt, uni, seed_r = designs["optimal"], designs["uniform"], designs["seed_recipe"]
     cost = spec.cost
     return {
         "model": str(m.name),
+        "tool_point": _tool_text(m, spec),
+        "unreachable_poses": spec.unreachable,
+        "poses": "Sobol poses of W" if spec.sampled else "given poses",
         "target_position_mm": spec.Tp if spec.Tp is not None else "none",
         "target_orientation_rad": spec.To if spec.To is not None else "none",
         "confidence": spec.confidence, "distribution": spec.distribution,

@@ -50,6 +50,34 @@ def box(m) -> tuple[np.ndarray, np.ndarray]:
     return lower, upper
 
 
+def inside(m, X, tol: float = 1e-9) -> np.ndarray:
+    """(N,) True where the poses X (N, n_task) lie in the round section of W (a cylinder or
+    sphere inscribed in the box, ``[workspace] shape``); all True for a box. The box bounds
+    themselves are checked by :func:`pkmerror.kinematics.check_workspace`."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    idx = list(getattr(m, "workspace_round", ()))
+    if not idx:
+        return np.ones(len(X), bool)
+    lo, hi = np.asarray(m.workspace_lower)[idx], np.asarray(m.workspace_upper)[idx]
+    c, r = (lo + hi) / 2, (hi - lo) / 2
+    return np.sum(((X[:, idx] - c) / r) ** 2, axis=1) <= 1.0 + tol
+
+
+def _unit_points(m, n, method, seed, d):
+    """n points of [0, 1)^d by ``method`` (sobol / random)."""
+    if method == "random":
+        return np.random.default_rng(seed).random((n, d))
+    from scipy.stats import qmc
+    sobol = qmc.Sobol(d=d, scramble=True, seed=seed)
+    if n & (n - 1) == 0:
+        return sobol.random_base2(int(n).bit_length() - 1)
+    # A non power of two loses Sobol's balance property; scipy warns about it on every
+    # call. The caller chose n, so say it once in the docs, not per call.
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*balance properties.*")
+        return sobol.random(n)
+
+
 def _check_count(n, what: str) -> int:
     # bool is an Integral; reject it so sample(m, True) is not silently one pose.
     if isinstance(n, bool) or not isinstance(n, numbers.Integral):
@@ -89,6 +117,9 @@ def sample(m, n: int, method: str = "sobol", seed: int = 0) -> np.ndarray:
     lower, upper = box(m)
     d = lower.size
 
+    if method == "grid" and getattr(m, "workspace_shape", "box") != "box":
+        raise InputError(f"method='grid' samples a box; the workspace of "
+                         f"{getattr(m, 'name', '?')!r} is a {m.workspace_shape}: use 'sobol'")
     if method == "grid":
         if n ** d > MAX_GRID_POSES:
             raise InputError(
@@ -101,19 +132,55 @@ def sample(m, n: int, method: str = "sobol", seed: int = 0) -> np.ndarray:
         mesh = np.meshgrid(*axes, indexing="ij")
         return np.stack([g.reshape(-1) for g in mesh], axis=-1)
 
-    if method == "random":
-        u = np.random.default_rng(seed).random((n, d))
-    else:
-        from scipy.stats import qmc
+    if getattr(m, "workspace_shape", "box") == "box":
+        # qmc points lie in [0, 1); the affine map keeps them strictly inside the upper bound.
+        return lower + _unit_points(m, n, method, seed, d) * (upper - lower)
+    # a cylinder or sphere: the first n points of a larger sequence that fall inside it
+    k = n
+    while True:
+        k *= 2
+        X = lower + _unit_points(m, k, method, seed, d) * (upper - lower)
+        X = X[inside(m, X)]
+        if len(X) >= n:
+            return X[:n]
 
-        sobol = qmc.Sobol(d=d, scramble=True, seed=seed)
-        if n & (n - 1) == 0:
-            u = sobol.random_base2(int(n).bit_length() - 1)
-        else:
-            # A non power of two loses Sobol's balance property; scipy warns about it
-            # on every call. The caller chose n, so say it once in the docs, not per call.
-            with warnings.catch_warnings():
-                warnings.filterwarnings("ignore", message=".*balance properties.*")
-                u = sobol.random(n)
-    # qmc points lie in [0, 1); the affine map keeps them strictly inside the upper bound.
-    return lower + u * (upper - lower)
+
+def read_poses(m, path, option: str = "--poses") -> np.ndarray:
+    """A workspace given as a list of poses: a CSV file with a header of task names
+    (``x,y,z,alpha,beta``) or axis letters (``X,Y,Z,A,B``: A alpha, B beta, C gamma), one
+    pose a row, mm and deg; ``#`` lines are comments. Returns X (N, n_task), mm / rad.
+    InputError names the file and row of a missing column or a bad number."""
+    import csv
+    from pathlib import Path
+    letters = {"X": "x", "Y": "y", "Z": "z", "A": "alpha", "B": "beta", "C": "gamma"}
+    where = f"{option} {str(path)!r}"
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{where}: cannot read: {getattr(exc, 'strerror', None) or exc}") \
+            from None
+    rows, header, cols = [], None, None
+    for ln, row in enumerate(csv.reader(text.splitlines()), 1):
+        if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
+            continue
+        if header is None:
+            header = [letters.get(h.strip(), h.strip()) for h in row]
+            missing = [n for n in m.task_names if n not in header]
+            if missing:
+                raise InputError(f"{where}: row {ln}: missing column(s) {', '.join(missing)} "
+                                 f"(task coordinates {', '.join(m.task_names)})")
+            cols = [header.index(n) for n in m.task_names]
+            continue
+        x = []
+        for c, n, k in zip(cols, m.task_names, m.task_kinds):
+            try:
+                v = float(row[c])
+            except (ValueError, IndexError):
+                raise InputError(f"{where}: row {ln}, column {n!r}: not a number") from None
+            if not np.isfinite(v):
+                raise InputError(f"{where}: row {ln}, column {n!r}: not finite")
+            x.append(np.radians(v) if k == "angle" else v)
+        rows.append(x)
+    if not rows:
+        raise InputError(f"{where}: no poses in the file")
+    return np.array(rows)
