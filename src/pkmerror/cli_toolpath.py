@@ -17,7 +17,8 @@ from typing import Optional
 import numpy as np
 import typer
 
-from .cli import _fail, _load, _with_tool, app, console, tool_option
+from .cli import app, tool_option
+from .cli_common import console, fail, load_model_arg, with_tool
 from .errors import InputError, PkmError
 
 CHUNK = 4096          # poses a chunk: J is 6 x n_errors doubles a pose
@@ -202,7 +203,7 @@ def toolpath(model: str = typer.Argument(..., metavar="MODEL"),
         outputs.stop_if_signalled()
         print(f"toolpath: {n} blocks", file=sys.stderr, flush=True)
     try:
-        m = _with_tool(_load(model), tool)
+        m = with_tool(load_model_arg(model), tool)
         o = _origin(origin)
         mode, t, g, what = _source(m, tolerances, calibration, errors)
         with outputs.output_dir(out, force=force) as tmp:
@@ -212,7 +213,7 @@ def toolpath(model: str = typer.Argument(..., metavar="MODEL"),
             (tmp / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
             (tmp / "summary.md").write_text(_markdown(s))
     except PkmError as exc:
-        _fail(exc)
+        fail(exc)
     p = lambda x: console.print(x, soft_wrap=True, markup=False, highlight=False)
     p(f"{m.name}: {st.n} blocks, {s['quantity']} at {s['tool_point']['name']}: max "
       f"{s['max']:.4g} mm at line {s['worst_line']}"
