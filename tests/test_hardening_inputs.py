@@ -435,3 +435,19 @@ def test_init_values_at_fault_are_told_apart_from_the_geometry():
                                 f"init = {r2}"), check=False)
     q = kin.home_configuration(fixed)
     assert np.all(np.isfinite(q))
+
+
+@pytest.mark.parametrize("old, new, what", [
+    ('name = "LA"', 'name = "=2+5+cmd|calc"', "limb"),
+    ('name = "LA"', 'name = "+1"', "limb"),
+    ('name = "A.x"', 'name = "A,x"', "error"),
+])
+def test_formula_like_names_are_refused_on_load(old, new, what):
+    """A name starting with = + - @ would be a formula in a spreadsheet reading our CSVs
+    (OWASP CSV injection); a comma or quote would split the cell: refused, named. (Joint,
+    element and error names start with their limb's name.)"""
+    text = (MACHINES / "fivebar.toml").read_text()
+    text = text[:text.index("[limits]")] if "[limits]" in text else text
+    assert old in text
+    with pytest.raises(ModelError, match=f"the {what} name .* is not allowed"):
+        pe.loads_model(text.replace(old, new, 1))

@@ -925,8 +925,29 @@ def set_load_checks(*checks: Callable[["Model"], None]) -> None:
     LOAD_CHECKS[:] = checks
 
 
+#: characters a name may not start with: a spreadsheet reads such a CSV cell as a formula
+#: (OWASP CSV injection); and characters that would split a CSV cell or line
+_FORMULA_START = ("=", "+", "-", "@")
+_CSV_BREAKERS = (",", '"', "\t", "\r", "\n")
+
+
+def _check_names(m: "Model") -> None:
+    """Every limb, element, joint, error and task name is safe as a CSV cell and header."""
+    groups = (("limb", [lb.name for lb in m.limbs]), ("element", [e.name for e in m.elements]),
+              ("joint", m.joint_names), ("error", m.error_names), ("task coordinate",
+                                                                     m.task_names))
+    for what, names in groups:
+        for n in names:
+            if not n or n.startswith(_FORMULA_START) or any(c in n for c in _CSV_BREAKERS):
+                raise ModelError(f"model {m.name!r}: the {what} name {n!r} is not allowed: "
+                                 f"names may not be empty, start with = + - @ (a spreadsheet "
+                                 f"reads such a cell as a formula) or hold a comma, quote, "
+                                 f"tab or line break")
+
+
 def _check_dof(m: "Model") -> None:
-    """Actuators against task DoF, then the registered checks (J_x rank at home)."""
+    """Names, actuators against task DoF, then the registered checks (J_x rank at home)."""
+    _check_names(m)
     n_task = len(m.task_names)
     if m.n_actuators != n_task:
         raise ModelError(f"model {m.name!r}: {m.n_actuators} actuators for {n_task} task "
