@@ -206,7 +206,8 @@ def toolpath(model: str = typer.Argument(..., metavar="MODEL"),
         m = with_tool(load_model_arg(model), tool)
         o = _origin(origin)
         mode, t, g, what = _source(m, tolerances, calibration, errors)
-        with outputs.output_dir(out, force=force) as tmp:
+        with outputs.output_dir(out, force=force, command="toolpath",
+                                inputs=[model, program, tolerances, calibration, errors]) as tmp:
             st = _run(m, program, mode, t, g, o, tmp, say)
             s = _summary(m, st, mode, what, command)
             _plot(m, st, tmp / "path.png", s["quantity"], toolpoint.text(m))
