@@ -15,7 +15,11 @@ medians of repeats, back to back in one process:
 - one pose, ``emjm(m, x)``, after warm-up (target <= 1 ms);
 - ``forward_kinematics(m, q, errors)`` with errors (target >= 50,000 poses/s);
 - the kernel's compile time (import and first call), in a fresh subprocess with an empty
-  numba cache, and the same in a second subprocess on that cache (loads, no compile).
+  numba cache, and the same in a second subprocess on that cache (loads, no compile);
+- for the hexapod, the hand-written closed-form specialist (``specialist_hexapod.py``: the
+  legs' unit vectors, J_x^-1 times the legs' error rows, numba ``prange``) on the same
+  poses, into a fresh J and into a preallocated one, and the generic engine's throughput
+  over the specialist's (target >= 0.5).
 """
 from __future__ import annotations
 
@@ -38,6 +42,7 @@ import pkmerror as pe  # noqa: E402
 from pkmerror import kernels  # noqa: E402
 from pkmerror import kinematics as kin  # noqa: E402
 from timing import median_time  # noqa: E402
+import specialist_hexapod  # noqa: E402
 
 TARGETS = {"ratio": 0.08, "one_pose_ms": 1.0, "fk": 50_000.0}
 FIRST_CALL = """
@@ -92,7 +97,21 @@ def bench_model(m, n, repeats):
     qa = cfg.actuators[:nf]
     pe.forward_kinematics(m, qa[:10], g)
     row["fk"] = nf / median_time(lambda: pe.forward_kinematics(m, qa, g), repeats)[0]
+    if m.name == "hexapod":
+        specialist(m, X, J, repeats, row)
     return row
+
+
+def specialist(m, X, J, repeats, row):
+    """The closed-form hexapod specialist on the same poses (checked against J first)."""
+    n = len(X)
+    Js = specialist_hexapod.emjm(m, X)                      # compile: not timed
+    err = np.max(np.abs(Js - J)) / np.max(np.abs(J))
+    if not err <= 1e-9:
+        raise SystemExit(f"the hexapod specialist differs from pe.emjm by {err:.3g}")
+    row["spec"] = n / median_time(lambda: specialist_hexapod.emjm(m, X), repeats)[0]
+    row["spec_out"] = n / median_time(lambda: specialist_hexapod.emjm(m, X, out=Js),
+                                      repeats)[0]
 
 
 def stages(m, n, repeats):
@@ -162,6 +181,11 @@ def main():
                           f"{r['copy']:,.0f}", f"{100 * r['ratio']:.2f} %", f"{r['ik']:,.0f}",
                           f"{r['emjm_given']:,.0f}", f"{r['one_pose_ms']:.3f}",
                           f"{r['fk']:,.0f}"]))
+    for r in rows:
+        if "spec" in r:
+            print(f"{r['model']} closed-form specialist: {r['spec']:,.0f} poses/s "
+                  f"({r['spec_out']:,.0f} into a preallocated J); generic EMJM+IK / "
+                  f"specialist {r['emjm_ik'] / r['spec']:.3f} (target >= 0.5)")
     print(f"numba threading layer: {numba.threading_layer()}; load average now "
           f"{os.getloadavg()[0]:.2f}")
     print("\ntargets (pkmt5):")
