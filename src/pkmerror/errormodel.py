@@ -255,7 +255,9 @@ def _projector(m: Model, Xc, ikc, Jc, exact: bool):
     kw = {"sing": SINGULAR_COND, "exact": exact}
     if ikc is not None:
         return kernels.emjm(m, Jc, T_ee=ikc.T_ee, q=ikc.q, **kw)[0]
-    cond, _, fail = kernels.emjm(m, Jc, Xc, kin.warm_start(m), **kw)
+    # a generated kernel needs no IK, hence no warm-start grid
+    grid = None if kernels.generated(m) is not None else kin.warm_start(m)
+    cond, _, fail = kernels.emjm(m, Jc, Xc, grid, **kw)
     bad = np.flatnonzero(fail != -1)
     if bad.size:
         try:

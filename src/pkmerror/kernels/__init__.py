@@ -18,10 +18,10 @@ import numba
 import numpy as np
 
 from ..model import EE, Model
-from . import _nb
+from . import _nb, codegen
 
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
-           "Grid"]
+           "Grid", "generated"]
 
 _INT = ("e_par", "e_pi", "e_rid", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "c_a",
         "c_b", "c_ee", "c_jptr", "c_jel", "c_sptr", "c_sel", "c_sk", "l_cptr", "l_eptr",
@@ -155,15 +155,41 @@ def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60):
                        maxit=maxit)[1:]
 
 
-def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-10, exact=True):
+def generated(m: Model):
+    """The model's generated kernel module (:mod:`.codegen`), or None where it has none."""
+    return codegen.kernel(m)
+
+
+def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-10, exact=True,
+         interpreter: bool = False):
     """EMJM into J (N, 6, n) at configurations (T_ee (N, 4, 4), q), or at poses X with the
     IK fused in; NaN where cond > sing. Returns (cond (N,): not ``exact``, a bound of it in
-    [cond, 6 cond] where that is <= sing; IK residual; failing limb as ``ik``)."""
+    [cond, 6 cond] where that is <= sing; IK residual; failing limb as ``ik``). The model's
+    generated kernel runs where it has one (no IK needed: residual 0, no failing limb),
+    unless ``interpreter``; the grid is then not read."""
+    gen = None if interpreter else generated(m)
+    if gen is not None:
+        return _run_generated(m, gen, J, X, T_ee, sing, exact)
     if X is not None:
         return _run(m, 1, X, hook_poses(m, X[None]), np.zeros((1, 1)), grid=grid,
                     predict=True, tol=tol, sing=sing, exact=exact, J=J)
     return _run(m, 1, None, np.asarray(T_ee)[None], np.ascontiguousarray(q, dtype=float),
                 sing=sing, exact=exact, J=J, N=q.shape[0])
+
+
+def _run_generated(m, gen, J, X, T_ee, sing, exact):
+    """The generated EMJM at poses X (its pose spec) or EE poses T_ee."""
+    if X is not None and gen.HAS_POSE:
+        X = np.ascontiguousarray(X, dtype=float)
+        N, call, arg = X.shape[0], gen.emjm_x, X
+    else:
+        T = hook_poses(m, X[None])[0] if X is not None else T_ee
+        T = np.ascontiguousarray(T, dtype=float)
+        N, call, arg = T.shape[0], gen.emjm_t, T
+    cond = np.empty(N)
+    with threads(1 if N < _SERIAL else numba.get_num_threads()):
+        call(arg, J, cond, bool(exact), float(sing))
+    return cond, np.zeros(N), np.full(N, -1, np.int64)
 
 
 def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):

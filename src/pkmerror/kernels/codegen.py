@@ -1,0 +1,518 @@
+"""A kernel generated per model (issue 19): the model's EMJM as straight-line numba source.
+
+``plan(m)`` reads the limbs' joint structure (never the machine's name) and either returns
+one :class:`Leg` per limb or raises :class:`NotCovered` with the reason. Covered today:
+machines of six limbs that are each a **point-constraint leg** (``R^2 P R^3`` or ``R^3 P
+R^3`` from the base: a U or S whose axes meet at a point A, an actuated prismatic joint
+along A-B, three concurrent revolute axes at B (a spherical pair) closing on an EE frame;
+U-P-S and S-P-S legs), no free task coordinate. Such a leg constrains the EE only through
+its S centre B = p + R b: its one wrench is the unit force u = (B - A) / |B - A| along the
+leg, W = (u, (B - O') x u), reciprocal to all five passive twists, so neither the IK nor
+the passive joints are needed for J (docs/method.md, section 1, step 4):
+
+    J_x row i = W_i,   J_g[i, k] = -ee s_k (W_i o E_k),   J = J_x^-1 J_g
+
+with E_k the unit twist of error slot k, s_k its path and slot sign, ee the closure's EE
+sign. W o E is folded at generation for every slot whose twist is known without the
+passive joints: slots on the base-side frames before the first revolute motion (W o E =
+u . c, c constant), on the EE-side frames (ru . c, ru = R^T u), rotations about axes
+through A or B (0) and translations along the leg (+-1). Others (e.g. translations inside
+the S, the complete error set) are not covered: those models run the interpreter kernels.
+
+``source(m)`` is the generated module (printed by ``pkmerror kernel MODEL``); ``load(m)``
+writes it once to a per-user cache folder keyed by ``Model.fingerprint`` and
+:data:`VERSION` and imports it, so numba's ``cache=True`` keeps its machine code beside
+it. Units mm, rad.
+"""
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from ..model import BASE, EE, MOTIONS, Model
+
+VERSION = 1             # of this generator: part of the cache key
+_TINY = 1e-15           # a folded constant below this is a zero (cos(pi/2) placements)
+_AXIS_TOL = 1e-12       # perpendicular / concurrent / along the leg, to this
+
+
+class NotCovered(Exception):
+    """The model's joint structure is outside what the generator reduces (the reason)."""
+
+
+@dataclass
+class Leg:
+    """One point-constraint leg: base centre A (base axes, mm), S centre b (EE axes, mm),
+    its closure's EE sign, and per error column the terms of -ee s (W o E):
+    (column, factor, kind, vector): kind "u" (u . vector), "ru" (R^T u . vector), "one"."""
+    limb: str
+    shape: str
+    A: np.ndarray
+    b: np.ndarray
+    ee: int
+    terms: list = field(default_factory=list)
+
+
+def _perp(a, b) -> bool:
+    return abs(float(np.dot(a, b))) <= _AXIS_TOL
+
+
+def _chain(m: Model, end: int) -> list[int]:
+    """Elements from the root (base or EE) to ``end``."""
+    path = [end]
+    while m.elements[path[-1]].parent >= 0:
+        path.append(m.elements[path[-1]].parent)
+    return path[::-1]
+
+
+def _root(m: Model, e: int) -> int:
+    return m.elements[_chain(m, e)[0]].parent
+
+
+def _leg(m: Model, li: int, q_home) -> Leg:
+    """The leg of limb ``li``, or NotCovered."""
+    from . import closure_terms
+    limb = m.limbs[li]
+    where = f"limb {limb.name!r}"
+    if len(limb.closures) != 1:
+        raise NotCovered(f"{where} has {len(limb.closures)} closures (one is reduced)")
+    a, b = limb.closures[0]
+    ee, _, slots = closure_terms(m, a, b)
+    if {_root(m, a), _root(m, b)} != {BASE, EE}:
+        raise NotCovered(f"{where} does not close from the base onto the EE")
+    base_end, ee_end = (a, b) if _root(m, a) == BASE else (b, a)
+    sign = {(e, k): s * m.elements[e].slots[k].sign for e, k, s in slots}
+    leg = Leg(limb.name, "", np.zeros(3), np.zeros(3), ee)
+    kinds, axes = _base_side(m, _chain(m, base_end), sign, leg, where, q_home)
+    leg.shape = "".join(kinds)
+    _check_shape(kinds, axes, where)
+    _ee_side(m, _chain(m, ee_end), sign, leg, where)
+    return leg
+
+
+def _check_shape(kinds, axes, where):
+    """R^2 P R^3 (U-P-S) or R^3 P R^3 (S-P-S), U / S axes reaching every direction."""
+    if kinds not in (list("RRPRRR"), list("RRRPRRR")):
+        raise NotCovered(f"{where}: joints {''.join(kinds)} from the base are not a U-P-S "
+                         f"or S-P-S leg")
+    k = kinds.index("P")
+    prox, d, dist = axes[:k], axes[k], axes[k + 1:]
+    ok = all(_perp(x, y) for x, y in zip(prox, prox[1:])) and (k == 3 or _perp(prox[1], d))
+    ok = ok and all(_perp(x, y) for x, y in zip(dist, dist[1:]))
+    if not ok:
+        raise NotCovered(f"{where}: the U / S axes are not perpendicular in turn (not every "
+                         f"leg direction or platform orientation is reachable)")
+
+
+def _base_side(m, path, sign, leg, where, q_home):
+    """Walk the base chain: A, the joint kinds and axes (in one frame at zero joint
+    values: angles between consecutive axes do not depend on them), and the slot terms.
+    Stages: "const" (frames fixed in the base, up to the first revolute motion), "A"
+    (frames at A, up to the prismatic motion), "B0" (at B, axes fixed to the leg: Rl from
+    the prismatic joint's frame, up to the first motion of the S), "B" (inside the S)."""
+    T, Rz, Rl, d = np.eye(4), np.eye(3), np.eye(3), None
+    kinds, axes, stage = [], [], "const"
+    for e in path:
+        el = m.elements[e]
+        P = el.placement
+        if stage == "const":
+            T = T @ P
+        elif np.linalg.norm(P[:3, 3]) > _AXIS_TOL:
+            raise NotCovered(f"{where}: element {el.name!r} is offset from the joint "
+                             f"centre (its axes do not meet at one point)")
+        else:
+            Rz, Rl = Rz @ P[:3, :3], Rl @ P[:3, :3]
+        if el.kind == "P":
+            d, Rl = el.axis, np.eye(3)       # the leg's direction, in this frame
+        for k, s in enumerate(el.slots):
+            _slot_term(el, s, stage, T, Rl, d, sign.get((e, k)), leg, where)
+        if el.kind == "fixed":
+            continue
+        if el.kind == "P":
+            if not el.actuated or stage != "A" or q_home[el.joint] <= 0:
+                raise NotCovered(f"{where}: prismatic joint {el.name!r} is not an actuated "
+                                 f"leg between the two centres at a positive length")
+            stage = "B0"
+        elif el.actuated:
+            raise NotCovered(f"{where}: revolute joint {el.name!r} is actuated")
+        kinds.append(el.kind)
+        axes.append(Rz @ el.axis)
+        if stage == "const":
+            leg.A, stage = T[:3, 3].copy(), "A"
+        elif stage == "B0" and el.kind == "R":
+            stage = "B"
+    return kinds, axes
+
+
+def _slot_term(el, s, stage, T, Rl, d, sg, leg, where):
+    """The term of one error slot acting in its element's frame before the element's own
+    motion: T (stage "const"), or a frame at A / B (Rl d: the leg in it, if known)."""
+    if sg is None:
+        return                      # not on the closure path: no effect on the EE
+    f = -leg.ee * sg
+    if stage == "const":            # u . R_f e_k; a rotation: u . (a_f x (A - p_f))
+        leg.terms.append((s.error, f, "u", T[:3, s.motion].copy()) if s.motion < 3 else
+                         (s.error, f, "u_rot", (T[:3, s.motion - 3].copy(), T[:3, 3].copy())))
+        return
+    if s.motion >= 3:               # a rotation about an axis through A or B
+        return
+    along = float(np.dot(Rl[:, s.motion], d)) if d is not None and stage != "B" else 0.0
+    if abs(abs(along) - 1.0) <= _AXIS_TOL:          # along the leg: W o E = +-1
+        leg.terms.append((s.error, f * np.sign(along), "one", None))
+        return
+    raise NotCovered(f"{where}: error slot {MOTIONS[s.motion]} of {el.name!r} moves a joint "
+                     f"centre across the leg (its twist needs the passive joints)")
+
+
+def _ee_side(m, path, sign, leg, where):
+    """The EE chain (fixed frames only): b and the slot terms in EE axes."""
+    T = np.eye(4)
+    for e in path:
+        el = m.elements[e]
+        if el.kind != "fixed":
+            raise NotCovered(f"{where}: joint {el.name!r} sits on the EE side of the closure")
+        T = T @ el.placement
+        for k, s in enumerate(el.slots):
+            sg = sign.get((e, k))
+            if sg is not None:
+                leg.terms.append((s.error, -leg.ee * sg, "ru_pre", (s.motion, T.copy())))
+    leg.b = T[:3, 3].copy()
+    # with b known: rotations about EE axes through p_c: W o E = ru . (a_c x (b - p_c))
+    done = []
+    for col, f, kind, v in leg.terms:
+        if kind == "ru_pre":
+            mo, Tc = v
+            v = Tc[:3, mo].copy() if mo < 3 else np.cross(Tc[:3, mo - 3], leg.b - Tc[:3, 3])
+            kind = "ru"
+        elif kind == "u_rot":       # base side: u . (a_f x (A - p_f))
+            v, kind = np.cross(v[0], leg.A - v[1]), "u"
+        done.append((col, f, kind, v))
+    leg.terms = done
+
+
+def plan(m: Model, q_home=None) -> list[Leg]:
+    """The legs of a covered model, or NotCovered naming the first reason."""
+    if m.free_names:
+        raise NotCovered(f"model {m.name!r} has free task coordinates "
+                         f"({', '.join(m.free_names)}): not reduced yet")
+    if len(m.limbs) != 6 or m.n_actuators != 6 or len(m.task_names) != 6:
+        raise NotCovered(f"model {m.name!r}: {len(m.limbs)} limbs, {m.n_actuators} actuators, "
+                         f"{len(m.task_names)} task coordinates (six of each are reduced)")
+    if q_home is None:
+        from ..kinematics import home_configuration
+        q_home = home_configuration(m)
+    return [_leg(m, li, q_home) for li in range(len(m.limbs))]
+
+
+# --------------------------------------------------------------------------- the source
+def _num(v: float) -> str:
+    return repr(float(v))
+
+
+def _sum(terms) -> str | float:
+    """sum of (coefficient, name or None) terms, constants folded, |c| < _TINY dropped."""
+    const, parts = 0.0, []
+    for c, name in terms:
+        if name is None:
+            const += c
+        elif abs(c) >= _TINY:
+            parts.append((c, name))
+    if abs(const) >= _TINY:
+        parts.append((const, None))
+    if not parts:
+        return 0.0
+    if len(parts) == 1 and parts[0][1] is None:
+        return parts[0][0]
+    out = ""
+    for c, name in parts:
+        mag = abs(c)
+        txt = _num(mag) if name is None else (name if mag == 1.0 else f"{_num(mag)} * {name}")
+        out += (" - " if c < 0 else " + ") + txt if out else ("-" if c < 0 else "") + txt
+    return out
+
+
+class _Code:
+    """Lines of a function body; ``let`` names an expression (constants stay inline)."""
+
+    def __init__(self, indent: str):
+        self.lines, self.indent = [], indent
+
+    def line(self, text: str = ""):
+        self.lines.append(self.indent + text if text else "")
+
+    def let(self, name: str, expr) -> str | float:
+        if isinstance(expr, float) or expr == name:
+            return expr
+        if expr.isidentifier():
+            return expr
+        self.line(f"{name} = {expr}")
+        return name
+
+
+def _mul(a, b):
+    """(coefficient, name) of a * b for entries that are floats or names."""
+    if isinstance(a, float) and isinstance(b, float):
+        return (a * b, None)
+    if isinstance(a, float):
+        return (a, b)
+    if isinstance(b, float):
+        return (b, a)
+    return (1.0, f"{a} * {b}")
+
+
+def _pose_code(m: Model, code: _Code):
+    """R (3 x 3) and p (3) of the task pose x, the pose spec unrolled; entries are floats
+    or names."""
+    R = [[1.0 if i == j else 0.0 for j in range(3)] for i in range(3)]
+    p = [0.0, 0.0, 0.0]
+    for step, (mi, arg) in enumerate(m.pose_spec):
+        val = f"x[{m.task_names.index(arg)}]" if isinstance(arg, str) else float(arg)
+        if mi < 3:
+            p = [code.let(f"p{r}_{step}", _sum([_term(p[r]), _mul(R[r][mi], val)]))
+                 for r in range(3)]
+            continue
+        k = mi - 3
+        i, j = (k + 1) % 3, (k + 2) % 3
+        if isinstance(val, float):
+            c, s = float(np.cos(val)), float(np.sin(val))
+        else:
+            c = code.let(f"c{step}", f"np.cos({val})")
+            s = code.let(f"s{step}", f"np.sin({val})")
+        for r in range(3):
+            a, b = R[r][i], R[r][j]
+            R[r][i] = code.let(f"R{r}{i}_{step}", _sum([_mul(c, a), _mul(s, b)]))
+            R[r][j] = code.let(f"R{r}{j}_{step}", _sum([_mul(c, b), _neg(_mul(s, a))]))
+    return R, p
+
+
+def _term(e):
+    """An entry (float or name) as a (coefficient, name) term."""
+    return (e, None) if isinstance(e, float) else (1.0, e)
+
+
+def _neg(t):
+    return (-t[0], t[1])
+
+
+def _leg_code(code: _Code, i: int, leg: Leg, R, p) -> dict:
+    """Leg i's wrench into J_x row i, and {error column: its J_g coefficient (entry)}."""
+    n = i + 1
+    code.line(f"# leg {leg.limb} ({leg.shape}): A = {np.array2string(leg.A, precision=6)} "
+              f"(base), b = {np.array2string(leg.b, precision=6)} (EE axes); u = (p + R b "
+              f"- A) / |.|, W = (u, R b x u)")
+    rb = [code.let(f"rb{n}{'xyz'[r]}", _sum([_mul(R[r][c], float(leg.b[c])) for c in range(3)]))
+          for r in range(3)]
+    d = [code.let(f"d{n}{'xyz'[r]}", _sum([_term(p[r]), _term(rb[r]), (-float(leg.A[r]), None)]))
+         for r in range(3)]
+    code.line(f"il{n} = 1.0 / np.sqrt({' + '.join(f'{x} * {x}' for x in map(str, d))})")
+    u = [code.let(f"u{n}{'xyz'[r]}", _sum([_mul(d[r], f"il{n}")])) for r in range(3)]
+    for r in range(3):
+        code.line(f"Jx[{i}, {r}] = {u[r]}")
+    for r in range(3):
+        a, b = (r + 1) % 3, (r + 2) % 3
+        m = _sum([_mul(rb[a], u[b]), _neg(_mul(rb[b], u[a]))])
+        code.line(f"Jx[{i}, {3 + r}] = {m}")
+    ru = None
+    if any(kind == "ru" for _, _, kind, _ in leg.terms):
+        code.line("# u in EE axes (the EE-side error frames)")
+        ru = [code.let(f"ru{n}{'xyz'[c]}", _sum([_mul(R[r][c], u[r]) for r in range(3)]))
+              for c in range(3)]
+    coef: dict = {}
+    for col, f, kind, v in leg.terms:
+        if kind == "one":
+            t = [(float(f), None)]
+        else:
+            vec = u if kind == "u" else ru
+            t = [_mul(float(f * v[r]), vec[r]) for r in range(3)]
+        coef.setdefault(col, []).extend(t)
+    out = {}
+    for col, t in coef.items():
+        out[col] = code.let(f"g{n}_{col}", _sum(t))
+    return out
+
+
+def source(m: Model, legs: list[Leg] | None = None) -> str:
+    """The generated module of a covered model (NotCovered otherwise)."""
+    legs = plan(m) if legs is None else legs
+    body = _Code("    ")
+    R = [[f"R{r}{c}" for c in range(3)] for r in range(3)]
+    p = [f"p{r}" for r in range(3)]
+    coefs = [_leg_code(body, i, leg, R, p) for i, leg in enumerate(legs)]
+    body.line("if not inverse6(Jx, S, Ji):")
+    body.line("    _nan(Jn)")
+    body.line("    return np.inf")
+    body.line("cond = condition(Jx, Ji, L, exact, sing, H, wn)")
+    body.line("if not cond <= sing:")
+    body.line("    _nan(Jn)")
+    body.line("    return cond")
+    body.line("for r in range(6):           # J = J_x^-1 J_g, column by column")
+    body.line("    " + ", ".join(f"k{i + 1}" for i in range(6)) + " = "
+              + ", ".join(f"Ji[r, {i}]" for i in range(6)))
+    for col in range(m.n_errors):
+        e = _sum([_mul(f"k{i + 1}", c[col]) for i, c in enumerate(coefs) if col in c])
+        body.line(f"    Jn[r, {col}] = {e if isinstance(e, str) else _num(e)}"
+                  f"{'':<4}# {m.error_names[col]}")
+    body.line("return cond")
+    pose = _Code("            ")
+    if m.task_hook is None:
+        Rx, px = _pose_code(m, pose)
+        for r in range(3):
+            for c in range(3):
+                pose.line(f"R{r}{c} = {_entry(Rx[r][c])}")
+        for r in range(3):
+            pose.line(f"p{r} = {_entry(px[r])}")
+    return _TEMPLATE.format(
+        version=VERSION, name=m.name, fp=m.fingerprint, n=m.n_errors, L=_num(m.length_scale),
+        legs=", ".join(f"{lg.limb} {lg.shape}" for lg in legs), body="\n".join(body.lines),
+        args=", ".join(R[0] + R[1] + R[2] + p), has_pose=m.task_hook is None,
+        pose="\n".join(pose.lines) if m.task_hook is None else
+        "            raise ValueError('the model has a task hook: call emjm_t')")
+
+
+def _entry(e) -> str:
+    return _num(e) if isinstance(e, float) else e
+
+
+_TEMPLATE = '''"""Generated by pkmerror.kernels.codegen (version {version}) for model {name!r}.
+
+Fingerprint {fp}: regenerated whenever the model's geometry changes; do not edit. Legs:
+{legs}. The EMJM at a pose (R, p) by the legs' wrenches (docs/method.md,
+section 1): J_x's rows W_i = (u_i, R b_i x u_i), J_g's row i the folded W_i o E_k of
+every error slot, J = J_x^-1 J_g. Units mm, rad.
+"""
+import numpy as np
+from numba import njit, prange
+
+from pkmerror.kernels._gen_rt import condition, inverse6
+
+VERSION = {version}
+FINGERPRINT = "{fp}"
+N_ERRORS = {n}
+HAS_POSE = {has_pose}
+L = {L}                  # the model's length scale (mm): the dimensionless J_x
+_BLOCKS = 512           # pose blocks of a batch (numba's threads take them dynamically)
+_OPT = dict(cache=True, error_model="numpy", fastmath={{"contract"}})
+
+
+@njit(**_OPT)
+def _nan(Jn):
+    for r in range(Jn.shape[0]):
+        for c in range(Jn.shape[1]):
+            Jn[r, c] = np.nan
+
+
+@njit(**_OPT, inline="always")
+def _pose_emjm({args}, Jx, Ji, S, H, wn, Jn, exact, sing):
+    """J (6, n) of one pose into Jn; returns the condition number (NaN J beyond sing)."""
+{body}
+
+
+@njit(**_OPT, parallel=True)
+def emjm_t(T, J, cond, exact, sing):
+    """The EMJM at EE poses T (N, 4, 4) into J (N, 6, n), cond (N,)."""
+    N = T.shape[0]
+    nb = min(N, _BLOCKS)
+    for blk in prange(nb):
+        Jx, Ji, S, H, wn = (np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)),
+                            np.empty((6, 6)), np.empty(6))
+        for n in range(blk * N // nb, (blk + 1) * N // nb):
+            R00, R01, R02, p0 = T[n, 0, 0], T[n, 0, 1], T[n, 0, 2], T[n, 0, 3]
+            R10, R11, R12, p1 = T[n, 1, 0], T[n, 1, 1], T[n, 1, 2], T[n, 1, 3]
+            R20, R21, R22, p2 = T[n, 2, 0], T[n, 2, 1], T[n, 2, 2], T[n, 2, 3]
+            cond[n] = _pose_emjm({args}, Jx, Ji, S, H, wn, J[n], exact, sing)
+
+
+@njit(**_OPT, parallel=True)
+def emjm_x(X, J, cond, exact, sing):
+    """The EMJM at task poses X (N, d) into J (N, 6, n), cond (N,): the pose spec unrolled."""
+    N = X.shape[0]
+    nb = min(N, _BLOCKS)
+    for blk in prange(nb):
+        Jx, Ji, S, H, wn = (np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)),
+                            np.empty((6, 6)), np.empty(6))
+        for n in range(blk * N // nb, (blk + 1) * N // nb):
+            x = X[n]
+{pose}
+            cond[n] = _pose_emjm({args}, Jx, Ji, S, H, wn, J[n], exact, sing)
+'''
+
+
+# --------------------------------------------------------------------------- the cache
+def cache_dir() -> Path:
+    """The per-user folder of generated kernels: $NUMBA_CACHE_DIR/pkmerror-kernels, else
+    $XDG_CACHE_HOME/pkmerror/kernels, else ~/.cache/pkmerror/kernels; a folder in the temp
+    dir when none of those is writable."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        options = [Path(os.environ["NUMBA_CACHE_DIR"]) / "pkmerror-kernels"]
+    else:
+        xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+        options = [Path(xdg) / "pkmerror" / "kernels"]
+    uid = os.getuid() if hasattr(os, "getuid") else "user"
+    options.append(Path(tempfile.gettempdir()) / f"pkmerror-kernels-{uid}")
+    for d in options:
+        try:
+            d.mkdir(parents=True, exist_ok=True)
+            if os.access(d, os.W_OK | os.X_OK):
+                return d
+        except OSError:
+            continue
+    raise OSError("no writable folder for generated kernels (NUMBA_CACHE_DIR, "
+                  "XDG_CACHE_HOME, the temp dir)")
+
+
+def load(m: Model, text: str | None = None):
+    """The generated module of a covered model, imported from the cache folder (written
+    there first if absent or different). Its file name is the sha256 of its text, which
+    holds the model's fingerprint and VERSION: a changed model or generator gets a new
+    file, never a stale kernel."""
+    from ..outputs import output_file
+    text = source(m) if text is None else text
+    key = hashlib.sha256(text.encode()).hexdigest()[:32]
+    name = f"pkmerror_kernel_{key}"
+    if name in sys.modules:
+        return sys.modules[name]
+    path = cache_dir() / f"{name}.py"
+    if not (path.is_file() and path.read_text(errors="replace") == text):
+        with output_file(path, force=True) as tmp:     # our own file name
+
+            tmp.write_text(text)
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    try:
+        spec.loader.exec_module(mod)
+    except BaseException:
+        del sys.modules[name]
+        raise
+    if mod.FINGERPRINT != m.fingerprint or mod.VERSION != VERSION:     # never a stale one
+        del sys.modules[name]
+        raise RuntimeError(f"generated kernel {path} does not belong to model {m.name!r}")
+    return mod
+
+
+@lru_cache(maxsize=64)
+def kernel(m: Model):
+    """The generated module of ``m``, or None where the generator does not cover it."""
+    try:
+        legs = plan(m)
+    except NotCovered:
+        return None
+    return load(m, source(m, legs))
+
+
+def coverage(m: Model) -> str:
+    """One line: what the generated kernel of ``m`` covers, or why there is none."""
+    try:
+        legs = plan(m)
+    except NotCovered as exc:
+        return f"interpreter kernel: {exc}"
+    return (f"generated kernel: the EMJM by {len(legs)} point-constraint legs "
+            f"({', '.join(sorted({lg.shape for lg in legs}))}); IK and FK: interpreter")
