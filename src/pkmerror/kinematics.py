@@ -301,6 +301,9 @@ def home_configuration(m: Model) -> np.ndarray:
     return np.concatenate([_home(m)[1][0], _home(m)[2][0]])
 
 
+kernels.codegen.register_home(home_configuration)   # the generator reads the legs' sign
+
+
 def _steps(m: Model) -> int:
     return 3 if m.task_hook is not None else 4      # the reference's continuation steps
 

@@ -44,6 +44,15 @@ _TINY = 1e-15           # a folded constant below this is a zero (cos(pi/2) plac
 _AXIS_TOL = 1e-12       # perpendicular / concurrent / along the leg, to this
 
 
+_HOME = None            # m -> home joint values; kinematics registers it (no import back up)
+
+
+def register_home(fn) -> None:
+    """Set the function giving a model's home joint values (the leg lengths' sign)."""
+    global _HOME
+    _HOME = fn
+
+
 class NotCovered(Exception):
     """The model's joint structure is outside what the generator reduces (the reason)."""
 
@@ -79,17 +88,20 @@ def _root(m: Model, e: int) -> int:
 
 def _leg(m: Model, li: int, q_home) -> Leg:
     """The leg of limb ``li``, or NotCovered."""
-    from . import closure_terms
     limb = m.limbs[li]
     where = f"limb {limb.name!r}"
     if len(limb.closures) != 1:
         raise NotCovered(f"{where} has {len(limb.closures)} closures (one is reduced)")
     a, b = limb.closures[0]
-    ee, _, slots = closure_terms(m, a, b)
     if {_root(m, a), _root(m, b)} != {BASE, EE}:
         raise NotCovered(f"{where} does not close from the base onto the EE")
+    # the closure twist(a) - twist(b) = 0 (kernels.closure_terms): EE sign -1 when a is
+    # on the base side; a's path counts +, b's -, each slot times its own sign
     base_end, ee_end = (a, b) if _root(m, a) == BASE else (b, a)
-    sign = {(e, k): s * m.elements[e].slots[k].sign for e, k, s in slots}
+    ee = -1 if base_end == a else 1
+    sign = {(e, k): (1.0 if end == a else -1.0) * s.sign
+            for end in (a, b) for e in _chain(m, end)
+            for k, s in enumerate(m.elements[e].slots)}
     leg = Leg(limb.name, "", np.zeros(3), np.zeros(3), ee)
     kinds, axes = _base_side(m, _chain(m, base_end), sign, leg, where, q_home)
     leg.shape = "".join(kinds)
@@ -207,8 +219,10 @@ def plan(m: Model, q_home=None) -> list[Leg]:
         raise NotCovered(f"model {m.name!r}: {len(m.limbs)} limbs, {m.n_actuators} actuators, "
                          f"{len(m.task_names)} task coordinates (six of each are reduced)")
     if q_home is None:
-        from ..kinematics import home_configuration
-        q_home = home_configuration(m)
+        if _HOME is None:
+            raise NotCovered("the home configuration is unknown (pkmerror.kinematics "
+                             "registers it)")
+        q_home = _HOME(m)
     return [_leg(m, li, q_home) for li in range(len(m.limbs))]
 
 
@@ -391,7 +405,7 @@ every error slot, J = J_x^-1 J_g. Units mm, rad.
 import numpy as np
 from numba import njit, prange
 
-from pkmerror.kernels._gen_rt import condition, inverse6
+from pkmerror.kernels.runtime import condition, inverse6
 
 VERSION = {version}
 FINGERPRINT = "{fp}"

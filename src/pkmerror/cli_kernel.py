@@ -1,0 +1,24 @@
+"""``pkmerror kernel MODEL``: print the numba source generated for a model."""
+from __future__ import annotations
+
+import sys
+
+from .cli import MODEL_ARG, _fail, _load, app
+from .errors import InputError, PkmError
+
+
+@app.command("kernel")
+def kernel(model: str = MODEL_ARG) -> None:
+    """Print the kernel generated for MODEL (numba source, docs/method.md section 1), or
+    say in one line why the model runs the interpreter kernel instead."""
+    from .kernels import codegen
+    try:
+        m = _load(model)
+        try:
+            text = codegen.source(m)
+        except codegen.NotCovered as exc:
+            raise InputError(f"{m.name!r} has no generated kernel (the interpreter kernel "
+                             f"runs it): {exc}") from None
+    except PkmError as exc:
+        _fail(exc)
+    sys.stdout.write(text)

@@ -1,0 +1,160 @@
+"""The kernels generated per model (``pkmerror.kernels.codegen``) against the interpreter
+kernel, the screw route and central differences of the exact model.
+
+- every built-in: either a generated kernel or a one-line reason naming the model or limb;
+  where generated, J == the interpreter and the screw route to 1e-10 of max |J| at 1,000
+  poses, == central differences at 20, the same condition numbers (exact and bound);
+- the structure is read from the joints, never the name: a renamed 6-UPS with turned U
+  placements and other axis orders, and a 6-SPS, are covered and exact; the complete
+  error set (translations inside the U) is not, and falls back to the interpreter;
+- the cache: keyed by the source (fingerprint + generator version), a changed geometry
+  gets a new kernel, a damaged cache file is rewritten, the folder follows
+  NUMBA_CACHE_DIR and falls back to the temp dir;
+- ``pkmerror kernel MODEL`` prints the source, or a one-line error.
+
+Units mm, rad.
+"""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import pkmerror as pe
+from pkmerror import errormodel as em
+from pkmerror import kernels
+from pkmerror import kinematics as kin
+from pkmerror import validation
+from pkmerror.kernels import codegen
+from pkmerror.model import MACHINES
+from fakes import rel, uniform
+
+BUILTIN = sorted(p.stem for p in MACHINES.glob("*.toml"))
+COVERED = [n for n in BUILTIN if codegen.coverage(pe.load_model(n)).startswith("generated")]
+
+
+def _interpreter(m, cfg, **kw):
+    J = np.empty((len(cfg.q), 6, m.n_errors))
+    cond = kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, interpreter=True, **kw)[0]
+    return J, cond
+
+
+def _variant(spherical_base=False) -> str:
+    """The hexapod's file renamed, U placements turned, other U and S axis orders."""
+    t = (MACHINES / "hexapod.toml").read_text().replace('name = "hexapod"',
+                                                         'name = "gough-variant"')
+    t = t.replace('  type = "U"\n  parent = "base"\n', '  type = "U"\n  parent = "base"\n'
+                  '  rot = [["z", "th"]]\n  axes_of_motion = ["y", "x"]\n')
+    t = t.replace('  type = "S"\n', '  type = "S"\n  axes_of_motion = ["y", "z", "x"]\n')
+    if spherical_base:
+        t = t.replace('  type = "U"\n', '  type = "S"\n').replace(
+            'axes_of_motion = ["y", "x"]', 'axes_of_motion = ["y", "x", "z"]')
+    return t
+
+
+@pytest.mark.parametrize("name", BUILTIN)
+def test_every_builtin_is_generated_or_says_why(name):
+    m = pe.load_model(name)
+    line = codegen.coverage(m)
+    assert line.startswith(("generated kernel: ", "interpreter kernel: "))
+    assert (kernels.generated(m) is not None) == line.startswith("generated")
+    if kernels.generated(m) is None:
+        with pytest.raises(codegen.NotCovered, match=rf"{m.name}|limb '"):
+            codegen.plan(m)
+    assert "hexapod" in COVERED
+
+
+@pytest.mark.parametrize("name", COVERED)
+def test_generated_equals_the_interpreter_and_the_screw_route(name):
+    m = pe.load_model(name)
+    X = uniform(m, 1000, seed=31)
+    cfg = kin.solve(m, X)
+    J, cond = em.emjm(m, X, return_cond=True)
+    Ji, ci = _interpreter(m, cfg, sing=em.SINGULAR_COND)
+    assert rel(J, Ji) <= 1e-10
+    assert rel(J[:200], em.emjm_full(m, X[:200], ik=cfg.take(slice(0, 200))).J) <= 1e-10
+    np.testing.assert_allclose(cond, ci, rtol=1e-8)
+    # the bound sqrt(tr H tr H^-1) where it clears the threshold, as the interpreter's
+    Jb = np.empty_like(J)
+    cb = kernels.emjm(m, Jb, T_ee=cfg.T_ee, q=cfg.q, exact=False, sing=1e8)[0]
+    np.testing.assert_allclose(cb, _interpreter(m, cfg, exact=False, sing=1e8)[1], rtol=1e-8)
+    assert np.all(cb >= cond * (1 - 1e-12)) and np.all(cb <= 6 * cond)
+    assert rel(Jb, J) <= 1e-13                # (the pose from T, not X: rounding)
+
+
+@pytest.mark.parametrize("name", COVERED)
+def test_generated_matches_central_differences(name):
+    m = pe.load_model(name)
+    X = uniform(m, 20, seed=32)
+    Jfd = validation.finite_difference_emjm(m, X, ik=kin.solve(m, X))
+    assert rel(em.emjm(m, X), Jfd) < 1e-6
+
+
+@pytest.mark.parametrize("spherical_base", [False, True])
+def test_structure_not_name(spherical_base):
+    m = pe.loads_model(_variant(spherical_base))
+    assert kernels.generated(m) is not None
+    assert ("RRRPRRR" if spherical_base else "RRPRRR") in codegen.coverage(m)
+    X = uniform(m, 200, seed=33)
+    cfg = kin.solve(m, X)
+    J = em.emjm(m, X)
+    assert rel(J, em.emjm_full(m, X, ik=cfg).J) <= 1e-10
+    # (S-P-S: the interpreter's zero pivot on each leg's idle spin costs it 4e-10)
+    assert rel(J, _interpreter(m, cfg)[0]) <= (1e-8 if spherical_base else 1e-10)
+
+
+def test_complete_error_set_falls_back_to_the_interpreter():
+    mc = pe.load_model("hexapod").with_error_set("complete")
+    with pytest.raises(codegen.NotCovered, match="limb 'L1'.*error slot"):
+        codegen.plan(mc)
+    assert kernels.generated(mc) is None
+    X = uniform(mc, 100, seed=34)
+    assert rel(em.emjm(mc, X), em.emjm_full(mc, X).J) <= 1e-10
+
+
+def test_a_changed_geometry_never_reuses_a_kernel():
+    m = pe.load_model("hexapod")
+    m2 = m.with_parameters(ra=410.0)
+    assert m2.fingerprint != m.fingerprint
+    g, g2 = kernels.generated(m), kernels.generated(m2)
+    assert g is not g2 and g.FINGERPRINT == m.fingerprint and g2.FINGERPRINT == m2.fingerprint
+    X = uniform(m2, 100, seed=35)
+    cfg = kin.solve(m2, X)
+    J2 = em.emjm(m2, X)
+    assert rel(J2, _interpreter(m2, cfg)[0]) <= 1e-10
+    assert rel(em.emjm(m, X), J2) > 1e-3              # the other machine's J differs
+
+
+def test_cache_folder_and_a_damaged_file(tmp_path, monkeypatch):
+    m = pe.load_model("hexapod")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "nb"))
+    assert codegen.cache_dir() == tmp_path / "nb" / "pkmerror-kernels"
+    text = codegen.source(m) + "\n# a test copy\n"        # its own cache key
+    import hashlib
+    path = codegen.cache_dir() / f"pkmerror_kernel_{hashlib.sha256(text.encode()).hexdigest()[:32]}.py"
+    path.write_text("garbage = (")                          # a half-written file
+    mod = codegen.load(m, text)
+    assert path.read_text() == text and mod.FINGERPRINT == m.fingerprint
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(blocker / "nb"))  # cannot be a folder
+    assert codegen.cache_dir().parent == Path(__import__("tempfile").gettempdir())
+
+
+def test_cli_prints_the_source_or_one_line():
+    env = {**os.environ, "COLUMNS": "40", "PYTHONPATH": str(Path(pe.__file__).parents[1])}
+    run = lambda *a: subprocess.run([sys.executable, "-m", "pkmerror", "kernel", *a],
+                                    capture_output=True, text=True, env=env)
+    r = run("hexapod")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith('"""Generated by pkmerror.kernels.codegen')
+    assert "def emjm_x(" in r.stdout and pe.load_model("hexapod").fingerprint in r.stdout
+    compile(r.stdout, "generated", "exec")
+    r = run("pkmt5")
+    assert r.returncode == 2 and r.stdout == ""
+    assert r.stderr.startswith("error: ") and r.stderr.count("\n") == 1
+    assert "pkmt5" in r.stderr and "Traceback" not in r.stderr
