@@ -158,3 +158,14 @@ def test_cli_prints_the_source_or_one_line():
     assert r.returncode == 2 and r.stdout == ""
     assert r.stderr.startswith("error: ") and r.stderr.count("\n") == 1
     assert "pkmt5" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_out_float32_and_float64_written_in_place():
+    m = pe.load_model("hexapod")
+    X = uniform(m, 300, seed=36)
+    J = em.emjm(m, X)
+    for dt in (np.float64, np.float32):
+        out = np.full((3, 100, 6, m.n_errors), 9.0, dtype=dt)
+        assert em.emjm(m, X.reshape(3, 100, 6), out=out) is out
+        tol = 1e-15 if dt == np.float64 else 1e-7
+        assert rel(out.reshape(J.shape).astype(float), J) <= tol

@@ -223,13 +223,16 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
         sl = slice(s0, min(N, s0 + max(1, int(chunk))))
         ikc = None if ik is None else ik.take(sl)
         if route == "projector":
-            Jc = J[sl] if J.dtype == np.float64 else np.empty((sl.stop - s0, 6, n))
+            # a generated kernel writes float32 itself (computing in float64)
+            direct = J.dtype == np.float64 or (J.dtype == np.float32 and
+                                               kernels.generated(m) is not None)
+            Jc = J[sl] if direct else np.empty((sl.stop - s0, 6, n))
             try:
                 with kernels.threads(workers):
                     cond[sl] = _projector(m, Xf[sl], ikc, Jc, return_cond)
             except UnreachablePoseError as exc:
                 raise _renumber(exc, np.arange(s0, sl.stop), Xf) from None
-            if Jc.base is None:         # a float64 temporary (float32 out), not a view of J
+            if not direct:              # a float64 temporary (float32 out), not a view of J
                 J[sl] = Jc
         elif route == "screw":
             res = emjm_full(m, Xf[sl], ik=ikc, on_singular="flag")
