@@ -169,3 +169,21 @@ def test_out_float32_and_float64_written_in_place():
         assert em.emjm(m, X.reshape(3, 100, 6), out=out) is out
         tol = 1e-15 if dt == np.float64 else 1e-7
         assert rel(out.reshape(J.shape).astype(float), J) <= tol
+
+
+@pytest.mark.parametrize("which", ["hexapod", "variant", "sps"])
+def test_closed_form_ik_equals_the_interpreter(which):
+    """U-P-S legs: every joint in closed form (the U by Paden-Kahan subproblem 2, the S by
+    Davenport angles) on the branch of home, == the interpreter's Levenberg-Marquardt;
+    S-P-S legs (an idle spin) keep the interpreter."""
+    m = pe.load_model("hexapod") if which == "hexapod" else pe.loads_model(
+        _variant(spherical_base=which == "sps"))
+    assert kernels.generated(m).HAS_IK == (which != "sps")
+    X = uniform(m, 300, seed=37)
+    cfg = kin.solve(m, X)
+    U, res, fail = kernels.ik(m, X, grid=kin.warm_start(m))
+    assert np.all(fail == -1) and np.all(cfg.residual < 1e-10)
+    np.testing.assert_allclose(cfg.q, U[:, :m.n_joints], rtol=0, atol=1e-8)
+    # the closure of the exact model holds at the closed form's joints
+    r = np.abs(kin.closure_residuals(m, cfg.T_ee, cfg.q))
+    assert r.max() < 1e-9

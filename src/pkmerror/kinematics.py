@@ -335,6 +335,9 @@ def solve(m: Model, X, check: bool = True, workers: int | None = None) -> Config
     home, the reference's branch) to 1e-10 mm. Raises UnreachablePoseError naming the limb.
     """
     Xf, _ = _poses(m, X, check)
+    closed = _solve_closed(m, Xf, workers)
+    if closed is not None:
+        return closed
     with kernels.threads(workers):
         U, res, fail = kernels.ik(m, Xf, grid=warm_start(m))
         bad = np.flatnonzero(fail != -1)
@@ -345,6 +348,29 @@ def solve(m: Model, X, check: bool = True, workers: int | None = None) -> Config
     _raise_failures(m, Xf, fail, res)
     T = m.task_hook(m, Xf) if m.task_hook else _pose_from_coords(m, Xf, U[:, m.n_joints:])
     return Configuration(Xf, T, np.ascontiguousarray(U[:, :m.n_joints]), res, m.actuated)
+
+
+def _solve_closed(m: Model, Xf, workers):
+    """:func:`solve` by the generated closed form (no free coordinates), the poses it does
+    not close to 1e-10 mm by the interpreter kernel; None without a closed form."""
+    if m.free_names or kernels.generated(m) is None:
+        return None
+    T = m.task_hook(m, Xf) if m.task_hook else _pose_from_coords(m, Xf, Xf[:, :0])
+    with kernels.threads(workers):
+        out = kernels.ik_closed(m, T)
+    if out is None:
+        return None
+    q, res = out
+    bad = np.flatnonzero(~(res < 1e-10))
+    if bad.size:
+        with kernels.threads(workers):
+            U, r, fail = kernels.ik(m, Xf[bad], np.repeat(home_configuration(m)[None],
+                                                          bad.size, 0), None, _steps(m), m.home)
+        every = np.full(len(Xf), -1, np.int64)
+        every[bad], res[bad] = fail, r
+        _raise_failures(m, Xf, every, res)            # pose numbers of the whole batch
+        q[bad] = U[:, :m.n_joints]
+    return Configuration(Xf, np.ascontiguousarray(T), q, res, m.actuated)
 
 
 def task_pose(m: Model, X, method: str = "auto") -> np.ndarray:

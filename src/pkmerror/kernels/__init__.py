@@ -21,7 +21,7 @@ from ..model import EE, Model
 from . import _nb, codegen
 
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
-           "Grid", "generated"]
+           "Grid", "generated", "ik_closed"]
 
 _INT = ("e_par", "e_pi", "e_rid", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "c_a",
         "c_b", "c_ee", "c_jptr", "c_jel", "c_sptr", "c_sel", "c_sk", "l_cptr", "l_eptr",
@@ -190,6 +190,19 @@ def _run_generated(m, gen, J, X, T_ee, sing, exact):
     with threads(1 if N < _SERIAL else numba.get_num_threads()):
         call(arg, J, cond, bool(exact), float(sing))
     return cond, np.zeros(N), np.full(N, -1, np.int64)
+
+
+def ik_closed(m: Model, T_ee):
+    """Every joint value (N, nj) at EE poses T_ee (N, 4, 4) by the generated closed form,
+    and the closure residual (N,) mm; None where the model's generated kernel has none."""
+    gen = generated(m)
+    if gen is None or not gen.HAS_IK:
+        return None
+    T = np.ascontiguousarray(T_ee, dtype=float)
+    q, res = np.empty((T.shape[0], m.n_joints)), np.empty(T.shape[0])
+    with threads(1 if len(T) < _SERIAL else numba.get_num_threads()):
+        gen.ik_t(T, q, res)
+    return q, res
 
 
 def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):

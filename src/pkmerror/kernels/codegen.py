@@ -68,6 +68,7 @@ class Leg:
     b: np.ndarray
     ee: int
     terms: list = field(default_factory=list)
+    ik: dict | None = None          # the closed-form IK's constants (U-P-S), else None
 
 
 def _perp(a, b) -> bool:
@@ -107,6 +108,7 @@ def _leg(m: Model, li: int, q_home) -> Leg:
     leg.shape = "".join(kinds)
     _check_shape(kinds, axes, where)
     _ee_side(m, _chain(m, ee_end), sign, leg, where)
+    leg.ik = _ik_consts(m, leg, base_end, ee_end, q_home)
     return leg
 
 
@@ -208,6 +210,42 @@ def _ee_side(m, path, sign, leg, where):
             v, kind = np.cross(v[0], leg.A - v[1]), "u"
         done.append((col, f, kind, v))
     leg.terms = done
+
+
+def _rots(els) -> np.ndarray:
+    """The product of the placement rotations of ``els``."""
+    Rm = np.eye(3)
+    for el in els:
+        Rm = Rm @ el.placement[:3, :3]
+    return Rm
+
+
+def _ik_consts(m: Model, leg: Leg, base_end: int, ee_end: int, q_home) -> dict | None:
+    """The constants of a U-P-S leg's closed-form IK (runtime.leg_ik), None for an S-P-S
+    (its idle spin about the leg has no unique value). Branches: those of home."""
+    from ..screw import rot_axis
+    els = [m.elements[e] for e in _chain(m, base_end)]
+    js = [i for i, el in enumerate(els) if el.kind != "fixed"]
+    if len(js) != 6:
+        return None
+    RF = _rots(els[:js[0] + 1])
+    a1, a2, d = (els[j].axis for j in js[:3])
+    Q12, Q2P = _rots(els[js[0] + 1:js[1] + 1]), _rots(els[js[1] + 1:js[2] + 1])
+    QPS = Q2P @ _rots(els[js[2] + 1:js[3] + 1])
+    Q1, Q2, Q3 = (_rots(els[i + 1:k]) for i, k in ((js[3], js[4] + 1), (js[4], js[5] + 1),
+                                                 (js[5], len(els))))
+    b2, w = Q12 @ a2, Q12 @ Q2P @ d
+    e1, e2, e3 = els[js[3]].axis, Q1 @ els[js[4]].axis, Q1 @ Q2 @ els[js[5]].axis
+    CA = np.vstack([_rots([m.elements[e] for e in _chain(m, ee_end)]) @ (Q1 @ Q2 @ Q3).T,
+                    leg.b[None]])
+    home = np.array([q_home[els[j].joint] for j in js])
+    delta = float(np.arctan2(e1 @ np.cross(e2, e3), e1 @ e3))
+    z = rot_axis(b2, home[1]) @ w
+    wrap = (home[4] - delta + np.pi) % (2 * np.pi) - np.pi
+    return dict(A=leg.A, RF=RF, a1=a1, b2=b2, w=w, Q12=Q12, a2=a2, QPS=QPS, CA=CA, e1=e1,
+                e2=e2, e3=e3, delta=delta, bu=1.0 if z @ np.cross(a1, b2) >= 0 else -1.0,
+                bs=1.0 if wrap >= 0 else -1.0, home=home,
+                idx=np.array([els[j].joint for j in js], dtype=np.int64))
 
 
 def plan(m: Model, q_home=None) -> list[Leg]:
@@ -383,12 +421,63 @@ def source(m: Model, legs: list[Leg] | None = None) -> str:
                 pose.line(f"R{r}{c} = {_entry(Rx[r][c])}")
         for r in range(3):
             pose.line(f"p{r} = {_entry(px[r])}")
-    return _TEMPLATE.format(
+    ik = _ik_source(m, legs)
+    return _TEMPLATE.format(consts=ik[0],
         version=VERSION, name=m.name, fp=m.fingerprint, n=m.n_errors, L=_num(m.length_scale),
         legs=", ".join(f"{lg.limb} {lg.shape}" for lg in legs), body="\n".join(body.lines),
         args=", ".join(R[0] + R[1] + R[2] + p), has_pose=m.task_hook is None,
         pose="\n".join(pose.lines) if m.task_hook is None else
-        "            raise ValueError('the model has a task hook: call emjm_t')")
+        "            raise ValueError('the model has a task hook: call emjm_t')") + ik[1]
+
+
+def _array(v) -> str:
+    v = np.asarray(v)
+    dt = ", dtype=np.int64" if v.dtype.kind == "i" else ""
+    return f"np.array({np.array2string(v, separator=', ', precision=17, floatmode='unique', max_line_width=88)}{dt})".replace("\n", "\n" + " " * 4)
+
+
+def _ik_source(m: Model, legs) -> tuple[str, str]:
+    """(the IK constants, the IK kernel) when every leg has a closed form and the legs
+    hold every joint, else ("", "HAS_IK = False")."""
+    joints = sorted(int(j) for lg in legs if lg.ik is not None for j in lg.ik["idx"])
+    if any(lg.ik is None for lg in legs) or joints != list(range(m.n_joints)):
+        return "", "\nHAS_IK = False\n"
+    head, calls = [], []
+    for n, lg in enumerate(legs, 1):
+        c = lg.ik
+        head.append(f"# leg {lg.limb}: U centre A, frame RF before the U, axes a1 b2 (w the "
+                    f"leg at zero), S axes e1 e2 e3")
+        for k in ("A", "RF", "a1", "b2", "w", "Q12", "a2", "QPS", "CA", "e1", "e2", "e3",
+                  "home", "idx"):
+            head.append(f"L{n}_{k} = {_array(c[k])}")
+        names = ", ".join(f"L{n}_{k}" for k in ("A", "RF", "a1", "b2", "w", "Q12", "a2", "QPS",
+                                                "CA", "e1", "e2", "e3"))
+        calls.append(f"            r = max(r, leg_ik(R, p, {names}, {_num(c['delta'])}, "
+                     f"{_num(c['bu'])}, {_num(c['bs'])}, L{n}_home, L{n}_idx, Q[n], W))")
+    return "\n".join(head) + "\n\n", _IK_TEMPLATE.format(calls="\n".join(calls))
+
+
+_IK_TEMPLATE = '''
+HAS_IK = True
+
+
+@njit(**_OPT, parallel=True)
+def ik_t(T, Q, res):
+    """Every joint value at EE poses T (N, 4, 4) into Q (N, nj), leg by leg in closed form
+    (runtime.leg_ik); res (N,) the closure residual, mm."""
+    N = T.shape[0]
+    nb = min(N, _BLOCKS)
+    for blk in prange(nb):
+        W, R, p = np.empty((10, 3, 3)), np.empty((3, 3)), np.empty(3)
+        for n in range(blk * N // nb, (blk + 1) * N // nb):
+            for i in range(3):
+                p[i] = T[n, i, 3]
+                for j in range(3):
+                    R[i, j] = T[n, i, j]
+            r = 0.0
+{calls}
+            res[n] = r
+'''
 
 
 def _entry(e) -> str:
@@ -405,7 +494,7 @@ every error slot, J = J_x^-1 J_g. Units mm, rad.
 import numpy as np
 from numba import njit, prange
 
-from pkmerror.kernels.runtime import condition, inverse6
+from pkmerror.kernels.runtime import condition, inverse6, leg_ik
 
 VERSION = {version}
 FINGERPRINT = "{fp}"
@@ -415,7 +504,7 @@ L = {L}                  # the model's length scale (mm): the dimensionless J_x
 _BLOCKS = 512           # pose blocks of a batch (numba's threads take them dynamically)
 _OPT = dict(cache=True, error_model="numpy", fastmath={{"contract"}})
 
-
+{consts}
 @njit(**_OPT)
 def _nan(Jn):
     for r in range(Jn.shape[0]):

@@ -70,3 +70,126 @@ def condition(Jx, Ji, L, exact, sing, H, wn):
             H[a, b] = s
     ev = np.linalg.eigvalsh(H)
     return np.sqrt(ev[5] / ev[0]) if ev[0] > 0 else np.inf
+
+
+@njit(**_OPT, inline="always")
+def rot(a, th, out):
+    """out = Rot(a, th) (3 x 3), a a unit vector (Rodrigues)."""
+    c, s = np.cos(th), np.sin(th)
+    C = 1.0 - c
+    x, y, z = a[0], a[1], a[2]
+    out[0, 0], out[0, 1], out[0, 2] = c + x * x * C, x * y * C - z * s, x * z * C + y * s
+    out[1, 0], out[1, 1], out[1, 2] = y * x * C + z * s, c + y * y * C, y * z * C - x * s
+    out[2, 0], out[2, 1], out[2, 2] = z * x * C - y * s, z * y * C + x * s, c + z * z * C
+
+
+@njit(**_OPT, inline="always")
+def mul3(A, B, out):
+    """out = A @ B (3 x 3; out is neither A nor B)."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(**_OPT)
+def angle_about(a, p, q):
+    """The angle th (rad) with Rot(a, th) p parallel to q in the plane normal to a (Paden-
+    Kahan subproblem 1): atan2(a . (p x q), p . q - (a . p)(a . q))."""
+    ap = a[0] * p[0] + a[1] * p[1] + a[2] * p[2]
+    aq = a[0] * q[0] + a[1] * q[1] + a[2] * q[2]
+    cx = p[1] * q[2] - p[2] * q[1]
+    cy = p[2] * q[0] - p[0] * q[2]
+    cz = p[0] * q[1] - p[1] * q[0]
+    pq = p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
+    return np.arctan2(a[0] * cx + a[1] * cy + a[2] * cz, pq - ap * aq)
+
+
+@njit(**_OPT)
+def near(th, home):
+    """th + 2 pi k closest to home (the continuation's branch of an angle)."""
+    return home + (th - home + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@njit(**_OPT)
+def u_angles(v, a1, b2, w, branch, z, t):
+    """(th1, th2) with Rot(a1, th1) Rot(b2, th2) w = v (unit vectors, a1 perpendicular to
+    b2; Paden-Kahan subproblem 2): z = (a1 . v) a1 + (b2 . w) b2 + g (a1 x b2), g of the
+    sign ``branch``; z, t: (3,) scratch. Returns (th1, th2, |Rot Rot w - v|)."""
+    al = a1[0] * v[0] + a1[1] * v[1] + a1[2] * v[2]
+    be = b2[0] * w[0] + b2[1] * w[1] + b2[2] * w[2]
+    g = branch * np.sqrt(max(1.0 - al * al - be * be, 0.0))
+    t[0] = a1[1] * b2[2] - a1[2] * b2[1]
+    t[1] = a1[2] * b2[0] - a1[0] * b2[2]
+    t[2] = a1[0] * b2[1] - a1[1] * b2[0]
+    for i in range(3):
+        z[i] = al * a1[i] + be * b2[i] + g * t[i]
+    th2 = angle_about(b2, w, z)
+    th1 = angle_about(a1, z, v)
+    return th1, th2, abs(1.0 - al * al - be * be - g * g)
+
+
+@njit(**_OPT)
+def s_angles(M, e1, e2, e3, delta, branch, W):
+    """(phi1, phi2, phi3, max |Rot Rot Rot - M|) with Rot(e1, phi1) Rot(e2, phi2) Rot(e3,
+    phi3) = M, e2 perpendicular to e1 and e3 (Davenport angles): e1 . M e3 = cos(phi2 -
+    delta), delta = atan2(e1 . (e2 x e3), e1 . e3), phi2 on the side ``branch`` of delta;
+    W: (4, 3, 3) scratch."""
+    c = 0.0
+    for i in range(3):
+        for j in range(3):
+            c += e1[i] * M[i, j] * e3[j]
+    phi2 = delta + branch * np.arccos(min(max(c, -1.0), 1.0))
+    R2, t, q = W[0], W[1, 0], W[1, 1]
+    rot(e2, phi2, R2)
+    for i in range(3):                  # t = Rot(e2, phi2) e3, q = M e3
+        t[i] = R2[i, 0] * e3[0] + R2[i, 1] * e3[1] + R2[i, 2] * e3[2]
+        q[i] = M[i, 0] * e3[0] + M[i, 1] * e3[1] + M[i, 2] * e3[2]
+    phi1 = angle_about(e1, t, q)
+    for i in range(3):                  # t = Rot(e2, -phi2) e1 = R2^T e1, q = M^T e1
+        t[i] = R2[0, i] * e1[0] + R2[1, i] * e1[1] + R2[2, i] * e1[2]
+        q[i] = M[0, i] * e1[0] + M[1, i] * e1[1] + M[2, i] * e1[2]
+    phi3 = angle_about(e3, q, t)
+    rot(e1, phi1, W[2])
+    mul3(W[2], R2, W[3])
+    rot(e3, phi3, W[2])
+    mul3(W[3], W[2], R2)
+    err = 0.0
+    for i in range(3):
+        for j in range(3):
+            err = max(err, abs(R2[i, j] - M[i, j]))
+    return phi1, phi2, phi3, err
+
+
+@njit(**_OPT)
+def leg_ik(R, p, A, RF, a1, b2, w, Q12, a2, QPS, CA, e1, e2, e3, delta, bu, bs, home, idx,
+           Qn, W):
+    """All joint values of one U-P-S leg at the EE pose (R, p) into Qn at idx (U1, U2, P,
+    S1, S2, S3), each angle on the branch of its home value ``home``; the constants are
+    the generator's (docs in ``codegen``: A the U centre, RF the frame at A before the
+    U, u = RF Rot(a1) Rot(b2) w, the S frame Rs = RF Rot(a1) Q12 Rot(a2) QPS, M = Rs^T R
+    CA). Returns the closure residual (mm): |U direction - u| l and |S - M| l."""
+    d, v = W[4, 0], W[4, 1]
+    for i in range(3):
+        d[i] = p[i] + R[i, 0] * CA[3, 0] + R[i, 1] * CA[3, 1] + R[i, 2] * CA[3, 2] - A[i]
+    l = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    for i in range(3):
+        d[i] /= l
+    for i in range(3):
+        v[i] = RF[0, i] * d[0] + RF[1, i] * d[1] + RF[2, i] * d[2]
+    th1, th2, eu = u_angles(v, a1, b2, w, bu, W[4, 2], W[5, 0])
+    Qn[idx[0]], Qn[idx[1]], Qn[idx[2]] = near(th1, home[0]), near(th2, home[1]), l
+    rot(a1, th1, W[0])
+    mul3(RF, W[0], W[1])
+    mul3(W[1], Q12, W[2])
+    rot(a2, th2, W[0])
+    mul3(W[2], W[0], W[1])
+    mul3(W[1], QPS, W[2])               # Rs
+    for i in range(3):                  # M = Rs^T (R CA)
+        for j in range(3):
+            s = 0.0
+            for k in range(3):
+                s += W[2, k, i] * (R[k, 0] * CA[0, j] + R[k, 1] * CA[1, j] + R[k, 2] * CA[2, j])
+            W[3, i, j] = s
+    f1, f2, f3, es = s_angles(W[3], e1, e2, e3, delta, bs, W[6:10])
+    Qn[idx[3]], Qn[idx[4]], Qn[idx[5]] = near(f1, home[3]), near(f2, home[4]), near(f3, home[5])
+    return max(eu, es) * l
