@@ -14,8 +14,9 @@ medians of repeats, back to back in one process:
   in poses/s, and the ratio of the EMJM throughput to it (target >= 8 %);
 - one pose, ``emjm(m, x)``, after warm-up (target <= 1 ms);
 - ``forward_kinematics(m, q, errors)`` with errors (target >= 50,000 poses/s);
-- the kernel's compile time (import and first call), in a fresh subprocess with an empty
-  numba cache, and the same in a second subprocess on that cache (loads, no compile);
+- the kernels' compile time (import and the first EMJM and IK calls) of pkmt5 (the
+  interpreter kernel) and the hexapod (its generated kernel), in a fresh subprocess with
+  an empty numba cache, and the same in a second subprocess on that cache (loads);
 - for the hexapod, the hand-written closed-form specialist (``specialist_hexapod.py``: the
   legs' unit vectors, J_x^-1 times the legs' error rows, numba ``prange``) on the same
   poses, into a fresh J and into a preallocated one, and the generic engine's throughput
@@ -49,11 +50,12 @@ FIRST_CALL = """
 import json, time, numpy as np
 t = time.perf_counter()
 import pkmerror as pe
-m = pe.load_model("pkmt5")
+m = pe.load_model({model!r})
 t1 = time.perf_counter()
 pe.emjm(m, m.home)
+pe.kinematics.solve(m, m.home)
 t2 = time.perf_counter()
-print(json.dumps({"import": t1 - t, "first_call": t2 - t1}))
+print(json.dumps({{"import": t1 - t, "first_call": t2 - t1}}))
 """
 
 
@@ -63,14 +65,15 @@ def sample(m, n, seed=0):
     return lo + rng.random((n, lo.size)) * (hi - lo)
 
 
-def first_calls():
-    """Seconds of the first pe.emjm call in two fresh processes sharing a new cache."""
+def first_calls(model="pkmt5"):
+    """Seconds of the first pe.emjm and kinematics.solve calls in two fresh processes
+    sharing a new cache (numba's, and the generated kernels' under it)."""
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": SRC}
         out = []
         for _ in range(2):
-            r = subprocess.run([sys.executable, "-c", FIRST_CALL], env=env, text=True,
-                               capture_output=True, check=True)
+            r = subprocess.run([sys.executable, "-c", FIRST_CALL.format(model=model)], env=env,
+                               text=True, capture_output=True, check=True)
             out.append(json.loads(r.stdout.strip().splitlines()[-1]))
     return out
 
@@ -159,11 +162,13 @@ def main():
         return
     print(f"cores {os.cpu_count()}, numba {numba.__version__} with "
           f"{numba.get_num_threads()} threads, load average {os.getloadavg()[0]:.2f}")
-    fc = first_calls()
-    # (the import may compile or load the kernel already: both are counted)
-    fc = [f["import"] + f["first_call"] for f in fc]
-    print(f"import + first pe.emjm call, fresh process, empty numba cache: {fc[0]:.1f} s "
-          f"(compile); second process on that cache: {fc[1]:.2f} s (loads)")
+    for model in ("pkmt5", "hexapod"):
+        fc = first_calls(model)
+        # (the import may compile or load the kernel already: both are counted)
+        fc = [f["import"] + f["first_call"] for f in fc]
+        print(f"{model}: import + first pe.emjm and kinematics.solve calls, fresh process, "
+              f"empty numba cache: {fc[0]:.1f} s (compile); second process on that cache: "
+              f"{fc[1]:.2f} s (loads)")
     rows = []
     for name in ("pkmt5", "prs3", "hexapod"):
         try:
