@@ -164,11 +164,12 @@ def main():
           f"{numba.get_num_threads()} threads, load average {os.getloadavg()[0]:.2f}")
     for model in ("pkmt5", "hexapod"):
         fc = first_calls(model)
-        # (the import may compile or load the kernel already: both are counted)
-        fc = [f["import"] + f["first_call"] for f in fc]
-        print(f"{model}: import + first pe.emjm and kinematics.solve calls, fresh process, "
-              f"empty numba cache: {fc[0]:.1f} s (compile); second process on that cache: "
-              f"{fc[1]:.2f} s (loads)")
+        # (the import may compile or load the interpreter kernel already: counted apart;
+        # a new model's own cost is the first calls: its generated kernel, its grid)
+        print(f"{model}: fresh process, empty numba cache: import {fc[0]['import']:.1f} s + "
+              f"first pe.emjm and kinematics.solve calls {fc[0]['first_call']:.1f} s "
+              f"(compile); second process on that cache: import {fc[1]['import']:.2f} s + "
+              f"first calls {fc[1]['first_call']:.2f} s (loads)")
     rows = []
     for name in ("pkmt5", "prs3", "hexapod"):
         try:
