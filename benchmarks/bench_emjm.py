@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/bench_emjm.py              # or: make bench
     .venv/bin/python benchmarks/bench_emjm.py --quick      # fewer poses and repeats
     .venv/bin/python benchmarks/bench_emjm.py --stages     # where a pose's time goes
+    .venv/bin/python benchmarks/bench_emjm.py --generated  # generated vs interpreter kernel
 
 For pkmt5, prs3 and the hexapod (skipped with a note if ``load_model("hexapod")`` fails),
 medians of repeats, back to back in one process:
@@ -146,6 +147,41 @@ def stages(m, n, repeats):
         print(f"  {label}: {t:.2f} us ({t / base:.0f} x the copy)")
 
 
+def generated(n, repeats):
+    """Models with a generated kernel: its EMJM against the interpreter kernel's (at the
+    same configurations) and, with a closed-form IK, kinematics.solve against the
+    interpreter's IK from the warm grid; poses/s, medians, back to back."""
+    for name in ("hexapod",):
+        m = pe.load_model(name)
+        X = sample(m, n)
+        cfg, grid = kin.solve(m, X), kin.warm_start(m)
+        J = np.empty((n, 6, m.n_errors))
+        kernels.emjm(m, J[:10], T_ee=cfg.T_ee[:10], q=cfg.q[:10], interpreter=True)
+        kernels.ik(m, X[:10], grid=grid)
+        rate = lambda f: n / median_time(f, repeats)[0]
+        gen = kernels.generated(m)
+        rows = [("EMJM at given configurations, generated",
+                 rate(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, exact=False))),
+                ("the same, interpreter kernel",
+                 rate(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, exact=False,
+                                           interpreter=True)))]
+        if gen.HAS_IK:
+            rows += [("kinematics.solve, closed form", rate(lambda: kin.solve(m, X))),
+                     ("interpreter IK from the warm grid (kernels.ik)",
+                      rate(lambda: kernels.ik(m, X, grid=grid)))]
+        print(f"\n{name}: {codegen_line(m)}; {n} poses, medians of {repeats}, load average "
+              f"{os.getloadavg()[0]:.2f}")
+        for label, r in rows:
+            print(f"  {label}: {r:,.0f} poses/s")
+        print(f"  generated / interpreter: EMJM {rows[0][1] / rows[1][1]:.2f}"
+              + (f", IK {rows[2][1] / rows[3][1]:.2f}" if gen.HAS_IK else ""))
+
+
+def codegen_line(m):
+    from pkmerror.kernels import codegen
+    return codegen.coverage(m)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer poses and repeats")
@@ -153,9 +189,13 @@ def main():
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--stages", action="store_true",
                     help="per-stage times on one thread instead of the table")
+    ap.add_argument("--generated", action="store_true",
+                    help="generated kernels against the interpreter kernel only")
     a = ap.parse_args()
     n = a.poses or (20_000 if a.quick else 100_000)
     repeats = a.repeats or (3 if a.quick else 5)
+    if a.generated:
+        return generated(min(n, 50_000), repeats)
     if a.stages:
         for name in ("pkmt5", "prs3", "hexapod"):
             stages(pe.load_model(name), min(n, 50_000), repeats)

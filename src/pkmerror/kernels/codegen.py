@@ -617,5 +617,6 @@ def coverage(m: Model) -> str:
         legs = plan(m)
     except NotCovered as exc:
         return f"interpreter kernel: {exc}"
+    ik = "closed form" if all(lg.ik is not None for lg in legs) else "interpreter"
     return (f"generated kernel: the EMJM by {len(legs)} point-constraint legs "
-            f"({', '.join(sorted({lg.shape for lg in legs}))}); IK and FK: interpreter")
+            f"({', '.join(sorted({lg.shape for lg in legs}))}); IK: {ik}; FK: interpreter")
