@@ -187,3 +187,18 @@ def test_closed_form_ik_equals_the_interpreter(which):
     # the closure of the exact model holds at the closed form's joints
     r = np.abs(kin.closure_residuals(m, cfg.T_ee, cfg.q))
     assert r.max() < 1e-9
+
+
+@pytest.mark.parametrize("file", ["hexapod6.toml", "hexapod_written.toml"])
+def test_six_leg_models_written_leg_by_leg(file):
+    """Other files of six U-P-S legs (tests/models, each leg written out) are covered by
+    their joints alone, EMJM and IK, and exact."""
+    m = pe.load_model(Path(__file__).with_name("models") / file)
+    assert kernels.generated(m) is not None and kernels.generated(m).HAS_IK
+    X = uniform(m, 200, seed=38)
+    cfg = kin.solve(m, X)
+    U = kernels.ik(m, X, grid=kin.warm_start(m))[0]
+    np.testing.assert_allclose(cfg.q, U[:, :m.n_joints], rtol=0, atol=1e-8)
+    J = em.emjm(m, X)
+    assert rel(J, em.emjm_full(m, X, ik=cfg).J) <= 1e-10
+    assert rel(J, _interpreter(m, cfg)[0]) <= 1e-10
