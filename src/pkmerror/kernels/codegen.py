@@ -616,7 +616,10 @@ def kernel(m: Model):
         legs = plan(m)
     except NotCovered:
         return None
-    return load(m, source(m, legs))
+    try:
+        return load(m, source(m, legs))
+    except OSError:             # no folder to write it to: the interpreter kernel runs it
+        return None
 
 
 def coverage(m: Model) -> str:
