@@ -202,3 +202,27 @@ def test_six_leg_models_written_leg_by_leg(file):
     J = em.emjm(m, X)
     assert rel(J, em.emjm_full(m, X, ik=cfg).J) <= 1e-10
     assert rel(J, _interpreter(m, cfg)[0]) <= 1e-10
+
+
+@pytest.mark.parametrize("which", ["hexapod", "variant", "complete"])
+def test_exact_fk_with_errors_equals_the_reference(which):
+    """Generated exact FK (Newton on the legs' lengths with the errors, each leg's joints
+    in closed form) == the reference Levenberg-Marquardt FK: the EE pose and every joint;
+    the complete error set (rotations inside the U) keeps the interpreter."""
+    m = {"hexapod": lambda: pe.load_model("hexapod"),
+         "variant": lambda: pe.loads_model(_variant()),
+         "complete": lambda: pe.load_model("hexapod").with_error_set("complete")}[which]()
+    gen = kernels.generated(m)
+    assert (gen is not None and gen.HAS_FK) == (which != "complete")
+    X = uniform(m, 40, seed=39)
+    cfg = kin.solve(m, X)
+    g = np.random.default_rng(40).uniform(-0.2, 0.2, (len(X), m.n_errors))
+    g = np.where(np.array(m.error_kinds) == "angle", np.radians(g), g)
+    for start in (cfg, None):
+        a = kin.solve_fk(m, cfg.actuators, g, start=start)
+        b = kin.solve_fk(m, cfg.actuators, g, start=start, route="reference")
+        assert a.converged.all() and np.all(a.residual < 1e-10)
+        np.testing.assert_allclose(a.T_ee, b.T_ee, rtol=0, atol=1e-8)
+        np.testing.assert_allclose(a.q, b.q, rtol=0, atol=1e-7)
+        # the erroneous machine's closures hold at a's joints
+        assert np.abs(kin.closure_residuals(m, a.T_ee, a.q, g)).max() < 1e-9

@@ -523,8 +523,12 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
     T = np.array(start.T_ee if start is not None else np.repeat(Th, N, 0), dtype=float)
     q = np.array(start.q if start is not None else np.repeat(qh, N, 0), dtype=float)
     n = 1 if start is not None else steps           # the reference's continuation steps
-    if route == "kernel":
-        g2 = np.atleast_2d(g)
+    g2 = np.atleast_2d(g)
+    closed = _fk_closed(m, qa, g2, T, q, tol, max_iter, workers) if route == "kernel" else None
+    if closed is not None:
+        T, q, res = closed
+        ok = res < tol
+    elif route == "kernel":
         with kernels.threads(workers):
             if start is None:   # from the nominal configuration the grid predicts, else home
                 (Th, qh), (T, q) = (T, q), _fk_start(m, qa)
@@ -550,6 +554,15 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
             f"(inconsistent errors or a singular configuration)", residual=res,
             indices=np.flatnonzero(~ok))
     return FKSolution(T, q, res, ok)
+
+
+def _fk_closed(m: Model, qa, g2, T, q, tol, max_iter, workers):
+    """(T, q, residual) by the generated exact FK from T (the start or home), or None
+    without one or where any pose does not close (the interpreter then runs them all)."""
+    T1, q1 = np.ascontiguousarray(T.copy()), np.empty_like(q)
+    with kernels.threads(workers):
+        res = kernels.fk_closed(m, qa, g2, T1, q1, tol, max_iter)
+    return None if res is None or not np.all(res < tol) else (T1, q1, res)
 
 
 def _fk_start(m: Model, qa: np.ndarray):

@@ -21,7 +21,7 @@ from ..model import EE, Model
 from . import _nb, codegen
 
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
-           "Grid", "generated", "ik_closed"]
+           "Grid", "generated", "ik_closed", "fk_closed"]
 
 _INT = ("e_par", "e_pi", "e_rid", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "c_a",
         "c_b", "c_ee", "c_jptr", "c_jel", "c_sptr", "c_sel", "c_sk", "l_cptr", "l_eptr",
@@ -203,6 +203,20 @@ def ik_closed(m: Model, T_ee):
     with threads(1 if len(T) < _SERIAL else numba.get_num_threads()):
         gen.ik_t(T, q, res)
     return q, res
+
+
+def fk_closed(m: Model, qa, g, T, Q, tol=1e-10, maxit=60):
+    """Exact FK with errors by the generated kernel (Newton on the legs' lengths, then each
+    leg's joints in closed form): T (N, 4, 4) from its start, Q (N, nj), in place; the
+    residual (N,) mm. None where the model's generated kernel has none."""
+    gen = generated(m)
+    if gen is None or not getattr(gen, "HAS_FK", False):
+        return None
+    res = np.empty(T.shape[0])
+    with threads(1 if len(T) < _SERIAL else numba.get_num_threads()):
+        gen.fk_t(np.ascontiguousarray(qa, dtype=float), np.ascontiguousarray(g, dtype=float),
+                 T, Q, res, float(tol), int(maxit))
+    return res
 
 
 def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):

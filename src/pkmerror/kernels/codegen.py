@@ -69,6 +69,8 @@ class Leg:
     ee: int
     terms: list = field(default_factory=list)
     ik: dict | None = None          # the closed-form IK's constants (U-P-S), else None
+    along: list = field(default_factory=list)   # (error column, +-1): leg length offsets
+    fk_ok: bool = True              # no slot turns the U or S (exact FK generated)
 
 
 def _perp(a, b) -> bool:
@@ -177,10 +179,12 @@ def _slot_term(el, s, stage, T, Rl, d, sg, leg, where):
                          (s.error, f, "u_rot", (T[:3, s.motion - 3].copy(), T[:3, 3].copy())))
         return
     if s.motion >= 3:               # a rotation about an axis through A or B
+        leg.fk_ok = False           # (it turns the U or S: exact FK not generated)
         return
     along = float(np.dot(Rl[:, s.motion], d)) if d is not None and stage != "B" else 0.0
     if abs(abs(along) - 1.0) <= _AXIS_TOL:          # along the leg: W o E = +-1
         leg.terms.append((s.error, f * np.sign(along), "one", None))
+        leg.along.append((s.error, float(np.sign(along) * s.sign)))
         return
     raise NotCovered(f"{where}: error slot {MOTIONS[s.motion]} of {el.name!r} moves a joint "
                      f"centre across the leg (its twist needs the passive joints)")
@@ -242,7 +246,12 @@ def _ik_consts(m: Model, leg: Leg, base_end: int, ee_end: int, q_home) -> dict |
     delta = float(np.arctan2(e1 @ np.cross(e2, e3), e1 @ e3))
     z = rot_axis(b2, home[1]) @ w
     wrap = (home[4] - delta + np.pi) % (2 * np.pi) - np.pi
-    return dict(A=leg.A, RF=RF, a1=a1, b2=b2, w=w, Q12=Q12, a2=a2, QPS=QPS, CA=CA, e1=e1,
+    chain = lambda es: [(el.placement, [(sl.motion, sl.sign, sl.error) for sl in el.slots])
+                        for el in es]
+    return dict(const=chain(els[:js[0] + 1]), ee_chain=chain(m.elements[e] for e in
+                                                              _chain(m, ee_end)),
+                QT=(Q1 @ Q2 @ Q3).T, act=list(m.actuated).index(els[js[2]].joint),
+                A=leg.A, RF=RF, a1=a1, b2=b2, w=w, Q12=Q12, a2=a2, QPS=QPS, CA=CA, e1=e1,
                 e2=e2, e3=e3, delta=delta, bu=1.0 if z @ np.cross(a1, b2) >= 0 else -1.0,
                 bs=1.0 if wrap >= 0 else -1.0, home=home,
                 idx=np.array([els[j].joint for j in js], dtype=np.int64))
@@ -460,7 +469,82 @@ def _ik_source(m: Model, legs) -> tuple[str, str]:
                      f"\n                "
                      f"{_num(c['delta'])}, {_num(c['bu'])}, {_num(c['bs'])}, L{n}_home, "
                      f"L{n}_idx, Q[n], W))")
-    return "\n".join(head) + "\n\n", _IK_TEMPLATE.format(calls="\n".join(calls))
+    return "\n".join(head) + "\n\n", _IK_TEMPLATE.format(calls="\n".join(calls)) + \
+        _fk_source(m, legs, calls)
+
+
+def _chain_code(lines, n, tag, chain):
+    """Straight-line frames of a chain of fixed placements with their error motions."""
+    lines.append("            eye4(F)")
+    for j, (P, slots) in enumerate(chain):
+        lines.append(f"            place(F, L{n}_{tag}{j}, S4)")
+        for mo, sg, col in slots:
+            lines.append(f"            move(F, {mo}, {_num(sg)} * gi[{col}], S4)")
+
+
+def _fk_source(m: Model, legs, ik_calls) -> str:
+    """Exact FK with errors (runtime.fk_newton, then each leg's joints by leg_ik on its
+    frames with errors), where no error slot turns a U or S; else HAS_FK = False."""
+    if not all(lg.fk_ok for lg in legs):
+        return "\nHAS_FK = False\n"
+    consts, body = [], []
+    for n, lg in enumerate(legs, 1):
+        c = lg.ik
+        for tag, chain in (("P", c["const"]), ("E", c["ee_chain"])):
+            for j, (P, _) in enumerate(chain):
+                consts.append(f"L{n}_{tag}{j} = {_array(P)}")
+        consts.append(f"L{n}_QT = {_array(c['QT'])}")
+        body.append(f"            # leg {lg.limb}: its base frame (A, RF) and EE frame (CA) "
+                    f"with the errors gi")
+        _chain_code(body, n, "P", c["const"])
+        body.append(f"            frame_a(F, Ab[{n - 1}], RFb[{n - 1}])")
+        _chain_code(body, n, "E", c["ee_chain"])
+        body.append(f"            frame_ca(F, L{n}_QT, CAb[{n - 1}])")
+        off = "".join(f" + {_num(sg)} * gi[{col}]" for col, sg in lg.along)
+        body.append(f"            Lb[{n - 1}] = qa[n, {c['act']}]{off}")
+    calls = []
+    for n, (lg, call) in enumerate(zip(legs, ik_calls), 1):
+        call = call.replace(f"L{n}_A, L{n}_RF,", f"Ab[{n - 1}], RFb[{n - 1}],").replace(
+            f"L{n}_CA,", f"CAb[{n - 1}],")
+        calls.append(call)
+        calls.append(f"            Q[n, L{n}_idx[2]] = qa[n, {lg.ik['act']}]")
+    return _FK_TEMPLATE.format(consts="\n".join(consts), body="\n".join(body),
+                               calls="\n".join(calls))
+
+
+_FK_TEMPLATE = '''
+{consts}
+HAS_FK = True
+
+
+@njit(**_OPT, parallel=True)
+def fk_t(qa, g, T, Q, res, tol, maxit):
+    """Exact FK with errors g (N or 1, n) at actuator values qa (N, n_act) from the EE
+    poses T (N, 4, 4), in place, and every joint into Q (N, nj); res (N,) mm."""
+    N = T.shape[0]
+    nb = min(N, _BLOCKS)
+    for blk in prange(nb):
+        W, R, p = np.empty((10, 3, 3)), np.empty((3, 3)), np.empty(3)
+        F, S4, Jx, Ji, S6, f = (np.empty((4, 4)), np.empty((4, 4)), np.empty((6, 6)),
+                                np.empty((6, 6)), np.empty((6, 6)), np.empty(6))
+        Ab, RFb, CAb, Lb = (np.empty((6, 3)), np.empty((6, 3, 3)), np.empty((6, 4, 3)),
+                            np.empty(6))
+        for n in range(blk * N // nb, (blk + 1) * N // nb):
+            gi = g[n if g.shape[0] > 1 else 0]
+{body}
+            for i in range(3):
+                p[i] = T[n, i, 3]
+                for j in range(3):
+                    R[i, j] = T[n, i, j]
+            r = fk_newton(R, p, Ab, CAb, Lb, tol, maxit, W, Jx, Ji, S6, f)
+{calls}
+            for i in range(3):
+                T[n, i, 3] = p[i]
+                for j in range(3):
+                    T[n, i, j] = R[i, j]
+            res[n] = r
+'''
+
 
 
 _IK_TEMPLATE = '''
@@ -502,7 +586,8 @@ J = J_x^-1 J_g. Units mm, rad.
 import numpy as np
 from numba import njit, prange
 
-from pkmerror.kernels.runtime import condition, inverse6, leg_ik
+from pkmerror.kernels.runtime import (condition, eye4, fk_newton, frame_a, frame_ca,
+                                      inverse6, leg_ik, move, place)
 
 VERSION = {version}
 FINGERPRINT = "{fp}"

@@ -193,3 +193,100 @@ def leg_ik(R, p, A, RF, a1, b2, w, Q12, a2, QPS, CA, e1, e2, e3, delta, bu, bs, 
     f1, f2, f3, es = s_angles(W[3], e1, e2, e3, delta, bs, W[6:10])
     Qn[idx[3]], Qn[idx[4]], Qn[idx[5]] = near(f1, home[3]), near(f2, home[4]), near(f3, home[5])
     return max(eu, es) * l
+
+
+@njit(**_OPT, inline="always")
+def place(F, P, S):
+    """F <- F @ P (4 x 4 rigid transforms; S: (4, 4) scratch)."""
+    for i in range(3):
+        for j in range(4):
+            S[i, j] = F[i, 0] * P[0, j] + F[i, 1] * P[1, j] + F[i, 2] * P[2, j] + (
+                F[i, 3] if j == 3 else 0.0)
+    for i in range(3):
+        for j in range(4):
+            F[i, j] = S[i, j]
+
+
+@njit(**_OPT, inline="always")
+def move(F, motion, v, S):
+    """F <- F @ exp(v e_motion): a translation along (0..2) or rotation about (3..5) F's
+    own axis, v mm or rad."""
+    if motion < 3:
+        for i in range(3):
+            F[i, 3] += F[i, motion] * v
+        return
+    k = motion - 3
+    a, b = (k + 1) % 3, (k + 2) % 3
+    c, s = np.cos(v), np.sin(v)
+    for i in range(3):
+        x, y = F[i, a], F[i, b]
+        F[i, a], F[i, b] = c * x + s * y, c * y - s * x
+
+
+@njit(**_OPT)
+def fk_newton(R, p, A, CA, L, tol, maxit, W, Jx, Ji, S, f):
+    """Exact FK of six point-constraint legs: Newton on |p + R b_i - A_i| = L_i (b_i =
+    CA[i, 3], EE axes) from (R, p) in place, J_x rows (u_i, R b_i x u_i), the rotation
+    updated by exp(dth) on the left (base axes). Returns max |residual| (mm)."""
+    worst = np.inf
+    for it in range(maxit + 1):
+        worst = 0.0
+        for i in range(6):
+            bx, by, bz = CA[i, 3, 0], CA[i, 3, 1], CA[i, 3, 2]
+            rx = R[0, 0] * bx + R[0, 1] * by + R[0, 2] * bz
+            ry = R[1, 0] * bx + R[1, 1] * by + R[1, 2] * bz
+            rz = R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz
+            dx, dy, dz = p[0] + rx - A[i, 0], p[1] + ry - A[i, 1], p[2] + rz - A[i, 2]
+            l = np.sqrt(dx * dx + dy * dy + dz * dz)
+            f[i] = l - L[i]
+            worst = max(worst, abs(f[i]))
+            ux, uy, uz = dx / l, dy / l, dz / l
+            Jx[i, 0], Jx[i, 1], Jx[i, 2] = ux, uy, uz
+            Jx[i, 3], Jx[i, 4], Jx[i, 5] = ry * uz - rz * uy, rz * ux - rx * uz, rx * uy - ry * ux
+        if worst < tol or it == maxit or not inverse6(Jx, S, Ji):
+            break
+        w = W[0, 0]
+        for r in range(6):
+            s = 0.0
+            for i in range(6):
+                s -= Ji[r, i] * f[i]
+            if r < 3:
+                p[r] += s
+            else:
+                w[r - 3] = s
+        th = np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        if th > 0.0:
+            for i in range(3):
+                w[i] /= th
+            rot(w, th, W[1])
+            mul3(W[1], R, W[2])
+            for i in range(3):
+                for j in range(3):
+                    R[i, j] = W[2, i, j]
+    return worst
+
+
+@njit(**_OPT, inline="always")
+def eye4(F):
+    for i in range(4):
+        for j in range(4):
+            F[i, j] = 1.0 if i == j else 0.0
+
+
+@njit(**_OPT, inline="always")
+def frame_a(F, A, RF):
+    """A, RF <- F's origin and rotation (a leg's U frame with errors)."""
+    for i in range(3):
+        A[i] = F[i, 3]
+        for j in range(3):
+            RF[i, j] = F[i, j]
+
+
+@njit(**_OPT, inline="always")
+def frame_ca(F, QT, CA):
+    """CA <- (F's rotation QT; F's origin): a leg's EE-side frame with errors, as leg_ik
+    and fk_newton read it."""
+    for i in range(3):
+        CA[3, i] = F[i, 3]
+        for j in range(3):
+            CA[i, j] = F[i, 0] * QT[0, j] + F[i, 1] * QT[1, j] + F[i, 2] * QT[2, j]
