@@ -149,8 +149,9 @@ def stages(m, n, repeats):
 
 def generated(n, repeats):
     """Models with a generated kernel: its EMJM against the interpreter kernel's (at the
-    same configurations) and, with a closed-form IK, kinematics.solve against the
-    interpreter's IK from the warm grid; poses/s, medians, back to back."""
+    same configurations), with a closed-form IK kinematics.solve against the interpreter's
+    IK from the warm grid, with a generated exact FK that against the interpreter's (errors
+    U(-0.05, 0.05), from the nominal configurations); poses/s, medians, back to back."""
     for name in ("hexapod",):
         m = pe.load_model(name)
         X = sample(m, n)
@@ -169,12 +170,21 @@ def generated(n, repeats):
             rows += [("kinematics.solve, closed form", rate(lambda: kin.solve(m, X))),
                      ("interpreter IK from the warm grid (kernels.ik)",
                       rate(lambda: kernels.ik(m, X, grid=grid)))]
+        if getattr(gen, "HAS_FK", False):        # from the nominal configurations, in place
+            g = np.random.default_rng(1).uniform(-0.05, 0.05, (1, m.n_errors))
+            qa, q = cfg.actuators, np.empty_like(cfg.q)
+            kernels.fk(m, qa[:10], g, cfg.T_ee[:10].copy(), cfg.q[:10].copy())
+            kernels.fk_closed(m, qa[:10], g, cfg.T_ee[:10].copy(), q[:10])
+            rows += [("exact FK with errors, generated (kernels.fk_closed)",
+                      rate(lambda: kernels.fk_closed(m, qa, g, cfg.T_ee.copy(), q))),
+                     ("the same, interpreter (kernels.fk)",
+                      rate(lambda: kernels.fk(m, qa, g, cfg.T_ee.copy(), cfg.q.copy())))]
         print(f"\n{name}: {codegen_line(m)}; {n} poses, medians of {repeats}, load average "
               f"{os.getloadavg()[0]:.2f}")
         for label, r in rows:
             print(f"  {label}: {r:,.0f} poses/s")
-        print(f"  generated / interpreter: EMJM {rows[0][1] / rows[1][1]:.2f}"
-              + (f", IK {rows[2][1] / rows[3][1]:.2f}" if gen.HAS_IK else ""))
+        ratios = [f"{a[0].split(',')[0]} {a[1] / b[1]:.2f}" for a, b in zip(rows[::2], rows[1::2])]
+        print(f"  generated / interpreter: {'; '.join(ratios)}")
 
 
 def codegen_line(m):

@@ -713,6 +713,9 @@ def coverage(m: Model) -> str:
         legs = plan(m)
     except NotCovered as exc:
         return f"interpreter kernel: {exc}"
-    ik = "closed form" if all(lg.ik is not None for lg in legs) else "interpreter"
+    ik = all(lg.ik is not None for lg in legs)
+    fk = ik and all(lg.fk_ok for lg in legs)
     return (f"generated kernel: the EMJM by {len(legs)} point-constraint legs "
-            f"({', '.join(sorted({lg.shape for lg in legs}))}); IK: {ik}; FK: interpreter")
+            f"({', '.join(sorted({lg.shape for lg in legs}))}); IK: "
+            f"{'closed form' if ik else 'interpreter'}; exact FK with errors: "
+            f"{'generated' if fk else 'interpreter'}")
