@@ -16,6 +16,7 @@ Units mm, rad.
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import subprocess
 import sys
@@ -134,8 +135,8 @@ def test_cache_folder_and_a_damaged_file(tmp_path, monkeypatch):
     monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path / "nb"))
     assert codegen.cache_dir() == tmp_path / "nb" / "pkmerror-kernels"
     text = codegen.source(m) + "\n# a test copy\n"        # its own cache key
-    import hashlib
-    path = codegen.cache_dir() / f"pkmerror_kernel_{hashlib.sha256(text.encode()).hexdigest()[:32]}.py"
+    key = hashlib.sha256(text.encode()).hexdigest()[:32]
+    path = codegen.cache_dir() / f"pkmerror_kernel_{key}.py"
     path.write_text("garbage = (")                          # a half-written file
     mod = codegen.load(m, text)
     assert path.read_text() == text and mod.FINGERPRINT == m.fingerprint

@@ -436,7 +436,8 @@ def source(m: Model, legs: list[Leg] | None = None) -> str:
         version=VERSION, name=m.name, fp=m.fingerprint, n=m.n_errors, L=_num(m.length_scale),
         legs=",\n".join(", ".join(f"{lg.limb} {lg.shape}" for lg in legs[i:i + 6])
                          for i in range(0, len(legs), 6)), body="\n".join(body.lines),
-        args=", ".join(R[0] + R[1] + R[2]) + ",\n        " + ", ".join(p), has_pose=m.task_hook is None,
+        args=", ".join(R[0] + R[1] + R[2]) + ",\n        " + ", ".join(p),
+        has_pose=m.task_hook is None,
         pose="\n".join(pose.lines) if m.task_hook is None else
         "            raise ValueError('the model has a task hook: call emjm_t')") + ik[1]
 
@@ -444,7 +445,9 @@ def source(m: Model, legs: list[Leg] | None = None) -> str:
 def _array(v) -> str:
     v = np.asarray(v)
     dt = ", dtype=np.int64" if v.dtype.kind == "i" else ""
-    return f"np.array({np.array2string(v, separator=', ', precision=17, floatmode='unique', max_line_width=88)}{dt})".replace("\n", "\n" + " " * 4)
+    text = np.array2string(v, separator=", ", precision=17, floatmode="unique",
+                           max_line_width=88)
+    return f"np.array({text}{dt})".replace("\n", "\n" + " " * 4)
 
 
 def _ik_source(m: Model, legs) -> tuple[str, str]:
