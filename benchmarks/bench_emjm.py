@@ -3,6 +3,7 @@
     .venv/bin/python benchmarks/bench_emjm.py              # or: make bench
     .venv/bin/python benchmarks/bench_emjm.py --quick      # fewer poses and repeats
     .venv/bin/python benchmarks/bench_emjm.py --stages     # where a pose's time goes
+    .venv/bin/python benchmarks/bench_emjm.py --generated  # generated vs interpreter kernel
 
 For pkmt5, prs3 and the hexapod (skipped with a note if ``load_model("hexapod")`` fails),
 medians of repeats, back to back in one process:
@@ -14,8 +15,13 @@ medians of repeats, back to back in one process:
   in poses/s, and the ratio of the EMJM throughput to it (target >= 8 %);
 - one pose, ``emjm(m, x)``, after warm-up (target <= 1 ms);
 - ``forward_kinematics(m, q, errors)`` with errors (target >= 50,000 poses/s);
-- the kernel's compile time (import and first call), in a fresh subprocess with an empty
-  numba cache, and the same in a second subprocess on that cache (loads, no compile).
+- the kernels' compile time (import and the first EMJM and IK calls) of pkmt5 (the
+  interpreter kernel) and the hexapod (its generated kernel), in a fresh subprocess with
+  an empty numba cache, and the same in a second subprocess on that cache (loads);
+- for the hexapod, the hand-written closed-form specialist (``specialist_hexapod.py``: the
+  legs' unit vectors, J_x^-1 times the legs' error rows, numba ``prange``) on the same
+  poses, into a fresh J and into a preallocated one, and the generic engine's throughput
+  over the specialist's (target >= 0.5).
 """
 from __future__ import annotations
 
@@ -38,17 +44,19 @@ import pkmerror as pe  # noqa: E402
 from pkmerror import kernels  # noqa: E402
 from pkmerror import kinematics as kin  # noqa: E402
 from timing import median_time  # noqa: E402
+import specialist_hexapod  # noqa: E402
 
 TARGETS = {"ratio": 0.08, "one_pose_ms": 1.0, "fk": 50_000.0}
 FIRST_CALL = """
 import json, time, numpy as np
 t = time.perf_counter()
 import pkmerror as pe
-m = pe.load_model("pkmt5")
+m = pe.load_model({model!r})
 t1 = time.perf_counter()
 pe.emjm(m, m.home)
+pe.kinematics.solve(m, m.home)
 t2 = time.perf_counter()
-print(json.dumps({"import": t1 - t, "first_call": t2 - t1}))
+print(json.dumps({{"import": t1 - t, "first_call": t2 - t1}}))
 """
 
 
@@ -58,14 +66,15 @@ def sample(m, n, seed=0):
     return lo + rng.random((n, lo.size)) * (hi - lo)
 
 
-def first_calls():
-    """Seconds of the first pe.emjm call in two fresh processes sharing a new cache."""
+def first_calls(model="pkmt5"):
+    """Seconds of the first pe.emjm and kinematics.solve calls in two fresh processes
+    sharing a new cache (numba's, and the generated kernels' under it)."""
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": SRC}
         out = []
         for _ in range(2):
-            r = subprocess.run([sys.executable, "-c", FIRST_CALL], env=env, text=True,
-                               capture_output=True, check=True)
+            r = subprocess.run([sys.executable, "-c", FIRST_CALL.format(model=model)], env=env,
+                               text=True, capture_output=True, check=True)
             out.append(json.loads(r.stdout.strip().splitlines()[-1]))
     return out
 
@@ -92,7 +101,21 @@ def bench_model(m, n, repeats):
     qa = cfg.actuators[:nf]
     pe.forward_kinematics(m, qa[:10], g)
     row["fk"] = nf / median_time(lambda: pe.forward_kinematics(m, qa, g), repeats)[0]
+    if m.name == "hexapod":
+        specialist(m, X, J, repeats, row)
     return row
+
+
+def specialist(m, X, J, repeats, row):
+    """The closed-form hexapod specialist on the same poses (checked against J first)."""
+    n = len(X)
+    Js = specialist_hexapod.emjm(m, X)                      # compile: not timed
+    err = np.max(np.abs(Js - J)) / np.max(np.abs(J))
+    if not err <= 1e-9:
+        raise SystemExit(f"the hexapod specialist differs from pe.emjm by {err:.3g}")
+    row["spec"] = n / median_time(lambda: specialist_hexapod.emjm(m, X), repeats)[0]
+    row["spec_out"] = n / median_time(lambda: specialist_hexapod.emjm(m, X, out=Js),
+                                      repeats)[0]
 
 
 def stages(m, n, repeats):
@@ -124,6 +147,51 @@ def stages(m, n, repeats):
         print(f"  {label}: {t:.2f} us ({t / base:.0f} x the copy)")
 
 
+def generated(n, repeats):
+    """Models with a generated kernel: its EMJM against the interpreter kernel's (at the
+    same configurations), with a closed-form IK kinematics.solve against the interpreter's
+    IK from the warm grid, with a generated exact FK that against the interpreter's (errors
+    U(-0.05, 0.05), from the nominal configurations); poses/s, medians, back to back."""
+    for name in ("hexapod",):
+        m = pe.load_model(name)
+        X = sample(m, n)
+        cfg, grid = kin.solve(m, X), kin.warm_start(m)
+        J = np.empty((n, 6, m.n_errors))
+        kernels.emjm(m, J[:10], T_ee=cfg.T_ee[:10], q=cfg.q[:10], interpreter=True)
+        kernels.ik(m, X[:10], grid=grid)
+        rate = lambda f: n / median_time(f, repeats)[0]
+        gen = kernels.generated(m)
+        rows = [("EMJM at given configurations, generated",
+                 rate(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, exact=False))),
+                ("the same, interpreter kernel",
+                 rate(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, exact=False,
+                                           interpreter=True)))]
+        if gen.HAS_IK:
+            rows += [("kinematics.solve, closed form", rate(lambda: kin.solve(m, X))),
+                     ("interpreter IK from the warm grid (kernels.ik)",
+                      rate(lambda: kernels.ik(m, X, grid=grid)))]
+        if getattr(gen, "HAS_FK", False):        # from the nominal configurations, in place
+            g = np.random.default_rng(1).uniform(-0.05, 0.05, (1, m.n_errors))
+            qa, q = cfg.actuators, np.empty_like(cfg.q)
+            kernels.fk(m, qa[:10], g, cfg.T_ee[:10].copy(), cfg.q[:10].copy())
+            kernels.fk_closed(m, qa[:10], g, cfg.T_ee[:10].copy(), q[:10])
+            rows += [("exact FK with errors, generated (kernels.fk_closed)",
+                      rate(lambda: kernels.fk_closed(m, qa, g, cfg.T_ee.copy(), q))),
+                     ("the same, interpreter (kernels.fk)",
+                      rate(lambda: kernels.fk(m, qa, g, cfg.T_ee.copy(), cfg.q.copy())))]
+        print(f"\n{name}: {codegen_line(m)}; {n} poses, medians of {repeats}, load average "
+              f"{os.getloadavg()[0]:.2f}")
+        for label, r in rows:
+            print(f"  {label}: {r:,.0f} poses/s")
+        ratios = [f"{a[0].split(',')[0]} {a[1] / b[1]:.2f}" for a, b in zip(rows[::2], rows[1::2])]
+        print(f"  generated / interpreter: {'; '.join(ratios)}")
+
+
+def codegen_line(m):
+    from pkmerror.kernels import codegen
+    return codegen.coverage(m)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="fewer poses and repeats")
@@ -131,20 +199,27 @@ def main():
     ap.add_argument("--repeats", type=int, default=None)
     ap.add_argument("--stages", action="store_true",
                     help="per-stage times on one thread instead of the table")
+    ap.add_argument("--generated", action="store_true",
+                    help="generated kernels against the interpreter kernel only")
     a = ap.parse_args()
     n = a.poses or (20_000 if a.quick else 100_000)
     repeats = a.repeats or (3 if a.quick else 5)
+    if a.generated:
+        return generated(min(n, 50_000), repeats)
     if a.stages:
         for name in ("pkmt5", "prs3", "hexapod"):
             stages(pe.load_model(name), min(n, 50_000), repeats)
         return
     print(f"cores {os.cpu_count()}, numba {numba.__version__} with "
           f"{numba.get_num_threads()} threads, load average {os.getloadavg()[0]:.2f}")
-    fc = first_calls()
-    # (the import may compile or load the kernel already: both are counted)
-    fc = [f["import"] + f["first_call"] for f in fc]
-    print(f"import + first pe.emjm call, fresh process, empty numba cache: {fc[0]:.1f} s "
-          f"(compile); second process on that cache: {fc[1]:.2f} s (loads)")
+    for model in ("pkmt5", "hexapod"):
+        fc = first_calls(model)
+        # (the import may compile or load the interpreter kernel already: counted apart;
+        # a new model's own cost is the first calls: its generated kernel, its grid)
+        print(f"{model}: fresh process, empty numba cache: import {fc[0]['import']:.1f} s + "
+              f"first pe.emjm and kinematics.solve calls {fc[0]['first_call']:.1f} s "
+              f"(compile); second process on that cache: import {fc[1]['import']:.2f} s + "
+              f"first calls {fc[1]['first_call']:.2f} s (loads)")
     rows = []
     for name in ("pkmt5", "prs3", "hexapod"):
         try:
@@ -162,6 +237,11 @@ def main():
                           f"{r['copy']:,.0f}", f"{100 * r['ratio']:.2f} %", f"{r['ik']:,.0f}",
                           f"{r['emjm_given']:,.0f}", f"{r['one_pose_ms']:.3f}",
                           f"{r['fk']:,.0f}"]))
+    for r in rows:
+        if "spec" in r:
+            print(f"{r['model']} closed-form specialist: {r['spec']:,.0f} poses/s "
+                  f"({r['spec_out']:,.0f} into a preallocated J); generic EMJM+IK / "
+                  f"specialist {r['emjm_ik'] / r['spec']:.3f} (target >= 0.5)")
     print(f"numba threading layer: {numba.threading_layer()}; load average now "
           f"{os.getloadavg()[0]:.2f}")
     print("\ntargets (pkmt5):")

@@ -375,6 +375,9 @@ def home_configuration(m: Model) -> np.ndarray:
     return np.concatenate([_home(m)[1][0], _home(m)[2][0]])
 
 
+kernels.codegen.register_home(home_configuration)   # the generator reads the legs' sign
+
+
 def _steps(m: Model) -> int:
     return 3 if m.task_hook is not None else 4      # the reference's continuation steps
 
@@ -407,6 +410,9 @@ def solve(m: Model, X, check: bool = True, workers: int | None = None) -> Config
     home, the reference's branch) to 1e-10 mm. Raises UnreachablePoseError naming the limb.
     """
     Xf, _ = _poses(m, X, check)
+    closed = _solve_closed(m, Xf, workers)
+    if closed is not None:
+        return closed
     with kernels.threads(workers):
         U, res, fail = kernels.ik(m, Xf, grid=warm_start(m))
         bad = np.flatnonzero(fail != -1)
@@ -417,6 +423,29 @@ def solve(m: Model, X, check: bool = True, workers: int | None = None) -> Config
     _raise_failures(m, Xf, fail, res)
     T = m.task_hook(m, Xf) if m.task_hook else _pose_from_coords(m, Xf, U[:, m.n_joints:])
     return Configuration(Xf, T, np.ascontiguousarray(U[:, :m.n_joints]), res, m.actuated)
+
+
+def _solve_closed(m: Model, Xf, workers):
+    """:func:`solve` by the generated closed form (no free coordinates), the poses it does
+    not close to 1e-10 mm by the interpreter kernel; None without a closed form."""
+    if m.free_names or kernels.generated(m) is None:
+        return None
+    T = m.task_hook(m, Xf) if m.task_hook else _pose_from_coords(m, Xf, Xf[:, :0])
+    with kernels.threads(workers):
+        out = kernels.ik_closed(m, T)
+    if out is None:
+        return None
+    q, res = out
+    bad = np.flatnonzero(~(res < 1e-10))
+    if bad.size:
+        with kernels.threads(workers):
+            U, r, fail = kernels.ik(m, Xf[bad], np.repeat(home_configuration(m)[None],
+                                                          bad.size, 0), None, _steps(m), m.home)
+        every = np.full(len(Xf), -1, np.int64)
+        every[bad], res[bad] = fail, r
+        _raise_failures(m, Xf, every, res)            # pose numbers of the whole batch
+        q[bad] = U[:, :m.n_joints]
+    return Configuration(Xf, np.ascontiguousarray(T), q, res, m.actuated)
 
 
 def task_pose(m: Model, X, method: str = "auto") -> np.ndarray:
@@ -569,8 +598,12 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
     T = np.array(start.T_ee if start is not None else np.repeat(Th, N, 0), dtype=float)
     q = np.array(start.q if start is not None else np.repeat(qh, N, 0), dtype=float)
     n = 1 if start is not None else steps           # the reference's continuation steps
-    if route == "kernel":
-        g2 = np.atleast_2d(g)
+    g2 = np.atleast_2d(g)
+    closed = _fk_closed(m, qa, g2, T, q, tol, max_iter, workers) if route == "kernel" else None
+    if closed is not None:
+        T, q, res = closed
+        ok = res < tol
+    elif route == "kernel":
         with kernels.threads(workers):
             if start is None:   # from the nominal configuration the grid predicts, else home
                 (Th, qh), (T, q) = (T, q), _fk_start(m, qa)
@@ -596,6 +629,15 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
             f"(inconsistent errors or a singular configuration)", residual=res,
             indices=np.flatnonzero(~ok))
     return FKSolution(T, q, res, ok)
+
+
+def _fk_closed(m: Model, qa, g2, T, q, tol, max_iter, workers):
+    """(T, q, residual) by the generated exact FK from T (the start or home), or None
+    without one or where any pose does not close (the interpreter then runs them all)."""
+    T1, q1 = np.ascontiguousarray(T.copy()), np.empty_like(q)
+    with kernels.threads(workers):
+        res = kernels.fk_closed(m, qa, g2, T1, q1, tol, max_iter)
+    return None if res is None or not np.all(res < tol) else (T1, q1, res)
 
 
 def _fk_start(m: Model, qa: np.ndarray):

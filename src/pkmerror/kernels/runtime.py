@@ -1,0 +1,292 @@
+"""Helpers the generated kernels call (``codegen``): a 6 x 6 inverse and the condition
+number of the dimensionless J_x. Plain scalar loops over fixed sizes. Units mm, rad.
+"""
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_OPT = dict(cache=True, error_model="numpy", fastmath={"contract"})
+
+
+@njit(**_OPT)
+def inverse6(A, S, Ai):
+    """Ai = A^-1 (6 x 6) by Gauss-Jordan with partial pivoting, A kept (S: scratch copy);
+    False (Ai undefined) if a pivot vanishes."""
+    for i in range(6):
+        for j in range(6):
+            S[i, j] = A[i, j]
+            Ai[i, j] = 1.0 if i == j else 0.0
+    for c in range(6):
+        piv, best = c, abs(S[c, c])
+        for r in range(c + 1, 6):
+            if abs(S[r, c]) > best:
+                piv, best = r, abs(S[r, c])
+        if not best > 0.0:
+            return False
+        if piv != c:
+            for j in range(6):
+                S[c, j], S[piv, j] = S[piv, j], S[c, j]
+                Ai[c, j], Ai[piv, j] = Ai[piv, j], Ai[c, j]
+        inv = 1.0 / S[c, c]
+        for j in range(6):
+            S[c, j] *= inv
+            Ai[c, j] *= inv
+        for r in range(6):
+            f = S[r, c]
+            if r != c and f != 0.0:
+                for j in range(6):
+                    S[r, j] -= f * S[c, j]
+                    Ai[r, j] -= f * Ai[c, j]
+    return True
+
+
+@njit(**_OPT)
+def condition(Jx, Ji, L, exact, sing, H, wn):
+    """Condition number of the dimensionless J_x (rows (f, m / L) normalized: H = W^T W,
+    sqrt(max / min eigenvalue) of H), as the interpreter kernel gives it: exact if
+    ``exact`` or where the bound sqrt(tr H tr H^-1) (in [cond, 6 cond]) exceeds ``sing``,
+    else that bound. Ji = J_x^-1; H (6, 6), wn (6,): scratch."""
+    for i in range(6):
+        s = 0.0
+        for j in range(6):
+            v = Jx[i, j] / (L if j >= 3 else 1.0)
+            s += v * v
+        wn[i] = np.sqrt(s)
+    tri = 0.0                   # tr H^-1 = |W^-1|_F^2, W^-1 = D^-1 J_x^-1 diag(wn)
+    for r in range(6):
+        for i in range(6):
+            v = Ji[r, i] * wn[i] * (L if r >= 3 else 1.0)
+            tri += v * v
+    bound = np.sqrt(6.0 * tri)
+    if not exact and bound <= sing:
+        return bound
+    for a in range(6):
+        for b in range(6):
+            s = 0.0
+            for i in range(6):
+                s += (Jx[i, a] / (L if a >= 3 else 1.0)) * (Jx[i, b] / (L if b >= 3 else 1.0)) \
+                    / (wn[i] * wn[i])
+            H[a, b] = s
+    ev = np.linalg.eigvalsh(H)
+    return np.sqrt(ev[5] / ev[0]) if ev[0] > 0 else np.inf
+
+
+@njit(**_OPT, inline="always")
+def rot(a, th, out):
+    """out = Rot(a, th) (3 x 3), a a unit vector (Rodrigues)."""
+    c, s = np.cos(th), np.sin(th)
+    C = 1.0 - c
+    x, y, z = a[0], a[1], a[2]
+    out[0, 0], out[0, 1], out[0, 2] = c + x * x * C, x * y * C - z * s, x * z * C + y * s
+    out[1, 0], out[1, 1], out[1, 2] = y * x * C + z * s, c + y * y * C, y * z * C - x * s
+    out[2, 0], out[2, 1], out[2, 2] = z * x * C - y * s, z * y * C + x * s, c + z * z * C
+
+
+@njit(**_OPT, inline="always")
+def mul3(A, B, out):
+    """out = A @ B (3 x 3; out is neither A nor B)."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(**_OPT)
+def angle_about(a, p, q):
+    """The angle th (rad) with Rot(a, th) p parallel to q in the plane normal to a (Paden-
+    Kahan subproblem 1): atan2(a . (p x q), p . q - (a . p)(a . q))."""
+    ap = a[0] * p[0] + a[1] * p[1] + a[2] * p[2]
+    aq = a[0] * q[0] + a[1] * q[1] + a[2] * q[2]
+    cx = p[1] * q[2] - p[2] * q[1]
+    cy = p[2] * q[0] - p[0] * q[2]
+    cz = p[0] * q[1] - p[1] * q[0]
+    pq = p[0] * q[0] + p[1] * q[1] + p[2] * q[2]
+    return np.arctan2(a[0] * cx + a[1] * cy + a[2] * cz, pq - ap * aq)
+
+
+@njit(**_OPT)
+def near(th, home):
+    """th + 2 pi k closest to home (the continuation's branch of an angle)."""
+    return home + (th - home + np.pi) % (2.0 * np.pi) - np.pi
+
+
+@njit(**_OPT)
+def u_angles(v, a1, b2, w, branch, z, t):
+    """(th1, th2) with Rot(a1, th1) Rot(b2, th2) w = v (unit vectors, a1 perpendicular to
+    b2; Paden-Kahan subproblem 2): z = (a1 . v) a1 + (b2 . w) b2 + g (a1 x b2), g of the
+    sign ``branch``; z, t: (3,) scratch. Returns (th1, th2, |Rot Rot w - v|)."""
+    al = a1[0] * v[0] + a1[1] * v[1] + a1[2] * v[2]
+    be = b2[0] * w[0] + b2[1] * w[1] + b2[2] * w[2]
+    g = branch * np.sqrt(max(1.0 - al * al - be * be, 0.0))
+    t[0] = a1[1] * b2[2] - a1[2] * b2[1]
+    t[1] = a1[2] * b2[0] - a1[0] * b2[2]
+    t[2] = a1[0] * b2[1] - a1[1] * b2[0]
+    for i in range(3):
+        z[i] = al * a1[i] + be * b2[i] + g * t[i]
+    th2 = angle_about(b2, w, z)
+    th1 = angle_about(a1, z, v)
+    return th1, th2, abs(1.0 - al * al - be * be - g * g)
+
+
+@njit(**_OPT)
+def s_angles(M, e1, e2, e3, delta, branch, W):
+    """(phi1, phi2, phi3, max |Rot Rot Rot - M|) with Rot(e1, phi1) Rot(e2, phi2) Rot(e3,
+    phi3) = M, e2 perpendicular to e1 and e3 (Davenport angles): e1 . M e3 = cos(phi2 -
+    delta), delta = atan2(e1 . (e2 x e3), e1 . e3), phi2 on the side ``branch`` of delta;
+    W: (4, 3, 3) scratch."""
+    c = 0.0
+    for i in range(3):
+        for j in range(3):
+            c += e1[i] * M[i, j] * e3[j]
+    phi2 = delta + branch * np.arccos(min(max(c, -1.0), 1.0))
+    R2, t, q = W[0], W[1, 0], W[1, 1]
+    rot(e2, phi2, R2)
+    for i in range(3):                  # t = Rot(e2, phi2) e3, q = M e3
+        t[i] = R2[i, 0] * e3[0] + R2[i, 1] * e3[1] + R2[i, 2] * e3[2]
+        q[i] = M[i, 0] * e3[0] + M[i, 1] * e3[1] + M[i, 2] * e3[2]
+    phi1 = angle_about(e1, t, q)
+    for i in range(3):                  # t = Rot(e2, -phi2) e1 = R2^T e1, q = M^T e1
+        t[i] = R2[0, i] * e1[0] + R2[1, i] * e1[1] + R2[2, i] * e1[2]
+        q[i] = M[0, i] * e1[0] + M[1, i] * e1[1] + M[2, i] * e1[2]
+    phi3 = angle_about(e3, q, t)
+    rot(e1, phi1, W[2])
+    mul3(W[2], R2, W[3])
+    rot(e3, phi3, W[2])
+    mul3(W[3], W[2], R2)
+    err = 0.0
+    for i in range(3):
+        for j in range(3):
+            err = max(err, abs(R2[i, j] - M[i, j]))
+    return phi1, phi2, phi3, err
+
+
+@njit(**_OPT)
+def leg_ik(R, p, A, RF, a1, b2, w, Q12, a2, QPS, CA, e1, e2, e3, delta, bu, bs, home, idx,
+           Qn, W):
+    """All joint values of one U-P-S leg at the EE pose (R, p) into Qn at idx (U1, U2, P,
+    S1, S2, S3), each angle on the branch of its home value ``home``; the constants are
+    the generator's (docs in ``codegen``: A the U centre, RF the frame at A before the
+    U, u = RF Rot(a1) Rot(b2) w, the S frame Rs = RF Rot(a1) Q12 Rot(a2) QPS, M = Rs^T R
+    CA). Returns the closure residual (mm): |U direction - u| l and |S - M| l."""
+    d, v = W[4, 0], W[4, 1]
+    for i in range(3):
+        d[i] = p[i] + R[i, 0] * CA[3, 0] + R[i, 1] * CA[3, 1] + R[i, 2] * CA[3, 2] - A[i]
+    l = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+    for i in range(3):
+        d[i] /= l
+    for i in range(3):
+        v[i] = RF[0, i] * d[0] + RF[1, i] * d[1] + RF[2, i] * d[2]
+    th1, th2, eu = u_angles(v, a1, b2, w, bu, W[4, 2], W[5, 0])
+    Qn[idx[0]], Qn[idx[1]], Qn[idx[2]] = near(th1, home[0]), near(th2, home[1]), l
+    rot(a1, th1, W[0])
+    mul3(RF, W[0], W[1])
+    mul3(W[1], Q12, W[2])
+    rot(a2, th2, W[0])
+    mul3(W[2], W[0], W[1])
+    mul3(W[1], QPS, W[2])               # Rs
+    for i in range(3):                  # M = Rs^T (R CA)
+        for j in range(3):
+            s = 0.0
+            for k in range(3):
+                s += W[2, k, i] * (R[k, 0] * CA[0, j] + R[k, 1] * CA[1, j] + R[k, 2] * CA[2, j])
+            W[3, i, j] = s
+    f1, f2, f3, es = s_angles(W[3], e1, e2, e3, delta, bs, W[6:10])
+    Qn[idx[3]], Qn[idx[4]], Qn[idx[5]] = near(f1, home[3]), near(f2, home[4]), near(f3, home[5])
+    return max(eu, es) * l
+
+
+@njit(**_OPT, inline="always")
+def place(F, P, S):
+    """F <- F @ P (4 x 4 rigid transforms; S: (4, 4) scratch)."""
+    for i in range(3):
+        for j in range(4):
+            S[i, j] = F[i, 0] * P[0, j] + F[i, 1] * P[1, j] + F[i, 2] * P[2, j] + (
+                F[i, 3] if j == 3 else 0.0)
+    for i in range(3):
+        for j in range(4):
+            F[i, j] = S[i, j]
+
+
+@njit(**_OPT, inline="always")
+def move(F, motion, v, S):
+    """F <- F @ exp(v e_motion): a translation along (0..2) or rotation about (3..5) F's
+    own axis, v mm or rad."""
+    if motion < 3:
+        for i in range(3):
+            F[i, 3] += F[i, motion] * v
+        return
+    k = motion - 3
+    a, b = (k + 1) % 3, (k + 2) % 3
+    c, s = np.cos(v), np.sin(v)
+    for i in range(3):
+        x, y = F[i, a], F[i, b]
+        F[i, a], F[i, b] = c * x + s * y, c * y - s * x
+
+
+@njit(**_OPT)
+def fk_newton(R, p, A, CA, L, tol, maxit, W, Jx, Ji, S, f):
+    """Exact FK of six point-constraint legs: Newton on |p + R b_i - A_i| = L_i (b_i =
+    CA[i, 3], EE axes) from (R, p) in place, J_x rows (u_i, R b_i x u_i), the rotation
+    updated by exp(dth) on the left (base axes). Returns max |residual| (mm)."""
+    worst = np.inf
+    for it in range(maxit + 1):
+        worst = 0.0
+        for i in range(6):
+            bx, by, bz = CA[i, 3, 0], CA[i, 3, 1], CA[i, 3, 2]
+            rx = R[0, 0] * bx + R[0, 1] * by + R[0, 2] * bz
+            ry = R[1, 0] * bx + R[1, 1] * by + R[1, 2] * bz
+            rz = R[2, 0] * bx + R[2, 1] * by + R[2, 2] * bz
+            dx, dy, dz = p[0] + rx - A[i, 0], p[1] + ry - A[i, 1], p[2] + rz - A[i, 2]
+            l = np.sqrt(dx * dx + dy * dy + dz * dz)
+            f[i] = l - L[i]
+            worst = max(worst, abs(f[i]))
+            ux, uy, uz = dx / l, dy / l, dz / l
+            Jx[i, 0], Jx[i, 1], Jx[i, 2] = ux, uy, uz
+            Jx[i, 3], Jx[i, 4], Jx[i, 5] = ry * uz - rz * uy, rz * ux - rx * uz, rx * uy - ry * ux
+        if worst < tol or it == maxit or not inverse6(Jx, S, Ji):
+            break
+        w = W[0, 0]
+        for r in range(6):
+            s = 0.0
+            for i in range(6):
+                s -= Ji[r, i] * f[i]
+            if r < 3:
+                p[r] += s
+            else:
+                w[r - 3] = s
+        th = np.sqrt(w[0] * w[0] + w[1] * w[1] + w[2] * w[2])
+        if th > 0.0:
+            for i in range(3):
+                w[i] /= th
+            rot(w, th, W[1])
+            mul3(W[1], R, W[2])
+            for i in range(3):
+                for j in range(3):
+                    R[i, j] = W[2, i, j]
+    return worst
+
+
+@njit(**_OPT, inline="always")
+def eye4(F):
+    for i in range(4):
+        for j in range(4):
+            F[i, j] = 1.0 if i == j else 0.0
+
+
+@njit(**_OPT, inline="always")
+def frame_a(F, A, RF):
+    """A, RF <- F's origin and rotation (a leg's U frame with errors)."""
+    for i in range(3):
+        A[i] = F[i, 3]
+        for j in range(3):
+            RF[i, j] = F[i, j]
+
+
+@njit(**_OPT, inline="always")
+def frame_ca(F, QT, CA):
+    """CA <- (F's rotation QT; F's origin): a leg's EE-side frame with errors, as leg_ik
+    and fk_newton read it."""
+    for i in range(3):
+        CA[3, i] = F[i, 3]
+        for j in range(3):
+            CA[i, j] = F[i, 0] * QT[0, j] + F[i, 1] * QT[1, j] + F[i, 2] * QT[2, j]
