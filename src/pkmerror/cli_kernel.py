@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import sys
 
-from .cli import MODEL_ARG, _fail, _load, app
+from .cli import MODEL_ARG, app
+from .cli_common import fail, load_model_arg
 from .errors import InputError, PkmError
 
 
@@ -13,12 +14,12 @@ def kernel(model: str = MODEL_ARG) -> None:
     say in one line why the model runs the interpreter kernel instead."""
     from .kernels import codegen
     try:
-        m = _load(model)
+        m = load_model_arg(model)
         try:
             text = codegen.source(m)
         except codegen.NotCovered as exc:
             raise InputError(f"{m.name!r} has no generated kernel (the interpreter kernel "
                              f"runs it): {exc}") from None
     except PkmError as exc:
-        _fail(exc)
+        fail(exc)
     sys.stdout.write(text)

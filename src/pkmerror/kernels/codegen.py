@@ -680,7 +680,7 @@ def load(m: Model, text: str | None = None):
         return sys.modules[name]
     path = cache_dir() / f"{name}.py"
     if not (path.is_file() and path.read_text(errors="replace") == text):
-        with output_file(path, force=True) as tmp:     # our own file name
+        with output_file(path, force=True, command="kernel") as tmp:     # our own file name
 
             tmp.write_text(text)
     spec = importlib.util.spec_from_file_location(name, path)
