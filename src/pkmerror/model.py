@@ -957,17 +957,40 @@ def _check_dof(m: "Model") -> None:
 
 
 def _build(raw: dict, source: str, error_set: str) -> Model:
+    """Build a Model from a parsed model file, table by table (lengths in mm, angles in rad)."""
     if error_set not in ("named", "complete"):
         raise ModelError(f"error_set must be 'named' or 'complete', got {error_set!r}")
     _check_all_keys(raw)
     machine = raw.get("machine", {})
-    name = machine.get("name", Path(source).stem)
     params: dict[str, Any] = {}
     for k, v in raw.get("parameters", {}).items():
         params[k] = evaluate(v, params, f"parameters.{k}")
+    task = _task_table(_req(raw, "task", "model"), params)
+    ws = _req(raw, "workspace", "model")
+    lower, upper, home = _workspace_table(ws, task.coords, task.kinds, params)
+    acc = _limb_tables(_req(raw, "limb", "model"), params)
+    elements, errors = _final_errors(acc)
+    if error_set == "complete":
+        errors, elements = _complete_errors(elements)
+    if not acc.actuated:
+        raise ModelError("model: no joint is actuated (set actuated = true on the actuators)")
+    return _assemble(raw, source, error_set, params, task, (ws, lower, upper, home),
+                     acc, elements, errors)
 
-    # ---- task coordinates
-    task = _req(raw, "task", "model")
+
+@dataclass(frozen=True)
+class _TaskSpec:
+    """The [task] table read: coordinates, their kinds, the pose motions, free coordinates."""
+    coords: list
+    kinds: list
+    pose_spec: list
+    free: list
+    free_init: list
+    hook: Any
+
+
+def _task_table(task: dict, params: dict) -> _TaskSpec:
+    """``[task]``: coordinates and kinds, free coordinates, the pose as motions."""
     coords, kinds, pose_items, free = _task_spec(task)
     if len(kinds) != len(coords):
         raise ModelError("task.kinds: must have one kind per coordinate")
@@ -998,9 +1021,13 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
     for c in coords + free:
         if c not in used:
             raise ModelError(f"task.pose: coordinate {c!r} is not used by any motion")
-    task_hook = _load_hook(task.get("hook"), "task.hook")
+    hook = _load_hook(task.get("hook"), "task.hook")
+    return _TaskSpec(coords, kinds, pose_spec, free, free_init, hook)
 
-    ws = _req(raw, "workspace", "model")
+
+def _workspace_table(ws: dict, coords, kinds, params: dict):
+    """``[workspace]``: one [min, max] per task coordinate and the home pose.
+    Returns (lower, upper, home)."""
     lower, upper = [], []
     for c in coords:
         rng = _req(ws, c, "workspace")
@@ -1016,9 +1043,38 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
     if home.shape != (len(coords),):
         raise ModelError(f"workspace.home: expected {len(coords)} values")
     _warn_workspace(coords, kinds, np.array(lower), np.array(upper), home, ws)
+    return lower, upper, home
 
-    # ---- limbs (mirrors expanded), elements
-    limb_defs = _req(raw, "limb", "model")
+
+@dataclass
+class _Tables:
+    """What the limbs add up to while they are read, in file order."""
+    elements: list = field(default_factory=list)
+    limbs: list = field(default_factory=list)
+    errors: list = field(default_factory=list)
+    joint_names: list = field(default_factory=list)
+    actuated: list = field(default_factory=list)
+    # (element index, k-th slot of it) -> full error name, to renumber the slots at the end
+    slot_names: dict = field(default_factory=dict)
+
+
+@dataclass
+class _LimbState:
+    """One limb being read: its names, mirror matrix S, parameters, placement and parts."""
+    li: int
+    lname: str
+    where: str
+    S: Any
+    lp: dict
+    place: Any
+    local: dict = field(default_factory=dict)
+    elems: list = field(default_factory=list)
+    joints: list = field(default_factory=list)
+    errs: list = field(default_factory=list)
+
+
+def _limb_tables(limb_defs, params: dict) -> _Tables:
+    """``[[limb]]``: expand patterns, resolve mirrors, read every limb's joints and errors."""
     if not isinstance(limb_defs, list) or not limb_defs:
         raise ModelError("limb: at least one [[limb]] is required")
     _check_element_count(limb_defs)
@@ -1029,193 +1085,217 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
         if ln in by_name:
             raise ModelError(f"limb[{li}].name: duplicate limb name {ln!r}")
         by_name[ln] = ld
-
-    elements: list[Element] = []
-    limbs: list[Limb] = []
-    errors: list[ErrorDef] = []
-    joint_names: list[str] = []
-    actuated: list[int] = []
-    elem_index: dict[str, int] = {}
-    slot_names: dict[tuple[int, int], str] = {}
-
+    acc = _Tables()
     for li, ld in enumerate(limb_defs):
-        lname = ld["name"]
-        where_l = f"limb[{li}] ({lname})"
-        S = None
-        src = ld
-        if "mirror_of" in ld:
-            other = ld["mirror_of"]
-            if other not in by_name or other == lname:
-                raise ModelError(f"{where_l}.mirror_of: unknown limb {other!r}")
-            src = by_name[other]
-            if "mirror_of" in src:
-                raise ModelError(f"{where_l}.mirror_of: {other!r} is itself a mirror")
-            S = _mirror_matrix(ld.get("plane", "xz"), f"{where_l}.plane")
-        jdefs = _req(src, "joint", where_l)
-        # a pattern instance's own parameters (``i``, ``values``) and placement
-        lp = {**params, **src.get("_params", {})}
-        place = src.get("_place")
-        local: dict[str, int] = {}
-        limb_elems: list[int] = []
-        limb_joints: list[int] = []
-        limb_errs: list[ErrorDef] = []
-        for ji, jd in enumerate(jdefs):
-            where = f"{where_l}.joint[{ji}]"
-            jname = _req(jd, "name", where)
-            where = f"{where_l}.joint[{ji}] ({jname})"
-            jtype = jd.get("type", "fixed")
-            if jtype not in JOINT_TYPES:
-                raise ModelError(f"{where}.type: unknown joint type {jtype!r} "
-                                 f"(known: {', '.join(JOINT_TYPES)})")
-            if jname in local:
-                raise ModelError(f"{where}.name: duplicate name {jname!r} in limb {lname!r}")
-            parent_name = jd.get("parent", None)
-            if parent_name is None:
-                parent = limb_elems[-1] if limb_elems else BASE
-            elif parent_name == "base":
-                parent = BASE
-            elif parent_name == "ee":
-                parent = EE
-            elif parent_name in local:
-                parent = local[parent_name]
-            else:
-                raise ModelError(f"{where}.parent: missing parent {parent_name!r} (it must be "
-                                 f"'base', 'ee' or an earlier joint of limb {lname!r})")
-            origin = _vec3(jd.get("origin", [0, 0, 0]), lp, f"{where}.origin")
-            Rp = _rotation(jd, lp, where)
-            if place is not None and parent in (BASE, EE):
-                # a pattern instance: its root frames are placed by the instance placement
-                origin = place[:3, :3] @ origin + place[:3, 3]
-                Rp = place[:3, :3] @ Rp
-            P = screw.make_transform(Rp, origin)
-            if S is not None:
-                P = screw.make_transform(S @ Rp @ S, S @ origin)
-            sub = JOINT_TYPES[jtype]
-            if jtype in ("U", "S", "C"):
-                axes_spec = jd.get("axes_of_motion", {"U": ["x", "y"], "S": ["x", "y", "z"],
-                                                      "C": ["z", "z"]}[jtype])
-            else:
-                axes_spec = [jd.get("axis", "z")] if sub else []
-            if len(axes_spec) != len(sub):
-                raise ModelError(f"{where}.axes_of_motion: {jtype} needs {len(sub)} axes")
-            inits = jd.get("init", 0.0)
-            inits = inits if isinstance(inits, list) else [inits] * max(len(sub), 1)
-            if len(inits) != max(len(sub), 1):
-                raise ModelError(f"{where}.init: expected {len(sub)} initial values")
-            act = bool(jd.get("actuated", False))
-            if act and sub != ["P"] and sub != ["R"]:
-                raise ModelError(f"{where}.actuated: only one-DoF R or P joints can be actuated")
+        _read_limb(li, ld, by_name, params, acc)
+    return acc
 
-            # error motions declared on this element, in application order
-            slot_specs = []
-            for ei, es in enumerate(jd.get("errors", [])):
-                w = f"{where}.errors[{ei}]"
-                ename = _req(es, "name", w)
-                motion = _req(es, "motion", w)
-                if motion not in MOTIONS:
-                    raise ModelError(f"{w}.motion: must be one of {', '.join(MOTIONS)}, "
-                                     f"got {motion!r}")
-                if "kind" not in es:
-                    raise ModelError(f"{w} ({ename}): unit kind missing: add kind = "
-                                     f"'{'angle' if motion[0] == 'r' else 'length'}'")
-                kind = es["kind"]
-                expect = "angle" if motion[0] == "r" else "length"
-                if kind != expect:
-                    raise ModelError(f"{w} ({ename}).kind: motion {motion!r} is "
-                                     f"{'an' if expect == 'angle' else 'a'} {expect} error, "
-                                     f"not {kind!r}")
-                sign = es.get("sign", 1.0)
-                if isinstance(sign, bool) or not isinstance(sign, (int, float)) or \
-                        sign not in (1, -1):
-                    raise ModelError(f"{w} ({ename}).sign: must be +1 or -1")
-                sign = float(sign)
-                mi = MOTIONS.index(motion)
-                if S is not None:  # mirror: v -> S v, w -> -S w (reflections flip rotations)
-                    k = mi % 3
-                    sign *= S[k, k] if mi < 3 else -S[k, k]
-                doc = es.get("doc", "")
-                if not isinstance(doc, str):
-                    raise ModelError(f"{w} ({ename}).doc: expected a string")
-                slot_specs.append((f"{lname}.{ename}", kind, mi, sign, doc))
 
-            names = [jname] if len(sub) <= 1 else [f"{jname}.{i + 1}" for i in range(len(sub))]
-            kinds_ = sub if sub else ["fixed"]
-            for si, (ename_, kind_) in enumerate(zip(names, kinds_)):
-                full = f"{lname}.{ename_}"
-                idx = len(elements)
-                axis = (np.zeros(3) if kind_ == "fixed"
-                        else _axis(axes_spec[si], lp, f"{where}.axis"))
-                if S is not None and kind_ != "fixed":
-                    axis = S @ axis if kind_ == "P" else -(S @ axis)
-                jidx = -1
-                if kind_ != "fixed":
-                    jidx = len(joint_names)
-                    joint_names.append(full)
-                    limb_joints.append(jidx)
-                    if act:
-                        actuated.append(jidx)
-                slots = ()
-                if si == 0:
-                    eidx0 = len(errors) + len(limb_errs)
-                    slots_l = []
-                    for k, (en, ek, mi, sg, dc) in enumerate(slot_specs):
-                        limb_errs.append(ErrorDef(en, ek, idx, mi, sg, dc))
-                        slots_l.append(ErrorSlot(eidx0 + k, mi, sg))
-                        slot_names[(idx, k)] = en
-                    slots = tuple(slots_l)
-                elements.append(Element(
-                    name=full, limb=li, parent=parent,
-                    kind=kind_, axis=axis,
-                    placement=P if si == 0 else np.eye(4),
-                    slots=slots, joint=jidx, actuated=act,
-                    init=float(evaluate(inits[si], lp, f"{where}.init")) if kind_ != "fixed"
-                    else 0.0, doc=str(jd.get("doc", ""))))
-                local[ename_] = idx
-                elem_index[full] = idx
-                limb_elems.append(idx)
-                parent = idx
-            local[jname] = limb_elems[-1]
-
-        # order of this limb's named errors
-        order = src.get("order")
-        if order is not None:
-            if not isinstance(order, list) or not all(isinstance(o, str) for o in order):
-                raise ModelError(f"{where_l}.order: expected a list of error names")
-            names_here = [e.name.split(".", 1)[1] for e in limb_errs]
-            if sorted(order) != sorted(names_here) or len(set(order)) != len(order):
-                missing = set(names_here) - set(order)
-                extra = set(order) - set(names_here)
-                raise ModelError(f"{where_l}.order: must list each error of the limb once "
-                                 f"(missing: {sorted(missing)}, unknown: {sorted(extra)})")
-            pos = {n: i for i, n in enumerate(names_here)}
-            perm = [pos[n] for n in order]
-        else:
-            perm = list(range(len(limb_errs)))
-        errors.extend(limb_errs[p] for p in perm)
-
-        closures = []
-        cdefs = src.get("closure", [])
-        if not cdefs:
-            raise ModelError(f"{where_l}: dangling limb: no [[limb.closure]] ties it to the ee")
-        for ci, cd in enumerate(cdefs):
-            wc = f"{where_l}.closure[{ci}]"
-            pair = []
-            for key in ("a", "b"):
-                n = _req(cd, key, wc)
-                if n not in local:
-                    raise ModelError(f"{wc}.{key}: dangling loop: no joint or frame {n!r} in "
-                                     f"limb {lname!r}")
-                pair.append(local[n])
-            if pair[0] == pair[1]:
-                raise ModelError(f"{wc}: closes a frame on itself")
-            closures.append(tuple(pair))
-        ldoc = ld.get("doc", src.get("doc", ""))
-        if not isinstance(ldoc, str):
-            raise ModelError(f"{where_l}.doc: expected a string")
-        limbs.append(Limb(lname, tuple(limb_elems), tuple(closures), tuple(limb_joints),
+def _read_limb(li: int, ld: dict, by_name: dict, params: dict, acc: _Tables) -> None:
+    """Read one limb (a mirror reads its source through the plane S) into ``acc``."""
+    lname = ld["name"]
+    where_l = f"limb[{li}] ({lname})"
+    S = None
+    src = ld
+    if "mirror_of" in ld:
+        other = ld["mirror_of"]
+        if other not in by_name or other == lname:
+            raise ModelError(f"{where_l}.mirror_of: unknown limb {other!r}")
+        src = by_name[other]
+        if "mirror_of" in src:
+            raise ModelError(f"{where_l}.mirror_of: {other!r} is itself a mirror")
+        S = _mirror_matrix(ld.get("plane", "xz"), f"{where_l}.plane")
+    jdefs = _req(src, "joint", where_l)
+    # a pattern instance's own parameters (``i``, ``values``) and placement
+    st = _LimbState(li, lname, where_l, S, {**params, **src.get("_params", {})},
+                    src.get("_place"))
+    for ji, jd in enumerate(jdefs):
+        _read_joint(ji, jd, st, acc)
+    perm = _error_order(src.get("order"), st)
+    acc.errors.extend(st.errs[p] for p in perm)
+    closures = _closures(src.get("closure", []), st)
+    ldoc = ld.get("doc", src.get("doc", ""))
+    if not isinstance(ldoc, str):
+        raise ModelError(f"{where_l}.doc: expected a string")
+    acc.limbs.append(Limb(lname, tuple(st.elems), tuple(closures), tuple(st.joints),
                           ld.get("mirror_of"), ldoc))
 
-    # slots were numbered in application order; renumber them in the final error order
+
+def _joint_parent(jd: dict, where: str, st: _LimbState) -> int:
+    """The element a joint hangs on: the previous one by default, base, ee or a named one."""
+    parent_name = jd.get("parent", None)
+    if parent_name is None:
+        return st.elems[-1] if st.elems else BASE
+    if parent_name == "base":
+        return BASE
+    if parent_name == "ee":
+        return EE
+    if parent_name in st.local:
+        return st.local[parent_name]
+    raise ModelError(f"{where}.parent: missing parent {parent_name!r} (it must be "
+                     f"'base', 'ee' or an earlier joint of limb {st.lname!r})")
+
+
+def _joint_placement(jd: dict, where: str, parent: int, st: _LimbState) -> np.ndarray:
+    """The joint's 4x4 placement in its parent (mm), with pattern placement and mirror."""
+    origin = _vec3(jd.get("origin", [0, 0, 0]), st.lp, f"{where}.origin")
+    Rp = _rotation(jd, st.lp, where)
+    if st.place is not None and parent in (BASE, EE):
+        # a pattern instance: its root frames are placed by the instance placement
+        origin = st.place[:3, :3] @ origin + st.place[:3, 3]
+        Rp = st.place[:3, :3] @ Rp
+    P = screw.make_transform(Rp, origin)
+    if st.S is not None:
+        P = screw.make_transform(st.S @ Rp @ st.S, st.S @ origin)
+    return P
+
+
+def _read_joint(ji: int, jd: dict, st: _LimbState, acc: _Tables) -> None:
+    """One ``[[limb.joint]]``: one element per elementary motion (a fixed joint has one)."""
+    where = f"{st.where}.joint[{ji}]"
+    jname = _req(jd, "name", where)
+    where = f"{st.where}.joint[{ji}] ({jname})"
+    jtype = jd.get("type", "fixed")
+    if jtype not in JOINT_TYPES:
+        raise ModelError(f"{where}.type: unknown joint type {jtype!r} "
+                         f"(known: {', '.join(JOINT_TYPES)})")
+    if jname in st.local:
+        raise ModelError(f"{where}.name: duplicate name {jname!r} in limb {st.lname!r}")
+    parent = _joint_parent(jd, where, st)
+    P = _joint_placement(jd, where, parent, st)
+    sub = JOINT_TYPES[jtype]
+    if jtype in ("U", "S", "C"):
+        axes_spec = jd.get("axes_of_motion", {"U": ["x", "y"], "S": ["x", "y", "z"],
+                                              "C": ["z", "z"]}[jtype])
+    else:
+        axes_spec = [jd.get("axis", "z")] if sub else []
+    if len(axes_spec) != len(sub):
+        raise ModelError(f"{where}.axes_of_motion: {jtype} needs {len(sub)} axes")
+    inits = jd.get("init", 0.0)
+    inits = inits if isinstance(inits, list) else [inits] * max(len(sub), 1)
+    if len(inits) != max(len(sub), 1):
+        raise ModelError(f"{where}.init: expected {len(sub)} initial values")
+    act = bool(jd.get("actuated", False))
+    if act and sub != ["P"] and sub != ["R"]:
+        raise ModelError(f"{where}.actuated: only one-DoF R or P joints can be actuated")
+    slot_specs = _error_specs(jd.get("errors", []), where, st)
+
+    names = [jname] if len(sub) <= 1 else [f"{jname}.{i + 1}" for i in range(len(sub))]
+    for si, (ename_, kind_) in enumerate(zip(names, sub if sub else ["fixed"])):
+        full = f"{st.lname}.{ename_}"
+        idx = len(acc.elements)
+        axis = (np.zeros(3) if kind_ == "fixed"
+                else _axis(axes_spec[si], st.lp, f"{where}.axis"))
+        if st.S is not None and kind_ != "fixed":
+            axis = st.S @ axis if kind_ == "P" else -(st.S @ axis)
+        jidx = -1
+        if kind_ != "fixed":
+            jidx = len(acc.joint_names)
+            acc.joint_names.append(full)
+            st.joints.append(jidx)
+            if act:
+                acc.actuated.append(jidx)
+        # the joint's error motions sit on its first element
+        slots = _attach_errors(slot_specs, idx, st, acc) if si == 0 else ()
+        acc.elements.append(Element(
+            name=full, limb=st.li, parent=parent, kind=kind_, axis=axis,
+            placement=P if si == 0 else np.eye(4), slots=slots, joint=jidx, actuated=act,
+            init=float(evaluate(inits[si], st.lp, f"{where}.init")) if kind_ != "fixed"
+            else 0.0, doc=str(jd.get("doc", ""))))
+        st.local[ename_] = idx
+        st.elems.append(idx)
+        parent = idx
+    st.local[jname] = st.elems[-1]
+
+
+def _error_specs(specs: list, where: str, st: _LimbState) -> list:
+    """A joint's ``errors``, in application order: (full name, kind, motion index, sign,
+    doc). A mirror flips signs: v -> S v, w -> -S w (reflections flip rotations)."""
+    out = []
+    for ei, es in enumerate(specs):
+        w = f"{where}.errors[{ei}]"
+        ename = _req(es, "name", w)
+        motion = _req(es, "motion", w)
+        if motion not in MOTIONS:
+            raise ModelError(f"{w}.motion: must be one of {', '.join(MOTIONS)}, "
+                             f"got {motion!r}")
+        if "kind" not in es:
+            raise ModelError(f"{w} ({ename}): unit kind missing: add kind = "
+                             f"'{'angle' if motion[0] == 'r' else 'length'}'")
+        kind = es["kind"]
+        expect = "angle" if motion[0] == "r" else "length"
+        if kind != expect:
+            raise ModelError(f"{w} ({ename}).kind: motion {motion!r} is "
+                             f"{'an' if expect == 'angle' else 'a'} {expect} error, "
+                             f"not {kind!r}")
+        sign = es.get("sign", 1.0)
+        if isinstance(sign, bool) or not isinstance(sign, (int, float)) or \
+                sign not in (1, -1):
+            raise ModelError(f"{w} ({ename}).sign: must be +1 or -1")
+        sign = float(sign)
+        mi = MOTIONS.index(motion)
+        if st.S is not None:
+            k = mi % 3
+            sign *= st.S[k, k] if mi < 3 else -st.S[k, k]
+        doc = es.get("doc", "")
+        if not isinstance(doc, str):
+            raise ModelError(f"{w} ({ename}).doc: expected a string")
+        out.append((f"{st.lname}.{ename}", kind, mi, sign, doc))
+    return out
+
+
+def _attach_errors(slot_specs: list, idx: int, st: _LimbState, acc: _Tables) -> tuple:
+    """Record element ``idx``'s errors in the limb; return its slots, numbered in
+    application order (``_final_errors`` renumbers them in the final order)."""
+    eidx0 = len(acc.errors) + len(st.errs)
+    slots = []
+    for k, (en, ek, mi, sg, dc) in enumerate(slot_specs):
+        st.errs.append(ErrorDef(en, ek, idx, mi, sg, dc))
+        slots.append(ErrorSlot(eidx0 + k, mi, sg))
+        acc.slot_names[(idx, k)] = en
+    return tuple(slots)
+
+
+def _error_order(order, st: _LimbState) -> list:
+    """``limb.order``: the permutation of the limb's errors it asks for (identity if absent)."""
+    if order is None:
+        return list(range(len(st.errs)))
+    if not isinstance(order, list) or not all(isinstance(o, str) for o in order):
+        raise ModelError(f"{st.where}.order: expected a list of error names")
+    names_here = [e.name.split(".", 1)[1] for e in st.errs]
+    if sorted(order) != sorted(names_here) or len(set(order)) != len(order):
+        missing = set(names_here) - set(order)
+        extra = set(order) - set(names_here)
+        raise ModelError(f"{st.where}.order: must list each error of the limb once "
+                         f"(missing: {sorted(missing)}, unknown: {sorted(extra)})")
+    pos = {n: i for i, n in enumerate(names_here)}
+    return [pos[n] for n in order]
+
+
+def _closures(cdefs: list, st: _LimbState) -> list:
+    """``[[limb.closure]]``: pairs of the limb's frames (element indices) made to coincide."""
+    if not cdefs:
+        raise ModelError(f"{st.where}: dangling limb: no [[limb.closure]] ties it to the ee")
+    closures = []
+    for ci, cd in enumerate(cdefs):
+        wc = f"{st.where}.closure[{ci}]"
+        pair = []
+        for key in ("a", "b"):
+            n = _req(cd, key, wc)
+            if n not in st.local:
+                raise ModelError(f"{wc}.{key}: dangling loop: no joint or frame {n!r} in "
+                                 f"limb {st.lname!r}")
+            pair.append(st.local[n])
+        if pair[0] == pair[1]:
+            raise ModelError(f"{wc}: closes a frame on itself")
+        closures.append(tuple(pair))
+    return closures
+
+
+def _final_errors(acc: _Tables):
+    """Check error names are unique and renumber the slots, numbered in application
+    order, in the final error order. Returns (elements, errors)."""
+    errors = acc.errors
     seen = set()
     for e in errors:
         if e.name in seen:
@@ -1223,30 +1303,34 @@ def _build(raw: dict, source: str, error_set: str) -> Model:
         seen.add(e.name)
     final = {(e.element, e.motion, e.name): i for i, e in enumerate(errors)}
     elements = [_replace(el, slots=tuple(
-        ErrorSlot(final[(i, s.motion, slot_names[(i, k)])], s.motion, s.sign)
-        for k, s in enumerate(el.slots))) for i, el in enumerate(elements)]
-    _check_connectivity(elements, limbs)
+        ErrorSlot(final[(i, s.motion, acc.slot_names[(i, k)])], s.motion, s.sign)
+        for k, s in enumerate(el.slots))) for i, el in enumerate(acc.elements)]
+    _check_connectivity(elements, acc.limbs)
+    return elements, errors
 
-    if error_set == "complete":
-        errors, elements = _complete_errors(elements)
 
-    if not actuated:
-        raise ModelError("model: no joint is actuated (set actuated = true on the actuators)")
+def _assemble(raw, source, error_set, params, task: _TaskSpec, workspace, acc: _Tables,
+              elements, errors) -> Model:
+    """The remaining tables (points, tolerances, tool, shape, limits, scale) and the Model."""
+    ws, lower, upper, home = workspace
+    machine = raw.get("machine", {})
+    name = machine.get("name", Path(source).stem)
     points = {k: _vec3(v, params, f"points.{k}") for k, v in raw.get("points", {}).items()}
     tol = _tolerance_table(raw.get("tolerances"), [e.name for e in errors],
                            [e.kind for e in errors], strict=error_set == "named")
     tool, tool_name = _tool_point(raw.get("tool"), params)
-    shape, round_ = _workspace_shape(ws, coords, kinds, lower, upper)
-    limits = _limit_table(raw.get("limits"), joint_names, elements, params)
+    shape, round_ = _workspace_shape(ws, task.coords, task.kinds, lower, upper)
+    limits = _limit_table(raw.get("limits"), acc.joint_names, elements, params)
     scale = _length_scale(machine.get("length_scale"), elements)
     return Model(
         name=name, title=machine.get("title", name), parameters=params,
-        elements=tuple(elements), limbs=tuple(limbs), n_joints=len(joint_names),
-        actuated=tuple(actuated), joint_names=tuple(joint_names), errors=tuple(errors),
-        error_set=error_set, task_names=tuple(coords), task_kinds=tuple(kinds),
-        pose_spec=tuple(pose_spec), free_names=tuple(free), free_init=tuple(free_init),
+        elements=tuple(elements), limbs=tuple(acc.limbs), n_joints=len(acc.joint_names),
+        actuated=tuple(acc.actuated), joint_names=tuple(acc.joint_names),
+        errors=tuple(errors), error_set=error_set, task_names=tuple(task.coords),
+        task_kinds=tuple(task.kinds), pose_spec=tuple(task.pose_spec),
+        free_names=tuple(task.free), free_init=tuple(task.free_init),
         workspace_lower=np.array(lower), workspace_upper=np.array(upper), home=home,
-        task_hook=task_hook, ik_hook=_load_hook(raw.get("ik", {}).get("hook"), "ik.hook"),
+        task_hook=task.hook, ik_hook=_load_hook(raw.get("ik", {}).get("hook"), "ik.hook"),
         points=points, length_scale=float(scale), source=source, raw=raw, tolerances=tol,
         reference=str(machine.get("reference", "")), tool=tool, tool_name=tool_name,
         limits=limits, workspace_shape=shape, workspace_round=round_)

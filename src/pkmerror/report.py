@@ -683,20 +683,29 @@ def _header_facts(study, c) -> dict:
 
 
 def _html(study, tmp: Path, command: str, figs, c=None):
+    """Write ``tmp/report.html``: sections 1-10, linking the figures in ``tmp/figures``."""
     from .study import conclusions
     c = c or conclusions(study)
-    m = study.model
     fig = tmp / "figures"
+    warn = [f'<p class="warn">{html.escape(w)}</p>' for w in cancel_warnings(c)]
+    parts = (_html_head(study, c, command) + warn + _html_model(study, fig)
+             + _html_accuracy(study, c, fig, figs, warn) + _html_tail(study, fig))
+    (tmp / "report.html").write_text("\n".join(parts))
+
+
+def _vital_text(ds, label: str) -> str:
+    """The errors of a sensitivity dataset that carry ``label`` (vital, trivial), listed."""
+    return ", ".join(str(e) for e, x in zip(ds["error"].values, ds["label"].values)
+                     if x == label)
+
+
+def _html_head(study, c, command: str) -> list:
+    """The page head, the study's facts and section 1 (the headline)."""
+    m = study.model
     o = study.options
     var, sd = study.variance, study.seed
+    vit = _vital_text
     facts = _header_facts(study, c)
-    vit = lambda ds, l: ", ".join(str(e) for e, x in zip(ds["error"].values, ds["label"].values)
-                                  if x == l)
-    acc_v = accuracy_rows(study.accuracy["variance"])
-    acc_s = accuracy_rows(study.accuracy["seed"])
-    keep = lambda rows: [r for r in rows if r["map"] in ("dp_norm", "dth_norm")]
-    val = study.validation
-    warn = cancel_warnings(c)
     mc_note = (f"Monte Carlo {o['monte_carlo']} draws: every error uniform in ±its tolerance "
                f"(random signs), the same draws in every scenario. Cells: the mean over the "
                f"draws of the max or mean over W; improvements 100 (1 − scenario/baseline) "
@@ -704,7 +713,7 @@ def _html(study, tmp: Path, command: str, figs, c=None):
                f"draws." if o["monte_carlo"] else
                "No Monte Carlo draws were asked for (--monte-carlo 0): the headline falls "
                "back to the seed's deterministic scenarios, without an interval.")
-    parts = [f"""<!doctype html><html><head><meta charset="utf-8">
+    return [f"""<!doctype html><html><head><meta charset="utf-8">
 <title>pkmerror report: {html.escape(m.name)}</title>
 <style>body{{font-family:system-ui,sans-serif;max-width:1250px;margin:auto;padding:1em;color:#222}}
 table{{border-collapse:collapse;font-size:12px;margin:0.5em 0}}td,th{{border:1px solid #ccc;padding:2px 6px}}
@@ -728,8 +737,15 @@ length). Time: EMJM over the sample {study.timings.get('emjm', 0):.1f} s, whole 
 <p>Vital (variance shares): {html.escape(vit(var, 'vital'))}.<br>Vital (seed indices):
 {html.escape(vit(sd, 'vital'))}.<br>Ties, within 1 % of a cut (variance):
 {html.escape(tie_text(c, 'variance'))}; (seed): {html.escape(tie_text(c, 'seed'))}.</p>"""]
-    for w in warn:
-        parts.append(f'<p class="warn">{html.escape(w)}</p>')
+
+
+def _html_model(study, fig: Path) -> list:
+    """Sections 2-5 (error model check, errors, both rankings) and the heading of 6."""
+    m = study.model
+    var, sd = study.variance, study.seed
+    vit = _vital_text
+    val = study.validation
+    parts = []
     parts.append("<h2>2. Error model check</h2>")
     if val:
         parts.append(f"""<p>EMJM against central differences of the exact nonlinear model at
@@ -759,6 +775,15 @@ errors), all dimensionless. Vital: {html.escape(vit(sd, 'vital'))}.<br>Trivial:
 {img_tag(fig / 'fig4_ssi_panels.png')}
 <h2>6. Accuracy design</h2>
 <h3>Monte Carlo (the headline's data)</h3>""")
+    return parts
+
+
+def _html_accuracy(study, c, fig: Path, figs, warn: list) -> list:
+    """Section 6 (after its heading): the Monte Carlo tables and the seed's scenarios."""
+    acc_v = accuracy_rows(study.accuracy["variance"])
+    acc_s = accuracy_rows(study.accuracy["seed"])
+    keep = lambda rows: [r for r in rows if r["map"] in ("dp_norm", "dth_norm")]
+    parts = []
     for cls in ("variance", "seed"):
         if (fig / f"monte_carlo_{cls}.png").exists():
             parts.append(f"<h4>{cls} classification</h4>"
@@ -768,8 +793,7 @@ errors), all dimensionless. Vital: {html.escape(vit(sd, 'vital'))}.<br>Trivial:
 <p>The seed paper's deterministic scenarios: one error vector with every error at +its
 tolerance. Kept for comparison with the paper; a warning appears when this vector cancels
 (its max |dp| or |dθ| over W below half the Monte Carlo RMS of that max).</p>""")
-    for w in warn:
-        parts.append(f'<p class="warn">{html.escape(w)}</p>')
+    parts += warn
     parts.append(f"""<h4>Variance classification</h4>{_html_table(deterministic_rows(c, 'variance'))}
 {_html_table(keep(acc_v))}
 {img_tag(fig / 'fig8_comparison_variance.png')}
@@ -777,6 +801,12 @@ tolerance. Kept for comparison with the paper; a warning appears when this vecto
 {img_tag(figs[('variance', 'vital')])}{img_tag(fig / 'histograms_variance.png')}
 <h4>Seed classification</h4>{_html_table(deterministic_rows(c, 'seed'))}{_html_table(keep(acc_s))}
 {img_tag(fig / 'fig8_comparison_seed.png')}{img_tag(figs[('seed', 'vital')])}""")
+    return parts
+
+
+def _html_tail(study, fig: Path) -> list:
+    """Sections 7-10: sign conventions, virtual assembly, definitions, files."""
+    parts = []
     if study.convention:
         parts.append(f"""<h2>7. The seed index and sign conventions</h2>
 <p>The same machine, two sign conventions: the model file's (mirror limbs' errors as mirror
@@ -801,7 +831,7 @@ equations and the meaning of every file and key.</p>
 numbers), tables in <code>tables/</code> (CSV; <code>errors.csv</code> is the error
 dictionary), labelled datasets in <code>data/</code> (netCDF: emjm.nc, sensitivity_*.nc,
 accuracy_*.nc), figures in <code>figures/</code>.</p></body></html>""")
-    (tmp / "report.html").write_text("\n".join(parts))
+    return parts
 
 
 def _md_table(rows, fmt="{:.4g}"):
