@@ -353,7 +353,7 @@ def test_validation_figures_against_closed_forms(pkmt5, pose_data):
 
 def test_cross_validation_and_the_validate_option(pkmt5, tmp_path, pose_data):
     g, q, meas = pose_data
-    from pkmerror.calibration_validate import cross_validate
+    from pkmerror.calibration import cross_validate
     cv = cross_validate(pkmt5, q, meas, 4)
     assert len(cv["folds"]) == 4 and cv["after"]["rms"] < 0.05 < 1.0 < cv["before"]["rms"]
     f, v = tmp_path / "M.csv", tmp_path / "V.csv"

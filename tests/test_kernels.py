@@ -190,11 +190,9 @@ def _reach(graph, a, seen):
     return seen
 
 
-#: modules still on a known circle, pending the calibration package of issue 18: the
-#: consistency test and validation refit through calibrate(), which calls them back (the
-#: set only shrinks)
-PENDING_CYCLES = {"pkmerror.calibration", "pkmerror.calibration_checks",
-                  "pkmerror.calibration_validate"}
+#: modules still on a known circle (the set only shrinks; it is empty: the calibration's
+#: checks and validation stand on calibration_base, and calibrate passes itself down)
+PENDING_CYCLES: set = set()
 
 
 def test_no_import_cycle():

@@ -39,65 +39,23 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 
 from . import errormodel, kinematics as kin, screw
+# the constants and helpers below stay importable from this module, their public home
+from .calibration_base import (DEFAULT_SIGMA, HUBER_C, OUTLIER_Z, RANGE_MARGIN, RANK_RTOL,
+                               actuator_range, check_inputs, kabsch, prior_stds)
+from .calibration_validate import position_stats, validate
 from .errors import ConvergenceError, InputError
 
 __all__ = ["calibrate", "Calibration", "load_calibration", "plan_measurements",
            "simulate_measurements", "information_criterion", "task_coordinates",
            "base_parameters", "parse_measurements", "format_measurements", "actuator_range",
-           "identifiable_count", "DEFAULT_SIGMA"]
+           "identifiable_count", "cross_validate", "DEFAULT_SIGMA"]
 
-#: measurement noise std (mm per axis, rad per axis)
-DEFAULT_SIGMA = (0.01, 2e-5)
-#: Huber constant of the robust loss, in sigma (of one normal variate; see huber_threshold)
-HUBER_C = 3.0
-#: a row whose normalized residual exceeds this (in sigma) after the fit is an outlier
-OUTLIER_Z = 4.0
-#: rank threshold of the base-parameter analysis, relative to the largest |R_ii| of the QR
-RANK_RTOL = 1e-10
 _FD_STEP = {"length": 1e-3, "angle": 1e-5}       # mm, rad (central differences)
-
-
-# --------------------------------------------------------------------------- helpers
-def prior_stds(m, prior, names, check: bool = True) -> np.ndarray:
-    """Prior std of each error in ``names`` (model units)."""
-    idx = [m.error_names.index(n) for n in names]
-    # every Model has its tolerances (the file's, else model.DEFAULT_TOLERANCES)
-    full = np.array(m.tolerances, dtype=float).reshape(-1)
-    if full.size != m.n_errors:
-        raise InputError(f"model tolerances have {full.size} values, expected {m.n_errors}")
-    if prior is not None:
-        if isinstance(prior, dict):
-            for k, v in prior.items():
-                if k not in m.error_names:
-                    raise InputError(f"prior: unknown error name {k!r} in model {m.name!r}")
-                try:
-                    full[m.error_names.index(k)] = float(v)
-                except (TypeError, ValueError):
-                    raise InputError(f"prior: the std of error {k!r} is not a number: "
-                                     f"{v!r}") from None
-        else:
-            p = np.asarray(prior, dtype=float).reshape(-1)
-            if p.size == m.n_errors:
-                full = p.copy()
-            elif p.size == len(names):
-                full[idx] = p
-            else:
-                raise InputError(f"prior: expected {m.n_errors} or {len(names)} values, "
-                                 f"got {p.size}")
-    s = full[idx]
-    bad = ~(np.isfinite(s) & (s > 0))
-    if not check:
-        bad = ~(np.isfinite(s) & (s >= 0))
-    if np.any(bad):
-        raise InputError(f"prior: the std of error {names[int(np.flatnonzero(bad)[0])]!r} "
-                         f"must be a positive number, got {s[bad][0]}")
-    return s
 
 
 def _start(T, q, nt):
@@ -135,16 +93,6 @@ def task_coordinates(m, T, iters: int = 30) -> np.ndarray:
         if np.max(np.abs(dX)) < 1e-11:
             break
     return X
-
-
-def kabsch(A, B):
-    """Rigid T (4x4) minimising sum |T a - b|^2 over point sets A, B (n, 3)."""
-    ca, cb = A.mean(0), B.mean(0)
-    H = (A - ca).T @ (B - cb)
-    U, _, Vt = np.linalg.svd(H)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return screw.make_transform(R, cb - R @ ca)
 
 
 def _skew_rows(v):
@@ -209,6 +157,22 @@ class _Problem:
         g = self.g_fixed.copy()
         g[self.sel] = g_s
         return g
+
+    # what the consistency test (calibration_checks) asks of a problem; it cannot import
+    # this module, which calls it
+
+    def nominal_fk(self):
+        """The nominal machine's FK at the commands (shared cache)."""
+        return nominal_fk(self.m, self.q)
+
+    def datum_rows(self, Treg):
+        """:func:`datum_rows` of this problem at registration ``Treg``."""
+        return datum_rows(self, Treg)
+
+    def candidate_blocks(self, X):
+        """:func:`candidate_blocks` of measurements like these (targets, frame, noise) at
+        nominal poses X, with the model's tolerances as prior."""
+        return candidate_blocks(self.m, X, self.points, self.frame, self.sigma, None)
 
 
 def _predict(pb, T, Treg, d):
@@ -607,7 +571,6 @@ class Calibration:
         """Errors at validation commands q (N, n_act) against their measurements, before
         and after, ISO 9283-style pose accuracy and repeatability: see
         :func:`pkmerror.calibration_validate.validate`."""
-        from .calibration_validate import validate
         return validate(self, q, measured)
 
     def to_dataset(self):
@@ -762,29 +725,6 @@ def _from_dataset(ds, model):
 
 
 # --------------------------------------------------------------------------- calibrate
-def check_inputs(m, q, measured, points):
-    q = np.asarray(q, dtype=float)
-    if q.ndim != 2 or q.shape[1] != m.n_actuators:
-        raise InputError(f"q must have shape (N, {m.n_actuators}) ({', '.join(m.actuator_names)})"
-                         f", got {q.shape}")
-    meas = np.asarray(measured, dtype=float)
-    N = q.shape[0]
-    if points is None:
-        if meas.shape != (N, 4, 4):
-            raise InputError(f"measured must have shape ({N}, 4, 4) for full poses, got "
-                             f"{meas.shape}")
-    else:
-        points = np.asarray(points, dtype=float).reshape(-1, 3)
-        if meas.shape != (N, len(points), 3):
-            raise InputError(f"measured must have shape ({N}, {len(points)}, 3) for "
-                             f"{len(points)} target(s), got {meas.shape}")
-    for what, a in (("q", q), ("measured", meas)):
-        bad = ~np.isfinite(a.reshape(N, -1)).all(1)
-        if np.any(bad):
-            raise InputError(f"{what}: measurement {int(np.flatnonzero(bad)[0])} is not finite")
-    return q, meas, points
-
-
 LOSSES = ("huber", "linear")
 
 
@@ -872,10 +812,10 @@ def calibrate(m, q, measured, *, points=None, frame: str = "base", sigma=DEFAULT
     pb = _Problem(m, q, meas, points, frame, (sp, sr), names, sel, np.zeros(m.n_errors),
                   prior_stds(m, prior, names), identify_points, float(point_sigma), jacobian,
                   loss, float(huber_c), dat, dsig)
-    kwargs = dict(points=points, frame=frame, sigma=(sp, sr), prior=prior, errors=errors,
-                  identify_points=identify_points, max_iter=max_iter,
-                  point_sigma=point_sigma, jacobian=jacobian, loss=loss, datum=datum,
-                  datum_sigma=datum_sigma, huber_c=huber_c)
+    kwargs = K.CalibrateCall(calibrate, points=points, frame=frame, sigma=(sp, sr),
+                             prior=prior, errors=errors, identify_points=identify_points,
+                             max_iter=max_iter, point_sigma=point_sigma, jacobian=jacobian,
+                             loss=loss, datum=datum, datum_sigma=datum_sigma, huber_c=huber_c)
     # judged before the fit: a fit in wrong units or the wrong frame is wrong everywhere
     units = K.unit_verdict(pb) or (K.frame_verdict(pb, kwargs) if check else "")
     if check and units:
@@ -1027,6 +967,53 @@ def _reachable(m, Xc, n: int):
     return Xc[ok]
 
 
+def _select_poses(A, G, P, n: int, criterion: str, exchange_passes: int):
+    """Greedy choice of n candidates, then exchange passes: the criterion of the information
+    P + sum G[chosen] (A (C, rows, r): scaled rows; G (C, r, r) their information).
+    Returns (chosen indices, criterion value)."""
+    rows = A.shape[1]
+
+    def crit(M):
+        return information_criterion(M, criterion, 1, prior=True)
+
+    def score(M, taken):
+        """Criterion after adding each candidate to M: (C,)."""
+        if criterion == "D":
+            Minv = np.linalg.inv(M)
+            s = np.linalg.slogdet(A @ Minv @ np.swapaxes(A, 1, 2) + np.eye(rows))[1]
+        else:
+            s = np.asarray(crit(M + G), float)          # batched eigvalsh over candidates
+        s[taken] = -np.inf
+        return s
+
+    chosen = []
+    M = P.copy()
+    mask = np.zeros(len(G), bool)
+    for _ in range(n):
+        c = int(np.argmax(score(M, mask)))
+        chosen.append(c)
+        mask[c] = True
+        M = M + G[c]
+    # exchange: replace a chosen pose with the best candidate when that improves the value
+    best = float(crit(M))
+    for _ in range(exchange_passes):
+        improved = False
+        for k in range(n):
+            Mk = M - G[chosen[k]]
+            c = int(np.argmax(score(Mk, mask)))
+            val = float(crit(Mk + G[c]))
+            if val > best + 1e-9 * abs(best):
+                mask[chosen[k]] = False
+                mask[c] = True
+                chosen[k] = c
+                M = Mk + G[c]
+                best = val
+                improved = True
+        if not improved:
+            break
+    return chosen, best
+
+
 def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D",
                       points=None, frame: str = "base", seed: int = 0, sigma=DEFAULT_SIGMA,
                       prior=None, exchange_passes: int = 2):
@@ -1065,45 +1052,7 @@ def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D"
     r = A.shape[-1]
     P = np.eye(r)                                 # unit prior in scaled units
     G = np.swapaxes(A, 1, 2) @ A                  # (C, r, r) per-candidate information
-
-    def crit(M):
-        return information_criterion(M, criterion, 1, prior=True)
-
-    def score(M, taken):
-        """Criterion after adding each candidate to M: (C,)."""
-        if criterion == "D":
-            Minv = np.linalg.inv(M)
-            s = np.linalg.slogdet(A @ Minv @ np.swapaxes(A, 1, 2) + np.eye(rows))[1]
-        else:
-            s = np.asarray(crit(M + G), float)          # batched eigvalsh over candidates
-        s[taken] = -np.inf
-        return s
-
-    chosen = []
-    M = P.copy()
-    mask = np.zeros(len(Xc), bool)
-    for _ in range(n):
-        c = int(np.argmax(score(M, mask)))
-        chosen.append(c)
-        mask[c] = True
-        M = M + G[c]
-    # exchange: replace a chosen pose with the best candidate when that improves the value
-    best = float(crit(M))
-    for _ in range(exchange_passes):
-        improved = False
-        for k in range(n):
-            Mk = M - G[chosen[k]]
-            c = int(np.argmax(score(Mk, mask)))
-            val = float(crit(Mk + G[c]))
-            if val > best + 1e-9 * abs(best):
-                mask[chosen[k]] = False
-                mask[c] = True
-                chosen[k] = c
-                M = Mk + G[c]
-                best = val
-                improved = True
-        if not improved:
-            break
+    chosen, best = _select_poses(A, G, P, n, criterion, exchange_passes)
     nm = n * rows
     if criterion == "O1":
         best /= np.sqrt(nm)
@@ -1126,33 +1075,6 @@ def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D"
 # then x,y,z (one target) | p1.x,p1.y,p1.z,p2.x,... (k targets) | x,y,z,rx,ry,rz (full pose,
 # rotation vector in deg). Parsing is pure (text in, arrays out); the CLI reads the file.
 POSE_COLUMNS = ("x", "y", "z", "rx", "ry", "rz")
-#: actuator ranges: the range over the workspace widened by this fraction of its span
-RANGE_MARGIN = 0.05
-
-
-def actuator_range(m, n: int = 1024):
-    """(lower, upper) (n_act,) of the actuator values over W (IK at a Sobol sample and the
-    corners of the task box), widened by RANGE_MARGIN of the span on each side; mm / rad.
-    An actuator with a stroke in the model's ``[limits]`` has that stroke instead."""
-    lo, hi = _actuator_range(m, n)
-    lim = m.limits[list(m.actuated)]
-    return (np.where(np.isfinite(lim[:, 0]), lim[:, 0], lo),
-            np.where(np.isfinite(lim[:, 1]), lim[:, 1], hi))
-
-
-@lru_cache(maxsize=8)
-def _actuator_range(m, n):
-    from itertools import product
-    from . import workspace
-    lo, hi = m.workspace_lower, m.workspace_upper
-    corners = np.array(list(product(*zip(lo, hi))), dtype=float)
-    X = np.concatenate([workspace.sample(m, n, "sobol", 0), corners])
-    q = kin.solve_ik(m, X, check=False).actuators
-    a, b = q.min(0), q.max(0)
-    span = np.maximum(b - a, 1e-9)
-    return a - RANGE_MARGIN * span, b + RANGE_MARGIN * span
-
-
 def _columns_kind(m, header, source, row=1):
     """Split a header into actuator columns and the measurement layout."""
     where = f"{source}: header (row {row})"
@@ -1388,3 +1310,29 @@ def identifiable_count(m, points=None, frame: str = "base", n: int = 64) -> int:
     A = A[ok].reshape(-1, A.shape[-1])
     s = np.linalg.svd(A, compute_uv=False)
     return int(np.sum(s > RANK_RTOL * s[0]))
+
+
+def cross_validate(m, q, measured, k: int, **kwargs) -> dict:
+    """k-fold cross-validation: row i is in fold i mod k; each fold is predicted by a
+    calibration on the others (``kwargs`` as for calibrate, check=False). Returns dict(k,
+    before, after (pooled rms / max / p95 over every held-out row, mm), folds (rms after
+    per fold, mm), errors_before / errors_after (N, k) of each row and target, mm)."""
+    q = np.asarray(q, float)
+    N = len(q)
+    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 2 <= k <= N:
+        raise InputError(f"cv: k must be an integer from 2 to the number of measurements "
+                         f"({N}), got {k!r}")
+    kwargs = dict(kwargs, check=False)
+    meas = np.asarray(measured, float)
+    eb, ea, folds = [None] * N, [None] * N, []
+    for f in range(k):
+        test = np.flatnonzero(np.arange(N) % k == f)
+        keep = np.setdiff1d(np.arange(N), test)
+        cal = calibrate(m, q[keep], meas[keep], **kwargs)
+        v = validate(cal, q[test], meas[test])
+        for j, i in enumerate(test):
+            eb[i], ea[i] = v["errors_before"][j], v["errors_after"][j]
+        folds.append(v["after"]["rms"])
+    eb, ea = np.array(eb), np.array(ea)
+    return dict(k=int(k), before=position_stats(eb), after=position_stats(ea), folds=folds,
+                errors_before=eb, errors_after=ea)

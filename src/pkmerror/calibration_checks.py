@@ -22,6 +22,8 @@ import warnings
 
 import numpy as np
 
+from . import screw
+from .calibration_base import OUTLIER_Z, RANK_RTOL, actuator_range, kabsch, prior_stds
 from .errors import CalibrationError
 
 __all__ = ["CalibrationError", "CHI2_LIMIT", "OUTLIER_FRACTION", "PRIOR_Z",
@@ -36,6 +38,16 @@ PRIOR_Z = 3.0
 #: near-duplicate poses: commands within this fraction of the actuator range on every axis
 DUPLICATE_RTOL = 1e-3
 _LENGTH_UNITS = {"m": 1e-3, "cm": 0.1, "in": 1 / 25.4, "um": 1e3}
+
+
+class CalibrateCall(dict):
+    """The keyword arguments of one :func:`pkmerror.calibrate` call, and ``calibrate``
+    itself: the diagnosis refits alternatives through it. calibrate passes it down, so
+    this module never imports the one that calls it."""
+
+    def __init__(self, calibrate, **kwargs):
+        super().__init__(kwargs)
+        self.calibrate = calibrate
 
 
 def normalized_residuals(r_white, k: int) -> np.ndarray:
@@ -81,11 +93,9 @@ def unit_verdict(pb) -> str:
     between measured positions against the nominal ones (slope 1, 1e-3 for metres...), and
     the angles between measured orientations against the nominal ones (slope pi/180 when
     radians were read as degrees)."""
-    from . import calibration as C
-    from . import screw
     if len(pb.q) < 3:
         return ""
-    T = C.nominal_fk(pb.m, pb.q).T_ee
+    T = pb.nominal_fk().T_ee
     a, b = _pairs(len(pb.q))
     if pb.points is None:
         Pn, Pm = T[:, None, :3, 3], pb.measured[:, None, :3, 3]
@@ -125,8 +135,7 @@ def unit_verdict(pb) -> str:
 
 
 def _nominal_positions(pb):
-    from . import calibration as C
-    T = C.nominal_fk(pb.m, pb.q).T_ee
+    T = pb.nominal_fk().T_ee
     if pb.points is None:
         return T[:, None, :3, 3], pb.measured[:, None, :3, 3]
     return np.einsum("nij,kj->nki", T[:, :3, :3], pb.points) + T[:, None, :3, 3], pb.measured
@@ -136,7 +145,6 @@ def frame_verdict(pb, kwargs) -> str:
     """With frame="base", before the fit: "" unless the measurements sit far from the
     nominal machine but close to a rigid motion of it (Kabsch), and a fit with
     frame="unknown" explains them; then the line that says so."""
-    from .calibration import kabsch
     if pb.frame != "base" or pb.datum is not None:
         return ""
     Pn, Pm = (a.reshape(-1, 3) for a in _nominal_positions(pb))
@@ -163,8 +171,7 @@ def _statistics(pb, sol, cal, z):
     rd_n = 0 if pb.datum is None else 3 * len(pb.datum[0])
     chi2 = float(np.sum(rw[inl] ** 2))
     if pb.datum is not None:
-        from .calibration import datum_rows
-        chi2 += float(np.sum(datum_rows(pb, sol["Treg"])[0] ** 2))
+        chi2 += float(np.sum(pb.datum_rows(sol["Treg"])[0] ** 2))
     A, P = sol["A"], pb.priored().astype(float)
     AtA = A.T @ A
     used = float(np.trace(np.linalg.solve(AtA + np.diag(P), AtA)))   # parameters the data fix
@@ -186,7 +193,6 @@ def _statistics(pb, sol, cal, z):
 
 
 def pb_outlier_z():
-    from .calibration import OUTLIER_Z
     return OUTLIER_Z
 
 
@@ -204,7 +210,7 @@ def _failures(st) -> list:
 
 def assess(pb, sol, cal, units, kwargs, diagnose: bool = True) -> None:
     """Fill ``cal.outliers``, ``cal.fit``, ``cal.warnings`` and ``cal.frame_statement``;
-    diagnose a failed test (``kwargs``: the calibrate arguments, for the alternatives)."""
+    diagnose a failed test (``kwargs``: the :class:`CalibrateCall`, for the alternatives)."""
     z = normalized_residuals(sol["r_after"] * pb.whiten(), pb.rows)
     norms = position_norms(sol["r_after"], pb.points)
     flagged = np.flatnonzero(z > pb_outlier_z())
@@ -231,12 +237,11 @@ def assess(pb, sol, cal, units, kwargs, diagnose: bool = True) -> None:
 
 # --------------------------------------------------------------------------- diagnosis
 def _refit(pb, kwargs, **change):
-    from .calibration import calibrate
     args = dict(kwargs)
     args.update(change, check=False, _diagnose=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")              # an alternative's warnings are not ours
-        return calibrate(pb.m, pb.q, pb.measured, **args)
+        return kwargs.calibrate(pb.m, pb.q, pb.measured, **args)
 
 
 def _better(alt, st):
@@ -291,7 +296,6 @@ def _prior_conflict(pb, cal, st, kwargs, passed: bool = False) -> str:
     """Refit with 10x wider tolerances: the prior conflicts with the data when that fit
     explains them (a failed fit) or moves a data-determined error beyond PRIOR_Z prior std
     and by more than 3 of its std (a passing fit: a warning)."""
-    from .calibration import prior_stds
     m = pb.m
     wide = prior_stds(m, kwargs["prior"], m.error_names, check=False) * 10
     alt = _refit(pb, kwargs, prior=wide, errors=list(pb.names))
@@ -393,19 +397,18 @@ def _singular_values(A, AtA=None):
     return np.sqrt(np.maximum(ev, 0.0))
 
 def _warnings(pb, sol, cal) -> list:
-    from . import calibration as C
     out = []
     dup = _near_duplicates(pb)
     ns = len(pb.sel) + pb.n_reg
     An = sol["A_nom"][:, :ns]
     s = np.linalg.svd(An, compute_uv=False)
-    rank = int(np.sum(s > C.RANK_RTOL * s[0])) if s.size and s[0] > 0 else 0
+    rank = int(np.sum(s > RANK_RTOL * s[0])) if s.size and s[0] > 0 else 0
     from . import workspace
     X = workspace.sample(pb.m, 64, "sobol", 0)        # the rank W offers (identifiable_count)
-    A, ok, _, _ = C.candidate_blocks(pb.m, X, pb.points, pb.frame, pb.sigma, None)
+    A, ok, _, _ = pb.candidate_blocks(X)
     cols = list(pb.sel) + list(range(pb.m.n_errors, pb.m.n_errors + pb.n_reg))
     sw = np.linalg.svd(A[ok][..., cols].reshape(-1, len(cols)), compute_uv=False)
-    reach = int(np.sum(sw > C.RANK_RTOL * sw[0]))
+    reach = int(np.sum(sw > RANK_RTOL * sw[0]))
     if rank < reach:
         out.append(f"the data determine {rank} of the {reach} parameters such measurements "
                    f"can determine over the workspace" + (f" ({dup} of {len(pb.q)} poses "
@@ -419,7 +422,6 @@ def _warnings(pb, sol, cal) -> list:
 
 
 def _near_duplicates(pb) -> int:
-    from .calibration import actuator_range
     lo, hi = actuator_range(pb.m)
     q = (pb.q - lo) / np.maximum(hi - lo, 1e-12)
     q = q[:2000]

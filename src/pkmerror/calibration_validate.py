@@ -1,6 +1,7 @@
 """Validation of a calibration on measurements it was not fitted to (docs/calibration.md,
 *Validate*): position errors before and after, ISO 9283-style pose accuracy and
-repeatability, and k-fold cross-validation.
+repeatability. (k-fold cross-validation, which calibrates, is
+:func:`pkmerror.calibration.cross_validate`.)
 
 - "before" is the nominal machine (all errors 0) seen through the calibration's
   registration (and targets); "after" is the calibrated machine. Both predict the
@@ -13,11 +14,13 @@ repeatability, and k-fold cross-validation.
 """
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
-from .errors import InputError
+from .calibration_base import check_inputs
 
-__all__ = ["validate", "cross_validate", "position_stats"]
+__all__ = ["validate", "position_stats"]
 
 
 def position_stats(e) -> dict:
@@ -64,11 +67,9 @@ def validate(cal, q, measured) -> dict:
     command: row, repeats, ap_before, ap_after, rp, mm), repeatability (largest RP, mm,
     or nan when nothing is repeated), errors_before / errors_after (N, k) per row and
     target, rotation_rms_before / _after (rad, full poses))."""
-    from .calibration import Calibration, check_inputs
     m = cal.model
     q, meas, _ = check_inputs(m, q, measured, cal.points)
-    nominal = Calibration(m, dict.fromkeys(m.error_names, 0.0), cal.registration,
-                          cal.points, cal.covariance, cal.identifiability, cal.residuals)
+    nominal = replace(cal, errors=dict.fromkeys(m.error_names, 0.0))  # same frame and targets
     Tb, Ta = nominal.predict(q), cal.predict(q)
     Pm, Pb, Pa = _positions(cal, meas), _positions(cal, Tb), _positions(cal, Ta)
     eb = np.linalg.norm(Pm - Pb, axis=-1)
@@ -87,30 +88,3 @@ def validate(cal, q, measured) -> dict:
         out["rotation_rms_before"] = float(np.sqrt(np.mean(rb ** 2)))
         out["rotation_rms_after"] = float(np.sqrt(np.mean(ra ** 2)))
     return out
-
-
-def cross_validate(m, q, measured, k: int, **kwargs) -> dict:
-    """k-fold cross-validation: row i is in fold i mod k; each fold is predicted by a
-    calibration on the others (``kwargs`` as for calibrate, check=False). Returns dict(k,
-    before, after (pooled rms / max / p95 over every held-out row, mm), folds (rms after
-    per fold, mm), errors_before / errors_after (N, k) of each row and target, mm)."""
-    from .calibration import calibrate
-    q = np.asarray(q, float)
-    N = len(q)
-    if isinstance(k, bool) or not isinstance(k, (int, np.integer)) or not 2 <= k <= N:
-        raise InputError(f"cv: k must be an integer from 2 to the number of measurements "
-                         f"({N}), got {k!r}")
-    kwargs = dict(kwargs, check=False)
-    meas = np.asarray(measured, float)
-    eb, ea, folds = [None] * N, [None] * N, []
-    for f in range(k):
-        test = np.flatnonzero(np.arange(N) % k == f)
-        keep = np.setdiff1d(np.arange(N), test)
-        cal = calibrate(m, q[keep], meas[keep], **kwargs)
-        v = validate(cal, q[test], meas[test])
-        for j, i in enumerate(test):
-            eb[i], ea[i] = v["errors_before"][j], v["errors_after"][j]
-        folds.append(v["after"]["rms"])
-    eb, ea = np.array(eb), np.array(ea)
-    return dict(k=int(k), before=position_stats(eb), after=position_stats(ea), folds=folds,
-                errors_before=eb, errors_after=ea)

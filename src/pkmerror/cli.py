@@ -561,6 +561,48 @@ def _is_pkmerror_nc(path: Path) -> bool:
     return v.startswith("pkmerror")
 
 
+def _emjm_sizes(m, samples: int, sampler: str, chunk: int, float32: bool, out: Path):
+    """Poses N, block size and the bytes of J, X and cond of ``pkmerror emjm``; refuses a
+    run whose memory, file or free space does not fit."""
+    from . import outputs, workspace
+    k, n = len(m.task_names), m.n_errors
+    N = samples ** k if sampler == "grid" else samples
+    if sampler == "grid" and N > workspace.MAX_GRID_POSES:
+        raise InputError(f"--samples {samples} with --sampler grid gives {samples}^{k} = "
+                         f"{N} poses (> {workspace.MAX_GRID_POSES}); use fewer points "
+                         f"per axis or --sampler sobol")
+    item = 4 if float32 else 8
+    blk = max(1, min(chunk, N))
+    _check_size("--samples", samples,
+                memory=2 * N * k * 8 + EMJM_BLOCK_FACTOR * blk * 6 * n * 8,
+                disk=N * (6 * n * item + k * 8 + 8), where=out)
+    # the file: J, X, cond (``data``, reserved: the file is at least that large), and
+    # a margin for HDF5's metadata and the name strings (checked)
+    data = N * (6 * n * item + k * 8 + 8)
+    need = data * 1.06 + 64 * (n + k + 6) + 262144
+    outputs.check_space(out, need, largest=need)
+    return N, blk, data
+
+
+def _emjm_header(f, m, N: int, sampler: str, seed: int) -> None:
+    """The dimensions, name variables and attributes of the EMJM netCDF file ``f``."""
+    import h5py
+    f.dimensions = {"pose": N, "component": 6, "error": m.n_errors, "task": len(m.task_names)}
+    strs = h5py.string_dtype()
+    for name, dim, vals in (
+            ("component", "component", ["dp_x", "dp_y", "dp_z", "dth_x", "dth_y", "dth_z"]),
+            ("error", "error", list(m.error_names)),
+            ("kind", "error", list(m.error_kinds)),
+            ("task", "task", list(m.task_names))):
+        v = f.create_variable(name, (dim,), dtype=strs)
+        v[:] = np.array(vals, dtype=object)
+    f.attrs.update({"model": m.name, "sampler": sampler, "seed": seed,
+                    "written_by": WRITTEN_BY,
+                    "units": "J: mm/mm, mm/rad, rad/mm, rad/rad; X: mm, rad",
+                    "description": "error mapping Jacobian dX = J dg, actuators "
+                                   "locked; NaN rows at singular poses"})
+
+
 @app.command("emjm")
 def emjm_cmd(model: str = MODEL_ARG,
              out: Path = typer.Option(..., "--out", help="netCDF file to write (atomically); "
@@ -583,7 +625,6 @@ def emjm_cmd(model: str = MODEL_ARG,
     memory and file sizes are estimated first: a run that does not fit is refused.
     """
     import h5netcdf
-    import h5py
 
     from . import outputs, workspace
     try:
@@ -595,23 +636,9 @@ def emjm_cmd(model: str = MODEL_ARG,
             raise InputError(f"--sampler {sampler!r}: expected one of "
                              f"{', '.join(workspace.METHODS)}")
         m = _load(model)
-        k, n = len(m.task_names), m.n_errors
-        N = samples ** k if sampler == "grid" else samples
-        if sampler == "grid" and N > workspace.MAX_GRID_POSES:
-            raise InputError(f"--samples {samples} with --sampler grid gives {samples}^{k} = "
-                             f"{N} poses (> {workspace.MAX_GRID_POSES}); use fewer points "
-                             f"per axis or --sampler sobol")
-        item = 4 if float32 else 8
-        blk = max(1, min(chunk, N))
-        _check_size("--samples", samples,
-                    memory=2 * N * k * 8 + EMJM_BLOCK_FACTOR * blk * 6 * n * 8,
-                    disk=N * (6 * n * item + k * 8 + 8), where=out)
+        n = m.n_errors
+        N, blk, data = _emjm_sizes(m, samples, sampler, chunk, float32, out)
         singular = 0
-        # the file: J, X, cond (``data``, reserved: the file is at least that large), and
-        # a margin for HDF5's metadata and the name strings (checked)
-        data = N * (6 * n * item + k * 8 + 8)
-        need = data * 1.06 + 64 * (n + k + 6) + 262144
-        outputs.check_space(out, need, largest=need)
         with outputs.output_file(out, force=force, suffix=".nc", recognise=_is_pkmerror_nc,
                                  command="emjm", inputs=[model]) as tmp:
             X = workspace.sample(m, samples, sampler, seed)
@@ -622,21 +649,7 @@ def emjm_cmd(model: str = MODEL_ARG,
             with outputs.hdf5_guard(tmp), h5netcdf.File(tmp, "w") as f, _progress() as prog, \
                     execution.get_client(scheduler, workers if workers > 1 else None) as client:
                 outputs.reserve(tmp, data, shown=out)
-                f.dimensions = {"pose": N, "component": 6, "error": n, "task": k}
-                strs = h5py.string_dtype()
-                for name, dim, vals in (
-                        ("component", "component", ["dp_x", "dp_y", "dp_z", "dth_x", "dth_y",
-                                                    "dth_z"]),
-                        ("error", "error", list(m.error_names)),
-                        ("kind", "error", list(m.error_kinds)),
-                        ("task", "task", list(m.task_names))):
-                    v = f.create_variable(name, (dim,), dtype=strs)
-                    v[:] = np.array(vals, dtype=object)
-                f.attrs.update({"model": m.name, "sampler": sampler, "seed": seed,
-                                "written_by": WRITTEN_BY,
-                                "units": "J: mm/mm, mm/rad, rad/mm, rad/rad; X: mm, rad",
-                                "description": "error mapping Jacobian dX = J dg, actuators "
-                                               "locked; NaN rows at singular poses"})
+                _emjm_header(f, m, N, sampler, seed)
                 J = f.create_variable("J", ("pose", "component", "error"),
                                       dtype="f4" if float32 else "f8", chunks=(blk, 6, n))
                 xv = f.create_variable("X", ("pose", "task"), dtype="f8")

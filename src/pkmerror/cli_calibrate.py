@@ -215,7 +215,7 @@ def _fit(m, data, args, accept):
 
 
 def _validation(m, cal, data, args, val_data, cv):
-    from .calibration_validate import cross_validate
+    from .calibration import cross_validate
     if val_data is not None:
         v = cal.validate(val_data["q"], val_data["measured"])
         for p in v["poses"]:

@@ -438,7 +438,31 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
     fig = np.array([r["dp_max_mean"] for r in results], dtype=float)
     cand = np.flatnonzero((status == "ok") & np.isfinite(fig))
     best = int(cand[np.argmin(fig[cand])]) if cand.size else -1
+    data = _design_variables(m, grid, results, sigma)
+    attrs = {"model": m.name, "source": m.source, "parameters": ", ".join(names),
+             "tool_point": toolpoint.text(m),
+             "units": ", ".join(f"{n}: {parameter_unit(m, n)}" for n in names),
+             "grid_shape": [int(np.atleast_1d(np.asarray(params[n], dtype=float)).size)
+                            for n in names],
+             "n_samples": int(n_samples), "sampler": "sobol", "seed": int(seed),
+             "monte_carlo": int(monte_carlo),
+             "mc_distribution": "independent uniform in [-sigma_i, +sigma_i], the same draws "
+                                "for every design",
+             "pose_error_model": "linear, dX = J dg; the best design verified by exact FK",
+             "best": best}
+    if best >= 0 and verify_poses > 0 and verify_draws > 0 and \
+            results[best]["worst_X"] is not None:
+        vkw = {"overrides": items[best], "draws": int(verify_draws), "seed": int(seed),
+               "tolerances": tolerances}
+        _verify_best(m, results[best]["worst_X"], vkw, client, data, attrs)
+    coords = {"design": np.arange(D), "param": names, "error": list(m.error_names),
+              "output": ["position", "orientation"], "task": list(m.task_names)}
+    return xr.Dataset(data, coords=coords, attrs=attrs)
 
+
+def _design_variables(m: Model, grid, results: list, sigma) -> dict:
+    """The per-design variables of the sweep Dataset (and the tolerances they used)."""
+    status = np.array([r["status"] for r in results], dtype=object)
     data = {
         "value": (("design", "param"), grid, {"long_name": "parameter value",
                                               "units": "model units (mm, rad)"}),
@@ -460,36 +484,23 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
                                           "units": "mm (length) / rad (angle)"})
     data["error_kind"] = ("error", np.array(m.error_kinds, dtype=str),
                           {"long_name": "length (mm) or angle (rad)"})
-    attrs = {"model": m.name, "source": m.source, "parameters": ", ".join(names),
-             "tool_point": toolpoint.text(m),
-             "units": ", ".join(f"{n}: {parameter_unit(m, n)}" for n in names),
-             "grid_shape": [int(np.atleast_1d(np.asarray(params[n], dtype=float)).size)
-                            for n in names],
-             "n_samples": int(n_samples), "sampler": "sobol", "seed": int(seed),
-             "monte_carlo": int(monte_carlo),
-             "mc_distribution": "independent uniform in [-sigma_i, +sigma_i], the same draws "
-                                "for every design",
-             "pose_error_model": "linear, dX = J dg; the best design verified by exact FK",
-             "best": best}
-    if best >= 0 and verify_poses > 0 and verify_draws > 0 and \
-            results[best]["worst_X"] is not None:
-        Xv = results[best]["worst_X"]
-        vkw = {"overrides": items[best], "draws": int(verify_draws), "seed": int(seed),
-               "tolerances": tolerances}
-        (ver,) = list(execution.map_items(verify_design, [Xv], client=client, shared=(m,),
-                                          kwargs=vkw))
-        data["verify_X"] = (("verify_pose", "task"), Xv,
-                            {"long_name": "the best design's worst poses", "units": "mm / rad"})
-        data["verify_dp_linear"] = (("verify_draw", "verify_pose"), ver["dp_linear"],
-                                    {"long_name": "|dp|, linear model", "units": "mm"})
-        data["verify_dp_exact"] = (("verify_draw", "verify_pose"), ver["dp_exact"],
-                                   {"long_name": "|dp|, exact FK with errors", "units": "mm"})
-        lin = float(ver["dp_linear"].max(1).mean())
-        exa = float(ver["dp_exact"].max(1).mean())
-        attrs.update(verify_dp_max_linear=lin, verify_dp_max_exact=exa,
-                     verify_rel_diff=abs(exa - lin) / exa if exa > 0 else float("nan"),
-                     verify_note="mean over the verify draws of the max over the worst "
-                                 "poses of |dp| (mm), linear and exact")
-    coords = {"design": np.arange(D), "param": names, "error": list(m.error_names),
-              "output": ["position", "orientation"], "task": list(m.task_names)}
-    return xr.Dataset(data, coords=coords, attrs=attrs)
+    return data
+
+
+def _verify_best(m: Model, Xv, vkw: dict, client, data: dict, attrs: dict) -> None:
+    """Verify the best design at its worst poses Xv by exact FK with errors (Monte Carlo
+    draws ``vkw``); add the verify variables to ``data`` and the figures to ``attrs``."""
+    (ver,) = list(execution.map_items(verify_design, [Xv], client=client, shared=(m,),
+                                      kwargs=vkw))
+    data["verify_X"] = (("verify_pose", "task"), Xv,
+                        {"long_name": "the best design's worst poses", "units": "mm / rad"})
+    data["verify_dp_linear"] = (("verify_draw", "verify_pose"), ver["dp_linear"],
+                                {"long_name": "|dp|, linear model", "units": "mm"})
+    data["verify_dp_exact"] = (("verify_draw", "verify_pose"), ver["dp_exact"],
+                               {"long_name": "|dp|, exact FK with errors", "units": "mm"})
+    lin = float(ver["dp_linear"].max(1).mean())
+    exa = float(ver["dp_exact"].max(1).mean())
+    attrs.update(verify_dp_max_linear=lin, verify_dp_max_exact=exa,
+                 verify_rel_diff=abs(exa - lin) / exa if exa > 0 else float("nan"),
+                 verify_note="mean over the verify draws of the max over the worst "
+                             "poses of |dp| (mm), linear and exact")
