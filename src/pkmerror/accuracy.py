@@ -162,21 +162,9 @@ def improvement_ci(mc: np.ndarray, level: float = 0.95, seed: int = 0,
     return np.stack([lo, hi], axis=-1)
 
 
-def accuracy_design(
-    m,
-    labels,
-    X=None,
-    n_samples: int = 512,
-    seed: int = 0,
-    values=None,
-    factor: float = 0.1,
-    monte_carlo: int = 0,
-    tolerances=None,
-    J=None,
-    *,
-    sampler: str = "sobol",
-    jacobian: Callable | None = None,
-):
+def accuracy_design(m, labels, X=None, n_samples: int = 512, seed: int = 0, values=None,
+                    factor: float = 0.1, monte_carlo: int = 0, tolerances=None, J=None, *,
+                    sampler: str = "sobol", jacobian: Callable | None = None):
     """Accuracy-design scenarios of model ``m`` over a workspace sample.
 
     Parameters

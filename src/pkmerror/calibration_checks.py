@@ -166,7 +166,7 @@ def frame_verdict(pb, kwargs) -> str:
 # --------------------------------------------------------------------------- the test
 def _statistics(pb, sol, cal, z):
     from scipy import stats
-    inl = z <= pb_outlier_z()
+    inl = z <= OUTLIER_Z
     rw = sol["r_after"] * pb.whiten()
     rd_n = 0 if pb.datum is None else 3 * len(pb.datum[0])
     chi2 = float(np.sum(rw[inl] ** 2))
@@ -192,10 +192,6 @@ def _statistics(pb, sol, cal, z):
                 noise_scale=scale, loss=pb.loss, huber_threshold=float(sol["huber_threshold"]))
 
 
-def pb_outlier_z():
-    return OUTLIER_Z
-
-
 def _failures(st) -> list:
     out = []
     if st["chi2_dof"] > CHI2_LIMIT:
@@ -213,7 +209,7 @@ def assess(pb, sol, cal, units, kwargs, diagnose: bool = True) -> None:
     diagnose a failed test (``kwargs``: the :class:`CalibrateCall`, for the alternatives)."""
     z = normalized_residuals(sol["r_after"] * pb.whiten(), pb.rows)
     norms = position_norms(sol["r_after"], pb.points)
-    flagged = np.flatnonzero(z > pb_outlier_z())
+    flagged = np.flatnonzero(z > OUTLIER_Z)
     cal.outliers = [dict(index=int(i), z=float(z[i]), residual_mm=float(norms[i]))
                     for i in flagged]
     cal.residuals["z"] = ("measurement", z)
@@ -334,7 +330,7 @@ def _sigma_too_small(pb, st, kwargs) -> str:
         return ""
     return (f"sigma is too small by a factor of about {k:.2g}: the residuals are {k:.2g} "
             f"times the stated noise (chi2/dof {st['chi2_dof']:.3g}, {st['n_outliers']} "
-            f"rows beyond {pb_outlier_z():g} sigma); with --sigma {sp * k:.2g},{sr * k:.2g} "
+            f"rows beyond {OUTLIER_Z:g} sigma); with --sigma {sp * k:.2g},{sr * k:.2g} "
             f"the fit is consistent (chi2/dof {alt.fit['chi2_dof']:.3g}), if that is your "
             f"instrument's noise")
 
@@ -348,7 +344,7 @@ def _generic(pb, st) -> str:
     if "outliers" in st["failures"]:
         return (f"{st['n_outliers']} of {round(st['n_outliers'] / st['outlier_fraction'])} "
                 f"rows ({st['outlier_fraction']:.0%}) are outliers beyond "
-                f"{pb_outlier_z():g} sigma: more than a robust fit may set aside (mixed-up "
+                f"{OUTLIER_Z:g} sigma: more than a robust fit may set aside (mixed-up "
                 f"rows, a moved instrument, another machine?)")
     return (f"the inliers' chi2/dof is {st['chi2_dof']:.3g} (limit {CHI2_LIMIT:g}): the "
             f"residuals exceed the noise sigma and no simple cause explains them (errors "

@@ -225,6 +225,21 @@ def _html(ds, rows, command: str) -> str:
             "--tolerances</code>), allocation.nc.</p></body></html>")
 
 
+def _targets(position, orientation, confidence: float):
+    """The accuracy targets (|dp| mm, |dθ| rad; None when not given) of ``allocate``."""
+    if not 0 < confidence < 1:
+        raise InputError(f"--confidence must lie strictly between 0 and 1, got {confidence:g}")
+    if position is None and orientation is None:
+        raise InputError("give --position (mm) or --orientation (deg), or both")
+    tp = None if position is None else parse_quantity(position, "--position", _LENGTH, "mm")
+    to = None if orientation is None else parse_quantity(orientation, "--orientation",
+                                                         _ANGLE, "deg")
+    for v, what in ((tp, "--position"), (to, "--orientation")):
+        if v is not None and not v > 0:
+            raise InputError(f"{what} must be > 0, got {position if what == '--position' else orientation}")
+    return tp, to
+
+
 @app.command("allocate")
 def allocate(model: str,
              out: Path = typer.Option(..., "--out", help="output folder (written atomically)"),
@@ -263,16 +278,7 @@ def allocate(model: str,
                             (worst, "--worst", 1)):
             if v < lo:
                 raise InputError(f"{what} must be >= {lo}, got {v}")
-        if not 0 < confidence < 1:
-            raise InputError(f"--confidence must lie strictly between 0 and 1, got {confidence:g}")
-        if position is None and orientation is None:
-            raise InputError("give --position (mm) or --orientation (deg), or both")
-        tp = None if position is None else parse_quantity(position, "--position", _LENGTH, "mm")
-        to = None if orientation is None else parse_quantity(orientation, "--orientation",
-                                                             _ANGLE, "deg")
-        for v, what in ((tp, "--position"), (to, "--orientation")):
-            if v is not None and not v > 0:
-                raise InputError(f"{what} must be > 0, got {position if what == '--position' else orientation}")
+        tp, to = _targets(position, orientation, confidence)
         m = with_tool(load_model(model), tool)
         fx = _fixed(m, fixed)
         given = None if poses is None else read_poses(m, poses)

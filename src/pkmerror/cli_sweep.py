@@ -250,6 +250,11 @@ def sweep_cmd(model: str,
             (tmp / "summary.md").write_text(_summary(ds, rows, command))
     except PkmError as exc:
         fail(exc)
+    _print_designs(ds, rows, params, out)
+
+
+def _print_designs(ds, rows, params: dict, out: Path) -> None:
+    """One plain line per design, the best one's exact check, the tolerances, the files."""
     best = int(ds.attrs["best"])
     for r in rows:
         vals = ", ".join(f"{n}={r[n]}" for n in params)

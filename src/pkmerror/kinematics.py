@@ -149,6 +149,31 @@ def closure_residuals(m: Model, T_ee, q, g=None):
                      for _, a, b, *_ in closure_list(m)], axis=1)
 
 
+def _closure_rows(m: Model, Ti, qi, gi, closures, col_of, sizes, ee_mode, ftw):
+    """Closure residuals r (n, 6 c) (spatial log at the EE origin, mm and rad) and their
+    Jacobian J (n, 6 c, nu) in the unknowns: the joints of ``col_of``, then the EE twist
+    (``ee_mode`` 'twist') or the free coordinates ('free', their twists ``ftw``)."""
+    nj, nu = sizes
+    frames = element_frames(m, Ti, qi, gi)
+    ref = Ti[:, :3, 3]
+    J = np.zeros((len(Ti), 6 * len(closures), nu))
+    r = np.zeros((len(Ti), 6 * len(closures)))
+    for c, (_, a, b, ee, joints, _) in enumerate(closures):
+        sl = slice(6 * c, 6 * c + 6)
+        r[:, sl] = _spatial_log(frames[a], frames[b], ref)
+        for e, s in joints:
+            j = m.elements[e].joint
+            if j in col_of:
+                J[:, sl, col_of[j]] += s * joint_twist(m.elements[e].kind, frames[e],
+                                                  m.elements[e].axis, ref)
+        if ee and ee_mode == "twist":
+            J[:, sl, nj:] += ee * np.eye(6)
+        elif ee and ee_mode == "free":
+            for fi, Tpre, mi in ftw:
+                J[:, sl, nj + fi] += ee * error_twist(mi, Tpre, 1.0, ref)
+    return r, J
+
+
 def _lm(m: Model, T_ee, q, g, closures, unknown_joints, ee_mode, X=None, F=None,
         max_iter=60, tol=1e-10):
     """Levenberg-Marquardt on the closures, ``ee_mode`` 'fixed', 'twist' or 'free'; rotation
@@ -166,27 +191,11 @@ def _lm(m: Model, T_ee, q, g, closures, unknown_joints, ee_mode, X=None, F=None,
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
-        Ti = T_ee[idx]
+        Ti, ftw = T_ee[idx], None
         if ee_mode == "free":
             Ti, ftw = _pose_from_coords(m, X[idx], F[idx], with_twists=True)
         gi = None if g is None else (g if np.ndim(g) == 1 else g[idx])
-        frames = element_frames(m, Ti, q[idx], gi)
-        ref = Ti[:, :3, 3]
-        J = np.zeros((idx.size, 6 * len(closures), nu))
-        r = np.zeros((idx.size, 6 * len(closures)))
-        for c, (_, a, b, ee, joints, _) in enumerate(closures):
-            sl = slice(6 * c, 6 * c + 6)
-            r[:, sl] = _spatial_log(frames[a], frames[b], ref)
-            for e, s in joints:
-                j = m.elements[e].joint
-                if j in col_of:
-                    J[:, sl, col_of[j]] += s * joint_twist(m.elements[e].kind, frames[e],
-                                                      m.elements[e].axis, ref)
-            if ee and ee_mode == "twist":
-                J[:, sl, nj:] += ee * np.eye(6)
-            elif ee and ee_mode == "free":
-                for fi, Tpre, mi in ftw:
-                    J[:, sl, nj + fi] += ee * error_twist(mi, Tpre, 1.0, ref)
+        r, J = _closure_rows(m, Ti, q[idx], gi, closures, col_of, (nj, nu), ee_mode, ftw)
         wr = np.tile(w, len(closures))
         r *= wr
         J *= wr[:, None]
