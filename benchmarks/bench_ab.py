@@ -24,7 +24,7 @@ CHILD = r"""
 import sys, numpy as np
 sys.path.insert(0, {bench!r})
 import pkmerror as pe
-from pkmerror import kernels, kinematics as kin
+from pkmerror.core import kernels, kinematics as kin
 from timing import median_time
 from bench_emjm import sample
 for name in {models!r}:

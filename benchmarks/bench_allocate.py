@@ -28,8 +28,8 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "src"))
 
 import pkmerror as pe                                      # noqa: E402
-from pkmerror import tolerancing as tl                     # noqa: E402
-from pkmerror import workspace                             # noqa: E402
+from pkmerror.tolerancing import allocation as tl  # noqa: E402
+from pkmerror.analysis import workspace  # noqa: E402
 from timing import median_time                             # noqa: E402
 
 ZERO_EFFECT = ("L1.R1.rx", "L1.R1.rz", "L1.U.perp", "L1.P4.off_y", "L2.C.out", "L3.C.out")

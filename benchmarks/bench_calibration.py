@@ -43,9 +43,10 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "src"))
 
 import pkmerror as pe                                     # noqa: E402
-from pkmerror import calibration as C                     # noqa: E402
-from pkmerror import kinematics as kin                    # noqa: E402
-from pkmerror import screw, workspace                     # noqa: E402
+from pkmerror.calibration import identification as C  # noqa: E402
+from pkmerror.core import kinematics as kin  # noqa: E402
+from pkmerror.core import screw  # noqa: E402
+from pkmerror.analysis import workspace
 
 SIGMA = (0.01, 2e-5)
 

@@ -29,7 +29,9 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, os.path.join(HERE, "..", "src"))
 
 import pkmerror as pe                                     # noqa: E402
-from pkmerror import execution, sweep, workspace          # noqa: E402
+from pkmerror.core import execution  # noqa: E402
+from pkmerror import sweep
+from pkmerror.analysis import workspace
 from timing import median_time                            # noqa: E402
 
 

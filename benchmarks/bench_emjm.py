@@ -1,4 +1,4 @@
-"""Benchmark: the compiled engine (pkmerror.kernels) per model, every baseline in the same run.
+"""Benchmark: the compiled engine (pkmerror.core.kernels) per model, every baseline in the same run.
 
     .venv/bin/python benchmarks/bench_emjm.py              # or: make bench
     .venv/bin/python benchmarks/bench_emjm.py --quick      # fewer poses and repeats
@@ -41,8 +41,8 @@ sys.path.insert(0, SRC)
 import numba  # noqa: E402
 
 import pkmerror as pe  # noqa: E402
-from pkmerror import kernels  # noqa: E402
-from pkmerror import kinematics as kin  # noqa: E402
+from pkmerror.core import kernels  # noqa: E402
+from pkmerror.core import kinematics as kin  # noqa: E402
 from timing import median_time  # noqa: E402
 import specialist_hexapod  # noqa: E402
 
@@ -54,7 +54,7 @@ import pkmerror as pe
 m = pe.load_model({model!r})
 t1 = time.perf_counter()
 pe.emjm(m, m.home)
-pe.kinematics.solve(m, m.home)
+pe.core.kinematics.solve(m, m.home)
 t2 = time.perf_counter()
 print(json.dumps({{"import": t1 - t, "first_call": t2 - t1}}))
 """
@@ -188,7 +188,7 @@ def generated(n, repeats):
 
 
 def codegen_line(m):
-    from pkmerror.kernels import codegen
+    from pkmerror.core.kernels import codegen
     return codegen.coverage(m)
 
 

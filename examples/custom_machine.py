@@ -5,8 +5,8 @@
 import sys
 
 import pkmerror as pe
-from pkmerror.study import run_study
-from pkmerror.report import write_report
+from pkmerror.analysis.study import run_study
+from pkmerror.analysis.report import write_report
 
 m = pe.load_model(sys.argv[1] if len(sys.argv) > 1 else "prs3")
 print(m)

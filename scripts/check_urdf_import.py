@@ -17,7 +17,7 @@ import numpy as np
 import pinocchio as pin
 
 import pkmerror as pe
-from pkmerror import kinematics as kin
+from pkmerror.core import kinematics as kin
 from pkmerror.interop import urdf as U
 
 

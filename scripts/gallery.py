@@ -19,8 +19,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 import pkmerror as pe  # noqa: E402
-from pkmerror import kinematics  # noqa: E402
-from pkmerror.model import BASE, EE, MACHINES  # noqa: E402
+from pkmerror.core import kinematics  # noqa: E402
+from pkmerror.core.model import BASE, EE, MACHINES  # noqa: E402
 
 COLOURS = plt.rcParams["axes.prop_cycle"].by_key()["color"]
 
@@ -125,7 +125,7 @@ def main() -> None:
            "through their joint centres, actuated sliders thick, actuated revolute joints as "
            "squares, the platform in grey, "
            "O' as a star), with the ten errors of largest tolerance-weighted variance share "
-           "(`pkmerror.sensitivity.sensitivity(m, \"variance\")`, with the tolerances of the "
+           "(`pkmerror.analysis.sensitivity.sensitivity(m, \"variance\")`, with the tolerances of the "
            "model file, over a Sobol sample of the workspace; ranked by the larger, over "
            "position and orientation, of the share's mean plus its standard deviation over "
            "the poses; the table shows the mean shares). The model files are in "

@@ -16,8 +16,9 @@ from itertools import product
 import numpy as np
 
 import pkmerror as pe
-from pkmerror import kinematics, workspace
-from pkmerror.model import MACHINES
+from pkmerror.core import kinematics
+from pkmerror.analysis import workspace
+from pkmerror.core.model import MACHINES
 
 MARGIN = 0.10
 

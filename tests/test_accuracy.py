@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import xarray as xr
 
-from pkmerror import workspace
-from pkmerror.accuracy import MAPS, accuracy_design, baseline_values, improvement
+from pkmerror.analysis import workspace
+from pkmerror.analysis.accuracy import MAPS, accuracy_design, baseline_values, improvement
 from pkmerror.errors import InputError
-from pkmerror.sensitivity import sensitivity
+from pkmerror.analysis.sensitivity import sensitivity
 
 from fakes import KINDS, NAMES, FakeModel
 
@@ -154,8 +154,8 @@ def test_one_default_tolerance_everywhere(fivebar_path):
     sensitivity and accuracy defaults (also for a model object without tolerances) and the
     allocation's reference tolerances are the same numbers."""
     import pkmerror as pe
-    from pkmerror import tolerancing
-    from pkmerror.sensitivity import model_tolerances, resolve_tolerances
+    from pkmerror.tolerancing import allocation as tolerancing
+    from pkmerror.analysis.sensitivity import model_tolerances, resolve_tolerances
     expect = np.where(np.array(KINDS) == "angle", math.pi / 1800, 0.1)
     np.testing.assert_allclose(resolve_tolerances(NAMES, KINDS), expect, rtol=1e-15)
     np.testing.assert_allclose(model_tolerances(M), expect, rtol=1e-15)

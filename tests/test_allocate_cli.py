@@ -11,8 +11,8 @@ import xarray as xr
 from typer.testing import CliRunner
 
 import pkmerror as pe
-from pkmerror.cli import app
-from pkmerror.tolerancing import read_tolerances
+from pkmerror.cli.base import app
+from pkmerror.tolerancing.allocation import read_tolerances
 
 FAST = ["--samples", "16", "--verify", "100", "--worst", "2"]
 

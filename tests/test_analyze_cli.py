@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from pkmerror import report
-from pkmerror.cli import app
+from pkmerror.analysis import report
+from pkmerror.cli.base import app
 from fakes import interrupted_run
 
 
@@ -85,7 +85,7 @@ def test_analyze_refuses_an_unknown_model(runner, tmp_path):
 
 def test_analyze_failure_in_the_study_leaves_nothing(runner, tmp_path, monkeypatch):
     # an input error found deep in the study: exit 2, no folder and no temporary left
-    from pkmerror import study
+    from pkmerror.analysis import study
     from pkmerror.errors import InputError
 
     def failing(m, **kw):
@@ -122,9 +122,9 @@ def test_validate_prints_the_slope(runner):
 
 
 def test_analyze_tolerance_option(tmp_path, monkeypatch):
-    import pkmerror.study as study_mod
+    import pkmerror.analysis.study as study_mod
     from typer.testing import CliRunner
-    from pkmerror.cli import app
+    from pkmerror.cli.base import app
 
     seen = {}
     real = study_mod.run_study
@@ -134,7 +134,7 @@ def test_analyze_tolerance_option(tmp_path, monkeypatch):
         return real(m, **kw)
 
     monkeypatch.setattr(study_mod, "run_study", spy)
-    import pkmerror.report as report_mod
+    import pkmerror.analysis.report as report_mod
     monkeypatch.setattr(report_mod, "write_report", lambda st, out, command="", tmp=None: (
         (tmp / "summary.md").write_text("stub")))
     r = CliRunner().invoke(app, ["analyze", "pkmt5", "--out", str(tmp_path / "o"), "--samples",

@@ -10,8 +10,8 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 
 def test_analysis_names_are_functions_even_after_submodule_imports():
-    import pkmerror.accuracy  # noqa: F401  (imports pkmerror.sensitivity as a module)
-    import pkmerror.sensitivity  # noqa: F401
+    import pkmerror.analysis.accuracy  # noqa: F401  (imports pkmerror.analysis.sensitivity as a module)
+    import pkmerror.analysis.sensitivity  # noqa: F401
     for name in ("sensitivity", "accuracy_design", "virtual_assembly", "sample_workspace",
                  "emjm", "pose_error", "inverse_kinematics", "forward_kinematics"):
         assert callable(getattr(pe, name)), name

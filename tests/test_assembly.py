@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 import pkmerror
-from pkmerror.accuracy import baseline_values
-from pkmerror.assembly import AssemblyResult, virtual_assembly
+from pkmerror.analysis.accuracy import baseline_values
+from pkmerror.analysis.assembly import AssemblyResult, virtual_assembly
 
 trimesh = pytest.importorskip("trimesh")
 

@@ -19,9 +19,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import pkmerror as pe
-from pkmerror import calibration as C
-from pkmerror import kinematics as kin
-from pkmerror import screw, workspace
+from pkmerror.calibration import identification as C
+from pkmerror.core import kinematics as kin
+from pkmerror.core import screw
+from pkmerror.analysis import workspace
 
 TRUE_MODEL = Path(__file__).with_name("models") / "pkmt5_true.toml"
 ZERO_EFFECT = ("L1.R1.rx", "L1.R1.rz", "L1.U.perp", "L1.P4.off_y", "L2.C.out", "L3.C.out")

@@ -10,8 +10,8 @@ import pytest
 from typer.testing import CliRunner
 
 import pkmerror as pe
-from pkmerror import calibration as C
-from pkmerror.cli import app
+from pkmerror.calibration import identification as C
+from pkmerror.cli.base import app
 
 TOOL = "0,0,-250"
 

@@ -16,10 +16,11 @@ import pytest
 from typer.testing import CliRunner
 
 import pkmerror as pe
-from pkmerror import calibration as C
-from pkmerror import kinematics as kin
-from pkmerror import screw, workspace
-from pkmerror.cli import app
+from pkmerror.calibration import identification as C
+from pkmerror.core import kinematics as kin
+from pkmerror.core import screw
+from pkmerror.analysis import workspace
+from pkmerror.cli.base import app
 
 SIGMA = (0.01, 2e-5)
 TOOL = "0,0,-250"
@@ -106,7 +107,7 @@ def test_clean_data_give_no_outliers_and_the_least_squares_answer(pkmt5, machine
 def test_normalized_residual_is_the_one_variate_tail(pkmt5):
     """4 sigma means the same tail probability for 6-component and 3-component rows."""
     from scipy import stats
-    from pkmerror.calibration_checks import normalized_residuals
+    from pkmerror.calibration.checks import normalized_residuals
     for k in (1, 3, 6):
         d = np.sqrt(stats.chi2.isf(stats.norm.sf(4.0) * 2, k))     # row norm at the 4-sigma tail
         r = np.zeros((1, k))
@@ -353,7 +354,7 @@ def test_validation_figures_against_closed_forms(pkmt5, pose_data):
 
 def test_cross_validation_and_the_validate_option(pkmt5, tmp_path, pose_data):
     g, q, meas = pose_data
-    from pkmerror.calibration import cross_validate
+    from pkmerror.calibration.identification import cross_validate
     cv = cross_validate(pkmt5, q, meas, 4)
     assert len(cv["folds"]) == 4 and cv["after"]["rms"] < 0.05 < 1.0 < cv["before"]["rms"]
     f, v = tmp_path / "M.csv", tmp_path / "V.csv"

@@ -1,4 +1,4 @@
-"""Tests of the command line (``pkmerror.cli``) through Typer's CliRunner."""
+"""Tests of the command line (``pkmerror.cli.base``) through Typer's CliRunner."""
 from __future__ import annotations
 
 import re
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from pkmerror.cli import app
+from pkmerror.cli.base import app
 
 runner = CliRunner()
 
@@ -87,7 +87,7 @@ def test_check_samples():
 def test_check_reports_a_singular_workspace(monkeypatch):
     # J_x made singular at every other pose (condition number 1e40): printed as such, not
     # as a 40-digit number, and check exits 1
-    from pkmerror import errormodel
+    from pkmerror.core import errormodel
     real = errormodel.emjm
 
     seen = []
@@ -109,7 +109,7 @@ def test_check_reports_a_singular_workspace(monkeypatch):
     assert re.search(rf"singular poses \(cond ≥ 1e8\)\s*│\s*{k} / 20", r.output), r.output
     assert f"J_x is singular at {k} of 20 reachable poses" in r.output
     assert not re.search(r"\d{12,}", r.output)
-    from pkmerror.cli import _cond_text
+    from pkmerror.cli.base import _cond_text
     assert _cond_text(99999999.0) == "99999999.000"
     assert _cond_text(1e8) == _cond_text(np.inf) == _cond_text(np.nan) == "singular (≥1e8)"
 

@@ -11,8 +11,8 @@ import pytest
 from typer.testing import CliRunner
 
 import pkmerror
-from pkmerror import cli
-from pkmerror.cli import app
+from pkmerror.cli import base as cli
+from pkmerror.cli.base import app
 
 SRC = str(Path(pkmerror.__file__).resolve().parents[1])
 GB = 1e9
@@ -195,7 +195,7 @@ def test_output_paths_and_tables_are_never_split(tmp_path, monkeypatch, columns)
 
 
 def test_out_of_memory_is_a_plain_error_and_leaves_nothing(work, monkeypatch):
-    from pkmerror import study
+    from pkmerror.analysis import study
 
     def exhausted(*args, **kwargs):
         raise MemoryError

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 import pkmerror as pe
-from pkmerror import kinematics as kin
+from pkmerror.core import kinematics as kin
 
 
 def _errors(m, rng, size_mm=0.5, size_deg=0.5):

@@ -11,11 +11,11 @@ import pytest
 from typer.testing import CliRunner
 
 import pkmerror
-from pkmerror import validation
-from pkmerror.accuracy import improvement_ci
-from pkmerror.cli import app
-from pkmerror.sensitivity import classify_top, ties_factor, ties_top
-from pkmerror.study import CANCEL_FRACTION, conclusions, run_study, study_tolerances
+from pkmerror.analysis import validation
+from pkmerror.analysis.accuracy import improvement_ci
+from pkmerror.cli.base import app
+from pkmerror.analysis.sensitivity import classify_top, ties_factor, ties_top
+from pkmerror.analysis.study import CANCEL_FRACTION, conclusions, run_study, study_tolerances
 
 HEXAPOD = Path(__file__).with_name("models") / "hexapod6.toml"
 QUANTITIES = ("dp_max", "dp_mean", "dth_max", "dth_mean")
@@ -96,7 +96,7 @@ def test_hexapod_all_plus_baseline_cancels_and_is_flagged(hex_study):
     assert det["baseline_cancels"]["dth"] is True
     # ... which is why the deterministic percentages go far below -100 %
     assert min(det["improvement_pct"]["vital_tenth"].values()) < -100
-    from pkmerror.report import cancel_warnings
+    from pkmerror.analysis.report import cancel_warnings
     w = cancel_warnings(c)
     assert len(w) >= 1 and "|dθ|" in w[-1] and "Monte Carlo" in w[-1]
 
@@ -111,7 +111,7 @@ def test_pkmt5_all_plus_baseline_does_not_cancel(pkmt5):
 
 def test_cancellation_on_a_constructed_jacobian():
     # two errors whose columns are opposite: all-+ cancels exactly, random signs do not
-    from pkmerror.accuracy import accuracy_design
+    from pkmerror.analysis.accuracy import accuracy_design
     m = SimpleNamespace(name="pair", error_names=("a", "b"), error_kinds=("length", "length"), n_errors=2,
                         task_names=("x",))
     J = np.zeros((5, 6, 2))

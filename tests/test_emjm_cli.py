@@ -7,7 +7,7 @@ import xarray as xr
 from typer.testing import CliRunner
 
 import pkmerror as pe
-from pkmerror.cli import app
+from pkmerror.cli.base import app
 from fakes import interrupted_run
 
 

@@ -27,10 +27,10 @@ from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 
 import pkmerror as pe
-from pkmerror import errormodel as em
-from pkmerror import validation
-from pkmerror import kinematics as kin
-from pkmerror.model import MOTIONS
+from pkmerror.core import errormodel as em
+from pkmerror.analysis import validation
+from pkmerror.core import kinematics as kin
+from pkmerror.core.model import MOTIONS
 from fakes import INCLINED_PRS
 
 PKMT5_TOML = Path(pe.__file__).with_name("machines") / "pkmt5.toml"
@@ -233,7 +233,7 @@ def test_stacked_equation_against_exact_fk(m, full):
                           tol=1e-12, raise_on_fail=False)
         assert np.all(fk.residual < 1e-9)
         dp = fk.T_ee[:, :3, 3] - sub.T_ee[:, :3, 3]
-        dth = pe.screw.log_so3(fk.T_ee[:, :3, :3] @ np.swapaxes(sub.T_ee[:, :3, :3], -1, -2))
+        dth = pe.core.screw.log_so3(fk.T_ee[:, :3, :3] @ np.swapaxes(sub.T_ee[:, :3, :3], -1, -2))
         dX = np.concatenate([dp, dth], axis=-1)
         lhs = np.einsum("nij,nj->ni", r.Jx[:k], dX)
         rhs = np.einsum("nij,j->ni", r.Jq[:k], dq) + np.einsum("nij,j->ni", r.Jg[:k], dg)
@@ -252,7 +252,7 @@ def _limb_passive_twists(m, li, T_ee, q):
         el = m.elements[e]
         if el.kind == "fixed" or el.actuated:
             continue
-        out.append(pe.screw.unit_twist(el.kind, frames[e][:, :3, :3] @ el.axis,
+        out.append(pe.core.screw.unit_twist(el.kind, frames[e][:, :3, :3] @ el.axis,
                                        frames[e][:, :3, 3], ref))
     return np.stack(out, axis=1)
 
@@ -269,8 +269,8 @@ def test_limb1_wrenches_reciprocal_and_constraint_line(m, full):
     tw = _limb_passive_twists(m, 0, T, ik.q)
     assert tw.shape[1] == 4                                  # U (2), spin, hinge
     # ... and built from the geometry of pkmt5.md: spherical at A1, hinge about y' at B1
-    geo = [pe.screw.unit_twist("R", np.broadcast_to(a, O.shape), A1, O) for a in np.eye(3)]
-    geo.append(pe.screw.unit_twist("R", y_ee, B1, O))
+    geo = [pe.core.screw.unit_twist("R", np.broadcast_to(a, O.shape), A1, O) for a in np.eye(3)]
+    geo.append(pe.core.screw.unit_twist("R", y_ee, B1, O))
     for twists in (tw, np.stack(geo, axis=1)):
         rec = np.einsum("nkj,nji->nki", twists, W)
         norm = np.linalg.norm(twists, axis=-1)[..., None] * np.linalg.norm(W, axis=1)[:, None]
@@ -319,7 +319,7 @@ def test_actuator_map_matches_exact_fk(m, full):
                               raise_on_fail=False)
             assert np.all(fk.residual < 1e-10)
             dp = fk.T_ee[:, :3, 3] - ik.T_ee[:, :3, 3]
-            dth = pe.screw.log_so3(fk.T_ee[:, :3, :3] @ np.swapaxes(ik.T_ee[:, :3, :3], -1, -2))
+            dth = pe.core.screw.log_so3(fk.T_ee[:, :3, :3] @ np.swapaxes(ik.T_ee[:, :3, :3], -1, -2))
             d.append(np.concatenate([dp, dth], axis=-1))
         fd[:, :, i] = (d[0] - d[1]) / (2 * h)
     Amap = r.actuator_map[:4]

@@ -11,8 +11,9 @@ import xarray as xr
 from typer.testing import CliRunner
 
 import pkmerror as pe
-from pkmerror import execution, workspace
-from pkmerror.cli import app
+from pkmerror.core import execution
+from pkmerror.analysis import workspace
+from pkmerror.cli.base import app
 from pkmerror.errors import InputError, UnreachablePoseError
 
 
@@ -142,7 +143,7 @@ def test_emjm_command_on_a_local_cluster_writes_the_serial_file(tmp_path):
 
 
 def test_study_sends_its_sample_emjm_to_the_cluster(pkmt5, client, tmp_path):
-    from pkmerror import study
+    from pkmerror.analysis import study
     kw = dict(n_samples=64, monte_carlo=5, validate_poses=0, grid=(3, 3))
     a = study.run_study(pkmt5, **kw)
     b = study.run_study(pkmt5, client=client, **kw)

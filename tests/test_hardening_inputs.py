@@ -13,12 +13,12 @@ import pytest
 from typer.testing import CliRunner
 
 import pkmerror as pe
-from pkmerror import kinematics as kin
+from pkmerror.core import kinematics as kin
 from pkmerror import sweep
-from pkmerror.cli import app
+from pkmerror.cli.base import app
 from pkmerror.errors import InputError, ModelError, PkmWarning
-from pkmerror.model import MACHINES
-from pkmerror.sensitivity import resolve_tolerances
+from pkmerror.core.model import MACHINES
+from pkmerror.analysis.sensitivity import resolve_tolerances
 
 from fakes import INCLINED_PRS
 
@@ -138,7 +138,7 @@ def test_limits_leave_real_models_alone():
         warnings.simplefilter("error", PkmWarning)
         for p in sorted(MACHINES.glob("*.toml")):
             m = pe.load_model(p, check=False)
-            assert len(m.elements) < pe.model.MAX_ELEMENTS / 10
+            assert len(m.elements) < pe.core.model.MAX_ELEMENTS / 10
 
 
 def test_a_large_but_plausible_tolerance_is_kept():

@@ -30,9 +30,9 @@ import numpy as np
 import pytest
 
 import pkmerror as pe
-from pkmerror import errormodel as em
-from pkmerror import kinematics as kin
-from pkmerror import screw
+from pkmerror.core import errormodel as em
+from pkmerror.core import kinematics as kin
+from pkmerror.core import screw
 
 MACHINES = Path(pe.__file__).with_name("machines")
 HOOKS = re.compile(r'^hook = "[^"]*"\n', re.M)

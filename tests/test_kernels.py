@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 
 import pkmerror as pe
-from pkmerror import errormodel as em
-from pkmerror import kernels
-from pkmerror import validation
-from pkmerror import kinematics as kin
+from pkmerror.core import errormodel as em
+from pkmerror.core import kernels
+from pkmerror.analysis import validation
+from pkmerror.core import kinematics as kin
 from fakes import INCLINED_PRS, rel, uniform
 
 SRC = Path(pe.__file__).parent
@@ -200,16 +200,16 @@ def test_no_import_cycle():
     the package itself included); the engine's layers model -> kernels -> kinematics ->
     errormodel never import back up."""
     graph = {m: _imports(p) - {m} for m, p in MODULES.items()}
-    assert "pkmerror.errormodel" in graph and "pkmerror.execution" in graph["pkmerror.errormodel"]
+    assert "pkmerror.core.errormodel" in graph and "pkmerror.core.execution" in graph["pkmerror.core.errormodel"]
     cycles = sorted(m for m in graph if m in _reach(graph, m, set()))
     assert not set(cycles) - PENDING_CYCLES, f"import cycles through {cycles}"
-    assert not (set(MODULES) - {"pkmerror.errors", "pkmerror.numeric"}) & _reach(
-        graph, "pkmerror.execution", set())
-    assert "pkmerror.errormodel" not in _reach(graph, "pkmerror.kinematics", set())
-    assert not {"pkmerror.kinematics", "pkmerror.errormodel"} & _reach(
-        graph, "pkmerror.kernels", set())
-    assert not {"pkmerror.kernels", "pkmerror.kinematics", "pkmerror.errormodel"} & _reach(
-        graph, "pkmerror.model", set())
+    assert not (set(MODULES) - {"pkmerror.errors", "pkmerror.core.numeric"}) & _reach(
+        graph, "pkmerror.core.execution", set())
+    assert "pkmerror.core.errormodel" not in _reach(graph, "pkmerror.core.kinematics", set())
+    assert not {"pkmerror.core.kinematics", "pkmerror.core.errormodel"} & _reach(
+        graph, "pkmerror.core.kernels", set())
+    assert not {"pkmerror.core.kernels", "pkmerror.core.kinematics", "pkmerror.core.errormodel"} & _reach(
+        graph, "pkmerror.core.model", set())
 
 
 #: private names a module still takes from another, pending their owner's switch (each
@@ -252,11 +252,11 @@ def test_no_private_names_across_modules():
     found = {m: _private_uses(m, p) - PENDING_PRIVATE.get(m, set()) for m, p in MODULES.items()}
     assert not {m: u for m, u in found.items() if u}
     # the check sees both forms (a module that did either would be caught)
-    probe = SRC / "kinematics.py"
-    assert "pkmerror.sensitivity._x" in _private_uses(
-        "pkmerror.cli", probe, "from .sensitivity import _x\n")
-    assert "pkmerror.kinematics._home" in _private_uses(
-        "pkmerror.cli", probe, "from . import kinematics as kin\nkin._home(m)\n")
+    probe = SRC / "core" / "kinematics.py"
+    assert "pkmerror.analysis.sensitivity._x" in _private_uses(
+        "pkmerror.cli.base", probe, "from ..analysis.sensitivity import _x\n")
+    assert "pkmerror.core.kinematics._home" in _private_uses(
+        "pkmerror.cli.base", probe, "from . import kinematics as kin\nkin._home(m)\n")
 
 
 def test_load_checks_are_set_by_a_plain_call_not_by_importing():
@@ -264,7 +264,7 @@ def test_load_checks_are_set_by_a_plain_call_not_by_importing():
     __init__); importing sanity again registers nothing."""
     import importlib
 
-    from pkmerror import model, sanity
+    from pkmerror.core import model, sanity
     assert model.LOAD_CHECKS == [sanity.check_home_rank]
     before = list(model.LOAD_CHECKS)
     model.LOAD_CHECKS.clear()

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 
 import pkmerror as pe
-from pkmerror import errormodel as em
-from pkmerror import kinematics as kin
-from pkmerror import validation
+from pkmerror.core import errormodel as em
+from pkmerror.core import kinematics as kin
+from pkmerror.analysis import validation
 from fakes import rel, uniform
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))

@@ -1,4 +1,4 @@
-"""Tests of ``pkmerror.kinematics``: IK, exact FK with errors, frames, failures.
+"""Tests of ``pkmerror.core.kinematics``: IK, exact FK with errors, frames, failures.
 
 Physics checks, each of which can fail:
 
@@ -26,10 +26,10 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import pkmerror
-from pkmerror import kinematics as kin
-from pkmerror import screw
+from pkmerror.core import kinematics as kin
+from pkmerror.core import screw
 from pkmerror.errors import ConvergenceError, InputError, ModelError, UnreachablePoseError
-from pkmerror.model import BASE, EE
+from pkmerror.core.model import BASE, EE
 
 try:        # Pinocchio (pin), the independent check: only its comparisons need it
     import pinocchio as pin

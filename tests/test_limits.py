@@ -7,11 +7,12 @@ import pytest
 from typer.testing import CliRunner
 
 import pkmerror as pe
-from pkmerror import kinematics, workspace
-from pkmerror.reach import reach
-from pkmerror.cli import app
+from pkmerror.core import kinematics
+from pkmerror.analysis import workspace
+from pkmerror.analysis.reach import reach
+from pkmerror.cli.base import app
 from pkmerror.errors import ModelError, UnreachablePoseError
-from pkmerror.model import MACHINES
+from pkmerror.core.model import MACHINES
 
 runner = CliRunner()
 PRS3 = (MACHINES / "prs3.toml").read_text()
@@ -112,7 +113,7 @@ def test_check_reports_the_reachable_fraction(tmp_path):
 
 
 def test_the_study_excludes_and_counts_unreachable_poses():
-    from pkmerror.study import conclusions, run_study
+    from pkmerror.analysis.study import conclusions, run_study
     free = pe.loads_model(without_limits(PRS3))
     X = workspace.sample(free, 32, "sobol", 0)
     q = actuator_values(free, X)

@@ -15,8 +15,8 @@ from scipy.spatial.transform import Rotation
 from typer.testing import CliRunner
 
 import pkmerror as pe
-from pkmerror import validation
-from pkmerror.model import MACHINES
+from pkmerror.analysis import validation
+from pkmerror.core.model import MACHINES
 from fakes import rx, ry, rz
 
 BUILTINS = sorted(p.stem for p in MACHINES.glob("*.toml"))
@@ -37,7 +37,7 @@ def models():
 
 # --------------------------------------------------------------------------- the library
 def test_at_least_seven_builtins_listed_by_models_command():
-    from pkmerror.cli import app
+    from pkmerror.cli.base import app
     r = CliRunner().invoke(app, ["models"])
     assert r.exit_code == 0, r.output
     lines = [ln for ln in r.output.splitlines() if ln.strip()]
@@ -69,7 +69,7 @@ def test_builtin_validates_against_its_exact_model(models, name):
 
 @pytest.mark.parametrize("name", BUILTINS)
 def test_study_smoke(models, name):
-    from pkmerror import study
+    from pkmerror.analysis import study
     st = study.run_study(models[name], n_samples=64, monte_carlo=8, validate_poses=2,
                          grid=(5, 4), top=min(5, models[name].n_errors // 3))
     assert np.all(np.isfinite(st.J))

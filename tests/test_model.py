@@ -1,4 +1,4 @@
-"""Tests of the model layer (``pkmerror.model``): the TOML format, pkmt5, mirrors, validation.
+"""Tests of the model layer (``pkmerror.core.model``): the TOML format, pkmt5, mirrors, validation.
 
 - The built-in machine carries exactly the named errors of docs/pkmt5.md, in its
   order, with the units and the geometric effect that the text states.
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 import pkmerror
-from pkmerror import kinematics as kin
+from pkmerror.core import kinematics as kin
 from pkmerror.errors import ModelError
-from pkmerror.model import MOTIONS
+from pkmerror.core.model import MOTIONS
 from fakes import rx, ry, rz
 
 DEG = np.pi / 180
@@ -120,7 +120,7 @@ def test_pkmt5_actuators_and_structure(pkmt5):
 
 
 def test_load_model_by_name_and_by_path(pkmt5):
-    from pkmerror.model import MACHINES
+    from pkmerror.core.model import MACHINES
     by_path = pkmerror.load_model(MACHINES / "pkmt5.toml")
     assert by_path.error_names == pkmt5.error_names
     assert by_path.name == "pkmt5"
@@ -464,7 +464,7 @@ def test_multi_dof_joints_expand_to_R_and_P(fivebar_text):
 
 
 def test_expressions(fivebar_text):
-    from pkmerror.model import evaluate
+    from pkmerror.core.model import evaluate
     p = {"a": 2.0, "v": np.array([1.0, 2.0, 3.0])}
     assert evaluate("sqrt(a**2 + 5) * 2", p, "w") == pytest.approx(6.0)
     assert evaluate("90*deg", p, "w") == pytest.approx(np.pi / 2)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import pkmerror as pe
-from pkmerror.model import MACHINES
+from pkmerror.core.model import MACHINES
 
 MODELS = Path(__file__).with_name("models")
 HEXAPOD = (MACHINES / "hexapod.toml").read_text()
@@ -204,7 +204,7 @@ def test_tolerances_table():
     assert tol["L1.leg.zero"] == 0.1 and tol["L2.leg.zero"] == 0.3
     assert tol["L1.B.x"] == 0.05 and tol["L3.B.x"] == 0.5 and tol["L3.B.y"] == 0.02
     # every model has them: a file without a table gets the defaults
-    from pkmerror.sensitivity import resolve_tolerances
+    from pkmerror.analysis.sensitivity import resolve_tolerances
     p = pe.load_model("pkmt5")
     expect = np.where(np.array(p.error_kinds) == "angle", 0.1 * DEG, 0.1)
     np.testing.assert_allclose(p.tolerances, expect)
@@ -297,7 +297,7 @@ def test_instance_number_in_expressions_and_mirror_of_an_instance():
 def test_check_command_refuses_the_five_leg_hexapod():
     from typer.testing import CliRunner
 
-    from pkmerror.cli import app
+    from pkmerror.cli.base import app
     r = CliRunner().invoke(app, ["check", str(MODELS / "hexapod5.toml")])
     assert r.exit_code == 2
     assert "5 actuators for 6 task degrees of freedom" in " ".join(r.output.split())

@@ -1,4 +1,4 @@
-"""pkmerror.numba_cache: a damaged numba cache is repaired (only the damaged function's
+"""pkmerror.core.numba_cache: a damaged numba cache is repaired (only the damaged function's
 files removed, recompiled, one line on stderr), never left breaking every call. A small
 cached module in a temporary folder stands for the kernels (compiles in about a second)."""
 from __future__ import annotations
@@ -33,7 +33,7 @@ RUN = textwrap.dedent("""
     import sys
     sys.path.insert(0, sys.argv[1])
     import tinykernel
-    from pkmerror.numba_cache import call
+    from pkmerror.core.numba_cache import call
     arg = float(sys.argv[2]) if sys.argv[2] != "text" else "text"
     print(call(tinykernel.entry, arg))
 """)

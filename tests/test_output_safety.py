@@ -352,7 +352,7 @@ def test_write_csv_prefixes_formulas_and_keeps_numbers(tmp_path):
 def test_report_tables_prefix_a_doc_string_formula(tmp_path):
     """errors.csv of analyze, through report's table writer, with a model whose doc string
     is a formula."""
-    from pkmerror import report
+    from pkmerror.analysis import report
     rows = [{"error": "l1.zero", "kind": "length", "doc": ATTACK},
             {"error": "l2.zero", "kind": "length", "doc": "-0.5"}]
     report._write_csv(tmp_path / "errors.csv", rows)

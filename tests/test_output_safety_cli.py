@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 import pkmerror as pe
-from pkmerror import calibration as C
+from pkmerror.calibration import identification as C
 from pkmerror.outputs import MANIFEST
 
 SRC = str(Path(pe.__file__).resolve().parents[1])
@@ -125,7 +125,7 @@ from pkmerror import outputs
 # the size checks switched off: HDF5 itself meets the file size limit mid-run
 outputs.check_space = lambda *a, **k: None
 outputs.reserve = lambda *a, **k: None
-from pkmerror import cli
+from pkmerror.cli import base as cli
 cli._check_size = lambda *a, **k: None
 sys.argv = ["pkmerror"] + sys.argv[1:]
 cli.app()

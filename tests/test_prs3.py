@@ -20,10 +20,10 @@ import pytest
 from scipy.optimize import fsolve
 
 import pkmerror as pe
-from pkmerror import errormodel as em
-from pkmerror import validation
-from pkmerror import kinematics as kin
-from pkmerror import screw
+from pkmerror.core import errormodel as em
+from pkmerror.analysis import validation
+from pkmerror.core import kinematics as kin
+from pkmerror.core import screw
 
 DEG = np.pi / 180
 THETA = np.array([0.0, 120.0, 240.0]) * DEG

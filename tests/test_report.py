@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 import pkmerror
-from pkmerror import report
-from pkmerror.assembly import AssemblyResult
+from pkmerror.analysis import report
+from pkmerror.analysis.assembly import AssemblyResult
 from pkmerror.outputs import output_dir
-from pkmerror.study import run_study
+from pkmerror.analysis.study import run_study
 
 xr = pytest.importorskip("xarray")
 trimesh = pytest.importorskip("trimesh")

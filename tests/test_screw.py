@@ -1,4 +1,4 @@
-"""Tests of the screw layer (``pkmerror.screw``).
+"""Tests of the screw layer (``pkmerror.core.screw``).
 
 Three kinds of checks, all on random batched inputs (fixed seeds):
 
@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from pkmerror import screw as sc
+from pkmerror.core import screw as sc
 
 try:        # Pinocchio (pin), the independent check: only its comparisons need it
     import pinocchio as pin

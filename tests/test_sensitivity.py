@@ -15,9 +15,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from pkmerror import workspace
+from pkmerror.analysis import workspace
 from pkmerror.errors import InputError
-from pkmerror.sensitivity import (
+from pkmerror.analysis.sensitivity import (
     PANELS,
     DegeneratePanelError,
     resolve_tolerances,

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import pkmerror as pe
-from pkmerror.sensitivity import salib_sobol_check, sensitivity
+from pkmerror.analysis.sensitivity import salib_sobol_check, sensitivity
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,6 @@
 """The speed paths give the numbers of the slow reference paths (correctness only, no timing).
 
-The compiled kernels (:mod:`pkmerror.kernels`) start the IK from a warm-start grid of
+The compiled kernels (:mod:`pkmerror.core.kernels`) start the IK from a warm-start grid of
 continuation solutions and fuse it with the EMJM; ``tests/test_kernels.py`` checks them on
 every built-in model. Here, the cases the built-ins do not cover:
 
@@ -8,7 +8,7 @@ every built-in model. Here, the cases the built-ins do not cover:
   consistency conditions), errors on the spherical joints' inner frames included;
 - a model without a task hook outside the machines folder (the planar five-bar);
 - configurations given (``ik=``) against solved in the kernel; the EMJM of a
-  :class:`~pkmerror.kinematics.Configuration`;
+  :class:`~pkmerror.core.kinematics.Configuration`;
 - the warm start misses a pose: the continuation takes over.
 
 Units: mm and rad. "Relative" is relative to the largest entry of the reference EMJM.
@@ -20,9 +20,9 @@ from pathlib import Path
 import numpy as np
 
 import pkmerror as pe
-from pkmerror import errormodel as em
-from pkmerror import kernels
-from pkmerror import kinematics as kin
+from pkmerror.core import errormodel as em
+from pkmerror.core import kernels
+from pkmerror.core import kinematics as kin
 from fakes import rel, uniform
 
 MODELS = Path(__file__).with_name("models")

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 import pkmerror
-from pkmerror import workspace
-from pkmerror.accuracy import baseline_values
-from pkmerror.model import MACHINES
-from pkmerror.study import _mirror_flips, convention_study, run_study
+from pkmerror.analysis import workspace
+from pkmerror.analysis.accuracy import baseline_values
+from pkmerror.core.model import MACHINES
+from pkmerror.analysis.study import _mirror_flips, convention_study, run_study
 
 ZERO_EFFECT = ("L1.R1.rx", "L1.R1.rz", "L1.U.perp", "L1.P4.off_y", "L2.C.out", "L3.C.out")
 MAPS = ("dp_norm", "dth_norm")

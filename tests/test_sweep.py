@@ -8,7 +8,7 @@ from typer.testing import CliRunner
 
 import pkmerror as pe
 from pkmerror import sweep
-from pkmerror.cli import app
+from pkmerror.cli.base import app
 from pkmerror.errors import InputError, ModelError
 
 FAST = {"n_samples": 64, "monte_carlo": 30, "verify_draws": 5}
@@ -136,7 +136,7 @@ def test_sweep_command_writes_table_heat_map_and_netcdf(tmp_path, monkeypatch):
 
 
 def test_one_parameter_line_plot(three, tmp_path):
-    from pkmerror.cli_sweep import _figure
+    from pkmerror.cli.sweep import _figure
     _figure(three, tmp_path / "line.png")
     assert (tmp_path / "line.png").stat().st_size > 5000
 

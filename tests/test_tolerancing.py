@@ -1,4 +1,4 @@
-"""Tolerance allocation (pkmerror.tolerancing): the closed-form optimum, exact-model
+"""Tolerance allocation (pkmerror.tolerancing.allocation): the closed-form optimum, exact-model
 feasibility, monotonicity, invariance under renaming / reordering, the deterministic form of
 the chance constraint, the verification loop, errors, and the tolerances file."""
 from __future__ import annotations
@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 from scipy.stats import norm
 
 import pkmerror as pe
-from pkmerror import tolerancing as tl
-from pkmerror import workspace
+from pkmerror.tolerancing import allocation as tl
+from pkmerror.analysis import workspace
 from pkmerror.errors import ConvergenceError, InputError
 
 FAST = dict(n_samples=32, k_worst=3, n_verify=200)
@@ -398,8 +398,8 @@ def test_analyze_reads_the_tolerances_file(pkmt5, tmp_path, monkeypatch):
     --tolerance NAME=VALUE items override them."""
     from typer.testing import CliRunner
 
-    import pkmerror.study as study_mod
-    from pkmerror.cli import app
+    import pkmerror.analysis.study as study_mod
+    from pkmerror.cli.base import app
     seen = {}
 
     def spy(m, **kw):

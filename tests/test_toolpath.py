@@ -11,7 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 import pkmerror as pe
-from pkmerror.cli import app
+from pkmerror.cli.base import app
 from pkmerror.errors import InputError
 from pkmerror.interop.toolpath import read_blocks
 
@@ -110,7 +110,7 @@ def test_the_rms_law_agrees_with_monte_carlo_of_the_linear_model(pocket):
     x = np.array([float(row[f"{n}_{'deg' if k == 'angle' else 'mm'}"])
                   for n, k in zip(m.task_names, m.task_kinds)])
     x[3:] = np.radians(x[3:])
-    from pkmerror import toolpoint
+    from pkmerror.core import toolpoint
     J = toolpoint.emjm_at(m, x[None])[0]
     g = np.random.default_rng(0).uniform(-1, 1, (20000, m.n_errors)) * m.tolerances
     dp = g @ J[:3].T
@@ -159,7 +159,7 @@ def test_given_errors_give_the_exact_tool_point_deviation(tmp_path):
 
 
 def test_a_calibration_gives_the_deviation_of_the_identified_machine(tmp_path):
-    from pkmerror import workspace
+    from pkmerror.analysis import workspace
     m = pe.load_model("fivebar")
     q = pe.inverse_kinematics(m, workspace.sample(m, 30, "sobol", 1))
     g = np.random.default_rng(0).uniform(-1, 1, m.n_errors) * m.tolerances

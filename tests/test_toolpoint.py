@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 import pkmerror
-from pkmerror import kinematics, toolpoint, workspace
+from pkmerror.core import kinematics, toolpoint
+from pkmerror.analysis import workspace
 from pkmerror.errors import InputError
-from pkmerror.errormodel import emjm
+from pkmerror.core.errormodel import emjm
 
 R_TOOL = np.array([12.0, -30.0, -250.0])        # mm, EE axes: a long tool, off-axis
 
@@ -75,7 +76,7 @@ def test_o_prime_is_the_identity_and_bad_points_are_refused(pkmt5, poses):
 
 
 def test_tool_table_of_the_model_format():
-    from pkmerror.model import MACHINES
+    from pkmerror.core.model import MACHINES
     from pkmerror.errors import ModelError
     text = (MACHINES / "prs3.toml").read_text()
     m = pkmerror.loads_model(text + '\n[tool]\npoint = [0, 0, "-2*50"]\nname = "probe"\n')
@@ -90,7 +91,7 @@ def test_tool_table_of_the_model_format():
 
 
 def test_the_study_ranks_at_the_tool_point_and_states_it():
-    from pkmerror.study import conclusions, run_study
+    from pkmerror.analysis.study import conclusions, run_study
     m = pkmerror.load_model("prs3").with_tool([0.0, 0.0, -150.0])
     st = run_study(m, n_samples=16, monte_carlo=0, validate_poses=0, grid=(5, 4))
     ik = kinematics.solve_ik(m, st.X)
@@ -103,7 +104,7 @@ def test_the_study_ranks_at_the_tool_point_and_states_it():
 
 
 def test_validate_checks_the_emjm_at_the_tool_point_against_the_exact_model():
-    from pkmerror import validation
+    from pkmerror.analysis import validation
     m = pkmerror.load_model("prs3").with_tool([20.0, 0.0, -200.0])
     res = validation.validate(m, n_poses=4, seed=1)
     assert res["worst_rel"] < 1e-6
@@ -117,7 +118,7 @@ def test_validate_checks_the_emjm_at_the_tool_point_against_the_exact_model():
 def test_analyze_states_the_point_in_every_report(tmp_path):
     import json
     from typer.testing import CliRunner
-    from pkmerror.cli import app
+    from pkmerror.cli.base import app
     out = tmp_path / "rep"
     r = CliRunner().invoke(app, ["analyze", "prs3", "--out", str(out), "--samples", "8",
                                  "--monte-carlo", "0", "--validate-poses", "0", "--top", "2",
@@ -144,7 +145,7 @@ def test_sweep_verifies_designs_at_the_tool_point():
 
 
 def test_allocation_verifies_the_tool_point_with_the_exact_model():
-    from pkmerror import tolerancing as tl
+    from pkmerror.tolerancing import allocation as tl
     m = pkmerror.load_model("fivebar").with_tool([25.0, 10.0, 0.0])
     X = workspace.sample(m, 3, "random", seed=4)
     xi = np.random.default_rng(0).uniform(-1, 1, (3, 50, m.n_errors))

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import pkmerror as pe
-from pkmerror import kinematics as kin
+from pkmerror.core import kinematics as kin
 from pkmerror.errors import InputError, ModelError
 from pkmerror.interop import urdf as U
 
@@ -206,7 +206,7 @@ def test_fivebar_pinocchio(fivebar):
 
 
 def test_fivebar_validates(fivebar):
-    from pkmerror import validation
+    from pkmerror.analysis import validation
     res = validation.validate(fivebar[3], n_poses=3, seed=1)
     assert res["worst_rel"] < 1e-6
     assert abs(res["slope_position"] - 2) < 0.2
@@ -449,7 +449,7 @@ def delta(tmp_path_factory):
 
 
 def test_delta_validates(delta):
-    from pkmerror import validation
+    from pkmerror.analysis import validation
     res = validation.validate(delta, n_poses=2, seed=4)
     assert res["worst_rel"] < 1e-6
     assert abs(res["slope_position"] - 2) < 0.2
@@ -563,7 +563,7 @@ def test_rpy_is_rz_ry_rx():
 # --------------------------------------------------------------------------- CLI
 def test_cli_import_and_export(tmp_path, monkeypatch):
     from typer.testing import CliRunner
-    from pkmerror.cli import app
+    from pkmerror.cli.base import app
     monkeypatch.setenv("COLUMNS", "40")
     u, y = fivebar_files(tmp_path)
     run = lambda *a: CliRunner().invoke(app, [str(v) for v in a], prog_name="pkmerror")
@@ -588,7 +588,7 @@ def test_cli_import_and_export(tmp_path, monkeypatch):
 
 
 def test_stewart_validates(stewart):
-    from pkmerror import validation
+    from pkmerror.analysis import validation
     res = validation.validate(stewart[3], n_poses=2, seed=2)
     assert res["worst_rel"] < 1e-6
     assert abs(res["slope_position"] - 2) < 0.2
@@ -650,7 +650,7 @@ def test_loop_branch_sharing_the_ee_path(tmp_path):
 
 def test_cli_export_with_errors_file(tmp_path):
     from typer.testing import CliRunner
-    from pkmerror.cli import app
+    from pkmerror.cli.base import app
     m = pe.load_model("hexapod")
     names = m.error_names[:4]
     (tmp_path / "e.toml").write_text("[errors]\n" + "".join(f'"{n}" = 0.05\n' for n in names))

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 import pkmerror as pe
-from pkmerror import kernels
-from pkmerror import kinematics as kin
+from pkmerror.core import kernels
+from pkmerror.core import kinematics as kin
 
 MODELS = Path(__file__).with_name("models")
 

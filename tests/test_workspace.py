@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from pkmerror import workspace
+from pkmerror.analysis import workspace
 from pkmerror.errors import InputError
 
 

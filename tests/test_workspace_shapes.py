@@ -6,10 +6,11 @@ import pytest
 from typer.testing import CliRunner
 
 import pkmerror as pe
-from pkmerror import kinematics, workspace
-from pkmerror.cli import app
+from pkmerror.core import kinematics
+from pkmerror.analysis import workspace
+from pkmerror.cli.base import app
 from pkmerror.errors import InputError, ModelError, UnreachablePoseError
-from pkmerror.model import MACHINES
+from pkmerror.core.model import MACHINES
 
 PKMT5 = (MACHINES / "pkmt5.toml").read_text()
 runner = CliRunner()
@@ -81,7 +82,7 @@ def test_check_on_a_list_of_poses(tmp_path):
 
 
 def test_the_study_on_a_list_of_poses():
-    from pkmerror.study import run_study
+    from pkmerror.analysis.study import run_study
     m = pe.load_model("fivebar")
     X = np.array([[0, 450], [50, 480], [-50, 420], [20, 410]], float)
     st = run_study(m, X=X, monte_carlo=0, validate_poses=0, grid=(4, 3))

@@ -1,4 +1,4 @@
 """``python -m pkmerror``: the same command line as ``pkmerror``."""
-from .cli import app
+from pkmerror.cli.base import app
 
 app(prog_name="pkmerror")

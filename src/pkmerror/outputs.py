@@ -52,7 +52,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from .errors import InputError
+from pkmerror.errors import InputError
 
 __all__ = ["MANIFEST", "output_dir", "output_file", "check_output_dir", "read_manifest",
            "manifest_command", "stop_if_signalled", "write_csv", "csv_cell", "check_space",
@@ -652,7 +652,7 @@ def _listing(folder: Path) -> list[str]:
 
 
 def _write_manifest(folder: Path, files: list[str], command: str | None) -> None:
-    from .version import __version__
+    from pkmerror.version import __version__
     data = {"written_by": f"pkmerror {__version__}", "files": files}
     if command:
         data["command"] = command

@@ -3,7 +3,7 @@ machine's parameters.
 
 :func:`sweep` ``(m, params, ...)`` overrides model parameters per design (the Cartesian
 product of the given values, the first parameter varying slowest), rebuilds each design
-from the model file (:meth:`pkmerror.model.Model.with_parameters`, so derived parameters
+from the model file (:meth:`pkmerror.core.model.Model.with_parameters`, so derived parameters
 and hooks follow) and evaluates it on a Sobol sample of its workspace W:
 
 - **reach**: the fraction of the sample where IK converges and J_x is not singular;
@@ -29,7 +29,7 @@ the first ``verify_draws`` error vectors are solved by exact forward kinematics 
 machine with errors, beside the linear prediction of the same poses and draws.
 
 Designs run one per task on a Dask client when one is given
-(:func:`pkmerror.execution.map_items`; the base model is sent once), else here.
+(:func:`pkmerror.core.execution.map_items`; the base model is sent once), else here.
 """
 from __future__ import annotations
 
@@ -40,13 +40,14 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from . import errormodel, execution, kinematics, toolpoint, workspace
-from .errors import (ConvergenceError, InputError, ModelError, PkmError,
+from pkmerror.core import errormodel, execution, kinematics, toolpoint
+from pkmerror.analysis import workspace
+from pkmerror.errors import (ConvergenceError, InputError, ModelError, PkmError,
                      UnreachablePoseError)
-from .model import Model
-from .numeric import real_array
-from .reach import reach
-from .sensitivity import model_tolerances, resolve_tolerances, sensitivity
+from pkmerror.core.model import Model
+from pkmerror.core.numeric import real_array
+from pkmerror.analysis.reach import reach
+from pkmerror.analysis.sensitivity import model_tolerances, resolve_tolerances, sensitivity
 
 __all__ = ["sweep", "parse_param", "design_grid", "design_model", "evaluate_design",
            "parameter_unit", "STATUS"]
@@ -98,7 +99,7 @@ def _check_units(m: Model, spec: str, name: str, values: np.ndarray) -> None:
                          f"apply; give it in mm")
     if unit == "rad" and np.any(np.abs(values) > 2 * math.pi):
         import warnings
-        from .errors import PkmWarning
+        from pkmerror.errors import PkmWarning
         warnings.warn(f"--param {spec!r}: {name} is an angle (rad); {np.abs(values).max():g} "
                       f"rad is more than one turn: for degrees write e.g. "
                       f"{name}={values.flat[0]:g}deg", PkmWarning, stacklevel=3)
@@ -411,7 +412,7 @@ def sweep(m: Model, params: Mapping[str, object], *, n_samples: int = 256, seed:
     none fully evaluated); ``attrs["grid_shape"]`` the number of values per parameter.
 
     ``tolerances``: over the model's own (``m.tolerances``), as in
-    :func:`pkmerror.sensitivity.model_tolerances`.
+    :func:`pkmerror.analysis.sensitivity.model_tolerances`.
 
     ``client``: a ``distributed.Client`` the designs run on (one task each); without one,
     ``workers`` threads of this process. ``progress(done, total)`` is told per design.

@@ -14,7 +14,7 @@ Reading (:func:`read_blocks`, a generator: the program is never held whole)
 Computing (:func:`evaluate_chunk`, per block of poses)
     reach (W, loops, joint limits: ``reach.reach``; an unreachable block is refused
     with its line), the condition number of J_x, the tightest joint-limit margin, and at
-    the tool point (:mod:`pkmerror.toolpoint`) either
+    the tool point (:mod:`pkmerror.core.toolpoint`) either
     - under tolerances t (uniform in +-t_j): the linear rms ``rms_i = sqrt(sum_j
       (J_ij t_j)^2 / 3)`` of each dp component, ``dp_rms = sqrt(sum_i rms_i^2)``, and the
       99.7 % bound ``z_{1-0.003/2} dp_rms`` (the law of ``pkmerror allocate``); the
@@ -34,9 +34,9 @@ from typing import Iterator
 
 import numpy as np
 
-from .. import errormodel, kinematics, toolpoint
-from ..errors import InputError, PkmError
-from ..reach import reach
+from pkmerror.core import errormodel, kinematics, toolpoint
+from pkmerror.errors import InputError, PkmError
+from pkmerror.analysis.reach import reach
 
 __all__ = ["read_blocks", "axis_map", "evaluate_chunk", "Block", "BOUND_CONFIDENCE",
            "TOP"]
@@ -242,7 +242,7 @@ def evaluate_chunk(m, X, lines, r_tool, tolerances=None, errors=None) -> dict:
     ``dp_rms_xyz`` (N, 3) (tolerances) or ``dp``, ``dp_xyz`` (N, 3), ``dth`` (errors), and
     ``top`` (N, TOP) error indices with ``top_value`` (N, TOP): shares of E|dp|^2, or
     |J_j g_j| in mm. Raises InputError naming the line of an unreachable block."""
-    from ..tolerancing import quantile_factor
+    from pkmerror.tolerancing.allocation import quantile_factor
     ik, ok, why = reach(m, X)
     if not ok.all():
         raise _unreachable(m, lines, X, why, ok)

@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import screw
-from ..errors import InputError, ModelError
+from pkmerror.core import screw
+from pkmerror.errors import InputError, ModelError
 
 __all__ = ["import_urdf", "urdf_to_toml", "export_urdf", "read_urdf", "read_loops",
            "parse_workspace"]
@@ -715,7 +715,7 @@ def _prepare(urdf_path, loops, ee, task, workspace) -> _Import:
     pk = lp["pkmerror"]
     ee = _resolve_ee(u, ee or pk.get("ee"))
     task = task or pk.get("task") or "xyz-rpy"
-    from ..model import PRESETS
+    from pkmerror.core.model import PRESETS
     if task not in PRESETS:
         raise InputError(f"--task: unknown preset {task!r} ({', '.join(PRESETS)})")
     ws = parse_workspace(workspace if workspace is not None else pk.get("workspace"))
@@ -849,9 +849,9 @@ def _flags(text: str, n_poses: int = 8, seed: int = 0) -> dict:
     """Per error name: "cannot assemble" (a consistency condition: no joint motion
     absorbs it) or "no first-order effect at the sampled poses", from the EMJM at home and
     at random poses of W."""
-    from ..errormodel import emjm_full
-    from ..errors import PkmError
-    from ..model import loads_model
+    from pkmerror.core.errormodel import emjm_full
+    from pkmerror.errors import PkmError
+    from pkmerror.core.model import loads_model
     m = loads_model(text, check=False)
     rng = np.random.default_rng(seed)
     lo, hi = m.workspace_lower, m.workspace_upper
@@ -885,7 +885,7 @@ def _home_inside(imp: _Import) -> None:
     """When the assembled home lies outside the workspace box, move it to the box's
     centre by pkmerror's continuation from the assembly (the same branch)."""
     from scipy.spatial.transform import Rotation
-    from ..model import PRESETS, loads_model
+    from pkmerror.core.model import PRESETS, loads_model
     lo = np.array([imp.workspace[c][0] for c in imp.coords])
     hi = np.array([imp.workspace[c][1] for c in imp.coords])
     home = np.array(imp.home, dtype=float)
@@ -925,7 +925,7 @@ def _replace_ws(imp: _Import, ws: dict) -> _Import:
 
 def _continue_to(m, X):
     """All joint values at one pose, by continuation from home (reference route)."""
-    from .. import kinematics as kin
+    from pkmerror.core import kinematics as kin
     return kin.solve_ik(m, np.atleast_2d(X), check=False, route="reference")
 
 
@@ -939,7 +939,7 @@ def urdf_to_toml(urdf_path, loops, ee: str | None = None, task: str | None = Non
     free coordinates. The YAML's optional ``pkmerror`` section (written by
     :func:`export_urdf`) supplies any of these not given.
     """
-    from ..errors import SingularPoseError
+    from pkmerror.errors import SingularPoseError
     imp = _prepare(urdf_path, loops, ee, task, workspace)
     _home_inside(imp)
     try:
@@ -956,8 +956,8 @@ def _check_frames(imp: _Import, text: str, tol: float = 1e-6) -> None:
     """The written model, assembled at its home, must put every URDF link where the URDF's
     own tree puts it at the same joint values (mm): the translation is checked before a
     file is written."""
-    from .. import kinematics as kin
-    from ..model import loads_model
+    from pkmerror.core import kinematics as kin
+    from pkmerror.core.model import loads_model
     m = loads_model(text)
     T_ee, q, _ = kin.home_solution(m)
     frames = kin.element_frames(m, T_ee, q)
@@ -983,9 +983,9 @@ def _check_frames(imp: _Import, text: str, tol: float = 1e-6) -> None:
 
 def import_urdf(urdf_path, loops, ee: str | None = None, task: str | None = None,
                 workspace=None):
-    """The :class:`~pkmerror.model.Model` of an extended URDF + YAML (see
+    """The :class:`~pkmerror.core.model.Model` of an extended URDF + YAML (see
     :func:`urdf_to_toml`; docs/import.md). Lengths mm, angles rad."""
-    from ..model import loads_model
+    from pkmerror.core.model import loads_model
     return loads_model(urdf_to_toml(urdf_path, loops, ee, task, workspace))
 
 
@@ -1012,7 +1012,7 @@ def _placements(m, g: np.ndarray) -> list:
 
 def _chain(m, e: int, P: list):
     """(root, transform from the root to element e's frame at zero joints, all fixed?)."""
-    from ..model import BASE, EE
+    from pkmerror.core.model import BASE, EE
     T, fixed = np.eye(4), True
     while e not in (BASE, EE):
         T = P[e] @ T
@@ -1050,7 +1050,7 @@ def _error_values(m, errors) -> np.ndarray:
 
 
 def _link(m, e: int) -> str:
-    from ..model import BASE, EE
+    from pkmerror.core.model import BASE, EE
     return "base" if e == BASE else "ee" if e == EE else "link_" + _safe(m.elements[e].name)
 
 
@@ -1059,7 +1059,7 @@ def urdf_texts(m, errors=None) -> tuple:
     errors folded in), the EE link hung on one closure, every other closure a 6d loop cut
     at fixed frames closedloopN_A / closedloopN_B."""
     import yaml
-    from .. import kinematics as kin
+    from pkmerror.core import kinematics as kin
     g = _error_values(m, errors)
     P = _placements(m, g)
     tree_a, T_ee_link, used = _tree_closure(m, P)
@@ -1118,7 +1118,7 @@ def urdf_texts(m, errors=None) -> tuple:
 
 def _preset_of(m) -> str | None:
     """The task preset whose pose is the model's (written out or named), else None."""
-    from ..model import PRESETS
+    from pkmerror.core.model import PRESETS
     used = set(m.task_names) | set(m.free_names)
     for name, (chain, _, _) in PRESETS.items():
         spec = tuple((_MOTIONS.index(c.split()[0]), c.split()[1]) for c in chain
@@ -1135,10 +1135,10 @@ def _actuator_elements(m) -> list:
 
 def export_urdf(m, out_dir, errors=None, force: bool = False) -> tuple:
     """Write ``robot.urdf`` and ``robot.yaml`` of model ``m`` into ``out_dir`` (nominal, or
-    with ``errors`` — a dict, a vector or a :class:`~pkmerror.calibration.Calibration` —
+    with ``errors`` — a dict, a vector or a :class:`~pkmerror.calibration.identification.Calibration` —
     folded into the placements). ``import_urdf(out/robot.urdf, out/robot.yaml)`` gives
     the same machine back. Returns the two paths."""
-    from ..outputs import output_dir
+    from pkmerror.outputs import output_dir
     urdf, yml = urdf_texts(m, errors)
     out = Path(out_dir)
     with output_dir(out, force=force, command="export-urdf") as tmp:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from pkmerror import screw
+from pkmerror.core import screw
 from pkmerror.errors import UnreachablePoseError
 
 

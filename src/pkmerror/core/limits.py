@@ -1,0 +1,67 @@
+"""Reach: the shape of W, the joint limits, and which task poses a machine reaches.
+
+- :func:`check_shape`: a cylinder or sphere inscribed in the box of W (``[workspace]
+  shape``; ``kinematics.check_workspace`` checks the box, then calls it);
+- :func:`check_limits`: every joint within its range (``[limits]``, ``m.limits`` mm / rad).
+
+``kinematics.solve_ik`` (``check=True``) calls both, so every analysis built on it refuses
+a pose outside W or a joint outside its limits with the joint and value named; the shared
+reach test of the commands is :func:`pkmerror.analysis.reach.reach`. ``pe.emjm`` itself evaluates
+the linear map wherever the loops close. Imports nothing of the engine above the model
+(the kinematics call it). Units: mm, rad.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pkmerror.errors import UnreachablePoseError
+
+__all__ = ["check_shape", "check_limits", "checked"]
+
+
+def check_shape(m, X: np.ndarray) -> None:
+    """Raise :class:`UnreachablePoseError` naming the first pose (N, n_task) outside the
+    cylinder or sphere of W (nothing for a box)."""
+    from pkmerror.analysis.workspace import inside
+    if m.workspace_shape == "box":
+        return
+    Xf = np.asarray(X, dtype=float).reshape(-1, len(m.task_names))
+    out = ~inside(m, Xf)
+    if np.any(out):
+        i = int(np.flatnonzero(out)[0])
+        names = ", ".join(m.task_names[j] for j in m.workspace_round)
+        raise UnreachablePoseError(
+            f"pose {i} is outside the workspace of {m.name!r}: ({names}) = "
+            f"{np.array2string(Xf[i, list(m.workspace_round)], precision=6)} mm is "
+            f"outside its {m.workspace_shape} ({int(out.sum())} pose(s) outside)",
+            indices=np.flatnonzero(out))
+
+
+def check_limits(m, X: np.ndarray, q: np.ndarray) -> None:
+    """Raise :class:`UnreachablePoseError` naming the first pose, joint and value outside the
+    model's joint ranges (``m.limits``); ``indices``: every such pose, ``joint``: the
+    joint's name. q (N, n_joints) at the task poses X (N, n_task)."""
+    if not m.has_limits:
+        return
+    lo, hi = m.limits[:, 0], m.limits[:, 1]
+    tol = 1e-9 * (1 + np.abs(m.limits))
+    bad = (q < lo - tol[:, 0]) | (q > hi + tol[:, 1])
+    if not np.any(bad):
+        return
+    i, j = np.argwhere(bad)[0]
+    f, unit = (np.degrees, "deg") if m.joint_kinds[j] == "R" else ((lambda v: v), "mm")
+    name = m.joint_names[j]
+    exc = UnreachablePoseError(
+        f"pose {i} X = {np.array2string(X[i], precision=4)} is not reachable by {m.name!r}: "
+        f"joint {name!r} = {f(q[i, j]):.6g} {unit} is outside its limits [{f(lo[j]):.6g}, "
+        f"{f(hi[j]):.6g}] {unit} ({int(bad.any(1).sum())} pose(s) outside a joint limit)",
+        limb=name.split(".", 1)[0], indices=np.flatnonzero(bad.any(1)))
+    exc.joint = name
+    raise exc
+
+
+def checked(m, sol, check: bool = True):
+    """The IK solution ``sol`` after :func:`check_limits` (when ``check``)."""
+    if check:
+        check_limits(m, sol.X, sol.q)
+    return sol
