@@ -699,12 +699,13 @@ def _sample_and_emjm(m, spec: _Spec, X, J, n_samples, seed):
         X = workspace.sample(m, _check_int(n_samples, "n_samples", 1), "sobol", seed)
     X = np.atleast_2d(real_array(X, "X"))
     if J is None:          # a given J was computed at reachable poses: keep them all
-        _, ok, _ = reach(m, X)
+        cfg, ok, _ = reach(m, X)           # each pose's IK, solved once
         X, spec.unreachable = X[ok], int((~ok).sum())
         if len(X) == 0:
             raise InputError(f"no pose of the sample of {m.name!r} is reachable (workspace, "
                              f"loops, joint limits)")
-    J = np.asarray(toolpoint.emjm_at(m, X, tool=spec.tool) if J is None else J, dtype=float)
+        J = toolpoint.emjm_at(m, X, ik=cfg, tool=spec.tool)
+    J = np.asarray(J, dtype=float)
     if J.shape != (X.shape[0], 6, m.n_errors):
         raise InputError(f"J must have shape ({X.shape[0]}, 6, {m.n_errors}), got {J.shape}")
     return X, J
