@@ -145,6 +145,42 @@ def sample(m, n: int, method: str = "sobol", seed: int = 0) -> np.ndarray:
             return X[:n]
 
 
+#: CSV header letters of the task coordinates (as G-code axis words)
+AXIS_LETTERS = {"X": "x", "Y": "y", "Z": "z", "A": "alpha", "B": "beta", "C": "gamma"}
+
+
+def pose_rows(m, rows, where: str, line: str = "row"):
+    """Task poses X (n_task,) (mm / rad) from CSV ``rows`` (lists of cells), lazily, as
+    (line number, X): the first row is a header of task names or axis letters, the cells
+    are mm and deg; blank and ``#`` rows are skipped. InputError names ``where``, the
+    ``line`` number and the column of a missing column or a bad number."""
+    header, cols = None, None
+    for ln, row in enumerate(rows, 1):
+        if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
+            continue
+        if header is None:
+            header = [h.strip() for h in row]
+            names = [AXIS_LETTERS.get(h, h) for h in header]
+            missing = [n for n in m.task_names if n not in names]
+            if missing:
+                raise InputError(f"{where}: {line} {ln}: missing column(s) "
+                                 f"{', '.join(missing)} (header {', '.join(header)}; task "
+                                 f"coordinates {', '.join(m.task_names)})")
+            cols = [names.index(n) for n in m.task_names]
+            continue
+        X = np.empty(len(m.task_names))
+        for j, (c, k) in enumerate(zip(cols, m.task_kinds)):
+            try:
+                v = float(row[c])
+            except (ValueError, IndexError):
+                raise InputError(f"{where}: {line} {ln}, column {header[c]!r}: not a number: "
+                                 f"{row[c] if c < len(row) else ''!r}") from None
+            if not np.isfinite(v):
+                raise InputError(f"{where}: {line} {ln}, column {header[c]!r}: not finite")
+            X[j] = np.radians(v) if k == "angle" else v
+        yield ln, X
+
+
 def read_poses(m, path, option: str = "--poses") -> np.ndarray:
     """A workspace given as a list of poses: a CSV file with a header of task names
     (``x,y,z,alpha,beta``) or axis letters (``X,Y,Z,A,B``: A alpha, B beta, C gamma), one
@@ -152,35 +188,13 @@ def read_poses(m, path, option: str = "--poses") -> np.ndarray:
     InputError names the file and row of a missing column or a bad number."""
     import csv
     from pathlib import Path
-    letters = {"X": "x", "Y": "y", "Z": "z", "A": "alpha", "B": "beta", "C": "gamma"}
     where = f"{option} {str(path)!r}"
     try:
         text = Path(path).read_text()
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{where}: cannot read: {getattr(exc, 'strerror', None) or exc}") \
             from None
-    rows, header, cols = [], None, None
-    for ln, row in enumerate(csv.reader(text.splitlines()), 1):
-        if not row or not "".join(row).strip() or row[0].lstrip().startswith("#"):
-            continue
-        if header is None:
-            header = [letters.get(h.strip(), h.strip()) for h in row]
-            missing = [n for n in m.task_names if n not in header]
-            if missing:
-                raise InputError(f"{where}: row {ln}: missing column(s) {', '.join(missing)} "
-                                 f"(task coordinates {', '.join(m.task_names)})")
-            cols = [header.index(n) for n in m.task_names]
-            continue
-        x = []
-        for c, n, k in zip(cols, m.task_names, m.task_kinds):
-            try:
-                v = float(row[c])
-            except (ValueError, IndexError):
-                raise InputError(f"{where}: row {ln}, column {n!r}: not a number") from None
-            if not np.isfinite(v):
-                raise InputError(f"{where}: row {ln}, column {n!r}: not finite")
-            x.append(np.radians(v) if k == "angle" else v)
-        rows.append(x)
+    rows = [X for _, X in pose_rows(m, csv.reader(text.splitlines()), where)]
     if not rows:
         raise InputError(f"{where}: no poses in the file")
     return np.array(rows)

@@ -37,6 +37,7 @@ import numpy as np
 from pkmerror.core import errormodel, kinematics, toolpoint
 from pkmerror.errors import InputError, PkmError
 from pkmerror.analysis.reach import reach
+from pkmerror.analysis.workspace import AXIS_LETTERS, pose_rows
 
 __all__ = ["read_blocks", "axis_map", "evaluate_chunk", "Block", "BOUND_CONFIDENCE",
            "TOP"]
@@ -45,7 +46,7 @@ __all__ = ["read_blocks", "axis_map", "evaluate_chunk", "Block", "BOUND_CONFIDEN
 BOUND_CONFIDENCE = 0.997
 #: dominant errors listed per point
 TOP = 3
-_LETTER = {"X": "x", "Y": "y", "Z": "z", "A": "alpha", "B": "beta", "C": "gamma"}
+_LETTER = AXIS_LETTERS           # G-code axis words -> task coordinates
 _IGNORED = set("FSTM")
 _WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)")
 
@@ -155,35 +156,12 @@ def _gcode_blocks(lines, m, origin, where: str) -> Iterator[Block]:
 
 
 def _csv_blocks(lines, m, origin, where: str) -> Iterator[Block]:
-    rows = csv.reader(lines)
-    header = None
     off = np.zeros(len(m.task_names))          # the origin on the coordinates x, y, z
     for L, v in zip("XYZ", origin):
         if _LETTER[L] in m.task_names:
             off[m.task_names.index(_LETTER[L])] = v
-    for ln, row in enumerate(rows, 1):
-        if not row or row[0].lstrip().startswith("#"):
-            continue
-        if header is None:
-            header = [h.strip() for h in row]
-            names = [_LETTER.get(h, h) for h in header]
-            missing = [n for n in m.task_names if n not in names]
-            if missing:
-                raise InputError(f"{where}: line {ln}: missing axis column(s) "
-                                 f"{', '.join(missing)} (header {', '.join(header)})")
-            cols = [names.index(n) for n in m.task_names]
-            continue
-        X = np.empty(len(m.task_names))
-        for j, (c, k) in enumerate(zip(cols, m.task_kinds)):
-            try:
-                v = float(row[c])
-            except (ValueError, IndexError):
-                raise InputError(f"{where}: line {ln}: column {header[c]!r}: not a number: "
-                                 f"{row[c] if c < len(row) else ''!r}") from None
-            if not np.isfinite(v):
-                raise InputError(f"{where}: line {ln}: column {header[c]!r} is not finite")
-            X[j] = np.radians(v) if k == "angle" else v + off[j]
-        yield Block(ln, X)
+    for ln, X in pose_rows(m, csv.reader(lines), where, line="line"):
+        yield Block(ln, X + off)
 
 
 def read_blocks(path, m, origin=(0.0, 0.0, 0.0)) -> Iterator[Block]:
