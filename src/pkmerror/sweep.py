@@ -359,12 +359,12 @@ def verify_design(m0: Model, X: np.ndarray, *, overrides: Mapping[str, float],
     V, D = X.shape[0], int(draws)
     sigma = model_tolerances(m, tolerances)
     g = _draws(m.n_errors, D, seed) * sigma                      # (D, n)
-    J = toolpoint.emjm_at(m, X)                                  # (V, 6, n), at [tool]
+    ik0 = kinematics.solve_ik(m, X)                              # each pose's IK, once
+    J = toolpoint.emjm_at(m, X, ik=ik0)                          # (V, 6, n), at [tool]
     lin = np.linalg.norm(np.einsum("vri,di->dvr", J, g)[..., :3], axis=-1)
-    # every (draw, pose) pair in one batch: pose v with error vector d
-    Xb = np.broadcast_to(X, (D, V, X.shape[1])).reshape(-1, X.shape[1])
+    # every (draw, pose) pair in one batch: pose v with error vector d (row d V + v)
     gb = np.broadcast_to(g[:, None, :], (D, V, m.n_errors)).reshape(-1, m.n_errors)
-    ik = kinematics.solve_ik(m, Xb)
+    ik = ik0.take(np.tile(np.arange(V), D))
     Ta = kinematics.solve_fk(m, ik.actuators, gb, start=ik).T_ee
     r = m.tool                         # the exact motion of the tool point (O' by default)
     ex = (Ta[:, :3, :3] - ik.T_ee[:, :3, :3]) @ r + Ta[:, :3, 3] - ik.T_ee[:, :3, 3]
