@@ -617,6 +617,24 @@ def output_dir(out, force: bool = False, option: str = "--out", command: str | N
     out = Path(out)
     check_output_dir(out, force, option, command, inputs)
     real = _resolve_link(out, option)
+    def make(parent, prefix):
+        tmp = Path(tempfile.mkdtemp(prefix=prefix, dir=parent))
+        os.chmod(tmp, 0o755)
+        return tmp
+
+    def commit(tmp):
+        _commit(tmp, real, force, option, command, _kept_inputs(real, inputs), out)
+
+    with _staged(real, option, out, make, commit,
+                 lambda tmp: shutil.rmtree(tmp, ignore_errors=True)) as tmp:
+        yield tmp
+
+
+@contextlib.contextmanager
+def _staged(real: Path, option: str, out, make, commit, remove):
+    """A temporary beside ``real`` (``make(parent, prefix)``), yielded, then ``commit(tmp)``;
+    always ``remove(tmp)`` after, and the parents this created are removed on failure. A
+    full disk is one InputError naming ``out``."""
     parent = real.parent if str(real.parent) else Path(".")
     created: list[Path] = []
     # the handlers go in first: a signal just after the temporary appears still cleans up
@@ -624,8 +642,7 @@ def output_dir(out, force: bool = False, option: str = "--out", command: str | N
         try:
             created = _mkdir_0755(parent)
             clean_stale(parent)
-            tmp = Path(tempfile.mkdtemp(prefix=f".{real.name}.tmp-{_writer()}-", dir=parent))
-            os.chmod(tmp, 0o755)
+            tmp = make(parent, f".{real.name}.tmp-{_writer()}-")
         except OSError as exc:
             _rmdirs(created)
             raise _not_writable(option, out, exc) from None
@@ -634,14 +651,14 @@ def output_dir(out, force: bool = False, option: str = "--out", command: str | N
             try:
                 yield tmp
                 stop_if_signalled()
-                _commit(tmp, real, force, option, command, _kept_inputs(real, inputs), out)
+                commit(tmp)
             except OSError as exc:
                 if not _disk_full(exc):
                     raise
                 raise _full_error(option, out, tmp, exc) from None
             ok = True
         finally:
-            shutil.rmtree(tmp, ignore_errors=True)
+            remove(tmp)
             if not ok:
                 _rmdirs(created)
 
@@ -766,35 +783,21 @@ def output_file(out, force: bool = False, option: str = "--out", suffix: str | N
                                             and _recognised(recognise, real)):
         raise InputError(f"{option} {str(out)!r} exists and is not a file pkmerror wrote; "
                          f"choose another name or add --force to replace it")
-    parent = real.parent if str(real.parent) else Path(".")
-    created: list[Path] = []
-    with _signals_raise():
-        try:
-            created = _mkdir_0755(parent)
-            clean_stale(parent)
-            fd, name = tempfile.mkstemp(prefix=f".{real.name}.tmp-{_writer()}-", dir=parent)
-            os.close(fd)
-        except OSError as exc:
-            _rmdirs(created)
-            raise _not_writable(option, out, exc) from None
-        tmp = Path(name)
-        ok = False
-        try:
-            try:
-                yield tmp
-                stop_if_signalled()
-                os.chmod(tmp, 0o644)
-                os.replace(tmp, real)
-            except OSError as exc:
-                if not _disk_full(exc):
-                    raise
-                raise _full_error(option, out, tmp, exc) from None
-            ok = True
-        finally:
-            with contextlib.suppress(OSError):
-                tmp.unlink()
-            if not ok:
-                _rmdirs(created)
+    def make(parent, prefix):
+        fd, name = tempfile.mkstemp(prefix=prefix, dir=parent)
+        os.close(fd)
+        return Path(name)
+
+    def commit(tmp):
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, real)
+
+    def remove(tmp):
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+
+    with _staged(real, option, out, make, commit, remove) as tmp:
+        yield tmp
 
 
 def _same_file(a: Path, b) -> bool:

@@ -22,7 +22,7 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from pkmerror.errors import InputError
-from pkmerror.core.model import DEFAULT_TOLERANCES, default_tolerances
+from pkmerror.core.model import DEFAULT_TOLERANCES, by_error_name, default_tolerances
 from pkmerror.analysis.sensitivity import (
     LABELS,
     check_kinds,
@@ -81,25 +81,19 @@ def baseline_values(error_names, error_kinds, values=None) -> np.ndarray:
     dg = default_tolerances(kinds)
     if values is None:
         return dg
-    if isinstance(values, Mapping):
-        index = {nm: i for i, nm in enumerate(names)}
-        items = list(values.items())
-    else:
+    if not isinstance(values, Mapping):
         v = np.asarray(values, dtype=float).reshape(-1)
         if v.size != len(names):
             raise InputError(f"values: expected {len(names)} values, got {v.size}")
-        index = {nm: i for i, nm in enumerate(names)}
-        items = list(zip(names, v))
-    for nm, val in items:
-        if nm not in index:
-            raise InputError(f"values: unknown error name {nm!r}")
+        values = dict(zip(names, v))
+    for i, nm, val in by_error_name(names, values, "values"):
         try:
             x = float(val)
         except (TypeError, ValueError):
             raise InputError(f"values: error {nm!r} has a non-numeric value {val!r}") from None
         if not math.isfinite(x):
             raise InputError(f"values: error {nm!r} has a non-finite value {x}")
-        dg[index[nm]] = x
+        dg[i] = x
     return dg
 
 

@@ -23,6 +23,12 @@ from pkmerror.core.model import BASE, EE, Model
 __all__ = ["virtual_assembly", "AssemblyResult", "mechanism_scene"]
 
 
+def _norm_of(field_name: str, part: slice, doc: str) -> property:
+    """A read-only property: the norm of ``part`` of the array field ``field_name``."""
+    return property(lambda self: float(np.linalg.norm(getattr(self, field_name)[part])),
+                    doc=doc)
+
+
 @dataclass
 class AssemblyResult:
     """Exact and linear pose errors of one assembly. Lengths mm, angles rad, base axes."""
@@ -38,23 +44,10 @@ class AssemblyResult:
     dX_linear: np.ndarray            # J dg (6,)
     points: dict = field(default_factory=dict)   # name -> (nominal, actual, linear) (3,) each
 
-    @property
-    def position_error(self) -> float:
-        """|dp| of O', mm."""
-        return float(np.linalg.norm(self.dX[:3]))
-
-    @property
-    def orientation_error(self) -> float:
-        """|dtheta|, rad."""
-        return float(np.linalg.norm(self.dX[3:]))
-
-    @property
-    def position_error_linear(self) -> float:
-        return float(np.linalg.norm(self.dX_linear[:3]))
-
-    @property
-    def orientation_error_linear(self) -> float:
-        return float(np.linalg.norm(self.dX_linear[3:]))
+    position_error = _norm_of("dX", slice(0, 3), "|dp| of O', mm (exact).")
+    orientation_error = _norm_of("dX", slice(3, 6), "|dtheta|, rad (exact).")
+    position_error_linear = _norm_of("dX_linear", slice(0, 3), "|dp| of O', mm (J dg).")
+    orientation_error_linear = _norm_of("dX_linear", slice(3, 6), "|dtheta|, rad (J dg).")
 
     def table(self) -> list[dict]:
         """Rows of the seed's Table 3: point coordinates nominal / exact / linear (mm)."""

@@ -26,7 +26,7 @@ from collections.abc import Callable, Mapping
 import numpy as np
 
 from pkmerror.errors import InputError, PkmError
-from pkmerror.core.model import DEFAULT_TOLERANCES, default_tolerances
+from pkmerror.core.model import DEFAULT_TOLERANCES, by_error_name, default_tolerances
 from pkmerror.core.numeric import MAX_TOLERANCE, real_array, real_scalar
 
 ANGLE, LENGTH = "angle", "length"
@@ -126,11 +126,8 @@ def resolve_tolerances(error_names, error_kinds, tolerances=None) -> np.ndarray:
     if tolerances is None:
         return sigma
     if isinstance(tolerances, Mapping):
-        index = {nm: i for i, nm in enumerate(names)}
-        for nm, value in tolerances.items():
-            if nm not in index:
-                raise InputError(f"tolerances: unknown error name {nm!r}")
-            sigma[index[nm]] = _check_tolerance(nm, value, kinds[index[nm]])
+        for i, nm, value in by_error_name(names, tolerances, "tolerances"):
+            sigma[i] = _check_tolerance(nm, value, kinds[i])
         return sigma
     values = real_array(tolerances, "tolerances").reshape(-1)
     if values.size != len(names):
@@ -284,6 +281,15 @@ def _check_on_degenerate(on_degenerate: str) -> None:
         raise InputError(f"on_degenerate must be 'raise' or 'drop', got {on_degenerate!r}")
 
 
+
+def _blank_panels(P: int, **nan_shapes) -> dict:
+    """Result arrays of P panels (or outputs): NaN arrays of the given shapes, filled as the
+    panels are computed, and per panel ``n_degenerate``, ``n_used`` (0) and ``valid`` (False)."""
+    out = {name: np.full(shape, np.nan) for name, shape in nan_shapes.items()}
+    out.update(n_degenerate=np.zeros(P, dtype=int), n_used=np.zeros(P, dtype=int),
+               valid=np.zeros(P, dtype=bool))
+    return out
+
 def _pose_stats(values: np.ndarray, keep: np.ndarray):
     """Mean, std (ddof=0) and standard error over the kept poses (axis 0)."""
     n_used = int(keep.sum())
@@ -334,18 +340,9 @@ def seed_indices(J, kinds, kappa=None, top: int = 10, bottom: int | None = None,
     N, _, n = J.shape
     kinds = check_kinds(kinds, n)
     P = len(PANELS)
-    out = {
-        "LSI": np.full((N, P, n), np.nan),
-        "GSI": np.full((P, n), np.nan),
-        "GSI_se": np.full((P, n), np.nan),
-        "VSI": np.full((P, n), np.nan),
-        "SSI": np.full((P, n), np.nan),
-        "ASI": np.full(P, np.nan),
-        "n_degenerate": np.zeros(P, dtype=int),
-        "n_used": np.zeros(P, dtype=int),
-        "valid": np.zeros(P, dtype=bool),
-        "member": np.zeros((P, n), dtype=bool),
-    }
+    out = _blank_panels(P, LSI=(N, P, n), GSI=(P, n), GSI_se=(P, n), VSI=(P, n), SSI=(P, n),
+                        ASI=(P,))
+    out["member"] = np.zeros((P, n), dtype=bool)
     lsi_sum_error = 0.0
     for p, panel in enumerate(PANELS):
         cols = np.flatnonzero(kinds == panel.split("/")[1])
@@ -442,16 +439,8 @@ def variance_shares(J, tolerances, kappa=None, top: int = 10, bottom: int | None
         raise InputError(f"tolerance of error {i} must be finite and >= 0, got {sigma[i]}")
     w = sigma**2
     O = len(OUTPUTS)
-    out = {
-        "share": np.full((N, O, n), np.nan),
-        "share_mean": np.full((O, n), np.nan),
-        "share_std": np.full((O, n), np.nan),
-        "share_se": np.full((O, n), np.nan),
-        "score_mean": np.full(O, np.nan),
-        "n_degenerate": np.zeros(O, dtype=int),
-        "n_used": np.zeros(O, dtype=int),
-        "valid": np.zeros(O, dtype=bool),
-    }
+    out = _blank_panels(O, share=(N, O, n), share_mean=(O, n), share_std=(O, n),
+                        share_se=(O, n), score_mean=(O,))
     for k, output in enumerate(OUTPUTS):
         q = w * np.einsum("nci,nci->ni", J[:, _ROWS[output]], J[:, _ROWS[output]])  # (N, n)
         total = q.sum(axis=1)

@@ -18,7 +18,7 @@ from typing import List, Optional, Tuple
 import numpy as np
 import typer
 
-from pkmerror.cli.base import app, poses_option, tool_option
+from pkmerror.cli.base import app, force_option, poses_option, tool_option
 from pkmerror.cli.common import console, fail, print_table, progress, with_tool
 from pkmerror.analysis.workspace import read_poses
 from pkmerror.errors import InputError, PkmError
@@ -265,7 +265,7 @@ def allocate(model: str,
              verify: int = typer.Option(4000, "--verify", help="exact Monte Carlo draws a pose"),
              worst: int = typer.Option(5, "--worst", help="worst poses verified"),
              solver: str = typer.Option("auto", "--solver", help="auto | scipy | cvxpy"),
-             force: bool = typer.Option(False, "--force", help="write beside foreign files"),
+             force: bool = force_option(),
              tool: Optional[str] = tool_option(), poses: Optional[Path] = poses_option()):
     """Cheapest tolerances meeting an accuracy target over W, verified on the exact model."""
     from pkmerror import outputs

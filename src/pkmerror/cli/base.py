@@ -254,6 +254,21 @@ def tool_option():
                         "else O')")
 
 
+def force_option(what: str = "write beside foreign files"):
+    """``--force``: what the command may then overwrite (``what``, shown in --help)."""
+    return typer.Option(False, "--force", help=what)
+
+
+def errors_option(use: str = ""):
+    """``--errors FILE``: a TOML of error values (mm, deg); ``use`` says what is done with it."""
+    return typer.Option(None, "--errors", help="TOML of errors (mm, deg)" + (use and " " + use))
+
+
+def calibration_option(use: str = "its identified errors"):
+    """``--calibration DIR``: a saved calibration (the calibrate --out folder or its .nc)."""
+    return typer.Option(None, "--calibration", help=f"a calibration folder or .nc: {use}")
+
+
 def poses_option():
     """``--poses FILE``: a workspace given as a CSV list of poses."""
     return typer.Option(None, "--poses", metavar="FILE", help="a CSV of poses (header: task "

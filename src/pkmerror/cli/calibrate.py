@@ -14,7 +14,7 @@ from typing import List, Optional
 import numpy as np
 import typer
 
-from pkmerror.cli.base import app
+from pkmerror.cli.base import app, force_option
 from pkmerror.cli.common import fail, parse_tolerances, say as _say, starts_with
 from pkmerror.errors import InputError, PkmError
 from pkmerror.core.model import load_model
@@ -101,7 +101,7 @@ def calibrate(model: str, measurements: Path,
                                                "validation (without --validate)"),
               units: Optional[str] = typer.Option(None, "--units", help="LENGTH,ANGLE of "
                                                   "columns without [unit] (default mm,deg)"),
-              force: bool = typer.Option(False, "--force", help="write beside foreign files")):
+              force: bool = force_option()):
     """Identify the machine's errors from measurements: pkmerror calibrate MODEL M.csv --out DIR."""
     from pkmerror.outputs import output_dir
     try:
@@ -293,7 +293,7 @@ def plan(model: str,
                                               "(mm, EE axes); default full poses"),
          frame: str = typer.Option("base", "--frame", help="base | unknown"),
          seed: int = typer.Option(0, "--seed", help="seed of the candidates"),
-         force: bool = typer.Option(False, "--force", help="replace a foreign file")):
+         force: bool = force_option("replace a foreign file")):
     """Poses that maximise the identification information: pkmerror plan MODEL --n 30 --out poses.csv."""
     from pkmerror.calibration import identification as C
     from pkmerror.outputs import output_file
@@ -412,8 +412,7 @@ def simulate_measurements(model: str,
                           fiducials: Optional[str] = typer.Option(
                               None, "--fiducials", help="\"x,y,z;...\" base-frame points "
                               "(mm): write their measurement, a --datum file, instead"),
-                          force: bool = typer.Option(False, "--force",
-                                                     help="replace a foreign file")):
+                          force: bool = force_option("replace a foreign file")):
     """Measurements of a machine with given errors, for trying calibrate without a machine."""
     from pkmerror.calibration import identification as C
     from pkmerror.core import screw

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from pkmerror.cli.base import MODEL_ARG, app
+from pkmerror.cli.base import MODEL_ARG, app, calibration_option, errors_option, force_option
 from pkmerror.cli.common import fail, load_model_arg, say as _say, starts_with
 from pkmerror.errors import InputError, PkmError
 
@@ -29,7 +29,7 @@ def import_urdf_cmd(
                                            "(default), xyz-ab, xyz"),
         workspace: Optional[str] = typer.Option(None, "--workspace", help="bounds, e.g. "
                                                 "x=-50:50,y=380:520,alpha=-10:10 (mm, deg)"),
-        force: bool = typer.Option(False, "--force", help="replace an existing file")):
+        force: bool = force_option("replace an existing file")):
     """Read an extended URDF + YAML into a model file (mm, rad), checked on load."""
     from pkmerror.interop.urdf import urdf_to_toml
     from pkmerror.core.model import loads_model
@@ -57,11 +57,9 @@ def import_urdf_cmd(
 def export_urdf_cmd(
         model: str = MODEL_ARG,
         out: Path = typer.Option(..., "--out", help="output folder (robot.urdf, robot.yaml)"),
-        calibration: Optional[Path] = typer.Option(None, "--calibration", help="a saved "
-                                                   "calibration (.nc): its errors folded in"),
-        errors: Optional[Path] = typer.Option(None, "--errors", help="TOML of errors (mm, "
-                                              "deg) folded into the placements"),
-        force: bool = typer.Option(False, "--force", help="write beside foreign files")):
+        calibration: Optional[Path] = calibration_option("its errors folded in"),
+        errors: Optional[Path] = errors_option("folded into the placements"),
+        force: bool = force_option()):
     """Write a model as URDF + YAML loop file, nominal or with identified errors."""
     from pkmerror.interop.urdf import export_urdf
     try:

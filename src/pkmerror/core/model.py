@@ -882,6 +882,16 @@ def default_tolerances(kinds) -> np.ndarray:
     return np.array([DEFAULT_TOLERANCES[k] for k in kinds], dtype=float)
 
 
+def by_error_name(names, values, what: str):
+    """(index, name, value) for each item of the mapping ``values`` (error name -> value),
+    in its order; an unknown name raises InputError naming ``what`` and the name."""
+    index = {nm: i for i, nm in enumerate(names)}
+    for nm, value in values.items():
+        if nm not in index:
+            raise InputError(f"{what}: unknown error name {nm!r}")
+        yield index[nm], nm, value
+
+
 def _tolerance_table(table, names, kinds, strict: bool) -> np.ndarray:
     """``[tolerances]``: error name or glob -> value (mm for lengths, deg for angles), in
     file order (a later entry overrides an earlier one). Returns mm / rad per error.

@@ -44,7 +44,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from pkmerror.errors import ConvergenceError, InputError
-from pkmerror.core.model import default_tolerances
+from pkmerror.core.model import by_error_name, default_tolerances
 from pkmerror.core.numeric import real_array, real_scalar
 
 __all__ = ["allocate_tolerances", "solve_allocation", "reference_tolerances", "quantile_factor",
@@ -204,17 +204,14 @@ def _resolve_weights(m, weights) -> np.ndarray:
         weights = _read_weights_csv(Path(weights))
     if not isinstance(weights, Mapping):
         raise InputError("weights must be a dict name -> weight or the path of a CSV file")
-    index = {nm: i for i, nm in enumerate(names)}
-    for nm, v in weights.items():
-        if nm not in index:
-            raise InputError(f"{src}: unknown error name {nm!r} in model {m.name!r}")
+    for i, nm, v in by_error_name(names, weights, f"{src} (model {m.name!r})"):
         try:
             x = float(v)
         except (TypeError, ValueError):
             raise InputError(f"{src}: weight of {nm!r} is not a number: {v!r}") from None
         if not math.isfinite(x) or x < 0:
             raise InputError(f"{src}: weight of {nm!r} must be finite and >= 0, got {v!r}")
-        w[index[nm]] = x
+        w[i] = x
     return w
 
 
