@@ -511,3 +511,19 @@ def test_pkmt5_salib_on_exact_model_matches_shares(pkmt5):
     assert bool(sub.within_ci.all())
     # the exact model is linear to second order at 0.1 mm / 0.1 deg: tight agreement
     assert float(np.abs(sub.S1 - sub.share).max()) < 0.02
+
+
+def test_index_results_are_named_dicts():
+    """seed_indices / variance_shares return named results: still dicts, keys as attributes."""
+    from pkmerror.analysis.sensitivity import seed_indices, variance_shares
+    from pkmerror.results import SeedIndices, VarianceShares
+    rng = np.random.default_rng(3)
+    J = rng.normal(size=(8, 6, 4))
+    kinds = ["length", "length", "angle", "angle"]
+    r = seed_indices(J, kinds)
+    assert isinstance(r, SeedIndices) and isinstance(r, dict)
+    assert r.GSI is r["GSI"] and r.GSI.shape == (4, 4)
+    v = variance_shares(J, [0.1, 0.2, 1e-3, 2e-3])
+    assert isinstance(v, VarianceShares) and v.share.shape == (8, 2, 4)
+    with pytest.raises(AttributeError, match="no field 'nope'"):
+        v.nope

@@ -28,6 +28,7 @@ import numpy as np
 from pkmerror.errors import InputError, PkmError
 from pkmerror.core.model import DEFAULT_TOLERANCES, by_error_name, default_tolerances
 from pkmerror.core.numeric import MAX_TOLERANCE, real_array, real_scalar
+from pkmerror.results import Result, SeedIndices, VarianceShares
 
 ANGLE, LENGTH = "angle", "length"
 GROUPS = (ANGLE, LENGTH)
@@ -282,10 +283,11 @@ def _check_on_degenerate(on_degenerate: str) -> None:
 
 
 
-def _blank_panels(P: int, **nan_shapes) -> dict:
-    """Result arrays of P panels (or outputs): NaN arrays of the given shapes, filled as the
-    panels are computed, and per panel ``n_degenerate``, ``n_used`` (0) and ``valid`` (False)."""
-    out = {name: np.full(shape, np.nan) for name, shape in nan_shapes.items()}
+def _blank_panels(kind: type, P: int, **nan_shapes) -> Result:
+    """A result of class ``kind`` for P panels (or outputs): NaN arrays of the given shapes,
+    filled as the panels are computed, and per panel ``n_degenerate``, ``n_used`` (0) and
+    ``valid`` (False)."""
+    out = kind({name: np.full(shape, np.nan) for name, shape in nan_shapes.items()})
     out.update(n_degenerate=np.zeros(P, dtype=int), n_used=np.zeros(P, dtype=int),
                valid=np.zeros(P, dtype=bool))
     return out
@@ -307,7 +309,7 @@ def _pose_stats(values: np.ndarray, keep: np.ndarray):
 
 
 def seed_indices(J, kinds, kappa=None, top: int = 10, bottom: int | None = None,
-                 on_degenerate: str = "raise", rtol: float = DEGENERATE_RTOL) -> dict:
+                 on_degenerate: str = "raise", rtol: float = DEGENERATE_RTOL) -> SeedIndices:
     """The seed paper's LSI / GSI / VSI / SSI / ASI for an EMJM sample (docs/method.md s. 2).
 
     Parameters
@@ -340,8 +342,8 @@ def seed_indices(J, kinds, kappa=None, top: int = 10, bottom: int | None = None,
     N, _, n = J.shape
     kinds = check_kinds(kinds, n)
     P = len(PANELS)
-    out = _blank_panels(P, LSI=(N, P, n), GSI=(P, n), GSI_se=(P, n), VSI=(P, n), SSI=(P, n),
-                        ASI=(P,))
+    out = _blank_panels(SeedIndices, P, LSI=(N, P, n), GSI=(P, n), GSI_se=(P, n), VSI=(P, n),
+                        SSI=(P, n), ASI=(P,))
     out["member"] = np.zeros((P, n), dtype=bool)
     lsi_sum_error = 0.0
     for p, panel in enumerate(PANELS):
@@ -398,7 +400,7 @@ def _seed_panel(out: dict, p: int, J, cols, on_degenerate: str, rtol: float) -> 
 
 
 def variance_shares(J, tolerances, kappa=None, top: int = 10, bottom: int | None = None,
-                    on_degenerate: str = "raise") -> dict:
+                    on_degenerate: str = "raise") -> VarianceShares:
     """Tolerance-weighted variance shares (docs/method.md s. 2b).
 
     ``S_o,i(x) = sigma_i^2 |J_o,i(x)|^2 / sum_j sigma_j^2 |J_o,j(x)|^2`` for o in
@@ -439,8 +441,8 @@ def variance_shares(J, tolerances, kappa=None, top: int = 10, bottom: int | None
         raise InputError(f"tolerance of error {i} must be finite and >= 0, got {sigma[i]}")
     w = sigma**2
     O = len(OUTPUTS)
-    out = _blank_panels(O, share=(N, O, n), share_mean=(O, n), share_std=(O, n),
-                        share_se=(O, n), score_mean=(O,))
+    out = _blank_panels(VarianceShares, O, share=(N, O, n), share_mean=(O, n),
+                        share_std=(O, n), share_se=(O, n), score_mean=(O,))
     for k, output in enumerate(OUTPUTS):
         q = w * np.einsum("nci,nci->ni", J[:, _ROWS[output]], J[:, _ROWS[output]])  # (N, n)
         total = q.sum(axis=1)
