@@ -1,12 +1,22 @@
-"""Check an extended-URDF import against Pinocchio: ``pkmerror import-urdf`` the files,
-solve pkmerror's IK at random poses of W, set the URDF's joints to those values in
-Pinocchio's model of the same URDF, and report how far Pinocchio's loop frames are from
-meeting and its EE link from the pose asked (docs/import.md).
+"""Check an extended-URDF import against an independent solution of the same loops.
 
     python scripts/check_urdf_import.py ROBOT.urdf --loops ROBOT.yaml --ee LINK \
         --task xyz --workspace "y=0:5,z=-58:-52" [--poses 20]
 
-Needs Pinocchio (``pip install pin``). Units: mm and rad.
+1. ``pe.import_urdf`` reads the files (what ``pkmerror import-urdf`` does), and pkmerror's
+   IK is solved at random poses of W.
+2. Pinocchio reads the same URDF. (a) Placement check: the URDF joints are set to
+   pkmerror's values; how far Pinocchio's loop frames are apart and its EE link from the
+   pose asked. (b) Independent IK: Pinocchio's own kinematics and a Gauss-Newton solver
+   written here close every loop of the YAML from q = 0 (the assembly nearest the URDF's
+   zero, points first), then follow a straight path of the EE from that assembly to the
+   workspace centre and on to each pose (continuation, minimum-norm steps), with the task
+   coordinates as constraints (position; the orientation too when every angle is a task
+   coordinate: R = Rx(alpha) Ry(beta) Rz(gamma) times the link's home orientation). The
+   actuated joints (name_mot) are then compared with pkmerror's, and the assembly branch
+   of every four-bar-like sub-loop is not assumed: a different branch shows as a large gap.
+
+Needs Pinocchio (``pip install pin``). Units: mm and rad. docs/import.md quotes its output.
 """
 from __future__ import annotations
 
@@ -19,6 +29,8 @@ import pinocchio as pin
 import pkmerror as pe
 from pkmerror.core import kinematics as kin
 from pkmerror.interop import urdf as U
+
+MM = 1000.0
 
 
 def urdf_values(m, u, q):
@@ -38,8 +50,113 @@ def urdf_values(m, u, q):
             continue
         sub = el.name.rsplit(".", 1)[-1]
         k = int(sub) - 1 if sub.isdigit() and len(names) > 1 else 0
-        vals[names[k]] = q[el.joint] / (1000.0 if el.kind == "P" else 1.0)
+        vals[names[k]] = q[el.joint] / (MM if el.kind == "P" else 1.0)
     return vals
+
+
+class PinLoops:
+    """The loops of the YAML and the EE link in Pinocchio's model of the URDF."""
+
+    def __init__(self, urdf, lp, ee_link):
+        self.model = pin.buildModelFromUrdf(urdf)
+        self.data = self.model.createData()
+        self.pairs = [tuple(self.model.getFrameId(f) for f in p) for p in lp["pairs"]]
+        self.types = lp["types"]
+        self.ee = self.model.getFrameId(ee_link)
+        self.scale = 100.0           # mm per rad in the residual: orientation rows count
+
+    def frames(self, q):
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self.data.oMf
+
+    def loops(self, q, points_only=False):
+        oMf, r = self.frames(q), []
+        for (a, b), t in zip(self.pairs, self.types):
+            r.append(MM * (oMf[a].translation - oMf[b].translation))
+            if t == "6d" and not points_only:
+                r.append(self.scale * pin.log3(oMf[a].rotation.T @ oMf[b].rotation))
+        return np.concatenate(r)
+
+    def solve(self, q, residual, tol=1e-10, iters=100):
+        """Minimum-norm Gauss-Newton on the tangent space from q (halving steps)."""
+        nv, h = self.model.nv, 1e-7
+        r = residual(q)
+        for _ in range(iters):
+            if np.max(np.abs(r)) < tol:
+                return q, r
+            J = np.empty((r.size, nv))
+            for k in range(nv):
+                e = np.zeros(nv)
+                e[k] = h
+                J[:, k] = (residual(pin.integrate(self.model, q, e))
+                           - residual(pin.integrate(self.model, q, -e))) / (2 * h)
+            dq = np.linalg.lstsq(J, -r, rcond=1e-12)[0]
+            for _ in range(30):
+                qn = pin.integrate(self.model, q, dq)
+                rn = residual(qn)
+                if np.linalg.norm(rn) < np.linalg.norm(r):
+                    break
+                dq = dq / 2
+            else:
+                return q, r
+            q, r = qn, rn
+        return q, r
+
+
+def euler_xyz(a, b, g):
+    """Rx(alpha) Ry(beta) Rz(gamma), rotations about the moving axes (the xyz-rpy preset)."""
+    ca, sa, cb, sb, cg, sg = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(g), np.sin(g)
+    Rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
+    Ry = np.array([[cb, 0, sb], [0, 1, 0], [-sb, 0, cb]])
+    Rz = np.array([[cg, -sg, 0], [sg, cg, 0], [0, 0, 1]])
+    return Rx @ Ry @ Rz
+
+
+def independent_ik(pl, m, X, steps=20):
+    """Pinocchio configurations at task poses X, by continuation from the loops' assembly
+    nearest q = 0 through the workspace centre. Returns (q list, loop residual max)."""
+    names = list(m.task_names)
+    pos = [(names.index(c), "xyz".index(c)) for c in "xyz" if c in names]
+    angles = [c for c in ("alpha", "beta", "gamma") if c in names]
+    if angles and len(angles) != 3:
+        raise SystemExit("a task with only some angles is not checked by this script")
+    q0 = pin.neutral(pl.model)
+    q0, _ = pl.solve(q0, lambda q: pl.loops(q, points_only=True))
+    q0, r0 = pl.solve(q0, pl.loops)
+    if np.max(np.abs(r0)) > 1e-8:
+        raise SystemExit(f"Pinocchio side: the loops do not close near q = 0 ({r0.max():.3g})")
+    home = pl.frames(q0)[pl.ee]
+    p_home, R_home = MM * home.translation.copy(), home.rotation.copy()
+
+    def target(x):
+        p = p_home.copy()
+        for i, k in pos:
+            p[k] = x[i]
+        R = euler_xyz(*(x[names.index(c)] for c in angles)) @ R_home if angles else None
+        return p, R
+
+    def residual(q, p, R):
+        M = pl.frames(q)[pl.ee]
+        r = [pl.loops(q), (MM * M.translation - p)[[k for _, k in pos]]]
+        if R is not None:
+            r.append(pl.scale * pin.log3(R.T @ M.rotation))
+        return np.concatenate(r)
+
+    def walk(q, x_from, x_to):
+        for s in np.linspace(0, 1, steps + 1)[1:]:
+            p, R = target((1 - s) * x_from + s * x_to)
+            q, r = pl.solve(q, lambda qq: residual(qq, p, R))
+        return q, float(np.max(np.abs(r)))
+
+    x_home = np.array([p_home["xyz".index(c)] if c in "xyz" else 0.0 for c in names])
+    centre = (m.workspace_lower + m.workspace_upper) / 2
+    qc, _ = walk(q0, x_home, centre)
+    out, worst = [], 0.0
+    for x in X:
+        q, r = walk(qc, centre, x)
+        out.append(q)
+        worst = max(worst, r)
+    return out, worst
 
 
 def main():
@@ -58,29 +175,40 @@ def main():
     lo, hi = m.workspace_lower, m.workspace_upper
     X = lo + rng.random((a.poses, lo.size)) * (hi - lo)
     sol = kin.solve_ik(m, X)
-    model = pin.buildModelFromUrdf(a.urdf)
-    data = model.createData()
-    ee_link = a.ee if model.existFrame(a.ee) else u.joints[a.ee].child
+    ee_link = a.ee if a.ee in u.links else u.joints[a.ee].child
+    pl = PinLoops(a.urdf, lp, ee_link)
+    model = pl.model
+    idx_q = lambda name: model.joints[model.getJointId(name)].idx_q
     gap_p, gap_r, gap_x = 0.0, 0.0, 0.0
-    for k in range(len(X)):
+    xyz = [(i, "xyz".index(c)) for i, c in enumerate(m.task_names) if c in "xyz"]
+    for k in range(len(X)):                       # (a) pkmerror's values in Pinocchio
         qp = pin.neutral(model)
         for name, v in urdf_values(m, u, sol.q[k]).items():
-            qp[model.joints[model.getJointId(name)].idx_q] = v
-        pin.forwardKinematics(model, data, qp)
-        pin.updateFramePlacements(model, data)
-        for (fa, fb), t in zip(lp["pairs"], lp["types"]):
-            Ma, Mb = (data.oMf[model.getFrameId(f)] for f in (fa, fb))
-            gap_p = max(gap_p, 1000 * np.linalg.norm(Ma.translation - Mb.translation))
+            qp[idx_q(name)] = v
+        oMf = pl.frames(qp)
+        for (fa, fb), t in zip(pl.pairs, pl.types):
+            gap_p = max(gap_p, MM * np.linalg.norm(oMf[fa].translation - oMf[fb].translation))
             if t == "6d":
-                gap_r = max(gap_r, np.linalg.norm(pin.log3(Ma.rotation.T @ Mb.rotation)))
-        p = 1000 * data.oMf[model.getFrameId(ee_link)].translation
-        idx = [("x", "y", "z").index(c) for c in m.task_names if c in ("x", "y", "z")]
-        xk = [X[k][i] for i, c in enumerate(m.task_names) if c in ("x", "y", "z")]
-        gap_x = max(gap_x, float(np.max(np.abs(p[idx] - xk))))
+                gap_r = max(gap_r, np.linalg.norm(pin.log3(oMf[fa].rotation.T @ oMf[fb].rotation)))
+        p = MM * oMf[pl.ee].translation
+        gap_x = max(gap_x, max(abs(p[j] - X[k][i]) for i, j in xyz))
     print(f"{m.name}: {len(m.limbs)} limbs, {m.n_joints} joint variables, {m.n_errors} "
           f"errors; {len(X)} poses of W solved by pkmerror")
     print(f"Pinocchio at those joint values: loop frames apart by at most {gap_p:.2e} mm "
           f"and {gap_r:.2e} rad; EE link off the pose by at most {gap_x:.2e} mm")
+    qs, res = independent_ik(pl, m, X)            # (b) an independent IK
+    mot = [(el.joint, re.match(r"URDF joint '([^',]*)", el.doc).group(1), el.kind)
+           for el in m.elements if el.kind != "fixed" and el.joint in m.actuated]
+    gap_a = 0.0
+    for k, q in enumerate(qs):
+        for j, name, kind in mot:
+            d = q[idx_q(name)] * (MM if kind == "P" else 1.0) - sol.q[k, j]
+            if kind == "R":
+                d = (d + np.pi) % (2 * np.pi) - np.pi
+            gap_a = max(gap_a, abs(d))
+    print(f"independent IK (Pinocchio's kinematics, continuation from its own assembly at "
+          f"q = 0): residual at most {res:.2e}; actuated joints ({', '.join(n for _, n, _ in mot)})"
+          f" differ from pkmerror's by at most {gap_a:.2e} (rad or mm)")
 
 
 if __name__ == "__main__":

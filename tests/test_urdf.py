@@ -680,3 +680,67 @@ def test_exported_urdf_read_by_pinocchio(name, tmp_path):
         ref = _pin_frames(u.read_text(), vals, links + ["ee"])
         assert max(np.max(np.abs(frames[e][k] - ref[f])) for e, f in enumerate(links)) < 1e-6
         assert np.max(np.abs(sol.T_ee[k] - ref["ee"])) < 1e-6
+
+
+# --------------------------------------------------------------------------- strokes
+def _with_limit(text, name, limit):
+    """The URDF text with joint ``name``'s <limit .../> replaced by ``<limit {limit}/>``."""
+    head = f'<joint name="{name}"'
+    i = text.index(head)
+    j = text.index("<limit ", i)
+    k = text.index("/>", j)
+    assert j < text.index("</joint>", i)
+    return text[:j] + f"<limit {limit}" + text[k:]
+
+
+def _row(m, name):
+    return m.limits[[n.split(".", 1)[1] for n in m.joint_names].index(name)]
+
+
+def test_urdf_strokes_become_limits(tmp_path):
+    """<limit lower upper> on actuated and passive joints, revolute (deg in the file, rad
+    in m.limits) and prismatic (m -> mm), and on one revolute of a written-out spherical
+    joint, goes into [limits]; effort/velocity alone does not; export writes them back."""
+    u, y = fivebar_files(tmp_path)
+    u.write_text(_with_limit(u.read_text(), "free1", 'lower="-2.5" upper="0.25" effort="1" '
+                             'velocity="1"'))
+    text = U.urdf_to_toml(u, y, ee="effector", task="xyz", workspace=FIVEBAR_WS)
+    m = pe.loads_model(text)
+    assert "[limits]" in text
+    assert np.allclose(_row(m, "mot2"), [-3.0, 3.0], rtol=0, atol=1e-12)
+    assert np.allclose(_row(m, "free1"), [-2.5, 0.25], rtol=0, atol=1e-12)
+    assert np.all(np.isinf(_row(m, "mot1")))             # effort and velocity only
+    # prismatic strokes in metres become mm; a limit inside a written-out spherical joint
+    # bounds that axis of the S joint
+    su, sy = stewart_files(tmp_path)
+    st = _with_limit(su.read_text(), "mot2", 'lower="-0.04" upper="0.06" effort="1" velocity="1"')
+    st = _with_limit(st, "sa3_y", 'lower="-0.5" upper="0.7" effort="1" velocity="1"')
+    su.write_text(st)
+    ms = pe.loads_model(U.urdf_to_toml(su, sy, ee="platform", task="xyz-rpy",
+                                       workspace=STEWART_WS))
+    assert np.allclose(_row(ms, "mot2"), [-40.0, 60.0], rtol=0, atol=1e-9)
+    assert np.allclose(_row(ms, "sa3_x.2"), [-0.5, 0.7], rtol=0, atol=1e-12)
+    assert np.all(np.isinf(_row(ms, "sa3_x.1"))) and np.all(np.isinf(_row(ms, "mot1")))
+    # export writes the ranges back as <limit lower upper>; the import reads them again
+    eu, ey = pe.export_urdf(ms, tmp_path / "out")
+    m2 = pe.import_urdf(eu, ey)
+    # (a written-out S comes back as one S named after its first revolute: compare the
+    # bounded rows as sets)
+    rows = lambda mm: sorted(map(tuple, mm.limits[np.isfinite(mm.limits).all(1)]))
+    assert len(rows(ms)) == 2 and np.allclose(rows(m2), rows(ms), rtol=1e-12, atol=0)
+
+
+def test_builtin_strokes_exported(tmp_path):
+    """A built-in's [limits] (hexapod leg strokes) survive export -> import."""
+    m = pe.load_model("hexapod")
+    assert m.has_limits
+    u, y = pe.export_urdf(m, tmp_path / "hex")
+    assert 'lower="' in u.read_text()
+    m2 = pe.import_urdf(u, y)
+    # joints matched by name; a S or U comes back named after its first revolute
+    names2 = [n.split(".", 1)[1] for n in m2.joint_names]
+    for name, row in zip(m.joint_names, m.limits):
+        if np.isfinite(row).all():
+            row2 = m2.limits[names2.index(name.replace(".", "_"))]
+            assert np.allclose(row2, row, rtol=1e-12, atol=0), name
+    assert np.isfinite(m2.limits).all(1).sum() == np.isfinite(m.limits).all(1).sum() > 0

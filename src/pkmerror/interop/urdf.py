@@ -824,7 +824,7 @@ def _text(imp: _Import, flags: dict) -> str:
            f"# Actuators (name_mot): {', '.join(imp.loops['name_mot'])}."]
     out += [f"# Note: {n}." for n in imp.notes]
     if limits:
-        out += ["# Strokes (URDF <limit lower upper>; not yet read by pkmerror):"] + limits
+        out += ["# Strokes (URDF <limit lower upper>), written in [limits]:"] + limits
     out += ["", "[machine]", f"name = {_str(_safe(u.name))}",
             f"title = {_str(f'{u.name} (imported from {imp.sources[0]} + {imp.sources[1]})')}",
             "", "[task]", f'preset = "{imp.preset}"',
@@ -840,9 +840,33 @@ def _text(imp: _Import, flags: dict) -> str:
         else:
             out.append(f"{c} = [{_num(lo)}, {_num(hi)}]")
     out.append(f"home = {_vec(imp.home, 1e-12)}   # the assembly nearest the URDF's zero")
+    out += _limit_lines(imp)
     for k, plan in enumerate(imp.plans, 1):
         out += _limb_lines(imp, k, plan, flags)
     return "\n".join(out) + "\n"
+
+
+def _limit_lines(imp: _Import) -> list:
+    """``[limits]`` of the URDF strokes (``<limit lower upper>`` on a revolute or prismatic
+    joint): mm for P, deg for R, keyed by the model joint (``L1.mot1``; ``L1.s.2`` for the
+    second revolute of a written-out spherical joint). A limit of a URDF joint that the
+    YAML turns into a S or U joint, or that the import freezes, has no joint to bound."""
+    lines = []
+    for k, plan in enumerate(imp.plans, 1):
+        for it in plan.items:
+            if it.kind == "fixed":
+                continue
+            for i, name in enumerate(it.urdf if it.nq == len(it.urdf) else []):
+                lim = imp.u.joints[name].limit
+                if lim is None:
+                    continue
+                key = f"L{k}.{it.name}" + (f".{i + 1}" if it.nq > 1 else "")
+                lo, hi = lim if it.kind == "P" else np.degrees(lim)
+                unit = "mm" if it.kind == "P" else "deg"
+                lines.append(f"{_str(key)} = [{_num(lo, 0)}, {_num(hi, 0)}]   # URDF <limit> "
+                             f"of {name!r}, {unit}")
+    return ["", "[limits]   # the URDF strokes: mm (prismatic), deg (revolute)"] + lines \
+        if lines else []
 
 
 def _flags(text: str, n_poses: int = 8, seed: int = 0) -> dict:
@@ -1077,7 +1101,7 @@ def urdf_texts(m, errors=None) -> tuple:
                   f'    <child link="{_link(m, e)}"/>']
         if el.kind != "fixed":
             lines += [f'    <axis xyz="{" ".join(repr(float(v)) for v in el.axis)}"/>',
-                      '    <limit effort="1" velocity="1"/>']
+                      f"    {_limit_tag(m, el)}"]
         lines.append("  </joint>")
     pairs, n = [], 0
     for limb in m.limbs:
@@ -1114,6 +1138,16 @@ def urdf_texts(m, errors=None) -> tuple:
             f"{' with identified errors folded in' if np.any(g) else ' (nominal)'}; the "
             f"pkmerror section (mm, rad) is read by pkmerror import-urdf only\n")
     return "\n".join(lines) + "\n", head + yaml.safe_dump(data, sort_keys=False)
+
+
+def _limit_tag(m, el) -> str:
+    """The URDF ``<limit>`` of an element: its ``[limits]`` range as lower/upper (m or rad)
+    when both ends are finite, else effort and velocity only (which is not a stroke)."""
+    lo, hi = m.limits[el.joint]
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return '<limit effort="1" velocity="1"/>'
+    s = MM if el.kind == "P" else 1.0
+    return f'<limit lower="{float(lo) / s!r}" upper="{float(hi) / s!r}" effort="1" velocity="1"/>'
 
 
 def _preset_of(m) -> str | None:
