@@ -124,8 +124,11 @@ def test_worst_line_is_named_and_is_the_csv_maximum(pocket):
     s = json.loads((out / "summary.json").read_text())
     b = np.array([float(r["dp_bound_mm"]) for r in rows])
     lines = np.array([int(r["line"]) for r in rows])
-    # the CSV holds 6 digits: the named line is a maximum of it (ties within rounding)
-    assert b[lines == s["worst_line"]][0] >= b.max() * (1 - 1e-5)
+    along = np.array([float(r["along"]) for r in rows])
+    # the CSV holds 6 digits: the named point (line, fraction along its block) is a
+    # maximum of it (ties within rounding)
+    at = (lines == s["worst_line"]) & np.isclose(along, s["worst_along"], rtol=1e-5)
+    assert at.sum() == 1 and b[at][0] >= b.max() * (1 - 1e-5)
     assert s["max"] == pytest.approx(b.max(), rel=1e-5)
     assert s["rms"] == pytest.approx(np.sqrt(np.mean(b ** 2)), rel=1e-5)
     assert f"at line {s['worst_line']}" in output
@@ -180,10 +183,11 @@ def test_a_calibration_gives_the_deviation_of_the_identified_machine(tmp_path):
 
 def test_the_tool_tip_traces_the_same_pocket_at_every_tilt(pocket):
     # the program writes O' = tip - R r + (0, 0, 250): the CSV's poses put the tip (from the
-    # exact EE poses) on the pocket grid of scripts/make_pocket.py, 5 mm steps
+    # exact EE poses) on the pocket grid of scripts/make_pocket.py, 5 mm steps (the block
+    # ends: the points along the plunges lie between the levels)
     out, _ = pocket
     m = pe.load_model("pkmt5")
-    rows = read_csv(out / "points.csv")
+    rows = [r for r in read_csv(out / "points.csv") if float(r["along"]) == 1.0]
     cols = [f"{n}_{'deg' if k == 'angle' else 'mm'}" for n, k in zip(m.task_names, m.task_kinds)]
     X = np.array([[float(r[c]) for c in cols] for r in rows])
     X[:, 3:] = np.radians(X[:, 3:])
@@ -194,3 +198,65 @@ def test_the_tool_tip_traces_the_same_pocket_at_every_tilt(pocket):
     assert set(np.round(tip[:, 2], 2)) == {-5.0, -10.0, -15.0, -20.0}
     assert tip[:, 0].min() == pytest.approx(-80, abs=1e-3)
     assert tip[:, 1].max() == pytest.approx(60, abs=1e-3)
+
+
+# --------------------------------------------------------------------------- along a G1 move
+def _bound_at(m, X):
+    """The 99.7 % bound at O' written from pe.emjm: z sqrt(sum_ij (J_ij t_j)^2 / 3)."""
+    J = pe.emjm(m, np.atleast_2d(X))
+    return 2.9677 * np.sqrt(np.sum((J[:, :3] * m.tolerances) ** 2, axis=(1, 2)) / 3.0)
+
+
+def test_a_long_block_is_checked_along_it_and_its_midpoint_is_the_worst(tmp_path):
+    """The five-bar's bound along y = 450 mm is largest at x = 0 (checked here from
+    pe.emjm): one G1 block from x = -100 to 100 mm is worst at its midpoint, which only
+    the points along it see."""
+    m = pe.load_model("fivebar")
+    ends = np.array([[-100.0, 450.0], [100.0, 450.0]])
+    mid = _bound_at(m, [0.0, 450.0])[0]
+    assert mid > 1.02 * _bound_at(m, ends).max()           # a real interior maximum
+    p = write(tmp_path, "long.nc", "N10 G0 X-100 Y450\nN20 G1 X100 Y450 F500\n")
+    r = run("toolpath", "fivebar", p, "--out", tmp_path / "out", "--step", "5")
+    assert r.exit_code == 0, r.output
+    rows = read_csv(tmp_path / "out" / "points.csv")
+    assert len(rows) == 1 + 40                     # the G0 end, then 200 mm in 5 mm pieces
+    assert [int(x["line"]) for x in rows] == [1] + [2] * 40
+    along = np.array([float(x["along"]) for x in rows[1:]])
+    assert np.allclose(along, np.arange(1, 41) / 40)
+    xs = np.array([float(x["x_mm"]) for x in rows[1:]])
+    assert np.allclose(xs, -100 + 200 * along) and all(x["y_mm"] == "450" for x in rows)
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["worst_line"] == 2 and s["worst_block"] == "N20"
+    assert s["worst_along"] == pytest.approx(0.5) and s["blocks"] == 2 and s["points"] == 41
+    assert s["max"] == pytest.approx(mid, rel=1e-4)
+    assert "line 2 (N20), 50% along it" in r.output
+    # the block ends alone miss it
+    r0 = run("toolpath", "fivebar", p, "--out", tmp_path / "ends", "--step", "0")
+    s0 = json.loads((tmp_path / "ends" / "summary.json").read_text())
+    assert r0.exit_code == 0 and s0["points"] == 2 and s0["max"] < mid / 1.02
+
+
+def test_angles_interpolate_linearly_and_g0_is_not_sampled(tmp_path):
+    m = pe.load_model("pkmt5")
+    p = write(tmp_path, "t.nc", "G0 X0 Y0 Z-800 A0 B0\nG0 X50\nG1 X60 B20\nG1 Y3\n")
+    b = list(read_blocks(p, m, step=5.0))
+    lines = [x.line for x in b]
+    # G0 moves: their end only; the G1 of 10 mm and 20 deg: 20 pieces (1 deg each); 3 mm: 1
+    assert lines == [1, 2] + [3] * 20 + [4]
+    X = np.array([x.X for x in b[2:22]])
+    f = np.arange(1, 21) / 20
+    assert np.allclose(X[:, 0], 50 + 10 * f) and np.allclose(np.degrees(X[:, 4]), 20 * f)
+    assert [x.along for x in b[2:22]] == pytest.approx(list(f))
+    assert all(np.array_equal(x.end, b[21].X) for x in b[2:21]) and b[21].end is None
+    # without a step: the block ends, as before
+    assert [x.line for x in read_blocks(p, m)] == [1, 2, 3, 4]
+    with pytest.raises(InputError, match="--step: expected a spacing >= 0 mm"):
+        list(read_blocks(p, m, step=-1))
+
+
+def test_an_unreachable_point_inside_a_block_is_named_with_its_block(tmp_path):
+    p = write(tmp_path, "far.nc", "G1 X0 Y450\nG1 X300 Y450\n")
+    r = run("toolpath", "fivebar", p, "--out", tmp_path / "o")
+    assert r.exit_code == 2 and not (tmp_path / "o").exists()
+    assert "line 2: unreachable block (x=300, y=450): outside the workspace at 35% along it " \
+           "(x=105, y=450)" in r.output

@@ -1,7 +1,7 @@
 """``pkmerror toolpath MODEL PROGRAM --out DIR``: predicted accuracy along an NC program.
 
 Reads the program in chunks (:mod:`pkmerror.interop.toolpath`), writes ``points.csv`` (one
-row per move), ``path.png`` (the path in 3-D coloured by the predicted tool-point error),
+row per point: every move's end, and points every ``--step`` mm along G1 moves), ``path.png`` (the path in 3-D coloured by the predicted tool-point error),
 ``summary.json`` and ``summary.md`` (max, rms, the worst block's line), all through
 ``outputs.output_dir``: nothing is written when a block is refused. docs/toolpath.md.
 """
@@ -20,6 +20,7 @@ import typer
 from pkmerror.cli.base import app, tool_option
 from pkmerror.cli.common import console, fail, load_model_arg, with_tool
 from pkmerror.errors import InputError, PkmError
+from pkmerror.interop.toolpath import STEP_MM
 
 CHUNK = 4096          # poses a chunk: J is 6 x n_errors doubles a pose
 PLOT_POINTS = 4000    # the plot keeps 4,000 to 8,000 points (every k-th): its memory is bounded
@@ -63,7 +64,7 @@ def _source(m, tolerances, calibration, errors):
 
 def _header(m, mode) -> list[str]:
     axes = [f"{n}_{'deg' if k == 'angle' else 'mm'}" for n, k in zip(m.task_names, m.task_kinds)]
-    head = ["line", *axes, "cond", "limit_margin", "limit_joint"]
+    head = ["line", "along", *axes, "cond", "limit_margin", "limit_joint"]
     if mode == "tolerances":
         head += ["dp_rms_mm", "dp_bound_mm", "dp_rms_x_mm", "dp_rms_y_mm", "dp_rms_z_mm"]
         tops = [f"top{i}_share" for i in range(1, 4)]
@@ -73,12 +74,13 @@ def _header(m, mode) -> list[str]:
     return head + [x for i, t in enumerate(tops, 1) for x in (f"top{i}", t)]
 
 
-def _rows(m, X, lines, r, mode):
+def _rows(m, X, lines, along, r, mode):
     names, g = m.error_names, np.array(m.task_kinds) == "angle"
     Xs = np.where(g, np.degrees(X), X)
     for i in range(len(X)):
         mj = int(r["margin_joint"][i])
-        row = [int(lines[i]), *(f"{v:.9g}" for v in Xs[i]), f"{r['cond'][i]:.6g}",
+        row = [int(lines[i]), f"{along[i]:.6g}", *(f"{v:.9g}" for v in Xs[i]),
+               f"{r['cond'][i]:.6g}",
                f"{r['margin'][i]:.4g}", m.joint_names[mj] if mj >= 0 else ""]
         if mode == "tolerances":
             row += [f"{r['dp_rms'][i]:.6g}", f"{r['dp_bound'][i]:.6g}",
@@ -92,20 +94,23 @@ def _rows(m, X, lines, r, mode):
 
 
 class _Stats:
-    """Running max / rms of the predicted error over the path, its worst line, and a
-    decimated copy of the tool point's path (base frame, mm) for the plot (every k-th
-    point; k doubles when full)."""
+    """Running max / rms of the predicted error over the path's points, its worst line
+    (and how far along that block), the number of blocks, and a decimated copy of the tool
+    point's path (base frame, mm) for the plot (every k-th point; k doubles when full)."""
 
     def __init__(self):
         self.n, self.sum2, self.max, self.worst, self.worst_n = 0, 0.0, -1.0, None, -1
+        self.blocks, self.worst_along = 0, 1.0
         self.keep, self.step, self.seen = [], 1, 0
 
-    def add(self, P, lines, e, nwords):
+    def add(self, P, lines, e, nwords, along):
         self.n += len(e)
+        self.blocks += int(np.sum(along >= 1.0))
         self.sum2 += float(np.sum(e ** 2))
         i = int(np.argmax(e))
         if e[i] > self.max:
             self.max, self.worst, self.worst_n = float(e[i]), int(lines[i]), int(nwords[i])
+            self.worst_along = float(along[i])
         for x, v in zip(P, e):
             if self.seen % self.step == 0:
                 self.keep.append((*x, v))
@@ -133,7 +138,7 @@ def _plot(m, st: _Stats, path: Path, label: str, point: str) -> None:
     plt.close(fig)
 
 
-def _run(m, program, mode, t, g, origin, tmp: Path, say) -> _Stats:
+def _run(m, program, mode, t, g, origin, step, tmp: Path, say) -> _Stats:
     from pkmerror.interop.toolpath import read_blocks, evaluate_chunk
     st = _Stats()
     key = "dp_bound" if mode == "tolerances" else "dp"
@@ -145,12 +150,15 @@ def _run(m, program, mode, t, g, origin, tmp: Path, say) -> _Stats:
         def flush():
             X = np.array([b.X for b in buf])
             lines = np.array([b.line for b in buf])
-            r = evaluate_chunk(m, X, lines, m.tool, tolerances=t, errors=g)
-            w.writerows(_rows(m, X, lines, r, mode))
-            st.add(r["point"], lines, r[key], [b.n for b in buf])
+            along = np.array([b.along for b in buf])
+            ends = np.array([b.X if b.end is None else b.end for b in buf])
+            r = evaluate_chunk(m, X, lines, m.tool, tolerances=t, errors=g, along=along,
+                               ends=ends)
+            w.writerows(_rows(m, X, lines, along, r, mode))
+            st.add(r["point"], lines, r[key], [b.n for b in buf], along)
             buf.clear()
             say(st.n)
-        for b in read_blocks(program, m, origin):
+        for b in read_blocks(program, m, origin, step=step):
             buf.append(b)
             if len(buf) == CHUNK:
                 flush()
@@ -161,7 +169,7 @@ def _run(m, program, mode, t, g, origin, tmp: Path, say) -> _Stats:
     return st
 
 
-def _summary(m, st: _Stats, mode, what, command) -> dict:
+def _summary(m, st: _Stats, mode, what, command, step) -> dict:
     from pkmerror.core import toolpoint
     from pkmerror.interop.toolpath import BOUND_CONFIDENCE
     label = (f"{BOUND_CONFIDENCE:.1%} bound of |dp|" if mode == "tolerances"
@@ -172,8 +180,10 @@ def _summary(m, st: _Stats, mode, what, command) -> dict:
            "exact FK of the machine with the given errors, nominal actuator values")
     return {"model": m.name, "command": command, "source": what, "law": law,
             "tool_point": toolpoint.describe(m), "quantity": label, "units": "mm",
-            "blocks": st.n, "max": st.max, "rms": math.sqrt(st.sum2 / st.n),
-            "worst_line": st.worst, "worst_block": None if st.worst_n < 0 else f"N{st.worst_n}"}
+            "blocks": st.blocks, "points": st.n, "step_mm": step,
+            "max": st.max, "rms": math.sqrt(st.sum2 / st.n), "rms_over": "points",
+            "worst_line": st.worst, "worst_block": None if st.worst_n < 0 else f"N{st.worst_n}",
+            "worst_along": st.worst_along}
 
 
 @app.command("toolpath")
@@ -192,6 +202,9 @@ def toolpath(model: str = typer.Argument(..., metavar="MODEL"),
              tool: Optional[str] = tool_option(),
              origin: Optional[str] = typer.Option(None, "--origin", metavar="X,Y,Z",
                                                   help="program zero in the task frame, mm"),
+             step: float = typer.Option(STEP_MM, "--step", metavar="MM",
+                                        help="points every MM along G1 moves (and every "
+                                             "1 deg of A B C); 0: block ends only"),
              force: bool = typer.Option(False, "--force", help="write beside foreign files")):
     """Predicted tool-point error at every move of an NC program (docs/toolpath.md)."""
     from pkmerror import outputs
@@ -202,33 +215,37 @@ def toolpath(model: str = typer.Argument(..., metavar="MODEL"),
 
     def say(n):
         outputs.stop_if_signalled()
-        print(f"toolpath: {n} blocks", file=sys.stderr, flush=True)
+        print(f"toolpath: {n} points", file=sys.stderr, flush=True)
     try:
         m = with_tool(load_model_arg(model), tool)
         o = _origin(origin)
         mode, t, g, what = _source(m, tolerances, calibration, errors)
         with outputs.output_dir(out, force=force, command="toolpath",
                                 inputs=[model, program, tolerances, calibration, errors]) as tmp:
-            st = _run(m, program, mode, t, g, o, tmp, say)
-            s = _summary(m, st, mode, what, command)
+            st = _run(m, program, mode, t, g, o, step, tmp, say)
+            s = _summary(m, st, mode, what, command, step)
             _plot(m, st, tmp / "path.png", s["quantity"], toolpoint.text(m))
             (tmp / "summary.json").write_text(json.dumps(s, indent=2) + "\n")
             (tmp / "summary.md").write_text(_markdown(s))
     except PkmError as exc:
         fail(exc)
     p = lambda x: console.print(x, soft_wrap=True, markup=False, highlight=False)
-    p(f"{m.name}: {st.n} blocks, {s['quantity']} at {s['tool_point']['name']}: max "
-      f"{s['max']:.4g} mm at line {s['worst_line']}"
-      + (f" ({s['worst_block']})" if s["worst_block"] else "") + f", rms {s['rms']:.4g} mm")
+    along = "" if s["worst_along"] >= 1.0 else f", {s['worst_along']:.0%} along it"
+    p(f"{m.name}: {s['blocks']} blocks, {st.n} points, {s['quantity']} at "
+      f"{s['tool_point']['name']}: max {s['max']:.4g} mm at line {s['worst_line']}"
+      + (f" ({s['worst_block']})" if s["worst_block"] else "") + along
+      + f", rms {s['rms']:.4g} mm")
     p(f"written: {out}")
 
 
 def _markdown(s) -> str:
     xyz = ", ".join(f"{v:g}" for v in s["tool_point"]["ee_axes_mm"])
     return (f"Produced by `{s['command']}`.\n\n"
-            f"Model {s['model']}; {s['blocks']} blocks; errors from {s['source']}.\n"
+            f"Model {s['model']}; {s['blocks']} blocks, {s['points']} points (every "
+            f"{s['step_mm']:g} mm along G1 moves; 0: block ends only); errors from "
+            f"{s['source']}.\n"
             f"Point: {s['tool_point']['name']} ({xyz}) mm, EE axes. Quantity: "
             f"{s['quantity']}, mm. Law: {s['law']}.\n\n"
-            f"| max (mm) | rms over the path (mm) | worst line | worst block |\n"
-            f"|---|---|---|---|\n| {s['max']:.4g} | {s['rms']:.4g} | {s['worst_line']} | "
-            f"{s['worst_block'] or '-'} |\n")
+            f"| max (mm) | rms over the points (mm) | worst line | worst block | along it |\n"
+            f"|---|---|---|---|---|\n| {s['max']:.4g} | {s['rms']:.4g} | {s['worst_line']} | "
+            f"{s['worst_block'] or '-'} | {s['worst_along']:.0%} |\n")

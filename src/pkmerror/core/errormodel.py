@@ -27,6 +27,7 @@ import numpy as np
 
 from pkmerror.core import execution, kernels
 from pkmerror.core import kinematics as kin
+from pkmerror.core import limits as strokes
 from pkmerror.errors import InputError, SingularPoseError, UnreachablePoseError
 from pkmerror.core.model import Model
 
@@ -186,7 +187,7 @@ def emjm_full(m: Model, X, route: str = "screw", ik=None, on_singular: str = "ra
 
 def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
          on_singular: str = "raise", return_cond: bool = False, *, workers: int | None = None,
-         out: np.ndarray | None = None, client=None):
+         out: np.ndarray | None = None, client=None, limits: str = "raise"):
     """The EMJM J (..., 6, n) at task poses X (..., n_task): dX = J dg with locked actuators.
 
     ``X`` may be a :class:`~pkmerror.core.kinematics.Configuration` (then ``ik`` is it).
@@ -199,12 +200,16 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
     apart). ``chunk``: poses a block; ``workers``: kernel threads (None: all cores);
     ``out``: a C-contiguous (..., 6, n) array to write J into (float32, a memory map),
     returned; ``client``: a Dask client to compute the blocks on (``pkmerror.core.execution``).
+    ``limits``: a pose whose joints leave their ``[limits]`` ranges raises
+    :class:`UnreachablePoseError` naming the joint ("raise"), gets a NaN J ("nan") or is
+    not checked ("ignore": the fused IK's speed on a model with limits, whose joint values
+    are otherwise solved first; :func:`pkmerror.core.limits.for_emjm`).
     """
     if client is not None:
         return execution.pose_on_client(emjm, m, X, client=client, item_shape=(6, m.n_errors),
                                         route=route, ik=ik, chunk=chunk, out=out,
                                         on_singular=on_singular, return_cond=return_cond,
-                                        workers=workers)
+                                        workers=workers, limits=limits)
     X, ik = (X.X, X) if isinstance(X, kin.Configuration) else (X, ik)
     Xf, shape = kin.as_batch(X, len(m.task_names), "X")
     N, n = Xf.shape[0], m.n_errors
@@ -212,6 +217,9 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
         raise InputError(f"unknown EMJM route {route!r} (projector, screw, implicit)")
     if ik is not None and ik.q.shape[0] != N:
         raise InputError(f"ik has {ik.q.shape[0]} poses, X has {N}")
+    if ik is None and strokes.needs_joints(m, limits):
+        ik = kin.solve(m, Xf)              # the joint values the strokes are checked on
+    unreached = strokes.for_emjm(m, Xf, None if ik is None else ik.q, limits)
     if out is not None and (out.size != N * 6 * n or not out.flags.c_contiguous):
         raise InputError(f"out must have shape (..., 6, {n}) with the poses of X ({N}), "
                          f"contiguous; got {out.shape}")
@@ -247,6 +255,8 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
     sing = _check_singular(m, Xf, cond, on_singular)
     if route != "projector" and np.any(sing):
         J[sing] = np.nan
+    if unreached is not None:                # limits="nan": outside a stroke
+        J[unreached] = np.nan
     J = out if out is not None else J.reshape(shape + (6, n))
     return (J, cond.reshape(shape)) if return_cond else J
 

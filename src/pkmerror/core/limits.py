@@ -4,19 +4,26 @@
   shape``; ``kinematics.check_workspace`` checks the box, then calls it);
 - :func:`check_limits`: every joint within its range (``[limits]``, ``m.limits`` mm / rad).
 
+- :func:`for_emjm`: what ``pe.emjm(..., limits=)`` does with a pose whose joints leave their
+  ranges: ``"raise"`` (default), ``"nan"`` (its J is NaN) or ``"ignore"``.
+
 ``kinematics.solve_ik`` (``check=True``) calls both, so every analysis built on it refuses
 a pose outside W or a joint outside its limits with the joint and value named; the shared
-reach test of the commands is :func:`pkmerror.analysis.reach.reach`. ``pe.emjm`` itself evaluates
-the linear map wherever the loops close. Imports nothing of the engine above the model
+reach test of the commands is :func:`pkmerror.analysis.reach.reach`. ``pe.emjm`` checks the
+joint values it evaluates J at (:func:`for_emjm`): a J is never given for a pose the
+machine cannot reach as if it could. Imports nothing of the engine above the model
 (the kinematics call it). Units: mm, rad.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from pkmerror.errors import UnreachablePoseError
+from pkmerror.errors import InputError, UnreachablePoseError
 
-__all__ = ["check_shape", "check_limits", "checked"]
+__all__ = ["check_shape", "check_limits", "checked", "outside_limits", "for_emjm", "LIMIT_MODES"]
+
+# what pe.emjm does at a pose outside a joint range: refuse it, give NaN, or not look
+LIMIT_MODES = ("raise", "nan", "ignore")
 
 
 def check_shape(m, X: np.ndarray) -> None:
@@ -44,8 +51,7 @@ def check_limits(m, X: np.ndarray, q: np.ndarray) -> None:
     if not m.has_limits:
         return
     lo, hi = m.limits[:, 0], m.limits[:, 1]
-    tol = 1e-9 * (1 + np.abs(m.limits))
-    bad = (q < lo - tol[:, 0]) | (q > hi + tol[:, 1])
+    bad = _outside(m, q)
     if not np.any(bad):
         return
     i, j = np.argwhere(bad)[0]
@@ -58,6 +64,46 @@ def check_limits(m, X: np.ndarray, q: np.ndarray) -> None:
         limb=name.split(".", 1)[0], indices=np.flatnonzero(bad.any(1)))
     exc.joint = name
     raise exc
+
+
+def _outside(m, q: np.ndarray) -> np.ndarray:
+    """(N, n_joints) bool: joint values q outside their ranges (a relative 1e-9 margin:
+    a stroke end reached exactly is inside)."""
+    lo, hi = m.limits[:, 0], m.limits[:, 1]
+    tol = 1e-9 * (1 + np.abs(m.limits))
+    return (q < lo - tol[:, 0]) | (q > hi + tol[:, 1])
+
+
+def outside_limits(m, q) -> np.ndarray:
+    """(N,) bool: the configurations q (N, n_joints) with some joint outside its range."""
+    q = np.asarray(q, dtype=float).reshape(-1, m.n_joints)
+    if not m.has_limits:
+        return np.zeros(q.shape[0], bool)
+    return _outside(m, q).any(1)
+
+
+def for_emjm(m, X: np.ndarray, q, mode: str = "raise"):
+    """The strokes' verdict for ``pe.emjm`` at task poses X (N, n_task) and their joint
+    values q (N, n_joints; None when nothing is to be checked): ``"raise"`` raises
+    :class:`UnreachablePoseError` naming the first pose, joint and value (as
+    :func:`check_limits`); ``"nan"`` returns the (N,) bool of poses whose J is to be NaN;
+    ``"ignore"`` returns None, as does a model without ``[limits]``."""
+    if mode not in LIMIT_MODES:
+        raise InputError(f"limits: unknown mode {mode!r} ({', '.join(LIMIT_MODES)})")
+    if mode == "ignore" or not m.has_limits or q is None:
+        return None
+    if mode == "raise":
+        check_limits(m, X, q)
+        return None
+    bad = outside_limits(m, q)
+    return bad if bad.any() else None
+
+
+def needs_joints(m, mode: str) -> bool:
+    """True if ``pe.emjm`` must know the joint values to apply ``mode``."""
+    if mode not in LIMIT_MODES:
+        raise InputError(f"limits: unknown mode {mode!r} ({', '.join(LIMIT_MODES)})")
+    return mode != "ignore" and m.has_limits
 
 
 def checked(m, sol, check: bool = True):

@@ -11,6 +11,11 @@ Reading (:func:`read_blocks`, a generator: the program is never held whole)
     modal: a word left out keeps its last value.
     A CSV of poses (``.csv``) has a header of task names (``x,y,z,alpha,beta``; angles in
     deg) or axis letters (``X,Y,Z,A,B``), one pose a row.
+    Along a G1 move (``step`` > 0, mm): points every ``step`` mm of the programmed X Y Z
+    and every ANGLE_STEP_DEG of A B C, all coordinates interpolated linearly between the
+    block's start and end as the NC control does for G1; each point keeps its block's
+    line and its fraction ``along`` it (1 at the block's end). G0 moves (rapids, not
+    cutting) and CSV rows give their end pose only.
 Computing (:func:`evaluate_chunk`, per block of poses)
     reach (W, loops, joint limits: ``reach.reach``; an unreachable block is refused
     with its line), the condition number of J_x, the tightest joint-limit margin, and at
@@ -27,6 +32,7 @@ Units: mm, rad inside; the CSV shows angles in deg.
 from __future__ import annotations
 
 import csv
+import math
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,7 +46,12 @@ from pkmerror.analysis.reach import reach
 from pkmerror.analysis.workspace import AXIS_LETTERS, pose_rows
 
 __all__ = ["read_blocks", "axis_map", "evaluate_chunk", "Block", "BOUND_CONFIDENCE",
-           "TOP"]
+           "TOP", "STEP_MM", "ANGLE_STEP_DEG"]
+
+#: default spacing of the points along a G1 move (``pkmerror toolpath --step``), mm
+STEP_MM = 5.0
+#: along a G1 move, the angles change by at most this between two points, deg
+ANGLE_STEP_DEG = 1.0
 
 #: the tool-point bound under tolerances holds with this probability (per point)
 BOUND_CONFIDENCE = 0.997
@@ -53,11 +64,14 @@ _WORD = re.compile(r"([A-Za-z])\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)")
 
 @dataclass
 class Block:
-    """One move: its line number (1-based, in the file), the pose X (n_task,), mm / rad, and
-    its block number (the N word, -1 without one)."""
+    """One point of a move: its line number (1-based, in the file), the pose X (n_task,),
+    mm / rad, its block number (the N word, -1 without one), and where it lies along the
+    move: ``along`` in (0, 1], 1 at the block's end pose ``end`` (None at the end itself)."""
     line: int
     X: np.ndarray
     n: int = -1
+    along: float = 1.0
+    end: np.ndarray | None = None
 
 
 def axis_map(m) -> dict[str, int]:
@@ -123,8 +137,18 @@ class _State:
             self.pose[j] += val
 
 
-def _gcode_blocks(lines, m, origin, where: str) -> Iterator[Block]:
-    st = _State(m, origin)
+def _segments(m, a: np.ndarray, b: np.ndarray, step: float) -> int:
+    """Number of pieces of the G1 move a -> b: its X Y Z length over ``step`` mm and its
+    largest angle change over ANGLE_STEP_DEG, rounded up (at least 1)."""
+    ang = np.array(m.task_kinds) == "angle"
+    d_len = float(np.linalg.norm((b - a)[~ang]))
+    d_ang = float(np.max(np.abs(b - a)[ang], initial=0.0))
+    k = max(math.ceil(d_len / step - 1e-9), math.ceil(np.degrees(d_ang) / ANGLE_STEP_DEG - 1e-9))
+    return max(k, 1)
+
+
+def _gcode_blocks(lines, m, origin, where: str, step: float = 0.0) -> Iterator[Block]:
+    st, start = _State(m, origin), None
     for ln, line in enumerate(lines, 1):
         if line.strip().startswith("%"):
             continue
@@ -152,7 +176,13 @@ def _gcode_blocks(lines, m, origin, where: str) -> Iterator[Block]:
             letters = [k for k, n in _LETTER.items() if n in missing]
             raise InputError(f"{where}: line {ln}: missing axis {', '.join(letters)} "
                              f"({', '.join(missing)}): no value given yet")
-        yield Block(ln, st.pose.copy(), nword)
+        end = st.pose.copy()
+        if step > 0 and st.motion == 1 and start is not None:
+            k = _segments(m, start, end, step)
+            for i in range(1, k):                 # the points inside the move, in order
+                yield Block(ln, start + (i / k) * (end - start), nword, i / k, end)
+        yield Block(ln, end, nword)
+        start = end
 
 
 def _csv_blocks(lines, m, origin, where: str) -> Iterator[Block]:
@@ -164,10 +194,12 @@ def _csv_blocks(lines, m, origin, where: str) -> Iterator[Block]:
         yield Block(ln, X + off)
 
 
-def read_blocks(path, m, origin=(0.0, 0.0, 0.0)) -> Iterator[Block]:
+def read_blocks(path, m, origin=(0.0, 0.0, 0.0), step: float | None = None) -> Iterator[Block]:
     """The moves of a program (G-code, or ``.csv`` of poses) as :class:`Block`s, lazily.
 
     ``origin`` (3,), mm: the program zero in the machine's task frame, added to X Y Z.
+    ``step`` (mm; None or 0: the block ends only): points along each G1 move every
+    ``step`` mm and ANGLE_STEP_DEG (see the module's docstring), before its end.
     Raises InputError naming the line of an unknown word or a missing axis."""
     path = Path(path)
     where = f"PROGRAM {str(path)!r}"
@@ -175,20 +207,34 @@ def read_blocks(path, m, origin=(0.0, 0.0, 0.0)) -> Iterator[Block]:
         f = open(path, newline="" if path.suffix.lower() == ".csv" else None)
     except OSError as exc:
         raise InputError(f"{where}: cannot read: {exc.strerror or exc}") from None
+    step = 0.0 if step is None else float(step)
+    if not (math.isfinite(step) and step >= 0):
+        raise InputError(f"--step: expected a spacing >= 0 mm, got {step:g}")
     with f:
-        gen = _csv_blocks if path.suffix.lower() == ".csv" else _gcode_blocks
+        csv_file = path.suffix.lower() == ".csv"
         try:
-            yield from gen(f, m, np.asarray(origin, float), where)
+            if csv_file:
+                yield from _csv_blocks(f, m, np.asarray(origin, float), where)
+            else:
+                yield from _gcode_blocks(f, m, np.asarray(origin, float), where, step)
         except UnicodeDecodeError:
             raise InputError(f"{where}: not a text file") from None
 
 
-def _unreachable(m, lines, X, why, ok) -> InputError:
+def _pose_text(m, x) -> str:
+    return ", ".join(f"{n}={np.degrees(v) if k == 'angle' else v:.6g}"
+                     for n, k, v in zip(m.task_names, m.task_kinds, x))
+
+
+def _unreachable(m, lines, X, why, ok, along=None, ends=None) -> InputError:
+    """The refusal of the first unreachable point: its block (by the end pose) and, for a
+    point inside a G1 move, how far along it."""
     i = int(np.flatnonzero(~ok)[0])
-    xs = ", ".join(f"{n}={np.degrees(v) if k == 'angle' else v:.6g}"
-                   for n, k, v in zip(m.task_names, m.task_kinds, X[i]))
-    return InputError(f"line {lines[i]}: unreachable block ({xs}): {why[i]} "
-                      f"({int((~ok).sum())} such block(s) in this chunk)")
+    inside = along is not None and along[i] < 1.0
+    at = (f" at {along[i]:.0%} along it ({_pose_text(m, X[i])})" if inside else "")
+    return InputError(f"line {lines[i]}: unreachable block "
+                      f"({_pose_text(m, ends[i] if inside else X[i])}): {why[i]}{at} "
+                      f"({int((~ok).sum())} such point(s) in this chunk)")
 
 
 def _limit_margin(m, q):
@@ -211,8 +257,11 @@ def _top(share: np.ndarray, k: int = TOP):
     return np.take_along_axis(idx, order, 1)
 
 
-def evaluate_chunk(m, X, lines, r_tool, tolerances=None, errors=None) -> dict:
-    """Everything the CSV holds for a chunk of poses X (N, n_task) at lines (N,).
+def evaluate_chunk(m, X, lines, r_tool, tolerances=None, errors=None, along=None,
+                   ends=None) -> dict:
+    """Everything the CSV holds for a chunk of poses X (N, n_task) at lines (N,); ``along``
+    (N,) and ``ends`` (N, n_task): where each point lies on its move (:class:`Block`), for
+    the refusal of an unreachable one.
 
     Exactly one of ``tolerances`` (n,) (mm / rad, uniform in +-t) or ``errors`` (n,) (mm /
     rad). Returns arrays: cond, margin, margin_joint, point (N, 3) (the tool point, base
@@ -223,11 +272,12 @@ def evaluate_chunk(m, X, lines, r_tool, tolerances=None, errors=None) -> dict:
     from pkmerror.tolerancing.allocation import quantile_factor
     ik, ok, why = reach(m, X)
     if not ok.all():
-        raise _unreachable(m, lines, X, why, ok)
+        raise _unreachable(m, lines, X, why, ok, along, ends)
     J, cond = errormodel.emjm(m, X, ik=ik, on_singular="flag", return_cond=True)
     if not np.all(cond < errormodel.SINGULAR_COND):
         i = int(np.flatnonzero(~(cond < errormodel.SINGULAR_COND))[0])
-        raise InputError(f"line {lines[i]}: J_x is singular there (condition number "
+        at = "" if along is None or along[i] >= 1.0 else f" ({along[i]:.0%} along the block)"
+        raise InputError(f"line {lines[i]}: J_x is singular there{at} (condition number "
                          f"{cond[i]:.3g}); the error model does not hold")
     Jt = toolpoint.shift(J, ik.T_ee, r_tool, axis=-2)
     margin, mj = _limit_margin(m, ik.q)
