@@ -82,10 +82,43 @@ def validate(m: Model, n_poses: int = 50, seed: int = 0, sizes=None, progress=No
     unit = np.array([np.pi / 180 if k == "angle" else 1.0 for k in m.error_kinds]) * \
         rng.choice([-1.0, 1.0], size=m.n_errors)
     gaps, slope = second_order_gaps(m, X, unit, sizes, J=J, ik=ik, progress=progress)
-    return {"X": X, "names": m.error_names, "rel_err": rel, "abs_err": diff, "scale": scale,
-            "zero": zero, "sizes": sizes, "gap_position": gaps[:, 0],
-            "gap_orientation": gaps[:, 1], "slope_position": slope[0],
-            "slope_orientation": slope[1], "worst_rel": float(np.max(rel[~zero], initial=0.0))}
+    res = {"X": X, "names": m.error_names, "rel_err": rel, "abs_err": diff, "scale": scale,
+           "zero": zero, "sizes": sizes, "gap_position": gaps[:, 0],
+           "gap_orientation": gaps[:, 1], "slope_position": slope[0],
+           "slope_orientation": slope[1], "worst_rel": float(np.max(rel[~zero], initial=0.0))}
+    res["diagnosis"] = (diagnose(m, X, ik, J, Jfd, scale, zero, sizes[0], unit, gaps[0, 0])
+                        if res["worst_rel"] > REL_TOL else None)
+    return res
+
+
+#: the EMJM passes when central differences of the exact model agree to this (relative)
+REL_TOL = 1e-6
+
+
+def diagnose(m: Model, X, ik, J, Jfd, scale, zero, s_small, unit, gap_small) -> str:
+    """One line on a failed comparison: differences that fall as h^2 when the steps are
+    divided by 10 mean the EMJM is right and the exact model strongly curved (a pose near
+    a singular configuration: of J_x, or of the passive joints' closure); differences that
+    do not fall mean the EMJM and the exact model disagree."""
+    nz = ~zero
+    per_pose = np.max(np.abs(Jfd - J)[..., nz] / scale[nz], axis=(1, 2))
+    k = int(np.argmax(per_pose))
+    fine = finite_difference_emjm(m, X, h_length=1e-3, h_angle=1e-5, ik=ik)
+    rel_fine = float(np.max(np.abs(fine - J)[..., nz] / scale[nz]))
+    worst = float(per_pose[k])
+    where = f"pose X = {np.array2string(X[k], precision=4)}"
+    if rel_fine > worst / 30:
+        return (f"the EMJM disagrees with the exact model: the central differences do not "
+                f"converge to it as the steps shrink (worst relative difference {worst:.2e} at "
+                f"steps 0.01 mm / 1e-4 rad, {rel_fine:.2e} at a tenth of them; {where})")
+    lin = float(np.max(np.linalg.norm(J[:, :3] @ (s_small * unit), axis=1)))
+    share = gap_small / max(lin, 1e-300)
+    return (f"near-singular poses: the central differences converge to the EMJM as h^2 "
+            f"(worst relative difference {worst:.2e} at steps 0.01 mm / 1e-4 rad, "
+            f"{rel_fine:.2e} at a tenth of them), so the EMJM is right and the exact model "
+            f"is strongly curved there: at errors of size {s_small:.3g} (mm | deg) the "
+            f"second-order term is {share:.0%} of the first-order one (worst at {where}; "
+            f"a configuration near a singular one, of J_x or of the passive joints)")
 
 
 def second_order_gaps(m: Model, X, direction, sizes, J=None, ik=None, progress=None):

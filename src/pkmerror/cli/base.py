@@ -457,7 +457,9 @@ def validate(model: str = MODEL_ARG,
     _print_table(s)
     console.print(f"log-log slope: position {res['slope_position']:.3f}, orientation "
                   f"{res['slope_orientation']:.3f} (2 expected)")
-    if res["worst_rel"] > 1e-6 or abs(res["slope_position"] - 2) > 0.2:
+    if res["diagnosis"]:                    # why it fails, in one line
+        console.print(res["diagnosis"], soft_wrap=True, markup=False, highlight=False)
+    if res["worst_rel"] > validation.REL_TOL or abs(res["slope_position"] - 2) > 0.2:
         raise typer.Exit(code=1)
 
 
