@@ -7,14 +7,15 @@
    IK is solved at random poses of W.
 2. Pinocchio reads the same URDF. (a) Placement check: the URDF joints are set to
    pkmerror's values; how far Pinocchio's loop frames are apart and its EE link from the
-   pose asked. (b) Independent IK: Pinocchio's own kinematics and a Gauss-Newton solver
-   written here close every loop of the YAML from q = 0 (the assembly nearest the URDF's
-   zero, points first), then follow a straight path of the EE from that assembly to the
-   workspace centre and on to each pose (continuation, minimum-norm steps), with the task
-   coordinates as constraints (position; the orientation too when every angle is a task
-   coordinate: R = Rx(alpha) Ry(beta) Rz(gamma) times the link's home orientation). The
-   actuated joints (name_mot) are then compared with pkmerror's, and the assembly branch
-   of every four-bar-like sub-loop is not assumed: a different branch shows as a large gap.
+   pose asked. (b) Independent IK: from pkmerror's home assembly (the branch the import
+   chose, set in Pinocchio's model), Pinocchio's kinematics and a Gauss-Newton solver
+   written here follow a straight task path to each pose (continuation, minimum-norm
+   steps, 20 steps), with the task coordinates as constraints (position; the orientation
+   too when every angle is a task coordinate: R = Rx(alpha) Ry(beta) Rz(gamma) times the
+   link's home orientation) and every loop of the YAML closed; the actuated joints
+   (name_mot) are compared with pkmerror's IK at the same poses. (c) Branch check: the
+   same solver closes the loops from q = 0 by itself and continues to pkmerror's home
+   pose: is that pkmerror's home assembly (every URDF joint)?
 
 Needs Pinocchio (``pip install pin``). Units: mm and rad. docs/import.md quotes its output.
 """
@@ -112,50 +113,50 @@ def euler_xyz(a, b, g):
     return Rx @ Ry @ Rz
 
 
-def independent_ik(pl, m, X, steps=20):
-    """Pinocchio configurations at task poses X, by continuation from the loops' assembly
-    nearest q = 0 through the workspace centre. Returns (q list, loop residual max)."""
-    names = list(m.task_names)
-    pos = [(names.index(c), "xyz".index(c)) for c in "xyz" if c in names]
-    angles = [c for c in ("alpha", "beta", "gamma") if c in names]
-    if angles and len(angles) != 3:
-        raise SystemExit("a task with only some angles is not checked by this script")
+def own_assembly(pl):
+    """Pinocchio's model with every loop of the YAML closed from q = 0 (points first, then
+    orientations; minimum-norm steps): the assembly nearest the URDF's zero."""
     q0 = pin.neutral(pl.model)
     q0, _ = pl.solve(q0, lambda q: pl.loops(q, points_only=True))
     q0, r0 = pl.solve(q0, pl.loops)
     if np.max(np.abs(r0)) > 1e-8:
         raise SystemExit(f"Pinocchio side: the loops do not close near q = 0 ({r0.max():.3g})")
-    home = pl.frames(q0)[pl.ee]
-    p_home, R_home = MM * home.translation.copy(), home.rotation.copy()
+    return q0
 
-    def target(x):
+
+def independent_ik(pl, m, X, q_home, steps=20):
+    """Pinocchio configurations at task poses X (N, n_task), by continuation from the
+    assembled home q_home (Pinocchio q) along straight task paths: home -> each pose. The
+    task coordinates are the constraints: position, and R = Rx Ry Rz R_home when every
+    angle is a task coordinate. Returns (list of q, worst residual)."""
+    names = list(m.task_names)
+    pos = [(names.index(c), "xyz".index(c)) for c in "xyz" if c in names]
+    angles = [c for c in ("alpha", "beta", "gamma") if c in names]
+    if angles and len(angles) != 3:
+        raise SystemExit("a task with only some angles is not checked by this script")
+    home = pl.frames(q_home)[pl.ee]
+    p_home, R_home = MM * home.translation.copy(), home.rotation.copy()
+    x_home = np.array([p_home["xyz".index(c)] if c in "xyz" else 0.0 for c in names])
+
+    def residual(q, x):
         p = p_home.copy()
         for i, k in pos:
             p[k] = x[i]
-        R = euler_xyz(*(x[names.index(c)] for c in angles)) @ R_home if angles else None
-        return p, R
-
-    def residual(q, p, R):
         M = pl.frames(q)[pl.ee]
         r = [pl.loops(q), (MM * M.translation - p)[[k for _, k in pos]]]
-        if R is not None:
+        if angles:
+            R = euler_xyz(*(x[names.index(c)] for c in angles)) @ R_home
             r.append(pl.scale * pin.log3(R.T @ M.rotation))
         return np.concatenate(r)
 
-    def walk(q, x_from, x_to):
-        for s in np.linspace(0, 1, steps + 1)[1:]:
-            p, R = target((1 - s) * x_from + s * x_to)
-            q, r = pl.solve(q, lambda qq: residual(qq, p, R))
-        return q, float(np.max(np.abs(r)))
-
-    x_home = np.array([p_home["xyz".index(c)] if c in "xyz" else 0.0 for c in names])
-    centre = (m.workspace_lower + m.workspace_upper) / 2
-    qc, _ = walk(q0, x_home, centre)
     out, worst = [], 0.0
     for x in X:
-        q, r = walk(qc, centre, x)
+        q = q_home.copy()
+        for s in np.linspace(0, 1, steps + 1)[1:]:
+            xs = (1 - s) * x_home + s * x
+            q, r = pl.solve(q, lambda qq: residual(qq, xs))
         out.append(q)
-        worst = max(worst, r)
+        worst = max(worst, float(np.max(np.abs(r))))
     return out, worst
 
 
@@ -196,7 +197,17 @@ def main():
           f"errors; {len(X)} poses of W solved by pkmerror")
     print(f"Pinocchio at those joint values: loop frames apart by at most {gap_p:.2e} mm "
           f"and {gap_r:.2e} rad; EE link off the pose by at most {gap_x:.2e} mm")
-    qs, res = independent_ik(pl, m, X)            # (b) an independent IK
+    # (b) an independent IK from the home assembly (pkmerror's, the branch the import
+    # chose) by Pinocchio's kinematics; and whether Pinocchio's own assembly from q = 0 is
+    # that one
+    sol_h = kin.solve_ik(m, m.home[None], check=False)
+    q_home = pin.neutral(model)
+    for name, v in urdf_values(m, u, sol_h.q[0]).items():
+        q_home[idx_q(name)] = v
+    qs, res = independent_ik(pl, m, X, q_home)
+    q_own = own_assembly(pl)                      # (c) and on to pkmerror's home pose
+    p_own = MM * pl.frames(q_own)[pl.ee].translation
+    (q_own_home,), _ = independent_ik(pl, m, m.home[None], q_own)
     mot = [(el.joint, re.match(r"URDF joint '([^',]*)", el.doc).group(1), el.kind)
            for el in m.elements if el.kind != "fixed" and el.joint in m.actuated]
     gap_a = 0.0
@@ -206,9 +217,18 @@ def main():
             if kind == "R":
                 d = (d + np.pi) % (2 * np.pi) - np.pi
             gap_a = max(gap_a, abs(d))
-    print(f"independent IK (Pinocchio's kinematics, continuation from its own assembly at "
-          f"q = 0): residual at most {res:.2e}; actuated joints ({', '.join(n for _, n, _ in mot)})"
-          f" differ from pkmerror's by at most {gap_a:.2e} (rad or mm)")
+    print(f"independent IK (Pinocchio's kinematics, continuation from the home assembly): "
+          f"residual at most {res:.2e}; actuated joints ({', '.join(n for _, n, _ in mot)}) "
+          f"differ from pkmerror's by at most {gap_a:.2e} (rad or mm)")
+    # the assemblies compared by where they put every frame (a redundant coaxial pair may
+    # share its turn differently: its joints are not compared one by one)
+    F_own = [MM * f.translation.copy() for f in pl.frames(q_own_home)]
+    F_pk = [MM * f.translation.copy() for f in pl.frames(q_home)]
+    d_f = max(float(np.linalg.norm(a - b)) for a, b in zip(F_own, F_pk))
+    print(f"branch: Pinocchio's own assembly from q = 0 (EE link at "
+          f"{np.array2string(p_own, precision=3)} mm), continued to pkmerror's home, "
+          + ("is pkmerror's home assembly" if d_f < 1e-6 else "is NOT pkmerror's home "
+             "assembly") + f" (frames apart by at most {d_f:.3g} mm)")
 
 
 if __name__ == "__main__":

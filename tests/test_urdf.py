@@ -744,3 +744,25 @@ def test_builtin_strokes_exported(tmp_path):
             row2 = m2.limits[names2.index(name.replace(".", "_"))]
             assert np.allclose(row2, row, rtol=1e-12, atol=0), name
     assert np.isfinite(m2.limits).all(1).sum() == np.isfinite(m.limits).all(1).sum() > 0
+
+
+def test_an_under_actuated_mechanism_is_refused_with_its_free_motion(tmp_path):
+    """A five-bar whose arm 1 has an extra passive revolute halfway (a six-bar with two
+    motors): with the motors locked the EE can still move; the refusal says so (not
+    'singular at home')."""
+    u, y = fivebar_files(tmp_path)
+    text = u.read_text()
+    text = text.replace(f'<origin xyz="{L1!r} 0.0 0.0" rpy="0.0 0.0 {YAW["free1"]!r}"/>\n'
+                        '    <parent link="A1"/>',
+                        f'<origin xyz="{L1 / 2!r} 0.0 0.0" rpy="0.0 0.0 {YAW["free1"]!r}"/>\n'
+                        '    <parent link="A1b"/>')
+    extra = joint("mid1", "revolute", "A1", "A1b", [L1 / 2, 0, 0], [0, 0, 0], "0 0 1")
+    text = text.replace("  <joint name=\"free1\"", extra + "  <joint name=\"free1\"")
+    text = text.replace('  <link name="A2">', '  <link name="A1b"/>\n  <link name="A2">')
+    assert "A1b" in text and 'name="mid1"' in text
+    u.write_text(text)
+    with pytest.raises(ModelError) as exc:
+        U.urdf_to_toml(u, y, ee="effector", task="xyz", workspace=FIVEBAR_WS)
+    msg = str(exc.value)
+    assert "with the 2 actuators of name_mot locked, the EE link 'effector' can still move" \
+        in msg and "1 of them moving the EE link" in msg

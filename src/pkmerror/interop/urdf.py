@@ -965,6 +965,13 @@ def urdf_to_toml(urdf_path, loops, ee: str | None = None, task: str | None = Non
     """
     from pkmerror.errors import SingularPoseError
     imp = _prepare(urdf_path, loops, ee, task, workspace)
+    free = _locked_mobility(imp)          # at the assembly, before anything is solved on it
+    if free:
+        raise ModelError(f"URDF {imp.u.name!r}: with the {len(imp.loops['name_mot'])} "
+                         f"actuators of name_mot locked, the EE link {imp.ee!r} can still "
+                         f"move ({free}): the files describe a mechanism with more degrees "
+                         f"of freedom than actuators, which the error model (locked "
+                         f"actuators fix the EE) does not cover")
     _home_inside(imp)
     try:
         flags = _flags(_text(imp, {}))
@@ -974,6 +981,43 @@ def urdf_to_toml(urdf_path, loops, ee: str | None = None, task: str | None = Non
     text = _text(imp, flags)
     _check_frames(imp, text)
     return text
+
+
+def _locked_mobility(imp: _Import, h: float = 1e-6) -> str:
+    """"" when the locked actuators fix the EE link at the home assembly (to first order),
+    else the count: the passive joint motions the loops leave (null space of the loops'
+    Jacobian in the passive joints) and how many independent EE motions they make. An EE
+    motion rate below 1e-6 mm (or rad x the machine's size) per rad is none."""
+    u, items, q = imp.u, imp.items, imp.q
+    scale = max([np.linalg.norm(it.xyz) for it in items] + [1.0])
+    res = lambda v: _loop_residual(u, items, v, imp.pairs, imp.loops["types"], scale)
+    act = {it.col for it in items if it.actuated}
+    pas = [c for c in range(q.size) if c not in act]
+    cols = []
+    for c in pas:
+        e = np.zeros(q.size)
+        e[c] = h
+        cols.append((res(q + e) - res(q - e)) / (2 * h))
+    if not cols:
+        return ""
+    _, sv, vt = np.linalg.svd(np.array(cols).T)
+    rank = int(np.sum(sv > 1e-9 * sv[0]))
+    null = vt[rank:]
+    if not len(null):
+        return ""
+    ee = []
+    for v in null:
+        dq = np.zeros(q.size)
+        dq[pas] = h * v
+        Ta, Tb = (tree_frames(u, items, q + s * dq)[imp.ee] for s in (1, -1))
+        w = screw.log_so3(Ta[:3, :3] @ Tb[:3, :3].T) * scale
+        ee.append(np.concatenate([Ta[:3, 3] - Tb[:3, 3], w]) / (2 * h))
+    s_ee = np.linalg.svd(np.array(ee), compute_uv=False)
+    moving = int(np.sum(s_ee > 1e-6))
+    if moving == 0:
+        return ""
+    return (f"the loops leave {len(null)} passive joint motion(s), {moving} of them moving "
+            f"the EE link, the others idle")
 
 
 def _check_frames(imp: _Import, text: str, tol: float = 1e-6) -> None:
