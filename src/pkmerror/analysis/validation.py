@@ -107,6 +107,14 @@ def diagnose(m: Model, X, ik, J, Jfd, scale, zero, s_small, unit, gap_small) -> 
     rel_fine = float(np.max(np.abs(fine - J)[..., nz] / scale[nz]))
     worst = float(per_pose[k])
     where = f"pose X = {np.array2string(X[k], precision=4)}"
+    if rel_fine > worst:                       # rounding: it grows as the steps shrink
+        col = np.max(np.abs(Jfd - J), axis=(0, 1)) / np.where(zero, 1.0, scale)
+        c = int(np.argmax(np.where(zero, 0.0, col)))
+        return (f"the differences are limited by rounding, not by the EMJM: they grow as the "
+                f"steps shrink (worst relative difference {worst:.2e} at steps 0.01 mm / 1e-4 "
+                f"rad, {rel_fine:.2e} at a tenth of them), in columns as small as "
+                f"{scale[c] / np.max(scale):.1e} of the largest (worst {m.error_names[c]}, "
+                f"absolute difference {col[c] * scale[c]:.1e})")
     if rel_fine > worst / 30:
         return (f"the EMJM disagrees with the exact model: the central differences do not "
                 f"converge to it as the steps shrink (worst relative difference {worst:.2e} at "
