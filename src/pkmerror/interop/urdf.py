@@ -987,7 +987,8 @@ def _locked_mobility(imp: _Import, h: float = 1e-6) -> str:
     """"" when the locked actuators fix the EE link at the home assembly (to first order),
     else the count: the passive joint motions the loops leave (null space of the loops'
     Jacobian in the passive joints) and how many independent EE motions they make. An EE
-    motion rate below 1e-6 mm (or rad x the machine's size) per rad is none."""
+    motion rate below 1e-4 mm (or rad x the machine's size) per rad is none: the central
+    differences' rounding is about 1e-7 there."""
     u, items, q = imp.u, imp.items, imp.q
     scale = max([np.linalg.norm(it.xyz) for it in items] + [1.0])
     res = lambda v: _loop_residual(u, items, v, imp.pairs, imp.loops["types"], scale)
@@ -1013,7 +1014,7 @@ def _locked_mobility(imp: _Import, h: float = 1e-6) -> str:
         w = screw.log_so3(Ta[:3, :3] @ Tb[:3, :3].T) * scale
         ee.append(np.concatenate([Ta[:3, 3] - Tb[:3, 3], w]) / (2 * h))
     s_ee = np.linalg.svd(np.array(ee), compute_uv=False)
-    moving = int(np.sum(s_ee > 1e-6))
+    moving = int(np.sum(s_ee > 1e-4))
     if moving == 0:
         return ""
     return (f"the loops leave {len(null)} passive joint motion(s), {moving} of them moving "
