@@ -221,13 +221,14 @@ def main():
           f"residual at most {res:.2e}; actuated joints ({', '.join(n for _, n, _ in mot)}) "
           f"differ from pkmerror's by at most {gap_a:.2e} (rad or mm)")
     # the assemblies compared by where they put every frame (a redundant coaxial pair may
-    # share its turn differently: its joints are not compared one by one)
+    # share its turn differently: its joints are not compared one by one); to 1e-3 mm, the
+    # continuation's tolerance carried over 20 steps (another branch is mm away)
     F_own = [MM * f.translation.copy() for f in pl.frames(q_own_home)]
     F_pk = [MM * f.translation.copy() for f in pl.frames(q_home)]
     d_f = max(float(np.linalg.norm(a - b)) for a, b in zip(F_own, F_pk))
     print(f"branch: Pinocchio's own assembly from q = 0 (EE link at "
           f"{np.array2string(p_own, precision=3)} mm), continued to pkmerror's home, "
-          + ("is pkmerror's home assembly" if d_f < 1e-6 else "is NOT pkmerror's home "
+          + ("is pkmerror's home assembly" if d_f < 1e-3 else "is NOT pkmerror's home "
              "assembly") + f" (frames apart by at most {d_f:.3g} mm)")
 
 

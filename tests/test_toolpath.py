@@ -260,3 +260,9 @@ def test_an_unreachable_point_inside_a_block_is_named_with_its_block(tmp_path):
     assert r.exit_code == 2 and not (tmp_path / "o").exists()
     assert "line 2: unreachable block (x=300, y=450): outside the workspace at 35% along it " \
            "(x=105, y=450)" in r.output
+
+
+def test_a_semicolon_inside_parentheses_is_part_of_the_comment(tmp_path):
+    m = pe.load_model("fivebar")
+    p = write(tmp_path, "c.nc", "(a; b) G1 X1 Y450 ; rest (x\nG1 X2 (c) Y451\n")
+    assert [b.X.tolist() for b in read_blocks(p, m)] == [[1.0, 450.0], [2.0, 451.0]]

@@ -80,8 +80,21 @@ def axis_map(m) -> dict[str, int]:
 
 
 def _strip(text: str) -> str:
-    text = text.split(";", 1)[0]
-    return re.sub(r"\([^)]*\)", " ", text)
+    """The line without its comments, read left to right: ``( ... )`` (a ``;`` inside is
+    part of it) and ``;`` to the end of the line. An unclosed ``(`` is kept, to be refused."""
+    out, depth = [], False
+    for i, ch in enumerate(text):
+        if depth:
+            depth = ch != ")"
+            continue
+        if ch == ";":
+            break
+        if ch == "(" and ")" in text[i:]:
+            depth = True
+            out.append(" ")
+            continue
+        out.append(ch)
+    return "".join(out)
 
 
 def _words(line: str, ln: int, where: str) -> list[tuple[str, float]]:
