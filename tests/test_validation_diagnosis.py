@@ -50,3 +50,13 @@ def test_differences_converging_as_h2_mean_a_curved_model_not_a_wrong_emjm():
 def test_validate_passes_without_diagnosis():
     res = validation.validate(pe.load_model("fivebar"), n_poses=5)
     assert res["worst_rel"] < validation.REL_TOL and res["diagnosis"] is None
+
+
+def test_differences_that_grow_as_the_steps_shrink_are_named_rounding():
+    """Differences at the default steps closer to the EMJM than those at a tenth of them
+    (here: the EMJM itself to 1e-13, as if the default steps were ideal) mean rounding."""
+    m, X, ik, J, scale, zero, unit = _setup()
+    near = J * (1 + 1e-13)
+    msg = validation.diagnose(m, X, ik, J, near, scale, zero, 1e-3, unit, 1e-9)
+    assert msg.startswith("the differences are limited by rounding, not by the EMJM")
+    assert any(name in msg for name in m.error_names)

@@ -99,7 +99,8 @@ def diagnose(m: Model, X, ik, J, Jfd, scale, zero, s_small, unit, gap_small) -> 
     """One line on a failed comparison: differences that fall as h^2 when the steps are
     divided by 10 mean the EMJM is right and the exact model strongly curved (a pose near
     a singular configuration: of J_x, or of the passive joints' closure); differences that
-    do not fall mean the EMJM and the exact model disagree."""
+    do not fall mean the EMJM and the exact model disagree; differences that grow (more
+    than 3 times) are the rounding of the exact FK in columns near zero."""
     nz = ~zero
     per_pose = np.max(np.abs(Jfd - J)[..., nz] / scale[nz], axis=(1, 2))
     k = int(np.argmax(per_pose))
@@ -107,7 +108,7 @@ def diagnose(m: Model, X, ik, J, Jfd, scale, zero, s_small, unit, gap_small) -> 
     rel_fine = float(np.max(np.abs(fine - J)[..., nz] / scale[nz]))
     worst = float(per_pose[k])
     where = f"pose X = {np.array2string(X[k], precision=4)}"
-    if rel_fine > worst:                       # rounding: it grows as the steps shrink
+    if rel_fine > 3 * worst:            # rounding: it grows (as 1/h) when the steps shrink
         col = np.max(np.abs(Jfd - J), axis=(0, 1)) / np.where(zero, 1.0, scale)
         c = int(np.argmax(np.where(zero, 0.0, col)))
         return (f"the differences are limited by rounding, not by the EMJM: they grow as the "
