@@ -60,3 +60,22 @@ def test_differences_that_grow_as_the_steps_shrink_are_named_rounding():
     msg = validation.diagnose(m, X, ik, J, near, scale, zero, 1e-3, unit, 1e-9)
     assert msg.startswith("the differences are limited by rounding, not by the EMJM")
     assert any(name in msg for name in m.error_names)
+
+
+def test_an_exact_fk_that_does_not_close_names_the_poses(monkeypatch):
+    """When the differences' exact FK fails at the default steps and at a tenth of them
+    for one pose, validate's error names that pose and the EMJM's amplification there."""
+    from pkmerror.errors import ConvergenceError
+    m, X, ik, J, scale, zero, unit = _setup()
+    real = validation.finite_difference_emjm
+    target = X[2]
+
+    def fails_at_target(mm, XX, *a, **kw):
+        if np.any(np.all(np.isclose(np.atleast_2d(XX), target), axis=1)):
+            raise ConvergenceError("fivebar: exact FK failed (test)")
+        return real(mm, XX, *a, **kw)
+    monkeypatch.setattr(validation, "finite_difference_emjm", fails_at_target)
+    msg = validation._fk_failure(m, X, ik, J, ConvergenceError("fivebar: exact FK failed"))
+    assert "at a tenth of the steps too, at 1 of the 6 poses" in msg
+    assert np.array2string(X[2], precision=4) in msg
+    assert f"{np.max(np.abs(J[[2]])):.3g} times" in msg

@@ -73,7 +73,10 @@ def validate(m: Model, n_poses: int = 50, seed: int = 0, sizes=None, progress=No
     J = toolpoint.emjm_at(m, X, ik=ik)
     if progress:
         progress("EMJM done; finite differences of the exact model")
-    Jfd = finite_difference_emjm(m, X, ik=ik)
+    try:
+        Jfd = finite_difference_emjm(m, X, ik=ik)
+    except ConvergenceError as exc:
+        raise ConvergenceError(_fk_failure(m, X, ik, J, exc)) from None
     scale = np.max(np.abs(J), axis=(0, 1))
     diff = np.max(np.abs(Jfd - J), axis=(0, 1))
     zero = scale < 1e-9 * max(np.max(scale), 1.0)
@@ -89,6 +92,34 @@ def validate(m: Model, n_poses: int = 50, seed: int = 0, sizes=None, progress=No
     res["diagnosis"] = (diagnose(m, X, ik, J, Jfd, scale, zero, sizes[0], unit, gaps[0, 0])
                         if res["worst_rel"] > REL_TOL else None)
     return res
+
+
+def _fk_failure(m: Model, X, ik, J, exc) -> str:
+    """The one line when the exact FK of the differences does not close at the default
+    steps: whether it does at a tenth of them, and how well those differences agree."""
+    try:
+        fine = finite_difference_emjm(m, X, h_length=1e-3, h_angle=1e-5, ik=ik)
+    except ConvergenceError:
+        bad = []
+        for i in range(len(X)):                  # which poses: one at a time
+            try:
+                finite_difference_emjm(m, X[i:i + 1], h_length=1e-3, h_angle=1e-5,
+                                       ik=ik.take(slice(i, i + 1)))
+            except ConvergenceError:
+                bad.append(i)
+        worst = np.max(np.abs(J[bad]), axis=(0, 1, 2)) if bad else np.nan
+        return (f"{exc}, and at a tenth of the steps too, at {len(bad)} of the {len(X)} "
+                f"poses (first X = {np.array2string(X[bad[0]], precision=4) if bad else '-'}"
+                f", where the EMJM amplifies errors up to {worst:.3g} times, mm per mm or "
+                f"rad): a pose near a singular configuration, where the exact model is "
+                f"strongly curved")
+    scale = np.max(np.abs(J), axis=(0, 1))
+    nz = scale >= 1e-9 * max(np.max(scale), 1.0)
+    rel = float(np.max(np.abs(fine - J)[..., nz] / scale[nz]))
+    return (f"{exc} at steps of 0.01 mm / 1e-4 rad; at a tenth of them it does, and the "
+            f"differences agree with the EMJM to {rel:.2e} (relative): the exact model is "
+            f"strongly curved at these poses, its errors amplified up to {np.max(scale):.3g} "
+            f"times (mm per mm, or mm per rad), e.g. near a singular configuration")
 
 
 #: the EMJM passes when central differences of the exact model agree to this (relative)
