@@ -266,3 +266,10 @@ def test_a_semicolon_inside_parentheses_is_part_of_the_comment(tmp_path):
     m = pe.load_model("fivebar")
     p = write(tmp_path, "c.nc", "(a; b) G1 X1 Y450 ; rest (x\nG1 X2 (c) Y451\n")
     assert [b.X.tolist() for b in read_blocks(p, m)] == [[1.0, 450.0], [2.0, 451.0]]
+
+
+def test_a_step_too_small_for_a_long_move_is_refused_by_line(tmp_path):
+    p = write(tmp_path, "s.nc", "G1 X-100 Y450\nG1 X100 Y450\n")
+    with pytest.raises(InputError, match=r"line 2: the move needs 2e\+11 points at --step "
+                                         r"1e-09 mm \(at most 10,000,000 a block\)"):
+        list(read_blocks(p, pe.load_model("fivebar"), step=1e-9))

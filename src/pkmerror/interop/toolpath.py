@@ -52,6 +52,8 @@ __all__ = ["read_blocks", "axis_map", "evaluate_chunk", "Block", "BOUND_CONFIDEN
 STEP_MM = 5.0
 #: along a G1 move, the angles change by at most this between two points, deg
 ANGLE_STEP_DEG = 1.0
+#: points along one move at most (a tiny --step on a long move is refused, not run for days)
+MAX_POINTS_PER_BLOCK = 10_000_000
 
 #: the tool-point bound under tolerances holds with this probability (per point)
 BOUND_CONFIDENCE = 0.997
@@ -192,6 +194,10 @@ def _gcode_blocks(lines, m, origin, where: str, step: float = 0.0) -> Iterator[B
         end = st.pose.copy()
         if step > 0 and st.motion == 1 and start is not None:
             k = _segments(m, start, end, step)
+            if k > MAX_POINTS_PER_BLOCK:
+                raise InputError(f"{where}: line {ln}: the move needs {k:.3g} points at "
+                                 f"--step {step:g} mm (at most {MAX_POINTS_PER_BLOCK:,} a "
+                                 f"block); give a larger --step")
             for i in range(1, k):                 # the points inside the move, in order
                 yield Block(ln, start + (i / k) * (end - start), nword, i / k, end)
         yield Block(ln, end, nword)
