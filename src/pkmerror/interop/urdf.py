@@ -824,7 +824,7 @@ def _text(imp: _Import, flags: dict) -> str:
            f"# Actuators (name_mot): {', '.join(imp.loops['name_mot'])}."]
     out += [f"# Note: {n}." for n in imp.notes]
     if limits:
-        out += ["# Strokes (URDF <limit lower upper>; not yet read by pkmerror):"] + limits
+        out += ["# Strokes (URDF <limit lower upper>), written in [limits]:"] + limits
     out += ["", "[machine]", f"name = {_str(_safe(u.name))}",
             f"title = {_str(f'{u.name} (imported from {imp.sources[0]} + {imp.sources[1]})')}",
             "", "[task]", f'preset = "{imp.preset}"',
@@ -840,9 +840,33 @@ def _text(imp: _Import, flags: dict) -> str:
         else:
             out.append(f"{c} = [{_num(lo)}, {_num(hi)}]")
     out.append(f"home = {_vec(imp.home, 1e-12)}   # the assembly nearest the URDF's zero")
+    out += _limit_lines(imp)
     for k, plan in enumerate(imp.plans, 1):
         out += _limb_lines(imp, k, plan, flags)
     return "\n".join(out) + "\n"
+
+
+def _limit_lines(imp: _Import) -> list:
+    """``[limits]`` of the URDF strokes (``<limit lower upper>`` on a revolute or prismatic
+    joint): mm for P, deg for R, keyed by the model joint (``L1.mot1``; ``L1.s.2`` for the
+    second revolute of a written-out spherical joint). A limit of a URDF joint that the
+    YAML turns into a S or U joint, or that the import freezes, has no joint to bound."""
+    lines = []
+    for k, plan in enumerate(imp.plans, 1):
+        for it in plan.items:
+            if it.kind == "fixed":
+                continue
+            for i, name in enumerate(it.urdf if it.nq == len(it.urdf) else []):
+                lim = imp.u.joints[name].limit
+                if lim is None:
+                    continue
+                key = f"L{k}.{it.name}" + (f".{i + 1}" if it.nq > 1 else "")
+                lo, hi = lim if it.kind == "P" else np.degrees(lim)
+                unit = "mm" if it.kind == "P" else "deg"
+                lines.append(f"{_str(key)} = [{_num(lo, 0)}, {_num(hi, 0)}]   # URDF <limit> "
+                             f"of {name!r}, {unit}")
+    return ["", "[limits]   # the URDF strokes: mm (prismatic), deg (revolute)"] + lines \
+        if lines else []
 
 
 def _flags(text: str, n_poses: int = 8, seed: int = 0) -> dict:
@@ -941,6 +965,13 @@ def urdf_to_toml(urdf_path, loops, ee: str | None = None, task: str | None = Non
     """
     from pkmerror.errors import SingularPoseError
     imp = _prepare(urdf_path, loops, ee, task, workspace)
+    free = _locked_mobility(imp)          # at the assembly, before anything is solved on it
+    if free:
+        raise ModelError(f"URDF {imp.u.name!r}: with the {len(imp.loops['name_mot'])} "
+                         f"actuators of name_mot locked, the EE link {imp.ee!r} can still "
+                         f"move ({free}): the files describe a mechanism with more degrees "
+                         f"of freedom than actuators, which the error model (locked "
+                         f"actuators fix the EE) does not cover")
     _home_inside(imp)
     try:
         flags = _flags(_text(imp, {}))
@@ -950,6 +981,44 @@ def urdf_to_toml(urdf_path, loops, ee: str | None = None, task: str | None = Non
     text = _text(imp, flags)
     _check_frames(imp, text)
     return text
+
+
+def _locked_mobility(imp: _Import, h: float = 1e-6) -> str:
+    """"" when the locked actuators fix the EE link at the home assembly (to first order),
+    else the count: the passive joint motions the loops leave (null space of the loops'
+    Jacobian in the passive joints) and how many independent EE motions they make. An EE
+    motion rate below 1e-4 mm (or rad x the machine's size) per rad is none: the central
+    differences' rounding is about 1e-7 there."""
+    u, items, q = imp.u, imp.items, imp.q
+    scale = max([np.linalg.norm(it.xyz) for it in items] + [1.0])
+    res = lambda v: _loop_residual(u, items, v, imp.pairs, imp.loops["types"], scale)
+    act = {it.col for it in items if it.actuated}
+    pas = [c for c in range(q.size) if c not in act]
+    cols = []
+    for c in pas:
+        e = np.zeros(q.size)
+        e[c] = h
+        cols.append((res(q + e) - res(q - e)) / (2 * h))
+    if not cols:
+        return ""
+    _, sv, vt = np.linalg.svd(np.array(cols).T)
+    rank = int(np.sum(sv > 1e-9 * sv[0]))
+    null = vt[rank:]
+    if not len(null):
+        return ""
+    ee = []
+    for v in null:
+        dq = np.zeros(q.size)
+        dq[pas] = h * v
+        Ta, Tb = (tree_frames(u, items, q + s * dq)[imp.ee] for s in (1, -1))
+        w = screw.log_so3(Ta[:3, :3] @ Tb[:3, :3].T) * scale
+        ee.append(np.concatenate([Ta[:3, 3] - Tb[:3, 3], w]) / (2 * h))
+    s_ee = np.linalg.svd(np.array(ee), compute_uv=False)
+    moving = int(np.sum(s_ee > 1e-4))
+    if moving == 0:
+        return ""
+    return (f"the loops leave {len(null)} passive joint motion(s), {moving} of them moving "
+            f"the EE link, the others idle")
 
 
 def _check_frames(imp: _Import, text: str, tol: float = 1e-6) -> None:
@@ -1077,7 +1146,7 @@ def urdf_texts(m, errors=None) -> tuple:
                   f'    <child link="{_link(m, e)}"/>']
         if el.kind != "fixed":
             lines += [f'    <axis xyz="{" ".join(repr(float(v)) for v in el.axis)}"/>',
-                      '    <limit effort="1" velocity="1"/>']
+                      f"    {_limit_tag(m, el)}"]
         lines.append("  </joint>")
     pairs, n = [], 0
     for limb in m.limbs:
@@ -1114,6 +1183,16 @@ def urdf_texts(m, errors=None) -> tuple:
             f"{' with identified errors folded in' if np.any(g) else ' (nominal)'}; the "
             f"pkmerror section (mm, rad) is read by pkmerror import-urdf only\n")
     return "\n".join(lines) + "\n", head + yaml.safe_dump(data, sort_keys=False)
+
+
+def _limit_tag(m, el) -> str:
+    """The URDF ``<limit>`` of an element: its ``[limits]`` range as lower/upper (m or rad)
+    when both ends are finite, else effort and velocity only (which is not a stroke)."""
+    lo, hi = m.limits[el.joint]
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        return '<limit effort="1" velocity="1"/>'
+    s = MM if el.kind == "P" else 1.0
+    return f'<limit lower="{float(lo) / s!r}" upper="{float(hi) / s!r}" effort="1" velocity="1"/>'
 
 
 def _preset_of(m) -> str | None:
