@@ -16,6 +16,7 @@ import warnings
 import numpy as np
 
 from pkmerror.errors import InputError
+from pkmerror.core.limits import inside  # noqa: F401  (the round section of W; public here too)
 
 METHODS = ("sobol", "random", "grid")
 
@@ -48,19 +49,6 @@ def box(m) -> tuple[np.ndarray, np.ndarray]:
                 f"empty workspace: coordinate {name!r} has lower bound {lo} >= upper bound {hi}"
             )
     return lower, upper
-
-
-def inside(m, X, tol: float = 1e-9) -> np.ndarray:
-    """(N,) True where the poses X (N, n_task) lie in the round section of W (a cylinder or
-    sphere inscribed in the box, ``[workspace] shape``); all True for a box. The box bounds
-    themselves are checked by :func:`pkmerror.core.kinematics.check_workspace`."""
-    X = np.atleast_2d(np.asarray(X, dtype=float))
-    idx = list(getattr(m, "workspace_round", ()))
-    if not idx:
-        return np.ones(len(X), bool)
-    lo, hi = np.asarray(m.workspace_lower)[idx], np.asarray(m.workspace_upper)[idx]
-    c, r = (lo + hi) / 2, (hi - lo) / 2
-    return np.sum(((X[:, idx] - c) / r) ** 2, axis=1) <= 1.0 + tol
 
 
 def _unit_points(m, n, method, seed, d):

@@ -20,16 +20,28 @@ import numpy as np
 
 from pkmerror.errors import InputError, UnreachablePoseError
 
-__all__ = ["check_shape", "check_limits", "checked", "outside_limits", "for_emjm", "LIMIT_MODES"]
+__all__ = ["inside", "check_shape", "check_limits", "checked", "outside_limits", "for_emjm", "LIMIT_MODES"]
 
 # what pe.emjm does at a pose outside a joint range: refuse it, give NaN, or not look
 LIMIT_MODES = ("raise", "nan", "ignore")
 
 
+def inside(m, X, tol: float = 1e-9) -> np.ndarray:
+    """(N,) True where the poses X (N, n_task) lie in the round section of W (a cylinder or
+    sphere inscribed in the box, ``[workspace] shape``); all True for a box. The box bounds
+    themselves are checked by :func:`pkmerror.core.kinematics.check_workspace`."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    idx = list(getattr(m, "workspace_round", ()))
+    if not idx:
+        return np.ones(len(X), bool)
+    lo, hi = np.asarray(m.workspace_lower)[idx], np.asarray(m.workspace_upper)[idx]
+    c, r = (lo + hi) / 2, (hi - lo) / 2
+    return np.sum(((X[:, idx] - c) / r) ** 2, axis=1) <= 1.0 + tol
+
+
 def check_shape(m, X: np.ndarray) -> None:
     """Raise :class:`UnreachablePoseError` naming the first pose (N, n_task) outside the
     cylinder or sphere of W (nothing for a box)."""
-    from pkmerror.analysis.workspace import inside
     if m.workspace_shape == "box":
         return
     Xf = np.asarray(X, dtype=float).reshape(-1, len(m.task_names))
