@@ -49,8 +49,8 @@ def _commands(m, n, seed, method="random"):
 
 def _scaled_stack(m, q):
     """Whitened, tolerance-scaled stacked EMJM (6N, n) at the nominal poses of commands q."""
-    T = kin.solve_fk(m, q).T_ee
-    J = pe.emjm(m, C.task_coordinates(m, T))
+    fk = kin.solve_fk(m, q)
+    J = pe.emjm(m, kin.Configuration.from_joints(m, fk.q, fk.T_ee))
     tol = np.where(np.array(m.error_kinds) == "angle", np.radians(0.1), 0.1)
     w = np.array([1 / SIGMA[0]] * 3 + [1 / SIGMA[1]] * 3)
     return (J * w[None, :, None]).reshape(-1, m.n_errors) * tol

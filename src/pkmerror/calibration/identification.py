@@ -58,20 +58,17 @@ __all__ = ["calibrate", "Calibration", "load_calibration", "plan_measurements",
 _FD_STEP = {"length": 1e-3, "angle": 1e-5}       # mm, rad (central differences)
 
 
-def _start(T, q, nt):
-    """An IKSolution to warm-start solve_fk from configurations (T, q)."""
-    N = T.shape[0]
-    return kin.IKSolution(np.zeros((N, nt)), T, q, np.zeros(N))
-
-
-def _rep(sol, k):
-    return kin.IKSolution(np.repeat(sol.X, k, 0), np.repeat(sol.T_ee, k, 0),
-                          np.repeat(sol.q, k, 0), np.repeat(sol.residual, k, 0))
+def _start(m, fk) -> "kin.Configuration":
+    """The configurations of an exact FK solution, to warm-start solve_fk from (the FK's
+    own closure residual: it converged)."""
+    return kin.Configuration(None, fk.T_ee, fk.q, fk.residual, m.actuated)
 
 
 def task_coordinates(m, T, iters: int = 30) -> np.ndarray:
     """Task coordinates X (N, n_task) of EE poses T (N, 4, 4) of the nominal machine, by
-    Gauss-Newton on ``task_pose(m, X)`` against T (finite-difference Jacobian in X)."""
+    Gauss-Newton on ``task_pose(m, X)`` against T (finite-difference Jacobian in X). Not
+    on the identification's path (the EMJM reads the FK's configurations); the report
+    plots residuals against X with it."""
     T = np.asarray(T, dtype=float).reshape(-1, 4, 4)
     N, d = T.shape[0], len(m.task_names)
     X = np.repeat(np.asarray(m.home, float)[None], N, 0)
@@ -233,7 +230,7 @@ def _fd_pose_jacobian(pb, g, fk):
     G[ns + np.arange(ns), pb.sel] -= h
     Gb = np.tile(G, (N, 1))                                    # pose-major
     qb = np.repeat(pb.q, 2 * ns, 0)
-    st = _rep(_start(fk.T_ee, fk.q, len(m.task_names)), 2 * ns)
+    st = _start(m, fk).repeat(2 * ns)
     sol = kin.solve_fk(m, qb, Gb, start=st)
     T = sol.T_ee.reshape(N, 2, ns, 4, 4)
     D = screw.pose_difference(T[:, 0], T[:, 1]) / (2 * h[:, None])         # (N, ns, 6)
@@ -264,10 +261,9 @@ def nominal_fk(m, q):
 
 
 def _nominal_pose_jacobian(pb, fk0):
-    def make():
-        X = task_coordinates(pb.m, fk0.T_ee)
-        ik = kin.IKSolution(X, fk0.T_ee, fk0.q, np.zeros(len(X)), pb.m.actuated)
-        return errormodel.emjm(pb.m, X, ik=ik, on_singular="raise")
+    def make():     # at the nominal FK's configurations: no task coordinates, no IK
+        cfg = kin.Configuration.from_joints(pb.m, fk0.q, fk0.T_ee)
+        return errormodel.emjm(pb.m, cfg, on_singular="raise")
     return _cached(_cache_key(pb.m, pb.q, "emjm"), make, pb.m)[..., pb.sel]
 
 
@@ -339,8 +335,7 @@ def _state0(pb):
     """The starting point: nominal FK (cached), initial registration, zero offsets."""
     m = pb.m
     nominal = nominal_fk(m, pb.q)
-    fk0 = kin.solve_fk(m, pb.q, pb.g_fixed, start=_start(nominal.T_ee, nominal.q,
-                                                          len(m.task_names))) \
+    fk0 = kin.solve_fk(m, pb.q, pb.g_fixed, start=_start(m, nominal)) \
         if np.any(pb.g_fixed) else nominal
     d = np.zeros((0 if pb.points is None else len(pb.points), 3))
     g_s = pb.g_fixed[pb.sel].copy()          # start: the fixed values (zeros by default)
@@ -386,8 +381,7 @@ def _step(pb, st, du):
         new["up"] = st["up"] + du[ns + pb.n_reg:]
         new["d"] = new["up"].reshape(-1, 3) * pb.point_sigma
     try:
-        new["fk"] = _fk(pb, pb.g_full(new["g_s"]), _start(st["fk"].T_ee, st["fk"].q,
-                                                           len(pb.m.task_names)))
+        new["fk"] = _fk(pb, pb.g_full(new["g_s"]), _start(pb.m, st["fk"]))
     except ConvergenceError:
         return None
     return new
@@ -923,10 +917,11 @@ def simulate_measurements(m, q, errors=None, *, points=None, registration=None,
 CRITERIA = ("D", "E", "O1")
 
 
-def candidate_blocks(m, X, points, frame, sigma, prior):
-    """Whitened, prior-scaled identification rows (N, rows, p) at nominal poses X."""
-    ik = kin.solve_ik(m, X)
-    J = errormodel.emjm(m, X, ik=ik, on_singular="flag")
+def candidate_blocks(m, X, points, frame, sigma, prior, ik=None):
+    """Whitened, prior-scaled identification rows (N, rows, p) at nominal poses X (their
+    Configuration ``ik``, else solved once with the joint limits checked)."""
+    ik = kin.configuration(m, X, ik, joint_limits=True)
+    J = errormodel.emjm(m, ik, on_singular="flag")
     ok = np.isfinite(J).all(axis=(1, 2))
     names = tuple(m.error_names)
     pb = _Problem(m, ik.actuators, None, None if points is None else
@@ -958,13 +953,14 @@ def information_criterion(M, criterion, n_meas, prior: bool = True):
 
 
 def _reachable(m, Xc, n: int):
-    """The candidate poses the machine reaches (W, loops, joint limits); at least n."""
+    """The candidate poses the machine reaches (W, loops, joint limits), at least n, and
+    their Configuration (the reach test's: each candidate's IK solved once)."""
     from pkmerror.analysis.reach import reach
-    ok = reach(m, Xc)[1]
+    cfg, ok, _ = reach(m, Xc)
     if ok.sum() < n:
         raise InputError(f"only {int(ok.sum())} of {len(Xc)} candidates are reachable "
                          f"(workspace, loops, joint limits) for n = {n}")
-    return Xc[ok]
+    return Xc[ok], cfg
 
 
 def _select_poses(A, G, P, n: int, criterion: str, exchange_passes: int):
@@ -1037,8 +1033,8 @@ def plan_measurements(m, n: int, *, candidates: int = 2000, criterion: str = "D"
         raise InputError(f"n must be an integer >= 1, got {n!r}")
     if candidates < n:
         raise InputError(f"candidates ({candidates}) must be >= n ({n})")
-    Xc = _reachable(m, workspace.sample(m, candidates, "sobol", seed), n)
-    A, ok, priored, ik = candidate_blocks(m, Xc, points, frame, sigma, prior)
+    Xc, cfg = _reachable(m, workspace.sample(m, candidates, "sobol", seed), n)
+    A, ok, priored, ik = candidate_blocks(m, Xc, points, frame, sigma, prior, ik=cfg)
     A, Xc, qc = A[ok], Xc[ok], ik.actuators[ok]
     if len(Xc) < n:
         raise InputError(f"only {len(Xc)} non-singular candidates for n = {n}")

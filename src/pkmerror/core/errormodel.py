@@ -101,10 +101,12 @@ def _weights(m: Model, rows: int) -> np.ndarray:
 
 
 def _nominal(m: Model, X, ik):
-    X, ik = (X.X, X) if isinstance(X, kin.Configuration) else (X, ik)
-    Xf, shape = kin.as_batch(X, len(m.task_names), "X")
-    ik = kin.solve(m, Xf) if ik is None else ik
-    return (Xf, shape, ik) + tuple(ik.frames(m)) + (ik.T_ee[:, :3, 3],)
+    """(flat X or None, leading shape, the Configuration, frames, pre, reference points) of
+    the public boundary's X (a Configuration, or task poses with ``ik`` or solved once)."""
+    cfg = kin.configuration(m, X, ik)
+    shape = (cfg.n,) if isinstance(X, kin.Configuration) else kin.as_batch(
+        X, len(m.task_names), "X")[1]
+    return (cfg.X, shape, cfg) + tuple(cfg.frames(m)) + (cfg.T_ee[:, :3, 3],)
 
 
 def _cond(Jx: np.ndarray, L: float) -> np.ndarray:
@@ -116,12 +118,15 @@ def _cond(Jx: np.ndarray, L: float) -> np.ndarray:
 
 
 def _check_singular(m, Xf, cond, on_singular):
+    """Poses (N,) bool where cond > SINGULAR_COND; SingularPoseError for the first with
+    ``on_singular="raise"`` (its X where the poses have task coordinates)."""
     sing = cond > SINGULAR_COND
-    if np.any(sing) and on_singular == "raise":
+    if on_singular == "raise" and sing.any():
         i = int(np.flatnonzero(sing)[0])
+        at = "" if Xf is None else f" X = {np.array2string(Xf[i], precision=4)}"
         raise SingularPoseError(
-            f"{m.name}: J_x is singular at {int(sing.sum())} pose(s); first: pose {i} "
-            f"X = {np.array2string(Xf[i], precision=4)}, condition number {cond[i]:.3g}",
+            f"{m.name}: J_x is singular at {int(sing.sum())} pose(s); first: pose {i}"
+            f"{at}, condition number {cond[i]:.3g}",
             cond=cond[sing], indices=np.flatnonzero(sing))
     return sing
 
@@ -134,7 +139,7 @@ def emjm_full(m: Model, X, route: str = "screw", ik=None, on_singular: str = "ra
     if route != "screw":
         raise InputError("emjm_full computes the screw route; use emjm(route=...) for others")
     Xf, shape, ik, frames, pre, ref = _nominal(m, X, ik)
-    N, n = Xf.shape[0], m.n_errors
+    N, n = ik.n, m.n_errors
     act_pos = {j: i for i, j in enumerate(m.actuated)}
     Jx_rows, Jg_rows, Jq_rows, cons_rows, wrenches, kinds = [], [], [], [], [], []
     for li, (closures, passive, active, errs) in enumerate(_limb_layout(m)):
@@ -189,66 +194,101 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
          out: np.ndarray | None = None, client=None):
     """The EMJM J (..., 6, n) at task poses X (..., n_task): dX = J dg with locked actuators.
 
-    ``X`` may be a :class:`~pkmerror.core.kinematics.Configuration` (then ``ik`` is it).
-    ``route``: "projector" (the kernels; the IK fused in when ``ik`` is None), "screw"
-    (:func:`emjm_full`) or "implicit": all agree to rounding. Singular poses raise
-    :class:`SingularPoseError` (``on_singular="raise"``) or come out NaN ("flag";
-    ``return_cond=True`` also returns the condition numbers of the dimensionless J_x,
-    rotation columns scaled by ``m.length_scale``: unit-wrench rows on the screw route, an
-    orthonormal basis of each limb's weighted null space on the others, a few percent
-    apart). ``chunk``: poses a block; ``workers``: kernel threads (None: all cores);
-    ``out``: a C-contiguous (..., 6, n) array to write J into (float32, a memory map),
-    returned; ``client``: a Dask client to compute the blocks on (``pkmerror.core.execution``).
+    ``X`` may be a :class:`~pkmerror.core.kinematics.Configuration` (``pkmerror.solve`` or
+    ``Configuration.from_joints``; J is then (N, 6, n)); task poses are validated here
+    once and their IK solved once: fused into the kernel per pose (projector route), or
+    by ``kinematics.solve`` (the other routes), unless ``ik`` (their Configuration) is
+    given. ``route``: "projector" (the kernels), "screw" (:func:`emjm_full`) or
+    "implicit": all agree to rounding. Singular poses raise :class:`SingularPoseError`
+    (``on_singular="raise"``) or come out NaN ("flag"; ``return_cond=True`` also returns
+    the condition numbers of the dimensionless J_x, rotation columns scaled by
+    ``m.length_scale``: unit-wrench rows on the screw route, an orthonormal basis of each
+    limb's weighted null space on the others, a few percent apart). ``chunk``: poses a
+    block; ``workers``: kernel threads (None: all cores); ``out``: a C-contiguous (..., 6,
+    n) array to write J into (float32, a memory map), returned; ``client``: a Dask client
+    to compute the blocks on (``pkmerror.core.execution``).
     """
     if client is not None:
         return execution.pose_on_client(emjm, m, X, client=client, item_shape=(6, m.n_errors),
                                         route=route, ik=ik, chunk=chunk, out=out,
                                         on_singular=on_singular, return_cond=return_cond,
                                         workers=workers)
-    X, ik = (X.X, X) if isinstance(X, kin.Configuration) else (X, ik)
-    Xf, shape = kin.as_batch(X, len(m.task_names), "X")
-    N, n = Xf.shape[0], m.n_errors
     if route not in ("projector", "screw", "implicit"):
         raise InputError(f"unknown EMJM route {route!r} (projector, screw, implicit)")
-    if ik is not None and ik.q.shape[0] != N:
-        raise InputError(f"ik has {ik.q.shape[0]} poses, X has {N}")
-    if out is not None and (out.size != N * 6 * n or not out.flags.c_contiguous):
-        raise InputError(f"out must have shape (..., 6, {n}) with the poses of X ({N}), "
-                         f"contiguous; got {out.shape}")
-    J, cond = out.reshape(N, 6, n) if out is not None else np.empty((N, 6, n)), np.empty(N)
-    if out is None:     # its pages faulted in here: the kernels' threads do that slower
-        J.reshape(-1)[::512] = 0.0
-    if ik is None and route == "projector":
-        kin.check_workspace(m, Xf)
-    for s0 in range(0, N, max(1, int(chunk))):
-        sl = slice(s0, min(N, s0 + max(1, int(chunk))))
-        ikc = None if ik is None else ik.take(sl)
-        if route == "projector":
-            # a generated kernel writes float32 itself (computing in float64)
-            direct = J.dtype == np.float64 or (J.dtype == np.float32 and
-                                               kernels.generated(m) is not None)
-            Jc = J[sl] if direct else np.empty((sl.stop - s0, 6, n))
-            try:
-                with kernels.threads(workers):
-                    cond[sl] = _projector(m, Xf[sl], ikc, Jc, return_cond)
-            except UnreachablePoseError as exc:
-                raise _renumber(exc, np.arange(s0, sl.stop), Xf) from None
-            if not direct:              # a float64 temporary (float32 out), not a view of J
-                J[sl] = Jc
-        elif route == "screw":
-            res = emjm_full(m, Xf[sl], ik=ikc, on_singular="flag")
-            J[sl], cond[sl] = res.J, res.cond
-        else:
-            # singularity is judged on J_x, as on the other routes (the implicit system's
-            # own conditioning includes the passive joints and is not comparable)
-            ikc = ikc if ikc is not None else kin.solve(m, Xf[sl])
-            J[sl] = emjm_implicit(m, Xf[sl], ik=ikc)
-            cond[sl] = kernels.emjm(m, np.empty(J[sl].shape), T_ee=ikc.T_ee, q=ikc.q)[0]
+    Xf, shape, cfg = _boundary(m, X, ik, route)
+    N, n = _size(shape), m.n_errors
+    J, cond, step = _output(out, N, n), np.empty(N), max(1, int(chunk))
+    for s0 in range(0, N, step):
+        sl = slice(s0, min(N, s0 + step))
+        cond[sl] = _block(m, route, Xf, cfg, sl, J, return_cond, workers)
     sing = _check_singular(m, Xf, cond, on_singular)
-    if route != "projector" and np.any(sing):
+    if route != "projector" and sing.any():
         J[sing] = np.nan
     J = out if out is not None else J.reshape(shape + (6, n))
     return (J, cond.reshape(shape)) if return_cond else J
+
+
+def _size(shape: tuple) -> int:
+    """The number of poses of a leading shape."""
+    N = 1
+    for k in shape:
+        N *= k
+    return N
+
+
+def _boundary(m: Model, X, ik, route: str):
+    """(flat task poses or None, leading shape, Configuration or None) of emjm's X, each
+    validated once: a Configuration as it is; task poses with their ``ik``, else checked
+    against W for the kernel's fused IK (projector) or solved once (other routes)."""
+    if isinstance(X, kin.Configuration) or ik is not None:
+        cfg = kin.configuration(m, X, ik)
+        shape = (cfg.n,) if isinstance(X, kin.Configuration) else kin.as_batch(
+            X, len(m.task_names), "X")[1]
+        return cfg.X, shape, cfg
+    Xf, shape = kin.as_batch(X, len(m.task_names), "X")
+    if route == "projector":
+        kin.check_workspace(m, Xf)
+        return Xf, shape, None
+    return Xf, shape, kin.solve(m, Xf)
+
+
+def _output(out, N: int, n: int) -> np.ndarray:
+    """J's (N, 6, n) array: a view of ``out`` (checked), else a fresh one whose pages are
+    faulted in here (the kernels' threads do that slower)."""
+    if out is None:
+        J = np.empty((N, 6, n))
+        J.reshape(-1)[::512] = 0.0
+        return J
+    if out.size != N * 6 * n or not out.flags.c_contiguous:
+        raise InputError(f"out must have shape (..., 6, {n}) with the poses of X ({N}), "
+                         f"contiguous; got {out.shape}")
+    return out.reshape(N, 6, n)
+
+
+def _block(m: Model, route: str, Xf, cfg, sl: slice, J, exact: bool, workers):
+    """The EMJM of poses ``sl`` into J[sl] on ``route``; their condition numbers."""
+    cfgc = None if cfg is None else cfg.take(sl)
+    if route == "screw":
+        res = emjm_full(m, cfgc, on_singular="flag")
+        J[sl] = res.J
+        return res.cond
+    if route == "implicit":
+        # singularity is judged on J_x, as on the other routes (the implicit system's
+        # own conditioning includes the passive joints and is not comparable)
+        J[sl] = emjm_implicit(m, cfgc)
+        return kernels.emjm(m, np.empty(J[sl].shape), T_ee=cfgc.T_ee, q=cfgc.q)[0]
+    # a generated kernel writes float32 itself (computing in float64)
+    direct = J.dtype == np.float64 or (J.dtype == np.float32 and
+                                       kernels.generated(m) is not None)
+    Jc = J[sl] if direct else np.empty((sl.stop - sl.start, 6, J.shape[2]))
+    try:
+        with kernels.threads(workers):
+            cond = _projector(m, None if cfgc is not None else Xf[sl], cfgc, Jc, exact)
+    except UnreachablePoseError as exc:
+        raise _renumber(exc, np.arange(sl.start, sl.stop), Xf) from None
+    if not direct:              # a float64 temporary (float32 out), not a view of J
+        J[sl] = Jc
+    return cond
 
 
 def emjm_chunks(m: Model, X, *, chunk: int, client=None, workers: int = 1, ik=None,
@@ -271,8 +311,8 @@ def _projector(m: Model, Xc, ikc, Jc, exact: bool):
     # a generated kernel needs no IK, hence no warm-start grid
     grid = None if kernels.generated(m) is not None else kin.warm_start(m)
     cond, _, fail = kernels.emjm(m, Jc, Xc, grid, **kw)
-    bad = np.flatnonzero(fail != -1)
-    if bad.size:
+    if (fail != -1).any():
+        bad = np.flatnonzero(fail != -1)
         try:
             c = kin.solve(m, Xc[bad], check=False)
         except UnreachablePoseError as exc:     # its indices count the missed poses only
@@ -296,7 +336,7 @@ def emjm_implicit(m: Model, X, ik=None, return_cond: bool = False):
     closures at once, unknowns (dX, every passive joint error), the Jacobians of exact FK;
     least squares over redundant rows (exact for assemblable errors)."""
     Xf, shape, ik, frames, pre, ref = _nominal(m, X, ik)
-    N, n = Xf.shape[0], m.n_errors
+    N, n = ik.n, m.n_errors
     passive = [j for j in range(m.n_joints) if j not in m.actuated]
     pcol = {j: i for i, j in enumerate(passive)}
     closures = kin.closure_list(m)

@@ -27,10 +27,11 @@ from pkmerror.core import kernels, limits, screw
 from pkmerror.errors import ConvergenceError, InputError, UnreachablePoseError
 from pkmerror.core.kernels import closure_terms
 from pkmerror.core.model import BASE, EE, Model
-from pkmerror.core.numeric import as_batch, check_actuators
+from pkmerror.core.numeric import as_batch, check_actuators, real_array
 
 __all__ = ["task_pose", "solve", "solve_ik", "inverse_kinematics", "solve_fk",
            "forward_kinematics", "pose_error", "element_frames", "Configuration", "IKSolution",
+           "configuration", "configuration_error",
            "FKSolution", "check_workspace", "solve_ik_with_errors", "closure_residuals",
            "closure_terms", "closure_list", "joint_twist", "error_twist", "as_batch",
            "warm_start", "home_configuration", "ModelCache", "layout_key"]
@@ -119,10 +120,10 @@ def _poses(m: Model, X, check: bool):
 def check_workspace(m: Model, X: np.ndarray, tol: float = 1e-9) -> None:
     """Raise :class:`UnreachablePoseError` naming the first pose and coordinate outside W."""
     Xf, _ = as_batch(X, len(m.task_names), "X")
-    lo = m.workspace_lower - tol * (1 + np.abs(m.workspace_lower))
-    hi = m.workspace_upper + tol * (1 + np.abs(m.workspace_upper))
-    bad = (Xf < lo) | (Xf > hi) | ~np.isfinite(Xf)
-    if np.any(bad):
+    lo, hi = _box(m) if tol == 1e-9 else _widened(m, tol)
+    inside = (Xf >= lo) & (Xf <= hi)          # NaN is outside
+    if not inside.all():
+        bad = ~inside
         i, j = np.argwhere(bad)[0]
         unit = "deg" if m.task_kinds[j] == "angle" else "mm"
         f = np.degrees if unit == "deg" else (lambda v: v)
@@ -132,6 +133,17 @@ def check_workspace(m: Model, X: np.ndarray, tol: float = 1e-9) -> None:
             f"{f(m.workspace_upper[j]):.6g}] {unit} ({int(bad.any(1).sum())} pose(s) outside)",
             indices=np.flatnonzero(bad.any(1)))
     limits.check_shape(m, Xf)                  # a cylinder or sphere inscribed in the box
+
+
+def _widened(m: Model, tol: float):
+    """W's box widened by ``tol`` relative (rounding at the bounds is inside)."""
+    return (m.workspace_lower - tol * (1 + np.abs(m.workspace_lower)),
+            m.workspace_upper + tol * (1 + np.abs(m.workspace_upper)))
+
+
+def _box_key(m: Model) -> tuple:
+    return (np.asarray(m.workspace_lower, float).tobytes(),
+            np.asarray(m.workspace_upper, float).tobytes())
 
 
 # --------------------------------------------------------------------------- the solver
@@ -248,14 +260,43 @@ def _lm(m: Model, T_ee, q, g, closures, unknown_joints, ee_mode, X=None, F=None,
 # --------------------------------------------------------------------------- task pose / IK
 @dataclass
 class Configuration:
-    """The data of a model at N task poses (flat batch): every joint value, solved once;
-    the element frames on demand (:meth:`frames`, kept). ``IKSolution`` is this class."""
-    X: np.ndarray          # (N, n_task)
+    """The data of a model at N poses (flat batch): every joint value, solved once; the
+    element frames on demand (:meth:`frames`, kept). The engine's currency: ``emjm``,
+    ``pose_error``, the verifications and calibration read it. It comes from
+    :func:`solve` (task poses X) or :meth:`from_joints` (joints and EE poses, e.g. of an
+    exact FK; then ``X`` is None). ``IKSolution`` is this class."""
+    X: np.ndarray | None   # (N, n_task), None where built from joints
     T_ee: np.ndarray       # (N, 4, 4)
     q: np.ndarray          # (N, n_joints) all joints
     residual: np.ndarray   # (N,) max weighted closure residual (mm)
     actuated: tuple | None = None   # the model's actuator joint indices (Model.actuated)
     _frames: tuple | None = field(default=None, repr=False, compare=False)
+
+    @classmethod
+    def from_joints(cls, m: Model, q, T_ee, tol: float = 1e-6) -> "Configuration":
+        """The configurations of joint values q (N, n_joints) (mm, rad) with EE poses T_ee
+        (N, 4, 4), without task coordinates. Checked once: InputError naming the first
+        configuration whose loops do not close to ``tol`` mm (rotations times
+        ``m.length_scale``), since every result read from it would be wrong."""
+        q = as_batch(q, m.n_joints, "q (every joint)", at_least_2d=True)[0]
+        T = real_array(T_ee, "T_ee").reshape(-1, 4, 4) if np.size(T_ee) % 16 == 0 else None
+        if T is None or len(T) != len(q):
+            raise InputError(f"T_ee must hold one (4, 4) EE pose per configuration "
+                             f"({len(q)}), got shape {np.shape(T_ee)}")
+        r = np.abs(closure_residuals(m, T, q))
+        r[..., 3:] *= m.length_scale
+        res = r.max(axis=(1, 2), initial=0.0)
+        bad = np.flatnonzero(~(res <= tol))
+        if bad.size:
+            raise InputError(f"configuration {bad[0]} of {m.name!r}: its loops do not close "
+                             f"(residual {res[bad[0]]:.3g} mm > {tol:g} mm; "
+                             f"{bad.size} configuration(s)); q and T_ee do not belong together")
+        return cls(None, np.ascontiguousarray(T), np.ascontiguousarray(q), res, m.actuated)
+
+    @property
+    def n(self) -> int:
+        """The number of configurations."""
+        return self.q.shape[0]
 
     @property
     def actuators(self) -> np.ndarray:
@@ -273,8 +314,35 @@ class Configuration:
 
     def take(self, sl) -> "Configuration":
         """The configurations ``sl`` (a slice or index array) of the batch."""
-        return Configuration(self.X[sl], self.T_ee[sl], self.q[sl], self.residual[sl],
+        return Configuration(None if self.X is None else self.X[sl], self.T_ee[sl],
+                             self.q[sl], self.residual[sl], self.actuated)
+
+    def repeat(self, k: int) -> "Configuration":
+        """Each configuration ``k`` times in a row (a start for k exact FK solves a pose)."""
+        rep = lambda a: None if a is None else np.repeat(a, k, axis=0)
+        return Configuration(rep(self.X), rep(self.T_ee), rep(self.q), rep(self.residual),
                              self.actuated)
+
+
+def configuration(m: Model, X, ik: Configuration | None = None, check: bool = True,
+                  joint_limits: bool = False) -> Configuration:
+    """The public boundary's poses as a :class:`Configuration`: ``X`` itself when it is one
+    (then ``ik`` must be None), else ``ik`` (checked to hold as many poses as X) or
+    :func:`solve` of X, once. ``check``: refuse poses outside W (and, with
+    ``joint_limits``, joints outside their limits, as :func:`solve_ik`)."""
+    if isinstance(X, Configuration):
+        if ik is not None and ik is not X:
+            raise InputError("give the configuration once: as X or as ik, not both")
+        return X
+    Xf, _ = as_batch(X, len(m.task_names), "X")
+    if ik is None:
+        return limits.checked(m, solve(m, Xf, check=check), check and joint_limits)
+    if not isinstance(ik, Configuration):
+        raise InputError(f"ik must be a Configuration (pkmerror.solve), got "
+                         f"{type(ik).__name__}")
+    if ik.n != len(Xf):
+        raise InputError(f"ik has {ik.n} poses, X has {len(Xf)}")
+    return ik
 
 
 IKSolution = Configuration
@@ -344,6 +412,12 @@ class ModelCache:
 
 def _cached(extra, maxsize: int):
     return lambda fn: ModelCache(fn, extra, maxsize)
+
+
+@_cached(_box_key, maxsize=64)
+def _box(m: Model):
+    """The bounds :func:`check_workspace` compares with (its default tolerance), per box."""
+    return _widened(m, 1e-9)
 
 
 @_cached(_home_key, maxsize=64)
@@ -675,13 +749,21 @@ def forward_kinematics(m: Model, q, errors=None) -> np.ndarray:
 
 
 def pose_error(m: Model, X, errors, ik: IKSolution | None = None) -> np.ndarray:
-    """Exact pose error (..., 6) = (dp, dtheta) at task poses X for geometric ``errors``.
+    """Exact pose error (..., 6) = (dp, dtheta) at task poses X (..., n_task) or at a
+    :class:`Configuration` (then (N, 6)) for geometric ``errors``.
 
-    The machine with errors is driven by the nominal actuator values IK(X); dp = O'_actual -
-    O'_nominal (mm, base axes), dtheta = log(R_actual R_nominal^T) (rad, base axes).
+    The machine with errors is driven by the nominal actuator values of the configuration
+    (X's IK, solved once); dp = O'_actual - O'_nominal (mm, base axes), dtheta =
+    log(R_actual R_nominal^T) (rad, base axes).
     """
-    Xf, shape = as_batch(X, len(m.task_names), "X")
-    ik = solve_ik(m, Xf) if ik is None else ik
-    g = m.error_vector(errors)
-    fk = solve_fk(m, ik.q[:, list(m.actuated)], g, start=ik)
-    return screw.pose_difference(fk.T_ee, ik.T_ee).reshape(shape + (6,))
+    cfg = configuration(m, X, ik, joint_limits=True)
+    shape = (cfg.n,) if isinstance(X, Configuration) else as_batch(X, len(m.task_names),
+                                                                    "X")[1]
+    return configuration_error(m, cfg, m.error_vector(errors)).reshape(shape + (6,))
+
+
+def configuration_error(m: Model, cfg: Configuration, g) -> np.ndarray:
+    """Exact pose error (N, 6) (mm, rad) of the machine with errors g ((n,) or (N, n), a
+    trusted vector) driven by the actuators of ``cfg``: the exact FK from cfg itself."""
+    fk = solve_fk(m, cfg.q[:, list(m.actuated)], g, start=cfg)
+    return screw.pose_difference(fk.T_ee, cfg.T_ee)

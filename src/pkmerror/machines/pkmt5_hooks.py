@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from pkmerror.core import screw
 from pkmerror.errors import UnreachablePoseError
 
 
@@ -16,16 +15,28 @@ def task_pose(m, X: np.ndarray) -> np.ndarray:
     """EE pose (N, 4, 4) of X = (x, y, z, alpha, beta) (mm, rad).
 
     Spindle axis k = z' = Ry(beta) Rx(alpha) e_z; limb 1's constraint fixes the rest:
-    y' = unit(k x (O' - A1)), x' = y' x z'.
+    y' = unit(k x (O' - A1)), x' = y' x z'. Written into the columns of T directly, with
+    the cross products by index (np.cross costs ~25 us a call on one pose; the hook runs
+    on every ``pe.emjm(m, X)``).
     """
     X = np.asarray(X, dtype=float)
-    x, y, z, a, b = np.moveaxis(X, -1, 0)
-    k = np.stack([np.cos(a) * np.sin(b), -np.sin(a), np.cos(a) * np.cos(b)], axis=-1)
-    O = np.stack([x, y, z], axis=-1)
-    yv = np.cross(k, O - m.parameters["A1"])
-    yv /= np.linalg.norm(yv, axis=-1, keepdims=True)
-    xv = np.cross(yv, k)
-    return screw.make_transform(np.stack([xv, yv, k], axis=-1), O)
+    c, s = np.cos(X[..., 3:]), np.sin(X[..., 3:])          # (alpha, beta)
+    T = np.zeros(X.shape[:-1] + (4, 4))
+    k = T[..., :3, 2]
+    k[..., 0], k[..., 1], k[..., 2] = c[..., 0] * s[..., 1], -s[..., 0], c[..., 0] * c[..., 1]
+    yv = _cross(k, X[..., :3] - m.parameters["A1"])
+    yv /= np.sqrt(np.add.reduce(yv * yv, axis=-1, keepdims=True))
+    T[..., :3, 0], T[..., :3, 1] = _cross(yv, k), yv
+    T[..., :3, 3], T[..., 3, 3] = X[..., :3], 1.0
+    return T
+
+
+_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """u x v over the last axis (3,), the same products and differences as np.cross."""
+    return u[..., _NEXT] * v[..., _PREV] - u[..., _PREV] * v[..., _NEXT]
 
 
 def actuators(m, T: np.ndarray) -> np.ndarray:

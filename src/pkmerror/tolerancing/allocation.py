@@ -420,11 +420,13 @@ def _draws(rng, distribution, k, d, n):
 
 def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=None,
                  tool=None):
-    """Monte Carlo of the exact model at poses X (K, n_task) with errors xi * t.
+    """Monte Carlo of the exact model at poses X (K, n_task), or at a Configuration of K
+    poses, with errors xi * t.
 
     ``xi`` (K, D, n): standardised draws (uniform in +-1, or normal / 3); ``tolerances`` (n,)
     model units. Every draw is one exact FK of the machine with those errors, driven by the
-    nominal actuator values of its pose. Returns dict: ``fraction`` (K,) within both targets,
+    nominal actuator values of its pose (from ``ik``, X's Configuration, else X's IK solved
+    once). Returns dict: ``fraction`` (K,) within both targets,
     ``fraction_position``, ``fraction_orientation`` (K,), ``dp`` (K, D) |dp| mm, ``dth``
     (K, D) |dtheta| rad, ``unconverged`` (K,) draws whose FK failed (counted as outside).
     dp is the displacement of the tool point (``tool`` (3,), EE axes, mm; default the
@@ -432,13 +434,13 @@ def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=N
     """
     from pkmerror.core import kinematics as kin
     from pkmerror.core import screw
-    X = np.atleast_2d(np.asarray(X, dtype=float))
+    if not isinstance(X, kin.Configuration):
+        X = np.atleast_2d(np.asarray(X, dtype=float))
     K, D, n = xi.shape
-    if ik is None:
-        ik = kin.solve_ik(m, X)
-    rep = lambda a: np.repeat(a, D, axis=0)
-    start = kin.IKSolution(rep(ik.X), rep(ik.T_ee), rep(ik.q), rep(ik.residual),
-                           getattr(ik, "actuated", None))
+    cfg = kin.configuration(m, X, ik, joint_limits=True)
+    if cfg.n != K:
+        raise InputError(f"xi has draws for {K} poses, the configurations are {cfg.n}")
+    start = cfg.repeat(D)
     G = (xi * np.asarray(tolerances, dtype=float)).reshape(K * D, n)
     fk = kin.solve_fk(m, start.q[:, list(m.actuated)], G, start=start, tol=_FK_TOL,
                       raise_on_fail=False)
@@ -460,6 +462,31 @@ def verify_exact(m, X, tolerances, target_position, target_orientation, xi, ik=N
 
 
 # --------------------------------------------------------------------------- the analysis
+class _PoseSet:
+    """The sample's poses X (N, n_task) and their configurations, each pose's IK solved at
+    most once: all of them given (the reach test's), else each on the first verification
+    that needs it (a J given by the caller came without them)."""
+
+    def __init__(self, m, X, cfg=None):
+        self.m, self.X = m, X
+        self.T = np.full((len(X), 4, 4), np.nan) if cfg is None else cfg.T_ee
+        self.q = np.full((len(X), m.n_joints), np.nan) if cfg is None else cfg.q
+        self.res = np.full(len(X), np.nan) if cfg is None else cfg.residual
+        self.solved = np.full(len(X), cfg is not None)
+
+    def at(self, idx):
+        """The Configuration of poses ``idx`` (an index array)."""
+        from pkmerror.core import kinematics as kin
+        idx = np.asarray(idx, dtype=int)
+        todo = np.unique(idx[~self.solved[idx]])
+        if todo.size:
+            c = kin.configuration(self.m, self.X[todo], joint_limits=True)
+            self.T[todo], self.q[todo], self.res[todo] = c.T_ee, c.q, c.residual
+            self.solved[todo] = True
+        return kin.Configuration(self.X[idx], self.T[idx], self.q[idx], self.res[idx],
+                                 self.m.actuated)
+
+
 class _Allocation:
     """The allocation on one workspace sample: rows = (pose, output) constraints
     kappa^2 a . u <= (gamma T)^2, scaled to the free multiples r = t / t_ref."""
@@ -601,15 +628,15 @@ def allocate_tolerances(m, target_position=0.05, target_orientation=None, confid
                             cost, weights, bounds, fixed, solver, k_worst, n_verify,
                             max_rounds, seed_top, seed, tool)
     say("workspace sample and EMJM", 0.02)
-    X, J = _sample_and_emjm(m, spec, X, J, n_samples, seed)
+    X, J, poses = _sample_and_emjm(m, spec, X, J, n_samples, seed)
     prob = _allocation_problem(m, spec, J)
     xi = _draws(np.random.default_rng(seed), spec.distribution, spec.k_worst, spec.n_verify,
                 m.n_errors)
-    opt = _optimal_design(m, spec, prob, X, xi, say)
+    opt = _optimal_design(m, spec, prob, poses, xi, say)
     n = m.n_errors
-    uni = _scaled_design(m, spec, prob, X, xi, np.ones(n), "uniform", 0.7, say)
+    uni = _scaled_design(m, spec, prob, poses, xi, np.ones(n), "uniform", 0.7, say)
     vital = _seed_vital(m, spec, X, J)
-    seed_r = _scaled_design(m, spec, prob, X, xi, np.where(vital, 0.1, 1.0), "seed recipe",
+    seed_r = _scaled_design(m, spec, prob, poses, xi, np.where(vital, 0.1, 1.0), "seed recipe",
                             0.85, say)
     say("assembling the dataset", 0.97)
     designs = {"optimal": opt, "uniform": uni, "seed_recipe": seed_r}
@@ -698,6 +725,7 @@ def _sample_and_emjm(m, spec: _Spec, X, J, n_samples, seed):
     if X is None:
         X = workspace.sample(m, _check_int(n_samples, "n_samples", 1), "sobol", seed)
     X = np.atleast_2d(real_array(X, "X"))
+    cfg = None
     if J is None:          # a given J was computed at reachable poses: keep them all
         cfg, ok, _ = reach(m, X)           # each pose's IK, solved once
         X, spec.unreachable = X[ok], int((~ok).sum())
@@ -708,7 +736,7 @@ def _sample_and_emjm(m, spec: _Spec, X, J, n_samples, seed):
     J = np.asarray(J, dtype=float)
     if J.shape != (X.shape[0], 6, m.n_errors):
         raise InputError(f"J must have shape ({X.shape[0]}, 6, {m.n_errors}), got {J.shape}")
-    return X, J
+    return X, J, _PoseSet(m, X, cfg)
 
 
 def _allocation_problem(m, spec: _Spec, J) -> _Allocation:
@@ -731,7 +759,7 @@ def _r_lo(spec: _Spec) -> np.ndarray:
     return np.where(spec.fixed_mask, spec.r_fixed, spec.lo)
 
 
-def _optimal_design(m, spec: _Spec, prob: _Allocation, X, xi, say) -> dict:
+def _optimal_design(m, spec: _Spec, prob: _Allocation, poses: _PoseSet, xi, say) -> dict:
     """The cost optimum, verified by the exact Monte Carlo at its worst poses; poses that
     fail are tightened by _TIGHTEN and the problem solved again (max_rounds)."""
     solve_time, rounds, stats, c = 0.0, 0, {}, spec.confidence
@@ -748,8 +776,8 @@ def _optimal_design(m, spec: _Spec, prob: _Allocation, X, xi, say) -> dict:
         solve_time += time.perf_counter() - t0
         worst = _worst(prob.utilization(r) / prob.gamma, spec.k_worst)
         say(f"exact Monte Carlo at {len(worst)} poses (round {rounds})", 0.3 + 0.1 * rounds)
-        ver = verify_exact(m, X[worst], r * spec.tref, spec.Tp, spec.To, xi[:len(worst)],
-                           **spec.at_tool)
+        ver = verify_exact(m, poses.X[worst], r * spec.tref, spec.Tp, spec.To,
+                           xi[:len(worst)], ik=poses.at(worst), **spec.at_tool)
         failed = worst[rejects(ver["fraction"], spec.n_verify, c)]
         if failed.size == 0:
             break
@@ -765,7 +793,8 @@ def _optimal_design(m, spec: _Spec, prob: _Allocation, X, xi, say) -> dict:
             "passed": True}
 
 
-def _scaled_design(m, spec: _Spec, prob: _Allocation, X, xi, shape, label, frac0, say):
+def _scaled_design(m, spec: _Spec, prob: _Allocation, poses: _PoseSet, xi, shape, label,
+                   frac0, say):
     """A comparison design: the largest common scaling of ``shape`` t_ref within the
     bounds, verified the same way (its own per-pose tightening); None if infeasible."""
     gamma, rounds = np.ones(prob.N), 0
@@ -778,8 +807,8 @@ def _scaled_design(m, spec: _Spec, prob: _Allocation, X, xi, shape, label, frac0
             return None
         u = prob.utilization(rr)
         wst = _worst(u, spec.k_worst)
-        v = verify_exact(m, X[wst], rr * spec.tref, spec.Tp, spec.To, xi[:len(wst)],
-                         **spec.at_tool)
+        v = verify_exact(m, poses.X[wst], rr * spec.tref, spec.Tp, spec.To, xi[:len(wst)],
+                         ik=poses.at(wst), **spec.at_tool)
         bad = wst[rejects(v["fraction"], spec.n_verify, spec.confidence)]
         if bad.size == 0 or rounds >= spec.max_rounds:
             return {"scale": s, "r": rr, "worst": wst, "util": u, "ver": v,

@@ -258,7 +258,11 @@ def build_grid(m: Model, U_home: np.ndarray, steps: int) -> Grid:
 def threads(workers: int | None):
     """Run the kernels on ``workers`` numba threads (None: all)."""
     old, top = numba.get_num_threads(), numba.config.NUMBA_NUM_THREADS
-    numba.set_num_threads(max(1, min(int(workers or top), top)))
+    new = max(1, min(int(workers or top), top))
+    if new == old:          # setting it twice costs more than one pose's EMJM
+        yield
+        return
+    numba.set_num_threads(new)
     try:
         yield
     finally:

@@ -1,0 +1,75 @@
+"""One pose after warm-up: ``pe.emjm(m, x)`` for a single pose, this checkout against a commit.
+
+    .venv/bin/python benchmarks/bench_one_pose.py REV [--models pkmt5 hexapod] [--rounds 5]
+
+The fixed cost of a call (input checks, the task hook, the kernel's dispatch, the result)
+is what one pose measures: the kernel itself takes ~30 µs of it on pkmt5. REV's src/ is
+extracted by ``git archive`` into a temporary folder; each round runs one fresh
+process per tree, alternating, each timing 2,000 calls at the middle pose of
+``bench_emjm.sample`` after 20 warm-up calls (numba's default threads, as ``make bench``).
+It prints each tree's median over rounds of its median call, in ms, and the median over
+rounds of new / base.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(HERE)
+CHILD = r"""
+import sys
+sys.path.insert(0, {bench!r})
+import pkmerror as pe
+from timing import median_time
+from bench_emjm import sample
+for name in {models!r}:
+    m = pe.load_model(name)
+    x = sample(m, 1001)[500]
+    for _ in range(20):
+        pe.emjm(m, x)
+    print(name, 1e3 * median_time(lambda: pe.emjm(m, x), 2000)[0])
+"""
+
+
+def run_tree(src: str, models) -> dict:
+    """{model: median ms of one call} from one fresh process importing pkmerror from src."""
+    env = {**os.environ, "PYTHONPATH": src}
+    code = CHILD.format(bench=HERE, models=list(models))
+    out = subprocess.run([sys.executable, "-c", code], env=env, text=True,
+                         capture_output=True, check=True).stdout
+    return {w[0]: float(w[1]) for w in map(str.split, out.splitlines()) if w}
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("rev", help="the base commit (any git revision)")
+    ap.add_argument("--models", nargs="+", default=["pkmt5", "hexapod"])
+    ap.add_argument("--rounds", type=int, default=5)
+    a = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        # REV's src/ only, by git archive: no worktree is registered in the repository
+        archive = subprocess.run(["git", "-C", ROOT, "archive", a.rev, "src"], check=True,
+                                 capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", tmp], input=archive, check=True)
+        res = {"base": [], "new": []}
+        for r in range(a.rounds):
+            for tree, src in (("base", os.path.join(tmp, "src")),
+                              ("new", os.path.join(ROOT, "src"))):
+                res[tree].append(run_tree(src, a.models))
+            print(f"round {r + 1} of {a.rounds} done", file=sys.stderr, flush=True)
+    print(f"one pose pe.emjm(m, x), ms, median of 2,000 calls a process; base {a.rev}, "
+          f"new: this checkout; {a.rounds} rounds; load average {os.getloadavg()[0]:.2f}")
+    for name in a.models:
+        base, new = [x[name] for x in res["base"]], [x[name] for x in res["new"]]
+        ratio = statistics.median(n / b for b, n in zip(base, new))
+        print(f"{name}: {statistics.median(base):.4f} -> {statistics.median(new):.4f} ms "
+              f"(new/base {ratio:.3f})")
+
+
+if __name__ == "__main__":
+    main()
