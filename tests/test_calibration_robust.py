@@ -392,6 +392,16 @@ def test_accept_poor_fit_writes_and_carries_the_diagnosis(pkmt5, tmp_path, pose_
     back = pe.load_calibration(tmp_path / "cal" / "calibration.nc")
     assert back.fit["passed"] is False and "sigma is too small" in back.fit["diagnosis"]
     assert "FAILS the consistency test" in (tmp_path / "cal" / "report.html").read_text()
+    # commands computed from it say so, in one line (a good calibration says nothing)
+    pose = (50, -40, -780, 8, 35)
+    r = run("ik", "pkmt5", "--calibration", tmp_path / "cal", "--pose", *pose)
+    assert r.exit_code == 0, r.output
+    warn = [ln for ln in r.output.splitlines() if ln.startswith("warning:")]
+    assert len(warn) == 1 and "sigma is too small" in warn[0], r.output
+    good = run("calibrate", "pkmt5", f, "--sigma", "0.05,1e-4", "--out", tmp_path / "good")
+    assert good.exit_code == 0, good.output
+    r = run("ik", "pkmt5", "--calibration", tmp_path / "good", "--pose", *pose)
+    assert r.exit_code == 0 and "warning:" not in r.output, r.output
 
 
 def test_bom_and_units_in_the_header(pkmt5, pose_data):

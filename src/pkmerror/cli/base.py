@@ -287,7 +287,12 @@ def ik(ctx: typer.Context, model: str = MODEL_ARG,
         if calibration is not None:
             from pkmerror.calibration.identification import load_calibration
             cal_path = calibration / "calibration.nc" if calibration.is_dir() else calibration
-            errors = load_calibration(cal_path, model=m).errors
+            cal = load_calibration(cal_path, model=m)
+            errors = cal.errors
+            if cal.fit and not cal.fit.get("passed", True):     # --accept-poor-fit
+                sys.stderr.write(f"warning: calibration {str(cal_path)!r} fails the "
+                                 f"consistency test (written on --accept-poor-fit): " +
+                                 " ".join(str(cal.fit.get("diagnosis", "")).split()) + "\n")
         q = kinematics.inverse_kinematics(m, X, method=method, errors=errors)
         T = kinematics.task_pose(m, X)
     except PkmError as exc:
