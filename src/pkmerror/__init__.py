@@ -9,8 +9,8 @@ from pkmerror.errors import (CalibrationError, ConvergenceError, InputError, Mod
                      PkmWarning,
                      SingularPoseError, UnreachablePoseError)
 from pkmerror.core.model import Model, load_model, loads_model
-from pkmerror.core.kinematics import (forward_kinematics, inverse_kinematics, pose_error, solve_fk,
-                         solve_ik, task_pose)
+from pkmerror.core.kinematics import (Configuration, forward_kinematics, inverse_kinematics,
+                                     pose_error, solve, solve_fk, solve_ik, task_pose)
 from pkmerror.core.errormodel import emjm, emjm_full, emjm_implicit
 from pkmerror.core import kinematics, model, sanity
 model.set_load_checks(sanity.check_home_rank)    # the J_x rank at home, on every load
@@ -21,7 +21,8 @@ from pkmerror.analysis.sensitivity import sensitivity
 
 from pkmerror.version import __version__  # noqa: E402
 
-__all__ = ["Model", "load_model", "loads_model", "inverse_kinematics", "forward_kinematics",
+__all__ = ["Model", "load_model", "loads_model", "solve", "Configuration",
+           "inverse_kinematics", "forward_kinematics",
            "pose_error", "solve_ik", "solve_fk", "task_pose", "emjm", "emjm_full",
            "emjm_implicit", "sensitivity", "accuracy_design", "virtual_assembly",
            "sample_workspace", "allocate_tolerances", "calibrate", "Calibration",

@@ -22,7 +22,7 @@ import warnings
 
 import numpy as np
 
-from pkmerror.core import screw
+from pkmerror.core import kinematics as kin, screw
 from pkmerror.calibration.base import OUTLIER_Z, RANK_RTOL, actuator_range, kabsch, prior_stds
 from pkmerror.errors import CalibrationError
 
@@ -392,6 +392,29 @@ def _singular_values(A, AtA=None):
     ev = np.linalg.eigvalsh(G)[::-1]
     return np.sqrt(np.maximum(ev, 0.0))
 
+RANK_SAMPLE = 64    # poses of the Sobol sample of W the identifiable rank is judged on
+
+
+def _rank_sample(m):
+    """(X, Configuration) of the RANK_SAMPLE Sobol poses of W on which the rank W offers
+    is judged (``identifiable_count``, the calibration's warnings): each pose's IK solved
+    once per machine (:data:`rank_sample` caches it by the model's fingerprint)."""
+    from pkmerror.analysis import workspace
+    X = workspace.sample(m, RANK_SAMPLE, "sobol", 0)
+    return X, kin.configuration(m, X, joint_limits=True)
+
+
+def _sample_key(m) -> tuple:
+    """What the sample's configurations read beyond the fingerprint: the layout, W, the
+    joint limits."""
+    return kin.layout_key(m) + (np.asarray(m.workspace_lower).tobytes(),
+                                np.asarray(m.workspace_upper).tobytes(),
+                                np.asarray(m.limits).tobytes(), str(m.workspace_shape))
+
+
+rank_sample = kin.ModelCache(_rank_sample, _sample_key, maxsize=8)
+
+
 def _warnings(pb, sol, cal) -> list:
     out = []
     dup = _near_duplicates(pb)
@@ -399,9 +422,8 @@ def _warnings(pb, sol, cal) -> list:
     An = sol["A_nom"][:, :ns]
     s = np.linalg.svd(An, compute_uv=False)
     rank = int(np.sum(s > RANK_RTOL * s[0])) if s.size and s[0] > 0 else 0
-    from pkmerror.analysis import workspace
-    X = workspace.sample(pb.m, 64, "sobol", 0)        # the rank W offers (identifiable_count)
-    A, ok, _, _ = pb.candidate_blocks(X)
+    A, ok, _, _ = pb.candidate_blocks(*rank_sample(pb.m))   # the rank W offers, as
+    # identifiable_count: the sample's configurations solved once per machine
     cols = list(pb.sel) + list(range(pb.m.n_errors, pb.m.n_errors + pb.n_reg))
     sw = np.linalg.svd(A[ok][..., cols].reshape(-1, len(cols)), compute_uv=False)
     reach = int(np.sum(sw > RANK_RTOL * sw[0]))

@@ -166,10 +166,10 @@ class _Problem:
         """:func:`datum_rows` of this problem at registration ``Treg``."""
         return datum_rows(self, Treg)
 
-    def candidate_blocks(self, X):
+    def candidate_blocks(self, X, ik=None):
         """:func:`candidate_blocks` of measurements like these (targets, frame, noise) at
-        nominal poses X, with the model's tolerances as prior."""
-        return candidate_blocks(self.m, X, self.points, self.frame, self.sigma, None)
+        nominal poses X (their Configuration ``ik``), with the model's tolerances as prior."""
+        return candidate_blocks(self.m, X, self.points, self.frame, self.sigma, None, ik)
 
 
 def _predict(pb, T, Treg, d):
@@ -1301,8 +1301,9 @@ def identifiable_count(m, points=None, frame: str = "base", n: int = 64) -> int:
     poses (``points`` None) or the targets ``points`` (k, 3), in the base or an unknown
     frame: the number of parameters such measurements can determine at all."""
     from pkmerror.analysis import workspace
-    X = workspace.sample(m, n, "sobol", 0)
-    A, ok, _, _ = candidate_blocks(m, X, points, frame, DEFAULT_SIGMA, None)
+    from pkmerror.calibration.checks import RANK_SAMPLE, rank_sample
+    X, ik = rank_sample(m) if n == RANK_SAMPLE else (workspace.sample(m, n, "sobol", 0), None)
+    A, ok, _, _ = candidate_blocks(m, X, points, frame, DEFAULT_SIGMA, None, ik)
     A = A[ok].reshape(-1, A.shape[-1])
     s = np.linalg.svd(A, compute_uv=False)
     return int(np.sum(s > RANK_RTOL * s[0]))
