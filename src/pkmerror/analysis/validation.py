@@ -27,16 +27,17 @@ __all__ = ["finite_difference_emjm", "validate", "second_order_gaps"]
 
 def finite_difference_emjm(m: Model, X, h_length: float = 1e-2, h_angle: float = 1e-4,
                            ik=None) -> np.ndarray:
-    """EMJM (..., 6, n) by central differences of the exact nonlinear model: every column
-    at every pose in one batched exact FK (2 n configurations a pose, each from the nominal
-    one). Steps in mm and rad."""
-    Xf, shape = kin.as_batch(X, len(m.task_names), "X")
-    ik = kin.solve_ik(m, Xf) if ik is None else ik
-    N, n = Xf.shape[0], m.n_errors
+    """EMJM (..., 6, n) by central differences of the exact nonlinear model at task poses
+    X or a Configuration (then (N, 6, n)): every column at every pose in one batched exact
+    FK (2 n configurations a pose, each from the nominal one, X's IK solved once unless
+    ``ik`` is given). Steps in mm and rad."""
+    ik = kin.configuration(m, X, ik, joint_limits=True)
+    shape = (ik.n,) if isinstance(X, kin.Configuration) else kin.as_batch(
+        X, len(m.task_names), "X")[1]
+    N, n = ik.n, m.n_errors
     h = np.array([h_angle if k == "angle" else h_length for k in m.error_kinds])
     G = np.concatenate([np.diag(h), -np.diag(h)])           # (2n, n)
-    rep = lambda a: np.repeat(a, 2 * n, axis=0)
-    start = kin.IKSolution(rep(Xf), rep(ik.T_ee), rep(ik.q), rep(ik.residual))
+    start = ik.repeat(2 * n)
     g = np.tile(G, (N, 1))
     fk = kin.solve_fk(m, start.q[:, list(m.actuated)], g, start=start, tol=1e-12,
                       max_iter=30, raise_on_fail=False)
@@ -92,14 +93,13 @@ def second_order_gaps(m: Model, X, direction, sizes, J=None, ik=None, progress=N
     """Worst |nonlinear - linear| pose error over poses X for errors ``s * direction``:
     (gaps (len(sizes), 2), mm and rad; their log-log slopes (2,) against s: 2 for a
     correct first-order model)."""
-    Xf, _ = kin.as_batch(X, len(m.task_names), "X")
-    ik = kin.solve_ik(m, Xf) if ik is None else ik
-    J = toolpoint.emjm_at(m, Xf, ik=ik) if J is None else J
+    ik = kin.configuration(m, X, ik, joint_limits=True)      # X's IK, solved once
+    J = toolpoint.emjm_at(m, ik.X, ik=ik) if J is None else J
     sizes, gaps = np.asarray(sizes, dtype=float), []
     r = toolpoint.tool_point(m)
     for s in sizes:
         g = s * np.asarray(direction, dtype=float)
-        d = kin.pose_error(m, Xf, g, ik=ik) - J @ g
+        d = kin.pose_error(m, ik, g) - J @ g
         if np.any(r):            # the exact motion of the tool point, from the exact poses
             Ta = kin.solve_fk(m, ik.q[:, list(m.actuated)], g, start=ik).T_ee
             d[:, :3] = _point_motion(ik.T_ee, Ta, r) - (J @ g)[:, :3]
