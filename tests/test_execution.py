@@ -59,6 +59,9 @@ def test_cluster_emjm_is_identical_to_serial(pkmt5, client):
     want = np.concatenate([pe.emjm(pkmt5, X[a:a + 300], ik=_ik_slice(ik, a, a + 300))
                            for a in range(0, 700, 300)])
     np.testing.assert_array_equal(out, want.astype(np.float32))
+    # a Configuration as X: the same chunks as X with its ik
+    np.testing.assert_array_equal(pe.emjm(pkmt5, ik, client=client, chunk=300),
+                                  pe.emjm(pkmt5, X, ik=ik, client=client, chunk=300))
     # batch shapes: a single pose and a (2, 3) grid
     np.testing.assert_array_equal(pe.emjm(pkmt5, X[5], client=client), pe.emjm(pkmt5, X[5]))
     Xg = X[:6].reshape(2, 3, -1)

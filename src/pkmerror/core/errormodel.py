@@ -209,6 +209,11 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
     to compute the blocks on (``pkmerror.core.execution``).
     """
     if client is not None:
+        if isinstance(X, kin.Configuration):        # the chunks carry (X, ik) pairs
+            if X.X is None:
+                raise InputError("client=: a Configuration from joints has no task "
+                                 "coordinates to send; compute it without a client")
+            X, ik = X.X, kin.configuration(m, X, ik)
         return execution.pose_on_client(emjm, m, X, client=client, item_shape=(6, m.n_errors),
                                         route=route, ik=ik, chunk=chunk, out=out,
                                         on_singular=on_singular, return_cond=return_cond,
