@@ -20,9 +20,11 @@ Units: J rows (dp_x, dp_y, dp_z, dth_x, dth_y, dth_z); mm/mm, mm/rad, rad/mm, ra
 """
 from __future__ import annotations
 
+import contextlib
 import re
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from pkmerror.core import execution, kernels
@@ -226,9 +228,10 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
     for s0 in range(0, N, step):
         sl = slice(s0, min(N, s0 + step))
         cond[sl] = _block(m, route, Xf, cfg, sl, J, return_cond, workers)
-    sing = _check_singular(m, Xf, cond, on_singular)
-    if route != "projector" and sing.any():
-        J[sing] = np.nan
+    if not cond.max(initial=-np.inf) <= SINGULAR_COND:     # any singular (or NaN) pose?
+        sing = _check_singular(m, Xf, cond, on_singular)
+        if route != "projector" and sing.any():
+            J[sing] = np.nan
     J = out if out is not None else J.reshape(shape + (6, n))
     return (J, cond.reshape(shape)) if return_cond else J
 
@@ -287,7 +290,7 @@ def _block(m: Model, route: str, Xf, cfg, sl: slice, J, exact: bool, workers):
                                        kernels.generated(m) is not None)
     Jc = J[sl] if direct else np.empty((sl.stop - sl.start, 6, J.shape[2]))
     try:
-        with kernels.threads(workers):
+        with _threads(workers):
             cond = _projector(m, None if cfgc is not None else Xf[sl], cfgc, Jc, exact)
     except UnreachablePoseError as exc:
         raise _renumber(exc, np.arange(sl.start, sl.stop), Xf) from None
@@ -303,6 +306,14 @@ def emjm_chunks(m: Model, X, *, chunk: int, client=None, workers: int = 1, ik=No
     cast to ``dtype``; on the workers of ``client`` if given (``execution.pose_chunks``)."""
     return execution.pose_chunks(emjm, m, X, chunk=chunk, client=client, workers=workers,
                                  ik=ik, dtype=dtype, **kw)
+
+
+def _threads(workers):
+    """``kernels.threads(workers)``, or no context where it would change nothing (all of
+    numba's threads already): one pose's call pays for neither."""
+    if workers is None and numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS:
+        return contextlib.nullcontext()
+    return kernels.threads(workers)
 
 
 def _projector(m: Model, Xc, ikc, Jc, exact: bool):

@@ -119,7 +119,10 @@ def _poses(m: Model, X, check: bool):
 
 def check_workspace(m: Model, X: np.ndarray, tol: float = 1e-9) -> None:
     """Raise :class:`UnreachablePoseError` naming the first pose and coordinate outside W."""
-    Xf, _ = as_batch(X, len(m.task_names), "X")
+    d = len(m.task_names)
+    flat = isinstance(X, np.ndarray) and X.dtype == np.float64 and X.ndim == 2 and \
+        X.shape[1] == d and X.size        # a batch the boundary has already converted
+    Xf = X if flat else as_batch(X, d, "X")[0]
     lo, hi = _box(m) if tol == 1e-9 else _widened(m, tol)
     inside = (Xf >= lo) & (Xf <= hi)          # NaN is outside
     if not inside.all():
