@@ -129,10 +129,11 @@ def main():
     outliers_case(m, g, q, qh, Th, res)
     idn = cal.identifiability
     r = int(idn.attrs["rank"])
-    Xq = C.task_coordinates(m, kin.solve_fk(m, q).T_ee)
+    fk = kin.solve_fk(m, q)                 # the nominal configurations of the commands
+    cfg = kin.Configuration.from_joints(m, fk.q, fk.T_ee)
     tol = np.where(np.array(m.error_kinds) == "angle", np.radians(0.1), 0.1)
     wrow = np.array([1 / SIGMA[0]] * 3 + [1 / SIGMA[1]] * 3)
-    A = (pe.emjm(m, Xq) * wrow[None, :, None]).reshape(-1, m.n_errors) * tol
+    A = (pe.emjm(m, cfg) * wrow[None, :, None]).reshape(-1, m.n_errors) * tol
     sv = np.linalg.svd(A, compute_uv=False) / np.linalg.svd(A, compute_uv=False)[0]
     print(f"  base parameters: singular values of the scaled stacked EMJM, relative: "
           f"s_{r} = {sv[r - 1]:.2e}, s_{r + 1} = {sv[r]:.2e}; unidentifiable: "
