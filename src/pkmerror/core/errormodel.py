@@ -228,7 +228,7 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
     for s0 in range(0, N, step):
         sl = slice(s0, min(N, s0 + step))
         cond[sl] = _block(m, route, Xf, cfg, sl, J, return_cond, workers)
-    if not cond.max(initial=-np.inf) <= SINGULAR_COND:     # any singular (or NaN) pose?
+    if N and not cond.max() <= SINGULAR_COND:       # any singular (or NaN) pose at all?
         sing = _check_singular(m, Xf, cond, on_singular)
         if route != "projector" and sing.any():
             J[sing] = np.nan
@@ -321,12 +321,11 @@ def _projector(m: Model, Xc, ikc, Jc, exact: bool):
     (poses the warm start misses: ``kinematics.solve``, which raises for unreachable
     ones). Returns the condition numbers (not ``exact``: upper bounds wherever those clear
     SINGULAR_COND, enough for the singularity test)."""
-    kw = {"sing": SINGULAR_COND, "exact": exact}
     if ikc is not None:
-        return kernels.emjm(m, Jc, T_ee=ikc.T_ee, q=ikc.q, **kw)[0]
+        return kernels.emjm(m, Jc, T_ee=ikc.T_ee, q=ikc.q, sing=SINGULAR_COND, exact=exact)[0]
     # a generated kernel needs no IK, hence no warm-start grid
     grid = None if kernels.generated(m) is not None else kin.warm_start(m)
-    cond, _, fail = kernels.emjm(m, Jc, Xc, grid, **kw)
+    cond, _, fail = kernels.emjm(m, Jc, Xc, grid, sing=SINGULAR_COND, exact=exact)
     if (fail != -1).any():
         bad = np.flatnonzero(fail != -1)
         try:
@@ -334,7 +333,7 @@ def _projector(m: Model, Xc, ikc, Jc, exact: bool):
         except UnreachablePoseError as exc:     # its indices count the missed poses only
             raise _renumber(exc, bad, Xc) from None
         Jb = np.empty((bad.size,) + Jc.shape[1:])
-        cond[bad] = kernels.emjm(m, Jb, T_ee=c.T_ee, q=c.q, **kw)[0]
+        cond[bad] = kernels.emjm(m, Jb, T_ee=c.T_ee, q=c.q, sing=SINGULAR_COND, exact=exact)[0]
         Jc[bad] = Jb
     return cond
 

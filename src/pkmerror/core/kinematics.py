@@ -124,9 +124,12 @@ def check_workspace(m: Model, X: np.ndarray, tol: float = 1e-9) -> None:
         X.shape[1] == d and X.size        # a batch the boundary has already converted
     Xf = X if flat else as_batch(X, d, "X")[0]
     lo, hi = _box(m) if tol == 1e-9 else _widened(m, tol)
-    inside = (Xf >= lo) & (Xf <= hi)          # NaN is outside
-    if not inside.all():
-        bad = ~inside
+    if len(Xf) == 1:        # one pose: Python floats cost less than four array operations
+        ok = all(a <= v <= b for a, v, b in zip(lo.tolist(), Xf[0].tolist(), hi.tolist()))
+    else:
+        ok = bool(((Xf >= lo) & (Xf <= hi)).all())    # NaN is outside
+    if not ok:
+        bad = ~((Xf >= lo) & (Xf <= hi))
         i, j = np.argwhere(bad)[0]
         unit = "deg" if m.task_kinds[j] == "angle" else "mm"
         f = np.degrees if unit == "deg" else (lambda v: v)
@@ -135,7 +138,8 @@ def check_workspace(m: Model, X: np.ndarray, tol: float = 1e-9) -> None:
             f"{f(Xf[i, j]):.6g} {unit}, allowed [{f(m.workspace_lower[j]):.6g}, "
             f"{f(m.workspace_upper[j]):.6g}] {unit} ({int(bad.any(1).sum())} pose(s) outside)",
             indices=np.flatnonzero(bad.any(1)))
-    limits.check_shape(m, Xf)                  # a cylinder or sphere inscribed in the box
+    if m.workspace_shape != "box":
+        limits.check_shape(m, Xf)              # a cylinder or sphere inscribed in the box
 
 
 def _widened(m: Model, tol: float):
