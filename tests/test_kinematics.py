@@ -413,6 +413,24 @@ def test_out_of_workspace_names_pose_and_coordinate(pkmt5):
     kin.check_workspace(pkmt5, corners(pkmt5))   # the box itself is inside
 
 
+@pytest.mark.parametrize("n", [1, 3])
+def test_workspace_bounds_of_one_pose_and_of_a_batch(pkmt5, n):
+    """One pose (compared on Python floats) and a batch (array compares) share the bound:
+    the box widened by 1e-9 relative is inside, 1e-8 beyond is not, NaN and inf are not;
+    the coordinate named is the offending one, in pose 0 of each batch."""
+    lo, hi = pkmt5.workspace_lower, pkmt5.workspace_upper
+    for j in range(len(lo)):
+        for bound, sign in ((lo, -1.0), (hi, 1.0)):
+            X = np.repeat(pkmt5.home[None], n, 0)
+            X[0, j] = bound[j] + sign * 0.5e-9 * (1 + abs(bound[j]))
+            kin.check_workspace(pkmt5, X)
+            for bad in (bound[j] + sign * 1e-8 * (1 + abs(bound[j])), np.nan, sign * np.inf):
+                X[0, j] = bad
+                with pytest.raises(UnreachablePoseError,
+                                   match=rf"pose 0 .*: {pkmt5.task_names[j]} = "):
+                    kin.check_workspace(pkmt5, X)
+
+
 def test_unreachable_pose_names_the_limb(pkmt5):
     far = np.array([[0, 0, -800, 0, 0], [0, 0, -3000, 0, 0]])
     with pytest.raises(UnreachablePoseError, match=r"^limb L2: pose 1 ") as info:
