@@ -265,7 +265,8 @@ def _output(out, N: int, n: int) -> np.ndarray:
     faulted in here (the kernels' threads do that slower)."""
     if out is None:
         J = np.empty((N, 6, n))
-        J.reshape(-1)[::512] = 0.0
+        if J.size > 512:        # (one page and less: nothing to gain)
+            J.reshape(-1)[::512] = 0.0
         return J
     if out.size != N * 6 * n or not out.flags.c_contiguous:
         raise InputError(f"out must have shape (..., 6, {n}) with the poses of X ({N}), "
