@@ -192,3 +192,24 @@ def test_calibrate_solves_no_ik_of_its_poses(fivebar, monkeypatch):
     Xw = workspace.sample(fivebar, K.RANK_SAMPLE, "sobol", 0)
     assert set(first) == {np.round(x, 9).tobytes() for x in Xw}
     assert count.once_each(K.RANK_SAMPLE), count.solved.values()
+
+
+# --------------------------------------------------------------------------- validation
+def test_emjm_converts_task_poses_once(pkmt5, hexapod, monkeypatch):
+    """X is converted and checked at the boundary once (it was 3 or 4 times a call); a
+    Configuration is not converted again."""
+    from pkmerror.core import numeric
+    real, calls = numeric.real_array, []
+    monkeypatch.setattr(numeric, "real_array", lambda v, what: calls.append(what) or
+                        real(v, what))
+    for m in (pkmt5, hexapod):
+        X = workspace.sample(m, 5, "random", 6)
+        cfg = pe.solve(m, X)
+        for x in (X, X[0]):
+            calls.clear()
+            pe.emjm(m, x)
+            assert calls == ["X"]
+        calls.clear()
+        pe.emjm(m, cfg)
+        pe.emjm(m, cfg, route="screw")
+        assert calls == []

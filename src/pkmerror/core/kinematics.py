@@ -320,7 +320,10 @@ class Configuration:
         return self._frames
 
     def take(self, sl) -> "Configuration":
-        """The configurations ``sl`` (a slice or index array) of the batch."""
+        """The configurations ``sl`` (a slice or index array) of the batch (itself for the
+        whole batch: its frames, if computed, are kept)."""
+        if isinstance(sl, slice) and sl.indices(self.n) == (0, self.n, 1):
+            return self
         return Configuration(None if self.X is None else self.X[sl], self.T_ee[sl],
                              self.q[sl], self.residual[sl], self.actuated)
 
