@@ -143,7 +143,7 @@ def test_from_joints_refuses_joints_that_do_not_close(pkmt5):
     with pytest.raises(InputError, match="T_ee"):
         kin.Configuration.from_joints(pkmt5, cfg.q, cfg.T_ee[:4])
     with pytest.raises(InputError, match="not both"):
-        pe.emjm(pkmt5, cfg, ik=cfg.take(slice(0, 5)))
+        pe.emjm(pkmt5, cfg, ik=cfg.take(np.arange(5)))      # another object, the same poses
 
 
 # --------------------------------------------------------------------------- allocation
