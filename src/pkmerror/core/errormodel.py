@@ -291,7 +291,7 @@ def _block(m: Model, route: str, Xf, cfg, sl: slice, J, exact: bool, workers):
                                        kernels.generated(m) is not None)
     Jc = J[sl] if direct else np.empty((sl.stop - sl.start, 6, J.shape[2]))
     try:
-        with _threads(workers):
+        with _threads(workers, sl.stop - sl.start):
             cond = _projector(m, None if cfgc is not None else Xf[sl], cfgc, Jc, exact)
     except UnreachablePoseError as exc:
         raise _renumber(exc, np.arange(sl.start, sl.stop), Xf) from None
@@ -309,10 +309,12 @@ def emjm_chunks(m: Model, X, *, chunk: int, client=None, workers: int = 1, ik=No
                                  ik=ik, dtype=dtype, **kw)
 
 
-def _threads(workers):
-    """``kernels.threads(workers)``, or no context where it would change nothing (all of
-    numba's threads already): one pose's call pays for neither."""
-    if workers is None and numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS:
+def _threads(workers, N: int):
+    """``kernels.threads(workers)`` for N poses, or no context where it would change
+    nothing: one pose runs on one thread whatever the count; None with all of numba's
+    threads already set."""
+    if N == 1 or (workers is None and
+                  numba.get_num_threads() == numba.config.NUMBA_NUM_THREADS):
         return contextlib.nullcontext()
     return kernels.threads(workers)
 
