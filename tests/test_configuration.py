@@ -30,19 +30,20 @@ class IKCount:
 
     def __init__(self, monkeypatch):
         self.solved: Counter = Counter()
+        self.from_grid: Counter = Counter()      # of those, the solves from the warm grid
         real_ik, real_emjm = kernels.ik, kernels.emjm
         real_closed, real_cont = kernels.ik_closed, kin._continuation
 
         def ik(m, X, *args, **kw):
-            maxit = kw.get("maxit", args[6] if len(args) > 6 else 60)
+            maxit = kw.get("maxit", args[5] if len(args) > 5 else 60)
             if maxit > 0:                   # maxit=0: the grid's prediction, no solve
-                self.add(X)
+                self.add(X, kw.get("grid", args[1] if len(args) > 1 else None) is not None)
             return real_ik(m, X, *args, **kw)
 
         def emjm(m, J, X=None, *args, **kw):
             gen = None if kw.get("interpreter") else kernels.generated(m)
             if X is not None and gen is None:       # the interpreter's fused IK
-                self.add(X)
+                self.add(X, True)
             return real_emjm(m, J, X, *args, **kw)
 
         def ik_closed(m, T_ee):
@@ -58,9 +59,10 @@ class IKCount:
         monkeypatch.setattr(kernels, "ik_closed", ik_closed)
         monkeypatch.setattr(kin, "_continuation", continuation)
 
-    def add(self, rows):
+    def add(self, rows, grid: bool = False):
         for r in np.asarray(rows, dtype=float):
             self.solved[np.round(r, 9).tobytes()] += 1
+            self.from_grid[np.round(r, 9).tobytes()] += grid
 
     @property
     def total(self) -> int:
@@ -94,6 +96,31 @@ def test_emjm_of_task_poses_solves_each_ik_once(pkmt5, monkeypatch, route):
     J = pe.emjm(pkmt5, X, route=route)
     assert count.once_each(len(X)), count.solved.values()
     assert np.all(np.isfinite(J))
+
+
+def test_a_pose_the_warm_start_misses_is_solved_once_more_from_home(pkmt5, monkeypatch):
+    """The kernel's fused IK from the grid misses pose 3 (forced here): that pose alone is
+    solved again, by continuation from home, not from the grid a second time."""
+    X = workspace.sample(pkmt5, 10, "random", 7)
+    ref = pe.emjm(pkmt5, X)
+    real = kernels.emjm
+
+    def missing(m, J, X=None, *args, **kw):
+        cond, res, fail = real(m, J, X, *args, **kw)
+        if X is not None and len(X) == 10:
+            fail = fail.copy()
+            fail[3] = 0
+        return cond, res, fail
+
+    monkeypatch.setattr(kernels, "emjm", missing)
+    _warm(pkmt5)
+    count = IKCount(monkeypatch)
+    J = pe.emjm(pkmt5, X)
+    key = lambda x: np.round(x, 9).tobytes()
+    assert count.solved[key(X[3])] == 2               # the fused attempt, then from home
+    assert count.from_grid[key(X[3])] == 1
+    assert all(count.solved[key(x)] == 1 for i, x in enumerate(X) if i != 3)
+    np.testing.assert_allclose(J, ref, rtol=0, atol=1e-9 * np.abs(ref).max())
 
 
 def test_emjm_of_the_hexapod_solves_each_ik_once(hexapod, monkeypatch):

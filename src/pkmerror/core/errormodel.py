@@ -332,7 +332,7 @@ def _projector(m: Model, Xc, ikc, Jc, exact: bool):
     if (fail != -1).any():
         bad = np.flatnonzero(fail != -1)
         try:
-            c = kin.solve(m, Xc[bad], check=False)
+            c = kin.solve(m, Xc[bad], check=False, warm=False)     # the grid missed them
         except UnreachablePoseError as exc:     # its indices count the missed poses only
             raise _renumber(exc, bad, Xc) from None
         Jb = np.empty((bad.size,) + Jc.shape[1:])

@@ -497,17 +497,24 @@ def _raise_failures(m: Model, Xf, fail, res):
                            m.limbs[first].name if first < len(m.limbs) else None)
 
 
-def solve(m: Model, X, check: bool = True, workers: int | None = None) -> Configuration:
+def solve(m: Model, X, check: bool = True, workers: int | None = None,
+          warm: bool = True) -> Configuration:
     """The nominal :class:`Configuration` at task poses X (..., n_task), flat (N,): the
     kernels' IK from the warm grid's prediction (poses it misses by continuation from
     home, the reference's branch) to 1e-10 mm. Raises UnreachablePoseError naming the limb.
+    ``warm=False``: by continuation from home only (for poses a warm start has missed
+    already: the grid would miss them again).
     """
     Xf, _ = _poses(m, X, check)
     closed = _solve_closed(m, Xf, workers)
     if closed is not None:
         return closed
     with kernels.threads(workers):
-        U, res, fail = kernels.ik(m, Xf, grid=warm_start(m))
+        if warm:
+            U, res, fail = kernels.ik(m, Xf, grid=warm_start(m))
+        else:
+            U = np.empty((len(Xf), m.n_joints + len(m.free_names)))
+            res, fail = np.full(len(Xf), np.inf), np.full(len(Xf), -2, np.int64)
         bad = np.flatnonzero(fail != -1)
         if bad.size:
             U[bad], res[bad], fail[bad] = kernels.ik(
