@@ -321,8 +321,8 @@ def _threads(workers, N: int):
 
 def _projector(m: Model, Xc, ikc, Jc, exact: bool):
     """The kernels' projector route on one chunk into Jc, the IK fused in without ``ikc``
-    (poses the warm start misses: ``kinematics.solve``, which raises for unreachable
-    ones). Returns the condition numbers (not ``exact``: upper bounds wherever those clear
+    (poses the warm start misses: ``kinematics.solve`` by continuation from home, which
+    raises for unreachable ones). Returns the condition numbers (not ``exact``: upper bounds wherever those clear
     SINGULAR_COND, enough for the singularity test)."""
     if ikc is not None:
         return kernels.emjm(m, Jc, T_ee=ikc.T_ee, q=ikc.q, sing=SINGULAR_COND, exact=exact)[0]
