@@ -59,7 +59,8 @@ def check_shape(m, X: np.ndarray) -> None:
 def check_limits(m, X: np.ndarray, q: np.ndarray) -> None:
     """Raise :class:`UnreachablePoseError` naming the first pose, joint and value outside the
     model's joint ranges (``m.limits``); ``indices``: every such pose, ``joint``: the
-    joint's name. q (N, n_joints) at the task poses X (N, n_task)."""
+    joint's name. q (N, n_joints) at the task poses X (N, n_task; None: configurations
+    given by their joints, named by index only)."""
     if not m.has_limits:
         return
     lo, hi = m.limits[:, 0], m.limits[:, 1]
@@ -70,7 +71,8 @@ def check_limits(m, X: np.ndarray, q: np.ndarray) -> None:
     f, unit = (np.degrees, "deg") if m.joint_kinds[j] == "R" else ((lambda v: v), "mm")
     name = m.joint_names[j]
     exc = UnreachablePoseError(
-        f"pose {i} X = {np.array2string(X[i], precision=4)} is not reachable by {m.name!r}: "
+        f"pose {i}{'' if X is None else ' X = ' + np.array2string(X[i], precision=4)} "
+        f"is not reachable by {m.name!r}: "
         f"joint {name!r} = {f(q[i, j]):.6g} {unit} is outside its limits [{f(lo[j]):.6g}, "
         f"{f(hi[j]):.6g}] {unit} ({int(bad.any(1).sum())} pose(s) outside a joint limit)",
         limb=name.split(".", 1)[0], indices=np.flatnonzero(bad.any(1)))
