@@ -19,7 +19,7 @@ import numpy as np
 
 from pkmerror.core.model import EE, Model
 from pkmerror.core.numba_cache import call      # a damaged numba cache is repaired, not fatal
-from pkmerror.core.kernels import _nb, codegen
+from pkmerror.core.kernels import _nb, codegen, general
 
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
            "Grid", "generated", "ik_closed", "fk_closed"]
@@ -128,18 +128,30 @@ def hook_poses(m: Model, Xs: np.ndarray) -> np.ndarray:
         m.task_hook(m, Xs.reshape(-1, Xs.shape[-1]))).reshape(Xs.shape[:-1] + (4, 4))
 
 
+@lru_cache(maxsize=64)
+def general_kernel(m: Model):
+    """The model's generated general kernel module (:mod:`.general`: IK, EMJM, exact FK)."""
+    return codegen.load(m, general.source(m, compile_model(m), codegen.VERSION))
+
+
 def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
-         predict=False, tol=1e-10, maxit=60, sing=np.inf, exact=True, J=None, N=None):
-    """Call the kernel with every argument in its one compiled type."""
+         predict=False, tol=1e-10, maxit=60, sing=np.inf, exact=True, J=None, N=None,
+         interpreter=False):
+    """Call the kernel (the generated one, or the interpreter's) with every argument in
+    its one compiled type."""
     N = X.shape[0] if N is None else N
     d, nerr = len(m.task_names), m.n_errors
     c = lambda a, shape: np.zeros(shape) if a is None else np.ascontiguousarray(a, float)
     cond, res, fail = np.full(N, np.nan), np.zeros(N), np.full(N, -1, np.int64)
     with threads(1 if N < _SERIAL else numba.get_num_threads()):
-        call(_nb.run, compile_model(m), no_grid(m) if grid is None else grid, int(mode),
-             c(X, (1, d)), c(X0, d), c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
-             int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
-             np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
+        args = (no_grid(m) if grid is None else grid, int(mode), c(X, (1, d)), c(X0, d),
+                c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
+                int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
+                np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
+        if interpreter:
+            call(_nb.run, compile_model(m), *args)
+        else:
+            call(general_kernel(m).run, *args)
     return cond, res, fail
 
 
@@ -173,9 +185,10 @@ def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-
         return _run_generated(m, gen, J, X, T_ee, sing, exact)
     if X is not None:
         return _run(m, 1, X, hook_poses(m, X[None]), np.zeros((1, 1)), grid=grid,
-                    predict=True, tol=tol, sing=sing, exact=exact, J=J)
+                    predict=True, tol=tol, sing=sing, exact=exact, J=J,
+                    interpreter=interpreter)
     return _run(m, 1, None, np.asarray(T_ee)[None], np.ascontiguousarray(q, dtype=float),
-                sing=sing, exact=exact, J=J, N=q.shape[0])
+                sing=sing, exact=exact, J=J, N=q.shape[0], interpreter=interpreter)
 
 
 def _run_generated(m, gen, J, X, T_ee, sing, exact):

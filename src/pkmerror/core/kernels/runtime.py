@@ -290,3 +290,229 @@ def frame_ca(F, QT, CA):
         CA[3, i] = F[i, 3]
         for j in range(3):
             CA[i, j] = F[i, 0] * QT[0, j] + F[i, 1] * QT[1, j] + F[i, 2] * QT[2, j]
+
+
+# ---------------------------------------------------------------- the general kernels' blocks
+PIV = 1e-13         # pivot below which a normalized column counts as dependent
+
+
+@njit(**_OPT)
+def copy(dst, src):
+    """dst[...] = src, 1-D or 2-D (plain loops: broadcasting compiles slowly)."""
+    for i in range(src.shape[0]):
+        if src.ndim == 1:
+            dst[i] = src[i]
+        else:
+            for j in range(src.shape[1]):
+                dst[i, j] = src[i, j]
+
+
+@njit(**_OPT)
+def chol(H, n, f):
+    """In-place lower Cholesky factor of SPD H (unit diagonal scale), the diagonal holding
+    the reciprocals of the factor's (multiplications, not divisions, in ``tri``); a
+    dependent column (pivot below PIV) gets a zero column. Row i of H is zero left of column
+    f[i] (a limb block; its factor is too)."""
+    for j in range(n):
+        d = H[j, j]
+        for k in range(f[j], j):
+            d -= H[j, k] * H[j, k]
+        H[j, j] = d = 1.0 / np.sqrt(d) if d > PIV else 0.0
+        for i in range(j + 1, n):
+            s = H[i, j]
+            for k in range(max(f[i], f[j]), j):
+                s -= H[i, k] * H[j, k]
+            H[i, j] = s * d if d > 0 else 0.0
+
+
+@njit(**_OPT)
+def tri(Lm, n, b, back):
+    """b[:n] <- L^-1 b, or L^-T b (``back``), L from ``chol``; 0 on dependent rows."""
+    for jj in range(n):
+        j = n - 1 - jj if back else jj
+        lo, hi = (j + 1, n) if back else (0, j)
+        s = b[j]
+        for k in range(lo, hi):
+            s -= (Lm[k, j] if back else Lm[j, k]) * b[k]
+        b[j] = s * Lm[j, j] if Lm[j, j] > 0 else 0.0
+
+
+@njit(**_OPT)
+def predict(gr, x, u, dx):
+    """u = the nearest grid node's solution plus its second-order step (dx: scratch); is
+    the node usable?"""
+    node, d = 0, x.shape[0]
+    for k in range(d):
+        i = int(np.rint((x[k] - gr.lo[k]) / gr.step[k]))
+        node = node * gr.n[k] + min(max(i, 0), gr.n[k] - 1)
+    Un, Dn, Hn = gr.U[node], gr.D[node], gr.H[node]
+    for k in range(d):
+        dx[k] = x[k] - gr.X[node, k]
+    for a in range(u.shape[0]):
+        s, Da, Ha = Un[a], Dn[a], Hn[a]
+        for k in range(d):
+            t, Hak = 0.0, Ha[k]
+            for l in range(d):
+                t += Hak[l] * dx[l]
+            s += (Da[k] + 0.5 * t) * dx[k]
+        u[a] = s
+    return gr.ok[node] != 0
+
+
+@njit(**_OPT)
+def cond6(H):
+    """sqrt(max/min eigenvalue) of the SPD 6x6 H[:6, :6] (allocates)."""
+    ev = np.linalg.eigvalsh(H[:6, :6].copy())
+    return np.sqrt(ev[5] / ev[0]) if ev[0] > 0 else np.inf
+
+
+@njit(**_OPT)
+def normal_step(r, Jm, nrow, nu, lam, H, b, cn, f):
+    """The damped Gauss-Newton step on column-normalized normal equations: b[:nu] the step
+    in normalized columns (the step of column k is b[k] cn[k]); f the first column of each
+    column's block (block-sparse Cholesky)."""
+    for k in range(nu):
+        b[k] = 0.0
+        for l in range(nu):
+            H[k, l] = 0.0
+    for i in range(nrow):           # J^T J and -J^T r row by row
+        ri, Ji = r[i], Jm[i]
+        for k in range(nu):
+            a, Hk = Ji[k], H[k]
+            if a != 0.0:
+                b[k] -= a * ri
+                for l in range(nu):
+                    Hk[l] += a * Ji[l]
+    for k in range(nu):
+        cn[k] = 1.0 / np.sqrt(H[k, k]) if H[k, k] > 0 else 1.0
+    for k in range(nu):
+        b[k] *= cn[k]
+        Hk, ck = H[k], cn[k]
+        for l in range(nu):
+            Hk[l] *= ck * cn[l]
+        Hk[k] += lam
+    chol(H, nu, f)
+    tri(H, nu, b, False)
+    tri(H, nu, b, True)
+
+
+@njit(**_OPT)
+def ee_step(Ree, pee, b, cn, k0, ax):
+    """The EE pose moved by the twist (v, w) = b[k0:k0 + 6] cn[k0:k0 + 6] at O': p += v,
+    Rot(w) Ree = Ree Rot(Ree^T w); ax (3,), scratch."""
+    w0, w1, w2 = b[k0 + 3] * cn[k0 + 3], b[k0 + 4] * cn[k0 + 4], b[k0 + 5] * cn[k0 + 5]
+    wn = np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    for i in range(3):
+        pee[i] += b[k0 + i] * cn[k0 + i]
+        ax[i] = (Ree[0, i] * w0 + Ree[1, i] * w1 + Ree[2, i] * w2) / max(wn, 1e-300)
+    c, s = np.cos(wn), np.sin(wn)
+    x, y, z, C = ax[0], ax[1], ax[2], 1.0 - c
+    m00, m01, m02 = c + x * x * C, x * y * C - z * s, x * z * C + y * s
+    m10, m11, m12 = y * x * C + z * s, c + y * y * C, y * z * C - x * s
+    m20, m21, m22 = z * x * C - y * s, z * y * C + x * s, c + z * z * C
+    for r in range(3):
+        a0, a1, a2 = Ree[r, 0], Ree[r, 1], Ree[r, 2]
+        Ree[r, 0] = a0 * m00 + a1 * m10 + a2 * m20
+        Ree[r, 1] = a0 * m01 + a1 * m11 + a2 * m21
+        Ree[r, 2] = a0 * m02 + a1 * m12 + a2 * m22
+
+
+@njit(**_OPT)
+def project_limb(P, nrow, npas, ee, L, M, B, row0, Z, H, cn, f):
+    """One limb's share of the EMJM: P (nrow, npas) its passive twists (rows (v, L w),
+    normalized here), ee (n closures,) the closures' EE signs, A their EE columns, N the
+    projector onto null(P^T), G = L_c L_c^T the Gram of P: Z = L_c^-1 P^T A, M += A^T A -
+    Z^T Z (= A^T N A), B rows row0.. = A - P L_c^-T Z (= N A). f: zeros (a full Cholesky)."""
+    for k in range(npas):
+        s = 0.0
+        for i in range(nrow):
+            s += P[i, k] ** 2
+        cn[k] = 1.0 / np.sqrt(s) if s > 0 else 0.0
+        for i in range(nrow):
+            P[i, k] *= cn[k]
+        for l in range(k + 1):
+            s = 0.0
+            for i in range(nrow):
+                s += P[i, k] * P[i, l]
+            H[k, l] = s
+        for c in range(6):
+            Z[k, c] = 0.0
+    chol(H, npas, f)
+    for c in range(nrow // 6):
+        r0 = 6 * c
+        for i in range(6 if ee[c] != 0 else 0):
+            wi = L if i >= 3 else 1.0
+            M[i, i] += wi * wi
+            for k in range(npas):
+                Z[k, i] += P[r0 + i, k] * ee[c] * wi
+    for jj in range(2 * npas):      # Z <- L_c^-1 Z (M -= Z^T Z), then Z <- L_c^-T Z
+        j = jj if jj < npas else 2 * npas - 1 - jj
+        Zj, d = Z[j], H[j, j]
+        for k in range(j) if jj < npas else range(j + 1, npas):
+            a, Zk = H[j, k] if jj < npas else H[k, j], Z[k]
+            for c in range(6):
+                Zj[c] -= a * Zk[c]
+        for c in range(6):
+            Zj[c] = Zj[c] * d if d > 0 else 0.0
+        for i in range(6 if jj < npas else 0):
+            a, Mi = Zj[i], M[i]
+            for c in range(6):
+                Mi[c] -= a * Zj[c]
+    for r in range(nrow):           # B = A - P Z
+        Br, Pr, e = B[row0 + r], P[r], ee[r // 6]
+        for c in range(6):
+            Br[c] = e * (L if c >= 3 else 1.0) if c == r % 6 else 0.0
+        for k in range(npas):
+            a, Zk = Pr[k], Z[k]
+            for c in range(6):
+                Br[c] -= a * Zk[c]
+
+
+@njit(**_OPT)
+def emjm_gain(M, B, nrow, L, H, Hc, Mi, t, f):
+    """K = -M^-1 B^T into B's rows (nrow of them) per closure row block, from M = sum A^T
+    N A; Hc = D M D (D = diag(1, 1, 1, 1/L, 1/L, 1/L), dimensionless). Returns sqrt(tr Hc
+    tr Hc^-1), an upper bound of its condition number (inf on a dependent column)."""
+    tr, tri_ = 0.0, 0.0
+    for i in range(6):
+        for j in range(6):
+            Hc[i, j] = H[i, j] = M[i, j] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
+        tr += Hc[i, i]
+    chol(H, 6, f)
+    for j in range(6):
+        tri_ = tri_ if H[j, j] > 0 else np.inf
+        for i in range(6):
+            t[i] = 1.0 if i == j else 0.0
+        tri(H, 6, t, False)
+        tri(H, 6, t, True)
+        tri_ += t[j]
+        for i in range(6):      # D (D M D)^-1 D
+            Mi[i, j] = -t[i] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
+    for r in range(nrow):
+        Br = B[r]
+        for i in range(6):
+            s = 0.0
+            for j in range(6):
+                s += Mi[i, j] * Br[j]
+            t[i] = s
+        for i in range(6):
+            Br[i] = t[i]
+    return np.sqrt(tr * tri_)
+
+
+@njit(**_OPT)
+def add_error(J, col, B, r0, t0, t1, t2, t3, t4, t5):
+    """J[:, col] += K t over closure rows r0..r0 + 5 (K's columns in B's rows), t an error
+    slot's weighted twist (v, L w)."""
+    B0, B1, B2, B3, B4, B5 = B[r0], B[r0 + 1], B[r0 + 2], B[r0 + 3], B[r0 + 4], B[r0 + 5]
+    for i in range(6):
+        J[i, col] += B0[i] * t0 + B1[i] * t1 + B2[i] * t2 + B3[i] * t3 + B4[i] * t4 + \
+            B5[i] * t5
+
+
+@njit(**_OPT)
+def fill(A, v):
+    """Every entry of the 2-D A = v."""
+    for i in range(A.shape[0]):
+        for j in range(A.shape[1]):
+            A[i, j] = v

@@ -1,0 +1,529 @@
+"""A kernel generated for every model: the interpreter's work, partially evaluated.
+
+``source(m, cm)`` writes a numba module specialized to one model (``cm`` its flat tables,
+:func:`pkmerror.core.kernels.compile_model`, read here at generation time only): per limb
+the chain of frames unrolled into straight-line code (placements, unit axes, joint kinds
+and the zero error slots folded as constants; entries that are constants stay constants),
+the closure residuals (v, L w) at O' with Ta = exp(xi) Tb, their analytic Jacobian from the
+joint twists (screw theory), damped Gauss-Newton from the warm start (the step that raises
+the cost undone, damped harder: Newton where it converges, Levenberg-Marquardt where not),
+and the EMJM by the projector onto each limb's left null space of its passive twists
+(docs/method.md, section 1). The module's ``run`` has the interpreter's signature and
+modes (0 IK, 1 EMJM with the IK fused in or at given configurations, 2 exact FK with
+errors); its scratch is a named tuple. Linear algebra of runtime sizes (normal equations,
+Cholesky, the projection) is in :mod:`.runtime`. Units mm, rad.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from pkmerror.core.model import BASE, EE, MOTIONS, Model
+from pkmerror.core.kernels.emit import Code, entry, mul, neg, num, scale, term, total
+
+_IDENT = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+
+
+class Sym:
+    """A frame's entries (R 3 x 3, p 3): floats (folded constants) or local names."""
+
+    def __init__(self, R, p):
+        self.R, self.p = [list(r) for r in R], list(p)
+
+
+def _atom(code: Code, name: str, terms):
+    return code.let(name, total(terms))
+
+
+def _place(code, F: Sym, Rc: np.ndarray, t: np.ndarray, tag: str) -> Sym:
+    """F @ (Rc, t) (a constant placement): a copy of F's rotation where Rc turns nothing."""
+    R = F.R if np.array_equal(Rc, np.eye(3)) else [
+        [_atom(code, f"R{tag}_{r}{c}", [mul(F.R[r][k], float(Rc[k, c])) for k in range(3)])
+         for c in range(3)] for r in range(3)]
+    p = [_atom(code, f"p{tag}_{r}", [term(F.p[r])] + [mul(F.R[r][k], float(t[k]))
+                                                       for k in range(3)]) for r in range(3)]
+    return Sym(R, p)
+
+
+def _turn(code, F: Sym, k: int, sg: float, c, s, tag: str) -> Sym:
+    """F @ Rot(sg e_k, angle) with c, s the angle's cosine and sine (names or floats)."""
+    i, j = (k + 1) % 3, (k + 2) % 3
+    R = [row[:] for row in F.R]
+    for r in range(3):
+        a, b = F.R[r][i], F.R[r][j]
+        R[r][i] = _atom(code, f"R{tag}_{r}{i}", [mul(c, a), scale(mul(s, b), sg)])
+        R[r][j] = _atom(code, f"R{tag}_{r}{j}", [mul(c, b), scale(mul(s, a), -sg)])
+    return Sym(R, F.p)
+
+
+def _turn_axis(code, F: Sym, ax, c, s, tag: str) -> Sym:
+    """F @ Rot(ax, angle), ax a constant unit vector (Rodrigues, folded)."""
+    sk = [[0.0, -ax[2], ax[1]], [ax[2], 0.0, -ax[0]], [-ax[1], ax[0], 0.0]]
+    Mr = [[_atom(code, f"M{tag}_{a}{b}", [(float(ax[a] * ax[b]), None),
+                                          mul(float((a == b) - ax[a] * ax[b]), c),
+                                          mul(float(sk[a][b]), s)]) for b in range(3)]
+          for a in range(3)]
+    R = [[_atom(code, f"R{tag}_{r}{cc}", [mul(F.R[r][k], Mr[k][cc]) for k in range(3)])
+          for cc in range(3)] for r in range(3)]
+    return Sym(R, F.p)
+
+
+def _cos_sin(code, value: str, tag: str):
+    return (code.let(f"c{tag}", f"np.cos({value})"), code.let(f"s{tag}", f"np.sin({value})"))
+
+
+def _axis(code, F: Sym, cm, e: int, tag: str):
+    """The joint axis of element e in base axes (entries), from its frame F."""
+    k = int(cm.e_k[e])
+    if k >= 0:
+        sg = float(cm.e_ksg[e])
+        return [_atom(code, f"a{tag}_{r}", [scale(term(F.R[r][k]), sg)]) for r in range(3)]
+    ax = cm.e_ax[e]
+    return [_atom(code, f"a{tag}_{r}", [mul(F.R[r][c], float(ax[c])) for c in range(3)])
+            for r in range(3)]
+
+
+def frames(code: Code, cm, needed, E: Sym, errors: bool):
+    """Straight-line frames of the ``needed`` elements (ancestors first): {e: frame after
+    motion}, {e: frame before errors and motion}; ``errors``: the error slots g act."""
+    after, before = {}, {}
+    for e in sorted(needed):
+        par = int(cm.e_par[e])
+        F0 = Sym(_IDENT, [0.0] * 3) if par == BASE else (E if par == EE else after[par])
+        code.line(f"# element {e}")
+        F = before[e] = _place(code, F0, cm.e_R[e], cm.e_t[e], f"{e}")
+        for s in range(int(cm.s_ptr[e]), int(cm.s_ptr[e + 1]) if errors else 0):
+            v = code.let(f"g{e}_{s}", f"{num(cm.s_sg[s])} * gv[{int(cm.s_err[s])}]")
+            mo = int(cm.s_mo[s])
+            if mo < 3:
+                F = Sym(F.R, [_atom(code, f"p{e}g{s}_{r}", [term(F.p[r]), mul(F.R[r][mo], v)])
+                              for r in range(3)])
+            else:
+                c, sn = _cos_sin(code, v, f"{e}g{s}")
+                F = _turn(code, F, mo - 3, 1.0, c, sn, f"{e}g{s}")
+        kind, j = int(cm.e_kind[e]), int(cm.e_joint[e])
+        if kind == 1:
+            c, sn = _cos_sin(code, f"q[{j}]", f"q{j}")
+            F = _turn(code, F, int(cm.e_k[e]), float(cm.e_ksg[e]), c, sn, f"{e}q") \
+                if cm.e_k[e] >= 0 else _turn_axis(code, F, cm.e_ax[e], c, sn, f"{e}q")
+        elif kind == 2:
+            a = _axis(code, F, cm, e, f"{e}")
+            F = Sym(F.R, [_atom(code, f"p{e}q_{r}", [term(F.p[r]), mul(f"q[{j}]", a[r])])
+                          for r in range(3)])
+        after[e] = F
+    return after, before
+
+
+def ancestors(cm, ends) -> set:
+    """Every element on the paths from the roots to ``ends``."""
+    out = set()
+    for e in ends:
+        while e >= 0 and e not in out:
+            out.add(int(e))
+            e = int(cm.e_par[e])
+    return out
+
+
+def read_ee(code: Code) -> Sym:
+    """The EE pose's entries read from Ree, pee."""
+    for r in range(3):
+        code.line(", ".join(f"E{r}{c}" for c in range(3)) + f", e{r} = "
+                  + ", ".join(f"Ree[{r}, {c}]" for c in range(3)) + f", pee[{r}]")
+    return Sym([[f"E{r}{c}" for c in range(3)] for r in range(3)], [f"e{r}" for r in range(3)])
+
+
+def pose_spec(code: Code, cm, m: Model):
+    """The EE pose from x (and free coordinates F) by the pose spec, unrolled: (frame, per
+    free-driven motion (index, is a rotation, base axis entries, origin entries))."""
+    F, free = Sym(_IDENT, [0.0] * 3), []
+    for s in range(cm.p_mo.shape[0]):
+        mo, src, idx = int(cm.p_mo[s]), int(cm.p_src[s]), int(cm.p_idx[s])
+        v = f"x[{idx}]" if src == 0 else (f"F[{idx}]" if src == 1 else float(cm.p_val[s]))
+        if src == 1:
+            free.append((idx, mo >= 3, [F.R[r][mo % 3] for r in range(3)], list(F.p)))
+        if mo < 3:          # (x[i], F[i] bind tighter than a product: no parentheses)
+            F = Sym(F.R, [_atom(code, f"pp{s}_{r}", [term(F.p[r]), mul(F.R[r][mo], v)])
+                          for r in range(3)])
+        else:
+            c, sn = (float(np.cos(v)), float(np.sin(v))) if isinstance(v, float) else \
+                _cos_sin(code, v, f"p{s}")
+            F = _turn(code, F, mo - 3, 1.0, c, sn, f"p{s}")
+    return F, free
+
+
+def twist(code, cache: dict, key, rot: bool, a, pf, E: Sym, sign: float, L: float):
+    """The weighted unit twist sign (v, L w) at O' of a rotation about (translation along)
+    axis a through pf: six term lists."""
+    if rot:
+        if key not in cache:
+            d = [_atom(code, f"d{key}_{r}", [term(E.p[r]), neg(term(pf[r]))]) for r in range(3)]
+            cache[key] = [_atom(code, f"v{key}_{r}", [mul(a[(r + 1) % 3], d[(r + 2) % 3]),
+                                                      neg(mul(a[(r + 2) % 3], d[(r + 1) % 3]))])
+                          for r in range(3)]
+        v = cache[key]
+        return [[scale(term(v[r]), sign)] for r in range(3)] + \
+            [[scale(term(a[r]), sign * L)] for r in range(3)]
+    return [[scale(term(a[r]), sign)] for r in range(3)] + [[], [], []]
+
+
+# --------------------------------------------------------------------------- the groups
+class Group:
+    """One system the IK or FK solves: limbs, mode (0 EE fixed, 1 EE from x and free
+    coordinates, 2 EE twist unknown), the joint columns and their block starts."""
+
+    def __init__(self, name, cm, m, limbs, mode):
+        self.name, self.limbs, self.mode = name, list(limbs), mode
+        ucol = (cm.u_limb if mode == 0 else cm.u_all if mode == 1 else cm.u_pas_all)
+        self.joints = [j for li in limbs for j in m.limbs[li].joints]
+        self.col = {j: int(ucol[j]) for j in self.joints if ucol[j] >= 0}
+        self.nuj = (len(self.joints) if mode == 0 else
+                    cm.nj if mode == 1 else cm.nj - len(cm.act))
+        self.nu = self.nuj + (cm.nf if mode == 1 else 6 if mode == 2 else 0)
+        self.closures = [c for li in limbs for c in range(cm.l_cptr[li], cm.l_cptr[li + 1])]
+        limb_of = {self.col[j]: li for li in limbs for j in m.limbs[li].joints if j in self.col}
+        f = np.zeros(max(self.nu, 1), dtype=np.int64)
+        for k in range(1, self.nuj):
+            f[k] = f[k - 1] if limb_of.get(k) == limb_of.get(k - 1) else k
+        self.f = f
+
+
+def _residuals(code, cm, group, after, E: Sym, L: float):
+    """r (mm) of the group's closures; cost and rmax (names)."""
+    code.line("cost, rmax = 0.0, 0.0")
+    for n, c in enumerate(group.closures):
+        Fa, Fb, r0 = after[int(cm.c_a[c])], after[int(cm.c_b[c])], 6 * n
+        code.line(f"# closure {c}: elements {int(cm.c_a[c])} and {int(cm.c_b[c])}")
+        for i in range(3):
+            j1, j2 = (i + 1) % 3, (i + 2) % 3
+            w = total([t for j in range(3) for t in (mul(Fb.R[j1][j], Fa.R[j2][j]),
+                                                     neg(mul(Fb.R[j2][j], Fa.R[j1][j])))])
+            code.line(f"w{i} = {entry(w)}")
+        cs = total([(-0.5, None)] + [scale(mul(Fa.R[i][j], Fb.R[i][j]), 0.5)
+                                     for i in range(3) for j in range(3)])
+        code.line(f"cs = {entry(cs)}")
+        code.line("sn = 0.5 * np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)")
+        code.line("sc = 0.5 * (np.arctan2(sn, cs) / sn if sn > 1e-12 else 1.0)  # the log")
+        code.line("w0, w1, w2 = sc * w0, sc * w1, sc * w2")
+        for i in range(3):
+            code.line(f"d{i} = {entry(total([term(E.p[i]), neg(term(Fb.p[i]))]))}")
+        for i in range(3):
+            j1, j2 = (i + 1) % 3, (i + 2) % 3
+            dp = entry(total([term(Fa.p[i]), neg(term(Fb.p[i]))]))
+            code.line(f"r[{r0 + i}] = {dp} + w{j1} * d{j2} - w{j2} * d{j1}")
+        for i in range(3):
+            code.line(f"r[{r0 + 3 + i}] = {num(L)} * w{i}")
+        code.line(f"for i in range({r0}, {r0 + 6}):")
+        code.line("    cost += r[i] * r[i]")
+        code.line("    rmax = max(rmax, abs(r[i]))")
+
+
+def _jacobian(code, cm, group, after, E: Sym, free, L: float):
+    """Jm (rows of the group's closures, its columns) from the joint twists."""
+    cells, cache = {}, {}
+    for n, c in enumerate(group.closures):
+        r0, ee = 6 * n, int(cm.c_ee[c])
+        for k in range(int(cm.c_jptr[c]), int(cm.c_jptr[c + 1])):
+            e = int(cm.c_jel[k])
+            col = group.col.get(int(cm.e_joint[e]), -1)
+            if col < 0:
+                continue
+            if e not in cache:
+                cache[e] = _axis(code, after[e], cm, e, f"j{e}")
+            t = twist(code, cache, f"t{e}", cm.e_kind[e] == 1, cache[e], after[e].p, E,
+                      float(cm.c_jsg[k]), L)
+            for i in range(6):
+                cells.setdefault((r0 + i, col), []).extend(t[i])
+        for i in range(6 if ee != 0 and group.mode == 2 else 0):
+            cells.setdefault((r0 + i, group.nuj + i), []).append(
+                (ee * (L if i >= 3 else 1.0), None))
+        for idx, rot, fa, fp in (free if ee != 0 and group.mode == 1 else []):
+            t = twist(code, cache, f"f{idx}_{len(cache)}", rot, fa, fp, E, float(ee), L)
+            for i in range(6):
+                cells.setdefault((r0 + i, group.nuj + idx), []).extend(t[i])
+    code.line(f"for i in range({6 * len(group.closures)}):")
+    code.line(f"    for k in range({group.nu}):")
+    code.line("        Jm[i, k] = 0.0")
+    for (row, col), terms in sorted(cells.items()):
+        v = total(terms)
+        if v != 0.0:
+            code.line(f"Jm[{row}, {col}] = {entry(v)}")
+
+
+def eval_source(cm, m: Model, group: Group) -> str:
+    """The group's residuals and (unless every one is below tol) Jacobian: returns (cost,
+    max |r|)."""
+    code, L = Code("    "), float(cm.L)
+    free = []
+    if group.mode == 1:
+        E, free = pose_spec(code, cm, m)
+    else:
+        E = read_ee(code)
+    ends = [int(cm.c_a[c]) for c in group.closures] + [int(cm.c_b[c]) for c in group.closures]
+    after, _ = frames(code, cm, ancestors(cm, ends), E, group.mode == 2)
+    _residuals(code, cm, group, after, E, L)
+    if group.mode == 1:
+        for r in range(3):
+            code.line(", ".join(f"Ree[{r}, {c}]" for c in range(3)) + f", pee[{r}] = "
+                      + ", ".join(entry(E.R[r][c]) for c in range(3)) + f", {entry(E.p[r])}")
+    code.line("if rmax < tol:")
+    code.line("    return cost, rmax")
+    _jacobian(code, cm, group, after, E, free, L)
+    code.line("return cost, rmax")
+    return (f"\n\n@njit(**_OPT)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, tol, r, Jm):\n"
+            f'    """Residuals and Jacobian of {group.name} (limbs {group.limbs}, mode '
+            f'{group.mode})."""\n' + code.text() + "\n")
+
+
+def solve_source(group: Group) -> str:
+    """Damped Gauss-Newton on the group from (q, F, Ree, pee), in place."""
+    step = [f"        q[{j}] += b[{c}] * cn[{c}]" for j, c in sorted(group.col.items())]
+    if group.mode == 1:
+        step += [f"        F[{k}] += b[{group.nuj + k}] * cn[{group.nuj + k}]"
+                 for k in range(group.nu - group.nuj)]
+    elif group.mode == 2:
+        step += [f"        ee_step(Ree, pee, b, cn, {group.nuj}, w.ax)"]
+    return _SOLVE.format(name=group.name, nrow=6 * len(group.closures), nu=group.nu,
+                         step="\n".join(step) or "        pass",
+                         f=f"np.array({group.f.tolist()}, dtype=np.int64)")
+
+
+_SOLVE = '''
+
+F_{name} = {f}
+
+
+@njit(**_OPT)
+def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w):
+    """{name}: Gauss-Newton (a step that raises the cost undone, damped harder) in place:
+    the max residual, mm."""
+    r, Jm, H, b, cn = w.r, w.Jm, w.H, w.b, w.cn
+    lam, cost, rmax, undone = 1e-12, np.inf, np.inf, False
+    for it in range(maxit + 1):
+        c2, r2 = eval_{name}(x, q, F, Ree, pee, gv, tol, r, Jm)
+        if c2 > cost * (1.0 + 1e-12) + 1e-300:          # worse: undo, damp harder
+            copy(q, w.qs), copy(F, w.Fs), copy(Ree, w.Rs), copy(pee, w.ps)
+            lam, undone = max(lam * 10.0, 1e-6), True
+            continue
+        cost, rmax = c2, r2
+        lam, undone = (lam if undone else max(lam * 0.3, 1e-12)), False
+        if rmax < tol or it == maxit:
+            break
+        normal_step(r, Jm, {nrow}, {nu}, lam, H, b, cn, F_{name})
+        copy(w.qs, q), copy(w.Fs, F), copy(w.Rs, Ree), copy(w.ps, pee)
+{step}
+    return rmax
+'''
+
+
+def groups(cm, m: Model) -> tuple[list[Group], Group]:
+    """The IK's systems (limb by limb on a known EE pose: a task hook's, or no free task
+    coordinate; else every limb with the free coordinates) and the exact FK's."""
+    nl = len(m.limbs)
+    if cm.hook or cm.nf == 0:
+        ik = [Group(f"L{li}", cm, m, [li], 0) for li in range(nl)]
+    else:
+        ik = [Group("all", cm, m, range(nl), 1)]
+    return ik, Group("fk", cm, m, range(nl), 2)
+
+
+def ik_pose_source(cm, m: Model, ik: list[Group]) -> str:
+    """One pose's IK (or exact FK with errors): (max residual, failing limb)."""
+    nl = len(m.limbs)
+    lines = ["    q, F = u[:NJ], u[NJ:]",
+             "    if fk:",
+             "        res = solve_fk(x, q, F, Ree, pee, gv, tol, maxit, w)",
+             f"        return res, ({nl} if res >= tol else -1)",
+             "    worst, fail = 0.0, -1"]
+    if ik[0].mode == 0 and not cm.hook:
+        lines.append("    ee_pose(x, Ree, pee)")
+    for n, g in enumerate(ik):
+        lines += [f"    res = solve_{g.name}(x, q, F, Ree, pee, gv, tol, maxit, w)",
+                  "    worst = max(worst, res)",
+                  f"    if res >= tol and fail < 0:",
+                  f"        fail = {n if len(ik) > 1 else nl}"]
+    lines.append("    return worst, fail")
+    return ('\n\n@njit(**_OPT)\ndef ik_pose(fk, x, Ree, pee, u, gv, tol, maxit, w):\n'
+            '    """IK of one pose from u = (q, F), or (``fk``) exact FK with errors gv (passive\n'
+            '    joints and EE pose), in place: (max residual, failing limb: -1 none, the\n'
+            '    number of limbs for the machine)."""\n' + "\n".join(lines) + "\n")
+
+
+def ee_pose_source(cm, m: Model) -> str:
+    """The EE pose at task coordinates x (no free coordinate, no hook)."""
+    code = Code("    ")
+    E, _ = pose_spec(code, cm, m)
+    for r in range(3):
+        code.line(", ".join(f"Ree[{r}, {c}]" for c in range(3)) + f", pee[{r}] = "
+                  + ", ".join(entry(E.R[r][c]) for c in range(3)) + f", {entry(E.p[r])}")
+    return ('\n\n@njit(**_OPT)\ndef ee_pose(x, Ree, pee):\n    """The EE pose at task '
+            'coordinates x by the pose spec."""\n' + code.text() + "\n")
+
+
+def emjm_source(cm, m: Model) -> str:
+    """One pose's EMJM from its nominal frames: per limb P (its passive twists) into the
+    projection (runtime.project_limb), K = -M^-1 B^T, then J += K E per error slot."""
+    code, L = Code("    "), float(cm.L)
+    E = read_ee(code)
+    ends = [int(e) for e in cm.c_a] + [int(e) for e in cm.c_b]
+    after, before = frames(code, cm, ancestors(cm, ends), E, False)
+    code.line("fill(w.M, 0.0)")
+    cache = {}
+    for li in range(len(m.limbs)):
+        c0, c1, npas = int(cm.l_cptr[li]), int(cm.l_cptr[li + 1]), int(cm.l_np[li])
+        code.line(f"# limb {m.limbs[li].name}: its passive twists")
+        cells = {}
+        for c in range(c0, c1):
+            for k in range(int(cm.c_jptr[c]), int(cm.c_jptr[c + 1])):
+                e = int(cm.c_jel[k])
+                col = int(cm.u_pas[cm.e_joint[e]])
+                if col < 0:
+                    continue
+                a = cache.setdefault(("a", e), _axis(code, after[e], cm, e, f"j{e}"))
+                t = twist(code, cache, f"t{e}", cm.e_kind[e] == 1, a, after[e].p, E,
+                          float(cm.c_jsg[k]), L)
+                for i in range(6):
+                    cells.setdefault((6 * (c - c0) + i, col), []).extend(t[i])
+        for row in range(6 * (c1 - c0)):
+            for k in range(npas):
+                code.line(f"w.P[{row}, {k}] = {entry(total(cells.get((row, k), [])))}")
+        code.line(f"project_limb(w.P, {6 * (c1 - c0)}, {npas}, EE_{li}, {num(L)}, w.M, w.B, "
+                  f"{6 * c0}, w.Z, w.H, w.cn, w.f0)")
+    code.line(f"bound = emjm_gain(w.M, w.B, {6 * len(cm.c_a)}, {num(L)}, w.H, w.Hc, w.Mi, w.t, "
+              f"w.f0)")
+    code.line("fill(Jn, 0.0)")
+    for c in range(len(cm.c_a)):
+        for k in range(int(cm.c_sptr[c]), int(cm.c_sptr[c + 1])):
+            e, sk = int(cm.c_sel[k]), int(cm.c_sk[k])
+            mo, col = int(cm.s_mo[sk]), int(cm.s_err[sk])
+            a = [before[e].R[r][mo % 3] for r in range(3)]
+            t = twist(code, cache, f"s{e}_{mo % 3}", mo >= 3, a, before[e].p, E,
+                      float(cm.c_ssg[k]), L)
+            code.line(f"add_error(Jn, {col}, w.B, {6 * c}, "
+                      f"{', '.join(entry(total(ti)) for ti in t)})   # {m.error_names[col]}")
+    code.line("return bound")
+    consts = "".join(f"\nEE_{li} = np.array({[float(cm.c_ee[c]) for c in range(cm.l_cptr[li], cm.l_cptr[li + 1])]})"
+                     for li in range(len(m.limbs)))
+    return (consts + '\n\n\n@njit(**_OPT)\ndef emjm_pose(q, Ree, pee, Jn, w):\n'
+            '    """J (6, n) of one pose into Jn at its configuration (q, Ree, pee); returns\n'
+            '    the bound sqrt(tr H tr H^-1) of the condition number, H = D M D kept in w.Hc."""\n'
+            + code.text() + "\n")
+
+
+def source(m: Model, cm, version: int) -> str:
+    """The generated module of any model (``cm``: its flat tables, compile_model)."""
+    ik, fk = groups(cm, m)
+    nc = len(cm.c_a)
+    per_limb = [int(cm.l_cptr[li + 1] - cm.l_cptr[li]) for li in range(len(m.limbs))]
+    npas = max([int(v) for v in cm.l_np] + [1])
+    nu = max(g.nu for g in ik + [fk])
+    parts = [_HEAD.format(version=version, name=m.name, fp=m.fingerprint, nj=cm.nj, nf=cm.nf,
+                          na=len(cm.act), act=[int(a) for a in cm.act], hook=bool(cm.hook),
+                          nl=len(m.limbs), nr=6 * nc, nu=nu, nh=max(nu, npas, 6),
+                          npr=6 * max(per_limb), npas=npas, nerr=m.n_errors)]
+    if ik[0].mode == 0 and not cm.hook:
+        parts.append(ee_pose_source(cm, m))
+    for g in ik + [fk]:
+        parts.append(eval_source(cm, m, g))
+        parts.append(solve_source(g))
+    parts.append(ik_pose_source(cm, m, ik))
+    parts.append(emjm_source(cm, m))
+    parts.append(_RUN)
+    return "".join(parts)
+
+
+_HEAD = '''"""Generated by pkmerror.core.kernels.general (version {version}) for model {name!r}.
+
+Fingerprint {fp}
+(regenerated whenever the model changes; do not edit). The interpreter's work partially
+evaluated: frames T = T_parent P E(g) M(q) unrolled per element, closure residuals (v, L w)
+at O', their Jacobian from the joint twists, damped Gauss-Newton, the EMJM by the
+projector onto each limb's left null space of its passive twists (docs/method.md, section
+1). Units mm, rad.
+"""
+from collections import namedtuple
+
+import numpy as np
+from numba import njit, prange
+
+from pkmerror.core.kernels.runtime import (add_error, cond6, copy, ee_step, emjm_gain, fill,
+                                      normal_step, project_limb)
+from pkmerror.core.kernels.runtime import predict as grid_predict
+
+VERSION = {version}
+FINGERPRINT = "{fp}"
+GENERAL = True
+NJ, NF, NA, NL = {nj}, {nf}, {na}, {nl}     # joints, free coordinates, actuators, limbs
+ACT = np.array({act}, dtype=np.int64)      # the actuated joints
+HOOK = {hook}
+_BLOCKS = 512           # pose blocks of a batch (numba's threads take them dynamically)
+_OPT = dict(cache=True, error_model="numpy", fastmath={{"contract"}})
+
+# one thread's scratch: residuals r, Jacobian Jm, normal equations H b cn, the last
+# accepted state (qs Fs Rs ps), the EMJM's passive twists P, Z, M, B (K after emjm_gain),
+# the dimensionless M Hc, -M^-1 Mi, a twist t, zero block starts f0
+Work = namedtuple("Work", ["r", "Jm", "H", "b", "cn", "qs", "Fs", "Rs", "ps", "ax", "P", "Z",
+                           "M", "B", "Hc", "Mi", "t", "f0"])
+
+
+@njit(**_OPT)
+def work():
+    return Work(np.empty({nr}), np.empty(({nr}, {nu})), np.empty(({nh}, {nh})), np.empty({nh}),
+                np.empty({nh}), np.empty(NJ), np.empty(NF), np.empty((3, 3)), np.empty(3),
+                np.empty(3), np.empty(({npr}, {npas})), np.empty(({npas}, 6)),
+                np.empty((6, 6)), np.empty(({nr}, 6)), np.empty((6, 6)), np.empty((6, 6)),
+                np.empty(6), np.zeros({nh}, dtype=np.int64))
+'''
+
+_RUN = '''
+
+@njit(**_OPT, parallel=True)
+def run(gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J, cond,
+        res, fail):
+    """Every batch job (one compiled signature), a prange over poses. Mode 0, IK of X (N, d)
+    into U (N, nj + nf) from the grid's prediction (``predict``) or from U, in ``steps``
+    straight steps from X0 (a task hook's EE poses of step s: Tee[s]); res (N,) max
+    residual (mm), fail (N,) failing limb (-1 none, NL the machine, -2 unusable node).
+    Mode 1, the EMJM into J (N, 6, n), cond (N,) at configurations U (N, nj) on EE poses
+    Tee[0], or (``predict``) at mode 0's IK (J unwritten where it fails); J NaN where cond >
+    sing; cond the condition number, or (not ``exact``) its upper bound wherever that is <=
+    sing. Mode 2, exact FK with errors g (N or 1, n) from Tee[0], U (N, nj) in place, in
+    ``steps`` steps."""
+    N, d = res.shape[0], X.shape[1]
+    nb = min(N, _BLOCKS)
+    for blk in prange(nb):
+        w = work()
+        Ree, pee, xs, gs = np.empty((3, 3)), np.empty(3), np.empty(d), np.zeros(g.shape[1])
+        u, q0 = np.zeros(NJ + NF), np.empty(NA)
+        for i in range(blk * N // nb, (blk + 1) * N // nb):
+            if mode == 2 or not predict:
+                copy(u[:U.shape[1]], U[i])
+            elif not grid_predict(gr, X[i], u, xs):
+                res[i], fail[i] = np.inf, -2
+                continue
+            if mode == 2 or (mode == 1 and not predict):
+                copy(Ree, Tee[0, i, :3, :3]), copy(pee, Tee[0, i, :3, 3])
+                for k in range(NA):
+                    q0[k] = u[ACT[k]]
+            for s in range(steps if mode != 1 or predict else 0):
+                f = (s + 1.0) / steps
+                if mode == 2:
+                    for k in range(NA):
+                        u[ACT[k]] = q0[k] + (qa[i, k] - q0[k]) * f
+                    for k in range(gs.shape[0]):
+                        gs[k] = g[i if g.shape[0] > 1 else 0, k] * f
+                else:
+                    for k in range(d):
+                        xs[k] = X[i, k] if s == steps - 1 else X0[k] + (X[i, k] - X0[k]) * f
+                    if HOOK:
+                        copy(Ree, Tee[s, i, :3, :3]), copy(pee, Tee[s, i, :3, 3])
+                res[i], fail[i] = ik_pose(mode == 2, xs, Ree, pee, u, gs, tol, maxit, w)
+            if mode == 2:
+                copy(U[i], u[:NJ]), copy(Tee[0, i, :3, :3], Ree), copy(Tee[0, i, :3, 3], pee)
+            elif mode == 0:
+                copy(U[i], u)
+            elif fail[i] == -1:
+                bound = emjm_pose(u, Ree, pee, J[i], w)
+                # the eigenvalues (2 us) when asked for, or when the bound cannot clear
+                cond[i] = cond6(w.Hc) if exact or not bound <= sing else bound
+                if not cond[i] <= sing:
+                    fill(J[i], np.nan)
+'''
