@@ -151,7 +151,8 @@ def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
         if interpreter:
             call(_nb.run, compile_model(m), *args)
         else:
-            call(general_kernel(m).run, *args)
+            gen = general_kernel(m)
+            call(gen.run_fk if mode == 2 else gen.run, *args)
     return cond, res, fail
 
 

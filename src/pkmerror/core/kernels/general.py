@@ -30,6 +30,11 @@ class Sym:
         self.R, self.p = [list(r) for r in R], list(p)
 
 
+def _int(n: int) -> str:
+    """An integer argument as int64 (a literal would compile the callee once per value)."""
+    return f"np.int64({int(n)})"
+
+
 def _atom(code: Code, name: str, terms):
     return code.let(name, total(terms))
 
@@ -155,7 +160,11 @@ def twist(code, cache: dict, key, rot: bool, a, pf, E: Sym, sign: float, L: floa
     axis a through pf: six term lists."""
     if rot:
         if key not in cache:
-            d = [_atom(code, f"d{key}_{r}", [term(E.p[r]), neg(term(pf[r]))]) for r in range(3)]
+            dk = ("d",) + tuple(pf)         # O' - pf, shared by the axes through pf
+            if dk not in cache:
+                cache[dk] = [_atom(code, f"d{key}_{r}", [term(E.p[r]), neg(term(pf[r]))])
+                             for r in range(3)]
+            d = cache[dk]
             cache[key] = [_atom(code, f"v{key}_{r}", [mul(a[(r + 1) % 3], d[(r + 2) % 3]),
                                                       neg(mul(a[(r + 2) % 3], d[(r + 1) % 3]))])
                           for r in range(3)]
@@ -268,7 +277,7 @@ def eval_source(cm, m: Model, group: Group) -> str:
     code.line("    return cost, rmax")
     _jacobian(code, cm, group, after, E, free, L)
     code.line("return cost, rmax")
-    return (f"\n\n@njit(**_OPT)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, tol, r, Jm):\n"
+    return (f"\n\n@njit(**_LEAF)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, tol, r, Jm):\n"
             f'    """Residuals and Jacobian of {group.name} (limbs {group.limbs}, mode '
             f'{group.mode})."""\n' + code.text() + "\n")
 
@@ -280,7 +289,7 @@ def solve_source(group: Group) -> str:
         step += [f"        F[{k}] += b[{group.nuj + k}] * cn[{group.nuj + k}]"
                  for k in range(group.nu - group.nuj)]
     elif group.mode == 2:
-        step += [f"        ee_step(Ree, pee, b, cn, {group.nuj}, w.ax)"]
+        step += [f"        ee_step(Ree, pee, b, cn, {_int(group.nuj)}, w.ax)"]
     return _SOLVE.format(name=group.name, nrow=6 * len(group.closures), nu=group.nu,
                          step="\n".join(step) or "        pass",
                          f=f"np.array({group.f.tolist()}, dtype=np.int64)")
@@ -291,7 +300,7 @@ _SOLVE = '''
 F_{name} = {f}
 
 
-@njit(**_OPT)
+@njit(**_PART)
 def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w):
     """{name}: Gauss-Newton (a step that raises the cost undone, damped harder) in place:
     the max residual, mm."""
@@ -307,7 +316,7 @@ def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w):
         lam, undone = (lam if undone else max(lam * 0.3, 1e-12)), False
         if rmax < tol or it == maxit:
             break
-        normal_step(r, Jm, {nrow}, {nu}, lam, H, b, cn, F_{name})
+        normal_step(r, Jm, np.int64({nrow}), np.int64({nu}), lam, H, b, cn, F_{name})
         copy(w.qs, q), copy(w.Fs, F), copy(w.Rs, Ree), copy(w.ps, pee)
 {step}
     return rmax
@@ -329,9 +338,6 @@ def ik_pose_source(cm, m: Model, ik: list[Group]) -> str:
     """One pose's IK (or exact FK with errors): (max residual, failing limb)."""
     nl = len(m.limbs)
     lines = ["    q, F = u[:NJ], u[NJ:]",
-             "    if fk:",
-             "        res = solve_fk(x, q, F, Ree, pee, gv, tol, maxit, w)",
-             f"        return res, ({nl} if res >= tol else -1)",
              "    worst, fail = 0.0, -1"]
     if ik[0].mode == 0 and not cm.hook:
         lines.append("    ee_pose(x, Ree, pee)")
@@ -341,10 +347,9 @@ def ik_pose_source(cm, m: Model, ik: list[Group]) -> str:
                   f"    if res >= tol and fail < 0:",
                   f"        fail = {n if len(ik) > 1 else nl}"]
     lines.append("    return worst, fail")
-    return ('\n\n@njit(**_OPT)\ndef ik_pose(fk, x, Ree, pee, u, gv, tol, maxit, w):\n'
-            '    """IK of one pose from u = (q, F), or (``fk``) exact FK with errors gv (passive\n'
-            '    joints and EE pose), in place: (max residual, failing limb: -1 none, the\n'
-            '    number of limbs for the machine)."""\n' + "\n".join(lines) + "\n")
+    return ('\n\n@njit(**_PART)\ndef ik_pose(x, Ree, pee, u, gv, tol, maxit, w):\n'
+            '    """IK of one pose from u = (q, F) in place: (max residual, failing limb: -1\n'
+            '    none, the number of limbs for the machine)."""\n' + "\n".join(lines) + "\n")
 
 
 def ee_pose_source(cm, m: Model) -> str:
@@ -354,7 +359,7 @@ def ee_pose_source(cm, m: Model) -> str:
     for r in range(3):
         code.line(", ".join(f"Ree[{r}, {c}]" for c in range(3)) + f", pee[{r}] = "
                   + ", ".join(entry(E.R[r][c]) for c in range(3)) + f", {entry(E.p[r])}")
-    return ('\n\n@njit(**_OPT)\ndef ee_pose(x, Ree, pee):\n    """The EE pose at task '
+    return ('\n\n@njit(**_LEAF)\ndef ee_pose(x, Ree, pee):\n    """The EE pose at task '
             'coordinates x by the pose spec."""\n' + code.text() + "\n")
 
 
@@ -362,6 +367,7 @@ def emjm_source(cm, m: Model) -> str:
     """One pose's EMJM from its nominal frames: per limb P (its passive twists) into the
     projection (runtime.project_limb), K = -M^-1 B^T, then J += K E per error slot."""
     code, L = Code("    "), float(cm.L)
+    code.line("P, T = w.P, w.T")
     E = read_ee(code)
     ends = [int(e) for e in cm.c_a] + [int(e) for e in cm.c_b]
     after, before = frames(code, cm, ancestors(cm, ends), E, False)
@@ -382,14 +388,16 @@ def emjm_source(cm, m: Model) -> str:
                           float(cm.c_jsg[k]), L)
                 for i in range(6):
                     cells.setdefault((6 * (c - c0) + i, col), []).extend(t[i])
-        for row in range(6 * (c1 - c0)):
-            for k in range(npas):
-                code.line(f"w.P[{row}, {k}] = {entry(total(cells.get((row, k), [])))}")
-        code.line(f"project_limb(w.P, {6 * (c1 - c0)}, {npas}, EE_{li}, {num(L)}, w.M, w.B, "
-                  f"{6 * c0}, w.Z, w.H, w.cn, w.f0)")
-    code.line(f"bound = emjm_gain(w.M, w.B, {6 * len(cm.c_a)}, {num(L)}, w.H, w.Hc, w.Mi, w.t, "
-              f"w.f0)")
-    code.line("fill(Jn, 0.0)")
+        code.line(f"fill(P, 0.0)")
+        for (row, k), terms in sorted(cells.items()):
+            v = total(terms)
+            if v != 0.0:
+                code.line(f"P[{row}, {k}] = {entry(v)}")
+        code.line(f"project_limb(P, {_int(6 * (c1 - c0))}, {_int(npas)}, EE_{li}, {num(L)}, "
+                  f"w.M, w.B, {_int(6 * c0)}, w.Z, w.H, w.cn, w.f0)")
+    code.line(f"bound = emjm_gain(w.M, w.B, {_int(6 * len(cm.c_a))}, {num(L)}, w.H, w.Hc, w.Mi, "
+              f"w.t, w.f0)")
+    slots = []
     for c in range(len(cm.c_a)):
         for k in range(int(cm.c_sptr[c]), int(cm.c_sptr[c + 1])):
             e, sk = int(cm.c_sel[k]), int(cm.c_sk[k])
@@ -397,12 +405,17 @@ def emjm_source(cm, m: Model) -> str:
             a = [before[e].R[r][mo % 3] for r in range(3)]
             t = twist(code, cache, f"s{e}_{mo % 3}", mo >= 3, a, before[e].p, E,
                       float(cm.c_ssg[k]), L)
-            code.line(f"add_error(Jn, {col}, w.B, {6 * c}, "
-                      f"{', '.join(entry(total(ti)) for ti in t)})   # {m.error_names[col]}")
+            code.line(f"# error slot {len(slots)}: {m.error_names[col]}, closure {c}")
+            for i in range(6):
+                code.line(f"T[{len(slots)}, {i}] = {entry(total(t[i]))}")
+            slots.append((col, 6 * c))
+    code.line("apply_errors(Jn, w.B, T, SLOT_COL, SLOT_ROW)")
     code.line("return bound")
-    consts = "".join(f"\nEE_{li} = np.array({[float(cm.c_ee[c]) for c in range(cm.l_cptr[li], cm.l_cptr[li + 1])]})"
+    consts = (f"\nSLOT_COL = np.array({[s[0] for s in slots]}, dtype=np.int64)   # error column"
+              f"\nSLOT_ROW = np.array({[s[1] for s in slots]}, dtype=np.int64)   # closure row")
+    consts += "".join(f"\nEE_{li} = np.array({[float(cm.c_ee[c]) for c in range(cm.l_cptr[li], cm.l_cptr[li + 1])]})"
                      for li in range(len(m.limbs)))
-    return (consts + '\n\n\n@njit(**_OPT)\ndef emjm_pose(q, Ree, pee, Jn, w):\n'
+    return (consts + '\n\n\n@njit(**_LEAF)\ndef emjm_pose(q, Ree, pee, Jn, w):\n'
             '    """J (6, n) of one pose into Jn at its configuration (q, Ree, pee); returns\n'
             '    the bound sqrt(tr H tr H^-1) of the condition number, H = D M D kept in w.Hc."""\n'
             + code.text() + "\n")
@@ -418,7 +431,7 @@ def source(m: Model, cm, version: int) -> str:
     parts = [_HEAD.format(version=version, name=m.name, fp=m.fingerprint, nj=cm.nj, nf=cm.nf,
                           na=len(cm.act), act=[int(a) for a in cm.act], hook=bool(cm.hook),
                           nl=len(m.limbs), nr=6 * nc, nu=nu, nh=max(nu, npas, 6),
-                          npr=6 * max(per_limb), npas=npas, nerr=m.n_errors)]
+                          npr=6 * max(per_limb), npas=npas, nslot=max(len(cm.c_sel), 1))]
     if ik[0].mode == 0 and not cm.hook:
         parts.append(ee_pose_source(cm, m))
     for g in ik + [fk]:
@@ -444,8 +457,8 @@ from collections import namedtuple
 import numpy as np
 from numba import njit, prange
 
-from pkmerror.core.kernels.runtime import (add_error, cond6, copy, ee_step, emjm_gain, fill,
-                                      normal_step, project_limb)
+from pkmerror.core.kernels.runtime import (apply_errors, cond6, copy, ee_step, emjm_gain,
+                                           fill, normal_step, project_limb)
 from pkmerror.core.kernels.runtime import predict as grid_predict
 
 VERSION = {version}
@@ -456,12 +469,17 @@ ACT = np.array({act}, dtype=np.int64)      # the actuated joints
 HOOK = {hook}
 _BLOCKS = 512           # pose blocks of a batch (numba's threads take them dynamically)
 _OPT = dict(cache=True, error_model="numpy", fastmath={{"contract"}})
+# numba optimizes and compiles a callee again in every caller it is linked into: the heavy
+# straight-line parts are leaves (run links each once), the small glue between them is
+# inlined in numba's IR (one large function compiles slower than its parts)
+_LEAF = dict(_OPT, _nrt=False)
+_PART = dict(_OPT, inline="always")
 
 # one thread's scratch: residuals r, Jacobian Jm, normal equations H b cn, the last
 # accepted state (qs Fs Rs ps), the EMJM's passive twists P, Z, M, B (K after emjm_gain),
-# the dimensionless M Hc, -M^-1 Mi, a twist t, zero block starts f0
+# the dimensionless M Hc, -M^-1 Mi, a twist t, zero block starts f0, the error twists T
 Work = namedtuple("Work", ["r", "Jm", "H", "b", "cn", "qs", "Fs", "Rs", "ps", "ax", "P", "Z",
-                           "M", "B", "Hc", "Mi", "t", "f0"])
+                           "M", "B", "Hc", "Mi", "t", "f0", "T"])
 
 
 @njit(**_OPT)
@@ -470,7 +488,7 @@ def work():
                 np.empty({nh}), np.empty(NJ), np.empty(NF), np.empty((3, 3)), np.empty(3),
                 np.empty(3), np.empty(({npr}, {npas})), np.empty(({npas}, 6)),
                 np.empty((6, 6)), np.empty(({nr}, 6)), np.empty((6, 6)), np.empty((6, 6)),
-                np.empty(6), np.zeros({nh}, dtype=np.int64))
+                np.empty(6), np.zeros({nh}, dtype=np.int64), np.empty(({nslot}, 6)))
 '''
 
 _RUN = '''
@@ -478,47 +496,36 @@ _RUN = '''
 @njit(**_OPT, parallel=True)
 def run(gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J, cond,
         res, fail):
-    """Every batch job (one compiled signature), a prange over poses. Mode 0, IK of X (N, d)
-    into U (N, nj + nf) from the grid's prediction (``predict``) or from U, in ``steps``
-    straight steps from X0 (a task hook's EE poses of step s: Tee[s]); res (N,) max
-    residual (mm), fail (N,) failing limb (-1 none, NL the machine, -2 unusable node).
+    """The IK and EMJM batch jobs (one compiled signature), a prange over poses. Mode 0,
+    IK of X (N, d) into U (N, nj + nf) from the grid's prediction (``predict``) or from U,
+    in ``steps`` straight steps from X0 (a task hook's EE poses of step s: Tee[s]); res (N,)
+    max residual (mm), fail (N,) failing limb (-1 none, NL the machine, -2 unusable node).
     Mode 1, the EMJM into J (N, 6, n), cond (N,) at configurations U (N, nj) on EE poses
     Tee[0], or (``predict``) at mode 0's IK (J unwritten where it fails); J NaN where cond >
     sing; cond the condition number, or (not ``exact``) its upper bound wherever that is <=
-    sing. Mode 2, exact FK with errors g (N or 1, n) from Tee[0], U (N, nj) in place, in
-    ``steps`` steps."""
+    sing. (qa, g: unread; mode 2 is ``run_fk``.)"""
     N, d = res.shape[0], X.shape[1]
     nb = min(N, _BLOCKS)
     for blk in prange(nb):
         w = work()
-        Ree, pee, xs, gs = np.empty((3, 3)), np.empty(3), np.empty(d), np.zeros(g.shape[1])
-        u, q0 = np.zeros(NJ + NF), np.empty(NA)
+        Ree, pee, xs, gs = np.empty((3, 3)), np.empty(3), np.empty(d), np.zeros(1)
+        u = np.zeros(NJ + NF)
         for i in range(blk * N // nb, (blk + 1) * N // nb):
-            if mode == 2 or not predict:
+            if not predict:
                 copy(u[:U.shape[1]], U[i])
             elif not grid_predict(gr, X[i], u, xs):
                 res[i], fail[i] = np.inf, -2
                 continue
-            if mode == 2 or (mode == 1 and not predict):
+            if mode == 1 and not predict:
                 copy(Ree, Tee[0, i, :3, :3]), copy(pee, Tee[0, i, :3, 3])
-                for k in range(NA):
-                    q0[k] = u[ACT[k]]
             for s in range(steps if mode != 1 or predict else 0):
                 f = (s + 1.0) / steps
-                if mode == 2:
-                    for k in range(NA):
-                        u[ACT[k]] = q0[k] + (qa[i, k] - q0[k]) * f
-                    for k in range(gs.shape[0]):
-                        gs[k] = g[i if g.shape[0] > 1 else 0, k] * f
-                else:
-                    for k in range(d):
-                        xs[k] = X[i, k] if s == steps - 1 else X0[k] + (X[i, k] - X0[k]) * f
-                    if HOOK:
-                        copy(Ree, Tee[s, i, :3, :3]), copy(pee, Tee[s, i, :3, 3])
-                res[i], fail[i] = ik_pose(mode == 2, xs, Ree, pee, u, gs, tol, maxit, w)
-            if mode == 2:
-                copy(U[i], u[:NJ]), copy(Tee[0, i, :3, :3], Ree), copy(Tee[0, i, :3, 3], pee)
-            elif mode == 0:
+                for k in range(d):
+                    xs[k] = X[i, k] if s == steps - 1 else X0[k] + (X[i, k] - X0[k]) * f
+                if HOOK:
+                    copy(Ree, Tee[s, i, :3, :3]), copy(pee, Tee[s, i, :3, 3])
+                res[i], fail[i] = ik_pose(xs, Ree, pee, u, gs, tol, maxit, w)
+            if mode == 0:
                 copy(U[i], u)
             elif fail[i] == -1:
                 bound = emjm_pose(u, Ree, pee, J[i], w)
@@ -526,4 +533,33 @@ def run(gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact,
                 cond[i] = cond6(w.Hc) if exact or not bound <= sing else bound
                 if not cond[i] <= sing:
                     fill(J[i], np.nan)
+
+
+@njit(**_OPT, parallel=True)
+def run_fk(gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J,
+           cond, res, fail):
+    """Exact FK with errors g (N or 1, n) at actuator values qa (N, na) from Tee[0] (N,
+    4, 4), U (N, nj) in place, in ``steps`` straight steps of the actuators and errors;
+    res (N,) max residual (mm), fail (N,) NL where it fails (run's signature; the other
+    arguments unread)."""
+    N = res.shape[0]
+    nb = min(N, _BLOCKS)
+    for blk in prange(nb):
+        w = work()
+        Ree, pee, gs = np.empty((3, 3)), np.empty(3), np.zeros(g.shape[1])
+        u, q0, x = np.zeros(NJ + NF), np.empty(NA), np.zeros(1)
+        for i in range(blk * N // nb, (blk + 1) * N // nb):
+            copy(u[:U.shape[1]], U[i])
+            copy(Ree, Tee[0, i, :3, :3]), copy(pee, Tee[0, i, :3, 3])
+            for k in range(NA):
+                q0[k] = u[ACT[k]]
+            for s in range(steps):
+                f = (s + 1.0) / steps
+                for k in range(NA):
+                    u[ACT[k]] = q0[k] + (qa[i, k] - q0[k]) * f
+                for k in range(gs.shape[0]):
+                    gs[k] = g[i if g.shape[0] > 1 else 0, k] * f
+                res[i] = solve_fk(x, u[:NJ], u[NJ:], Ree, pee, gs, tol, maxit, w)
+                fail[i] = NL if res[i] >= tol else -1
+            copy(U[i], u[:NJ]), copy(Tee[0, i, :3, :3], Ree), copy(Tee[0, i, :3, 3], pee)
 '''

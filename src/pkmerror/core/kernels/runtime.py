@@ -294,9 +294,10 @@ def frame_ca(F, QT, CA):
 
 # ---------------------------------------------------------------- the general kernels' blocks
 PIV = 1e-13         # pivot below which a normalized column counts as dependent
+_FLAT = dict(_OPT, _nrt=False)      # no reference counting: nothing here allocates
 
 
-@njit(**_OPT)
+@njit(**_FLAT)
 def copy(dst, src):
     """dst[...] = src, 1-D or 2-D (plain loops: broadcasting compiles slowly)."""
     for i in range(src.shape[0]):
@@ -307,7 +308,7 @@ def copy(dst, src):
                 dst[i, j] = src[i, j]
 
 
-@njit(**_OPT)
+@njit(**_FLAT)
 def chol(H, n, f):
     """In-place lower Cholesky factor of SPD H (unit diagonal scale), the diagonal holding
     the reciprocals of the factor's (multiplications, not divisions, in ``tri``); a
@@ -325,7 +326,7 @@ def chol(H, n, f):
             H[i, j] = s * d if d > 0 else 0.0
 
 
-@njit(**_OPT)
+@njit(**_FLAT)
 def tri(Lm, n, b, back):
     """b[:n] <- L^-1 b, or L^-T b (``back``), L from ``chol``; 0 on dependent rows."""
     for jj in range(n):
@@ -337,7 +338,7 @@ def tri(Lm, n, b, back):
         b[j] = s * Lm[j, j] if Lm[j, j] > 0 else 0.0
 
 
-@njit(**_OPT)
+@njit(**_FLAT)
 def predict(gr, x, u, dx):
     """u = the nearest grid node's solution plus its second-order step (dx: scratch); is
     the node usable?"""
@@ -366,7 +367,7 @@ def cond6(H):
     return np.sqrt(ev[5] / ev[0]) if ev[0] > 0 else np.inf
 
 
-@njit(**_OPT)
+@njit(**_FLAT)
 def normal_step(r, Jm, nrow, nu, lam, H, b, cn, f):
     """The damped Gauss-Newton step on column-normalized normal equations: b[:nu] the step
     in normalized columns (the step of column k is b[k] cn[k]); f the first column of each
@@ -396,7 +397,7 @@ def normal_step(r, Jm, nrow, nu, lam, H, b, cn, f):
     tri(H, nu, b, True)
 
 
-@njit(**_OPT)
+@njit(**_FLAT)
 def ee_step(Ree, pee, b, cn, k0, ax):
     """The EE pose moved by the twist (v, w) = b[k0:k0 + 6] cn[k0:k0 + 6] at O': p += v,
     Rot(w) Ree = Ree Rot(Ree^T w); ax (3,), scratch."""
@@ -417,7 +418,7 @@ def ee_step(Ree, pee, b, cn, k0, ax):
         Ree[r, 2] = a0 * m02 + a1 * m12 + a2 * m22
 
 
-@njit(**_OPT)
+@njit(**_FLAT)
 def project_limb(P, nrow, npas, ee, L, M, B, row0, Z, H, cn, f):
     """One limb's share of the EMJM: P (nrow, npas) its passive twists (rows (v, L w),
     normalized here), ee (n closures,) the closures' EE signs, A their EE columns, N the
@@ -468,7 +469,7 @@ def project_limb(P, nrow, npas, ee, L, M, B, row0, Z, H, cn, f):
                 Br[c] -= a * Zk[c]
 
 
-@njit(**_OPT)
+@njit(**_FLAT)
 def emjm_gain(M, B, nrow, L, H, Hc, Mi, t, f):
     """K = -M^-1 B^T into B's rows (nrow of them) per closure row block, from M = sum A^T
     N A; Hc = D M D (D = diag(1, 1, 1, 1/L, 1/L, 1/L), dimensionless). Returns sqrt(tr Hc
@@ -500,17 +501,23 @@ def emjm_gain(M, B, nrow, L, H, Hc, Mi, t, f):
     return np.sqrt(tr * tri_)
 
 
-@njit(**_OPT)
-def add_error(J, col, B, r0, t0, t1, t2, t3, t4, t5):
-    """J[:, col] += K t over closure rows r0..r0 + 5 (K's columns in B's rows), t an error
-    slot's weighted twist (v, L w)."""
-    B0, B1, B2, B3, B4, B5 = B[r0], B[r0 + 1], B[r0 + 2], B[r0 + 3], B[r0 + 4], B[r0 + 5]
+@njit(**_FLAT)
+def apply_errors(J, B, T, col, row):
+    """J = sum over error slots k of K_k T[k] into column col[k], K_k the closure rows
+    row[k]..row[k] + 5 of K (its columns in B's rows), T[k] the slot's weighted twist (v,
+    L w)."""
     for i in range(6):
-        J[i, col] += B0[i] * t0 + B1[i] * t1 + B2[i] * t2 + B3[i] * t3 + B4[i] * t4 + \
-            B5[i] * t5
+        for j in range(J.shape[1]):
+            J[i, j] = 0.0
+    for k in range(col.shape[0]):
+        r0, c, t = row[k], col[k], T[k]
+        B0, B1, B2, B3, B4, B5 = B[r0], B[r0 + 1], B[r0 + 2], B[r0 + 3], B[r0 + 4], B[r0 + 5]
+        for i in range(6):
+            J[i, c] += B0[i] * t[0] + B1[i] * t[1] + B2[i] * t[2] + B3[i] * t[3] + \
+                B4[i] * t[4] + B5[i] * t[5]
 
 
-@njit(**_OPT)
+@njit(**_FLAT)
 def fill(A, v):
     """Every entry of the 2-D A = v."""
     for i in range(A.shape[0]):
