@@ -3,23 +3,30 @@ from __future__ import annotations
 
 import sys
 
+import typer
+
 from pkmerror.cli.base import MODEL_ARG, app
 from pkmerror.cli.common import fail, load_model_arg
-from pkmerror.errors import InputError, PkmError
+from pkmerror.errors import PkmError
 
 
 @app.command("kernel")
-def kernel(model: str = MODEL_ARG) -> None:
-    """Print the kernel generated for MODEL (numba source, docs/method.md section 1), or
-    say in one line why the model runs the interpreter kernel instead."""
-    from pkmerror.core.kernels import codegen
+def kernel(model: str = MODEL_ARG,
+           general: bool = typer.Option(False, "--general",
+                                        help="the general kernel (IK, EMJM, exact FK) even "
+                                             "where a closed-form kernel exists")) -> None:
+    """Print the kernel generated for MODEL (numba source, docs/kernels.md): its closed-form
+    kernel where its joint structure has one, else (or --general) its general kernel."""
+    from pkmerror.core import kernels
+    from pkmerror.core.kernels import codegen, general as gen
     try:
         m = load_model_arg(model)
         try:
-            text = codegen.source(m)
-        except codegen.NotCovered as exc:
-            raise InputError(f"{m.name!r} has no generated kernel (the interpreter kernel "
-                             f"runs it): {exc}") from None
+            text = None if general else codegen.source(m)
+        except codegen.NotCovered:
+            text = None
+        if text is None:
+            text = gen.source(m, kernels.compile_model(m), codegen.VERSION)
     except PkmError as exc:
         fail(exc)
     sys.stdout.write(text)

@@ -22,7 +22,7 @@ from pkmerror.core.numba_cache import call      # a damaged numba cache is repai
 from pkmerror.core.kernels import _nb, codegen, general
 
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
-           "Grid", "generated", "ik_closed", "fk_closed"]
+           "Grid", "generated", "general_kernel", "ik_closed", "fk_closed"]
 
 _INT = ("e_par", "e_pi", "e_rid", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "c_a",
         "c_b", "c_ee", "c_jptr", "c_jel", "c_sptr", "c_sel", "c_sk", "l_cptr", "l_eptr",
@@ -156,17 +156,19 @@ def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
     return cond, res, fail
 
 
-def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60):
+def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60,
+       interpreter: bool = False):
     """IK of poses X (N, d): from the grid's predictions, or from U (N, nU) in place in
     ``steps`` straight steps from X0. Returns (U, residual (N,) mm, failing limb (N,): -1
-    none, a limb, the number of limbs for the machine, -2 an unusable grid node)."""
+    none, a limb, the number of limbs for the machine, -2 an unusable grid node). The
+    model's generated kernel runs it, or (``interpreter``) the interpreter kernel."""
     X = np.ascontiguousarray(X, dtype=float)
     X0 = X[0] if X0 is None else np.asarray(X0, dtype=float)
     f = (np.arange(1, steps) / steps)[:, None, None]
     U = np.empty((len(X), m.n_joints + len(m.free_names))) if U is None else U
     return (U,) + _run(m, 0, X, hook_poses(m, np.concatenate([X0 + (X - X0) * f, X[None]])),
                        U, grid=grid, X0=X0, steps=steps, predict=grid is not None, tol=tol,
-                       maxit=maxit)[1:]
+                       maxit=maxit, interpreter=interpreter)[1:]
 
 
 def generated(m: Model):
@@ -175,13 +177,14 @@ def generated(m: Model):
 
 
 def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-10, exact=True,
-         interpreter: bool = False):
+         interpreter: bool = False, general: bool = False):
     """EMJM into J (N, 6, n) at configurations (T_ee (N, 4, 4), q), or at poses X with the
     IK fused in; NaN where cond > sing. Returns (cond (N,): not ``exact``, a bound of it in
     [cond, 6 cond] where that is <= sing; IK residual; failing limb as ``ik``). The model's
-    generated kernel runs where it has one (no IK needed: residual 0, no failing limb),
-    unless ``interpreter``; the grid is then not read."""
-    gen = None if interpreter else generated(m)
+    closed-form kernel runs where it has one (:mod:`.codegen`: no IK needed, residual 0,
+    no failing limb; the grid is then not read), else (or ``general``) its general
+    generated kernel (:mod:`.general`), or (``interpreter``) the interpreter kernel."""
+    gen = None if interpreter or general else generated(m)
     if gen is not None:
         return _run_generated(m, gen, J, X, T_ee, sing, exact)
     if X is not None:
@@ -234,11 +237,12 @@ def fk_closed(m: Model, qa, g, T, Q, tol=1e-10, maxit=60):
     return res
 
 
-def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):
+def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60, interpreter: bool = False):
     """Exact FK with errors g (N or 1, n) from (T (N, 4, 4), Q (N, nj)), C-contiguous, in
-    place, in ``steps`` straight steps: the residual (N,), mm."""
+    place, in ``steps`` straight steps: the residual (N,), mm. The model's generated
+    kernel runs it, or (``interpreter``) the interpreter kernel."""
     return _run(m, 2, None, T[None], Q, qa=qa, g=g, steps=steps, tol=tol, maxit=maxit,
-                N=qa.shape[0])[1]
+                N=qa.shape[0], interpreter=interpreter)[1]
 
 
 def build_grid(m: Model, U_home: np.ndarray, steps: int) -> Grid:

@@ -1,0 +1,82 @@
+"""The generated general kernels (``pkmerror.core.kernels.general``) against the interpreter
+kernel (``_nb``), same process, back to back, 2 numba threads by default.
+
+    .venv/bin/python benchmarks/bench_general.py [--models pkmt5 hexapod] [--poses 100000]
+
+Per model, poses/s (medians of ``--repeats``): the EMJM with the IK fused in from the warm
+grid (``kernels.emjm(m, J, X, grid)``, the route ``pe.emjm`` takes where the model has no
+closed-form kernel), the EMJM at given configurations, the IK alone from the grid, exact
+FK with errors (U(-0.05, 0.05), from the nominal configurations, 1/5 of the poses), and
+copying the (N, 6, n) J (the memory limit). ``--threads 1``: steadier ratios on a busy machine. Each generated figure is checked against the
+interpreter's before it is timed (J to 1e-10 of max |J|). Prints the load average.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+import numba
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import pkmerror as pe                                   # noqa: E402
+from pkmerror.core import kernels, kinematics as kin    # noqa: E402
+from bench_emjm import sample                           # noqa: E402
+from timing import median_time                          # noqa: E402
+
+
+def bench(name: str, n: int, repeats: int) -> None:
+    m = pe.load_model(name)
+    X = sample(m, n)
+    grid, cfg = kin.warm_start(m), kin.solve(m, X)
+    J, Ji = np.empty((n, 6, m.n_errors)), np.empty((n, 6, m.n_errors))
+    kw = dict(exact=False)
+    for interp, out in ((False, J), (True, Ji)):          # compile, then check
+        kernels.emjm(m, out, X, grid, interpreter=interp, **kw)
+    worst = float(np.nanmax(abs(J - Ji)) / np.nanmax(abs(Ji)))
+    if not worst <= 1e-10:
+        raise SystemExit(f"{name}: generated J differs from the interpreter's by {worst:.2e}")
+    nf = max(1, n // 5)
+    g = np.random.default_rng(1).uniform(-0.05, 0.05, (1, m.n_errors))
+    qa, T0, q0 = cfg.actuators[:nf], cfg.T_ee[:nf], cfg.q[:nf]
+
+    def fk(interp):
+        T, q = np.ascontiguousarray(T0.copy()), np.ascontiguousarray(q0.copy())
+        kernels.fk(m, qa, g, T, q, interpreter=interp)
+
+    rate = lambda f, k=n: k / median_time(f, repeats)[0]
+    rows = []
+    for interp in (False, True):
+        rows.append((
+            rate(lambda: kernels.emjm(m, J, X, grid, interpreter=interp, **kw)),
+            rate(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, interpreter=interp, **kw)),
+            rate(lambda: kernels.ik(m, X, grid=grid, interpreter=interp)),
+            rate(lambda: fk(interp), nf)))
+    dst = np.empty_like(J)
+    copy = rate(lambda: np.copyto(dst, J))
+    print(f"\n{name} (6 x {m.n_errors}), {n} poses, medians of {repeats}, "
+          f"{numba.get_num_threads()} threads, load average {os.getloadavg()[0]:.2f}")
+    labels = ("EMJM+IK (fused) /s", "EMJM given /s", "IK /s", "FK with errors /s")
+    for k, label in enumerate(labels):
+        print(f"  {label}: generated {rows[0][k]:,.0f}, interpreter {rows[1][k]:,.0f}, "
+              f"ratio {rows[0][k] / rows[1][k]:.2f}")
+    print(f"  copy J /s: {copy:,.0f}; EMJM+IK generated {100 * rows[0][0] / copy:.2f} % of it, "
+          f"interpreter {100 * rows[1][0] / copy:.2f} %")
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--models", nargs="+", default=["pkmt5", "hexapod"])
+    ap.add_argument("--poses", type=int, default=100_000)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=None, help="numba threads (all: default)")
+    a = ap.parse_args()
+    with kernels.threads(a.threads):
+        for name in a.models:
+            bench(name, a.poses, a.repeats)
+
+
+if __name__ == "__main__":
+    main()
