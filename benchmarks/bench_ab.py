@@ -4,8 +4,9 @@
 
 REV's tree is checked out into a temporary git worktree (removed afterwards). Each round
 runs one fresh process per tree, alternating, and times on one numba thread, in µs a
-pose (medians of 5 repeats, 30,000 uniform poses): the EMJM with the IK fused in and the
-EMJM at a given configuration (both as ``pe.emjm`` without ``return_cond``). It prints each
+pose (medians of 5 repeats, 30,000 uniform poses): the EMJM with the IK fused in, the
+EMJM at a given configuration (both as ``pe.emjm`` without ``return_cond``) and exact FK
+with errors U(-0.05, 0.05) from the nominal configurations (``kernels.fk``, 6,000 poses). It prints each
 tree's medians over the rounds and the median over rounds of new / base: on a noisy
 machine the ratio of neighbouring runs is steadier than either time.
 """
@@ -36,17 +37,25 @@ for name in {models!r}:
         kernels.emjm(m, J[:100], X[:100], grid, exact=False)
         a = median_time(lambda: kernels.emjm(m, J, X, grid, exact=False), 5)[0]
         b = median_time(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, exact=False), 5)[0]
-    print(name, 1e6 * a / len(X), 1e6 * b / len(X))
+        nf = 6000                   # exact FK with errors from the nominal configurations
+        g = np.random.default_rng(1).uniform(-0.05, 0.05, (1, m.n_errors))
+        qa = np.ascontiguousarray(cfg.actuators[:nf])
+        fk = lambda: kernels.fk(m, qa, g, np.ascontiguousarray(cfg.T_ee[:nf].copy()),
+                                np.ascontiguousarray(cfg.q[:nf].copy()))
+        fk()
+        c = median_time(fk, 5)[0]
+    print(name, 1e6 * a / len(X), 1e6 * b / len(X), 1e6 * c / nf)
 """
 
 
 def run_tree(src: str, models) -> dict:
-    """{model: (fused us, given us)} from one fresh process importing pkmerror from src."""
+    """{model: (fused us, given us, FK us)} from one fresh process importing pkmerror from
+    src."""
     env = {**os.environ, "PYTHONPATH": src}
     code = CHILD.format(bench=HERE, models=list(models))
     out = subprocess.run([sys.executable, "-c", code], env=env, text=True,
                          capture_output=True, check=True).stdout
-    return {w[0]: (float(w[1]), float(w[2])) for w in map(str.split, out.splitlines()) if w}
+    return {w[0]: tuple(map(float, w[1:4])) for w in map(str.split, out.splitlines()) if w}
 
 
 def main():
@@ -75,7 +84,8 @@ def main():
         ratio = lambda k: statistics.median(n[k] / b[k] for b, n in zip(base, new))
         print(f"{name}: fused {med(base, 0):.2f} -> {med(new, 0):.2f} (new/base {ratio(0):.3f}); "
               f"given configuration {med(base, 1):.2f} -> {med(new, 1):.2f} "
-              f"(new/base {ratio(1):.3f})")
+              f"(new/base {ratio(1):.3f}); exact FK with errors {med(base, 2):.2f} -> "
+              f"{med(new, 2):.2f} (new/base {ratio(2):.3f}, base/new {1 / ratio(2):.2f}x)")
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_emjm.py              # or: make bench
     .venv/bin/python benchmarks/bench_emjm.py --quick      # fewer poses and repeats
     .venv/bin/python benchmarks/bench_emjm.py --stages     # where a pose's time goes
-    .venv/bin/python benchmarks/bench_emjm.py --generated  # generated vs interpreter kernel
+    .venv/bin/python benchmarks/bench_emjm.py --generated  # closed form vs general kernel
 
 For pkmt5, prs3 and the hexapod (skipped with a note if ``load_model("hexapod")`` fails),
 medians of repeats, back to back in one process:
@@ -16,7 +16,7 @@ medians of repeats, back to back in one process:
 - one pose, ``emjm(m, x)``, after warm-up (target <= 1 ms);
 - ``forward_kinematics(m, q, errors)`` with errors (target >= 50,000 poses/s);
 - the kernels' compile time (import and the first EMJM and IK calls) of pkmt5 (the
-  interpreter kernel) and the hexapod (its generated kernel), in a fresh subprocess with
+  general kernel) and the hexapod (its closed-form kernel), in a fresh subprocess with
   an empty numba cache, and the same in a second subprocess on that cache (loads);
 - for the hexapod, the hand-written closed-form specialist (``specialist_hexapod.py``: the
   legs' unit vectors, J_x^-1 times the legs' error rows, numba ``prange``) on the same
@@ -148,27 +148,27 @@ def stages(m, n, repeats):
 
 
 def generated(n, repeats):
-    """Models with a generated kernel: its EMJM against the interpreter kernel's (at the
-    same configurations), with a closed-form IK kinematics.solve against the interpreter's
-    IK from the warm grid, with a generated exact FK that against the interpreter's (errors
+    """Models with a closed-form kernel: its EMJM against the general kernel's (at the
+    same configurations), with a closed-form IK kinematics.solve against the general
+    kernel's IK from the warm grid, with a closed-form exact FK that against the general's (errors
     U(-0.05, 0.05), from the nominal configurations); poses/s, medians, back to back."""
     for name in ("hexapod",):
         m = pe.load_model(name)
         X = sample(m, n)
         cfg, grid = kin.solve(m, X), kin.warm_start(m)
         J = np.empty((n, 6, m.n_errors))
-        kernels.emjm(m, J[:10], T_ee=cfg.T_ee[:10], q=cfg.q[:10], interpreter=True)
+        kernels.emjm(m, J[:10], T_ee=cfg.T_ee[:10], q=cfg.q[:10], general=True)
         kernels.ik(m, X[:10], grid=grid)
         rate = lambda f: n / median_time(f, repeats)[0]
         gen = kernels.generated(m)
         rows = [("EMJM at given configurations, generated",
                  rate(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, exact=False))),
-                ("the same, interpreter kernel",
+                ("the same, general kernel",
                  rate(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, exact=False,
-                                           interpreter=True)))]
+                                           general=True)))]
         if gen.HAS_IK:
             rows += [("kinematics.solve, closed form", rate(lambda: kin.solve(m, X))),
-                     ("interpreter IK from the warm grid (kernels.ik)",
+                     ("general kernel's IK from the warm grid (kernels.ik)",
                       rate(lambda: kernels.ik(m, X, grid=grid)))]
         if getattr(gen, "HAS_FK", False):        # from the nominal configurations, in place
             g = np.random.default_rng(1).uniform(-0.05, 0.05, (1, m.n_errors))
@@ -177,14 +177,14 @@ def generated(n, repeats):
             kernels.fk_closed(m, qa[:10], g, cfg.T_ee[:10].copy(), q[:10])
             rows += [("exact FK with errors, generated (kernels.fk_closed)",
                       rate(lambda: kernels.fk_closed(m, qa, g, cfg.T_ee.copy(), q))),
-                     ("the same, interpreter (kernels.fk)",
+                     ("the same, general kernel (kernels.fk)",
                       rate(lambda: kernels.fk(m, qa, g, cfg.T_ee.copy(), cfg.q.copy())))]
         print(f"\n{name}: {codegen_line(m)}; {n} poses, medians of {repeats}, load average "
               f"{os.getloadavg()[0]:.2f}")
         for label, r in rows:
             print(f"  {label}: {r:,.0f} poses/s")
         ratios = [f"{a[0].split(',')[0]} {a[1] / b[1]:.2f}" for a, b in zip(rows[::2], rows[1::2])]
-        print(f"  generated / interpreter: {'; '.join(ratios)}")
+        print(f"  closed form / general: {'; '.join(ratios)}")
 
 
 def codegen_line(m):
@@ -200,7 +200,7 @@ def main():
     ap.add_argument("--stages", action="store_true",
                     help="per-stage times on one thread instead of the table")
     ap.add_argument("--generated", action="store_true",
-                    help="generated kernels against the interpreter kernel only")
+                    help="closed-form kernels against the general kernel only")
     a = ap.parse_args()
     n = a.poses or (20_000 if a.quick else 100_000)
     repeats = a.repeats or (3 if a.quick else 5)
@@ -214,7 +214,7 @@ def main():
           f"{numba.get_num_threads()} threads, load average {os.getloadavg()[0]:.2f}")
     for model in ("pkmt5", "hexapod"):
         fc = first_calls(model)
-        # (the import may compile or load the interpreter kernel already: counted apart;
+        # (the import may compile or load a kernel already: counted apart;
         # a new model's own cost is the first calls: its generated kernel, its grid)
         print(f"{model}: fresh process, empty numba cache: import {fc[0]['import']:.1f} s + "
               f"first pe.emjm and kinematics.solve calls {fc[0]['first_call']:.1f} s "

@@ -1,5 +1,5 @@
-"""The generated general kernels (``pkmerror.core.kernels.general``) against the interpreter
-kernel (``_nb``), same process, back to back, 2 numba threads by default.
+"""The general kernels (``pkmerror.core.kernels.general``): throughput against copying J, in
+one process, back to back (all numba threads unless ``--threads``).
 
     .venv/bin/python benchmarks/bench_general.py [--models pkmt5 hexapod] [--poses 100000]
 
@@ -22,7 +22,7 @@ import numpy as np
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import pkmerror as pe                                   # noqa: E402
-from pkmerror.core import kernels, kinematics as kin    # noqa: E402
+from pkmerror.core import errormodel as em, kernels, kinematics as kin    # noqa: E402
 from bench_emjm import sample                           # noqa: E402
 from timing import median_time                          # noqa: E402
 
@@ -31,39 +31,35 @@ def bench(name: str, n: int, repeats: int) -> None:
     m = pe.load_model(name)
     X = sample(m, n)
     grid, cfg = kin.warm_start(m), kin.solve(m, X)
-    J, Ji = np.empty((n, 6, m.n_errors)), np.empty((n, 6, m.n_errors))
-    kw = dict(exact=False)
-    for interp, out in ((False, J), (True, Ji)):          # compile, then check
-        kernels.emjm(m, out, X, grid, interpreter=interp, **kw)
-    worst = float(np.nanmax(abs(J - Ji)) / np.nanmax(abs(Ji)))
+    J = np.empty((n, 6, m.n_errors))
+    kw = dict(exact=False, general=True)
+    kernels.emjm(m, J, X, grid, **kw)                   # compile, then check
+    ref = em.emjm_full(m, X[:200], ik=cfg.take(slice(0, 200))).J
+    worst = float(np.max(abs(J[:200] - ref)) / np.max(abs(ref)))
     if not worst <= 1e-10:
-        raise SystemExit(f"{name}: generated J differs from the interpreter's by {worst:.2e}")
+        raise SystemExit(f"{name}: the general kernel's J differs from the screw route's by "
+                         f"{worst:.2e}")
     nf = max(1, n // 5)
     g = np.random.default_rng(1).uniform(-0.05, 0.05, (1, m.n_errors))
     qa, T0, q0 = cfg.actuators[:nf], cfg.T_ee[:nf], cfg.q[:nf]
 
-    def fk(interp):
+    def fk():
         T, q = np.ascontiguousarray(T0.copy()), np.ascontiguousarray(q0.copy())
-        kernels.fk(m, qa, g, T, q, interpreter=interp)
+        kernels.fk(m, qa, g, T, q)
 
+    fk()
     rate = lambda f, k=n: k / median_time(f, repeats)[0]
-    rows = []
-    for interp in (False, True):
-        rows.append((
-            rate(lambda: kernels.emjm(m, J, X, grid, interpreter=interp, **kw)),
-            rate(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, interpreter=interp, **kw)),
-            rate(lambda: kernels.ik(m, X, grid=grid, interpreter=interp)),
-            rate(lambda: fk(interp), nf)))
+    rows = [("EMJM+IK (fused) /s", rate(lambda: kernels.emjm(m, J, X, grid, **kw))),
+            ("EMJM given /s", rate(lambda: kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, **kw))),
+            ("IK /s", rate(lambda: kernels.ik(m, X, grid=grid))),
+            ("FK with errors /s", rate(fk, nf))]
     dst = np.empty_like(J)
     copy = rate(lambda: np.copyto(dst, J))
     print(f"\n{name} (6 x {m.n_errors}), {n} poses, medians of {repeats}, "
           f"{numba.get_num_threads()} threads, load average {os.getloadavg()[0]:.2f}")
-    labels = ("EMJM+IK (fused) /s", "EMJM given /s", "IK /s", "FK with errors /s")
-    for k, label in enumerate(labels):
-        print(f"  {label}: generated {rows[0][k]:,.0f}, interpreter {rows[1][k]:,.0f}, "
-              f"ratio {rows[0][k] / rows[1][k]:.2f}")
-    print(f"  copy J /s: {copy:,.0f}; EMJM+IK generated {100 * rows[0][0] / copy:.2f} % of it, "
-          f"interpreter {100 * rows[1][0] / copy:.2f} %")
+    for label, r in rows:
+        print(f"  general kernel, {label}: {r:,.0f}")
+    print(f"  copy J /s: {copy:,.0f}; EMJM+IK {100 * rows[0][1] / copy:.2f} % of it")
 
 
 def main():

@@ -1,10 +1,11 @@
 """The general kernel generated for every model (``pkmerror.core.kernels.general``): the
-interpreter's work partially evaluated into straight-line code per model.
+model's kinematics unrolled into straight-line code.
 
-- every built-in: its EMJM (at given configurations and with the IK fused in), its IK from
-  the warm grid and its exact FK with errors equal the interpreter kernel's (J to 1e-10 of
-  max |J| at 1,000 poses, the same condition numbers and failing limbs), and J equals
-  central differences of the exact model at 20 poses;
+- every built-in: its EMJM (at given configurations and with the IK fused in) equals the
+  screw route (J to 1e-10 of max |J| at 1,000 poses, the condition number; its bound in
+  [cond, 6 cond]), its IK from the warm grid the reference continuation,
+  its exact FK with errors the reference route, and J equals central differences of the
+  exact model at 20 poses;
 - the source is specialized: no element table is read, the placements are literal
   constants, every revolute joint on a closure path is one cosine/sine pair;
 - a changed geometry gets a new module (fingerprint and generator version in it).
@@ -18,6 +19,7 @@ import pytest
 
 import pkmerror as pe
 from pkmerror.analysis import validation
+from pkmerror.core import errormodel as em
 from pkmerror.core import kernels
 from pkmerror.core import kinematics as kin
 from pkmerror.core.kernels import codegen, general
@@ -34,54 +36,44 @@ def model(request):
 
 def _emjm(m, cfg, **kw):
     J = np.empty((len(cfg.q), 6, m.n_errors))
-    cond = kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, **kw)[0]
+    cond = kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, general=True, **kw)[0]
     return J, cond
 
 
-def test_general_emjm_equals_the_interpreter_at_1000_poses(model):
+def test_general_emjm_equals_the_screw_route_at_1000_poses(model):
     X = uniform(model, 1000, seed=41)
     cfg = kin.solve(model, X)
-    J, cond = _emjm(model, cfg, general=True)
-    Ji, condi = _emjm(model, cfg, interpreter=True)
-    assert np.all(np.isfinite(J)) and rel(J, Ji) <= 1e-10
-    np.testing.assert_allclose(cond, condi, rtol=1e-8)
-    # the bound sqrt(tr H tr H^-1) of the condition number, as the interpreter's
-    Jb, cb = _emjm(model, cfg, general=True, exact=False, sing=1e8)
-    np.testing.assert_allclose(cb, _emjm(model, cfg, interpreter=True, exact=False,
-                                         sing=1e8)[1], rtol=1e-8)
-    assert np.all(cb >= cond * (1 - 1e-12)) and np.all(cb <= 6 * cond)
+    J, cond = _emjm(model, cfg)
+    full = em.emjm_full(model, X, ik=cfg)
+    assert np.all(np.isfinite(J)) and rel(J, full.J) <= 1e-10
+    np.testing.assert_allclose(cond, full.cond, rtol=1e-8)
+    _, cb = _emjm(model, cfg, exact=False, sing=1e8)
+    assert np.all(cb >= cond * (1 - 1e-12)) and np.all(cb <= 6 * cond * (1 + 1e-12))
+    # the fused IK from the warm grid: the same J
+    Jf = np.full_like(J, np.nan)
+    _, _, fail = kernels.emjm(model, Jf, X, kin.warm_start(model), general=True)
+    assert np.all(fail == -1) and rel(Jf, full.J) <= 1e-10
 
 
-def test_general_ik_and_fused_emjm_equal_the_interpreter(model):
-    X = uniform(model, 1000, seed=42)
-    grid = kin.warm_start(model)
-    U, res, fail = kernels.ik(model, X, grid=grid)
-    Ui, resi, faili = kernels.ik(model, X, grid=grid, interpreter=True)
-    np.testing.assert_array_equal(fail, faili)
-    ok = fail == -1
-    assert ok.mean() > 0.99 and np.all(res[ok] < 1e-10)
-    np.testing.assert_allclose(U[ok], Ui[ok], rtol=0, atol=1e-8)
-    J, Ji = (np.full((len(X), 6, model.n_errors), np.nan) for _ in range(2))
-    c, _, f = kernels.emjm(model, J, X, grid, general=True)
-    ci, _, fi = kernels.emjm(model, Ji, X, grid, interpreter=True)
-    np.testing.assert_array_equal(f, fi)
-    assert rel(J[f == -1], Ji[f == -1]) <= 1e-10
+def test_general_ik_equals_the_continuation(model):
+    X = uniform(model, 100, seed=42)
+    U, res, fail = kernels.ik(model, X, grid=kin.warm_start(model))
+    ref = kin.solve_ik(model, X, route="reference")
+    assert np.all(fail == -1) and np.all(res < 1e-10)
+    np.testing.assert_allclose(U[:, list(model.actuated)], ref.actuators, rtol=0, atol=1e-8)
 
 
-def test_general_fk_with_errors_equals_the_interpreter(model):
-    X = uniform(model, 200, seed=43)
+def test_general_fk_with_errors_equals_the_reference(model):
+    X = uniform(model, 30, seed=43)
     cfg = kin.solve(model, X)
-    g = np.random.default_rng(44).uniform(-0.05, 0.05, (1, model.n_errors))
+    g = np.random.default_rng(44).uniform(-0.05, 0.05, model.n_errors)
     g = np.where(np.array(model.error_kinds) == "angle", g * np.pi / 180, g)
     qa = np.ascontiguousarray(cfg.actuators)
-    out = []
-    for interp in (False, True):
-        T, q = np.ascontiguousarray(cfg.T_ee.copy()), np.ascontiguousarray(cfg.q.copy())
-        out.append((kernels.fk(model, qa, g, T, q, interpreter=interp), T, q))
-    (res, T, q), (resi, Ti, qi) = out
-    assert np.all(res < 1e-10) and np.all(resi < 1e-10)
-    np.testing.assert_allclose(T, Ti, rtol=0, atol=1e-9)
-    np.testing.assert_allclose(q, qi, rtol=0, atol=1e-9)
+    T, q = np.ascontiguousarray(cfg.T_ee.copy()), np.ascontiguousarray(cfg.q.copy())
+    res = kernels.fk(model, qa, g[None], T, q)
+    ref = kin.solve_fk(model, qa, g, start=cfg, route="reference")
+    assert np.all(res < 1e-10) and ref.converged.all()
+    np.testing.assert_allclose(T, ref.T_ee, rtol=0, atol=1e-8)
     # the errors moved the EE: the FK did solve something
     assert np.max(np.abs(T[:, :3, 3] - cfg.T_ee[:, :3, 3])) > 1e-3
 
@@ -89,7 +81,7 @@ def test_general_fk_with_errors_equals_the_interpreter(model):
 def test_general_emjm_matches_central_differences(model):
     X = uniform(model, 20, seed=45)
     cfg = kin.solve(model, X)
-    J = _emjm(model, cfg, general=True)[0]
+    J = _emjm(model, cfg)[0]
     Jfd = validation.finite_difference_emjm(model, X, ik=cfg)
     scale = np.max(np.abs(Jfd), axis=(0, 1))
     nz = scale > 1e-9 * scale.max()
@@ -122,4 +114,4 @@ def test_a_changed_geometry_gets_a_new_general_kernel():
     assert a is not b and a.FINGERPRINT == m.fingerprint and b.FINGERPRINT == m2.fingerprint
     X = uniform(m2, 50, seed=46)
     cfg = kin.solve(m2, X)
-    assert rel(_emjm(m2, cfg, general=True)[0], _emjm(m2, cfg, interpreter=True)[0]) <= 1e-10
+    assert rel(_emjm(m2, cfg)[0], em.emjm_full(m2, X, ik=cfg).J) <= 1e-10

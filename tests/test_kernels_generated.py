@@ -1,12 +1,13 @@
-"""The kernels generated per model (``pkmerror.core.kernels.codegen``) against the interpreter
-kernel, the screw route and central differences of the exact model.
+"""The closed-form kernels generated per model (``pkmerror.core.kernels.codegen``) against the
+general kernel (``pkmerror.core.kernels.general``), the screw route and central differences
+of the exact model.
 
 - every built-in: either a generated kernel or a one-line reason naming the model or limb;
-  where generated, J == the interpreter and the screw route to 1e-10 of max |J| at 1,000
+  where generated, J == the general kernel and the screw route to 1e-10 of max |J| at 1,000
   poses, == central differences at 20, the same condition numbers (exact and bound);
 - the structure is read from the joints, never the name: a renamed 6-UPS with turned U
   placements and other axis orders, and a 6-SPS, are covered and exact; the complete
-  error set (translations inside the U) is not, and falls back to the interpreter;
+  error set (translations inside the U) is not, and runs the general kernel alone;
 - the cache: keyed by the source (fingerprint + generator version), a changed geometry
   gets a new kernel, a damaged cache file is rewritten, the folder follows
   NUMBA_CACHE_DIR and falls back to the temp dir;
@@ -38,9 +39,10 @@ BUILTIN = sorted(p.stem for p in MACHINES.glob("*.toml"))
 COVERED = [n for n in BUILTIN if codegen.coverage(pe.load_model(n)).startswith("generated")]
 
 
-def _interpreter(m, cfg, **kw):
+def _general(m, cfg, **kw):
+    """J and cond by the model's general kernel (not its closed form)."""
     J = np.empty((len(cfg.q), 6, m.n_errors))
-    cond = kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, interpreter=True, **kw)[0]
+    cond = kernels.emjm(m, J, T_ee=cfg.T_ee, q=cfg.q, general=True, **kw)[0]
     return J, cond
 
 
@@ -61,7 +63,7 @@ def _variant(spherical_base=False) -> str:
 def test_every_builtin_is_generated_or_says_why(name):
     m = pe.load_model(name)
     line = codegen.coverage(m)
-    assert line.startswith(("generated kernel: ", "interpreter kernel: "))
+    assert line.startswith(("generated kernel: ", "general kernel: "))
     assert (kernels.generated(m) is not None) == line.startswith("generated")
     if kernels.generated(m) is None:
         with pytest.raises(codegen.NotCovered, match=rf"{m.name}|limb '"):
@@ -70,19 +72,19 @@ def test_every_builtin_is_generated_or_says_why(name):
 
 
 @pytest.mark.parametrize("name", COVERED)
-def test_generated_equals_the_interpreter_and_the_screw_route(name):
+def test_generated_equals_the_general_kernel_and_the_screw_route(name):
     m = pe.load_model(name)
     X = uniform(m, 1000, seed=31)
     cfg = kin.solve(m, X)
     J, cond = em.emjm(m, X, return_cond=True)
-    Ji, ci = _interpreter(m, cfg, sing=em.SINGULAR_COND)
+    Ji, ci = _general(m, cfg, sing=em.SINGULAR_COND)
     assert rel(J, Ji) <= 1e-10
     assert rel(J[:200], em.emjm_full(m, X[:200], ik=cfg.take(slice(0, 200))).J) <= 1e-10
     np.testing.assert_allclose(cond, ci, rtol=1e-8)
-    # the bound sqrt(tr H tr H^-1) where it clears the threshold, as the interpreter's
+    # the bound sqrt(tr H tr H^-1) where it clears the threshold, as the general kernel's
     Jb = np.empty_like(J)
     cb = kernels.emjm(m, Jb, T_ee=cfg.T_ee, q=cfg.q, exact=False, sing=1e8)[0]
-    np.testing.assert_allclose(cb, _interpreter(m, cfg, exact=False, sing=1e8)[1], rtol=1e-8)
+    np.testing.assert_allclose(cb, _general(m, cfg, exact=False, sing=1e8)[1], rtol=1e-8)
     assert np.all(cb >= cond * (1 - 1e-12)) and np.all(cb <= 6 * cond)
     assert rel(Jb, J) <= 1e-13                # (the pose from T, not X: rounding)
 
@@ -104,11 +106,11 @@ def test_structure_not_name(spherical_base):
     cfg = kin.solve(m, X)
     J = em.emjm(m, X)
     assert rel(J, em.emjm_full(m, X, ik=cfg).J) <= 1e-10
-    # (S-P-S: the interpreter's zero pivot on each leg's idle spin costs it 4e-10)
-    assert rel(J, _interpreter(m, cfg)[0]) <= (1e-8 if spherical_base else 1e-10)
+    # (S-P-S: the general kernel's zero pivot on each leg's idle spin costs it 4e-10)
+    assert rel(J, _general(m, cfg)[0]) <= (1e-8 if spherical_base else 1e-10)
 
 
-def test_complete_error_set_falls_back_to_the_interpreter():
+def test_complete_error_set_falls_back_to_the_general():
     mc = pe.load_model("hexapod").with_error_set("complete")
     with pytest.raises(codegen.NotCovered, match="limb 'L1'.*error slot"):
         codegen.plan(mc)
@@ -126,7 +128,7 @@ def test_a_changed_geometry_never_reuses_a_kernel():
     X = uniform(m2, 100, seed=35)
     cfg = kin.solve(m2, X)
     J2 = em.emjm(m2, X)
-    assert rel(J2, _interpreter(m2, cfg)[0]) <= 1e-10
+    assert rel(J2, _general(m2, cfg)[0]) <= 1e-10
     assert rel(em.emjm(m, X), J2) > 1e-3              # the other machine's J differs
 
 
@@ -179,10 +181,10 @@ def test_out_float32_and_float64_written_in_place():
 
 
 @pytest.mark.parametrize("which", ["hexapod", "variant", "sps"])
-def test_closed_form_ik_equals_the_interpreter(which):
+def test_closed_form_ik_equals_the_general(which):
     """U-P-S legs: every joint in closed form (the U by Paden-Kahan subproblem 2, the S by
-    Davenport angles) on the branch of home, == the interpreter's Levenberg-Marquardt;
-    S-P-S legs (an idle spin) keep the interpreter."""
+    Davenport angles) on the branch of home, == the general kernel's Gauss-Newton;
+    S-P-S legs (an idle spin) keep the general kernel."""
     m = pe.load_model("hexapod") if which == "hexapod" else pe.loads_model(
         _variant(spherical_base=which == "sps"))
     assert kernels.generated(m).HAS_IK == (which != "sps")
@@ -208,14 +210,14 @@ def test_six_leg_models_written_leg_by_leg(file):
     np.testing.assert_allclose(cfg.q, U[:, :m.n_joints], rtol=0, atol=1e-8)
     J = em.emjm(m, X)
     assert rel(J, em.emjm_full(m, X, ik=cfg).J) <= 1e-10
-    assert rel(J, _interpreter(m, cfg)[0]) <= 1e-10
+    assert rel(J, _general(m, cfg)[0]) <= 1e-10
 
 
 @pytest.mark.parametrize("which", ["hexapod", "variant", "complete"])
 def test_exact_fk_with_errors_equals_the_reference(which):
     """Generated exact FK (Newton on the legs' lengths with the errors, each leg's joints
     in closed form) == the reference Levenberg-Marquardt FK: the EE pose and every joint;
-    the complete error set (rotations inside the U) keeps the interpreter."""
+    the complete error set (rotations inside the U) keeps the general kernel."""
     m = {"hexapod": lambda: pe.load_model("hexapod"),
          "variant": lambda: pe.loads_model(_variant()),
          "complete": lambda: pe.load_model("hexapod").with_error_set("complete")}[which]()

@@ -436,7 +436,7 @@ def solve(m: Model, X, check: bool = True, workers: int | None = None) -> Config
 
 def _solve_closed(m: Model, Xf, workers):
     """:func:`solve` by the generated closed form (no free coordinates), the poses it does
-    not close to 1e-10 mm by the interpreter kernel; None without a closed form."""
+    not close to 1e-10 mm by the general kernel; None without a closed form."""
     if m.free_names or kernels.generated(m) is None:
         return None
     T = m.task_hook(m, Xf) if m.task_hook else _pose_from_coords(m, Xf, Xf[:, :0])
@@ -642,7 +642,7 @@ def solve_fk(m: Model, qa, errors=None, start: IKSolution | None = None, steps: 
 
 def _fk_closed(m: Model, qa, g2, T, q, tol, max_iter, workers):
     """(T, q, residual) by the generated exact FK from T (the start or home), or None
-    without one or where any pose does not close (the interpreter then runs them all)."""
+    without one or where any pose does not close (the general kernel then runs them all)."""
     T1, q1 = np.ascontiguousarray(T.copy()), np.empty_like(q)
     with kernels.threads(workers):
         res = kernels.fk_closed(m, qa, g2, T1, q1, tol, max_iter)

@@ -1,11 +1,15 @@
-"""Compiled kernels: a model as flat arrays (``compile_model``), per-pose numba code.
+"""Compiled kernels: a model generated into its own numba code (nothing here is special to
+a machine). Units mm, rad.
 
-``compile_model(m)`` lays a :class:`~pkmerror.core.model.Model` out once (cached per model):
-elements (parent, joint, placement, error slots), closures (signed joint and error terms),
-limbs (closure, element, joint, error ranges), the pose spec. ``_nb.run``, one ``prange``
-over poses, does the IK (per limb on a task hook's EE poses, or every limb with the free
-task coordinates), the EMJM (the IK fused in) and exact FK with errors; ``build_grid``
-makes the warm-start grid. Nothing here is special to a machine. Units mm, rad.
+``compile_model(m)`` lays a :class:`~pkmerror.core.model.Model` out once as flat tables
+(elements, closures with their signed joint and error terms, limbs, the pose spec); the
+generators read them at generation time only. :mod:`.general` writes every model's
+general kernel (``general_kernel``): frames unrolled per limb with the constants folded,
+closure residuals, twist Jacobians, Gauss-Newton from the warm grid (``build_grid``), the
+EMJM by the null-space projection, exact FK with errors. :mod:`.codegen` writes a closed
+form where the joint structure has one (six point-constraint legs, ``generated``). Both
+are cached on disk by the model's fingerprint and the generators' VERSION
+(docs/kernels.md).
 """
 from __future__ import annotations
 
@@ -19,7 +23,7 @@ import numpy as np
 
 from pkmerror.core.model import EE, Model
 from pkmerror.core.numba_cache import call      # a damaged numba cache is repaired, not fatal
-from pkmerror.core.kernels import _nb, codegen, general
+from pkmerror.core.kernels import codegen, general
 
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
            "Grid", "generated", "general_kernel", "ik_closed", "fk_closed"]
@@ -135,10 +139,8 @@ def general_kernel(m: Model):
 
 
 def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
-         predict=False, tol=1e-10, maxit=60, sing=np.inf, exact=True, J=None, N=None,
-         interpreter=False):
-    """Call the kernel (the generated one, or the interpreter's) with every argument in
-    its one compiled type."""
+         predict=False, tol=1e-10, maxit=60, sing=np.inf, exact=True, J=None, N=None):
+    """Call the model's general kernel with every argument in its one compiled type."""
     N = X.shape[0] if N is None else N
     d, nerr = len(m.task_names), m.n_errors
     c = lambda a, shape: np.zeros(shape) if a is None else np.ascontiguousarray(a, float)
@@ -148,27 +150,23 @@ def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
                 c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
                 int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
                 np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
-        if interpreter:
-            call(_nb.run, compile_model(m), *args)
-        else:
-            gen = general_kernel(m)
-            call(gen.run_fk if mode == 2 else gen.run, *args)
+        gen = general_kernel(m)
+        call(gen.run_fk if mode == 2 else gen.run, *args)
     return cond, res, fail
 
 
-def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60,
-       interpreter: bool = False):
+def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60):
     """IK of poses X (N, d): from the grid's predictions, or from U (N, nU) in place in
     ``steps`` straight steps from X0. Returns (U, residual (N,) mm, failing limb (N,): -1
-    none, a limb, the number of limbs for the machine, -2 an unusable grid node). The
-    model's generated kernel runs it, or (``interpreter``) the interpreter kernel."""
+    none, a limb, the number of limbs for the machine, -2 an unusable grid node), by the
+    model's general kernel."""
     X = np.ascontiguousarray(X, dtype=float)
     X0 = X[0] if X0 is None else np.asarray(X0, dtype=float)
     f = (np.arange(1, steps) / steps)[:, None, None]
     U = np.empty((len(X), m.n_joints + len(m.free_names))) if U is None else U
     return (U,) + _run(m, 0, X, hook_poses(m, np.concatenate([X0 + (X - X0) * f, X[None]])),
                        U, grid=grid, X0=X0, steps=steps, predict=grid is not None, tol=tol,
-                       maxit=maxit, interpreter=interpreter)[1:]
+                       maxit=maxit)[1:]
 
 
 def generated(m: Model):
@@ -177,22 +175,21 @@ def generated(m: Model):
 
 
 def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-10, exact=True,
-         interpreter: bool = False, general: bool = False):
+         general: bool = False):
     """EMJM into J (N, 6, n) at configurations (T_ee (N, 4, 4), q), or at poses X with the
     IK fused in; NaN where cond > sing. Returns (cond (N,): not ``exact``, a bound of it in
     [cond, 6 cond] where that is <= sing; IK residual; failing limb as ``ik``). The model's
     closed-form kernel runs where it has one (:mod:`.codegen`: no IK needed, residual 0,
     no failing limb; the grid is then not read), else (or ``general``) its general
-    generated kernel (:mod:`.general`), or (``interpreter``) the interpreter kernel."""
-    gen = None if interpreter or general else generated(m)
+    kernel (:mod:`.general`)."""
+    gen = None if general else generated(m)
     if gen is not None:
         return _run_generated(m, gen, J, X, T_ee, sing, exact)
     if X is not None:
         return _run(m, 1, X, hook_poses(m, X[None]), np.zeros((1, 1)), grid=grid,
-                    predict=True, tol=tol, sing=sing, exact=exact, J=J,
-                    interpreter=interpreter)
+                    predict=True, tol=tol, sing=sing, exact=exact, J=J)
     return _run(m, 1, None, np.asarray(T_ee)[None], np.ascontiguousarray(q, dtype=float),
-                sing=sing, exact=exact, J=J, N=q.shape[0], interpreter=interpreter)
+                sing=sing, exact=exact, J=J, N=q.shape[0])
 
 
 def _run_generated(m, gen, J, X, T_ee, sing, exact):
@@ -237,12 +234,12 @@ def fk_closed(m: Model, qa, g, T, Q, tol=1e-10, maxit=60):
     return res
 
 
-def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60, interpreter: bool = False):
+def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):
     """Exact FK with errors g (N or 1, n) from (T (N, 4, 4), Q (N, nj)), C-contiguous, in
-    place, in ``steps`` straight steps: the residual (N,), mm. The model's generated
-    kernel runs it, or (``interpreter``) the interpreter kernel."""
+    place, in ``steps`` straight steps, by the model's general kernel: the residual (N,),
+    mm."""
     return _run(m, 2, None, T[None], Q, qa=qa, g=g, steps=steps, tol=tol, maxit=maxit,
-                N=qa.shape[0], interpreter=interpreter)[1]
+                N=qa.shape[0])[1]
 
 
 def build_grid(m: Model, U_home: np.ndarray, steps: int) -> Grid:

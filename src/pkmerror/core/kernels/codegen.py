@@ -17,7 +17,8 @@ sign. W o E is folded at generation for every slot whose twist is known without 
 passive joints: slots on the base-side frames before the first revolute motion (W o E =
 u . c, c constant), on the EE-side frames (ru . c, ru = R^T u), rotations about axes
 through A or B (0) and translations along the leg (+-1). Others (e.g. translations inside
-the S, the complete error set) are not covered: those models run the interpreter kernels.
+the S, the complete error set) are not covered: those models run their general kernel
+(:mod:`.general`) alone.
 
 ``source(m)`` is the generated module (printed by ``pkmerror kernel MODEL``); ``load(m)``
 writes it once to a per-user cache folder keyed by ``Model.fingerprint`` and
@@ -374,9 +375,19 @@ def source(m: Model, legs: list[Leg] | None = None) -> str:
         legs=",\n".join(", ".join(f"{lg.limb} {lg.shape}" for lg in legs[i:i + 6])
                          for i in range(0, len(legs), 6)), body="\n".join(body.lines),
         args=", ".join(R[0] + R[1] + R[2]) + ",\n        " + ", ".join(p),
-        has_pose=m.task_hook is None,
-        pose="\n".join(pose.lines) if m.task_hook is None else
-        "            raise ValueError('the model has a task hook: call emjm_t')") + ik[1]
+        has_pose=m.task_hook is None, batches=_batches(
+            ", ".join(R[0] + R[1] + R[2]) + ",\n        " + ", ".join(p),
+            "\n".join(pose.lines) if m.task_hook is None else
+            "            raise ValueError('the model has a task hook: call emjm_t')")) + ik[1]
+
+
+def _batches(args: str, pose: str) -> str:
+    """emjm_t and emjm_x: the one batch loop at EE poses and at task poses."""
+    at_t = _BATCH.format(fn="emjm_t", arg="T", what="EE poses T (N, 4, 4)", read=_READ_T,
+                         args=args)
+    at_x = _BATCH.format(fn="emjm_x", arg="X", what="task poses X (N, d) (the pose spec "
+                         "unrolled)", read="            x = X[n]\n" + pose, args=args)
+    return (at_t + "\n\n" + at_x).replace("{", "{{").replace("}", "}}")
 
 
 def _array(v) -> str:
@@ -547,34 +558,24 @@ def _pose_emjm({args}, Jx, Ji, S, H, wn, Jn, exact, sing):
 {body}
 
 
-@njit(**_OPT, parallel=True)
-def emjm_t(T, J, cond, exact, sing):
-    """The EMJM at EE poses T (N, 4, 4) into J (N, 6, n), cond (N,)."""
-    N = T.shape[0]
+{batches}'''
+
+
+# one batch loop, written out twice: at EE poses T (emjm_t) and at task poses X (emjm_x)
+_BATCH = '''@njit(**_OPT, parallel=True)
+def {fn}({arg}, J, cond, exact, sing):
+    """The EMJM at {what} into J (N, 6, n), cond (N,)."""
+    N = {arg}.shape[0]
     nb = min(N, _BLOCKS)
     for blk in prange(nb):
         Jx, Ji, S, H, wn = (np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)),
                             np.empty((6, 6)), np.empty(6))
         for n in range(blk * N // nb, (blk + 1) * N // nb):
-            R00, R01, R02, p0 = T[n, 0, 0], T[n, 0, 1], T[n, 0, 2], T[n, 0, 3]
-            R10, R11, R12, p1 = T[n, 1, 0], T[n, 1, 1], T[n, 1, 2], T[n, 1, 3]
-            R20, R21, R22, p2 = T[n, 2, 0], T[n, 2, 1], T[n, 2, 2], T[n, 2, 3]
-            cond[n] = _pose_emjm({args}, Jx, Ji, S, H, wn, J[n], exact, sing)
-
-
-@njit(**_OPT, parallel=True)
-def emjm_x(X, J, cond, exact, sing):
-    """The EMJM at task poses X (N, d) into J (N, 6, n), cond (N,): the pose spec unrolled."""
-    N = X.shape[0]
-    nb = min(N, _BLOCKS)
-    for blk in prange(nb):
-        Jx, Ji, S, H, wn = (np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)),
-                            np.empty((6, 6)), np.empty(6))
-        for n in range(blk * N // nb, (blk + 1) * N // nb):
-            x = X[n]
-{pose}
+{read}
             cond[n] = _pose_emjm({args}, Jx, Ji, S, H, wn, J[n], exact, sing)
 '''
+_READ_T = "\n".join(f"            R{r}0, R{r}1, R{r}2, p{r} = T[n, {r}, 0], T[n, {r}, 1], "
+                     f"T[n, {r}, 2], T[n, {r}, 3]" for r in range(3))
 
 
 # --------------------------------------------------------------------------- the cache
@@ -639,7 +640,7 @@ def kernel(m: Model):
         return None
     try:
         return load(m, source(m, legs))
-    except OSError:             # no folder to write it to: the interpreter kernel runs it
+    except OSError:             # no folder to write it to: the general kernel runs it
         return None
 
 
@@ -648,10 +649,10 @@ def coverage(m: Model) -> str:
     try:
         legs = plan(m)
     except NotCovered as exc:
-        return f"interpreter kernel: {exc}"
+        return f"general kernel: {exc}"
     ik = all(lg.ik is not None for lg in legs)
     fk = ik and all(lg.fk_ok for lg in legs)
     return (f"generated kernel: the EMJM by {len(legs)} point-constraint legs "
             f"({', '.join(sorted({lg.shape for lg in legs}))}); IK: "
-            f"{'closed form' if ik else 'interpreter'}; exact FK with errors: "
-            f"{'generated' if fk else 'interpreter'}")
+            f"{'closed form' if ik else 'general kernel'}; exact FK with errors: "
+            f"{'generated' if fk else 'general kernel'}")

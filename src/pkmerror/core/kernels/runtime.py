@@ -44,7 +44,7 @@ def inverse6(A, S, Ai):
 @njit(**_OPT)
 def condition(Jx, Ji, L, exact, sing, H, wn):
     """Condition number of the dimensionless J_x (rows (f, m / L) normalized: H = W^T W,
-    sqrt(max / min eigenvalue) of H), as the interpreter kernel gives it: exact if
+    sqrt(max / min eigenvalue) of H), as the general kernel gives it: exact if
     ``exact`` or where the bound sqrt(tr H tr H^-1) (in [cond, 6 cond]) exceeds ``sing``,
     else that bound. Ji = J_x^-1; H (6, 6), wn (6,): scratch."""
     for i in range(6):
