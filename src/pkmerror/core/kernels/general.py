@@ -492,46 +492,78 @@ def work():
 
 _RUN = '''
 
+@njit(**_OPT)
+def block(lo, hi, gr, mode, X, X0, Tee, U, steps, predict, tol, maxit, sing, exact, J, cond,
+          res, fail):
+    """Poses lo..hi-1 of run's job on one thread (its own scratch)."""
+    d = X.shape[1]
+    w = work()
+    Ree, pee, xs, gs = np.empty((3, 3)), np.empty(3), np.empty(d), np.zeros(1)
+    u = np.zeros(NJ + NF)
+    for i in range(lo, hi):
+        if not predict:
+            copy(u[:U.shape[1]], U[i])
+        elif not grid_predict(gr, X[i], u, xs):
+            res[i], fail[i] = np.inf, -2
+            continue
+        if mode == 1 and not predict:
+            copy(Ree, Tee[0, i, :3, :3]), copy(pee, Tee[0, i, :3, 3])
+        for s in range(steps if mode != 1 or predict else 0):
+            f = (s + 1.0) / steps
+            for k in range(d):
+                xs[k] = X[i, k] if s == steps - 1 else X0[k] + (X[i, k] - X0[k]) * f
+            if HOOK:
+                copy(Ree, Tee[s, i, :3, :3]), copy(pee, Tee[s, i, :3, 3])
+            res[i], fail[i] = ik_pose(xs, Ree, pee, u, gs, tol, maxit, w)
+        if mode == 0:
+            copy(U[i], u)
+        elif fail[i] == -1:
+            bound = emjm_pose(u, Ree, pee, J[i], w)
+            # the eigenvalues (2 us) when asked for, or when the bound cannot clear
+            cond[i] = cond6(w.Hc) if exact or not bound <= sing else bound
+            if not cond[i] <= sing:
+                fill(J[i], np.nan)
+
+
 @njit(**_OPT, parallel=True)
 def run(gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J, cond,
         res, fail):
-    """The IK and EMJM batch jobs (one compiled signature), a prange over poses. Mode 0,
-    IK of X (N, d) into U (N, nj + nf) from the grid's prediction (``predict``) or from U,
-    in ``steps`` straight steps from X0 (a task hook's EE poses of step s: Tee[s]); res (N,)
-    max residual (mm), fail (N,) failing limb (-1 none, NL the machine, -2 unusable node).
-    Mode 1, the EMJM into J (N, 6, n), cond (N,) at configurations U (N, nj) on EE poses
-    Tee[0], or (``predict``) at mode 0's IK (J unwritten where it fails); J NaN where cond >
-    sing; cond the condition number, or (not ``exact``) its upper bound wherever that is <=
-    sing. (qa, g: unread; mode 2 is ``run_fk``.)"""
-    N, d = res.shape[0], X.shape[1]
+    """The IK and EMJM batch jobs (one compiled signature), a prange over pose blocks
+    (``block``). Mode 0, IK of X (N, d) into U (N, nj + nf) from the grid's prediction
+    (``predict``) or from U, in ``steps`` straight steps from X0 (a task hook's EE poses of
+    step s: Tee[s]); res (N,) max residual (mm), fail (N,) failing limb (-1 none, NL the
+    machine, -2 unusable node). Mode 1, the EMJM into J (N, 6, n), cond (N,) at
+    configurations U (N, nj) on EE poses Tee[0], or (``predict``) at mode 0's IK (J
+    unwritten where it fails); J NaN where cond > sing; cond the condition number, or (not
+    ``exact``) its upper bound wherever that is <= sing. (qa, g: unread; mode 2 is
+    ``run_fk``.)"""
+    N = res.shape[0]
     nb = min(N, _BLOCKS)
     for blk in prange(nb):
-        w = work()
-        Ree, pee, xs, gs = np.empty((3, 3)), np.empty(3), np.empty(d), np.zeros(1)
-        u = np.zeros(NJ + NF)
-        for i in range(blk * N // nb, (blk + 1) * N // nb):
-            if not predict:
-                copy(u[:U.shape[1]], U[i])
-            elif not grid_predict(gr, X[i], u, xs):
-                res[i], fail[i] = np.inf, -2
-                continue
-            if mode == 1 and not predict:
-                copy(Ree, Tee[0, i, :3, :3]), copy(pee, Tee[0, i, :3, 3])
-            for s in range(steps if mode != 1 or predict else 0):
-                f = (s + 1.0) / steps
-                for k in range(d):
-                    xs[k] = X[i, k] if s == steps - 1 else X0[k] + (X[i, k] - X0[k]) * f
-                if HOOK:
-                    copy(Ree, Tee[s, i, :3, :3]), copy(pee, Tee[s, i, :3, 3])
-                res[i], fail[i] = ik_pose(xs, Ree, pee, u, gs, tol, maxit, w)
-            if mode == 0:
-                copy(U[i], u)
-            elif fail[i] == -1:
-                bound = emjm_pose(u, Ree, pee, J[i], w)
-                # the eigenvalues (2 us) when asked for, or when the bound cannot clear
-                cond[i] = cond6(w.Hc) if exact or not bound <= sing else bound
-                if not cond[i] <= sing:
-                    fill(J[i], np.nan)
+        block(blk * N // nb, (blk + 1) * N // nb, gr, mode, X, X0, Tee, U, steps, predict,
+              tol, maxit, sing, exact, J, cond, res, fail)
+
+
+@njit(**_OPT)
+def fk_block(lo, hi, Tee, U, qa, g, steps, tol, maxit, res, fail):
+    """Poses lo..hi-1 of run_fk's job on one thread (its own scratch)."""
+    w = work()
+    Ree, pee, gs = np.empty((3, 3)), np.empty(3), np.zeros(g.shape[1])
+    u, q0, x = np.zeros(NJ + NF), np.empty(NA), np.zeros(1)
+    for i in range(lo, hi):
+        copy(u[:U.shape[1]], U[i])
+        copy(Ree, Tee[0, i, :3, :3]), copy(pee, Tee[0, i, :3, 3])
+        for k in range(NA):
+            q0[k] = u[ACT[k]]
+        for s in range(steps):
+            f = (s + 1.0) / steps
+            for k in range(NA):
+                u[ACT[k]] = q0[k] + (qa[i, k] - q0[k]) * f
+            for k in range(gs.shape[0]):
+                gs[k] = g[i if g.shape[0] > 1 else 0, k] * f
+            res[i] = solve_fk(x, u[:NJ], u[NJ:], Ree, pee, gs, tol, maxit, w)
+            fail[i] = NL if res[i] >= tol else -1
+        copy(U[i], u[:NJ]), copy(Tee[0, i, :3, :3], Ree), copy(Tee[0, i, :3, 3], pee)
 
 
 @njit(**_OPT, parallel=True)
@@ -544,21 +576,6 @@ def run_fk(gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exa
     N = res.shape[0]
     nb = min(N, _BLOCKS)
     for blk in prange(nb):
-        w = work()
-        Ree, pee, gs = np.empty((3, 3)), np.empty(3), np.zeros(g.shape[1])
-        u, q0, x = np.zeros(NJ + NF), np.empty(NA), np.zeros(1)
-        for i in range(blk * N // nb, (blk + 1) * N // nb):
-            copy(u[:U.shape[1]], U[i])
-            copy(Ree, Tee[0, i, :3, :3]), copy(pee, Tee[0, i, :3, 3])
-            for k in range(NA):
-                q0[k] = u[ACT[k]]
-            for s in range(steps):
-                f = (s + 1.0) / steps
-                for k in range(NA):
-                    u[ACT[k]] = q0[k] + (qa[i, k] - q0[k]) * f
-                for k in range(gs.shape[0]):
-                    gs[k] = g[i if g.shape[0] > 1 else 0, k] * f
-                res[i] = solve_fk(x, u[:NJ], u[NJ:], Ree, pee, gs, tol, maxit, w)
-                fail[i] = NL if res[i] >= tol else -1
-            copy(U[i], u[:NJ]), copy(Tee[0, i, :3, :3], Ree), copy(Tee[0, i, :3, 3], pee)
+        fk_block(blk * N // nb, (blk + 1) * N // nb, Tee, U, qa, g, steps, tol, maxit, res,
+                 fail)
 '''
