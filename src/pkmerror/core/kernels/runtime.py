@@ -313,14 +313,14 @@ def chol(H, n, f):
     """In-place lower Cholesky factor of SPD H (unit diagonal scale), the diagonal holding
     the reciprocals of the factor's (multiplications, not divisions, in ``tri``); a
     dependent column (pivot below PIV) gets a zero column. Row i of H is zero left of column
-    f[i] (a limb block; its factor is too)."""
+    f[i] (a limb block; its factor is too), and is read only from there."""
     for j in range(n):
         d = H[j, j]
         for k in range(f[j], j):
             d -= H[j, k] * H[j, k]
         H[j, j] = d = 1.0 / np.sqrt(d) if d > PIV else 0.0
         for i in range(j + 1, n):
-            s = H[i, j]
+            s = H[i, j] if j >= f[i] else 0.0       # (left of row i's block: unset, 0)
             for k in range(max(f[i], f[j]), j):
                 s -= H[i, k] * H[j, k]
             H[i, j] = s * d if d > 0 else 0.0
@@ -370,11 +370,12 @@ def cond6(H):
 @njit(**_FLAT)
 def normal_step(r, Jm, nrow, nu, lam, H, b, cn, f):
     """The damped Gauss-Newton step on column-normalized normal equations: b[:nu] the step
-    in normalized columns (the step of column k is b[k] cn[k]); f the first column of each
-    column's block (block-sparse Cholesky)."""
+    in normalized columns (the step of column k is b[k] cn[k]); f[k] the first column of
+    column k's block (a limb's joints; H[k, l] = 0 for l < f[k]). Only H's lower triangle
+    is built (chol and tri read no more), inside the blocks."""
     for k in range(nu):
         b[k] = 0.0
-        for l in range(nu):
+        for l in range(f[k], k + 1):
             H[k, l] = 0.0
     for i in range(nrow):           # J^T J and -J^T r row by row
         ri, Ji = r[i], Jm[i]
@@ -382,14 +383,14 @@ def normal_step(r, Jm, nrow, nu, lam, H, b, cn, f):
             a, Hk = Ji[k], H[k]
             if a != 0.0:
                 b[k] -= a * ri
-                for l in range(nu):
+                for l in range(f[k], k + 1):
                     Hk[l] += a * Ji[l]
     for k in range(nu):
         cn[k] = 1.0 / np.sqrt(H[k, k]) if H[k, k] > 0 else 1.0
     for k in range(nu):
         b[k] *= cn[k]
         Hk, ck = H[k], cn[k]
-        for l in range(nu):
+        for l in range(f[k], k + 1):
             Hk[l] *= ck * cn[l]
         Hk[k] += lam
     chol(H, nu, f)
@@ -505,16 +506,20 @@ def emjm_gain(M, B, nrow, L, H, Hc, Mi, t, f):
 def apply_errors(J, B, T, col, row):
     """J = sum over error slots k of K_k T[k] into column col[k], K_k the closure rows
     row[k]..row[k] + 5 of K (its columns in B's rows), T[k] the slot's weighted twist (v,
-    L w)."""
+    L w); a translation's zero moment skipped."""
     for i in range(6):
         for j in range(J.shape[1]):
             J[i, j] = 0.0
     for k in range(col.shape[0]):
-        r0, c, t = row[k], col[k], T[k]
-        B0, B1, B2, B3, B4, B5 = B[r0], B[r0 + 1], B[r0 + 2], B[r0 + 3], B[r0 + 4], B[r0 + 5]
-        for i in range(6):
-            J[i, c] += B0[i] * t[0] + B1[i] * t[1] + B2[i] * t[2] + B3[i] * t[3] + \
-                B4[i] * t[4] + B5[i] * t[5]
+        r0, c = row[k], col[k]
+        for j in range(6 if T[k, 3] != 0.0 or T[k, 4] != 0.0 or T[k, 5] != 0.0 else 3):
+            a, r = T[k, j], r0 + j
+            J[0, c] += B[r, 0] * a
+            J[1, c] += B[r, 1] * a
+            J[2, c] += B[r, 2] * a
+            J[3, c] += B[r, 3] * a
+            J[4, c] += B[r, 4] * a
+            J[5, c] += B[r, 5] * a
 
 
 @njit(**_FLAT)
