@@ -23,7 +23,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
 import pkmerror as pe                                   # noqa: E402
 from pkmerror.core import errormodel as em, kernels, kinematics as kin    # noqa: E402
-from bench_emjm import sample                           # noqa: E402
+from bench_emjm import first_calls, sample              # noqa: E402
 from timing import median_time                          # noqa: E402
 
 
@@ -68,7 +68,15 @@ def main():
     ap.add_argument("--poses", type=int, default=100_000)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=None, help="numba threads (all: default)")
+    ap.add_argument("--compile", action="store_true",
+                    help="also the first calls in fresh processes (empty cache, then loads)")
     a = ap.parse_args()
+    for name in a.models if a.compile else []:
+        fc = first_calls(name)
+        print(f"{name}: empty numba cache: import {fc[0]['import']:.1f} s + first pe.emjm and "
+              f"kinematics.solve {fc[0]['first_call']:.1f} s (compile); on that cache: import "
+              f"{fc[1]['import']:.2f} s + first calls {fc[1]['first_call']:.2f} s (loads); "
+              f"load average {os.getloadavg()[0]:.2f}")
     with kernels.threads(a.threads):
         for name in a.models:
             bench(name, a.poses, a.repeats)

@@ -469,8 +469,9 @@ HOOK = {hook}
 _BLOCKS = 512           # pose blocks of a batch (numba's threads take them dynamically)
 _OPT = dict(cache=True, error_model="numpy", fastmath={{"contract"}})
 # numba optimizes and compiles a callee again in every caller it is linked into: the heavy
-# straight-line parts are leaves (run links each once), the small glue between them is
-# inlined in numba's IR (one large function compiles slower than its parts)
+# straight-line parts are leaves (run links each once), the glue between them (solve_*,
+# ik_pose, the pose blocks) is inlined in numba's IR (one large function compiles slower
+# than its parts)
 _LEAF = dict(_OPT, _nrt=False)
 _PART = dict(_OPT, inline="always")
 
@@ -492,7 +493,7 @@ def work():
 
 _RUN = '''
 
-@njit(**_OPT)
+@njit(**_PART)
 def block(lo, hi, gr, mode, X, X0, Tee, U, steps, predict, tol, maxit, sing, exact, J, cond,
           res, fail):
     """Poses lo..hi-1 of run's job on one thread (its own scratch)."""
@@ -544,7 +545,7 @@ def run(gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact,
               tol, maxit, sing, exact, J, cond, res, fail)
 
 
-@njit(**_OPT)
+@njit(**_PART)
 def fk_block(lo, hi, Tee, U, qa, g, steps, tol, maxit, res, fail):
     """Poses lo..hi-1 of run_fk's job on one thread (its own scratch)."""
     w = work()
