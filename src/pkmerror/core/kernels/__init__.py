@@ -1,11 +1,15 @@
-"""Compiled kernels: a model as flat arrays (``compile_model``), per-pose numba code.
+"""Compiled kernels: a model generated into its own numba code (nothing here is special to
+a machine). Units mm, rad.
 
-``compile_model(m)`` lays a :class:`~pkmerror.core.model.Model` out once (cached per model):
-elements (parent, joint, placement, error slots), closures (signed joint and error terms),
-limbs (closure, element, joint, error ranges), the pose spec. ``_nb.run``, one ``prange``
-over poses, does the IK (per limb on a task hook's EE poses, or every limb with the free
-task coordinates), the EMJM (the IK fused in) and exact FK with errors; ``build_grid``
-makes the warm-start grid. Nothing here is special to a machine. Units mm, rad.
+``compile_model(m)`` lays a :class:`~pkmerror.core.model.Model` out once as flat tables
+(elements, closures with their signed joint and error terms, limbs, the pose spec); the
+generators read them at generation time only. :mod:`.general` writes every model's
+general kernel (``general_kernel``): frames unrolled per limb with the constants folded,
+closure residuals, twist Jacobians, Gauss-Newton from the warm grid (``build_grid``), the
+EMJM by the null-space projection, exact FK with errors. :mod:`.codegen` writes a closed
+form where the joint structure has one (six point-constraint legs, ``generated``). Both
+are cached on disk by the model's fingerprint and the generators' VERSION
+(docs/kernels.md).
 """
 from __future__ import annotations
 
@@ -19,10 +23,10 @@ import numpy as np
 
 from pkmerror.core.model import EE, Model
 from pkmerror.core.numba_cache import call      # a damaged numba cache is repaired, not fatal
-from pkmerror.core.kernels import _nb, codegen
+from pkmerror.core.kernels import codegen, general
 
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
-           "Grid", "generated", "ik_closed", "fk_closed"]
+           "Grid", "generated", "general_kernel", "ik_closed", "fk_closed"]
 
 _INT = ("e_par", "e_pi", "e_rid", "e_kind", "e_joint", "e_k", "s_ptr", "s_mo", "s_err", "c_a",
         "c_b", "c_ee", "c_jptr", "c_jel", "c_sptr", "c_sel", "c_sk", "l_cptr", "l_eptr",
@@ -128,25 +132,34 @@ def hook_poses(m: Model, Xs: np.ndarray) -> np.ndarray:
         m.task_hook(m, Xs.reshape(-1, Xs.shape[-1]))).reshape(Xs.shape[:-1] + (4, 4))
 
 
+@lru_cache(maxsize=64)
+def general_kernel(m: Model):
+    """The model's generated general kernel module (:mod:`.general`: IK, EMJM, exact FK)."""
+    return codegen.load(m, general.source(m, compile_model(m), codegen.VERSION))
+
+
 def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
          predict=False, tol=1e-10, maxit=60, sing=np.inf, exact=True, J=None, N=None):
-    """Call the kernel with every argument in its one compiled type."""
+    """Call the model's general kernel with every argument in its one compiled type."""
     N = X.shape[0] if N is None else N
     d, nerr = len(m.task_names), m.n_errors
     c = lambda a, shape: np.zeros(shape) if a is None else np.ascontiguousarray(a, float)
     cond, res, fail = np.full(N, np.nan), np.zeros(N), np.full(N, -1, np.int64)
     with threads(1 if N < _SERIAL else numba.get_num_threads()):
-        call(_nb.run, compile_model(m), no_grid(m) if grid is None else grid, int(mode),
-             c(X, (1, d)), c(X0, d), c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
-             int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
-             np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
+        args = (no_grid(m) if grid is None else grid, int(mode), c(X, (1, d)), c(X0, d),
+                c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
+                int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
+                np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
+        gen = general_kernel(m)
+        call(gen.run_fk if mode == 2 else gen.run, *args)
     return cond, res, fail
 
 
 def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60):
     """IK of poses X (N, d): from the grid's predictions, or from U (N, nU) in place in
     ``steps`` straight steps from X0. Returns (U, residual (N,) mm, failing limb (N,): -1
-    none, a limb, the number of limbs for the machine, -2 an unusable grid node)."""
+    none, a limb, the number of limbs for the machine, -2 an unusable grid node), by the
+    model's general kernel."""
     X = np.ascontiguousarray(X, dtype=float)
     X0 = X[0] if X0 is None else np.asarray(X0, dtype=float)
     f = (np.arange(1, steps) / steps)[:, None, None]
@@ -162,13 +175,14 @@ def generated(m: Model):
 
 
 def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-10, exact=True,
-         interpreter: bool = False):
+         general: bool = False):
     """EMJM into J (N, 6, n) at configurations (T_ee (N, 4, 4), q), or at poses X with the
     IK fused in; NaN where cond > sing. Returns (cond (N,): not ``exact``, a bound of it in
     [cond, 6 cond] where that is <= sing; IK residual; failing limb as ``ik``). The model's
-    generated kernel runs where it has one (no IK needed: residual 0, no failing limb),
-    unless ``interpreter``; the grid is then not read."""
-    gen = None if interpreter else generated(m)
+    closed-form kernel runs where it has one (:mod:`.codegen`: no IK needed, residual 0,
+    no failing limb; the grid is then not read), else (or ``general``) its general
+    kernel (:mod:`.general`)."""
+    gen = None if general else generated(m)
     if gen is not None:
         return _run_generated(m, gen, J, X, T_ee, sing, exact)
     if X is not None:
@@ -222,7 +236,8 @@ def fk_closed(m: Model, qa, g, T, Q, tol=1e-10, maxit=60):
 
 def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):
     """Exact FK with errors g (N or 1, n) from (T (N, 4, 4), Q (N, nj)), C-contiguous, in
-    place, in ``steps`` straight steps: the residual (N,), mm."""
+    place, in ``steps`` straight steps, by the model's general kernel: the residual (N,),
+    mm."""
     return _run(m, 2, None, T[None], Q, qa=qa, g=g, steps=steps, tol=tol, maxit=maxit,
                 N=qa.shape[0])[1]
 
