@@ -228,15 +228,16 @@ def emjm(m: Model, X, route: str = "projector", ik=None, chunk: int = 65536,
     if route not in ("projector", "screw", "implicit"):
         raise InputError(f"unknown EMJM route {route!r} (projector, screw, implicit)")
     Xf, shape, cfg = _boundary(m, X, ik, route)
-    if cfg is None and strokes.needs_joints(m, limits):
-        cfg = kin.solve(m, Xf, check=False)     # the joint values the strokes are checked on
-    unreached = strokes.for_emjm(m, Xf if cfg is None else cfg.X, None if cfg is None else
-                                 cfg.q, limits)
     N, n = _size(shape), m.n_errors
+    # the strokes are checked on the joint values: the configuration's, or the fused IK's
+    q = np.empty((N, m.n_joints)) if cfg is None and strokes.needs_joints(m, limits) else None
     J, cond, step = _output(out, N, n), np.empty(N), max(1, int(chunk))
     for s0 in range(0, N, step):
         sl = slice(s0, min(N, s0 + step))
-        cond[sl] = _block(m, route, Xf, cfg, sl, J, return_cond, workers)
+        cond[sl] = _block(m, route, Xf, cfg, sl, J, return_cond, workers,
+                          None if q is None else q[sl])
+    unreached = strokes.for_emjm(m, Xf if cfg is None else cfg.X, q if cfg is None else
+                                 cfg.q, limits)
     if N and not cond.max() <= SINGULAR_COND:       # any singular (or NaN) pose at all?
         sing = _check_singular(m, Xf, cond, on_singular)
         if route != "projector" and sing.any():
@@ -285,8 +286,9 @@ def _output(out, N: int, n: int) -> np.ndarray:
     return out.reshape(N, 6, n)
 
 
-def _block(m: Model, route: str, Xf, cfg, sl: slice, J, exact: bool, workers):
-    """The EMJM of poses ``sl`` into J[sl] on ``route``; their condition numbers."""
+def _block(m: Model, route: str, Xf, cfg, sl: slice, J, exact: bool, workers, q_out=None):
+    """The EMJM of poses ``sl`` into J[sl] on ``route``; their condition numbers. ``q_out``
+    (projector route, fused IK): their joint values written there."""
     cfgc = None if cfg is None else cfg.take(sl)
     if route == "screw":
         res = emjm_full(m, cfgc, on_singular="flag")
@@ -303,7 +305,8 @@ def _block(m: Model, route: str, Xf, cfg, sl: slice, J, exact: bool, workers):
     Jc = J[sl] if direct else np.empty((sl.stop - sl.start, 6, J.shape[2]))
     try:
         with _threads(workers, sl.stop - sl.start):
-            cond = _projector(m, None if cfgc is not None else Xf[sl], cfgc, Jc, exact)
+            cond = _projector(m, None if cfgc is not None else Xf[sl], cfgc, Jc, exact,
+                              q_out)
     except UnreachablePoseError as exc:
         raise _renumber(exc, np.arange(sl.start, sl.stop), Xf) from None
     if not direct:              # a float64 temporary (float32 out), not a view of J
@@ -330,16 +333,22 @@ def _threads(workers, N: int):
     return kernels.threads(workers)
 
 
-def _projector(m: Model, Xc, ikc, Jc, exact: bool):
+def _projector(m: Model, Xc, ikc, Jc, exact: bool, q_out=None):
     """The kernels' projector route on one chunk into Jc, the IK fused in without ``ikc``
     (poses the warm start misses: ``kinematics.solve`` by continuation from home, which
-    raises for unreachable ones). Returns the condition numbers (not ``exact``: upper bounds wherever those clear
-    SINGULAR_COND, enough for the singularity test)."""
+    raises for unreachable ones), its joint values into ``q_out`` if given. Returns the
+    condition numbers (not ``exact``: upper bounds wherever those clear SINGULAR_COND,
+    enough for the singularity test)."""
     if ikc is not None:
         return kernels.emjm(m, Jc, T_ee=ikc.T_ee, q=ikc.q, sing=SINGULAR_COND, exact=exact)[0]
+    closed = kernels.generated(m) is not None
+    if closed and q_out is not None and not kernels.stroke_joints_in_kernel(m):
+        q_out[:] = kin.solve(m, Xc, check=False).q      # limits on joints it has no value of
+        q_out = None
     # a generated kernel needs no IK, hence no warm-start grid
-    grid = None if kernels.generated(m) is not None else kin.warm_start(m)
-    cond, _, fail = kernels.emjm(m, Jc, Xc, grid, sing=SINGULAR_COND, exact=exact)
+    grid = None if closed else kin.warm_start(m)
+    cond, _, fail = kernels.emjm(m, Jc, Xc, grid, sing=SINGULAR_COND, exact=exact,
+                                 q_out=q_out)
     if (fail != -1).any():
         bad = np.flatnonzero(fail != -1)
         try:
@@ -349,6 +358,8 @@ def _projector(m: Model, Xc, ikc, Jc, exact: bool):
         Jb = np.empty((bad.size,) + Jc.shape[1:])
         cond[bad] = kernels.emjm(m, Jb, T_ee=c.T_ee, q=c.q, sing=SINGULAR_COND, exact=exact)[0]
         Jc[bad] = Jb
+        if q_out is not None:
+            q_out[bad] = c.q
     return cond
 
 

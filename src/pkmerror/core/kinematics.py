@@ -525,12 +525,18 @@ def solve(m: Model, X, check: bool = True, workers: int | None = None,
     return Configuration(Xf, T, np.ascontiguousarray(U[:, :m.n_joints]), res, m.actuated)
 
 
+def ee_poses(m: Model, Xf: np.ndarray) -> np.ndarray:
+    """EE poses (N, 4, 4) at flat task poses Xf (N, n_task) of a model without free task
+    coordinates (its task hook, else its pose spec); mm, rad."""
+    return m.task_hook(m, Xf) if m.task_hook else _pose_from_coords(m, Xf, Xf[:, :0])
+
+
 def _solve_closed(m: Model, Xf, workers):
     """:func:`solve` by the generated closed form (no free coordinates), the poses it does
     not close to 1e-10 mm by the general kernel; None without a closed form."""
     if m.free_names or kernels.generated(m) is None:
         return None
-    T = m.task_hook(m, Xf) if m.task_hook else _pose_from_coords(m, Xf, Xf[:, :0])
+    T = ee_poses(m, Xf)
     with kernels.threads(workers):
         out = kernels.ik_closed(m, T)
     if out is None:

@@ -83,9 +83,12 @@ def check_limits(m, X: np.ndarray, q: np.ndarray) -> None:
 def _outside(m, q: np.ndarray) -> np.ndarray:
     """(N, n_joints) bool: joint values q outside their ranges (a relative 1e-9 margin:
     a stroke end reached exactly is inside)."""
-    lo, hi = m.limits[:, 0], m.limits[:, 1]
-    tol = 1e-9 * (1 + np.abs(m.limits))
-    return (q < lo - tol[:, 0]) | (q > hi + tol[:, 1])
+    lim = np.asarray(m.limits, dtype=float)
+    j = np.flatnonzero(np.isfinite(lim).any(axis=1))     # only the joints with limits
+    lo, hi = lim[j, 0], lim[j, 1]
+    bad, qj = np.zeros(q.shape, bool), q[:, j]
+    bad[:, j] = (qj < lo - 1e-9 * (1 + np.abs(lo))) | (qj > hi + 1e-9 * (1 + np.abs(hi)))
+    return bad
 
 
 def outside_limits(m, q) -> np.ndarray:

@@ -175,25 +175,28 @@ def generated(m: Model):
 
 
 def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-10, exact=True,
-         general: bool = False):
+         general: bool = False, q_out=None):
     """EMJM into J (N, 6, n) at configurations (T_ee (N, 4, 4), q), or at poses X with the
     IK fused in; NaN where cond > sing. Returns (cond (N,): not ``exact``, a bound of it in
     [cond, 6 cond] where that is <= sing; IK residual; failing limb as ``ik``). The model's
     closed-form kernel runs where it has one (:mod:`.codegen`: no IK needed, residual 0,
     no failing limb; the grid is then not read), else (or ``general``) its general
-    kernel (:mod:`.general`)."""
+    kernel (:mod:`.general`). ``q_out`` (N, nj), with X on the general kernel: the joint
+    values of the fused IK written there (where it converged)."""
     gen = None if general else generated(m)
     if gen is not None:
-        return _run_generated(m, gen, J, X, T_ee, sing, exact)
+        return _run_generated(m, gen, J, X, T_ee, sing, exact, q_out)
     if X is not None:
-        return _run(m, 1, X, hook_poses(m, X[None]), np.zeros((1, 1)), grid=grid,
-                    predict=True, tol=tol, sing=sing, exact=exact, J=J)
+        U = np.zeros((1, 1)) if q_out is None else q_out
+        return _run(m, 1, X, hook_poses(m, X[None]), U, grid=grid, predict=True, tol=tol,
+                    sing=sing, exact=exact, J=J)
     return _run(m, 1, None, np.asarray(T_ee)[None], np.ascontiguousarray(q, dtype=float),
                 sing=sing, exact=exact, J=J, N=q.shape[0])
 
 
-def _run_generated(m, gen, J, X, T_ee, sing, exact):
-    """The generated EMJM at poses X (its pose spec) or EE poses T_ee."""
+def _run_generated(m, gen, J, X, T_ee, sing, exact, q_out=None):
+    """The generated EMJM at poses X (its pose spec) or EE poses T_ee; ``q_out`` (N, nj):
+    the strokes' joints (:func:`stroke_joints_in_kernel`) written there, the others NaN."""
     if X is not None and gen.HAS_POSE:
         X = np.ascontiguousarray(X, dtype=float)
         N, call, arg = X.shape[0], gen.emjm_x, X
@@ -202,9 +205,50 @@ def _run_generated(m, gen, J, X, T_ee, sing, exact):
         T = np.ascontiguousarray(T, dtype=float)
         N, call, arg = T.shape[0], gen.emjm_t, T
     cond = np.empty(N)
+    legs = _leg_strokes(m) if q_out is not None else None
+    lengths = np.empty((N, 6)) if legs is not None else np.empty((1, 1))
     with threads(1 if N < _SERIAL else numba.get_num_threads()):
-        call(arg, J, cond, bool(exact), float(sing))
+        call(arg, J, cond, lengths, bool(exact), float(sing))
+    if legs is not None:
+        q_out[:] = np.nan
+        for i, (j, _, _) in enumerate(legs):
+            q_out[:, j] = lengths[:, i]
     return cond, np.zeros(N), np.full(N, -1, np.int64)
+
+
+@lru_cache(maxsize=64)
+def _leg_strokes(m: Model):
+    """(P joint, A, b) of each leg where the model's only joint limits are on the prismatic
+    joints of closed-form U-P-S legs (their value is the leg length); else None."""
+    if generated(m) is None or not m.has_limits:
+        return None
+    legs = codegen.plan(m)
+    if any(leg.ik is None for leg in legs):
+        return None
+    legs = [(int(leg.ik["idx"][2]), leg.A, leg.b) for leg in legs]
+    limited = np.flatnonzero(np.isfinite(np.asarray(m.limits, float)).any(axis=1))
+    return legs if set(limited.tolist()) <= {j for j, _, _ in legs} else None
+
+
+def stroke_joints_in_kernel(m: Model) -> bool:
+    """True if the model's closed-form EMJM gives the joints its strokes are checked on
+    (the legs' lengths: ``emjm(..., q_out=)``), so no IK is needed for the check."""
+    return _leg_strokes(m) is not None
+
+
+def stroke_joints(m: Model, T_ee):
+    """Joint values (N, nj) at EE poses T_ee (N, 4, 4) enough for the strokes check, with no
+    IK, where the model's closed-form legs give them by geometry alone: each U-P-S leg's
+    prismatic joint is its length |p + R b - A| (mm), the others NaN (no limit on them).
+    None where some other joint has limits (then the IK gives them)."""
+    legs = _leg_strokes(m)
+    if legs is None:
+        return None
+    T = np.asarray(T_ee, dtype=float)
+    q = np.full((T.shape[0], m.n_joints), np.nan)
+    for j, A, b in legs:
+        q[:, j] = np.linalg.norm(T[:, :3, 3] + T[:, :3, :3] @ b - A, axis=1)
+    return q
 
 
 def ik_closed(m: Model, T_ee):

@@ -42,7 +42,7 @@ from pkmerror.core.model import BASE, EE, MOTIONS, Model
 from pkmerror.core.kernels.emit import (Code as _Code, entry as _entry, mul as _mul, neg as _neg,
                                        num as _num, term as _term, total as _sum)
 
-VERSION = 2             # of the generators (this, general): part of the cache key
+VERSION = 4             # of the generators (this, general): part of the cache key
 _AXIS_TOL = 1e-12       # perpendicular / concurrent / along the leg, to this
 
 
@@ -313,6 +313,7 @@ def _leg_code(code: _Code, i: int, leg: Leg, R, p) -> dict:
     d = [code.let(f"d{n}{'xyz'[r]}", _sum([_term(p[r]), _term(rb[r]), (-float(leg.A[r]), None)]))
          for r in range(3)]
     code.line(f"il{n} = 1.0 / np.sqrt({' + '.join(f'{x} * {x}' for x in map(str, d))})")
+    code.line(f"Ln[{i}] = 1.0 / il{n}          # the leg's length |p + R b - A| (mm)")
     u = [code.let(f"u{n}{'xyz'[r]}", _sum([_mul(d[r], f"il{n}")])) for r in range(3)]
     for r in range(3):
         code.line(f"Jx[{i}, {r}] = {u[r]}")
@@ -553,8 +554,9 @@ def _nan(Jn):
 
 
 @njit(**_OPT, inline="always")
-def _pose_emjm({args}, Jx, Ji, S, H, wn, Jn, exact, sing):
-    """J (6, n) of one pose into Jn; returns the condition number (NaN J beyond sing)."""
+def _pose_emjm({args}, Jx, Ji, S, H, wn, Jn, Ln, exact, sing):
+    """J (6, n) of one pose into Jn, the legs' lengths into Ln; returns the condition
+    number (NaN J beyond sing)."""
 {body}
 
 
@@ -563,16 +565,19 @@ def _pose_emjm({args}, Jx, Ji, S, H, wn, Jn, exact, sing):
 
 # one batch loop, written out twice: at EE poses T (emjm_t) and at task poses X (emjm_x)
 _BATCH = '''@njit(**_OPT, parallel=True)
-def {fn}({arg}, J, cond, exact, sing):
-    """The EMJM at {what} into J (N, 6, n), cond (N,)."""
+def {fn}({arg}, J, cond, lengths, exact, sing):
+    """The EMJM at {what} into J (N, 6, n), cond (N,); the legs' lengths into lengths
+    (N, 6) when it has that shape (a (1, 1) placeholder otherwise)."""
     N = {arg}.shape[0]
     nb = min(N, _BLOCKS)
+    keep = lengths.shape[0] == N and lengths.shape[1] == 6
     for blk in prange(nb):
-        Jx, Ji, S, H, wn = (np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)),
-                            np.empty((6, 6)), np.empty(6))
+        Jx, Ji, S, H, wn, Lp = (np.empty((6, 6)), np.empty((6, 6)), np.empty((6, 6)),
+                                np.empty((6, 6)), np.empty(6), np.empty(6))
         for n in range(blk * N // nb, (blk + 1) * N // nb):
 {read}
-            cond[n] = _pose_emjm({args}, Jx, Ji, S, H, wn, J[n], exact, sing)
+            Ln = lengths[n] if keep else Lp
+            cond[n] = _pose_emjm({args}, Jx, Ji, S, H, wn, J[n], Ln, exact, sing)
 '''
 _READ_T = "\n".join(f"            R{r}0, R{r}1, R{r}2, p{r} = T[n, {r}, 0], T[n, {r}, 1], "
                      f"T[n, {r}, 2], T[n, {r}, 3]" for r in range(3))

@@ -519,6 +519,8 @@ def block(lo, hi, gr, mode, X, X0, Tee, U, steps, predict, tol, maxit, sing, exa
         if mode == 0:
             copy(U[i], u)
         elif fail[i] == -1:
+            if predict and U.shape[1] == NJ and U.shape[0] == X.shape[0]:
+                copy(U[i], u[:NJ])      # the fused IK's joints, asked for (the strokes)
             bound = emjm_pose(u, Ree, pee, J[i], w)
             # the eigenvalues (2 us) when asked for, or when the bound cannot clear
             cond[i] = cond6(w.Hc) if exact or not bound <= sing else bound
