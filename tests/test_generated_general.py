@@ -26,7 +26,11 @@ from pkmerror.core.kernels import codegen, general
 from pkmerror.core.model import MACHINES
 from fakes import rel, uniform
 
-BUILTIN = sorted(p.stem for p in MACHINES.glob("*.toml"))
+# The general kernel is opt-in (``general=True``): each model's compiles for 10-40 s on a
+# fresh machine, so four structurally different built-ins stand for the rest here (a
+# planar five-bar, a task hook with a free coordinate, 3-PRS, a tripod with a passive leg).
+BUILTIN = ["fivebar", "pkmt5", "prs3", "tricept"]
+assert set(BUILTIN) <= {p.stem for p in MACHINES.glob("*.toml")}
 
 
 @pytest.fixture(scope="module", params=BUILTIN)

@@ -23,7 +23,7 @@ import numpy as np
 
 from pkmerror.core.model import EE, Model
 from pkmerror.core.numba_cache import call      # a damaged numba cache is repaired, not fatal
-from pkmerror.core.kernels import codegen, general
+from pkmerror.core.kernels import _nb, codegen, general
 
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
            "Grid", "generated", "general_kernel", "ik_closed", "fk_closed"]
@@ -139,8 +139,13 @@ def general_kernel(m: Model):
 
 
 def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
-         predict=False, tol=1e-10, maxit=60, sing=np.inf, exact=True, J=None, N=None):
-    """Call the model's general kernel with every argument in its one compiled type."""
+         predict=False, tol=1e-10, maxit=60, sing=np.inf, exact=True, J=None, N=None,
+         general=False):
+    """Call the table-driven kernel (:mod:`._nb`: one compiled kernel for every model), or
+    the model's generated general kernel (``general``), with every argument in its one
+    compiled type. The interpreter is the default: a generated kernel compiles for every
+    new geometry (about 30 s for pkmt5), which a design sweep or a calibrated model meets
+    at every design, while its speed-up is 1.3-1.6 times (benchmarks/ab-2026-12-17b.txt)."""
     N = X.shape[0] if N is None else N
     d, nerr = len(m.task_names), m.n_errors
     c = lambda a, shape: np.zeros(shape) if a is None else np.ascontiguousarray(a, float)
@@ -150,12 +155,16 @@ def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
                 c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
                 int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
                 np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
-        gen = general_kernel(m)
-        call(gen.run_fk if mode == 2 else gen.run, *args)
+        if general:
+            gen = general_kernel(m)
+            call(gen.run_fk if mode == 2 else gen.run, *args)
+        else:
+            call(_nb.run, compile_model(m), *args)
     return cond, res, fail
 
 
-def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60):
+def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60,
+       general: bool = False):
     """IK of poses X (N, d): from the grid's predictions, or from U (N, nU) in place in
     ``steps`` straight steps from X0. Returns (U, residual (N,) mm, failing limb (N,): -1
     none, a limb, the number of limbs for the machine, -2 an unusable grid node), by the
@@ -166,7 +175,7 @@ def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60):
     U = np.empty((len(X), m.n_joints + len(m.free_names))) if U is None else U
     return (U,) + _run(m, 0, X, hook_poses(m, np.concatenate([X0 + (X - X0) * f, X[None]])),
                        U, grid=grid, X0=X0, steps=steps, predict=grid is not None, tol=tol,
-                       maxit=maxit)[1:]
+                       maxit=maxit, general=general)[1:]
 
 
 def generated(m: Model):
@@ -189,9 +198,9 @@ def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-
     if X is not None:
         U = np.zeros((1, 1)) if q_out is None else q_out
         return _run(m, 1, X, hook_poses(m, X[None]), U, grid=grid, predict=True, tol=tol,
-                    sing=sing, exact=exact, J=J)
+                    sing=sing, exact=exact, J=J, general=general)
     return _run(m, 1, None, np.asarray(T_ee)[None], np.ascontiguousarray(q, dtype=float),
-                sing=sing, exact=exact, J=J, N=q.shape[0])
+                sing=sing, exact=exact, J=J, N=q.shape[0], general=general)
 
 
 def _run_generated(m, gen, J, X, T_ee, sing, exact, q_out=None):
@@ -278,12 +287,12 @@ def fk_closed(m: Model, qa, g, T, Q, tol=1e-10, maxit=60):
     return res
 
 
-def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):
+def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60, general: bool = False):
     """Exact FK with errors g (N or 1, n) from (T (N, 4, 4), Q (N, nj)), C-contiguous, in
     place, in ``steps`` straight steps, by the model's general kernel: the residual (N,),
     mm."""
     return _run(m, 2, None, T[None], Q, qa=qa, g=g, steps=steps, tol=tol, maxit=maxit,
-                N=qa.shape[0])[1]
+                N=qa.shape[0], general=general)[1]
 
 
 def build_grid(m: Model, U_home: np.ndarray, steps: int) -> Grid:
