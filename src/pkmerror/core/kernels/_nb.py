@@ -14,20 +14,12 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
+# the helpers the generated kernels share (one copy of each)
+from pkmerror.core.kernels.runtime import copy as _cp, cond6 as _cond, predict as _predict, tri as _tri
+
 _PIV = 1e-13        # pivot below which a normalized column counts as dependent
 _BLOCKS = 512       # pose blocks of a batch (numba's threads take them dynamically)
 _OPT = dict(cache=True, error_model="numpy", fastmath={"contract"})    # every kernel
-
-
-@njit(**_OPT)
-def _cp(dst, src):
-    """dst[...] = src, 1-D or 2-D (plain loops: broadcasting compiles slowly)."""
-    for i in range(src.shape[0]):
-        if src.ndim == 1:
-            dst[i] = src[i]
-        else:
-            for j in range(src.shape[1]):
-                dst[i, j] = src[i, j]
 
 
 @njit(**_OPT, _nrt=False)
@@ -116,18 +108,6 @@ def _chol(H, n, f):
             for k in range(max(f[i], f[j]), j):
                 s -= H[i, k] * H[j, k]
             H[i, j] = s * d if d > 0 else 0.0
-
-
-@njit(**_OPT, _nrt=False)
-def _tri(Lm, n, b, back):
-    """b[:n] <- L^-1 b, or L^-T b (``back``), L from _chol; 0 on dependent rows."""
-    for jj in range(n):
-        j = n - 1 - jj if back else jj
-        lo, hi = (j + 1, n) if back else (0, j)
-        s = b[j]
-        for k in range(lo, hi):
-            s -= (Lm[k, j] if back else Lm[j, k]) * b[k]
-        b[j] = s * Lm[j, j] if Lm[j, j] > 0 else 0.0
 
 
 @njit(**_OPT, _nrt=False, inline="always")
@@ -317,35 +297,6 @@ def _ik_pose(cm, fk, x, Ree, pee, u, g, tol, maxit, W):
         if res >= tol and fail < 0:
             fail = li if groups > 1 else nl
     return worst, fail
-
-
-@njit(**_OPT, _nrt=False)
-def _predict(gr, x, u, dx):
-    """u = the nearest grid node's solution plus its second-order step (dx: scratch); is
-    the node usable?"""
-    node, d = 0, x.shape[0]
-    for k in range(d):
-        i = int(np.rint((x[k] - gr.lo[k]) / gr.step[k]))
-        node = node * gr.n[k] + min(max(i, 0), gr.n[k] - 1)
-    Un, Dn, Hn = gr.U[node], gr.D[node], gr.H[node]
-    for k in range(d):
-        dx[k] = x[k] - gr.X[node, k]
-    for a in range(u.shape[0]):
-        s, Da, Ha = Un[a], Dn[a], Hn[a]
-        for k in range(d):
-            t, Hak = 0.0, Ha[k]
-            for l in range(d):
-                t += Hak[l] * dx[l]
-            s += (Da[k] + 0.5 * t) * dx[k]
-        u[a] = s
-    return gr.ok[node] != 0
-
-
-@njit(**_OPT)
-def _cond(H):
-    """sqrt(max/min eigenvalue) of the SPD 6x6 H[:6, :6] (allocates: NRT on)."""
-    ev = np.linalg.eigvalsh(H[:6, :6].copy())
-    return np.sqrt(ev[5] / ev[0]) if ev[0] > 0 else np.inf
 
 
 @njit(**_OPT, _nrt=False)
