@@ -220,44 +220,29 @@ def _run_generated(m, gen, J, X, T_ee, sing, exact, q_out=None):
         call(arg, J, cond, lengths, bool(exact), float(sing))
     if legs is not None:
         q_out[:] = np.nan
-        for i, (j, _, _) in enumerate(legs):
-            q_out[:, j] = lengths[:, i]
+        q_out[:, legs] = lengths
     return cond, np.zeros(N), np.full(N, -1, np.int64)
 
 
 @lru_cache(maxsize=64)
 def _leg_strokes(m: Model):
-    """(P joint, A, b) of each leg where the model's only joint limits are on the prismatic
-    joints of closed-form U-P-S legs (their value is the leg length); else None."""
+    """The prismatic joint of each leg, in leg order, where the model's only joint limits are
+    on the prismatic joints of closed-form U-P-S legs (their value is the leg length, which
+    the closed-form EMJM computes); else None."""
     if generated(m) is None or not m.has_limits:
         return None
     legs = codegen.plan(m)
     if any(leg.ik is None for leg in legs):
         return None
-    legs = [(int(leg.ik["idx"][2]), leg.A, leg.b) for leg in legs]
+    joints = [int(leg.ik["idx"][2]) for leg in legs]
     limited = np.flatnonzero(np.isfinite(np.asarray(m.limits, float)).any(axis=1))
-    return legs if set(limited.tolist()) <= {j for j, _, _ in legs} else None
+    return joints if set(limited.tolist()) <= set(joints) else None
 
 
 def stroke_joints_in_kernel(m: Model) -> bool:
     """True if the model's closed-form EMJM gives the joints its strokes are checked on
     (the legs' lengths: ``emjm(..., q_out=)``), so no IK is needed for the check."""
     return _leg_strokes(m) is not None
-
-
-def stroke_joints(m: Model, T_ee):
-    """Joint values (N, nj) at EE poses T_ee (N, 4, 4) enough for the strokes check, with no
-    IK, where the model's closed-form legs give them by geometry alone: each U-P-S leg's
-    prismatic joint is its length |p + R b - A| (mm), the others NaN (no limit on them).
-    None where some other joint has limits (then the IK gives them)."""
-    legs = _leg_strokes(m)
-    if legs is None:
-        return None
-    T = np.asarray(T_ee, dtype=float)
-    q = np.full((T.shape[0], m.n_joints), np.nan)
-    for j, A, b in legs:
-        q[:, j] = np.linalg.norm(T[:, :3, 3] + T[:, :3, :3] @ b - A, axis=1)
-    return q
 
 
 def ik_closed(m: Model, T_ee):
