@@ -14,8 +14,8 @@ rounds of new / base.
 
 times, in this checkout, where one call's time goes (interleaved, medians of 3,000): the
 task hook, ``kernels.emjm`` (the hook, the argument set-up, numba's dispatch and the
-kernel), the kernel alone on prepared arguments (``kernels._nb.run`` as ``_run`` calls
-it, one thread) and with no pose (the dispatch), and the whole ``pe.emjm``.
+kernel), the kernel alone on prepared arguments (the general kernel's ``run`` as
+``_run`` calls it, one thread) and with no pose (the dispatch), and the whole ``pe.emjm``.
 """
 from __future__ import annotations
 

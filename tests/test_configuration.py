@@ -41,8 +41,8 @@ class IKCount:
             return real_ik(m, X, *args, **kw)
 
         def emjm(m, J, X=None, *args, **kw):
-            gen = None if kw.get("interpreter") else kernels.generated(m)
-            if X is not None and gen is None:       # the interpreter's fused IK
+            gen = None if kw.get("general") else kernels.generated(m)
+            if X is not None and gen is None:       # the general kernel's fused IK
                 self.add(X, True)
             return real_emjm(m, J, X, *args, **kw)
 

@@ -6,9 +6,11 @@ model's kinematics unrolled into straight-line code.
   [cond, 6 cond]), its IK from the warm grid the reference continuation,
   its exact FK with errors the reference route, and J equals central differences of the
   exact model at 20 poses;
-- the source is specialized: no element table is read, the placements are literal
-  constants, every revolute joint on a closure path is one cosine/sine pair;
-- a changed geometry gets a new module (fingerprint and generator version in it).
+- the source is specialized to the structure: no element table is read, every revolute
+  joint on a closure path is one cosine/sine pair, the model's numbers are run-time
+  constants (no literal of the geometry in the text);
+- a changed geometry reuses the module with its own constants (and is right); a changed
+  structure gets a new module.
 
 Units mm, rad.
 """
@@ -26,11 +28,8 @@ from pkmerror.core.kernels import codegen, general
 from pkmerror.core.model import MACHINES
 from fakes import rel, uniform
 
-# The general kernel is opt-in (``general=True``): each model's compiles for 10-40 s on a
-# fresh machine, so four structurally different built-ins stand for the rest here (a
-# planar five-bar, a task hook with a free coordinate, 3-PRS, a tripod with a passive leg).
-BUILTIN = ["fivebar", "pkmt5", "prs3", "tricept"]
-assert set(BUILTIN) <= {p.stem for p in MACHINES.glob("*.toml")}
+# every built-in (``general=True``: the general kernel also where a closed form exists)
+BUILTIN = sorted(p.stem for p in MACHINES.glob("*.toml"))
 
 
 @pytest.fixture(scope="module", params=BUILTIN)
@@ -105,17 +104,32 @@ def test_the_source_is_specialized_straight_line_code():
     revolute = {int(cm.e_joint[e]) for e in on_path if cm.e_kind[e] == 1}
     for j in revolute:
         assert text.count(f"np.cos(q[{j}])") == 3, j
-    # the limb-1 U centre A1 = (-900, 0, 300) is a literal constant (no table lookup)
-    assert "- 900.0" in text and "+ 300.0" in text
-    assert f'FINGERPRINT = "{m.fingerprint}"' in text and f"VERSION = {codegen.VERSION}" in text
+    # the limb-1 U centre A1 = (-900, 0, 300) is a run-time constant, not a literal
+    gen = general.generate(m, cm, codegen.VERSION)
+    assert "900.0" not in text and {-900.0, 300.0} <= set(gen.G.tolist())
+    assert f'FINGERPRINT = "{gen.structure}"' in text and f"VERSION = {codegen.VERSION}" in text
 
 
-def test_a_changed_geometry_gets_a_new_general_kernel():
+def test_a_changed_geometry_reuses_the_kernel_with_its_own_constants():
     m = pe.load_model("fivebar")
     m2 = m.with_parameters(**{k: v * 1.01 for k, v in m.parameters.items()
                               if isinstance(v, float) and v > 10})
     a, b = kernels.general_kernel(m), kernels.general_kernel(m2)
-    assert a is not b and a.FINGERPRINT == m.fingerprint and b.FINGERPRINT == m2.fingerprint
+    assert a.module is b.module and not np.array_equal(a.G, b.G)
     X = uniform(m2, 50, seed=46)
     cfg = kin.solve(m2, X)
-    assert rel(_emjm(m2, cfg)[0], em.emjm_full(m2, X, ik=cfg).J) <= 1e-10
+    J2 = _emjm(m2, cfg)[0]
+    assert rel(J2, em.emjm_full(m2, X, ik=cfg).J) <= 1e-10
+    # and the first model's J is its own, not the second's
+    cfg1 = kin.solve(m, X)
+    assert rel(_emjm(m, cfg1)[0], em.emjm_full(m, X, ik=cfg1).J) <= 1e-10
+    assert rel(_emjm(m, cfg1)[0], J2) > 1e-3
+
+
+def test_a_changed_structure_gets_a_new_kernel():
+    # a design that changes a placement's zero pattern has another source
+    m = pe.load_model("pkmt5")
+    m2 = m.with_parameters(A1=[-900.0, 0.0, 0.0])         # a zero where 300 mm was
+    a, b = (general.generate(x, kernels.compile_model(x), codegen.VERSION) for x in (m, m2))
+    assert a.structure != b.structure and a.text != b.text
+    assert kernels.general_kernel(m).module.FINGERPRINT == a.structure

@@ -4,12 +4,13 @@ a machine). Units mm, rad.
 ``compile_model(m)`` lays a :class:`~pkmerror.core.model.Model` out once as flat tables
 (elements, closures with their signed joint and error terms, limbs, the pose spec); the
 generators read them at generation time only. :mod:`.general` writes every model's
-general kernel (``general_kernel``): frames unrolled per limb with the constants folded,
-closure residuals, twist Jacobians, Gauss-Newton from the warm grid (``build_grid``), the
-EMJM by the null-space projection, exact FK with errors. :mod:`.codegen` writes a closed
-form where the joint structure has one (six point-constraint legs, ``generated``). Both
-are cached on disk by the model's fingerprint and the generators' VERSION
-(docs/kernels.md).
+general kernel (``general_kernel``): frames unrolled per limb (the structure folded into
+the source, the numbers read at run time, so a model of the same structure compiles
+nothing), closure residuals, twist Jacobians, Gauss-Newton from the warm grid
+(``build_grid``), the EMJM by the null-space projection, exact FK with errors.
+:mod:`.codegen` writes a closed form where the joint structure has one (six
+point-constraint legs, ``generated``). Both are cached on disk by the sha256 of their
+text, which holds the generators' VERSION (docs/kernels.md).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ import numpy as np
 
 from pkmerror.core.model import EE, Model
 from pkmerror.core.numba_cache import call      # a damaged numba cache is repaired, not fatal
-from pkmerror.core.kernels import _nb, codegen, general
+from pkmerror.core.kernels import codegen, general
 
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
            "Grid", "generated", "general_kernel", "ik_closed", "fk_closed"]
@@ -132,39 +133,37 @@ def hook_poses(m: Model, Xs: np.ndarray) -> np.ndarray:
         m.task_hook(m, Xs.reshape(-1, Xs.shape[-1]))).reshape(Xs.shape[:-1] + (4, 4))
 
 
+GeneralKernel = namedtuple("GeneralKernel", ["module", "G"])
+
+
 @lru_cache(maxsize=64)
-def general_kernel(m: Model):
-    """The model's generated general kernel module (:mod:`.general`: IK, EMJM, exact FK)."""
-    return codegen.load(m, general.source(m, compile_model(m), codegen.VERSION))
+def general_kernel(m: Model) -> GeneralKernel:
+    """The model's generated general kernel (:mod:`.general`: IK, EMJM, exact FK): the
+    module compiled for its structure, shared by every model of that structure (a sweep's
+    designs, a calibrated model), and the model's run-time constants G."""
+    gen = general.generate(m, compile_model(m), codegen.VERSION)
+    return GeneralKernel(codegen.load(m, gen.text, fingerprint=gen.structure), gen.G)
 
 
 def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
-         predict=False, tol=1e-10, maxit=60, sing=np.inf, exact=True, J=None, N=None,
-         general=False):
-    """Call the table-driven kernel (:mod:`._nb`: one compiled kernel for every model), or
-    the model's generated general kernel (``general``), with every argument in its one
-    compiled type. The interpreter is the default: a generated kernel compiles for every
-    new geometry (about 30 s for pkmt5), which a design sweep or a calibrated model meets
-    at every design, while its speed-up is 1.3-1.6 times (benchmarks/ab-2026-12-17b.txt)."""
+         predict=False, tol=1e-10, maxit=60, sing=np.inf, exact=True, J=None, N=None):
+    """Call the model's generated general kernel with every argument in its one compiled
+    type: mode 0 IK, 1 EMJM, 2 exact FK with errors (``run_fk``)."""
     N = X.shape[0] if N is None else N
     d, nerr = len(m.task_names), m.n_errors
     c = lambda a, shape: np.zeros(shape) if a is None else np.ascontiguousarray(a, float)
     cond, res, fail = np.full(N, np.nan), np.zeros(N), np.full(N, -1, np.int64)
+    gen = general_kernel(m)
     with threads(1 if N < _SERIAL else numba.get_num_threads()):
-        args = (no_grid(m) if grid is None else grid, int(mode), c(X, (1, d)), c(X0, d),
-                c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
+        args = (gen.G, no_grid(m) if grid is None else grid, int(mode), c(X, (1, d)),
+                c(X0, d), c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
                 int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
                 np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
-        if general:
-            gen = general_kernel(m)
-            call(gen.run_fk if mode == 2 else gen.run, *args)
-        else:
-            call(_nb.run, compile_model(m), *args)
+        call(gen.module.run_fk if mode == 2 else gen.module.run, *args)
     return cond, res, fail
 
 
-def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60,
-       general: bool = False):
+def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60):
     """IK of poses X (N, d): from the grid's predictions, or from U (N, nU) in place in
     ``steps`` straight steps from X0. Returns (U, residual (N,) mm, failing limb (N,): -1
     none, a limb, the number of limbs for the machine, -2 an unusable grid node), by the
@@ -175,7 +174,7 @@ def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60,
     U = np.empty((len(X), m.n_joints + len(m.free_names))) if U is None else U
     return (U,) + _run(m, 0, X, hook_poses(m, np.concatenate([X0 + (X - X0) * f, X[None]])),
                        U, grid=grid, X0=X0, steps=steps, predict=grid is not None, tol=tol,
-                       maxit=maxit, general=general)[1:]
+                       maxit=maxit)[1:]
 
 
 def generated(m: Model):
@@ -198,9 +197,9 @@ def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-
     if X is not None:
         U = np.zeros((1, 1)) if q_out is None else q_out
         return _run(m, 1, X, hook_poses(m, X[None]), U, grid=grid, predict=True, tol=tol,
-                    sing=sing, exact=exact, J=J, general=general)
+                    sing=sing, exact=exact, J=J)
     return _run(m, 1, None, np.asarray(T_ee)[None], np.ascontiguousarray(q, dtype=float),
-                sing=sing, exact=exact, J=J, N=q.shape[0], general=general)
+                sing=sing, exact=exact, J=J, N=q.shape[0])
 
 
 def _run_generated(m, gen, J, X, T_ee, sing, exact, q_out=None):
@@ -272,12 +271,12 @@ def fk_closed(m: Model, qa, g, T, Q, tol=1e-10, maxit=60):
     return res
 
 
-def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60, general: bool = False):
+def fk(m: Model, qa, g, T, Q, steps=1, tol=1e-10, maxit=60):
     """Exact FK with errors g (N or 1, n) from (T (N, 4, 4), Q (N, nj)), C-contiguous, in
     place, in ``steps`` straight steps, by the model's general kernel: the residual (N,),
     mm."""
     return _run(m, 2, None, T[None], Q, qa=qa, g=g, steps=steps, tol=tol, maxit=maxit,
-                N=qa.shape[0], general=general)[1]
+                N=qa.shape[0])[1]
 
 
 def build_grid(m: Model, U_home: np.ndarray, steps: int) -> Grid:

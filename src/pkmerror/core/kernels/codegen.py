@@ -606,7 +606,7 @@ def cache_dir() -> Path:
                   "XDG_CACHE_HOME, the temp dir)")
 
 
-def load(m: Model, text: str | None = None):
+def load(m: Model, text: str | None = None, fingerprint: str | None = None):
     """The generated module of a covered model, imported from the cache folder (written
     there first if absent or different). Its file name is the sha256 of its text, which
     holds the model's fingerprint and VERSION: a changed model or generator gets a new
@@ -630,7 +630,8 @@ def load(m: Model, text: str | None = None):
     except BaseException:
         del sys.modules[name]
         raise
-    if mod.FINGERPRINT != m.fingerprint or mod.VERSION != VERSION:     # never a stale one
+    expect = m.fingerprint if fingerprint is None else fingerprint
+    if mod.FINGERPRINT != expect or mod.VERSION != VERSION:     # never a stale one
         del sys.modules[name]
         raise RuntimeError(f"generated kernel {path} does not belong to model {m.name!r}")
     return mod

@@ -1,9 +1,11 @@
 """A kernel generated for every model: a table-driven engine's work, partially evaluated.
 
-``source(m, cm)`` writes a numba module specialized to one model (``cm`` its flat tables,
-:func:`pkmerror.core.kernels.compile_model`, read here at generation time only): per limb
-the chain of frames unrolled into straight-line code (placements, unit axes, joint kinds
-and the zero error slots folded as constants; entries that are constants stay constants),
+``generate(m, cm)`` writes a numba module specialized to one model's structure (``cm`` its
+flat tables, :func:`pkmerror.core.kernels.compile_model`, read here at generation time
+only): per limb the chain of frames unrolled into straight-line code (joint kinds,
+coordinate axes, identity rotations, zeros and units of the placements and the zero error
+slots folded into the source; every other number of the model a run-time constant G<i>,
+so a design sweep or a calibrated model reuses the compiled kernel),
 the closure residuals (v, L w) at O' with Ta = exp(xi) Tb, their analytic Jacobian from the
 joint twists (screw theory), damped Gauss-Newton from the warm start (the step that raises
 the cost undone, damped harder: Newton where it converges, Levenberg-Marquardt where not),
@@ -15,10 +17,14 @@ Cholesky, the projection) is in :mod:`.runtime`. Units mm, rad.
 """
 from __future__ import annotations
 
+import hashlib
+import re
+from collections import namedtuple
+
 import numpy as np
 
 from pkmerror.core.model import BASE, EE, MOTIONS, Model
-from pkmerror.core.kernels.emit import Code, entry, mul, neg, num, scale, term, total
+from pkmerror.core.kernels.emit import TINY, Code, entry, mul, neg, num, scale, term, total
 
 _IDENT = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
 
@@ -30,6 +36,45 @@ class Sym:
         self.R, self.p = [list(r) for r in R], list(p)
 
 
+class Consts:
+    """The model's numbers that the kernel reads at run time from its argument ``G``
+    (placements, axes, the length scale), so every model of one structure shares one
+    compiled kernel: a design sweep, a calibrated model or a perturbed mechanism compiles
+    nothing new. Zeros and units are folded into the source (they are its structure: a
+    model whose pattern differs gets another source, hence another kernel); every other
+    number is ``G<i>``, loaded once at the top of the function that reads it."""
+
+    def __init__(self):
+        self.values, self.names = [], {}
+
+    def c(self, key, v):
+        """A float (0 or +-1, folded) or the name of the run-time constant ``key``."""
+        v = float(v)
+        if abs(v) < TINY:
+            return 0.0
+        if v in (1.0, -1.0):
+            return v
+        if key not in self.names:
+            self.names[key] = f"G{len(self.values)}"
+            self.values.append(v)
+        return self.names[key]
+
+    def array(self) -> np.ndarray:
+        return np.array(self.values + [0.0])
+
+
+_G = re.compile(r"\bG(\d+)\b")
+
+
+def with_consts(body: str, first: str = "", indent: str = "    ") -> str:
+    """``body`` with the run-time constants it reads loaded into locals first (after the
+    line ``first``)."""
+    used = sorted({int(k) for k in _G.findall(body)})
+    lines = [indent + ", ".join(f"G{k}" for k in used[i:i + 8]) + " = "
+             + ", ".join(f"G[{k}]" for k in used[i:i + 8]) for i in range(0, len(used), 8)]
+    return "\n".join(([indent + first] if first else []) + lines + [body])
+
+
 def _int(n: int) -> str:
     """An integer argument as int64 (a literal would compile the callee once per value)."""
     return f"np.int64({int(n)})"
@@ -39,12 +84,14 @@ def _atom(code: Code, name: str, terms):
     return code.let(name, total(terms))
 
 
-def _place(code, F: Sym, Rc: np.ndarray, t: np.ndarray, tag: str) -> Sym:
-    """F @ (Rc, t) (a constant placement): a copy of F's rotation where Rc turns nothing."""
+def _place(code, K: Consts, F: Sym, Rc: np.ndarray, t: np.ndarray, tag: str) -> Sym:
+    """F @ (Rc, t) (a placement read from G): a copy of F's rotation where Rc turns
+    nothing."""
     R = F.R if np.array_equal(Rc, np.eye(3)) else [
-        [_atom(code, f"R{tag}_{r}{c}", [mul(F.R[r][k], float(Rc[k, c])) for k in range(3)])
+        [_atom(code, f"R{tag}_{r}{c}", [mul(F.R[r][k], K.c(("R", tag, k, c), Rc[k, c]))
+                                        for k in range(3)])
          for c in range(3)] for r in range(3)]
-    p = [_atom(code, f"p{tag}_{r}", [term(F.p[r])] + [mul(F.R[r][k], float(t[k]))
+    p = [_atom(code, f"p{tag}_{r}", [term(F.p[r])] + [mul(F.R[r][k], K.c(("t", tag, k), t[k]))
                                                        for k in range(3)]) for r in range(3)]
     return Sym(R, p)
 
@@ -60,13 +107,14 @@ def _turn(code, F: Sym, k: int, sg: float, c, s, tag: str) -> Sym:
     return Sym(R, F.p)
 
 
-def _turn_axis(code, F: Sym, ax, c, s, tag: str) -> Sym:
-    """F @ Rot(ax, angle), ax a constant unit vector (Rodrigues, folded)."""
+def _turn_axis(code, K: Consts, F: Sym, ax, c, s, tag: str) -> Sym:
+    """F @ Rot(ax, angle), ax a unit vector read from G (Rodrigues)."""
     sk = [[0.0, -ax[2], ax[1]], [ax[2], 0.0, -ax[0]], [-ax[1], ax[0], 0.0]]
-    Mr = [[_atom(code, f"M{tag}_{a}{b}", [(float(ax[a] * ax[b]), None),
-                                          mul(float((a == b) - ax[a] * ax[b]), c),
-                                          mul(float(sk[a][b]), s)]) for b in range(3)]
-          for a in range(3)]
+    Mr = [[_atom(code, f"M{tag}_{a}{b}", [term(K.c(("aa", tag, a, b), ax[a] * ax[b])),
+                                          mul(K.c(("ai", tag, a, b),
+                                                  (a == b) - ax[a] * ax[b]), c),
+                                          mul(K.c(("as", tag, a, b), sk[a][b]), s)])
+           for b in range(3)] for a in range(3)]
     R = [[_atom(code, f"R{tag}_{r}{cc}", [mul(F.R[r][k], Mr[k][cc]) for k in range(3)])
           for cc in range(3)] for r in range(3)]
     return Sym(R, F.p)
@@ -76,18 +124,18 @@ def _cos_sin(code, value: str, tag: str):
     return (code.let(f"c{tag}", f"np.cos({value})"), code.let(f"s{tag}", f"np.sin({value})"))
 
 
-def _axis(code, F: Sym, cm, e: int, tag: str):
+def _axis(code, K: Consts, F: Sym, cm, e: int, tag: str):
     """The joint axis of element e in base axes (entries), from its frame F."""
     k = int(cm.e_k[e])
     if k >= 0:
         sg = float(cm.e_ksg[e])
         return [_atom(code, f"a{tag}_{r}", [scale(term(F.R[r][k]), sg)]) for r in range(3)]
     ax = cm.e_ax[e]
-    return [_atom(code, f"a{tag}_{r}", [mul(F.R[r][c], float(ax[c])) for c in range(3)])
-            for r in range(3)]
+    return [_atom(code, f"a{tag}_{r}", [mul(F.R[r][c], K.c(("ax", e, c), ax[c]))
+                                        for c in range(3)]) for r in range(3)]
 
 
-def frames(code: Code, cm, needed, E: Sym, errors: bool):
+def frames(code: Code, K: Consts, cm, needed, E: Sym, errors: bool):
     """Straight-line frames of the ``needed`` elements (ancestors first): {e: frame after
     motion}, {e: frame before errors and motion}; ``errors``: the error slots g act."""
     after, before = {}, {}
@@ -95,7 +143,7 @@ def frames(code: Code, cm, needed, E: Sym, errors: bool):
         par = int(cm.e_par[e])
         F0 = Sym(_IDENT, [0.0] * 3) if par == BASE else (E if par == EE else after[par])
         code.line(f"# element {e}")
-        F = before[e] = _place(code, F0, cm.e_R[e], cm.e_t[e], f"{e}")
+        F = before[e] = _place(code, K, F0, cm.e_R[e], cm.e_t[e], f"{e}")
         for s in range(int(cm.s_ptr[e]), int(cm.s_ptr[e + 1]) if errors else 0):
             v = code.let(f"g{e}_{s}", f"{num(cm.s_sg[s])} * gv[{int(cm.s_err[s])}]")
             mo = int(cm.s_mo[s])
@@ -109,9 +157,9 @@ def frames(code: Code, cm, needed, E: Sym, errors: bool):
         if kind == 1:
             c, sn = _cos_sin(code, f"q[{j}]", f"q{j}")
             F = _turn(code, F, int(cm.e_k[e]), float(cm.e_ksg[e]), c, sn, f"{e}q") \
-                if cm.e_k[e] >= 0 else _turn_axis(code, F, cm.e_ax[e], c, sn, f"{e}q")
+                if cm.e_k[e] >= 0 else _turn_axis(code, K, F, cm.e_ax[e], c, sn, f"{e}q")
         elif kind == 2:
-            a = _axis(code, F, cm, e, f"{e}")
+            a = _axis(code, K, F, cm, e, f"{e}")
             F = Sym(F.R, [_atom(code, f"p{e}q_{r}", [term(F.p[r]), mul(f"q[{j}]", a[r])])
                           for r in range(3)])
         after[e] = F
@@ -136,28 +184,30 @@ def read_ee(code: Code) -> Sym:
     return Sym([[f"E{r}{c}" for c in range(3)] for r in range(3)], [f"e{r}" for r in range(3)])
 
 
-def pose_spec(code: Code, cm, m: Model):
+def pose_spec(code: Code, K: Consts, cm, m: Model):
     """The EE pose from x (and free coordinates F) by the pose spec, unrolled: (frame, per
     free-driven motion (index, is a rotation, base axis entries, origin entries))."""
     F, free = Sym(_IDENT, [0.0] * 3), []
     for s in range(cm.p_mo.shape[0]):
         mo, src, idx = int(cm.p_mo[s]), int(cm.p_src[s]), int(cm.p_idx[s])
         v = f"x[{idx}]" if src == 0 else (f"F[{idx}]" if src == 1 else float(cm.p_val[s]))
+        if src == 2 and mo < 3:
+            v = K.c(("pv", s), v)
         if src == 1:
             free.append((idx, mo >= 3, [F.R[r][mo % 3] for r in range(3)], list(F.p)))
         if mo < 3:          # (x[i], F[i] bind tighter than a product: no parentheses)
             F = Sym(F.R, [_atom(code, f"pp{s}_{r}", [term(F.p[r]), mul(F.R[r][mo], v)])
                           for r in range(3)])
         else:
-            c, sn = (float(np.cos(v)), float(np.sin(v))) if isinstance(v, float) else \
-                _cos_sin(code, v, f"p{s}")
+            c, sn = (K.c(("pc", s), np.cos(v)), K.c(("ps", s), np.sin(v))) \
+                if isinstance(v, float) else _cos_sin(code, v, f"p{s}")
             F = _turn(code, F, mo - 3, 1.0, c, sn, f"p{s}")
     return F, free
 
 
-def twist(code, cache: dict, key, rot: bool, a, pf, E: Sym, sign: float, L: float):
+def twist(code, cache: dict, key, rot: bool, a, pf, E: Sym, sign: float, L):
     """The weighted unit twist sign (v, L w) at O' of a rotation about (translation along)
-    axis a through pf: six term lists."""
+    axis a through pf (L: the length scale, a float or a name): six term lists."""
     if rot:
         if key not in cache:
             dk = ("d",) + tuple(pf)         # O' - pf, shared by the axes through pf
@@ -170,7 +220,7 @@ def twist(code, cache: dict, key, rot: bool, a, pf, E: Sym, sign: float, L: floa
                           for r in range(3)]
         v = cache[key]
         return [[scale(term(v[r]), sign)] for r in range(3)] + \
-            [[scale(term(a[r]), sign * L)] for r in range(3)]
+            [[scale(mul(a[r], L), sign)] for r in range(3)]
     return [[scale(term(a[r]), sign)] for r in range(3)] + [[], [], []]
 
 
@@ -219,13 +269,13 @@ def _residuals(code, cm, group, after, E: Sym, L: float):
             dp = entry(total([term(Fa.p[i]), neg(term(Fb.p[i]))]))
             code.line(f"r[{r0 + i}] = {dp} + w{j1} * d{j2} - w{j2} * d{j1}")
         for i in range(3):
-            code.line(f"r[{r0 + 3 + i}] = {num(L)} * w{i}")
+            code.line(f"r[{r0 + 3 + i}] = {entry(L)} * w{i}")
         code.line(f"for i in range({r0}, {r0 + 6}):")
         code.line("    cost += r[i] * r[i]")
         code.line("    rmax = max(rmax, abs(r[i]))")
 
 
-def _jacobian(code, cm, group, after, E: Sym, free, L: float):
+def _jacobian(code, K: Consts, cm, group, after, E: Sym, free, L):
     """Jm (rows of the group's closures, its columns) from the joint twists."""
     cells, cache = {}, {}
     for n, c in enumerate(group.closures):
@@ -236,14 +286,14 @@ def _jacobian(code, cm, group, after, E: Sym, free, L: float):
             if col < 0:
                 continue
             if e not in cache:
-                cache[e] = _axis(code, after[e], cm, e, f"j{e}")
+                cache[e] = _axis(code, K, after[e], cm, e, f"j{e}")
             t = twist(code, cache, f"t{e}", cm.e_kind[e] == 1, cache[e], after[e].p, E,
                       float(cm.c_jsg[k]), L)
             for i in range(6):
                 cells.setdefault((r0 + i, col), []).extend(t[i])
         for i in range(6 if ee != 0 and group.mode == 2 else 0):
             cells.setdefault((r0 + i, group.nuj + i), []).append(
-                (ee * (L if i >= 3 else 1.0), None))
+                scale(term(L), ee) if i >= 3 else (float(ee), None))
         for idx, rot, fa, fp in (free if ee != 0 and group.mode == 1 else []):
             t = twist(code, cache, f"f{idx}_{len(cache)}", rot, fa, fp, E, float(ee), L)
             for i in range(6):
@@ -257,17 +307,17 @@ def _jacobian(code, cm, group, after, E: Sym, free, L: float):
             code.line(f"Jm[{row}, {col}] = {entry(v)}")
 
 
-def eval_source(cm, m: Model, group: Group) -> str:
+def eval_source(cm, m: Model, group: Group, K: Consts) -> str:
     """The group's residuals and (unless every one is below tol) Jacobian: returns (cost,
     max |r|)."""
-    code, L = Code("    "), float(cm.L)
+    code, L = Code("    "), K.c(("L",), cm.L)
     free = []
     if group.mode == 1:
-        E, free = pose_spec(code, cm, m)
+        E, free = pose_spec(code, K, cm, m)
     else:
         E = read_ee(code)
     ends = [int(cm.c_a[c]) for c in group.closures] + [int(cm.c_b[c]) for c in group.closures]
-    after, _ = frames(code, cm, ancestors(cm, ends), E, group.mode == 2)
+    after, _ = frames(code, K, cm, ancestors(cm, ends), E, group.mode == 2)
     _residuals(code, cm, group, after, E, L)
     if group.mode == 1:
         for r in range(3):
@@ -275,11 +325,11 @@ def eval_source(cm, m: Model, group: Group) -> str:
                       + ", ".join(entry(E.R[r][c]) for c in range(3)) + f", {entry(E.p[r])}")
     code.line("if rmax < tol:")
     code.line("    return cost, rmax")
-    _jacobian(code, cm, group, after, E, free, L)
+    _jacobian(code, K, cm, group, after, E, free, L)
     code.line("return cost, rmax")
-    return (f"\n\n@njit(**_LEAF)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, tol, r, Jm):\n"
+    return (f"\n\n@njit(**_LEAF)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, G, tol, r, Jm):\n"
             f'    """Residuals and Jacobian of {group.name} (limbs {group.limbs}, mode '
-            f'{group.mode})."""\n' + code.text() + "\n")
+            f'{group.mode})."""\n' + with_consts(code.text()) + "\n")
 
 
 def solve_source(group: Group) -> str:
@@ -307,7 +357,7 @@ def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w):
     r, Jm, H, b, cn = w.r, w.Jm, w.H, w.b, w.cn
     lam, cost, rmax, undone = 1e-12, np.inf, np.inf, False
     for it in range(maxit + 1):
-        c2, r2 = eval_{name}(x, q, F, Ree, pee, gv, tol, r, Jm)
+        c2, r2 = eval_{name}(x, q, F, Ree, pee, gv, w.G, tol, r, Jm)
         if c2 > cost * (1.0 + 1e-12) + 1e-300:          # worse: undo, damp harder
             copy(q, w.qs), copy(F, w.Fs), copy(Ree, w.Rs), copy(pee, w.ps)
             lam, undone = max(lam * 10.0, 1e-6), True
@@ -340,7 +390,7 @@ def ik_pose_source(cm, m: Model, ik: list[Group]) -> str:
     lines = ["    q, F = u[:NJ], u[NJ:]",
              "    worst, fail = 0.0, -1"]
     if ik[0].mode == 0 and not cm.hook:
-        lines.append("    ee_pose(x, Ree, pee)")
+        lines.append("    ee_pose(x, w.G, Ree, pee)")
     for n, g in enumerate(ik):
         lines += [f"    res = solve_{g.name}(x, q, F, Ree, pee, gv, tol, maxit, w)",
                   "    worst = max(worst, res)",
@@ -352,25 +402,25 @@ def ik_pose_source(cm, m: Model, ik: list[Group]) -> str:
             '    none, the number of limbs for the machine)."""\n' + "\n".join(lines) + "\n")
 
 
-def ee_pose_source(cm, m: Model) -> str:
+def ee_pose_source(cm, m: Model, K: Consts) -> str:
     """The EE pose at task coordinates x (no free coordinate, no hook)."""
     code = Code("    ")
-    E, _ = pose_spec(code, cm, m)
+    E, _ = pose_spec(code, K, cm, m)
     for r in range(3):
         code.line(", ".join(f"Ree[{r}, {c}]" for c in range(3)) + f", pee[{r}] = "
                   + ", ".join(entry(E.R[r][c]) for c in range(3)) + f", {entry(E.p[r])}")
-    return ('\n\n@njit(**_LEAF)\ndef ee_pose(x, Ree, pee):\n    """The EE pose at task '
-            'coordinates x by the pose spec."""\n' + code.text() + "\n")
+    return ('\n\n@njit(**_LEAF)\ndef ee_pose(x, G, Ree, pee):\n    """The EE pose at task '
+            'coordinates x by the pose spec."""\n' + with_consts(code.text()) + "\n")
 
 
-def emjm_source(cm, m: Model) -> str:
+def emjm_source(cm, m: Model, K: Consts) -> str:
     """One pose's EMJM from its nominal frames: per limb P (its passive twists) into the
     projection (runtime.project_limb), K = -M^-1 B^T, then J += K E per error slot."""
-    code, L = Code("    "), float(cm.L)
+    code, L = Code("    "), K.c(("L",), cm.L)
     code.line("P, T = w.P, w.T")
     E = read_ee(code)
     ends = [int(e) for e in cm.c_a] + [int(e) for e in cm.c_b]
-    after, before = frames(code, cm, ancestors(cm, ends), E, False)
+    after, before = frames(code, K, cm, ancestors(cm, ends), E, False)
     code.line("fill(w.M, 0.0)")
     cache = {}
     for li in range(len(m.limbs)):
@@ -383,7 +433,7 @@ def emjm_source(cm, m: Model) -> str:
                 col = int(cm.u_pas[cm.e_joint[e]])
                 if col < 0:
                     continue
-                a = cache.setdefault(("a", e), _axis(code, after[e], cm, e, f"j{e}"))
+                a = cache.setdefault(("a", e), _axis(code, K, after[e], cm, e, f"j{e}"))
                 t = twist(code, cache, f"t{e}", cm.e_kind[e] == 1, a, after[e].p, E,
                           float(cm.c_jsg[k]), L)
                 for i in range(6):
@@ -393,9 +443,9 @@ def emjm_source(cm, m: Model) -> str:
             v = total(terms)
             if v != 0.0:
                 code.line(f"P[{row}, {k}] = {entry(v)}")
-        code.line(f"project_limb(P, {_int(6 * (c1 - c0))}, {_int(npas)}, EE_{li}, {num(L)}, "
+        code.line(f"project_limb(P, {_int(6 * (c1 - c0))}, {_int(npas)}, EE_{li}, {entry(L)}, "
                   f"w.M, w.B, {_int(6 * c0)}, w.Z, w.H, w.cn, w.f0)")
-    code.line(f"bound = emjm_gain(w.M, w.B, {_int(6 * len(cm.c_a))}, {num(L)}, w.H, w.Hc, w.Mi, "
+    code.line(f"bound = emjm_gain(w.M, w.B, {_int(6 * len(cm.c_a))}, {entry(L)}, w.H, w.Hc, w.Mi, "
               f"w.t, w.f0)")
     slots = []
     for c in range(len(cm.c_a)):
@@ -418,38 +468,56 @@ def emjm_source(cm, m: Model) -> str:
     return (consts + '\n\n\n@njit(**_LEAF)\ndef emjm_pose(q, Ree, pee, Jn, w):\n'
             '    """J (6, n) of one pose into Jn at its configuration (q, Ree, pee); returns\n'
             '    the bound sqrt(tr H tr H^-1) of the condition number, H = D M D kept in w.Hc."""\n'
-            + code.text() + "\n")
+            + with_consts(code.text(), first="G = w.G") + "\n")
 
 
-def source(m: Model, cm, version: int) -> str:
-    """The generated module of any model (``cm``: its flat tables, compile_model)."""
+Generated = namedtuple("Generated", ["text", "G", "structure"])
+
+
+def generate(m: Model, cm, version: int) -> Generated:
+    """The generated module of any model (``cm``: its flat tables, compile_model) and its
+    run-time constants G. The text depends on the model's structure
+    (joints, axes, the zero pattern of its placements, its error slots) only: models that
+    differ in their numbers share it, and the kernel compiled from it (``structure``: its
+    hash, the module's FINGERPRINT)."""
+    K = Consts()
     ik, fk = groups(cm, m)
     nc = len(cm.c_a)
     per_limb = [int(cm.l_cptr[li + 1] - cm.l_cptr[li]) for li in range(len(m.limbs))]
     npas = max([int(v) for v in cm.l_np] + [1])
     nu = max(g.nu for g in ik + [fk])
-    parts = [_HEAD.format(version=version, name=m.name, fp=m.fingerprint, nj=cm.nj, nf=cm.nf,
-                          na=len(cm.act), act=[int(a) for a in cm.act], hook=bool(cm.hook),
-                          nl=len(m.limbs), nr=6 * nc, nu=nu, nh=max(nu, npas, 6),
-                          npr=6 * max(per_limb), npas=npas, nslot=max(len(cm.c_sel), 1))]
+    parts = []
     if ik[0].mode == 0 and not cm.hook:
-        parts.append(ee_pose_source(cm, m))
+        parts.append(ee_pose_source(cm, m, K))
     for g in ik + [fk]:
-        parts.append(eval_source(cm, m, g))
+        parts.append(eval_source(cm, m, g, K))
         parts.append(solve_source(g))
     parts.append(ik_pose_source(cm, m, ik))
-    parts.append(emjm_source(cm, m))
+    parts.append(emjm_source(cm, m, K))
     parts.append(_RUN)
-    return "".join(parts)
+    body = "".join(parts)
+    head = _HEAD.format(version=version, nj=cm.nj, nf=cm.nf,
+                        na=len(cm.act), act=[int(a) for a in cm.act], hook=bool(cm.hook),
+                        nl=len(m.limbs), nr=6 * nc, nu=nu, nh=max(nu, npas, 6),
+                        npr=6 * max(per_limb), npas=npas, nslot=max(len(cm.c_sel), 1),
+                        ng=len(K.values))
+    text = head + body
+    fp = hashlib.sha256(text.encode()).hexdigest()[:32]
+    return Generated(text.replace("{STRUCTURE}", fp), K.array(), fp)
 
 
-_HEAD = '''"""Generated by pkmerror.core.kernels.general (version {version}) for model {name!r}.
+def source(m: Model, cm, version: int) -> str:
+    """The generated module's text (:func:`generate`)."""
+    return generate(m, cm, version).text
 
-Fingerprint {fp}
-(regenerated whenever the model changes; do not edit). The model's kinematics unrolled: frames T = T_parent P E(g) M(q) unrolled per element, closure residuals (v, L w)
-at O', their Jacobian from the joint twists, damped Gauss-Newton, the EMJM by the
-projector onto each limb's left null space of its passive twists (docs/method.md, section
-1). Units mm, rad.
+
+_HEAD = '''"""Generated by pkmerror.core.kernels.general (version {version}) for one model structure.
+
+Its numbers (placements, axes, the length scale) are the argument G (``G<i>``), so every
+model of this structure runs this kernel (do not edit). The model's kinematics unrolled:
+frames T = T_parent P E(g) M(q) per element, closure residuals (v, L w) at O', their
+Jacobian from the joint twists, damped Gauss-Newton, the EMJM by the projector onto each
+limb's left null space of its passive twists (docs/method.md, section 1). Units mm, rad.
 """
 from collections import namedtuple
 
@@ -461,8 +529,9 @@ from pkmerror.core.kernels.runtime import (apply_errors, cond6, copy, ee_step, e
 from pkmerror.core.kernels.runtime import predict as grid_predict
 
 VERSION = {version}
-FINGERPRINT = "{fp}"
+FINGERPRINT = "{{STRUCTURE}}"      # of the structure (this text), not of one model
 GENERAL = True
+NG = {ng}                          # run-time constants G
 NJ, NF, NA, NL = {nj}, {nf}, {na}, {nl}     # joints, free coordinates, actuators, limbs
 ACT = np.array({act}, dtype=np.int64)      # the actuated joints
 HOOK = {hook}
@@ -477,28 +546,29 @@ _PART = dict(_OPT, inline="always")
 
 # one thread's scratch: residuals r, Jacobian Jm, normal equations H b cn, the last
 # accepted state (qs Fs Rs ps), the EMJM's passive twists P, Z, M, B (K after emjm_gain),
-# the dimensionless M Hc, -M^-1 Mi, a twist t, zero block starts f0, the error twists T
+# the dimensionless M Hc, -M^-1 Mi, a twist t, zero block starts f0, the error twists T,
+# the model's run-time constants G
 Work = namedtuple("Work", ["r", "Jm", "H", "b", "cn", "qs", "Fs", "Rs", "ps", "ax", "P", "Z",
-                           "M", "B", "Hc", "Mi", "t", "f0", "T"])
+                           "M", "B", "Hc", "Mi", "t", "f0", "T", "G"])
 
 
 @njit(**_OPT)
-def work():
+def work(G):
     return Work(np.empty({nr}), np.empty(({nr}, {nu})), np.empty(({nh}, {nh})), np.empty({nh}),
                 np.empty({nh}), np.empty(NJ), np.empty(NF), np.empty((3, 3)), np.empty(3),
                 np.empty(3), np.empty(({npr}, {npas})), np.empty(({npas}, 6)),
                 np.empty((6, 6)), np.empty(({nr}, 6)), np.empty((6, 6)), np.empty((6, 6)),
-                np.empty(6), np.zeros({nh}, dtype=np.int64), np.empty(({nslot}, 6)))
+                np.empty(6), np.zeros({nh}, dtype=np.int64), np.empty(({nslot}, 6)), G)
 '''
 
 _RUN = '''
 
 @njit(**_PART)
-def block(lo, hi, gr, mode, X, X0, Tee, U, steps, predict, tol, maxit, sing, exact, J, cond,
-          res, fail):
+def block(lo, hi, G, gr, mode, X, X0, Tee, U, steps, predict, tol, maxit, sing, exact, J,
+          cond, res, fail):
     """Poses lo..hi-1 of run's job on one thread (its own scratch)."""
     d = X.shape[1]
-    w = work()
+    w = work(G)
     Ree, pee, xs, gs = np.empty((3, 3)), np.empty(3), np.empty(d), np.zeros(1)
     u = np.zeros(NJ + NF)
     for i in range(lo, hi):
@@ -529,8 +599,8 @@ def block(lo, hi, gr, mode, X, X0, Tee, U, steps, predict, tol, maxit, sing, exa
 
 
 @njit(**_OPT, parallel=True)
-def run(gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J, cond,
-        res, fail):
+def run(G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J,
+        cond, res, fail):
     """The IK and EMJM batch jobs (one compiled signature), a prange over pose blocks
     (``block``). Mode 0, IK of X (N, d) into U (N, nj + nf) from the grid's prediction
     (``predict``) or from U, in ``steps`` straight steps from X0 (a task hook's EE poses of
@@ -543,14 +613,14 @@ def run(gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact,
     N = res.shape[0]
     nb = min(N, _BLOCKS)
     for blk in prange(nb):
-        block(blk * N // nb, (blk + 1) * N // nb, gr, mode, X, X0, Tee, U, steps, predict,
+        block(blk * N // nb, (blk + 1) * N // nb, G, gr, mode, X, X0, Tee, U, steps, predict,
               tol, maxit, sing, exact, J, cond, res, fail)
 
 
 @njit(**_PART)
-def fk_block(lo, hi, Tee, U, qa, g, steps, tol, maxit, res, fail):
+def fk_block(lo, hi, G, Tee, U, qa, g, steps, tol, maxit, res, fail):
     """Poses lo..hi-1 of run_fk's job on one thread (its own scratch)."""
-    w = work()
+    w = work(G)
     Ree, pee, gs = np.empty((3, 3)), np.empty(3), np.zeros(g.shape[1])
     u, q0, x = np.zeros(NJ + NF), np.empty(NA), np.zeros(1)
     for i in range(lo, hi):
@@ -570,7 +640,7 @@ def fk_block(lo, hi, Tee, U, qa, g, steps, tol, maxit, res, fail):
 
 
 @njit(**_OPT, parallel=True)
-def run_fk(gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J,
+def run_fk(G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J,
            cond, res, fail):
     """Exact FK with errors g (N or 1, n) at actuator values qa (N, na) from Tee[0] (N,
     4, 4), U (N, nj) in place, in ``steps`` straight steps of the actuators and errors;
@@ -579,6 +649,6 @@ def run_fk(gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exa
     N = res.shape[0]
     nb = min(N, _BLOCKS)
     for blk in prange(nb):
-        fk_block(blk * N // nb, (blk + 1) * N // nb, Tee, U, qa, g, steps, tol, maxit, res,
+        fk_block(blk * N // nb, (blk + 1) * N // nb, G, Tee, U, qa, g, steps, tol, maxit, res,
                  fail)
 '''
