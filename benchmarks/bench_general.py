@@ -7,8 +7,9 @@ Per model, poses/s (medians of ``--repeats``): the EMJM with the IK fused in fro
 grid (``kernels.emjm(m, J, X, grid)``, the route ``pe.emjm`` takes where the model has no
 closed-form kernel), the EMJM at given configurations, the IK alone from the grid, exact
 FK with errors (U(-0.05, 0.05), from the nominal configurations, 1/5 of the poses), and
-copying the (N, 6, n) J (the memory limit). ``--threads 1``: steadier ratios on a busy machine. Each generated figure is checked against the
-interpreter's before it is timed (J to 1e-10 of max |J|). Prints the load average.
+copying the (N, 6, n) J (the memory limit). ``--threads 1``: steadier ratios on a busy
+machine. Each generated figure is checked against the screw route before it is timed (J
+to 1e-10 of max |J|). Prints the load average.
 """
 from __future__ import annotations
 

@@ -58,7 +58,6 @@ import numpy as np, numba
 sys.path.insert(0, {bench!r})
 import pkmerror as pe
 from pkmerror.core import kernels, kinematics as kin
-from pkmerror.core.kernels import _nb
 from bench_emjm import sample
 for name in {models!r}:
     m = pe.load_model(name)
@@ -68,15 +67,16 @@ for name in {models!r}:
     Tee = kernels.hook_poses(m, X[None])
     c, r, f = np.full(1, np.nan), np.zeros(1), np.full(1, -1, np.int64)
     d, n = len(m.task_names), m.n_errors
-    args = lambda N: (kernels.compile_model(m), grid or kernels.no_grid(m), 1, X, np.zeros(d),
+    gen = kernels.general_kernel(m)
+    args = lambda N: (0, N, gen.G, grid or kernels.no_grid(m), 1, X, np.zeros(d),
                       Tee, np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, n)), 1, True,
                       1e-10, 60, 1e8, False, J, c[:N], r[:N], f[:N])
     a1, a0 = args(1), args(0)
     parts = {{"pe.emjm": lambda: pe.emjm(m, x),
              "kernels.emjm": lambda: kernels.emjm(m, J, X, grid, sing=1e8, exact=False),
              "task hook": (lambda: m.task_hook(m, X)) if m.task_hook else None,
-             "kernel, prepared arguments": None if grid is None else lambda: _nb.run(*a1),
-             "dispatch (no pose)": None if grid is None else lambda: _nb.run(*a0)}}
+             "kernel, prepared arguments": None if grid is None else lambda: gen.module.run(*a1),
+             "dispatch (no pose)": None if grid is None else lambda: gen.module.run(*a0)}}
     parts = {{k: v for k, v in parts.items() if v is not None}}
     ts = {{k: [] for k in parts}}
     with kernels.threads(1):

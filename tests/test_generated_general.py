@@ -28,8 +28,10 @@ from pkmerror.core.kernels import codegen, general
 from pkmerror.core.model import MACHINES
 from fakes import rel, uniform
 
-# every built-in (``general=True``: the general kernel also where a closed form exists)
-BUILTIN = sorted(p.stem for p in MACHINES.glob("*.toml"))
+# every built-in that runs the general kernel (the hexapod runs its closed form, checked
+# against its general kernel in test_kernels_generated)
+BUILTIN = sorted(p.stem for p in MACHINES.glob("*.toml")
+                 if not codegen.coverage(pe.load_model(p.stem)).startswith("generated"))
 
 
 @pytest.fixture(scope="module", params=BUILTIN)

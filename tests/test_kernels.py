@@ -14,6 +14,7 @@ Units mm, rad.
 from __future__ import annotations
 
 import ast
+import os
 import re
 from pathlib import Path
 
@@ -93,6 +94,26 @@ def test_chunks_workers_out_and_leading_shape_change_nothing(pkmt5):
         em.emjm(pkmt5, X, out=out[:10])
     assert rel(em.emjm(pkmt5, X.reshape(3, 100, 5)).reshape(J.shape), J) < 1e-12
     np.testing.assert_array_equal(pe.emjm(pkmt5, X[7]), J[7])
+
+
+def test_the_thread_pool_gives_the_one_thread_result_and_survives_a_fork(pkmt5):
+    """The kernel's pose blocks on a pool of threads equal the one-thread run bit for bit;
+    a forked child (a process pool, a Dask worker started by fork) makes its own pool."""
+    X = uniform(pkmt5, 500, seed=8)
+    with kernels.threads(2):
+        J = em.emjm(pkmt5, X)
+    with kernels.threads(1):
+        np.testing.assert_array_equal(em.emjm(pkmt5, X), J)
+    pid = os.fork()
+    if pid == 0:                                        # the child: exit 0 if equal
+        ok = False
+        try:
+            with kernels.threads(2):
+                ok = np.array_equal(em.emjm(pkmt5, X), J)
+        finally:
+            os._exit(0 if ok else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.waitstatus_to_exitcode(status) == 0
 
 
 def test_singular_poses_raise_or_are_flagged():

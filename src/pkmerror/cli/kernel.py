@@ -26,7 +26,10 @@ def kernel(model: str = MODEL_ARG,
         except codegen.NotCovered:
             text = None
         if text is None:
-            text = gen.source(m, kernels.compile_model(m), codegen.VERSION)
+            g = gen.generate(m, kernels.compile_model(m), codegen.VERSION)
+            text = (g.text + f"\n\n# The run-time constants G of model {m.name!r} (the source "
+                    f"above is its structure's;\n# every model of this structure runs it "
+                    f"with its own G):\n" + g.legend)
     except PkmError as exc:
         fail(exc)
     sys.stdout.write(text)

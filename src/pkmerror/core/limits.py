@@ -16,6 +16,8 @@ machine cannot reach as if it could. Imports nothing of the engine above the mod
 """
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from pkmerror.errors import InputError, UnreachablePoseError
@@ -63,10 +65,12 @@ def check_limits(m, X: np.ndarray, q: np.ndarray) -> None:
     given by their joints, named by index only)."""
     if not m.has_limits:
         return
+    j, lo_m, hi_m = _ranges(m)
+    qj = q[:, j]
+    if not ((qj < lo_m) | (qj > hi_m)).any():          # (the common case, one pass)
+        return
     lo, hi = m.limits[:, 0], m.limits[:, 1]
     bad = _outside(m, q)
-    if not np.any(bad):
-        return
     i, j = np.argwhere(bad)[0]
     f, unit = (np.degrees, "deg") if m.joint_kinds[j] == "R" else ((lambda v: v), "mm")
     name = m.joint_names[j]
@@ -80,14 +84,21 @@ def check_limits(m, X: np.ndarray, q: np.ndarray) -> None:
     raise exc
 
 
-def _outside(m, q: np.ndarray) -> np.ndarray:
-    """(N, n_joints) bool: joint values q outside their ranges (a relative 1e-9 margin:
-    a stroke end reached exactly is inside)."""
+@lru_cache(maxsize=64)
+def _ranges(m):
+    """(the joints with limits, their lower and upper ends with a relative 1e-9 margin: a
+    stroke end reached exactly is inside), per model."""
     lim = np.asarray(m.limits, dtype=float)
-    j = np.flatnonzero(np.isfinite(lim).any(axis=1))     # only the joints with limits
+    j = np.flatnonzero(np.isfinite(lim).any(axis=1))
     lo, hi = lim[j, 0], lim[j, 1]
+    return j, lo - 1e-9 * (1 + np.abs(lo)), hi + 1e-9 * (1 + np.abs(hi))
+
+
+def _outside(m, q: np.ndarray) -> np.ndarray:
+    """(N, n_joints) bool: joint values q outside their ranges (:func:`_ranges`)."""
+    j, lo, hi = _ranges(m)
     bad, qj = np.zeros(q.shape, bool), q[:, j]
-    bad[:, j] = (qj < lo - 1e-9 * (1 + np.abs(lo))) | (qj > hi + 1e-9 * (1 + np.abs(hi)))
+    bad[:, j] = (qj < lo) | (qj > hi)
     return bad
 
 

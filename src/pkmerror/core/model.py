@@ -31,6 +31,7 @@ import operator
 import tomllib
 import warnings
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable
 
@@ -371,7 +372,7 @@ class Model:
         kind = {e.joint: e.kind for e in self.elements if e.joint >= 0}
         return tuple(kind[j] for j in range(self.n_joints))
 
-    @property
+    @cached_property
     def has_limits(self) -> bool:
         """True if some joint has a finite range (``[limits]``)."""
         return bool(np.isfinite(self.limits).any())

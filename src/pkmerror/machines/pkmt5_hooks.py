@@ -7,6 +7,7 @@ model with errors is solved numerically by the engine.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from pkmerror.errors import UnreachablePoseError
 
@@ -15,28 +16,30 @@ def task_pose(m, X: np.ndarray) -> np.ndarray:
     """EE pose (N, 4, 4) of X = (x, y, z, alpha, beta) (mm, rad).
 
     Spindle axis k = z' = Ry(beta) Rx(alpha) e_z; limb 1's constraint fixes the rest:
-    y' = unit(k x (O' - A1)), x' = y' x z'. Written into the columns of T directly, with
-    the cross products by index (np.cross costs ~25 us a call on one pose; the hook runs
-    on every ``pe.emjm(m, X)``).
+    y' = unit(k x (O' - A1)), x' = y' x z'. Compiled (numba, cached on disk): the hook runs
+    on every ``pe.emjm(m, X)``, and numpy's per-call cost on one pose was 30 us.
     """
     X = np.asarray(X, dtype=float)
-    c, s = np.cos(X[..., 3:]), np.sin(X[..., 3:])          # (alpha, beta)
-    T = np.zeros(X.shape[:-1] + (4, 4))
-    k = T[..., :3, 2]
-    k[..., 0], k[..., 1], k[..., 2] = c[..., 0] * s[..., 1], -s[..., 0], c[..., 0] * c[..., 1]
-    yv = _cross(k, X[..., :3] - m.parameters["A1"])
-    yv /= np.sqrt(np.add.reduce(yv * yv, axis=-1, keepdims=True))
-    T[..., :3, 0], T[..., :3, 1] = _cross(yv, k), yv
-    T[..., :3, 3], T[..., 3, 3] = X[..., :3], 1.0
+    T = np.empty(X.shape[:-1] + (4, 4))
+    _task_pose(np.ascontiguousarray(X.reshape(-1, X.shape[-1])),
+               np.asarray(m.parameters["A1"], dtype=float), T.reshape(-1, 4, 4))
     return T
 
 
-_NEXT, _PREV = np.array([1, 2, 0]), np.array([2, 0, 1])
-
-
-def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """u x v over the last axis (3,), the same products and differences as np.cross."""
-    return u[..., _NEXT] * v[..., _PREV] - u[..., _PREV] * v[..., _NEXT]
+@njit(cache=True, nogil=True)
+def _task_pose(X, A1, T):
+    for i in range(X.shape[0]):
+        ca, sa, cb, sb = np.cos(X[i, 3]), np.sin(X[i, 3]), np.cos(X[i, 4]), np.sin(X[i, 4])
+        k0, k1, k2 = ca * sb, -sa, ca * cb                      # z', the spindle axis
+        d0, d1, d2 = X[i, 0] - A1[0], X[i, 1] - A1[1], X[i, 2] - A1[2]
+        y0, y1, y2 = k1 * d2 - k2 * d1, k2 * d0 - k0 * d2, k0 * d1 - k1 * d0
+        n = np.sqrt(y0 * y0 + y1 * y1 + y2 * y2)
+        y0, y1, y2 = y0 / n, y1 / n, y2 / n
+        x0, x1, x2 = y1 * k2 - y2 * k1, y2 * k0 - y0 * k2, y0 * k1 - y1 * k0
+        T[i, 0, 0], T[i, 0, 1], T[i, 0, 2], T[i, 0, 3] = x0, y0, k0, X[i, 0]
+        T[i, 1, 0], T[i, 1, 1], T[i, 1, 2], T[i, 1, 3] = x1, y1, k1, X[i, 1]
+        T[i, 2, 0], T[i, 2, 1], T[i, 2, 2], T[i, 2, 3] = x2, y2, k2, X[i, 2]
+        T[i, 3, 0], T[i, 3, 1], T[i, 3, 2], T[i, 3, 3] = 0.0, 0.0, 0.0, 1.0
 
 
 def actuators(m, T: np.ndarray) -> np.ndarray:

@@ -15,7 +15,9 @@ text, which holds the generators' VERSION (docs/kernels.md).
 from __future__ import annotations
 
 import itertools
+import os
 from collections import namedtuple
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from functools import lru_cache
 
@@ -120,6 +122,7 @@ def compile_model(m: Model) -> CModel:
                   int(m.task_hook is not None), **arr)
 
 
+@lru_cache(maxsize=64)
 def no_grid(m: Model) -> Grid:           # a placeholder: the kernel takes one argument type
     d, nu, f4 = len(m.task_names), m.n_joints + len(m.free_names), np.float32
     return Grid(np.zeros(d), np.ones(d), np.ones(d, np.int64), np.zeros((1, d)),
@@ -154,13 +157,36 @@ def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
     c = lambda a, shape: np.zeros(shape) if a is None else np.ascontiguousarray(a, float)
     cond, res, fail = np.full(N, np.nan), np.zeros(N), np.full(N, -1, np.int64)
     gen = general_kernel(m)
-    with threads(1 if N < _SERIAL else numba.get_num_threads()):
-        args = (gen.G, no_grid(m) if grid is None else grid, int(mode), c(X, (1, d)),
-                c(X0, d), c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
-                int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
-                np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
-        call(gen.module.run_fk if mode == 2 else gen.module.run, *args)
+    args = (gen.G, no_grid(m) if grid is None else grid, int(mode), c(X, (1, d)),
+            c(X0, d), c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
+            int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
+            np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
+    blocks(gen.module.run_fk if mode == 2 else gen.module.run, N, args)
     return cond, res, fail
+
+
+def blocks(fn, N: int, args: tuple) -> None:
+    """``fn(lo, hi, *args)`` over pose blocks covering 0..N-1: in this thread below
+    ``_SERIAL`` poses or on one thread, else on ``numba.get_num_threads()`` threads taking
+    blocks in turn (a generated kernel releases the GIL; a thread pool costs no compile,
+    where a numba parallel loop compiled the whole kernel once more)."""
+    k = numba.get_num_threads()
+    if N < _SERIAL or k == 1:
+        call(fn, 0, N, *args)
+        return
+    call(fn, 0, 0, *args)               # compiled (or loaded) once, in this thread
+    nb = min(8 * k, max(1, N // 16))
+    bounds = [(i * N // nb, (i + 1) * N // nb) for i in range(nb)]
+    list(_pool(k).map(lambda b: fn(b[0], b[1], *args), bounds))
+
+
+@lru_cache(maxsize=8)
+def _pool(k: int) -> ThreadPoolExecutor:
+    return ThreadPoolExecutor(max_workers=k, thread_name_prefix="pkmerror-kernel")
+
+
+# a forked child has none of its parent's threads: it makes its own pool
+os.register_at_fork(after_in_child=_pool.cache_clear)
 
 
 def ik(m: Model, X, U=None, grid=None, steps=1, X0=None, tol=1e-10, maxit=60):

@@ -12,7 +12,8 @@ the cost undone, damped harder: Newton where it converges, Levenberg-Marquardt w
 and the EMJM by the projector onto each limb's left null space of its passive twists
 (docs/kernels.md). The module's ``run`` (and ``run_fk``) has one signature for its
 modes (0 IK, 1 EMJM with the IK fused in or at given configurations, 2 exact FK with
-errors); its scratch is a named tuple. Linear algebra of runtime sizes (normal equations,
+errors) over a block of poses, the GIL released for the caller's threads; its scratch is a
+named tuple. Linear algebra of runtime sizes (normal equations,
 Cholesky, the projection) is in :mod:`.runtime`. Units mm, rad.
 """
 from __future__ import annotations
@@ -61,6 +62,18 @@ class Consts:
 
     def array(self) -> np.ndarray:
         return np.array(self.values + [0.0])
+
+    def legend(self) -> str:
+        """One comment line per constant: its name, value and what it is."""
+        what = {"R": "element {}: placement rotation [{}, {}]", "t": "element {}: placement "
+                "translation [{}]", "ax": "element {}: joint axis [{}]", "aa": "element {}: "
+                "axis outer product [{}, {}]", "ai": "element {}: I - a a^T [{}, {}]",
+                "as": "element {}: axis cross matrix [{}, {}]", "pv": "pose spec step {}: "
+                "its constant", "pc": "pose spec step {}: cosine", "ps": "pose spec step {}: "
+                "sine", "L": "the length scale (mm)"}
+        return "".join(f"# {name} = {self.values[int(name[1:])]!r}   "
+                       f"({what[key[0]].format(*key[1:])})\n"
+                       for key, name in self.names.items())
 
 
 _G = re.compile(r"\bG(\d+)\b")
@@ -144,7 +157,12 @@ def frames(code: Code, K: Consts, cm, needed, E: Sym, errors: bool):
         F0 = Sym(_IDENT, [0.0] * 3) if par == BASE else (E if par == EE else after[par])
         code.line(f"# element {e}")
         F = before[e] = _place(code, K, F0, cm.e_R[e], cm.e_t[e], f"{e}")
-        for s in range(int(cm.s_ptr[e]), int(cm.s_ptr[e + 1]) if errors else 0):
+        slots = range(int(cm.s_ptr[e]), int(cm.s_ptr[e + 1]) if errors else 0)
+        # a few slots are cheaper inline (3 lines a translation, 8 a rotation) than the
+        # product with the element's error transform (14 lines, runtime.error_frames)
+        if sum(3 if cm.s_mo[s] < 3 else 8 for s in slots) > 14:
+            F, slots = _with_errors(code, F, error_elements(cm).index(e), f"{e}"), ()
+        for s in slots:
             v = code.let(f"g{e}_{s}", f"{num(cm.s_sg[s])} * gv[{int(cm.s_err[s])}]")
             mo = int(cm.s_mo[s])
             if mo < 3:
@@ -164,6 +182,28 @@ def frames(code: Code, K: Consts, cm, needed, E: Sym, errors: bool):
                           for r in range(3)])
         after[e] = F
     return after, before
+
+
+def error_elements(cm) -> list:
+    """The elements that carry error slots, in element order (the rows of the exact FK's
+    error transforms, runtime.error_frames)."""
+    n = len(cm.e_par)
+    return [e for e in range(n) if cm.s_ptr[e + 1] > cm.s_ptr[e]]
+
+
+def _with_errors(code, F: Sym, k: int, tag: str) -> Sym:
+    """F @ E_k, E_k the element's error transform read from Eg[k] (R row-major, p): the
+    exact FK computes it once a solve (runtime.error_frames), so a model's error slots add
+    twelve loads and one frame product here, not code per slot."""
+    ge = [f"ge{tag}_{i}" for i in range(12)]
+    for h in (0, 6):
+        code.line(", ".join(ge[h:h + 6]) + " = " + ", ".join(f"Eg[{k}, {i}]"
+                                                            for i in range(h, h + 6)))
+    R = [[_atom(code, f"R{tag}g_{r}{c}", [mul(F.R[r][m], ge[3 * m + c]) for m in range(3)])
+          for c in range(3)] for r in range(3)]
+    p = [_atom(code, f"p{tag}g_{r}", [term(F.p[r])] + [mul(F.R[r][m], ge[9 + m])
+                                                        for m in range(3)]) for r in range(3)]
+    return Sym(R, p)
 
 
 def ancestors(cm, ends) -> set:
@@ -327,7 +367,7 @@ def eval_source(cm, m: Model, group: Group, K: Consts) -> str:
     code.line("    return cost, rmax")
     _jacobian(code, K, cm, group, after, E, free, L)
     code.line("return cost, rmax")
-    return (f"\n\n@njit(**_LEAF)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, G, tol, r, Jm):\n"
+    return (f"\n\n@njit(**_LEAF)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, Eg, G, tol, r, Jm):\n"
             f'    """Residuals and Jacobian of {group.name} (limbs {group.limbs}, mode '
             f'{group.mode})."""\n' + with_consts(code.text()) + "\n")
 
@@ -340,8 +380,10 @@ def solve_source(group: Group) -> str:
                  for k in range(group.nu - group.nuj)]
     elif group.mode == 2:
         step += [f"        ee_step(Ree, pee, b, cn, {_int(group.nuj)}, w.ax)"]
+    # the exact FK's error transforms: constant while Newton runs, computed once a solve
+    pre = "\n    error_frames(gv, EPTR, ES_MO, ES_ERR, ES_SG, w.Eg)" if group.mode == 2 else ""
     return _SOLVE.format(name=group.name, nrow=6 * len(group.closures), nu=group.nu,
-                         step="\n".join(step) or "        pass",
+                         step="\n".join(step) or "        pass", pre=pre,
                          f=f"np.array({group.f.tolist()}, dtype=np.int64)")
 
 
@@ -354,10 +396,10 @@ F_{name} = {f}
 def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w):
     """{name}: Gauss-Newton (a step that raises the cost undone, damped harder) in place:
     the max residual, mm."""
-    r, Jm, H, b, cn = w.r, w.Jm, w.H, w.b, w.cn
+    r, Jm, H, b, cn = w.r, w.Jm, w.H, w.b, w.cn{pre}
     lam, cost, rmax, undone = 1e-12, np.inf, np.inf, False
     for it in range(maxit + 1):
-        c2, r2 = eval_{name}(x, q, F, Ree, pee, gv, w.G, tol, r, Jm)
+        c2, r2 = eval_{name}(x, q, F, Ree, pee, gv, w.Eg, w.G, tol, r, Jm)
         if c2 > cost * (1.0 + 1e-12) + 1e-300:          # worse: undo, damp harder
             copy(q, w.qs), copy(F, w.Fs), copy(Ree, w.Rs), copy(pee, w.ps)
             lam, undone = max(lam * 10.0, 1e-6), True
@@ -417,7 +459,7 @@ def emjm_source(cm, m: Model, K: Consts) -> str:
     """One pose's EMJM from its nominal frames: per limb P (its passive twists) into the
     projection (runtime.project_limb), K = -M^-1 B^T, then J += K E per error slot."""
     code, L = Code("    "), K.c(("L",), cm.L)
-    code.line("P, T = w.P, w.T")
+    code.line("P, T, Fb = w.P, w.T, w.Fb")
     E = read_ee(code)
     ends = [int(e) for e in cm.c_a] + [int(e) for e in cm.c_b]
     after, before = frames(code, K, cm, ancestors(cm, ends), E, False)
@@ -447,22 +489,29 @@ def emjm_source(cm, m: Model, K: Consts) -> str:
                   f"w.M, w.B, {_int(6 * c0)}, w.Z, w.H, w.cn, w.f0)")
     code.line(f"bound = emjm_gain(w.M, w.B, {_int(6 * len(cm.c_a))}, {entry(L)}, w.H, w.Hc, w.Mi, "
               f"w.t, w.f0)")
-    slots = []
+    # the error slots' twists: their frames stored, then one loop over a table
+    fb, k_of, mo_of, sg_of, col_of, row_of = {}, [], [], [], [], []
     for c in range(len(cm.c_a)):
         for k in range(int(cm.c_sptr[c]), int(cm.c_sptr[c + 1])):
             e, sk = int(cm.c_sel[k]), int(cm.c_sk[k])
-            mo, col = int(cm.s_mo[sk]), int(cm.s_err[sk])
-            a = [before[e].R[r][mo % 3] for r in range(3)]
-            t = twist(code, cache, f"s{e}_{mo % 3}", mo >= 3, a, before[e].p, E,
-                      float(cm.c_ssg[k]), L)
-            code.line(f"# error slot {len(slots)}: {m.error_names[col]}, closure {c}")
-            for i in range(6):
-                code.line(f"T[{len(slots)}, {i}] = {entry(total(t[i]))}")
-            slots.append((col, 6 * c))
+            if e not in fb:
+                fb[e] = len(fb)
+                F = before[e]
+                code.line(f"# element {e}: the frame its error slots act in")
+                for i in range(12):
+                    code.line(f"Fb[{fb[e]}, {i}] = "
+                              f"{entry(F.R[i // 3][i % 3] if i < 9 else F.p[i - 9])}")
+            k_of.append(fb[e]), mo_of.append(int(cm.s_mo[sk])), sg_of.append(float(cm.c_ssg[k]))
+            col_of.append(int(cm.s_err[sk])), row_of.append(6 * c)
+    code.line(f"slot_twists(Fb, pee, {entry(L)}, SLOT_K, SLOT_MO, SLOT_SG, T)")
     code.line("apply_errors(Jn, w.B, T, SLOT_COL, SLOT_ROW)")
     code.line("return bound")
-    consts = (f"\nSLOT_COL = np.array({[s[0] for s in slots]}, dtype=np.int64)   # error column"
-              f"\nSLOT_ROW = np.array({[s[1] for s in slots]}, dtype=np.int64)   # closure row")
+    table = lambda name, v, t, why: f"\n{name} = np.array({v}, dtype={t})   # {why}"
+    consts = (table("SLOT_COL", col_of, "np.int64", "error column of each slot entry")
+              + table("SLOT_ROW", row_of, "np.int64", "its closure's first row")
+              + table("SLOT_K", k_of, "np.int64", "its frame in Fb")
+              + table("SLOT_MO", mo_of, "np.int64", "its motion (tx ty tz rx ry rz)")
+              + table("SLOT_SG", sg_of, "np.float64", "its sign in the closure"))
     consts += "".join(f"\nEE_{li} = np.array({[float(cm.c_ee[c]) for c in range(cm.l_cptr[li], cm.l_cptr[li + 1])]})"
                      for li in range(len(m.limbs)))
     return (consts + '\n\n\n@njit(**_LEAF)\ndef emjm_pose(q, Ree, pee, Jn, w):\n'
@@ -471,7 +520,7 @@ def emjm_source(cm, m: Model, K: Consts) -> str:
             + with_consts(code.text(), first="G = w.G") + "\n")
 
 
-Generated = namedtuple("Generated", ["text", "G", "structure"])
+Generated = namedtuple("Generated", ["text", "G", "structure", "legend"])
 
 
 def generate(m: Model, cm, version: int) -> Generated:
@@ -496,14 +545,19 @@ def generate(m: Model, cm, version: int) -> Generated:
     parts.append(emjm_source(cm, m, K))
     parts.append(_RUN)
     body = "".join(parts)
+    errs = error_elements(cm)
+    eptr = [int(cm.s_ptr[e]) for e in errs] + [int(cm.s_ptr[-1])]
     head = _HEAD.format(version=version, nj=cm.nj, nf=cm.nf,
                         na=len(cm.act), act=[int(a) for a in cm.act], hook=bool(cm.hook),
                         nl=len(m.limbs), nr=6 * nc, nu=nu, nh=max(nu, npas, 6),
                         npr=6 * max(per_limb), npas=npas, nslot=max(len(cm.c_sel), 1),
-                        ng=len(K.values))
+                        ng=len(K.values), nfb=max(len({int(e) for e in cm.c_sel}), 1),
+                        neg=max(len(errs), 1), eptr=eptr, es_mo=[int(v) for v in cm.s_mo],
+                        es_err=[int(v) for v in cm.s_err],
+                        es_sg=[float(v) for v in cm.s_sg])
     text = head + body
     fp = hashlib.sha256(text.encode()).hexdigest()[:32]
-    return Generated(text.replace("{STRUCTURE}", fp), K.array(), fp)
+    return Generated(text.replace("{STRUCTURE}", fp), K.array(), fp, K.legend())
 
 
 def source(m: Model, cm, version: int) -> str:
@@ -522,10 +576,11 @@ limb's left null space of its passive twists (docs/method.md, section 1). Units 
 from collections import namedtuple
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from pkmerror.core.kernels.runtime import (apply_errors, cond6, copy, ee_step, emjm_gain,
-                                           fill, normal_step, project_limb)
+                                           error_frames, fill, normal_step, project_limb,
+                                           slot_twists)
 from pkmerror.core.kernels.runtime import predict as grid_predict
 
 VERSION = {version}
@@ -535,21 +590,26 @@ NG = {ng}                          # run-time constants G
 NJ, NF, NA, NL = {nj}, {nf}, {na}, {nl}     # joints, free coordinates, actuators, limbs
 ACT = np.array({act}, dtype=np.int64)      # the actuated joints
 HOOK = {hook}
-_BLOCKS = 512           # pose blocks of a batch (numba's threads take them dynamically)
+# the exact FK's error transforms (runtime.error_frames): each error-carrying element's slots
+# EPTR[k]..EPTR[k+1]-1, their motion, error column and sign
+EPTR = np.array({eptr}, dtype=np.int64)
+ES_MO, ES_ERR = np.array({es_mo}, dtype=np.int64), np.array({es_err}, dtype=np.int64)
+ES_SG = np.array({es_sg}, dtype=np.float64)
 _OPT = dict(cache=True, error_model="numpy", fastmath={{"contract"}})
 # numba optimizes and compiles a callee again in every caller it is linked into: the heavy
 # straight-line parts are leaves (run links each once), the glue between them (solve_*,
-# ik_pose, the pose blocks) is inlined in numba's IR (one large function compiles slower
-# than its parts)
+# ik_pose) is inlined in numba's IR; run is not a numba parallel loop (its parfor lowering
+# compiled everything once more, ~7 s a model) but releases the GIL for the caller's
+# threads (pkmerror.core.kernels.blocks)
 _LEAF = dict(_OPT, _nrt=False)
 _PART = dict(_OPT, inline="always")
 
 # one thread's scratch: residuals r, Jacobian Jm, normal equations H b cn, the last
 # accepted state (qs Fs Rs ps), the EMJM's passive twists P, Z, M, B (K after emjm_gain),
-# the dimensionless M Hc, -M^-1 Mi, a twist t, zero block starts f0, the error twists T,
-# the model's run-time constants G
+# the dimensionless M Hc, -M^-1 Mi, a twist t, zero block starts f0, the error slots' twists
+# T and frames Fb, the exact FK's error transforms Eg, the model's run-time constants G
 Work = namedtuple("Work", ["r", "Jm", "H", "b", "cn", "qs", "Fs", "Rs", "ps", "ax", "P", "Z",
-                           "M", "B", "Hc", "Mi", "t", "f0", "T", "G"])
+                           "M", "B", "Hc", "Mi", "t", "f0", "T", "Fb", "Eg", "G"])
 
 
 @njit(**_OPT)
@@ -558,15 +618,24 @@ def work(G):
                 np.empty({nh}), np.empty(NJ), np.empty(NF), np.empty((3, 3)), np.empty(3),
                 np.empty(3), np.empty(({npr}, {npas})), np.empty(({npas}, 6)),
                 np.empty((6, 6)), np.empty(({nr}, 6)), np.empty((6, 6)), np.empty((6, 6)),
-                np.empty(6), np.zeros({nh}, dtype=np.int64), np.empty(({nslot}, 6)), G)
+                np.empty(6), np.zeros({nh}, dtype=np.int64), np.empty(({nslot}, 6)),
+                np.empty(({nfb}, 12)), np.empty(({neg}, 12)), G)
 '''
 
 _RUN = '''
 
-@njit(**_PART)
-def block(lo, hi, G, gr, mode, X, X0, Tee, U, steps, predict, tol, maxit, sing, exact, J,
-          cond, res, fail):
-    """Poses lo..hi-1 of run's job on one thread (its own scratch)."""
+@njit(**_OPT, nogil=True)
+def run(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact,
+        J, cond, res, fail):
+    """Poses lo..hi-1 of the IK and EMJM batch jobs (one compiled signature; the GIL
+    released: the caller's threads take pose blocks). Mode 0, IK of X (N, d) into U (N, nj +
+    nf) from the grid's prediction (``predict``) or from U, in ``steps`` straight steps from
+    X0 (a task hook's EE poses of step s: Tee[s]); res (N,) max residual (mm), fail (N,)
+    failing limb (-1 none, NL the machine, -2 unusable node). Mode 1, the EMJM into J (N, 6,
+    n), cond (N,) at configurations U (N, nj) on EE poses Tee[0], or (``predict``) at mode
+    0's IK (J unwritten where it fails); J NaN where cond > sing; cond the condition number,
+    or (not ``exact``) its upper bound wherever that is <= sing. G: the model's run-time
+    constants. (qa, g: unread; mode 2 is ``run_fk``.)"""
     d = X.shape[1]
     w = work(G)
     Ree, pee, xs, gs = np.empty((3, 3)), np.empty(3), np.empty(d), np.zeros(1)
@@ -598,28 +667,13 @@ def block(lo, hi, G, gr, mode, X, X0, Tee, U, steps, predict, tol, maxit, sing, 
                 fill(J[i], np.nan)
 
 
-@njit(**_OPT, parallel=True)
-def run(G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J,
-        cond, res, fail):
-    """The IK and EMJM batch jobs (one compiled signature), a prange over pose blocks
-    (``block``). Mode 0, IK of X (N, d) into U (N, nj + nf) from the grid's prediction
-    (``predict``) or from U, in ``steps`` straight steps from X0 (a task hook's EE poses of
-    step s: Tee[s]); res (N,) max residual (mm), fail (N,) failing limb (-1 none, NL the
-    machine, -2 unusable node). Mode 1, the EMJM into J (N, 6, n), cond (N,) at
-    configurations U (N, nj) on EE poses Tee[0], or (``predict``) at mode 0's IK (J
-    unwritten where it fails); J NaN where cond > sing; cond the condition number, or (not
-    ``exact``) its upper bound wherever that is <= sing. (qa, g: unread; mode 2 is
-    ``run_fk``.)"""
-    N = res.shape[0]
-    nb = min(N, _BLOCKS)
-    for blk in prange(nb):
-        block(blk * N // nb, (blk + 1) * N // nb, G, gr, mode, X, X0, Tee, U, steps, predict,
-              tol, maxit, sing, exact, J, cond, res, fail)
-
-
-@njit(**_PART)
-def fk_block(lo, hi, G, Tee, U, qa, g, steps, tol, maxit, res, fail):
-    """Poses lo..hi-1 of run_fk's job on one thread (its own scratch)."""
+@njit(**_OPT, nogil=True)
+def run_fk(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing,
+           exact, J, cond, res, fail):
+    """Poses lo..hi-1 of exact FK with errors g (N or 1, n) at actuator values qa (N, na)
+    from Tee[0] (N, 4, 4), U (N, nj) in place, in ``steps`` straight steps of the actuators
+    and errors; res (N,) max residual (mm), fail (N,) NL where it fails (run's signature;
+    the other arguments unread)."""
     w = work(G)
     Ree, pee, gs = np.empty((3, 3)), np.empty(3), np.zeros(g.shape[1])
     u, q0, x = np.zeros(NJ + NF), np.empty(NA), np.zeros(1)
@@ -637,18 +691,4 @@ def fk_block(lo, hi, G, Tee, U, qa, g, steps, tol, maxit, res, fail):
             res[i] = solve_fk(x, u[:NJ], u[NJ:], Ree, pee, gs, tol, maxit, w)
             fail[i] = NL if res[i] >= tol else -1
         copy(U[i], u[:NJ]), copy(Tee[0, i, :3, :3], Ree), copy(Tee[0, i, :3, 3], pee)
-
-
-@njit(**_OPT, parallel=True)
-def run_fk(G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact, J,
-           cond, res, fail):
-    """Exact FK with errors g (N or 1, n) at actuator values qa (N, na) from Tee[0] (N,
-    4, 4), U (N, nj) in place, in ``steps`` straight steps of the actuators and errors;
-    res (N,) max residual (mm), fail (N,) NL where it fails (run's signature; the other
-    arguments unread)."""
-    N = res.shape[0]
-    nb = min(N, _BLOCKS)
-    for blk in prange(nb):
-        fk_block(blk * N // nb, (blk + 1) * N // nb, G, Tee, U, qa, g, steps, tol, maxit, res,
-                 fail)
 '''

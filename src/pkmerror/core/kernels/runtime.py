@@ -528,3 +528,50 @@ def fill(A, v):
     for i in range(A.shape[0]):
         for j in range(A.shape[1]):
             A[i, j] = v
+
+
+@njit(**_FLAT)
+def slot_twists(Fb, pee, L, k_of, mo, sg, T):
+    """The weighted twists T[s] = sg[s] (v, L w) at O' = pee of the error slots s: a
+    rotation about (translation along) axis mo[s] % 3 of frame Fb[k_of[s]] (R row-major
+    in [0:9], its origin in [9:12]; the frame before the slot's errors and motion). A loop
+    over a table, not unrolled: a model's error slots cost its kernel no compile time."""
+    for s in range(k_of.shape[0]):
+        F, c = Fb[k_of[s]], mo[s] % 3
+        a0, a1, a2 = F[c], F[3 + c], F[6 + c]
+        f = sg[s]
+        if mo[s] < 3:
+            T[s, 0], T[s, 1], T[s, 2] = f * a0, f * a1, f * a2
+            T[s, 3], T[s, 4], T[s, 5] = 0.0, 0.0, 0.0
+        else:
+            d0, d1, d2 = pee[0] - F[9], pee[1] - F[10], pee[2] - F[11]
+            T[s, 0] = f * (a1 * d2 - a2 * d1)
+            T[s, 1] = f * (a2 * d0 - a0 * d2)
+            T[s, 2] = f * (a0 * d1 - a1 * d0)
+            T[s, 3], T[s, 4], T[s, 5] = f * L * a0, f * L * a1, f * L * a2
+
+
+@njit(**_FLAT)
+def error_frames(g, ptr, mo, err, sg, E):
+    """Each error-carrying element k's error transform E[k] = prod over its slots s of
+    (translation along / rotation about axis mo[s] by sg[s] g[err[s]]), in slot order: R
+    row-major in [0:9], p in [9:12] (ptr[k]..ptr[k+1]-1 its slots). Constant while the
+    exact FK's Newton runs, so computed once a solve, and its frames read it as numbers."""
+    for k in range(ptr.shape[0] - 1):
+        Ek = E[k]
+        for i in range(12):
+            Ek[i] = 0.0
+        Ek[0], Ek[4], Ek[8] = 1.0, 1.0, 1.0
+        for s in range(ptr[k], ptr[k + 1]):
+            v, m = sg[s] * g[err[s]], mo[s]
+            if m < 3:                       # p += R[:, m] v
+                Ek[9] += Ek[m] * v
+                Ek[10] += Ek[3 + m] * v
+                Ek[11] += Ek[6 + m] * v
+            else:                           # R = R Rot(e_m, v): two columns turn
+                i, j = (m - 2) % 3, (m - 1) % 3
+                c, sn = np.cos(v), np.sin(v)
+                for r in range(3):
+                    a, b = Ek[3 * r + i], Ek[3 * r + j]
+                    Ek[3 * r + i] = c * a + sn * b
+                    Ek[3 * r + j] = c * b - sn * a

@@ -1,0 +1,89 @@
+"""The cost of a new model: compile and cache-load times of the generated kernels.
+
+    .venv/bin/python benchmarks/bench_compile.py
+
+Each figure is one fresh process timing its own calls (seconds), all processes sharing one
+new, empty ``NUMBA_CACHE_DIR`` (numba's cache and the generated sources under it), in this
+order:
+
+1. pkmt5, empty cache: ``load_model`` (its load check solves an IK) and the first
+   ``pe.emjm``: the shared runtime and pkmt5's kernel compiled;
+2. the same again: everything loaded from the cache;
+3. a new pkmt5 structure (the U centre A1 moved off y = 0: a zero of a placement becomes
+   a number, another source), the runtime cached: its kernel compiled;
+4. a new design of a known structure (``with_parameters(c=...)``): nothing compiled, the
+   generation and the warm grid;
+5. the five-bar (a small model), the runtime cached;
+6. the hexapod's complete error set (the general kernel; its closed form covers the named
+   set only): the first ``pe.emjm``, then the first exact FK with errors.
+
+Prints the load average before and after.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+SRC = os.path.join(os.path.dirname(HERE), "src")
+CHILD = r"""
+import json, sys, time
+t0 = time.perf_counter()
+import numpy as np
+import pkmerror as pe
+from pkmerror.core import kinematics as kin
+t1 = time.perf_counter()
+case = sys.argv[1]
+out = {"import": t1 - t0}
+if case in ("pkmt5", "pkmt5-structure", "pkmt5-design"):
+    m = pe.load_model("pkmt5")
+    if case == "pkmt5-structure":
+        m = m.with_parameters(A1=[-900.0, 1.5, 300.0])
+    if case == "pkmt5-design":
+        m = pe.load_model("pkmt5")          # its kernel loaded here, then a new design
+        X = np.asarray(m.home, float)[None]
+        pe.emjm(m, X)
+        t1 = time.perf_counter()
+        m = m.with_parameters(c=251.37)
+elif case == "fivebar":
+    m = pe.load_model("fivebar")
+else:
+    m = pe.load_model("hexapod").with_error_set("complete")
+X = np.asarray(m.home, float)[None]
+pe.emjm(m, X)
+t2 = time.perf_counter()
+out["load_model + first emjm"] = t2 - t1
+if case == "hexapod-complete":
+    cfg = kin.solve(m, X)
+    g = np.full(m.n_errors, 1e-3)
+    kin.solve_fk(m, cfg.actuators, g, start=cfg)
+    out["first exact FK"] = time.perf_counter() - t2
+print(json.dumps(out))
+"""
+CASES = [("pkmt5", "pkmt5, empty cache"), ("pkmt5", "pkmt5, from the cache"),
+         ("pkmt5-structure", "a new pkmt5 structure, runtime cached"),
+         ("pkmt5-design", "a new pkmt5 design (same structure)"),
+         ("fivebar", "five-bar, runtime cached"),
+         ("hexapod-complete", "hexapod, complete error set (252 errors)")]
+
+
+def main() -> None:
+    print(f"load average {os.getloadavg()[0]:.2f}")
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": SRC}
+        for case, label in CASES:
+            r = subprocess.run([sys.executable, "-c", CHILD, case], env=env, text=True,
+                               capture_output=True)
+            if r.returncode:
+                raise SystemExit(f"{label}: failed:\n{r.stderr[-2000:]}")
+            res = json.loads(r.stdout.strip().splitlines()[-1])
+            print(f"{label}: " + ", ".join(f"{k} {v:.2f} s" for k, v in res.items()),
+                  flush=True)
+    print(f"load average {os.getloadavg()[0]:.2f}")
+
+
+if __name__ == "__main__":
+    main()
