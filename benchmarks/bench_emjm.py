@@ -12,9 +12,10 @@ medians of repeats, back to back in one process:
   cores are printed), in poses/s; the IK alone (``kinematics.solve``) and the EMJM alone at
   a given configuration (``emjm(m, config)``);
 - the copy limit: copying the finished J array into a preallocated one (memory bandwidth),
-  in poses/s, and the ratio of the EMJM throughput to it (target >= 8 %);
-- one pose, ``emjm(m, x)``, after warm-up (target <= 1 ms);
-- ``forward_kinematics(m, q, errors)`` with errors (target >= 50,000 poses/s);
+  in poses/s, and the ratio of the EMJM throughput to it (target >= 10 %);
+- one pose, ``emjm(m, x)``, after warm-up (target <= 0.1 ms);
+- ``forward_kinematics(m, q, errors)`` with errors (target: 4 x the commit before issue
+  19's change, measured by ``bench_ab.py``);
 - the kernels' compile time (import and the first EMJM and IK calls) of pkmt5 (the
   general kernel) and the hexapod (its closed-form kernel), in a fresh subprocess with
   an empty numba cache, and the same in a second subprocess on that cache (loads);
@@ -244,12 +245,13 @@ def main():
                   f"specialist {r['emjm_ik'] / r['spec']:.3f} (target >= 0.5)")
     print(f"numba threading layer: {numba.threading_layer()}; load average now "
           f"{os.getloadavg()[0]:.2f}")
-    print("\ntargets (pkmt5):")
+    print("\ntargets of issue 19 (pkmt5):")
     p = rows[0]
-    for key, label, ok in (("ratio", "EMJM+IK / copy limit >= 8 %", p["ratio"] >= 0.08),
-                           ("one_pose_ms", "one pose <= 1 ms", p["one_pose_ms"] <= 1.0),
-                           ("fk", "FK with errors >= 50,000 poses/s", p["fk"] >= 50_000)):
+    for key, label, ok in (("ratio", "EMJM+IK / copy limit >= 10 %", p["ratio"] >= 0.10),
+                           ("one_pose_ms", "one pose <= 0.1 ms", p["one_pose_ms"] <= 0.1)):
         print(f"  {label}: {'PASS' if ok else 'MISS'} ({p[key]:.4g})")
+    print(f"  FK with errors >= 4 x the commit before the change: {p['fk']:,.0f} poses/s "
+          f"here; the ratio is benchmarks/bench_ab.py's (one thread, the same run)")
 
 
 if __name__ == "__main__":

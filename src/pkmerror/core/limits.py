@@ -66,8 +66,11 @@ def check_limits(m, X: np.ndarray, q: np.ndarray) -> None:
     if not m.has_limits:
         return
     j, lo_m, hi_m = _ranges(m)
-    qj = q[:, j]
-    if not ((qj < lo_m) | (qj > hi_m)).any():          # (the common case, one pass)
+    if len(q) == 1:         # one pose: Python floats cost less than four array operations
+        row = q[0].tolist()
+        if all(a <= row[k] <= b for k, a, b in _range_list(m)):
+            return
+    elif not ((q[:, j] < lo_m) | (q[:, j] > hi_m)).any():     # (the common case, one pass)
         return
     lo, hi = m.limits[:, 0], m.limits[:, 1]
     bad = _outside(m, q)
@@ -92,6 +95,13 @@ def _ranges(m):
     j = np.flatnonzero(np.isfinite(lim).any(axis=1))
     lo, hi = lim[j, 0], lim[j, 1]
     return j, lo - 1e-9 * (1 + np.abs(lo)), hi + 1e-9 * (1 + np.abs(hi))
+
+
+@lru_cache(maxsize=64)
+def _range_list(m):
+    """:func:`_ranges` as (joint, lower, upper) Python tuples (the one-pose check)."""
+    j, lo, hi = _ranges(m)
+    return tuple(zip(j.tolist(), lo.tolist(), hi.tolist()))
 
 
 def _outside(m, q: np.ndarray) -> np.ndarray:

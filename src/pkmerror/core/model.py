@@ -231,25 +231,30 @@ class Hook:
 
     def __call__(self, m, arg):
         from pkmerror.errors import PkmError
-        where = f"{'task' if self.kind == 'task' else 'ik'}.hook {self.path!r}"
         try:
             out = self.fn(m, arg)
         except PkmError:
             raise
         except Exception as exc:          # a hook's own bug or wrong signature: one line
-            raise ModelError(f"{where} failed: {type(exc).__name__}: "
+            raise ModelError(f"{self._where()} failed: {type(exc).__name__}: "
                              f"{' '.join(str(exc).split())}") from None
         N = np.shape(arg)[0]
         want = (N, 4, 4) if self.kind == "task" else (N, m.n_actuators)
+        if type(out) is np.ndarray and out.dtype == np.float64 and out.shape == want:
+            return out                  # (the common case, checked in three comparisons)
         try:
             a = np.asarray(out)
         except Exception:
             a = np.asarray(None, dtype=object)
+        where = self._where()
         if a.dtype.kind not in "iuf" or a.shape != want:
             got = f"shape {a.shape}" if a.dtype.kind in "iufcb" else type(out).__name__
             raise ModelError(f"{where} returned {got}; expected an array of shape {want} "
                              f"({'EE poses' if self.kind == 'task' else 'actuator values'})")
         return a.astype(float, copy=False)
+
+    def _where(self) -> str:
+        return f"{'task' if self.kind == 'task' else 'ik'}.hook {self.path!r}"
 
     def __repr__(self) -> str:
         return f"Hook({self.path!r})"

@@ -123,6 +123,13 @@ def compile_model(m: Model) -> CModel:
 
 
 @lru_cache(maxsize=64)
+def _zeros(shape: tuple) -> np.ndarray:
+    """A zero array of ``shape``, shared: a placeholder argument the kernels never write
+    (writable all the same: numba compiles a read-only array as another type)."""
+    return np.zeros(shape)
+
+
+@lru_cache(maxsize=64)
 def no_grid(m: Model) -> Grid:           # a placeholder: the kernel takes one argument type
     d, nu, f4 = len(m.task_names), m.n_joints + len(m.free_names), np.float32
     return Grid(np.zeros(d), np.ones(d), np.ones(d, np.int64), np.zeros((1, d)),
@@ -154,11 +161,14 @@ def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
     type: mode 0 IK, 1 EMJM, 2 exact FK with errors (``run_fk``)."""
     N = X.shape[0] if N is None else N
     d, nerr = len(m.task_names), m.n_errors
-    c = lambda a, shape: np.zeros(shape) if a is None else np.ascontiguousarray(a, float)
+    # an argument a job does not read is a shared zero placeholder (the kernel writes only
+    # U, J, cond, res, fail and, in the exact FK, Tee)
+    c = lambda a, shape: _zeros(shape) if a is None else np.ascontiguousarray(a, float)
     cond, res, fail = np.full(N, np.nan), np.zeros(N), np.full(N, -1, np.int64)
     gen = general_kernel(m)
     args = (gen.G, no_grid(m) if grid is None else grid, int(mode), c(X, (1, d)),
-            c(X0, d), c(Tee, (1, 1, 4, 4)), U, c(qa, (1, 1)), c(g, (1, nerr)),
+            c(X0, (d,)), np.zeros((1, 1, 4, 4)) if Tee is None else
+            np.ascontiguousarray(Tee, float), U, c(qa, (1, 1)), c(g, (1, nerr)),
             int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
             np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
     blocks(gen.module.run_fk if mode == 2 else gen.module.run, N, args)
