@@ -1,4 +1,4 @@
-"""A kernel generated for every model: a table-driven engine's work, partially evaluated.
+"""A kernel generated for every model structure: docs/method.md as straight-line code.
 
 ``generate(m, cm)`` writes a numba module specialized to one model's structure (``cm`` its
 flat tables, :func:`pkmerror.core.kernels.compile_model`, read here at generation time
