@@ -42,10 +42,8 @@ if case in ("pkmt5", "pkmt5-structure", "pkmt5-design"):
     m = pe.load_model("pkmt5")
     if case == "pkmt5-structure":
         m = m.with_parameters(A1=[-900.0, 1.5, 300.0])
-    if case == "pkmt5-design":
-        m = pe.load_model("pkmt5")          # its kernel loaded here, then a new design
-        X = np.asarray(m.home, float)[None]
-        pe.emjm(m, X)
+    if case == "pkmt5-design":              # its kernel loaded here, then a new design
+        pe.emjm(m, np.asarray(m.home, float)[None])
         t1 = time.perf_counter()
         m = m.with_parameters(c=251.37)
 elif case == "fivebar":

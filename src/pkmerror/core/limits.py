@@ -65,13 +65,14 @@ def check_limits(m, X: np.ndarray, q: np.ndarray) -> None:
     given by their joints, named by index only)."""
     if not m.has_limits:
         return
-    j, lo_m, hi_m = _ranges(m)
     if len(q) == 1:         # one pose: Python floats cost less than four array operations
         row = q[0].tolist()
         if all(a <= row[k] <= b for k, a, b in _range_list(m)):
             return
-    elif not ((q[:, j] < lo_m) | (q[:, j] > hi_m)).any():     # (the common case, one pass)
-        return
+    else:
+        j, lo_m, hi_m = _ranges(m)
+        if not ((q[:, j] < lo_m) | (q[:, j] > hi_m)).any():   # (the common case, one pass)
+            return
     lo, hi = m.limits[:, 0], m.limits[:, 1]
     bad = _outside(m, q)
     i, j = np.argwhere(bad)[0]
