@@ -71,6 +71,9 @@ for name in {models!r}:
     args = lambda N: (0, N, gen.G, grid or kernels.no_grid(m), 1, X, np.zeros(d),
                       Tee, np.zeros((1, 1)), np.zeros((1, 1)), np.zeros((1, n)), 1, True,
                       1e-10, 60, 1e8, False, J, c[:N], r[:N], f[:N])
+    # (a kernel with point constraints takes ``full``: the spherical angles, unread here)
+    if "full" in gen.module.run.py_func.__code__.co_varnames:
+        args = (lambda a: lambda N: a(N) + (False,))(args)
     a1, a0 = args(1), args(0)
     parts = {{"pe.emjm": lambda: pe.emjm(m, x),
              "kernels.emjm": lambda: kernels.emjm(m, J, X, grid, sing=1e8, exact=False),

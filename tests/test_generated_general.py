@@ -66,6 +66,9 @@ def test_general_ik_equals_the_continuation(model):
     ref = kin.solve_ik(model, X, route="reference")
     assert np.all(fail == -1) and np.all(res < 1e-10)
     np.testing.assert_allclose(U[:, list(model.actuated)], ref.actuators, rtol=0, atol=1e-8)
+    # every joint, the spherical angles of point constraints included (recovered after the
+    # reduced system), on the reference's branch
+    np.testing.assert_allclose(U[:, :model.n_joints], ref.q, rtol=0, atol=1e-7)
 
 
 def test_general_fk_with_errors_equals_the_reference(model):
@@ -79,6 +82,9 @@ def test_general_fk_with_errors_equals_the_reference(model):
     ref = kin.solve_fk(model, qa, g, start=cfg, route="reference")
     assert np.all(res < 1e-10) and ref.converged.all()
     np.testing.assert_allclose(T, ref.T_ee, rtol=0, atol=1e-8)
+    # every joint, the spherical angles of point constraints included (in closed form
+    # after the reduced system)
+    np.testing.assert_allclose(q, ref.q, rtol=0, atol=1e-7)
     # the errors moved the EE: the FK did solve something
     assert np.max(np.abs(T[:, :3, 3] - cfg.T_ee[:, :3, 3])) > 1e-3
 
@@ -99,13 +105,19 @@ def test_the_source_is_specialized_straight_line_code():
     compile(text, "pkmt5", "exec")
     for table in ("e_par", "e_kind", "c_jel", "s_ptr", "cm."):
         assert table not in text
-    # each revolute joint on a closure path: one cosine and one sine of its value per
-    # function that builds frames (the limbs' IK, the FK, the EMJM)
+    # each revolute joint on a closure path: one cosine of its value in the exact FK, and
+    # at most one in any function that builds frames (the limbs' IK, the FK, the EMJM);
+    # none for the spherical angles of point constraints (closed form after the systems)
     cm = kernels.compile_model(m)
     on_path = general.ancestors(cm, list(cm.c_a) + list(cm.c_b))
+    spherical = {int(cm.e_joint[e]) for es in general.spherical_ends(cm).values() for e in es}
     revolute = {int(cm.e_joint[e]) for e in on_path if cm.e_kind[e] == 1}
+    assert len(spherical) == 6 and spherical < revolute
+    functions = text.split("\ndef ")
+    fk = next(f for f in functions if f.startswith("eval_fk("))
     for j in revolute:
-        assert text.count(f"np.cos(q[{j}])") == 3, j
+        assert fk.count(f"np.cos(q[{j}])") == (j not in spherical), j
+        assert max(f.count(f"np.cos(q[{j}])") for f in functions) == (j not in spherical), j
     # the limb-1 U centre A1 = (-900, 0, 300) is a run-time constant, not a literal
     gen = general.generate(m, cm, codegen.VERSION)
     assert "900.0" not in text and {-900.0, 300.0} <= set(gen.G.tolist())
@@ -135,3 +147,59 @@ def test_a_changed_structure_gets_a_new_kernel():
     a, b = (general.generate(x, kernels.compile_model(x), codegen.VERSION) for x in (m, m2))
     assert a.structure != b.structure and a.text != b.text
     assert kernels.general_kernel(m).module.FINGERPRINT == a.structure
+
+
+def test_point_constraints_are_found_from_the_joints():
+    """A closure that ends three passive revolute joints about successive coordinate axes
+    through one point, free of error slots, is a point constraint, whatever the machine:
+    pkmt5's two S joints, the delta's six, none on the five-bar; an error slot on the S
+    keeps the closure whole."""
+    names = lambda m: sorted(m.joint_names[int(kernels.compile_model(m).e_joint[e])]
+                             for es in general.spherical_ends(kernels.compile_model(m)).values()
+                             for e in es)
+    pk = pe.load_model("pkmt5")
+    assert names(pk) == sorted(f"{l}.S.{i}" for l in ("L2", "L3") for i in (1, 2, 3))
+    assert len(names(pe.load_model("delta"))) == 18
+    assert names(pe.load_model("fivebar")) == []
+    text = (MACHINES / "pkmt5.toml").read_text().replace(
+        '  axes_of_motion = ["x", "y", "z"]\n  init = ["48*deg", "-24*deg", "-90*deg"]',
+        '  axes_of_motion = ["x", "y", "z"]\n  init = ["48*deg", "-24*deg", "-90*deg"]\n'
+        '  errors = [{ name = "S.tilt", motion = "rx", doc = "S frame tilt", kind = "angle" }]'
+        ).replace('"Cee.x", "Cee.y", "Cee.z"]', '"Cee.x", "Cee.y", "Cee.z", "S.tilt"]')
+    ms = pe.loads_model(text, check=False)          # (the structure only: no kernel built)
+    assert "L2.S.tilt" in ms.error_names
+    assert not any(n.startswith(("L2.S", "L3.S")) for n in names(ms))
+    # the generated IK reduces pkmt5's S limbs (their angles in closed form), not limb 1
+    gen = general.generate(pk, kernels.compile_model(pk), codegen.VERSION)
+    assert "def spherical_L1(" in gen.text and "def spherical_L0(" not in gen.text
+    # and the exact FK reduces all of them
+    assert "def spherical_fk(" in gen.text
+
+
+@pytest.mark.parametrize("axes", [(i, j, k) for i in range(3) for j in range(3)
+                                  for k in range(3) if i != j and j != k])
+def test_spherical_angles_in_closed_form(axes):
+    """runtime.euler_angles inverts the product of three turns about signed coordinate
+    axes (all 12 Tait-Bryan and proper Euler orders), against scipy's rotations: the
+    angles it returns rebuild M, and near the warm start they are the angles that made it;
+    at the lock (first and last axes aligned) M is still rebuilt."""
+    from scipy.spatial.transform import Rotation
+    from pkmerror.core.kernels.runtime import euler_angles
+
+    def turn(k, t):
+        return Rotation.from_rotvec(t * np.eye(3)[k]).as_matrix()
+
+    rng, (i, j, k) = np.random.default_rng(sum(axes)), axes
+    for trial in range(60):
+        s, th = rng.choice([-1.0, 1.0], 3), rng.uniform(-3.0, 3.0, 3)
+        lock = trial % 20 == 0
+        if lock:
+            th[1] = (np.pi / 2 if k != i else 0.0) * s[1]
+        M = turn(i, s[0] * th[0]) @ turn(j, s[1] * th[1]) @ turn(k, s[2] * th[2])
+        q = np.zeros(5)
+        q[[0, 2, 4]] = th + rng.normal(0.0, 0.2, 3)
+        euler_angles(M, i, j, k, s[0], s[1], s[2], q, 0, 2, 4)
+        M2 = turn(i, s[0] * q[0]) @ turn(j, s[1] * q[2]) @ turn(k, s[2] * q[4])
+        np.testing.assert_allclose(M2, M, rtol=0, atol=1e-12)
+        if not lock:
+            np.testing.assert_allclose(q[[0, 2, 4]], th, rtol=0, atol=1e-9)

@@ -156,9 +156,11 @@ def general_kernel(m: Model) -> GeneralKernel:
 
 
 def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
-         predict=False, tol=1e-10, maxit=60, sing=np.inf, exact=True, J=None, N=None):
+         predict=False, tol=1e-10, maxit=60, sing=np.inf, exact=True, J=None, N=None,
+         full=False):
     """Call the model's generated general kernel with every argument in its one compiled
-    type: mode 0 IK, 1 EMJM, 2 exact FK with errors (``run_fk``)."""
+    type: mode 0 IK, 1 EMJM, 2 exact FK with errors (``run_fk``); ``full``: the fused IK
+    also solves the spherical angles of point constraints (the EMJM reads none)."""
     N = X.shape[0] if N is None else N
     d, nerr = len(m.task_names), m.n_errors
     # an argument a job does not read is a shared zero placeholder (the kernel writes only
@@ -170,7 +172,7 @@ def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
             c(X0, (d,)), np.zeros((1, 1, 4, 4)) if Tee is None else
             np.ascontiguousarray(Tee, float), U, c(qa, (1, 1)), c(g, (1, nerr)),
             int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
-            np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail)
+            np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail, bool(full))
     blocks(gen.module.run_fk if mode == 2 else gen.module.run, N, args)
     return cond, res, fail
 
@@ -232,8 +234,9 @@ def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-
         return _run_generated(m, gen, J, X, T_ee, sing, exact, q_out)
     if X is not None:
         U = np.zeros((1, 1)) if q_out is None else q_out
+        # the spherical angles of point constraints (the EMJM reads none) where asked for
         return _run(m, 1, X, hook_poses(m, X[None]), U, grid=grid, predict=True, tol=tol,
-                    sing=sing, exact=exact, J=J)
+                    sing=sing, exact=exact, J=J, full=q_out is not None)
     return _run(m, 1, None, np.asarray(T_ee)[None], np.ascontiguousarray(q, dtype=float),
                 sing=sing, exact=exact, J=J, N=q.shape[0])
 

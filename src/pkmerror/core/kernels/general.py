@@ -148,15 +148,18 @@ def _axis(code, K: Consts, F: Sym, cm, e: int, tag: str):
                                         for c in range(3)]) for r in range(3)]
 
 
-def frames(code: Code, K: Consts, cm, needed, E: Sym, errors: bool):
+def frames(code: Code, K: Consts, cm, needed, E: Sym, errors: bool, centres=()):
     """Straight-line frames of the ``needed`` elements (ancestors first): {e: frame after
-    motion}, {e: frame before errors and motion}; ``errors``: the error slots g act."""
+    motion}, {e: frame before errors and motion}; ``errors``: the error slots g act;
+    ``centres``: elements wanted before their motion only (point constraints' centres)."""
     after, before = {}, {}
     for e in sorted(needed):
         par = int(cm.e_par[e])
         F0 = Sym(_IDENT, [0.0] * 3) if par == BASE else (E if par == EE else after[par])
         code.line(f"# element {e}")
         F = before[e] = _place(code, K, F0, cm.e_R[e], cm.e_t[e], f"{e}")
+        if e in centres:
+            continue
         slots = range(int(cm.s_ptr[e]), int(cm.s_ptr[e + 1]) if errors else 0)
         # a few slots are cheaper inline (3 lines a translation, 8 a rotation) than the
         # product with the element's error transform (14 lines, runtime.error_frames)
@@ -265,31 +268,79 @@ def twist(code, cache: dict, key, rot: bool, a, pf, E: Sym, sign: float, L):
 
 
 # --------------------------------------------------------------------------- the groups
+def spherical_ends(cm) -> dict:
+    """{closure: (e1, e2, e3)} where the closure's element a ends three passive revolute
+    joints about different successive coordinate axes through one point (an S joint, or
+    three concurrent R) that no other closure moves and no error slot sits on: the closure
+    is then a point constraint (its equations the 3 coordinates of the centre) and the
+    three angles are not unknowns of the limb's IK (docs/kernels.md)."""
+    act, out = set(int(a) for a in cm.act), {}
+    moved = {}                          # joint element -> the closures it moves
+    for c in range(len(cm.c_a)):
+        for k in range(int(cm.c_jptr[c]), int(cm.c_jptr[c + 1])):
+            moved.setdefault(int(cm.c_jel[k]), set()).add(c)
+    for c in range(len(cm.c_a)):
+        e3 = int(cm.c_a[c])
+        e2 = int(cm.e_par[e3]) if e3 >= 0 else -1
+        e1 = int(cm.e_par[e2]) if e2 >= 0 else -1
+        es = (e1, e2, e3)
+        if min(es) < 0 or any(cm.e_kind[e] != 1 or cm.e_k[e] < 0 or int(cm.e_joint[e]) in act
+                              or cm.s_ptr[e + 1] > cm.s_ptr[e] or moved.get(e) != {c}
+                              for e in es):
+            continue
+        if any(np.any(cm.e_t[e] != 0) or not np.array_equal(cm.e_R[e], np.eye(3))
+               for e in (e2, e3)) or cm.e_k[e1] == cm.e_k[e2] or cm.e_k[e2] == cm.e_k[e3]:
+            continue
+        out[c] = es
+    return out
+
+
 class Group:
     """One system the IK or FK solves: limbs, mode (0 EE fixed, 1 EE from x and free
-    coordinates, 2 EE twist unknown), the joint columns and their block starts."""
+    coordinates, 2 EE twist unknown), the joint columns and their block starts; ``red``:
+    the point-constraint closures solved on their centre's 3 coordinates, their spherical
+    angles not unknowns (modes 0 and 2, :func:`spherical_ends`)."""
 
-    def __init__(self, name, cm, m, limbs, mode):
+    def __init__(self, name, cm, m, limbs, mode, red=None):
+        assert mode != 1 or not red, "the free coordinates' system is not reduced"
         self.name, self.limbs, self.mode = name, list(limbs), mode
         ucol = (cm.u_limb if mode == 0 else cm.u_all if mode == 1 else cm.u_pas_all)
+        self.closures = [c for li in limbs for c in range(cm.l_cptr[li], cm.l_cptr[li + 1])]
+        self.red = {c: es for c, es in (red or {}).items() if c in self.closures}
+        out = {int(cm.e_joint[e]) for es in self.red.values() for e in es}
         self.joints = [j for li in limbs for j in m.limbs[li].joints]
         self.col = {j: int(ucol[j]) for j in self.joints if ucol[j] >= 0}
         self.nuj = (len(self.joints) if mode == 0 else
                     cm.nj if mode == 1 else cm.nj - len(cm.act))
+        if self.red:                    # the remaining unknowns, numbered afresh in order
+            keep = sorted((j for j in self.col if j not in out), key=self.col.get)
+            self.col = {j: k for k, j in enumerate(keep)}
+            self.nuj = len(keep)
         self.nu = self.nuj + (cm.nf if mode == 1 else 6 if mode == 2 else 0)
-        self.closures = [c for li in limbs for c in range(cm.l_cptr[li], cm.l_cptr[li + 1])]
-        limb_of = {self.col[j]: li for li in limbs for j in m.limbs[li].joints if j in self.col}
-        f = np.zeros(max(self.nu, 1), dtype=np.int64)
-        for k in range(1, self.nuj):
-            f[k] = f[k - 1] if limb_of.get(k) == limb_of.get(k - 1) else k
-        self.f = f
+        self.rows, r0 = {}, 0           # closure -> (first row, rows)
+        for c in self.closures:
+            self.rows[c] = (r0, 3 if c in self.red else 6)
+            r0 += self.rows[c][1]
+        self.nrow = r0
+        self.pattern = set()            # the Jacobian's nonzeros (_jacobian)
 
 
-def _residuals(code, cm, group, after, E: Sym, L: float):
+def _residuals(code, cm, group, after, before, E: Sym, L: float):
     """r (mm) of the group's closures; cost and rmax (names)."""
     code.line("cost, rmax = 0.0, 0.0")
-    for n, c in enumerate(group.closures):
-        Fa, Fb, r0 = after[int(cm.c_a[c])], after[int(cm.c_b[c])], 6 * n
+    for c in group.closures:
+        Fb, (r0, _) = after[int(cm.c_b[c])], group.rows[c]
+        if c in group.red:              # a point constraint: the centre meets its point
+            ctr = before[group.red[c][0]].p
+            code.line(f"# closure {c}: elements {int(cm.c_a[c])} and {int(cm.c_b[c])}, "
+                      f"the centre of joints {group.red[c]} on its point")
+            for i in range(3):
+                code.line(f"r[{r0 + i}] = {entry(total([term(ctr[i]), neg(term(Fb.p[i]))]))}")
+            code.line(f"for i in range({r0}, {r0 + 3}):")
+            code.line("    cost += r[i] * r[i]")
+            code.line("    rmax = max(rmax, abs(r[i]))")
+            continue
+        Fa = after[int(cm.c_a[c])]
         code.line(f"# closure {c}: elements {int(cm.c_a[c])} and {int(cm.c_b[c])}")
         for i in range(3):
             j1, j2 = (i + 1) % 3, (i + 2) % 3
@@ -315,11 +366,26 @@ def _residuals(code, cm, group, after, E: Sym, L: float):
         code.line("    rmax = max(rmax, abs(r[i]))")
 
 
-def _jacobian(code, K: Consts, cm, group, after, E: Sym, free, L):
+def point_velocity(code, cache: dict, key, rot: bool, a, pf, pt, sign: float):
+    """sign times the velocity of the point pt for a unit rotation about (translation
+    along) axis a through pf: three term lists."""
+    if not rot:
+        return [[scale(term(a[r]), sign)] for r in range(3)]
+    if ("pv",) + key not in cache:
+        d = [_atom(code, f"q{key[0]}{'a' if key[1] else 'b'}_{r}",
+                   [term(pt[r]), neg(term(pf[r]))]) for r in range(3)]
+        cache[("pv",) + key] = [_atom(code, f"u{key[0]}{'a' if key[1] else 'b'}_{r}",
+                                      [mul(a[(r + 1) % 3], d[(r + 2) % 3]),
+                                       neg(mul(a[(r + 2) % 3], d[(r + 1) % 3]))])
+                                for r in range(3)]
+    return [[scale(term(v), sign)] for v in cache[("pv",) + key]]
+
+
+def _jacobian(code, K: Consts, cm, group, after, before, E: Sym, free, L):
     """Jm (rows of the group's closures, its columns) from the joint twists."""
     cells, cache = {}, {}
-    for n, c in enumerate(group.closures):
-        r0, ee = 6 * n, int(cm.c_ee[c])
+    for c in group.closures:
+        (r0, _), ee = group.rows[c], int(cm.c_ee[c])
         for k in range(int(cm.c_jptr[c]), int(cm.c_jptr[c + 1])):
             e = int(cm.c_jel[k])
             col = group.col.get(int(cm.e_joint[e]), -1)
@@ -327,24 +393,46 @@ def _jacobian(code, K: Consts, cm, group, after, E: Sym, free, L):
                 continue
             if e not in cache:
                 cache[e] = _axis(code, K, after[e], cm, e, f"j{e}")
+            if c in group.red:          # the velocity of its side's point
+                sg = float(cm.c_jsg[k])
+                pt = (before[group.red[c][0]] if sg > 0 else after[int(cm.c_b[c])]).p
+                for i, t in enumerate(point_velocity(code, cache, (e, sg > 0),
+                                                     cm.e_kind[e] == 1, cache[e],
+                                                     after[e].p, pt, sg)):
+                    cells.setdefault((r0 + i, col), []).extend(t)
+                continue
             t = twist(code, cache, f"t{e}", cm.e_kind[e] == 1, cache[e], after[e].p, E,
                       float(cm.c_jsg[k]), L)
             for i in range(6):
                 cells.setdefault((r0 + i, col), []).extend(t[i])
-        for i in range(6 if ee != 0 and group.mode == 2 else 0):
-            cells.setdefault((r0 + i, group.nuj + i), []).append(
-                scale(term(L), ee) if i >= 3 else (float(ee), None))
+        if ee != 0 and group.mode == 2 and c in group.red:
+            # the EE twist (v, w) at O' moves its side's point by v + w x (point - O')
+            pt = (before[group.red[c][0]] if ee > 0 else after[int(cm.c_b[c])]).p
+            d = [_atom(code, f"o{c}_{r}", [term(pt[r]), neg(term(E.p[r]))]) for r in range(3)]
+            for i in range(3):
+                i1, i2 = (i + 1) % 3, (i + 2) % 3
+                cells.setdefault((r0 + i, group.nuj + i), []).append((float(ee), None))
+                cells.setdefault((r0 + i, group.nuj + 3 + i1), []).append(
+                    scale(term(d[i2]), ee))
+                cells.setdefault((r0 + i, group.nuj + 3 + i2), []).append(
+                    scale(term(d[i1]), -ee))
+        elif ee != 0 and group.mode == 2:
+            for i in range(6):
+                cells.setdefault((r0 + i, group.nuj + i), []).append(
+                    scale(term(L), ee) if i >= 3 else (float(ee), None))
         for idx, rot, fa, fp in (free if ee != 0 and group.mode == 1 else []):
             t = twist(code, cache, f"f{idx}_{len(cache)}", rot, fa, fp, E, float(ee), L)
             for i in range(6):
                 cells.setdefault((r0 + i, group.nuj + idx), []).extend(t[i])
-    code.line(f"for i in range({6 * len(group.closures)}):")
+    code.line(f"for i in range({group.nrow}):")
     code.line(f"    for k in range({group.nu}):")
     code.line("        Jm[i, k] = 0.0")
+    group.pattern = set()
     for (row, col), terms in sorted(cells.items()):
         v = total(terms)
         if v != 0.0:
             code.line(f"Jm[{row}, {col}] = {entry(v)}")
+            group.pattern.add((row, col))
 
 
 def eval_source(cm, m: Model, group: Group, K: Consts) -> str:
@@ -356,20 +444,75 @@ def eval_source(cm, m: Model, group: Group, K: Consts) -> str:
         E, free = pose_spec(code, K, cm, m)
     else:
         E = read_ee(code)
-    ends = [int(cm.c_a[c]) for c in group.closures] + [int(cm.c_b[c]) for c in group.closures]
-    after, _ = frames(code, K, cm, ancestors(cm, ends), E, group.mode == 2)
-    _residuals(code, cm, group, after, E, L)
+    # a point constraint needs its centre, not the spherical joints' frames
+    ends = [group.red[c][0] if c in group.red else int(cm.c_a[c]) for c in group.closures] \
+        + [int(cm.c_b[c]) for c in group.closures]
+    after, before = frames(code, K, cm, ancestors(cm, ends), E, group.mode == 2,
+                           {es[0] for es in group.red.values()})
+    _residuals(code, cm, group, after, before, E, L)
     if group.mode == 1:
         for r in range(3):
             code.line(", ".join(f"Ree[{r}, {c}]" for c in range(3)) + f", pee[{r}] = "
                       + ", ".join(entry(E.R[r][c]) for c in range(3)) + f", {entry(E.p[r])}")
     code.line("if rmax < tol:")
     code.line("    return cost, rmax")
-    _jacobian(code, K, cm, group, after, E, free, L)
+    _jacobian(code, K, cm, group, after, before, E, free, L)
     code.line("return cost, rmax")
     return (f"\n\n@njit(**_LEAF)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, Eg, G, tol, r, Jm):\n"
             f'    """Residuals and Jacobian of {group.name} (limbs {group.limbs}, mode '
             f'{group.mode})."""\n' + with_consts(code.text()) + "\n")
+
+
+def step_source(group: Group) -> str:
+    """The damped Gauss-Newton step of the group as straight-line code on the structural
+    nonzeros of its Jacobian (``group.pattern``, known when its eval is generated): the
+    normal equations H = Jm^T Jm and g = -Jm^T r, column-normalized (cn), H + lam I factored
+    by Cholesky on its fill pattern (a pivot below PIV: a dependent column, step 0), then
+    the two triangular solves; b[:nu] the step in normalized columns (docs/kernels.md)."""
+    nu, code = group.nu, Code("    ")
+    rows = {}
+    for i, k in sorted(group.pattern):
+        rows.setdefault(i, []).append(k)
+    for i, ks in rows.items():
+        code.line(", ".join(f"j{i}_{k}" for k in ks) + " = "
+                  + ", ".join(f"Jm[{i}, {k}]" for k in ks))
+        code.line(f"r{i} = r[{i}]")
+    H = {}                      # (k, l), l <= k: the rows where both columns are nonzero
+    for i, ks in rows.items():
+        for a, k in enumerate(ks):
+            for l in ks[:a + 1]:
+                H.setdefault((k, l), []).append(f"j{i}_{k} * j{i}_{l}")
+    col_rows = {k: [i for i, ks in rows.items() if k in ks] for k in range(nu)}
+    for k in range(nu):
+        g = " + ".join(f"j{i}_{k} * r{i}" for i in col_rows[k])
+        d = " + ".join(H.get((k, k), [])) or "0.0"
+        code.line(f"d{k} = {d}")
+        code.line(f"c{k} = 1.0 / np.sqrt(d{k}) if d{k} > 0.0 else 1.0")
+        code.line(f"y{k} = -({g}) * c{k}" if g else f"y{k} = 0.0")
+    Lnz = set()                 # the factor's nonzeros (the fill included)
+    for j in range(nu):
+        sq = [f"l{j}_{k} * l{j}_{k}" for k in range(j) if (j, k) in Lnz]
+        code.line(f"p = (d{j} * c{j} * c{j} + lam" + "".join(f" - {t}" for t in sq) + ")")
+        code.line(f"p{j} = 1.0 / np.sqrt(p) if p > PIV else 0.0")
+        for i in range(j + 1, nu):
+            prods = [f"l{i}_{k} * l{j}_{k}" for k in range(j) if (i, k) in Lnz and (j, k) in Lnz]
+            if (i, j) not in H and not prods:
+                continue
+            h = f"({' + '.join(H[(i, j)])}) * c{i} * c{j}" if (i, j) in H else "0.0"
+            code.line(f"l{i}_{j} = ({h}" + "".join(f" - {t}" for t in prods) + f") * p{j}")
+            Lnz.add((i, j))
+    for j in range(nu):         # L y = D g, then L^T x = y
+        terms = "".join(f" - l{j}_{k} * y{k}" for k in range(j) if (j, k) in Lnz)
+        code.line(f"y{j} = (y{j}{terms}) * p{j}")
+    for j in reversed(range(nu)):
+        terms = "".join(f" - l{k}_{j} * y{k}" for k in range(j + 1, nu) if (k, j) in Lnz)
+        code.line(f"y{j} = (y{j}{terms}) * p{j}")
+    for k in range(nu):
+        code.line(f"b[{k}], cn[{k}] = y{k}, c{k}")
+    return (f"\n\n@njit(**_LEAF)\ndef step_{group.name}(r, Jm, lam, b, cn):\n"
+            f'    """The damped Gauss-Newton step of {group.name} ({len(rows)} '
+            f'residual rows, {nu} unknowns, {len(group.pattern)} Jacobian nonzeros, '
+            f'{len(Lnz)} below the factor\'s diagonal)."""\n' + code.text() + "\n")
 
 
 def solve_source(group: Group) -> str:
@@ -380,23 +523,17 @@ def solve_source(group: Group) -> str:
                  for k in range(group.nu - group.nuj)]
     elif group.mode == 2:
         step += [f"        ee_step(Ree, pee, b, cn, {_int(group.nuj)}, w.ax)"]
-    # the exact FK's error transforms: constant while Newton runs, computed once a solve
-    pre = "\n    error_frames(gv, EPTR, ES_MO, ES_ERR, ES_SG, w.Eg)" if group.mode == 2 else ""
-    return _SOLVE.format(name=group.name, nrow=6 * len(group.closures), nu=group.nu,
-                         step="\n".join(step) or "        pass", pre=pre,
-                         f=f"np.array({group.f.tolist()}, dtype=np.int64)")
+    return step_source(group) + _SOLVE.format(name=group.name,
+                                              step="\n".join(step) or "        pass")
 
 
 _SOLVE = '''
-
-F_{name} = {f}
-
 
 @njit(**_PART)
 def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w):
     """{name}: Gauss-Newton (a step that raises the cost undone, damped harder) in place:
     the max residual, mm."""
-    r, Jm, H, b, cn = w.r, w.Jm, w.H, w.b, w.cn{pre}
+    r, Jm, b, cn = w.r, w.Jm, w.b, w.cn
     lam, cost, rmax, undone = 1e-12, np.inf, np.inf, False
     for it in range(maxit + 1):
         c2, r2 = eval_{name}(x, q, F, Ree, pee, gv, w.Eg, w.G, tol, r, Jm)
@@ -408,7 +545,7 @@ def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w):
         lam, undone = (lam if undone else max(lam * 0.3, 1e-12)), False
         if rmax < tol or it == maxit:
             break
-        normal_step(r, Jm, np.int64({nrow}), np.int64({nu}), lam, H, b, cn, F_{name})
+        step_{name}(r, Jm, lam, b, cn)
         copy(w.qs, q), copy(w.Fs, F), copy(w.Rs, Ree), copy(w.ps, pee)
 {step}
     return rmax
@@ -417,31 +554,66 @@ def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w):
 
 def groups(cm, m: Model) -> tuple[list[Group], Group]:
     """The IK's systems (limb by limb on a known EE pose: a task hook's, or no free task
-    coordinate; else every limb with the free coordinates) and the exact FK's."""
+    coordinate, with its point constraints reduced; else every limb with the free
+    coordinates) and the exact FK's."""
     nl = len(m.limbs)
     if cm.hook or cm.nf == 0:
-        ik = [Group(f"L{li}", cm, m, [li], 0) for li in range(nl)]
+        red = spherical_ends(cm)
+        ik = [Group(f"L{li}", cm, m, [li], 0, red) for li in range(nl)]
     else:
         ik = [Group("all", cm, m, range(nl), 1)]
-    return ik, Group("fk", cm, m, range(nl), 2)
+    return ik, Group("fk", cm, m, range(nl), 2, spherical_ends(cm))
+
+
+def spherical_source(cm, m: Model, group: Group, K: Consts) -> str:
+    """The spherical angles of the group's point constraints in closed form, once its
+    reduced system is solved: the rotation M = C^T B from the centre's frame C (before the
+    first of the three joints) to the closure's other element B is the three turns about
+    their coordinate axes (runtime.euler_angles, the branch nearest the warm start)."""
+    code = Code("    ")
+    code.line("M, Eg = w.Ms, w.Eg")
+    E = read_ee(code)
+    ends = [es[0] for es in group.red.values()] + [int(cm.c_b[c]) for c in group.red]
+    after, before = frames(code, K, cm, ancestors(cm, ends), E, group.mode == 2,
+                           {es[0] for es in group.red.values()})
+    for c, es in group.red.items():
+        C, B = before[es[0]], after[int(cm.c_b[c])]
+        code.line(f"# closure {c}: joints {[int(cm.e_joint[e]) for e in es]}")
+        for r in range(3):
+            for k in range(3):
+                v = total([mul(C.R[i][r], B.R[i][k]) for i in range(3)])
+                code.line(f"M[{r}, {k}] = {entry(v)}")
+        ax = ", ".join(_int(cm.e_k[e]) for e in es)
+        sg = ", ".join(num(cm.e_ksg[e]) for e in es)
+        js = ", ".join(_int(cm.e_joint[e]) for e in es)
+        code.line(f"euler_angles(M, {ax}, {sg}, q, {js})")
+    return (f"\n\n@njit(**_LEAF)\ndef spherical_{group.name}(q, Ree, pee, gv, w):\n"
+            f'    """The spherical angles of {group.name}\'s point constraints (rad), in closed '
+            f'form."""\n' + with_consts(code.text(), first="G = w.G") + "\n")
 
 
 def ik_pose_source(cm, m: Model, ik: list[Group]) -> str:
-    """One pose's IK (or exact FK with errors): (max residual, failing limb)."""
+    """One pose's IK: (max residual, failing limb). A limb with point constraints is
+    solved on its reduced system; ``full`` then gives its spherical angles in closed form
+    (the fused EMJM reads none)."""
     nl = len(m.limbs)
     lines = ["    q, F = u[:NJ], u[NJ:]",
              "    worst, fail = 0.0, -1"]
     if ik[0].mode == 0 and not cm.hook:
         lines.append("    ee_pose(x, w.G, Ree, pee)")
     for n, g in enumerate(ik):
-        lines += [f"    res = solve_{g.name}(x, q, F, Ree, pee, gv, tol, maxit, w)",
-                  "    worst = max(worst, res)",
+        lines.append(f"    res = solve_{g.name}(x, q, F, Ree, pee, gv, tol, maxit, w)")
+        if g.red:
+            lines += ["    if full and res < tol:", f"        spherical_{g.name}(q, Ree, pee, gv, w)"]
+        lines += ["    worst = max(worst, res)",
                   f"    if res >= tol and fail < 0:",
                   f"        fail = {n if len(ik) > 1 else nl}"]
     lines.append("    return worst, fail")
-    return ('\n\n@njit(**_PART)\ndef ik_pose(x, Ree, pee, u, gv, tol, maxit, w):\n'
+    return ('\n\n@njit(**_PART)\ndef ik_pose(x, Ree, pee, u, gv, tol, maxit, w, full):\n'
             '    """IK of one pose from u = (q, F) in place: (max residual, failing limb: -1\n'
-            '    none, the number of limbs for the machine)."""\n' + "\n".join(lines) + "\n")
+            '    none, the number of limbs for the machine); ``full``: every joint, else the\n'
+            '    spherical angles of point constraints left at their start."""\n'
+            + "\n".join(lines) + "\n")
 
 
 def ee_pose_source(cm, m: Model, K: Consts) -> str:
@@ -461,8 +633,14 @@ def emjm_source(cm, m: Model, K: Consts) -> str:
     code, L = Code("    "), K.c(("L",), cm.L)
     code.line("P, T, Fb = w.P, w.T, w.Fb")
     E = read_ee(code)
-    ends = [int(e) for e in cm.c_a] + [int(e) for e in cm.c_b]
-    after, before = frames(code, K, cm, ancestors(cm, ends), E, False)
+    # a point constraint's spherical joints: the three rotations about its centre, the
+    # same span as their axes at any angles (the projection is the same), and read no angle
+    ends_s = spherical_ends(cm)
+    sph = {e: (i, es[0]) for es in ends_s.values() for i, e in enumerate(es)}
+    ends = [ends_s[c][0] if c in ends_s else int(e) for c, e in enumerate(cm.c_a)] \
+        + [int(e) for e in cm.c_b]
+    after, before = frames(code, K, cm, ancestors(cm, ends), E, False,
+                           {es[0] for es in ends_s.values()})
     code.line("fill(w.M, 0.0)")
     cache = {}
     for li in range(len(m.limbs)):
@@ -475,9 +653,14 @@ def emjm_source(cm, m: Model, K: Consts) -> str:
                 col = int(cm.u_pas[cm.e_joint[e]])
                 if col < 0:
                     continue
-                a = cache.setdefault(("a", e), _axis(code, K, after[e], cm, e, f"j{e}"))
-                t = twist(code, cache, f"t{e}", cm.e_kind[e] == 1, a, after[e].p, E,
-                          float(cm.c_jsg[k]), L)
+                if e in sph:
+                    i, e1 = sph[e]
+                    t = twist(code, cache, f"c{e}", True, [float(i == r) for r in range(3)],
+                              before[e1].p, E, float(cm.c_jsg[k]), L)
+                else:
+                    a = cache.setdefault(("a", e), _axis(code, K, after[e], cm, e, f"j{e}"))
+                    t = twist(code, cache, f"t{e}", cm.e_kind[e] == 1, a, after[e].p, E,
+                              float(cm.c_jsg[k]), L)
                 for i in range(6):
                     cells.setdefault((6 * (c - c0) + i, col), []).extend(t[i])
         code.line(f"fill(P, 0.0)")
@@ -541,6 +724,10 @@ def generate(m: Model, cm, version: int) -> Generated:
     for g in ik + [fk]:
         parts.append(eval_source(cm, m, g, K))
         parts.append(solve_source(g))
+    parts += [spherical_source(cm, m, g, K) for g in ik + [fk] if g.red]
+    parts.append("\n\n@njit(**_PART)\ndef fk_spherical(q, Ree, pee, gv, w):\n"
+                 '    """The exact FK\'s spherical angles of point constraints (rad)."""\n'
+                 + ("    spherical_fk(q, Ree, pee, gv, w)\n" if fk.red else "    pass\n"))
     parts.append(ik_pose_source(cm, m, ik))
     parts.append(emjm_source(cm, m, K))
     parts.append(_RUN)
@@ -579,8 +766,9 @@ import numpy as np
 from numba import njit
 
 from pkmerror.core.kernels.runtime import (apply_errors, cond6, copy, ee_step, emjm_gain,
-                                           error_frames, fill, normal_step, project_limb,
+                                           error_frames, euler_angles, fill, project_limb,
                                            slot_twists)
+from pkmerror.core.kernels.runtime import PIV
 from pkmerror.core.kernels.runtime import predict as grid_predict
 
 VERSION = {version}
@@ -607,9 +795,10 @@ _PART = dict(_OPT, inline="always")
 # one thread's scratch: residuals r, Jacobian Jm, normal equations H b cn, the last
 # accepted state (qs Fs Rs ps), the EMJM's passive twists P, Z, M, B (K after emjm_gain),
 # the dimensionless M Hc, -M^-1 Mi, a twist t, zero block starts f0, the error slots' twists
-# T and frames Fb, the exact FK's error transforms Eg, the model's run-time constants G
+# T and frames Fb, the exact FK's error transforms Eg, a spherical joint's rotation Ms, the
+# model's run-time constants G
 Work = namedtuple("Work", ["r", "Jm", "H", "b", "cn", "qs", "Fs", "Rs", "ps", "ax", "P", "Z",
-                           "M", "B", "Hc", "Mi", "t", "f0", "T", "Fb", "Eg", "G"])
+                           "M", "B", "Hc", "Mi", "t", "f0", "T", "Fb", "Eg", "Ms", "G"])
 
 
 @njit(**_OPT)
@@ -619,14 +808,14 @@ def work(G):
                 np.empty(3), np.empty(({npr}, {npas})), np.empty(({npas}, 6)),
                 np.empty((6, 6)), np.empty(({nr}, 6)), np.empty((6, 6)), np.empty((6, 6)),
                 np.empty(6), np.zeros({nh}, dtype=np.int64), np.empty(({nslot}, 6)),
-                np.empty(({nfb}, 12)), np.empty(({neg}, 12)), G)
+                np.empty(({nfb}, 12)), np.empty(({neg}, 12)), np.empty((3, 3)), G)
 '''
 
 _RUN = '''
 
 @njit(**_OPT, nogil=True)
 def run(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact,
-        J, cond, res, fail):
+        J, cond, res, fail, full):
     """Poses lo..hi-1 of the IK and EMJM batch jobs (one compiled signature; the GIL
     released: the caller's threads take pose blocks). Mode 0, IK of X (N, d) into U (N, nj +
     nf) from the grid's prediction (``predict``) or from U, in ``steps`` straight steps from
@@ -635,7 +824,9 @@ def run(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, s
     n), cond (N,) at configurations U (N, nj) on EE poses Tee[0], or (``predict``) at mode
     0's IK (J unwritten where it fails); J NaN where cond > sing; cond the condition number,
     or (not ``exact``) its upper bound wherever that is <= sing. G: the model's run-time
-    constants. (qa, g: unread; mode 2 is ``run_fk``.)"""
+    constants. ``full``: the fused IK solves every joint (else the spherical angles of point
+    constraints, which the EMJM does not read, keep their start). (qa, g: unread; mode 2
+    is ``run_fk``.)"""
     d = X.shape[1]
     w = work(G)
     Ree, pee, xs, gs = np.empty((3, 3)), np.empty(3), np.empty(d), np.zeros(1)
@@ -654,7 +845,7 @@ def run(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, s
                 xs[k] = X[i, k] if s == steps - 1 else X0[k] + (X[i, k] - X0[k]) * f
             if HOOK:
                 copy(Ree, Tee[s, i, :3, :3]), copy(pee, Tee[s, i, :3, 3])
-            res[i], fail[i] = ik_pose(xs, Ree, pee, u, gs, tol, maxit, w)
+            res[i], fail[i] = ik_pose(xs, Ree, pee, u, gs, tol, maxit, w, mode == 0 or full)
         if mode == 0:
             copy(U[i], u)
         elif fail[i] == -1:
@@ -669,7 +860,7 @@ def run(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, s
 
 @njit(**_OPT, nogil=True)
 def run_fk(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing,
-           exact, J, cond, res, fail):
+           exact, J, cond, res, fail, full):
     """Poses lo..hi-1 of exact FK with errors g (N or 1, n) at actuator values qa (N, na)
     from Tee[0] (N, 4, 4), U (N, nj) in place, in ``steps`` straight steps of the actuators
     and errors; res (N,) max residual (mm), fail (N,) NL where it fails (run's signature;
@@ -688,7 +879,13 @@ def run_fk(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit
                 u[ACT[k]] = q0[k] + (qa[i, k] - q0[k]) * f
             for k in range(gs.shape[0]):
                 gs[k] = g[i if g.shape[0] > 1 else 0, k] * f
+            # the error transforms (w.Eg, read by solve_fk's frames): constant while Newton
+            # runs, and for every pose when one error vector is solved in one step
+            if g.shape[0] > 1 or steps > 1 or i == lo:
+                error_frames(gs, EPTR, ES_MO, ES_ERR, ES_SG, w.Eg)
             res[i] = solve_fk(x, u[:NJ], u[NJ:], Ree, pee, gs, tol, maxit, w)
             fail[i] = NL if res[i] >= tol else -1
+            if fail[i] == -1:
+                fk_spherical(u[:NJ], Ree, pee, gs, w)
         copy(U[i], u[:NJ]), copy(Tee[0, i, :3, :3], Ree), copy(Tee[0, i, :3, 3], pee)
 '''

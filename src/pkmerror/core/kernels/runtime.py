@@ -368,37 +368,6 @@ def cond6(H):
 
 
 @njit(**_FLAT)
-def normal_step(r, Jm, nrow, nu, lam, H, b, cn, f):
-    """The damped Gauss-Newton step on column-normalized normal equations: b[:nu] the step
-    in normalized columns (the step of column k is b[k] cn[k]); f[k] the first column of
-    column k's block (a limb's joints; H[k, l] = 0 for l < f[k]). Only H's lower triangle
-    is built (chol and tri read no more), inside the blocks."""
-    for k in range(nu):
-        b[k] = 0.0
-        for l in range(f[k], k + 1):
-            H[k, l] = 0.0
-    for i in range(nrow):           # J^T J and -J^T r row by row
-        ri, Ji = r[i], Jm[i]
-        for k in range(nu):
-            a, Hk = Ji[k], H[k]
-            if a != 0.0:
-                b[k] -= a * ri
-                for l in range(f[k], k + 1):
-                    Hk[l] += a * Ji[l]
-    for k in range(nu):
-        cn[k] = 1.0 / np.sqrt(H[k, k]) if H[k, k] > 0 else 1.0
-    for k in range(nu):
-        b[k] *= cn[k]
-        Hk, ck = H[k], cn[k]
-        for l in range(f[k], k + 1):
-            Hk[l] *= ck * cn[l]
-        Hk[k] += lam
-    chol(H, nu, f)
-    tri(H, nu, b, False)
-    tri(H, nu, b, True)
-
-
-@njit(**_FLAT)
 def ee_step(Ree, pee, b, cn, k0, ax):
     """The EE pose moved by the twist (v, w) = b[k0:k0 + 6] cn[k0:k0 + 6] at O': p += v,
     Rot(w) Ree = Ree Rot(Ree^T w); ax (3,), scratch."""
@@ -575,3 +544,63 @@ def error_frames(g, ptr, mo, err, sg, E):
                     a, b = Ek[3 * r + i], Ek[3 * r + j]
                     Ek[3 * r + i] = c * a + sn * b
                     Ek[3 * r + j] = c * b - sn * a
+
+
+@njit(**_FLAT)
+def _wrap_near(th, ref):
+    """th + 2 pi n nearest ref (rad)."""
+    return th - 2.0 * np.pi * np.round((th - ref) / (2.0 * np.pi))
+
+
+@njit(**_FLAT, inline="always")
+def _turn_back(v0, v1, v2, k, a):
+    """Rot(e_k, a)^T v: v turned by -a about the coordinate axis k."""
+    x, y, z = (1.0 if k == 0 else 0.0), (1.0 if k == 1 else 0.0), (1.0 if k == 2 else 0.0)
+    c, s = np.cos(a), np.sin(a)
+    d = (x * v0 + y * v1 + z * v2) * (1.0 - c)
+    return (v0 * c - (y * v2 - z * v1) * s + x * d, v1 * c - (z * v0 - x * v2) * s + y * d,
+            v2 * c - (x * v1 - y * v0) * s + z * d)
+
+
+@njit(**_FLAT)
+def _third_angle(M, i, j, k, a, b):
+    """c of Rot(e_i, a) Rot(e_j, b) Rot(e_k, c) = M (rad), given a and b: N = Rot(e_j,
+    b)^T Rot(e_i, a)^T M turns about e_k; its column k + 1 gives the angle."""
+    k1, k2 = (k + 1) % 3, (k + 2) % 3
+    v0, v1, v2 = _turn_back(M[0, k1], M[1, k1], M[2, k1], i, a)
+    v0, v1, v2 = _turn_back(v0, v1, v2, j, b)
+    v = (v0, v1, v2)
+    return np.arctan2(v[k2], v[k1])
+
+
+@njit(**_OPT)
+def euler_angles(M, i, j, k, s1, s2, s3, q, j1, j2, j3):
+    """The angles q[j1], q[j2], q[j3] (rad) of three revolute joints about sign times the
+    coordinate axes i, j, k (i != j != k) with Rot(s1 e_i, q1) Rot(s2 e_j, q2) Rot(s3 e_k,
+    q3) = M, in closed form, on the branch nearest their values in q (the warm start), each
+    angle the 2 pi turn nearest its start. At the lock (the first and last axes aligned)
+    the first angle keeps its start."""
+    a0, b0, c0 = s1 * q[j1], s2 * q[j2], s3 * q[j3]
+    par = 1.0 if (j - i) % 3 == 1 else -1.0     # (i, j, the third) cyclic
+    if k != i:                  # Tait-Bryan: the middle angle from the corner entry
+        m = 3 - i - j
+        cb = np.sqrt(M[i, i] ** 2 + M[i, j] ** 2)
+        b = np.arctan2(par * M[i, m], cb)
+        a = np.arctan2(-par * M[j, m], M[m, m]) if cb > 1e-9 else a0
+        alt_b = np.pi - b
+    else:                       # proper Euler: the middle angle from the diagonal
+        m = 3 - i - j
+        sb = np.sqrt(M[i, j] ** 2 + M[i, m] ** 2)
+        b = np.arctan2(sb, M[i, i])
+        a = np.arctan2(M[j, i], -par * M[m, i]) if sb > 1e-9 else a0
+        alt_b = -b
+    c = _third_angle(M, i, j, k, a, b)
+    best = np.inf
+    for n in range(2):          # the two branches: (a, b, c) and (a + pi, the other b, c + pi)
+        an = _wrap_near(a + np.pi * n, a0)
+        bn = _wrap_near(b if n == 0 else alt_b, b0)
+        cn = _wrap_near(c + np.pi * n, c0)
+        dist = (an - a0) ** 2 + (bn - b0) ** 2 + (cn - c0) ** 2
+        if dist < best:
+            best = dist
+            q[j1], q[j2], q[j3] = s1 * an, s2 * bn, s3 * cn

@@ -1,0 +1,131 @@
+"""The parts of one exact-FK iteration, and the generated step against the loop it replaced.
+
+    .venv/bin/python benchmarks/bench_fk_parts.py [--model pkmt5]
+
+One thread, one nominal configuration (home) with errors U(-0.05, 0.05) (angles in rad, as
+``bench_ab.py``), each part called 20,000 times in a compiled loop, median of 7 repeats, in
+µs a call: the exact FK's evaluation (residuals and Jacobian, ``eval_fk``), its generated
+Gauss-Newton step (``step_fk``: straight-line normal equations and Cholesky on the
+Jacobian's structural nonzeros) and, as the baseline in the same run, the loop it
+replaced (the former ``runtime.normal_step``: the normal equations row by row over the
+dense rows, each row of H from its first structural nonzero, ``runtime.chol`` and
+``runtime.tri``), kept here; both steps are checked equal first.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+
+import numpy as np
+from numba import njit
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+import pkmerror as pe                                   # noqa: E402
+from pkmerror.core import kernels, kinematics as kin    # noqa: E402
+from pkmerror.core.kernels.runtime import chol, tri     # noqa: E402
+
+
+@njit(cache=False, error_model="numpy", fastmath={"contract"})
+def loop_step(r, Jm, nrow, nu, lam, H, b, cn, f):
+    """The former runtime.normal_step (the baseline): the damped step on column-normalized
+    normal equations, H's lower triangle from f[k] (its first structural nonzero)."""
+    for k in range(nu):
+        b[k] = 0.0
+        for l in range(f[k], k + 1):
+            H[k, l] = 0.0
+    for i in range(nrow):
+        ri, Ji = r[i], Jm[i]
+        for k in range(nu):
+            a, Hk = Ji[k], H[k]
+            if a != 0.0:
+                b[k] -= a * ri
+                for l in range(f[k], k + 1):
+                    Hk[l] += a * Ji[l]
+    for k in range(nu):
+        cn[k] = 1.0 / np.sqrt(H[k, k]) if H[k, k] > 0 else 1.0
+    for k in range(nu):
+        b[k] *= cn[k]
+        Hk, ck = H[k], cn[k]
+        for l in range(f[k], k + 1):
+            Hk[l] *= ck * cn[l]
+        Hk[k] += lam
+    chol(H, nu, f)
+    tri(H, nu, b, False)
+    tri(H, nu, b, True)
+
+
+_LOOPS = '''
+def loop_eval(n, x, q, F, Ree, pee, gv, w):
+    s = 0.0
+    for it in range(n):
+        c, r = eval_fk(x, q, F, Ree, pee, gv, w.Eg, w.G, 1e-300, w.r, w.Jm)
+        s += c
+    return s
+def loop_generated(n, w):
+    for it in range(n):
+        step_fk(w.r, w.Jm, 1e-12, w.b, w.cn)
+    return w.b[0]
+def loop_baseline(n, w, nrow, nu, H, f):
+    for it in range(n):
+        loop_step(w.r, w.Jm, nrow, nu, 1e-12, H, w.b, w.cn, f)
+    return w.b[0]
+'''
+
+
+def _time(fn, *args) -> float:
+    fn(10, *args)
+    ts = []
+    for _ in range(7):
+        t = time.perf_counter()
+        fn(20000, *args)
+        ts.append((time.perf_counter() - t) / 20000 * 1e6)
+    return float(np.median(ts))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default="pkmt5")
+    m = pe.load_model(ap.parse_args().model)
+    gen = kernels.general_kernel(m)
+    mod = gen.module
+    ns = dict(vars(mod), loop_step=loop_step)
+    exec(_LOOPS, ns)
+    loops = {k: njit(ns[k]) for k in ("loop_eval", "loop_generated", "loop_baseline")}
+    ns.update(loops)
+    cfg = kin.solve(m, np.array([m.home], float))
+    w = mod.work(gen.G)
+    q, F = np.ascontiguousarray(cfg.q[0]), np.zeros(max(mod.NF, 1))
+    Ree, pee = np.ascontiguousarray(cfg.T_ee[0, :3, :3]), np.ascontiguousarray(cfg.T_ee[0, :3, 3])
+    g = np.random.default_rng(1).uniform(-0.05, 0.05, m.n_errors)
+    mod.error_frames(g, mod.EPTR, mod.ES_MO, mod.ES_ERR, mod.ES_SG, w.Eg)
+    x = np.zeros(1)
+    w.Jm[:], w.r[:] = 0.0, 0.0          # (the rows past the system's stay zero)
+    mod.eval_fk(x, q, F, Ree, pee, g, w.Eg, w.G, 1e-300, w.r, w.Jm)
+    nz = w.Jm != 0.0
+    nrow = int(np.flatnonzero(nz.any(axis=1)).max() + 1)
+    nu = int(np.flatnonzero(nz.any(axis=0)).max() + 1)
+    S = (nz[:nrow, :nu].T.astype(int) @ nz[:nrow, :nu].astype(int)) > 0
+    f = np.array([int(np.flatnonzero(S[k, :k + 1])[0]) for k in range(nu)], dtype=np.int64)
+    H = np.zeros((nu, nu))
+    mod.step_fk(w.r, w.Jm, 1e-12, w.b, w.cn)
+    step_new = w.b[:nu] * w.cn[:nu]
+    loop_step(w.r, w.Jm, np.int64(nrow), np.int64(nu), 1e-12, H, w.b, w.cn, f)
+    step_old = w.b[:nu] * w.cn[:nu]
+    gap = np.max(np.abs(step_new - step_old)) / np.max(np.abs(step_old))
+    print(f"{m.name}: one exact-FK iteration, one thread, load average {os.getloadavg()[0]:.2f};"
+          f" system {nrow} x {nu}, {int(nz.sum())} Jacobian nonzeros; the two steps agree "
+          f"to {gap:.1e} (relative)")
+    assert gap < 1e-9
+    with kernels.threads(1):
+        ev = _time(loops["loop_eval"], x, q, F, Ree, pee, g, w)
+        new = _time(loops["loop_generated"], w)
+        old = _time(loops["loop_baseline"], w, np.int64(nrow), np.int64(nu), H, f)
+    print(f"evaluation (residuals + Jacobian): {ev:.2f} us")
+    print(f"generated step: {new:.2f} us; loop step (baseline): {old:.2f} us; "
+          f"baseline / generated {old / new:.1f}x")
+
+
+if __name__ == "__main__":
+    main()
