@@ -307,6 +307,7 @@ class Group:
         ucol = (cm.u_limb if mode == 0 else cm.u_all if mode == 1 else cm.u_pas_all)
         self.closures = [c for li in limbs for c in range(cm.l_cptr[li], cm.l_cptr[li + 1])]
         self.red = {c: es for c, es in (red or {}).items() if c in self.closures}
+        self.centres = {es[0] for es in self.red.values()}     # (before their motion)
         out = {int(cm.e_joint[e]) for es in self.red.values() for e in es}
         self.joints = [j for li in limbs for j in m.limbs[li].joints]
         self.col = {j: int(ucol[j]) for j in self.joints if ucol[j] >= 0}
@@ -448,7 +449,7 @@ def eval_source(cm, m: Model, group: Group, K: Consts) -> str:
     ends = [group.red[c][0] if c in group.red else int(cm.c_a[c]) for c in group.closures] \
         + [int(cm.c_b[c]) for c in group.closures]
     after, before = frames(code, K, cm, ancestors(cm, ends), E, group.mode == 2,
-                           {es[0] for es in group.red.values()})
+                           group.centres)
     _residuals(code, cm, group, after, before, E, L)
     if group.mode == 1:
         for r in range(3):
@@ -556,13 +557,12 @@ def groups(cm, m: Model) -> tuple[list[Group], Group]:
     """The IK's systems (limb by limb on a known EE pose: a task hook's, or no free task
     coordinate, with its point constraints reduced; else every limb with the free
     coordinates) and the exact FK's."""
-    nl = len(m.limbs)
+    nl, red = len(m.limbs), spherical_ends(cm)
     if cm.hook or cm.nf == 0:
-        red = spherical_ends(cm)
         ik = [Group(f"L{li}", cm, m, [li], 0, red) for li in range(nl)]
     else:
         ik = [Group("all", cm, m, range(nl), 1)]
-    return ik, Group("fk", cm, m, range(nl), 2, spherical_ends(cm))
+    return ik, Group("fk", cm, m, range(nl), 2, red)
 
 
 def spherical_source(cm, m: Model, group: Group, K: Consts) -> str:
@@ -575,7 +575,7 @@ def spherical_source(cm, m: Model, group: Group, K: Consts) -> str:
     E = read_ee(code)
     ends = [es[0] for es in group.red.values()] + [int(cm.c_b[c]) for c in group.red]
     after, before = frames(code, K, cm, ancestors(cm, ends), E, group.mode == 2,
-                           {es[0] for es in group.red.values()})
+                           group.centres)
     for c, es in group.red.items():
         C, B = before[es[0]], after[int(cm.c_b[c])]
         code.line(f"# closure {c}: joints {[int(cm.e_joint[e]) for e in es]}")

@@ -546,12 +546,6 @@ def error_frames(g, ptr, mo, err, sg, E):
                     Ek[3 * r + j] = c * b - sn * a
 
 
-@njit(**_FLAT)
-def _wrap_near(th, ref):
-    """th + 2 pi n nearest ref (rad)."""
-    return th - 2.0 * np.pi * np.round((th - ref) / (2.0 * np.pi))
-
-
 @njit(**_FLAT, inline="always")
 def _turn_back(v0, v1, v2, k, a):
     """Rot(e_k, a)^T v: v turned by -a about the coordinate axis k."""
@@ -582,14 +576,13 @@ def euler_angles(M, i, j, k, s1, s2, s3, q, j1, j2, j3):
     the first angle keeps its start."""
     a0, b0, c0 = s1 * q[j1], s2 * q[j2], s3 * q[j3]
     par = 1.0 if (j - i) % 3 == 1 else -1.0     # (i, j, the third) cyclic
+    m = 3 - i - j               # the third axis
     if k != i:                  # Tait-Bryan: the middle angle from the corner entry
-        m = 3 - i - j
         cb = np.sqrt(M[i, i] ** 2 + M[i, j] ** 2)
         b = np.arctan2(par * M[i, m], cb)
         a = np.arctan2(-par * M[j, m], M[m, m]) if cb > 1e-9 else a0
         alt_b = np.pi - b
     else:                       # proper Euler: the middle angle from the diagonal
-        m = 3 - i - j
         sb = np.sqrt(M[i, j] ** 2 + M[i, m] ** 2)
         b = np.arctan2(sb, M[i, i])
         a = np.arctan2(M[j, i], -par * M[m, i]) if sb > 1e-9 else a0
@@ -597,9 +590,9 @@ def euler_angles(M, i, j, k, s1, s2, s3, q, j1, j2, j3):
     c = _third_angle(M, i, j, k, a, b)
     best = np.inf
     for n in range(2):          # the two branches: (a, b, c) and (a + pi, the other b, c + pi)
-        an = _wrap_near(a + np.pi * n, a0)
-        bn = _wrap_near(b if n == 0 else alt_b, b0)
-        cn = _wrap_near(c + np.pi * n, c0)
+        an = near(a + np.pi * n, a0)
+        bn = near(b if n == 0 else alt_b, b0)
+        cn = near(c + np.pi * n, c0)
         dist = (an - a0) ** 2 + (bn - b0) ** 2 + (cn - c0) ** 2
         if dist < best:
             best = dist
