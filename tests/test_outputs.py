@@ -395,3 +395,23 @@ def test_a_swallowed_signal_still_stops_the_commit(tmp_path):
     with output_dir(tmp_path / "r") as tmp:
         (tmp / "a").write_text("a")
     assert (tmp_path / "r" / "a").is_file()
+
+
+def test_a_signal_python_drops_is_raised_again_without_a_traceback(monkeypatch):
+    """A signal that lands inside a __del__ (or a weakref callback of the import machinery)
+    raises where Python drops the exception: it is raised again by stop_if_signalled, and
+    the unraisable hook (which prints 'Exception ignored' and a traceback) never sees it."""
+    seen = []
+    monkeypatch.setattr(sys, "unraisablehook", seen.append)
+
+    class Dropper:
+        def __del__(self):
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    with pytest.raises(SystemExit) as exc:
+        with outputs._signals_raise():
+            d = Dropper()
+            del d                   # the handler's SystemExit raised inside __del__, dropped
+            outputs.stop_if_signalled()
+    assert exc.value.code == 128 + signal.SIGTERM
+    assert seen == [] and sys.unraisablehook == seen.append     # the hook is restored

@@ -550,10 +550,19 @@ def _signals_raise():
         for s, prev in old.items():
             signal.signal(s, prev)
         old = {}
-    n_pending = len(_pending)
+    def quiet(unraisable):
+        # a signal's exception raised where Python drops it (a __del__, a weakref callback
+        # of the import machinery) is recorded in _pending and raised again by
+        # stop_if_signalled: no "Exception ignored" traceback for it
+        if not (isinstance(unraisable.exc_value, (SystemExit, KeyboardInterrupt))
+                and _pending):
+            prev_hook(unraisable)
+    n_pending, prev_hook = len(_pending), sys.unraisablehook
+    sys.unraisablehook = quiet
     try:
         yield
     finally:
+        sys.unraisablehook = prev_hook
         del _pending[n_pending:]
         for s, prev in old.items():
             signal.signal(s, prev if prev is not None else signal.SIG_DFL)
