@@ -6,10 +6,12 @@ One thread, one nominal configuration (home) with errors U(-0.05, 0.05) (angles 
 ``bench_ab.py``), each part called 20,000 times in a compiled loop, median of 7 repeats, in
 µs a call: the exact FK's evaluation (residuals and Jacobian, ``eval_fk``), its generated
 Gauss-Newton step (``step_fk``: straight-line normal equations and Cholesky on the
-Jacobian's structural nonzeros) and, as the baseline in the same run, the loop it
-replaced (the former ``runtime.normal_step``: the normal equations row by row over the
-dense rows, each row of H from its first structural nonzero, ``runtime.chol`` and
-``runtime.tri``), kept here; both steps are checked equal first.
+Jacobian's structural nonzeros), the chord step (``runtime.chord_step``: that factor on a
+new residual), the residuals alone (the chord's evaluation) and, as the baseline in the same
+run, the loop the step replaced (the former ``runtime.normal_step``: the normal equations
+row by row over the dense rows, each row of H from its first structural nonzero, the
+former ``runtime.chol`` on limb blocks and ``runtime.tri``), kept here; the steps are
+checked equal first.
 """
 from __future__ import annotations
 
@@ -24,7 +26,38 @@ from numba import njit
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import pkmerror as pe                                   # noqa: E402
 from pkmerror.core import kernels, kinematics as kin    # noqa: E402
-from pkmerror.core.kernels.runtime import chol, tri     # noqa: E402
+from pkmerror.core.kernels.runtime import PIV, chord_step   # noqa: E402
+
+
+@njit(cache=False, error_model="numpy", fastmath={"contract"})
+def block_chol(H, n, f):
+    """The former runtime.chol, kept for the baseline: in-place lower Cholesky factor of
+    SPD H, the diagonal holding the factor's reciprocals; a dependent column (pivot below
+    PIV) gets a zero column. Row i of H is zero left of column f[i] (a limb block; its
+    factor is too), and is read only from there."""
+    for j in range(n):
+        d = H[j, j]
+        for k in range(f[j], j):
+            d -= H[j, k] * H[j, k]
+        H[j, j] = d = 1.0 / np.sqrt(d) if d > PIV else 0.0
+        for i in range(j + 1, n):
+            s = H[i, j] if j >= f[i] else 0.0       # (left of row i's block: unset, 0)
+            for k in range(max(f[i], f[j]), j):
+                s -= H[i, k] * H[j, k]
+            H[i, j] = s * d if d > 0 else 0.0
+
+
+@njit(cache=False, error_model="numpy", fastmath={"contract"})
+def tri(Lm, n, b, back):
+    """The former runtime.tri: b[:n] <- L^-1 b, or L^-T b (``back``), L from
+    ``block_chol``; 0 on dependent rows."""
+    for jj in range(n):
+        j = n - 1 - jj if back else jj
+        lo, hi = (j + 1, n) if back else (0, j)
+        s = b[j]
+        for k in range(lo, hi):
+            s -= (Lm[k, j] if back else Lm[j, k]) * b[k]
+        b[j] = s * Lm[j, j] if Lm[j, j] > 0 else 0.0
 
 
 @njit(cache=False, error_model="numpy", fastmath={"contract"})
@@ -51,7 +84,7 @@ def loop_step(r, Jm, nrow, nu, lam, H, b, cn, f):
         for l in range(f[k], k + 1):
             Hk[l] *= ck * cn[l]
         Hk[k] += lam
-    chol(H, nu, f)
+    block_chol(H, nu, f)
     tri(H, nu, b, False)
     tri(H, nu, b, True)
 
@@ -65,8 +98,18 @@ def loop_eval(n, x, q, F, Ree, pee, gv, w):
     return s
 def loop_generated(n, w):
     for it in range(n):
-        step_fk(w.r, w.Jm, 1e-12, w.b, w.cn)
+        step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H)
     return w.b[0]
+def loop_chord(n, w, nrow, nu):
+    for it in range(n):
+        chord_step(w.r, w.Jm, nrow, nu, w.b, w.cn, w.H)
+    return w.b[0]
+def loop_residual(n, x, q, F, Ree, pee, gv, w):
+    s = 0.0
+    for it in range(n):
+        c, r = eval_fk(x, q, F, Ree, pee, gv, w.Eg, w.G, np.inf, w.r, w.Jm)
+        s += c
+    return s
 def loop_baseline(n, w, nrow, nu, H, f):
     for it in range(n):
         loop_step(w.r, w.Jm, nrow, nu, 1e-12, H, w.b, w.cn, f)
@@ -90,9 +133,10 @@ def main() -> None:
     m = pe.load_model(ap.parse_args().model)
     gen = kernels.general_kernel(m)
     mod = gen.module
-    ns = dict(vars(mod), loop_step=loop_step)
+    ns = dict(vars(mod), loop_step=loop_step, chord_step=chord_step)
     exec(_LOOPS, ns)
-    loops = {k: njit(ns[k]) for k in ("loop_eval", "loop_generated", "loop_baseline")}
+    loops = {k: njit(ns[k]) for k in ("loop_eval", "loop_generated", "loop_baseline",
+                                              "loop_chord", "loop_residual")}
     ns.update(loops)
     cfg = kin.solve(m, np.array([m.home], float))
     w = mod.work(gen.G)
@@ -109,22 +153,29 @@ def main() -> None:
     S = (nz[:nrow, :nu].T.astype(int) @ nz[:nrow, :nu].astype(int)) > 0
     f = np.array([int(np.flatnonzero(S[k, :k + 1])[0]) for k in range(nu)], dtype=np.int64)
     H = np.zeros((nu, nu))
-    mod.step_fk(w.r, w.Jm, 1e-12, w.b, w.cn)
+    w.H[:] = 0.0                        # (as the solve leaves it: zero off the factor's fill)
+    mod.step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H)
     step_new = w.b[:nu] * w.cn[:nu]
+    chord_step(w.r, w.Jm, np.int64(nrow), np.int64(nu), w.b, w.cn, w.H)     # the same factor
+    chord = w.b[:nu] * w.cn[:nu]
     loop_step(w.r, w.Jm, np.int64(nrow), np.int64(nu), 1e-12, H, w.b, w.cn, f)
     step_old = w.b[:nu] * w.cn[:nu]
-    gap = np.max(np.abs(step_new - step_old)) / np.max(np.abs(step_old))
+    gap = max(np.max(np.abs(step_new - step_old)), np.max(np.abs(chord - step_new))) / np.max(
+        np.abs(step_old))
     print(f"{m.name}: one exact-FK iteration, one thread, load average {os.getloadavg()[0]:.2f};"
-          f" system {nrow} x {nu}, {int(nz.sum())} Jacobian nonzeros; the two steps agree "
+          f" system {nrow} x {nu}, {int(nz.sum())} Jacobian nonzeros; the two steps (and the chord"
+          f" step on the same residual) agree "
           f"to {gap:.1e} (relative)")
     assert gap < 1e-9
     with kernels.threads(1):
         ev = _time(loops["loop_eval"], x, q, F, Ree, pee, g, w)
         new = _time(loops["loop_generated"], w)
         old = _time(loops["loop_baseline"], w, np.int64(nrow), np.int64(nu), H, f)
-    print(f"evaluation (residuals + Jacobian): {ev:.2f} us")
+        res = _time(loops["loop_residual"], x, q, F, Ree, pee, g, w)
+        ch = _time(loops["loop_chord"], w, np.int64(nrow), np.int64(nu))
+    print(f"evaluation (residuals + Jacobian): {ev:.2f} us; residuals only: {res:.2f} us")
     print(f"generated step: {new:.2f} us; loop step (baseline): {old:.2f} us; "
-          f"baseline / generated {old / new:.1f}x")
+          f"baseline / generated {old / new:.1f}x; chord step (the factor kept): {ch:.2f} us")
 
 
 if __name__ == "__main__":

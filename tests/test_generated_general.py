@@ -10,11 +10,16 @@ model's kinematics unrolled into straight-line code.
   joint on a closure path is one cosine/sine pair, the model's numbers are run-time
   constants (no literal of the geometry in the text);
 - a changed geometry reuses the module with its own constants (and is right); a changed
-  structure gets a new module.
+  structure, or a changed runtime, gets a new module;
+- the chord step (the exact FK's last iterations) reuses the full step's factor.
 
 Units mm, rad.
 """
 from __future__ import annotations
+
+import hashlib
+import re
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -89,6 +94,33 @@ def test_general_fk_with_errors_equals_the_reference(model):
     assert np.max(np.abs(T[:, :3, 3] - cfg.T_ee[:, :3, 3])) > 1e-3
 
 
+def test_the_chord_step_reuses_the_factor_of_the_full_step(model):
+    # every system of the kernel (each IK limb, the exact FK): the generated step keeps its
+    # Cholesky factor; the chord step (runtime) on the same residual and Jacobian (zero off
+    # its structural nonzeros, as every evaluation leaves it) is the same step
+    from pkmerror.core.kernels.runtime import chord_step
+    gen = kernels.general_kernel(model)
+    mod, rng = gen.module, np.random.default_rng(47)
+    text = Path(mod.__file__).read_text()
+    calls = dict(re.findall(r"def solve_(\w+)\(.*?chord_step\(r, Jm, (np\.int64\(\d+\), "
+                            r"np\.int64\(\d+\))", text, flags=re.S))
+    assert "fk" in calls and len(calls) >= 2
+    for name, sizes in calls.items():
+        nrow, nu = (int(v) for v in re.findall(r"\d+", sizes)[1::2])
+        src = text[text.index(f"def step_{name}("):]
+        src = src[:src.index("\n\n\n")]
+        w = mod.work(gen.G)
+        w.Jm[:], w.H[:] = 0.0, 0.0
+        for i, k in re.findall(r"Jm\[(\d+), (\d+)\]", src):
+            w.Jm[int(i), int(k)] = rng.normal()
+        w.r[:] = rng.normal(size=w.r.shape)
+        getattr(mod, f"step_{name}")(w.r, w.Jm, 1e-3, w.b, w.cn, w.H)
+        full = w.b[:nu].copy()
+        w.b[:] = np.nan
+        chord_step(w.r, w.Jm, np.int64(nrow), np.int64(nu), w.b, w.cn, w.H)
+        assert np.max(np.abs(w.b[:nu] - full)) <= 1e-12 * np.max(np.abs(full)), name
+
+
 def test_general_emjm_matches_central_differences(model):
     X = uniform(model, 20, seed=45)
     cfg = kin.solve(model, X)
@@ -147,6 +179,24 @@ def test_a_changed_structure_gets_a_new_kernel():
     a, b = (general.generate(x, kernels.compile_model(x), codegen.VERSION) for x in (m, m2))
     assert a.structure != b.structure and a.text != b.text
     assert kernels.general_kernel(m).module.FINGERPRINT == a.structure
+
+
+def test_a_changed_runtime_gets_a_new_kernel_file(monkeypatch):
+    # numba keys a module's cache on that module's file alone, yet links the runtime
+    # helpers' machine code into it: the runtime's digest is in the text (so in its file name)
+    from pkmerror.core.kernels import emit, runtime
+    digest = hashlib.sha256(Path(runtime.__file__).read_bytes()).hexdigest()[:32]
+    m, hexa = pe.load_model("pkmt5"), pe.load_model("hexapod")
+    a = general.generate(m, kernels.compile_model(m), codegen.VERSION)
+    assert f'RUNTIME = "{digest}"' in a.text
+    assert f'RUNTIME = "{digest}"' in codegen.source(hexa)
+    monkeypatch.setattr(general, "runtime_digest", lambda: "0" * 32)
+    monkeypatch.setattr(codegen, "runtime_digest", lambda: "0" * 32)
+    b = general.generate(m, kernels.compile_model(m), codegen.VERSION)
+    assert b.structure != a.structure and b.text.replace(b.structure, "") != a.text.replace(
+        a.structure, "")
+    assert f'RUNTIME = "{"0" * 32}"' in codegen.source(hexa)
+    assert emit.runtime_digest() == digest
 
 
 def test_point_constraints_are_found_from_the_joints():

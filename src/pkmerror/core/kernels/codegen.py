@@ -40,7 +40,8 @@ import numpy as np
 
 from pkmerror.core.model import BASE, EE, MOTIONS, Model
 from pkmerror.core.kernels.emit import (Code as _Code, entry as _entry, mul as _mul, neg as _neg,
-                                       num as _num, term as _term, total as _sum)
+                                       num as _num, runtime_digest, term as _term,
+                                       total as _sum)
 
 VERSION = 4             # of the generators (this, general): part of the cache key
 _AXIS_TOL = 1e-12       # perpendicular / concurrent / along the leg, to this
@@ -372,7 +373,8 @@ def source(m: Model, legs: list[Leg] | None = None) -> str:
             pose.line(f"p{r} = {_entry(px[r])}")
     ik = _ik_source(m, legs)
     return _TEMPLATE.format(consts=ik[0],
-        version=VERSION, name=m.name, fp=m.fingerprint, n=m.n_errors, L=_num(m.length_scale),
+        version=VERSION, name=m.name, fp=m.fingerprint, runtime=runtime_digest(), n=m.n_errors,
+        L=_num(m.length_scale),
         legs=",\n".join(", ".join(f"{lg.limb} {lg.shape}" for lg in legs[i:i + 6])
                          for i in range(0, len(legs), 6)), body="\n".join(body.lines),
         args=", ".join(R[0] + R[1] + R[2]) + ",\n        " + ", ".join(p),
@@ -539,6 +541,7 @@ from pkmerror.core.kernels.runtime import (condition, eye4, fk_newton, frame_a, 
 
 VERSION = {version}
 FINGERPRINT = "{fp}"
+RUNTIME = "{runtime}"     # runtime.py's digest: a changed runtime is a new file, never stale code
 N_ERRORS = {n}
 HAS_POSE = {has_pose}
 L = {L}                  # the model's length scale (mm): the dimensionless J_x

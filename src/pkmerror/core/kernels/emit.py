@@ -4,7 +4,20 @@ names, sums of (coefficient, name) terms, named lines. Shared by the generators
 """
 from __future__ import annotations
 
+import hashlib
+from functools import lru_cache
+from pathlib import Path
+
 TINY = 1e-15            # a folded constant below this is a zero (cos(pi/2) placements)
+
+
+@lru_cache(maxsize=1)
+def runtime_digest() -> str:
+    """The sha256 (32 hex) of runtime.py, written into every generated module: numba links
+    the runtime helpers' machine code into each module's cached code but keys that cache on
+    the module's own file only, so a changed runtime must make a new file (a stale helper
+    would otherwise run from the cache)."""
+    return hashlib.sha256((Path(__file__).parent / "runtime.py").read_bytes()).hexdigest()[:32]
 
 
 def num(v: float) -> str:

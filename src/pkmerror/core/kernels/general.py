@@ -25,7 +25,8 @@ from collections import namedtuple
 import numpy as np
 
 from pkmerror.core.model import BASE, EE, MOTIONS, Model
-from pkmerror.core.kernels.emit import TINY, Code, entry, mul, neg, num, scale, term, total
+from pkmerror.core.kernels.emit import (TINY, Code, entry, mul, neg, num, runtime_digest, scale,
+                                       term, total)
 
 _IDENT = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
 
@@ -464,53 +465,103 @@ def eval_source(cm, m: Model, group: Group, K: Consts) -> str:
             f'{group.mode})."""\n' + with_consts(code.text()) + "\n")
 
 
-def step_source(group: Group) -> str:
-    """The damped Gauss-Newton step of the group as straight-line code on the structural
-    nonzeros of its Jacobian (``group.pattern``, known when its eval is generated): the
-    normal equations H = Jm^T Jm and g = -Jm^T r, column-normalized (cn), H + lam I factored
-    by Cholesky on its fill pattern (a pivot below PIV: a dependent column, step 0), then
-    the two triangular solves; b[:nu] the step in normalized columns (docs/kernels.md)."""
-    nu, code = group.nu, Code("    ")
+def _fill(nu: int, H) -> list:
+    """The Cholesky factor's structural nonzeros below the diagonal, the fill included, in
+    the order they are computed: (i, j) where H has (i, j) or rows i and j share a column
+    k < j of the factor."""
+    Lnz, order = set(), []
+    for j in range(nu):
+        for i in range(j + 1, nu):
+            if (i, j) in H or any((i, k) in Lnz and (j, k) in Lnz for k in range(j)):
+                Lnz.add((i, j))
+                order.append((i, j))
+    return order
+
+
+def _rows(pattern) -> dict:
+    """{row: its structural nonzero columns} of a matrix's (row, column) nonzeros."""
     rows = {}
-    for i, k in sorted(group.pattern):
+    for i, k in sorted(pattern):
         rows.setdefault(i, []).append(k)
+    return rows
+
+
+def _gram(rows: dict, v: str) -> dict:
+    """The structure of A^T A, A's entries named {v}{i}_{k}: (k, l), l <= k, with the
+    products of the rows where both columns are nonzero."""
+    H = {}
+    for i, ks in rows.items():
+        for a, k in enumerate(ks):
+            for l in ks[:a + 1]:
+                H.setdefault((k, l), []).append(f"{v}{i}_{k} * {v}{i}_{l}")
+    return H
+
+
+def _loads(code: Code, rows: dict) -> None:
+    """The Jacobian's structural nonzeros j{i}_{k} and the residuals r{i} as locals."""
     for i, ks in rows.items():
         code.line(", ".join(f"j{i}_{k}" for k in ks) + " = "
                   + ", ".join(f"Jm[{i}, {k}]" for k in ks))
         code.line(f"r{i} = r[{i}]")
-    H = {}                      # (k, l), l <= k: the rows where both columns are nonzero
-    for i, ks in rows.items():
-        for a, k in enumerate(ks):
-            for l in ks[:a + 1]:
-                H.setdefault((k, l), []).append(f"j{i}_{k} * j{i}_{l}")
-    col_rows = {k: [i for i, ks in rows.items() if k in ks] for k in range(nu)}
-    for k in range(nu):
-        g = " + ".join(f"j{i}_{k} * r{i}" for i in col_rows[k])
-        d = " + ".join(H.get((k, k), [])) or "0.0"
-        code.line(f"d{k} = {d}")
-        code.line(f"c{k} = 1.0 / np.sqrt(d{k}) if d{k} > 0.0 else 1.0")
-        code.line(f"y{k} = -({g}) * c{k}" if g else f"y{k} = 0.0")
-    Lnz = set()                 # the factor's nonzeros (the fill included)
+
+
+def _gradient(code: Code, rows: dict, k: int, scale: str) -> None:
+    """y_k = -(J^T r)_k times the column scale ``scale`` (source text)."""
+    g = " + ".join(f"j{i}_{k} * r{i}" for i, ks in rows.items() if k in ks)
+    code.line(f"y{k} = -({g}) * {scale}" if g else f"y{k} = 0.0")
+
+
+def _triangular(code: Code, nu: int, Lnz) -> None:
+    """L y = y, then L^T y = y (the diagonal p{j} holds the reciprocals)."""
     for j in range(nu):
-        sq = [f"l{j}_{k} * l{j}_{k}" for k in range(j) if (j, k) in Lnz]
-        code.line(f"p = (d{j} * c{j} * c{j} + lam" + "".join(f" - {t}" for t in sq) + ")")
-        code.line(f"p{j} = 1.0 / np.sqrt(p) if p > PIV else 0.0")
-        for i in range(j + 1, nu):
-            prods = [f"l{i}_{k} * l{j}_{k}" for k in range(j) if (i, k) in Lnz and (j, k) in Lnz]
-            if (i, j) not in H and not prods:
-                continue
-            h = f"({' + '.join(H[(i, j)])}) * c{i} * c{j}" if (i, j) in H else "0.0"
-            code.line(f"l{i}_{j} = ({h}" + "".join(f" - {t}" for t in prods) + f") * p{j}")
-            Lnz.add((i, j))
-    for j in range(nu):         # L y = D g, then L^T x = y
         terms = "".join(f" - l{j}_{k} * y{k}" for k in range(j) if (j, k) in Lnz)
         code.line(f"y{j} = (y{j}{terms}) * p{j}")
     for j in reversed(range(nu)):
         terms = "".join(f" - l{k}_{j} * y{k}" for k in range(j + 1, nu) if (k, j) in Lnz)
         code.line(f"y{j} = (y{j}{terms}) * p{j}")
+
+
+def _cholesky(code: Code, n: int, H: dict, diag, off, keep: bool = False) -> set:
+    """The Cholesky factor of an n x n matrix with H's structure ((i, j), i >= j, the
+    structural nonzeros) written out on its fill pattern: pivot reciprocals p{j} (a pivot
+    below PIV: a dependent column, 0) and l{i}_{j} below the diagonal; ``diag(j)`` and
+    ``off(i, j)`` the source text of the matrix's entries; ``keep``: also stored in Lf.
+    Returns the factor's nonzeros below the diagonal."""
+    order = _fill(n, H)
+    Lnz, st = set(order), (lambda i, j: f"Lf[{i}, {j}] = " if keep else "")
+    for j in range(n):
+        sq = "".join(f" - l{j}_{k} * l{j}_{k}" for k in range(j) if (j, k) in Lnz)
+        code.line(f"h = {diag(j)}{sq}")
+        code.line(f"p{j} = {st(j, j)}1.0 / np.sqrt(h) if h > PIV else 0.0")
+        for i in [i for i, jj in order if jj == j]:
+            prods = "".join(f" - l{i}_{k} * l{j}_{k}" for k in range(j)
+                            if (i, k) in Lnz and (j, k) in Lnz)
+            code.line(f"l{i}_{j} = {st(i, j)}({off(i, j) if (i, j) in H else '0.0'}{prods})"
+                      f" * p{j}")
+    return Lnz
+
+
+def step_source(group: Group) -> str:
+    """The damped Gauss-Newton step of the group as straight-line code on the structural
+    nonzeros of its Jacobian (``group.pattern``, known when its eval is generated): the
+    normal equations H = Jm^T Jm and g = -Jm^T r, column-normalized (cn), H + lam I factored
+    by Cholesky on its fill pattern (a pivot below PIV: a dependent column, step 0), then
+    the two triangular solves; b[:nu] the step in normalized columns (docs/kernels.md). The
+    factor is kept in Lf (its diagonal the reciprocals, its fill only: the solve zeroes Lf
+    first) for the chord step (runtime.chord_step: that factor on a new residual)."""
+    nu, code, rows = group.nu, Code("    "), _rows(group.pattern)
+    H = _gram(rows, "j")
+    _loads(code, rows)
+    for k in range(nu):
+        code.line(f"d{k} = {' + '.join(H.get((k, k), [])) or '0.0'}")
+        code.line(f"c{k} = 1.0 / np.sqrt(d{k}) if d{k} > 0.0 else 1.0")
+        _gradient(code, rows, k, f"c{k}")
+    Lnz = _cholesky(code, nu, H, lambda j: f"d{j} * c{j} * c{j} + lam",
+                    lambda i, j: f"({' + '.join(H[(i, j)])}) * c{i} * c{j}", keep=True)
+    _triangular(code, nu, Lnz)
     for k in range(nu):
         code.line(f"b[{k}], cn[{k}] = y{k}, c{k}")
-    return (f"\n\n@njit(**_LEAF)\ndef step_{group.name}(r, Jm, lam, b, cn):\n"
+    return (f"\n\n@njit(**_LEAF)\ndef step_{group.name}(r, Jm, lam, b, cn, Lf):\n"
             f'    """The damped Gauss-Newton step of {group.name} ({len(rows)} '
             f'residual rows, {nu} unknowns, {len(group.pattern)} Jacobian nonzeros, '
             f'{len(Lnz)} below the factor\'s diagonal)."""\n' + code.text() + "\n")
@@ -524,7 +575,9 @@ def solve_source(group: Group) -> str:
                  for k in range(group.nu - group.nuj)]
     elif group.mode == 2:
         step += [f"        ee_step(Ree, pee, b, cn, {_int(group.nuj)}, w.ax)"]
-    return step_source(group) + _SOLVE.format(name=group.name,
+    nrow = max([i for i, _ in group.pattern], default=-1) + 1
+    return step_source(group) + _SOLVE.format(name=group.name, nrow=_int(nrow),
+                                              nu=_int(group.nu),
                                               step="\n".join(step) or "        pass")
 
 
@@ -533,20 +586,27 @@ _SOLVE = '''
 @njit(**_PART)
 def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w):
     """{name}: Gauss-Newton (a step that raises the cost undone, damped harder) in place:
-    the max residual, mm."""
+    the max residual, mm. A full step from a residual below CHORD is followed by one chord
+    step (its factor on the new residual; that evaluation skips the Jacobian)."""
     r, Jm, b, cn = w.r, w.Jm, w.b, w.cn
-    lam, cost, rmax, undone = 1e-12, np.inf, np.inf, False
+    lam, cost, rmax, undone, chord = 1e-12, np.inf, np.inf, False, False
+    fill(w.H, 0.0)          # the factor kept for the chord step: zero off its fill
     for it in range(maxit + 1):
-        c2, r2 = eval_{name}(x, q, F, Ree, pee, gv, w.Eg, w.G, tol, r, Jm)
+        c2, r2 = eval_{name}(x, q, F, Ree, pee, gv, w.Eg, w.G, np.inf if chord else tol, r,
+                             Jm)
         if c2 > cost * (1.0 + 1e-12) + 1e-300:          # worse: undo, damp harder
             copy(q, w.qs), copy(F, w.Fs), copy(Ree, w.Rs), copy(pee, w.ps)
-            lam, undone = max(lam * 10.0, 1e-6), True
+            lam, undone, chord = max(lam * 10.0, 1e-6), True, False
             continue
         cost, rmax = c2, r2
         lam, undone = (lam if undone else max(lam * 0.3, 1e-12)), False
         if rmax < tol or it == maxit:
             break
-        step_{name}(r, Jm, lam, b, cn)
+        if chord:
+            chord_step(r, Jm, {nrow}, {nu}, b, cn, w.H)
+        else:
+            step_{name}(r, Jm, lam, b, cn, w.H)
+        chord = not chord and rmax < CHORD
         copy(w.qs, q), copy(w.Fs, F), copy(w.Rs, Ree), copy(w.ps, pee)
 {step}
     return rmax
@@ -669,9 +729,8 @@ def emjm_source(cm, m: Model, K: Consts) -> str:
             if v != 0.0:
                 code.line(f"P[{row}, {k}] = {entry(v)}")
         code.line(f"project_limb(P, {_int(6 * (c1 - c0))}, {_int(npas)}, EE_{li}, {entry(L)}, "
-                  f"w.M, w.B, {_int(6 * c0)}, w.Z, w.H, w.cn, w.f0)")
-    code.line(f"bound = emjm_gain(w.M, w.B, {_int(6 * len(cm.c_a))}, {entry(L)}, w.H, w.Hc, w.Mi, "
-              f"w.t, w.f0)")
+                  f"w.M, w.B, {_int(6 * c0)}, w.Z, w.H, w.cn)")
+    code.line(f"bound = emjm_gain(w.M, w.B, {_int(6 * len(cm.c_a))}, {entry(L)}, w.H, w.Hc, w.Mi)")
     # the error slots' twists: their frames stored, then one loop over a table
     fb, k_of, mo_of, sg_of, col_of, row_of = {}, [], [], [], [], []
     for c in range(len(cm.c_a)):
@@ -734,7 +793,7 @@ def generate(m: Model, cm, version: int) -> Generated:
     body = "".join(parts)
     errs = error_elements(cm)
     eptr = [int(cm.s_ptr[e]) for e in errs] + [int(cm.s_ptr[-1])]
-    head = _HEAD.format(version=version, nj=cm.nj, nf=cm.nf,
+    head = _HEAD.format(version=version, runtime=runtime_digest(), nj=cm.nj, nf=cm.nf,
                         na=len(cm.act), act=[int(a) for a in cm.act], hook=bool(cm.hook),
                         nl=len(m.limbs), nr=6 * nc, nu=nu, nh=max(nu, npas, 6),
                         npr=6 * max(per_limb), npas=npas, nslot=max(len(cm.c_sel), 1),
@@ -765,19 +824,21 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from pkmerror.core.kernels.runtime import (apply_errors, cond6, copy, ee_step, emjm_gain,
-                                           error_frames, euler_angles, fill, project_limb,
-                                           slot_twists)
+from pkmerror.core.kernels.runtime import (apply_errors, chord_step, cond6, copy, ee_step,
+                                           emjm_gain, error_frames, euler_angles, fill,
+                                           project_limb, slot_twists)
 from pkmerror.core.kernels.runtime import PIV
 from pkmerror.core.kernels.runtime import predict as grid_predict
 
 VERSION = {version}
 FINGERPRINT = "{{STRUCTURE}}"      # of the structure (this text), not of one model
+RUNTIME = "{runtime}"     # runtime.py's digest: a changed runtime is a new file, never stale code
 GENERAL = True
 NG = {ng}                          # run-time constants G
 NJ, NF, NA, NL = {nj}, {nf}, {na}, {nl}     # joints, free coordinates, actuators, limbs
 ACT = np.array({act}, dtype=np.int64)      # the actuated joints
 HOOK = {hook}
+CHORD = 1e-2                     # mm: below it the Jacobian is good enough for a chord step
 # the exact FK's error transforms (runtime.error_frames): each error-carrying element's slots
 # EPTR[k]..EPTR[k+1]-1, their motion, error column and sign
 EPTR = np.array({eptr}, dtype=np.int64)
@@ -794,11 +855,11 @@ _PART = dict(_OPT, inline="always")
 
 # one thread's scratch: residuals r, Jacobian Jm, normal equations H b cn, the last
 # accepted state (qs Fs Rs ps), the EMJM's passive twists P, Z, M, B (K after emjm_gain),
-# the dimensionless M Hc, -M^-1 Mi, a twist t, zero block starts f0, the error slots' twists
+# the dimensionless M Hc, -M^-1 Mi, the error slots' twists
 # T and frames Fb, the exact FK's error transforms Eg, a spherical joint's rotation Ms, the
 # model's run-time constants G
 Work = namedtuple("Work", ["r", "Jm", "H", "b", "cn", "qs", "Fs", "Rs", "ps", "ax", "P", "Z",
-                           "M", "B", "Hc", "Mi", "t", "f0", "T", "Fb", "Eg", "Ms", "G"])
+                           "M", "B", "Hc", "Mi", "T", "Fb", "Eg", "Ms", "G"])
 
 
 @njit(**_OPT)
@@ -807,7 +868,7 @@ def work(G):
                 np.empty({nh}), np.empty(NJ), np.empty(NF), np.empty((3, 3)), np.empty(3),
                 np.empty(3), np.empty(({npr}, {npas})), np.empty(({npas}, 6)),
                 np.empty((6, 6)), np.empty(({nr}, 6)), np.empty((6, 6)), np.empty((6, 6)),
-                np.empty(6), np.zeros({nh}, dtype=np.int64), np.empty(({nslot}, 6)),
+                np.empty(({nslot}, 6)),
                 np.empty(({nfb}, 12)), np.empty(({neg}, 12)), np.empty((3, 3)), G)
 '''
 

@@ -309,33 +309,24 @@ def copy(dst, src):
 
 
 @njit(**_FLAT)
-def chol(H, n, f):
-    """In-place lower Cholesky factor of SPD H (unit diagonal scale), the diagonal holding
-    the reciprocals of the factor's (multiplications, not divisions, in ``tri``); a
-    dependent column (pivot below PIV) gets a zero column. Row i of H is zero left of column
-    f[i] (a limb block; its factor is too), and is read only from there."""
+def chol(H, n):
+    """In-place lower Cholesky factor of the SPD H[:n, :n] (read on and below the
+    diagonal), the diagonal holding the factor's reciprocals (multiplications, not
+    divisions, in the solves); a pivot below PIV (a dependent column) gives a zero column.
+    Row by row: every inner product runs over two contiguous rows."""
     for j in range(n):
-        d = H[j, j]
-        for k in range(f[j], j):
-            d -= H[j, k] * H[j, k]
-        H[j, j] = d = 1.0 / np.sqrt(d) if d > PIV else 0.0
+        Hj = H[j]
+        d = Hj[j]
+        for k in range(j):
+            d -= Hj[k] * Hj[k]
+        d = 1.0 / np.sqrt(d) if d > PIV else 0.0
+        Hj[j] = d
         for i in range(j + 1, n):
-            s = H[i, j] if j >= f[i] else 0.0       # (left of row i's block: unset, 0)
-            for k in range(max(f[i], f[j]), j):
-                s -= H[i, k] * H[j, k]
-            H[i, j] = s * d if d > 0 else 0.0
-
-
-@njit(**_FLAT)
-def tri(Lm, n, b, back):
-    """b[:n] <- L^-1 b, or L^-T b (``back``), L from ``chol``; 0 on dependent rows."""
-    for jj in range(n):
-        j = n - 1 - jj if back else jj
-        lo, hi = (j + 1, n) if back else (0, j)
-        s = b[j]
-        for k in range(lo, hi):
-            s -= (Lm[k, j] if back else Lm[j, k]) * b[k]
-        b[j] = s * Lm[j, j] if Lm[j, j] > 0 else 0.0
+            Hi = H[i]
+            s = Hi[j]
+            for k in range(j):
+                s -= Hi[k] * Hj[k]
+            Hi[j] = s * d
 
 
 @njit(**_FLAT)
@@ -389,50 +380,68 @@ def ee_step(Ree, pee, b, cn, k0, ax):
 
 
 @njit(**_FLAT)
-def project_limb(P, nrow, npas, ee, L, M, B, row0, Z, H, cn, f):
+def project_limb(P, nrow, npas, ee, L, M, B, row0, Z, H, cn):
     """One limb's share of the EMJM: P (nrow, npas) its passive twists (rows (v, L w),
-    normalized here), ee (n closures,) the closures' EE signs, A their EE columns, N the
-    projector onto null(P^T), G = L_c L_c^T the Gram of P: Z = L_c^-1 P^T A, M += A^T A -
-    Z^T Z (= A^T N A), B rows row0.. = A - P L_c^-T Z (= N A). f: zeros (a full Cholesky)."""
+    normalized here, cn their column scales), ee (n closures,) the closures' EE signs, A
+    their EE columns (closure c's rows: ee[c] diag(1, 1, 1, L, L, L)), N the projector onto
+    null(P^T), G = L_c L_c^T the Gram of P: Z = L_c^-1 P^T A, M += A^T A - Z^T Z (= A^T N A),
+    B rows row0.. = A - P L_c^-T Z (= N A). Row-major throughout (P's rows, Z's rows)."""
     for k in range(npas):
-        s = 0.0
-        for i in range(nrow):
-            s += P[i, k] ** 2
-        cn[k] = 1.0 / np.sqrt(s) if s > 0 else 0.0
-        for i in range(nrow):
-            P[i, k] *= cn[k]
+        cn[k] = 0.0
+    for i in range(nrow):
+        Pi = P[i]
+        for k in range(npas):
+            cn[k] += Pi[k] * Pi[k]
+    for k in range(npas):
+        cn[k] = 1.0 / np.sqrt(cn[k]) if cn[k] > 0 else 0.0
+        Hk, Zk = H[k], Z[k]
         for l in range(k + 1):
-            s = 0.0
-            for i in range(nrow):
-                s += P[i, k] * P[i, l]
-            H[k, l] = s
+            Hk[l] = 0.0
         for c in range(6):
-            Z[k, c] = 0.0
-    chol(H, npas, f)
-    for c in range(nrow // 6):
-        r0 = 6 * c
+            Zk[c] = 0.0
+    for i in range(nrow):           # normalized, then the Gram by rank-one updates
+        Pi = P[i]
+        for k in range(npas):
+            Pi[k] *= cn[k]
+        for k in range(npas):
+            a, Hk = Pi[k], H[k]
+            for l in range(k + 1):
+                Hk[l] += a * Pi[l]
+    chol(H, npas)
+    for c in range(nrow // 6):      # Z = P^T A, M += A^T A
         for i in range(6 if ee[c] != 0 else 0):
-            wi = L if i >= 3 else 1.0
+            wi = (L if i >= 3 else 1.0) * ee[c]
             M[i, i] += wi * wi
+            Pr = P[6 * c + i]
             for k in range(npas):
-                Z[k, i] += P[r0 + i, k] * ee[c] * wi
-    for jj in range(2 * npas):      # Z <- L_c^-1 Z (M -= Z^T Z), then Z <- L_c^-T Z
-        j = jj if jj < npas else 2 * npas - 1 - jj
-        Zj, d = Z[j], H[j, j]
-        for k in range(j) if jj < npas else range(j + 1, npas):
-            a, Zk = H[j, k] if jj < npas else H[k, j], Z[k]
+                Z[k, i] += Pr[k] * wi
+    for j in range(npas):           # Z <- L_c^-1 Z
+        Zj, Hj, d = Z[j], H[j], H[j, j]
+        for k in range(j):
+            a, Zk = Hj[k], Z[k]
             for c in range(6):
                 Zj[c] -= a * Zk[c]
         for c in range(6):
-            Zj[c] = Zj[c] * d if d > 0 else 0.0
-        for i in range(6 if jj < npas else 0):
+            Zj[c] *= d
+    for j in range(npas):           # M -= Z^T Z
+        Zj = Z[j]
+        for i in range(6):
             a, Mi = Zj[i], M[i]
             for c in range(6):
                 Mi[c] -= a * Zj[c]
+    for j in range(npas - 1, -1, -1):   # Z <- L_c^-T Z
+        Zj, d = Z[j], H[j, j]
+        for k in range(j + 1, npas):
+            a, Zk = H[k, j], Z[k]
+            for c in range(6):
+                Zj[c] -= a * Zk[c]
+        for c in range(6):
+            Zj[c] *= d
     for r in range(nrow):           # B = A - P Z
         Br, Pr, e = B[row0 + r], P[r], ee[r // 6]
         for c in range(6):
-            Br[c] = e * (L if c >= 3 else 1.0) if c == r % 6 else 0.0
+            Br[c] = 0.0
+        Br[r % 6] = e * (L if r % 6 >= 3 else 1.0)
         for k in range(npas):
             a, Zk = Pr[k], Z[k]
             for c in range(6):
@@ -440,34 +449,65 @@ def project_limb(P, nrow, npas, ee, L, M, B, row0, Z, H, cn, f):
 
 
 @njit(**_FLAT)
-def emjm_gain(M, B, nrow, L, H, Hc, Mi, t, f):
+def chord_step(r, Jm, nrow, nu, b, cn, Lf):
+    """The chord step: the last Gauss-Newton step's factor Lf (lower, its diagonal the
+    reciprocals, zero off its fill) and column scales cn on the residual r at the new
+    point, with the Jacobian Jm (nrow, nu) of the last step's point (unchanged since):
+    b[:nu] = -(L L^T)^-1 D Jm^T r, the step in normalized columns (the generated step's)."""
+    for k in range(nu):
+        b[k] = 0.0
+    for i in range(nrow):
+        ri, Ji = r[i], Jm[i]
+        for k in range(nu):
+            b[k] -= Ji[k] * ri
+    for j in range(nu):             # L y = D g
+        Lj, s = Lf[j], b[j] * cn[j]
+        for k in range(j):
+            s -= Lj[k] * b[k]
+        b[j] = s * Lj[j]
+    for j in range(nu - 1, -1, -1):     # L^T x = y
+        s = b[j]
+        for k in range(j + 1, nu):
+            s -= Lf[k, j] * b[k]
+        b[j] = s * Lf[j, j]
+
+
+@njit(**_FLAT)
+def emjm_gain(M, B, nrow, L, H, Hc, Mi):
     """K = -M^-1 B^T into B's rows (nrow of them) per closure row block, from M = sum A^T
     N A; Hc = D M D (D = diag(1, 1, 1, 1/L, 1/L, 1/L), dimensionless). Returns sqrt(tr Hc
-    tr Hc^-1), an upper bound of its condition number (inf on a dependent column)."""
+    tr Hc^-1), an upper bound of its condition number (inf on a dependent column). Hc^-1 =
+    W^T W with W = L^-1 of Hc's Cholesky factor, W kept transposed in H's upper triangle."""
     tr, tri_ = 0.0, 0.0
     for i in range(6):
         for j in range(6):
             Hc[i, j] = H[i, j] = M[i, j] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
         tr += Hc[i, i]
-    chol(H, 6, f)
-    for j in range(6):
+    chol(H, 6)
+    for j in range(6):              # W[:, j] = L^-1 e_j into H[j, j:]
         tri_ = tri_ if H[j, j] > 0 else np.inf
-        for i in range(6):
-            t[i] = 1.0 if i == j else 0.0
-        tri(H, 6, t, False)
-        tri(H, 6, t, True)
-        tri_ += t[j]
-        for i in range(6):      # D (D M D)^-1 D
-            Mi[i, j] = -t[i] / ((L if i >= 3 else 1.0) * (L if j >= 3 else 1.0))
+        Hj = H[j]
+        for i in range(j + 1, 6):
+            Hi, s = H[i], 0.0
+            for k in range(j, i):
+                s -= Hi[k] * Hj[k]
+            Hj[i] = s * Hi[i]
+    for a in range(6):              # Mi = -D (W^T W) D
+        Ha = H[a]
+        for b in range(a + 1):
+            Hb, s = H[b], 0.0
+            for k in range(a, 6):
+                s += Ha[k] * Hb[k]
+            tri_ += s if a == b else 0.0
+            s = -s / ((L if a >= 3 else 1.0) * (L if b >= 3 else 1.0))
+            Mi[a, b] = s
+            Mi[b, a] = s
     for r in range(nrow):
         Br = B[r]
+        b0, b1, b2, b3, b4, b5 = Br[0], Br[1], Br[2], Br[3], Br[4], Br[5]
         for i in range(6):
-            s = 0.0
-            for j in range(6):
-                s += Mi[i, j] * Br[j]
-            t[i] = s
-        for i in range(6):
-            Br[i] = t[i]
+            Mr = Mi[i]
+            Br[i] = Mr[0] * b0 + Mr[1] * b1 + Mr[2] * b2 + Mr[3] * b3 + Mr[4] * b4 + Mr[5] * b5
     return np.sqrt(tr * tri_)
 
 
@@ -475,20 +515,18 @@ def emjm_gain(M, B, nrow, L, H, Hc, Mi, t, f):
 def apply_errors(J, B, T, col, row):
     """J = sum over error slots k of K_k T[k] into column col[k], K_k the closure rows
     row[k]..row[k] + 5 of K (its columns in B's rows), T[k] the slot's weighted twist (v,
-    L w); a translation's zero moment skipped."""
+    L w); every slot's six terms in one sum (a translation's zero moment costs less than a
+    branch), one store per entry of its column."""
     for i in range(6):
         for j in range(J.shape[1]):
             J[i, j] = 0.0
     for k in range(col.shape[0]):
         r0, c = row[k], col[k]
-        for j in range(6 if T[k, 3] != 0.0 or T[k, 4] != 0.0 or T[k, 5] != 0.0 else 3):
-            a, r = T[k, j], r0 + j
-            J[0, c] += B[r, 0] * a
-            J[1, c] += B[r, 1] * a
-            J[2, c] += B[r, 2] * a
-            J[3, c] += B[r, 3] * a
-            J[4, c] += B[r, 4] * a
-            J[5, c] += B[r, 5] * a
+        t0, t1, t2, t3, t4, t5 = T[k, 0], T[k, 1], T[k, 2], T[k, 3], T[k, 4], T[k, 5]
+        B0, B1, B2, B3, B4, B5 = B[r0], B[r0 + 1], B[r0 + 2], B[r0 + 3], B[r0 + 4], B[r0 + 5]
+        for i in range(6):
+            J[i, c] += (B0[i] * t0 + B1[i] * t1 + B2[i] * t2) + (B3[i] * t3 + B4[i] * t4
+                                                                 + B5[i] * t5)
 
 
 @njit(**_FLAT)
