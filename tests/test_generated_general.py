@@ -102,19 +102,19 @@ def test_the_chord_step_reuses_the_factor_of_the_full_step(model):
     gen = kernels.general_kernel(model)
     mod, rng = gen.module, np.random.default_rng(47)
     text = Path(mod.__file__).read_text()
-    calls = dict(re.findall(r"def solve_(\w+)\(.*?chord_step\(r, Jm, (np\.int64\(\d+\), "
-                            r"np\.int64\(\d+\))", text, flags=re.S))
-    assert "fk" in calls and len(calls) >= 2
-    for name, sizes in calls.items():
-        nrow, nu = (int(v) for v in re.findall(r"\d+", sizes)[1::2])
-        src = text[text.index(f"def step_{name}("):]
+    solves = re.findall(r"def solve_(\w+)\(.*?chord_step\(r, Jm, np\.int64\((\d+)\), "
+                        r"np\.int64\((\d+)\).*?(step_\w+)\(r, Jm, lam", text, flags=re.S)
+    assert "fk" in [s[0] for s in solves] and len(solves) >= 2
+    for name, nrow, nu, step in solves:     # (mirrored limbs share one step)
+        nrow, nu = int(nrow), int(nu)
+        src = text[text.index(f"def {step}("):]
         src = src[:src.index("\n\n\n")]
         w = mod.work(gen.G)
         w.Jm[:], w.H[:] = 0.0, 0.0
         for i, k in re.findall(r"Jm\[(\d+), (\d+)\]", src):
             w.Jm[int(i), int(k)] = rng.normal()
         w.r[:] = rng.normal(size=w.r.shape)
-        getattr(mod, f"step_{name}")(w.r, w.Jm, 1e-3, w.b, w.cn, w.H)
+        getattr(mod, step)(w.r, w.Jm, 1e-3, w.b, w.cn, w.H)
         full = w.b[:nu].copy()
         w.b[:] = np.nan
         chord_step(w.r, w.Jm, np.int64(nrow), np.int64(nu), w.b, w.cn, w.H)

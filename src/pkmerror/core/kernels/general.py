@@ -541,7 +541,7 @@ def _cholesky(code: Code, n: int, H: dict, diag, off, keep: bool = False) -> set
     return Lnz
 
 
-def step_source(group: Group) -> str:
+def step_source(group: Group, name: str) -> str:
     """The damped Gauss-Newton step of the group as straight-line code on the structural
     nonzeros of its Jacobian (``group.pattern``, known when its eval is generated): the
     normal equations H = Jm^T Jm and g = -Jm^T r, column-normalized (cn), H + lam I factored
@@ -561,14 +561,20 @@ def step_source(group: Group) -> str:
     _triangular(code, nu, Lnz)
     for k in range(nu):
         code.line(f"b[{k}], cn[{k}] = y{k}, c{k}")
-    return (f"\n\n@njit(**_LEAF)\ndef step_{group.name}(r, Jm, lam, b, cn, Lf):\n"
-            f'    """The damped Gauss-Newton step of {group.name} ({len(rows)} '
-            f'residual rows, {nu} unknowns, {len(group.pattern)} Jacobian nonzeros, '
-            f'{len(Lnz)} below the factor\'s diagonal)."""\n' + code.text() + "\n")
+    return (f"\n\n@njit(**_LEAF)\ndef {name}(r, Jm, lam, b, cn, Lf):\n"
+            f'    """A damped Gauss-Newton step ({len(rows)} residual rows, {nu} unknowns, '
+            f'{len(group.pattern)} Jacobian nonzeros, {len(Lnz)} below the factor\'s '
+            f'diagonal)."""\n' + code.text() + "\n")
 
 
-def solve_source(group: Group) -> str:
-    """Damped Gauss-Newton on the group from (q, F, Ree, pee), in place."""
+def solve_source(group: Group, steps: dict) -> str:
+    """Damped Gauss-Newton on the group from (q, F, Ree, pee), in place; its step the
+    one of an earlier system of the same structure (``steps``: text -> name, mirrored
+    limbs), else its own."""
+    text = step_source(group, "STEP")
+    new = text not in steps
+    if new:
+        steps[text] = f"step_{group.name}"
     step = [f"        q[{j}] += b[{c}] * cn[{c}]" for j, c in sorted(group.col.items())]
     if group.mode == 1:
         step += [f"        F[{k}] += b[{group.nuj + k}] * cn[{group.nuj + k}]"
@@ -576,9 +582,9 @@ def solve_source(group: Group) -> str:
     elif group.mode == 2:
         step += [f"        ee_step(Ree, pee, b, cn, {_int(group.nuj)}, w.ax)"]
     nrow = max([i for i, _ in group.pattern], default=-1) + 1
-    return step_source(group) + _SOLVE.format(name=group.name, nrow=_int(nrow),
-                                              nu=_int(group.nu),
-                                              step="\n".join(step) or "        pass")
+    return ((text.replace("def STEP(", f"def {steps[text]}(") if new else "")
+            + _SOLVE.format(name=group.name, step_fn=steps[text], nrow=_int(nrow),
+                            nu=_int(group.nu), step="\n".join(step) or "        pass"))
 
 
 _SOLVE = '''
@@ -605,7 +611,7 @@ def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w):
         if chord:
             chord_step(r, Jm, {nrow}, {nu}, b, cn, w.H)
         else:
-            step_{name}(r, Jm, lam, b, cn, w.H)
+            {step_fn}(r, Jm, lam, b, cn, w.H)
         chord = not chord and rmax < CHORD
         copy(w.qs, q), copy(w.Fs, F), copy(w.Rs, Ree), copy(w.ps, pee)
 {step}
@@ -687,9 +693,86 @@ def ee_pose_source(cm, m: Model, K: Consts) -> str:
             'coordinates x by the pose spec."""\n' + with_consts(code.text()) + "\n")
 
 
+def _signed(terms: list[tuple[float, str]]) -> str:
+    """sum c * name over (c, name) terms as source text (c = +-1 without a product)."""
+    out = ""
+    for c, name in terms:
+        t = name if abs(c) == 1.0 else f"{num(abs(c))} * {name}"
+        out += (" - " if c < 0 else " + ") + t if out else ("-" if c < 0 else "") + t
+    return out
+
+
+def _solve_z(code: Code, n: int, Lnz: set, Z: set, back: bool) -> None:
+    """z <- L^-1 z, or L^-T z (``back``), for the six columns of Z (n x 6, its structural
+    nonzeros (k, i) in Z, grown by the fill), L from ``_cholesky``."""
+    for j in (reversed(range(n)) if back else range(n)):
+        ks = range(j + 1, n) if back else range(j)
+        for i in range(6):
+            terms = "".join(f" - l{max(j, k)}_{min(j, k)} * z{k}_{i}" for k in ks
+                            if (max(j, k), min(j, k)) in Lnz and (k, i) in Z)
+            if (j, i) in Z or terms:
+                code.line(f"z{j}_{i} = ({f'z{j}_{i}' if (j, i) in Z else '0.0'}{terms}) * p{j}")
+                Z.add((j, i))
+
+
+def project_source(name: str, pattern, nrow: int, npas: int, ee: list[float]) -> str:
+    """One limb's share of the EMJM (the algebra of docs/method.md, section 1) as
+    straight-line code on the structural nonzeros of its passive twists P (``pattern``:
+    (row, column)): columns normalized (c_k), the Gram factored by Cholesky on its fill
+    pattern (a pivot below PIV: a dependent twist, dropped), Z = L^-1 P^T A, M += A^T A -
+    Z^T Z, Z <- L^-T Z, B rows row0.. = A - P Z (= N A); A's closure c rows are ee[c]
+    diag(1, 1, 1, L, L, L) (ee: the closures' EE signs, known here). Limbs of one
+    structure (mirrored legs) share the function: row0 is its argument."""
+    code, rows = Code("    "), _rows(pattern)
+    for i, ks in rows.items():
+        code.line(", ".join(f"p{i}_{k}" for k in ks) + " = "
+                  + ", ".join(f"P[{i}, {k}]" for k in ks))
+    for k in range(npas):
+        sq = " + ".join(f"p{i}_{k} * p{i}_{k}" for i, ks in rows.items() if k in ks)
+        code.line(f"d = {sq or '0.0'}")
+        code.line(f"c{k} = 1.0 / np.sqrt(d) if d > 0.0 else 0.0")
+    for i, ks in rows.items():
+        code.line(", ".join(f"p{i}_{k}" for k in ks) + " = "
+                  + ", ".join(f"p{i}_{k} * c{k}" for k in ks))
+    H = _gram(rows, "p")
+    Lnz = _cholesky(code, npas, H, lambda j: " + ".join(H.get((j, j), [])) or "0.0",
+                    lambda i, j: f"({' + '.join(H[(i, j)])})")
+    wt = lambda i: " * L" if i >= 3 else ""
+    Z = set()                   # Z's structural nonzeros (k, i)
+    for k in range(npas):       # Z = P^T A
+        for i in range(6):
+            terms = [(ee[c], f"p{6 * c + i}_{k}") for c in range(nrow // 6)
+                     if ee[c] != 0.0 and k in rows.get(6 * c + i, [])]
+            if terms:
+                code.line(f"z{k}_{i} = ({_signed(terms)}){wt(i)}")
+                Z.add((k, i))
+    _solve_z(code, npas, Lnz, Z, back=False)
+    ee2 = sum(e * e for e in ee)
+    for a in range(6):          # M += A^T A - Z^T Z (both triangles)
+        for b in range(a + 1):
+            terms = "".join(f" - z{j}_{a} * z{j}_{b}" for j in range(npas)
+                            if (j, a) in Z and (j, b) in Z)
+            diag = f" + {num(ee2)}{wt(a)}{wt(a)}" if a == b and ee2 else ""
+            if terms or diag:
+                code.line(f"M[{a}, {b}] = M[{a}, {b}]{diag}{terms}")
+                if a != b:
+                    code.line(f"M[{b}, {a}] = M[{a}, {b}]")
+    _solve_z(code, npas, Lnz, Z, back=True)
+    for r in range(nrow):       # B = A - P Z
+        for c in range(6):
+            a = f"{num(ee[r // 6])}{wt(c)}" if c == r % 6 and ee[r // 6] != 0.0 else "0.0"
+            terms = "".join(f" - p{r}_{k} * z{k}_{c}" for k in rows.get(r, []) if (k, c) in Z)
+            code.line(f"B[row0 + {r}, {c}] = {a}{terms}")
+    return (f"\n\n@njit(**_LEAF)\ndef {name}(P, L, M, B, row0):\n"
+            f'    """A limb\'s share of the EMJM: its passive twists P ({nrow} x {npas}, '
+            f'{len(pattern)} nonzeros) into M and B\'s rows row0..row0 + {nrow - 1}."""\n'
+            + code.text() + "\n")
+
+
 def emjm_source(cm, m: Model, K: Consts) -> str:
     """One pose's EMJM from its nominal frames: per limb P (its passive twists) into the
-    projection (runtime.project_limb), K = -M^-1 B^T, then J += K E per error slot."""
+    projection (``project_<k>``, generated on P's pattern, one per structure of limb), K =
+    -M^-1 B^T, then J += K E per error slot."""
     code, L = Code("    "), K.c(("L",), cm.L)
     code.line("P, T, Fb = w.P, w.T, w.Fb")
     E = read_ee(code)
@@ -702,7 +785,7 @@ def emjm_source(cm, m: Model, K: Consts) -> str:
     after, before = frames(code, K, cm, ancestors(cm, ends), E, False,
                            {es[0] for es in ends_s.values()})
     code.line("fill(w.M, 0.0)")
-    cache = {}
+    cache, projections = {}, {}
     for li in range(len(m.limbs)):
         c0, c1, npas = int(cm.l_cptr[li]), int(cm.l_cptr[li + 1]), int(cm.l_np[li])
         code.line(f"# limb {m.limbs[li].name}: its passive twists")
@@ -723,13 +806,19 @@ def emjm_source(cm, m: Model, K: Consts) -> str:
                               float(cm.c_jsg[k]), L)
                 for i in range(6):
                     cells.setdefault((6 * (c - c0) + i, col), []).extend(t[i])
-        code.line(f"fill(P, 0.0)")
+        pattern = []
         for (row, k), terms in sorted(cells.items()):
             v = total(terms)
             if v != 0.0:
                 code.line(f"P[{row}, {k}] = {entry(v)}")
-        code.line(f"project_limb(P, {_int(6 * (c1 - c0))}, {_int(npas)}, EE_{li}, {entry(L)}, "
-                  f"w.M, w.B, {_int(6 * c0)}, w.Z, w.H, w.cn)")
+                pattern.append((row, k))
+        key = (tuple(pattern), 6 * (c1 - c0), npas,
+               tuple(float(cm.c_ee[c]) for c in range(c0, c1)))
+        if key not in projections:      # one function per structure of limb
+            projections[key] = project_source(f"project_{len(projections)}", *key[:3],
+                                              list(key[3]))
+        name = list(projections).index(key)
+        code.line(f"project_{name}(P, {entry(L)}, w.M, w.B, {_int(6 * c0)})")
     code.line(f"bound = emjm_gain(w.M, w.B, {_int(6 * len(cm.c_a))}, {entry(L)}, w.H, w.Hc, w.Mi)")
     # the error slots' twists: their frames stored, then one loop over a table
     fb, k_of, mo_of, sg_of, col_of, row_of = {}, [], [], [], [], []
@@ -754,8 +843,7 @@ def emjm_source(cm, m: Model, K: Consts) -> str:
               + table("SLOT_K", k_of, "np.int64", "its frame in Fb")
               + table("SLOT_MO", mo_of, "np.int64", "its motion (tx ty tz rx ry rz)")
               + table("SLOT_SG", sg_of, "np.float64", "its sign in the closure"))
-    consts += "".join(f"\nEE_{li} = np.array({[float(cm.c_ee[c]) for c in range(cm.l_cptr[li], cm.l_cptr[li + 1])]})"
-                     for li in range(len(m.limbs)))
+    consts += "".join(projections.values())
     return (consts + '\n\n\n@njit(**_LEAF)\ndef emjm_pose(q, Ree, pee, Jn, w):\n'
             '    """J (6, n) of one pose into Jn at its configuration (q, Ree, pee); returns\n'
             '    the bound sqrt(tr H tr H^-1) of the condition number, H = D M D kept in w.Hc."""\n'
@@ -780,9 +868,10 @@ def generate(m: Model, cm, version: int) -> Generated:
     parts = []
     if ik[0].mode == 0 and not cm.hook:
         parts.append(ee_pose_source(cm, m, K))
+    steps = {}
     for g in ik + [fk]:
         parts.append(eval_source(cm, m, g, K))
-        parts.append(solve_source(g))
+        parts.append(solve_source(g, steps))
     parts += [spherical_source(cm, m, g, K) for g in ik + [fk] if g.red]
     parts.append("\n\n@njit(**_PART)\ndef fk_spherical(q, Ree, pee, gv, w):\n"
                  '    """The exact FK\'s spherical angles of point constraints (rad)."""\n'
@@ -826,7 +915,7 @@ from numba import njit
 
 from pkmerror.core.kernels.runtime import (apply_errors, chord_step, cond6, copy, ee_step,
                                            emjm_gain, error_frames, euler_angles, fill,
-                                           project_limb, slot_twists)
+                                           slot_twists)
 from pkmerror.core.kernels.runtime import PIV
 from pkmerror.core.kernels.runtime import predict as grid_predict
 
@@ -854,11 +943,11 @@ _LEAF = dict(_OPT, _nrt=False)
 _PART = dict(_OPT, inline="always")
 
 # one thread's scratch: residuals r, Jacobian Jm, normal equations H b cn, the last
-# accepted state (qs Fs Rs ps), the EMJM's passive twists P, Z, M, B (K after emjm_gain),
+# accepted state (qs Fs Rs ps), the EMJM's passive twists P, M, B (K after emjm_gain),
 # the dimensionless M Hc, -M^-1 Mi, the error slots' twists
 # T and frames Fb, the exact FK's error transforms Eg, a spherical joint's rotation Ms, the
 # model's run-time constants G
-Work = namedtuple("Work", ["r", "Jm", "H", "b", "cn", "qs", "Fs", "Rs", "ps", "ax", "P", "Z",
+Work = namedtuple("Work", ["r", "Jm", "H", "b", "cn", "qs", "Fs", "Rs", "ps", "ax", "P",
                            "M", "B", "Hc", "Mi", "T", "Fb", "Eg", "Ms", "G"])
 
 
@@ -866,7 +955,7 @@ Work = namedtuple("Work", ["r", "Jm", "H", "b", "cn", "qs", "Fs", "Rs", "ps", "a
 def work(G):
     return Work(np.empty({nr}), np.empty(({nr}, {nu})), np.empty(({nh}, {nh})), np.empty({nh}),
                 np.empty({nh}), np.empty(NJ), np.empty(NF), np.empty((3, 3)), np.empty(3),
-                np.empty(3), np.empty(({npr}, {npas})), np.empty(({npas}, 6)),
+                np.empty(3), np.empty(({npr}, {npas})),
                 np.empty((6, 6)), np.empty(({nr}, 6)), np.empty((6, 6)), np.empty((6, 6)),
                 np.empty(({nslot}, 6)),
                 np.empty(({nfb}, 12)), np.empty(({neg}, 12)), np.empty((3, 3)), G)
