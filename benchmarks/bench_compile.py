@@ -18,11 +18,20 @@ order:
    set only): the first ``pe.emjm``, then the first exact FK with errors.
 
 Prints the load average before and after.
+
+    .venv/bin/python benchmarks/bench_compile.py --ab REV [--rounds 3]
+
+times case 1 only (pkmt5 on an empty cache: the runtime and its kernel compiled), for the
+commit REV (a temporary git worktree) and this checkout alternately, each process on its
+own empty cache, and prints both medians and their ratio: the change's compile cost,
+measured in the same conditions.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -68,7 +77,49 @@ CASES = [("pkmt5", "pkmt5, empty cache"), ("pkmt5", "pkmt5, from the cache"),
          ("hexapod-complete", "hexapod, complete error set (252 errors)")]
 
 
+def first_compile(src: str, case: str = "pkmt5") -> float:
+    """Seconds of load_model + first emjm of ``case`` in a fresh process importing
+    pkmerror from src, on a new empty cache."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": src}
+        r = subprocess.run([sys.executable, "-c", CHILD, case], env=env, text=True,
+                           capture_output=True)
+    if r.returncode:
+        raise SystemExit(f"{src}: failed:\n{r.stderr[-2000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])["load_model + first emjm"]
+
+
+def ab(rev: str, rounds: int) -> None:
+    """Case 1 for the commit rev and this checkout, alternately (``--ab``)."""
+    root = os.path.dirname(HERE)
+    print(f"load average {os.getloadavg()[0]:.2f}")
+    with tempfile.TemporaryDirectory() as tmp:
+        wt = os.path.join(tmp, "base")
+        subprocess.run(["git", "-C", root, "worktree", "add", "-q", "--detach", wt, rev],
+                       check=True)
+        try:
+            t = {"base": [], "new": []}
+            for r in range(rounds):
+                for tree, src in (("base", os.path.join(wt, "src")), ("new", SRC)):
+                    t[tree].append(first_compile(src))
+                print(f"round {r + 1} of {rounds}: base {t['base'][-1]:.2f} s, new "
+                      f"{t['new'][-1]:.2f} s", flush=True)
+        finally:
+            subprocess.run(["git", "-C", root, "worktree", "remove", "--force", wt],
+                           check=True)
+    b, n = statistics.median(t["base"]), statistics.median(t["new"])
+    print(f"pkmt5, empty cache, load_model + first emjm, median of {rounds}: base {rev} "
+          f"{b:.2f} s, new (this checkout) {n:.2f} s, new/base {n / b:.3f}")
+    print(f"load average {os.getloadavg()[0]:.2f}")
+
+
 def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--ab", metavar="REV", help="compare case 1 with this commit")
+    ap.add_argument("--rounds", type=int, default=3)
+    a = ap.parse_args()
+    if a.ab:
+        return ab(a.ab, a.rounds)
     print(f"load average {os.getloadavg()[0]:.2f}")
     with tempfile.TemporaryDirectory() as cache:
         env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": SRC}
