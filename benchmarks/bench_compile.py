@@ -77,16 +77,21 @@ CASES = [("pkmt5", "pkmt5, empty cache"), ("pkmt5", "pkmt5, from the cache"),
          ("hexapod-complete", "hexapod, complete error set (252 errors)")]
 
 
-def first_compile(src: str, case: str = "pkmt5") -> float:
-    """Seconds of load_model + first emjm of ``case`` in a fresh process importing
-    pkmerror from src, on a new empty cache."""
-    with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": src}
-        r = subprocess.run([sys.executable, "-c", CHILD, case], env=env, text=True,
-                           capture_output=True)
+def child(src: str, case: str, cache: str, label: str) -> dict:
+    """{timed part: seconds} of one fresh process importing pkmerror from src, on the numba
+    cache folder ``cache``."""
+    env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": src}
+    r = subprocess.run([sys.executable, "-c", CHILD, case], env=env, text=True,
+                       capture_output=True)
     if r.returncode:
-        raise SystemExit(f"{src}: failed:\n{r.stderr[-2000:]}")
-    return json.loads(r.stdout.strip().splitlines()[-1])["load_model + first emjm"]
+        raise SystemExit(f"{label}: failed:\n{r.stderr[-2000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
+def first_compile(src: str, case: str = "pkmt5") -> float:
+    """Seconds of load_model + first emjm of ``case`` from src, on a new empty cache."""
+    with tempfile.TemporaryDirectory() as cache:
+        return child(src, case, cache, src)["load_model + first emjm"]
 
 
 def ab(rev: str, rounds: int) -> None:
@@ -122,13 +127,8 @@ def main() -> None:
         return ab(a.ab, a.rounds)
     print(f"load average {os.getloadavg()[0]:.2f}")
     with tempfile.TemporaryDirectory() as cache:
-        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "PYTHONPATH": SRC}
         for case, label in CASES:
-            r = subprocess.run([sys.executable, "-c", CHILD, case], env=env, text=True,
-                               capture_output=True)
-            if r.returncode:
-                raise SystemExit(f"{label}: failed:\n{r.stderr[-2000:]}")
-            res = json.loads(r.stdout.strip().splitlines()[-1])
+            res = child(SRC, case, cache, label)
             print(f"{label}: " + ", ".join(f"{k} {v:.2f} s" for k, v in res.items()),
                   flush=True)
     print(f"load average {os.getloadavg()[0]:.2f}")

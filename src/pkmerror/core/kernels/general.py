@@ -497,20 +497,6 @@ def _gram(rows: dict, v: str) -> dict:
     return H
 
 
-def _loads(code: Code, rows: dict) -> None:
-    """The Jacobian's structural nonzeros j{i}_{k} and the residuals r{i} as locals."""
-    for i, ks in rows.items():
-        code.line(", ".join(f"j{i}_{k}" for k in ks) + " = "
-                  + ", ".join(f"Jm[{i}, {k}]" for k in ks))
-        code.line(f"r{i} = r[{i}]")
-
-
-def _gradient(code: Code, rows: dict, k: int, scale: str) -> None:
-    """y_k = -(J^T r)_k times the column scale ``scale`` (source text)."""
-    g = " + ".join(f"j{i}_{k} * r{i}" for i, ks in rows.items() if k in ks)
-    code.line(f"y{k} = -({g}) * {scale}" if g else f"y{k} = 0.0")
-
-
 def _triangular(code: Code, nu: int, Lnz) -> None:
     """L y = y, then L^T y = y (the diagonal p{j} holds the reciprocals)."""
     for j in range(nu):
@@ -551,11 +537,15 @@ def step_source(group: Group, name: str) -> str:
     first) for the chord step (runtime.chord_step: that factor on a new residual)."""
     nu, code, rows = group.nu, Code("    "), _rows(group.pattern)
     H = _gram(rows, "j")
-    _loads(code, rows)
+    for i, ks in rows.items():
+        code.line(", ".join(f"j{i}_{k}" for k in ks) + " = "
+                  + ", ".join(f"Jm[{i}, {k}]" for k in ks))
+        code.line(f"r{i} = r[{i}]")
     for k in range(nu):
+        g = " + ".join(f"j{i}_{k} * r{i}" for i, ks in rows.items() if k in ks)
         code.line(f"d{k} = {' + '.join(H.get((k, k), [])) or '0.0'}")
         code.line(f"c{k} = 1.0 / np.sqrt(d{k}) if d{k} > 0.0 else 1.0")
-        _gradient(code, rows, k, f"c{k}")
+        code.line(f"y{k} = -({g}) * c{k}" if g else f"y{k} = 0.0")
     Lnz = _cholesky(code, nu, H, lambda j: f"d{j} * c{j} * c{j} + lam",
                     lambda i, j: f"({' + '.join(H[(i, j)])}) * c{i} * c{j}", keep=True)
     _triangular(code, nu, Lnz)
