@@ -6,12 +6,15 @@ One thread, one nominal configuration (home) with errors U(-0.05, 0.05) (angles 
 ``bench_ab.py``), each part called 20,000 times in a compiled loop, median of 7 repeats, in
 µs a call: the exact FK's evaluation (residuals and Jacobian, ``eval_fk``), its generated
 Gauss-Newton step (``step_fk``: straight-line normal equations and Cholesky on the
-Jacobian's structural nonzeros), the chord step (``runtime.chord_step``: that factor on a
-new residual), the residuals alone (the chord's evaluation) and, as the baseline in the same
-run, the loop the step replaced (the former ``runtime.normal_step``: the normal equations
-row by row over the dense rows, each row of H from its first structural nonzero, the
-former ``runtime.chol`` on limb blocks and ``runtime.tri``), kept here; the steps are
-checked equal first.
+Jacobian's structural nonzeros), its chord step (``step_fk(..., chord=True)``: that factor on
+a new residual), the residuals alone (the chord's evaluation) and, as the baselines in the same
+run, the loops the steps replaced, kept here: the former ``runtime.normal_step`` (the
+normal equations row by row over the dense rows, each row of H from its first structural
+nonzero, the former ``runtime.chol`` on limb blocks and ``runtime.tri``) and the former
+``runtime.chord_step`` (dense loops over Jm and the factor); the steps are checked equal
+first. Last, ``solve_fk`` from its own solution (one evaluation, then it stops) as the
+generated leaf without reference counting, against its text inlined into a caller that
+counts references, as the glue between the leaves was before.
 """
 from __future__ import annotations
 
@@ -19,6 +22,7 @@ import argparse
 import os
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -26,7 +30,7 @@ from numba import njit
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import pkmerror as pe                                   # noqa: E402
 from pkmerror.core import kernels, kinematics as kin    # noqa: E402
-from pkmerror.core.kernels.runtime import PIV, chord_step   # noqa: E402
+from pkmerror.core.kernels.runtime import PIV   # noqa: E402
 
 
 @njit(cache=False, error_model="numpy", fastmath={"contract"})
@@ -89,25 +93,54 @@ def loop_step(r, Jm, nrow, nu, lam, H, b, cn, f):
     tri(H, nu, b, True)
 
 
+@njit(cache=False, error_model="numpy", fastmath={"contract"})
+def loop_chord_step(r, Jm, nrow, nu, b, cn, Lf):
+    """The former runtime.chord_step, kept for the baseline, as dense loops: the last
+    Gauss-Newton step's factor Lf (lower, its diagonal the
+    reciprocals, zero off its fill) and column scales cn on the residual r at the new
+    point, with the Jacobian Jm (nrow, nu) of the last step's point (unchanged since):
+    b[:nu] = -(L L^T)^-1 D Jm^T r, the step in normalized columns (the generated step's)."""
+    for k in range(nu):
+        b[k] = 0.0
+    for i in range(nrow):
+        ri, Ji = r[i], Jm[i]
+        for k in range(nu):
+            b[k] -= Ji[k] * ri
+    for j in range(nu):             # L y = D g
+        Lj, s = Lf[j], b[j] * cn[j]
+        for k in range(j):
+            s -= Lj[k] * b[k]
+        b[j] = s * Lj[j]
+    for j in range(nu - 1, -1, -1):     # L^T x = y
+        s = b[j]
+        for k in range(j + 1, nu):
+            s -= Lf[k, j] * b[k]
+        b[j] = s * Lf[j, j]
+
+
 _LOOPS = '''
 def loop_eval(n, x, q, F, Ree, pee, gv, w):
     s = 0.0
     for it in range(n):
-        c, r = eval_fk(x, q, F, Ree, pee, gv, w.Eg, w.G, 1e-300, w.r, w.Jm)
+        c, r = eval_fk(x, q, F, Ree, pee, gv, w.Eg, w.G, 1e-300, w.r, w.Jm, w.Ms, -1.0)
         s += c
     return s
 def loop_generated(n, w):
     for it in range(n):
-        step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H)
+        step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H, False)
     return w.b[0]
-def loop_chord(n, w, nrow, nu):
+def loop_chord(n, w):
     for it in range(n):
-        chord_step(w.r, w.Jm, nrow, nu, w.b, w.cn, w.H)
+        step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H, True)
+    return w.b[0]
+def loop_chord_baseline(n, w, nrow, nu):
+    for it in range(n):
+        loop_chord_step(w.r, w.Jm, nrow, nu, w.b, w.cn, w.H)
     return w.b[0]
 def loop_residual(n, x, q, F, Ree, pee, gv, w):
     s = 0.0
     for it in range(n):
-        c, r = eval_fk(x, q, F, Ree, pee, gv, w.Eg, w.G, np.inf, w.r, w.Jm)
+        c, r = eval_fk(x, q, F, Ree, pee, gv, w.Eg, w.G, np.inf, w.r, w.Jm, w.Ms, -1.0)
         s += c
     return s
 def loop_baseline(n, w, nrow, nu, H, f):
@@ -115,6 +148,38 @@ def loop_baseline(n, w, nrow, nu, H, f):
         loop_step(w.r, w.Jm, nrow, nu, 1e-12, H, w.b, w.cn, f)
     return w.b[0]
 '''
+
+
+_SOLVES = '''
+def loop_leaf(n, x, q, F, Ree, pee, gv, w):
+    s = 0.0
+    for it in range(n):
+        s += solve_fk(x, q, F, Ree, pee, gv, 1e-10, 60, w, False)
+    return s
+def loop_inlined(n, x, q, F, Ree, pee, gv, w):
+    s = 0.0
+    for it in range(n):
+        s += solve_inlined(x, q, F, Ree, pee, gv, 1e-10, 60, w, False)
+    return s
+'''
+
+
+def converged_solves(mod, x, q, F, Ree, pee, g, w) -> tuple[float, float]:
+    """µs of ``solve_fk`` from its own solution (one evaluation, then it stops): the
+    generated leaf (no reference counting), and its text inlined into a caller that
+    counts references, as the glue was before (the baseline)."""
+    text = Path(mod.__file__).read_text()
+    src = text[text.index("def solve_fk("):]
+    src = src[:src.index("    return rmax") + len("    return rmax")]
+    ns = dict(vars(mod))
+    exec(src.replace("def solve_fk(", "def solve_inlined("), ns)
+    ns["solve_inlined"] = njit(inline="always", error_model="numpy",
+                               fastmath={"contract"})(ns["solve_inlined"])
+    exec(_SOLVES, ns)
+    q, Ree, pee = q.copy(), Ree.copy(), pee.copy()
+    assert mod.solve_fk(x, q, F, Ree, pee, g, 1e-10, 60, w, True) < 1e-10
+    return (_time(njit(ns["loop_leaf"]), x, q, F, Ree, pee, g, w),
+            _time(njit(ns["loop_inlined"]), x, q, F, Ree, pee, g, w))
 
 
 def _time(fn, *args) -> float:
@@ -133,10 +198,11 @@ def main() -> None:
     m = pe.load_model(ap.parse_args().model)
     gen = kernels.general_kernel(m)
     mod = gen.module
-    ns = dict(vars(mod), loop_step=loop_step, chord_step=chord_step)
+    ns = dict(vars(mod), loop_step=loop_step, loop_chord_step=loop_chord_step)
     exec(_LOOPS, ns)
     loops = {k: njit(ns[k]) for k in ("loop_eval", "loop_generated", "loop_baseline",
-                                              "loop_chord", "loop_residual")}
+                                              "loop_chord", "loop_residual",
+                                              "loop_chord_baseline")}
     ns.update(loops)
     cfg = kin.solve(m, np.array([m.home], float))
     w = mod.work(gen.G)
@@ -146,7 +212,7 @@ def main() -> None:
     mod.error_frames(g, mod.EPTR, mod.ES_MO, mod.ES_ERR, mod.ES_SG, w.Eg)
     x = np.zeros(1)
     w.Jm[:], w.r[:] = 0.0, 0.0          # (the rows past the system's stay zero)
-    mod.eval_fk(x, q, F, Ree, pee, g, w.Eg, w.G, 1e-300, w.r, w.Jm)
+    mod.eval_fk(x, q, F, Ree, pee, g, w.Eg, w.G, 1e-300, w.r, w.Jm, w.Ms, -1.0)
     nz = w.Jm != 0.0
     nrow = int(np.flatnonzero(nz.any(axis=1)).max() + 1)
     nu = int(np.flatnonzero(nz.any(axis=0)).max() + 1)
@@ -154,13 +220,16 @@ def main() -> None:
     f = np.array([int(np.flatnonzero(S[k, :k + 1])[0]) for k in range(nu)], dtype=np.int64)
     H = np.zeros((nu, nu))
     w.H[:] = 0.0                        # (as the solve leaves it: zero off the factor's fill)
-    mod.step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H)
+    mod.step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H, False)
     step_new = w.b[:nu] * w.cn[:nu]
-    chord_step(w.r, w.Jm, np.int64(nrow), np.int64(nu), w.b, w.cn, w.H)     # the same factor
+    mod.step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H, True)     # the same factor
     chord = w.b[:nu] * w.cn[:nu]
+    loop_chord_step(w.r, w.Jm, np.int64(nrow), np.int64(nu), w.b, w.cn, w.H)
+    chord_old = w.b[:nu] * w.cn[:nu]
     loop_step(w.r, w.Jm, np.int64(nrow), np.int64(nu), 1e-12, H, w.b, w.cn, f)
     step_old = w.b[:nu] * w.cn[:nu]
-    gap = max(np.max(np.abs(step_new - step_old)), np.max(np.abs(chord - step_new))) / np.max(
+    gap = max(np.max(np.abs(step_new - step_old)), np.max(np.abs(chord - step_new)),
+              np.max(np.abs(chord_old - step_new))) / np.max(
         np.abs(step_old))
     print(f"{m.name}: one exact-FK iteration, one thread, load average {os.getloadavg()[0]:.2f};"
           f" system {nrow} x {nu}, {int(nz.sum())} Jacobian nonzeros; the two steps (and the chord"
@@ -172,10 +241,17 @@ def main() -> None:
         new = _time(loops["loop_generated"], w)
         old = _time(loops["loop_baseline"], w, np.int64(nrow), np.int64(nu), H, f)
         res = _time(loops["loop_residual"], x, q, F, Ree, pee, g, w)
-        ch = _time(loops["loop_chord"], w, np.int64(nrow), np.int64(nu))
+        ch = _time(loops["loop_chord"], w)
+        ch_old = _time(loops["loop_chord_baseline"], w, np.int64(nrow), np.int64(nu))
+        leaf, inl = converged_solves(mod, x, q, F, Ree, pee, g, w)
     print(f"evaluation (residuals + Jacobian): {ev:.2f} us; residuals only: {res:.2f} us")
     print(f"generated step: {new:.2f} us; loop step (baseline): {old:.2f} us; "
-          f"baseline / generated {old / new:.1f}x; chord step (the factor kept): {ch:.2f} us")
+          f"baseline / generated {old / new:.1f}x")
+    print(f"generated chord step (the factor kept): {ch:.2f} us; loop chord step (baseline): "
+          f"{ch_old:.2f} us; baseline / generated {ch_old / ch:.1f}x")
+    print(f"solve from its solution (one evaluation): leaf {leaf:.2f} us; inlined into a "
+          f"reference-counting caller (baseline): {inl:.2f} us; baseline / leaf "
+          f"{inl / leaf:.1f}x")
 
 
 if __name__ == "__main__":

@@ -95,30 +95,37 @@ def test_general_fk_with_errors_equals_the_reference(model):
 
 
 def test_the_chord_step_reuses_the_factor_of_the_full_step(model):
-    # every system of the kernel (each IK limb, the exact FK): the generated step keeps its
-    # Cholesky factor; the chord step (runtime) on the same residual and Jacobian (zero off
-    # its structural nonzeros, as every evaluation leaves it) is the same step
-    from pkmerror.core.kernels.runtime import chord_step
+    # every step of the kernel (each IK limb's, the exact FK's): the full step keeps its
+    # Cholesky factor and column scales; the chord step on the same residual and Jacobian
+    # is the same step, and on a new residual it solves the normal equations of the kept
+    # Jacobian (damped as the full step was), written out here with numpy
     gen = kernels.general_kernel(model)
     mod, rng = gen.module, np.random.default_rng(47)
     text = Path(mod.__file__).read_text()
-    solves = re.findall(r"def solve_(\w+)\(.*?chord_step\(r, Jm, np\.int64\((\d+)\), "
-                        r"np\.int64\((\d+)\).*?(step_\w+)\(r, Jm, lam", text, flags=re.S)
-    assert "fk" in [s[0] for s in solves] and len(solves) >= 2
-    for name, nrow, nu, step in solves:     # (mirrored limbs share one step)
-        nrow, nu = int(nrow), int(nu)
+    steps = sorted(set(re.findall(r"def (step_\w+)\(r, Jm, lam, b, cn, Lf, chord\)", text)))
+    assert "step_fk" in steps and len(steps) >= 2
+    for step in steps:                      # (mirrored limbs share one step)
         src = text[text.index(f"def {step}("):]
         src = src[:src.index("\n\n\n")]
+        nu = int(re.search(r"(\d+) unknowns", src).group(1))
         w = mod.work(gen.G)
         w.Jm[:], w.H[:] = 0.0, 0.0
         for i, k in re.findall(r"Jm\[(\d+), (\d+)\]", src):
             w.Jm[int(i), int(k)] = rng.normal()
         w.r[:] = rng.normal(size=w.r.shape)
-        getattr(mod, step)(w.r, w.Jm, 1e-3, w.b, w.cn, w.H)
-        full = w.b[:nu].copy()
+        lam = 1e-3
+        getattr(mod, step)(w.r, w.Jm, lam, w.b, w.cn, w.H, False)
+        full = w.b[:nu] * w.cn[:nu]
         w.b[:] = np.nan
-        chord_step(w.r, w.Jm, np.int64(nrow), np.int64(nu), w.b, w.cn, w.H)
-        assert np.max(np.abs(w.b[:nu] - full)) <= 1e-12 * np.max(np.abs(full)), name
+        getattr(mod, step)(w.r, w.Jm, lam, w.b, w.cn, w.H, True)
+        assert np.max(np.abs(w.b[:nu] * w.cn[:nu] - full)) <= 1e-12 * np.max(np.abs(full)), step
+        A = w.Jm[:, :nu] / np.sqrt(np.sum(w.Jm[:, :nu] ** 2, axis=0))
+        r2 = rng.normal(size=w.r.shape)
+        w.r[:] = r2
+        getattr(mod, step)(w.r, w.Jm, lam, w.b, w.cn, w.H, True)
+        ref = np.linalg.solve(A.T @ A + lam * np.eye(nu), -A.T @ r2) / np.sqrt(
+            np.sum(w.Jm[:, :nu] ** 2, axis=0))
+        assert np.max(np.abs(w.b[:nu] * w.cn[:nu] - ref)) <= 1e-10 * np.max(np.abs(ref)), step
 
 
 def test_general_emjm_matches_central_differences(model):
@@ -219,11 +226,13 @@ def test_point_constraints_are_found_from_the_joints():
     ms = pe.loads_model(text, check=False)          # (the structure only: no kernel built)
     assert "L2.S.tilt" in ms.error_names
     assert not any(n.startswith(("L2.S", "L3.S")) for n in names(ms))
-    # the generated IK reduces pkmt5's S limbs (their angles in closed form), not limb 1
+    # the generated IK reduces pkmt5's S limbs (their angles in closed form in the converged
+    # evaluation), not limb 1; and the exact FK reduces both
     gen = general.generate(pk, kernels.compile_model(pk), codegen.VERSION)
-    assert "def spherical_L1(" in gen.text and "def spherical_L0(" not in gen.text
-    # and the exact FK reduces all of them
-    assert "def spherical_fk(" in gen.text
+    evals = {n: b for n, b in re.findall(r"def eval_(\w+)\((.*?)\n\n\n", gen.text, flags=re.S)}
+    assert sorted(evals) == ["L0", "L1", "L2", "fk"]
+    assert [n for n, b in evals.items() if "euler_angles(" in b] == ["L1", "L2", "fk"]
+    assert evals["fk"].count("euler_angles(") == 2
 
 
 @pytest.mark.parametrize("axes", [(i, j, k) for i in range(3) for j in range(3)

@@ -352,8 +352,14 @@ def _residuals(code, cm, group, after, before, E: Sym, L: float):
         cs = total([(-0.5, None)] + [scale(mul(Fa.R[i][j], Fb.R[i][j]), 0.5)
                                      for i in range(3) for j in range(3)])
         code.line(f"cs = {entry(cs)}")
-        code.line("sn = 0.5 * np.sqrt(w0 * w0 + w1 * w1 + w2 * w2)")
-        code.line("sc = 0.5 * (np.arctan2(sn, cs) / sn if sn > 1e-12 else 1.0)  # the log")
+        # the log: w = theta / (2 sin theta) (the w above, 2 sin theta long); below sin
+        # theta = 1e-3 its series (the next term 5 s^6 / 224, under double precision)
+        code.line("s2 = 0.25 * (w0 * w0 + w1 * w1 + w2 * w2)")
+        code.line("if cs > 0.0 and s2 < 1e-6:")
+        code.line("    sc = 0.5 + s2 * (1.0 / 12.0 + 0.0375 * s2)")
+        code.line("else:")
+        code.line("    sn = np.sqrt(s2)")
+        code.line("    sc = 0.5 * (np.arctan2(sn, cs) / sn if sn > 1e-12 else 1.0)")
         code.line("w0, w1, w2 = sc * w0, sc * w1, sc * w2")
         for i in range(3):
             code.line(f"d{i} = {entry(total([term(E.p[i]), neg(term(Fb.p[i]))]))}")
@@ -457,12 +463,36 @@ def eval_source(cm, m: Model, group: Group, K: Consts) -> str:
             code.line(", ".join(f"Ree[{r}, {c}]" for c in range(3)) + f", pee[{r}] = "
                       + ", ".join(entry(E.R[r][c]) for c in range(3)) + f", {entry(E.p[r])}")
     code.line("if rmax < tol:")
+    if group.red:
+        code.line("    if rmax < stol:")
+        _spherical(Code(code.indent + "        "), code, cm, group, after, before)
     code.line("    return cost, rmax")
     _jacobian(code, K, cm, group, after, before, E, free, L)
     code.line("return cost, rmax")
-    return (f"\n\n@njit(**_LEAF)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, Eg, G, tol, r, Jm):\n"
+    return (f"\n\n@njit(**_LEAF)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, Eg, G, tol, r, Jm, M, "
+            f"stol):\n"
             f'    """Residuals and Jacobian of {group.name} (limbs {group.limbs}, mode '
-            f'{group.mode})."""\n' + with_consts(code.text()) + "\n")
+            f'{group.mode}); below stol (mm), the spherical angles of its point '
+            f'constraints (rad) into q."""\n' + with_consts(code.text()) + "\n")
+
+
+def _spherical(code: Code, into: Code, cm, group: Group, after, before) -> None:
+    """The spherical angles of the group's point constraints in closed form at the frames
+    of a converged evaluation: the rotation M = C^T B from the centre's frame C (before the
+    first of the three joints) to the closure's other element B is the three turns about
+    their coordinate axes (runtime.euler_angles, the branch nearest the warm start)."""
+    for c, es in group.red.items():
+        C, B = before[es[0]], after[int(cm.c_b[c])]
+        code.line(f"# closure {c}: joints {[int(cm.e_joint[e]) for e in es]}")
+        for r in range(3):
+            for k in range(3):
+                v = total([mul(C.R[i][r], B.R[i][k]) for i in range(3)])
+                code.line(f"M[{r}, {k}] = {entry(v)}")
+        ax = ", ".join(_int(cm.e_k[e]) for e in es)
+        sg = ", ".join(num(cm.e_ksg[e]) for e in es)
+        js = ", ".join(_int(cm.e_joint[e]) for e in es)
+        code.line(f"euler_angles(M, {ax}, {sg}, q, {js})")
+    into.lines += code.lines
 
 
 def _fill(nu: int, H) -> list:
@@ -533,28 +563,42 @@ def step_source(group: Group, name: str) -> str:
     normal equations H = Jm^T Jm and g = -Jm^T r, column-normalized (cn), H + lam I factored
     by Cholesky on its fill pattern (a pivot below PIV: a dependent column, step 0), then
     the two triangular solves; b[:nu] the step in normalized columns (docs/kernels.md). The
-    factor is kept in Lf (its diagonal the reciprocals, its fill only: the solve zeroes Lf
-    first) for the chord step (runtime.chord_step: that factor on a new residual)."""
+    factor is kept in Lf (its diagonal the reciprocals) and cn; ``chord``: the chord step,
+    that factor and those scales read back for the new residual r (Jm unchanged), the same
+    triangular solves."""
     nu, code, rows = group.nu, Code("    "), _rows(group.pattern)
     H = _gram(rows, "j")
     for i, ks in rows.items():
         code.line(", ".join(f"j{i}_{k}" for k in ks) + " = "
                   + ", ".join(f"Jm[{i}, {k}]" for k in ks))
         code.line(f"r{i} = r[{i}]")
+    Lnz = sorted(_fill(nu, H))
+    code.line("if chord:")
+    for k in range(nu):
+        code.line(f"    c{k}, p{k} = cn[{k}], Lf[{k}, {k}]")
+    for i, j in Lnz:
+        code.line(f"    l{i}_{j} = Lf[{i}, {j}]")
+    code.line("else:")
+    full = Code("        ")
+    for k in range(nu):
+        full.line(f"d{k} = {' + '.join(H.get((k, k), [])) or '0.0'}")
+        full.line(f"c{k} = 1.0 / np.sqrt(d{k}) if d{k} > 0.0 else 1.0")
+    _cholesky(full, nu, H, lambda j: f"d{j} * c{j} * c{j} + lam",
+              lambda i, j: f"({' + '.join(H[(i, j)])}) * c{i} * c{j}", keep=True)
+    for k in range(nu):
+        full.line(f"cn[{k}] = c{k}")
+    code.lines += full.lines
     for k in range(nu):
         g = " + ".join(f"j{i}_{k} * r{i}" for i, ks in rows.items() if k in ks)
-        code.line(f"d{k} = {' + '.join(H.get((k, k), [])) or '0.0'}")
-        code.line(f"c{k} = 1.0 / np.sqrt(d{k}) if d{k} > 0.0 else 1.0")
         code.line(f"y{k} = -({g}) * c{k}" if g else f"y{k} = 0.0")
-    Lnz = _cholesky(code, nu, H, lambda j: f"d{j} * c{j} * c{j} + lam",
-                    lambda i, j: f"({' + '.join(H[(i, j)])}) * c{i} * c{j}", keep=True)
-    _triangular(code, nu, Lnz)
+    _triangular(code, nu, set(Lnz))
     for k in range(nu):
-        code.line(f"b[{k}], cn[{k}] = y{k}, c{k}")
-    return (f"\n\n@njit(**_LEAF)\ndef {name}(r, Jm, lam, b, cn, Lf):\n"
+        code.line(f"b[{k}] = y{k}")
+    return (f"\n\n@njit(**_LEAF)\ndef {name}(r, Jm, lam, b, cn, Lf, chord):\n"
             f'    """A damped Gauss-Newton step ({len(rows)} residual rows, {nu} unknowns, '
             f'{len(group.pattern)} Jacobian nonzeros, {len(Lnz)} below the factor\'s '
-            f'diagonal)."""\n' + code.text() + "\n")
+            f'diagonal), or (``chord``) the chord step on the kept factor."""\n'
+            + code.text() + "\n")
 
 
 def solve_source(group: Group, steps: dict) -> str:
@@ -571,25 +615,24 @@ def solve_source(group: Group, steps: dict) -> str:
                  for k in range(group.nu - group.nuj)]
     elif group.mode == 2:
         step += [f"        ee_step(Ree, pee, b, cn, {_int(group.nuj)}, w.ax)"]
-    nrow = max([i for i, _ in group.pattern], default=-1) + 1
     return ((text.replace("def STEP(", f"def {steps[text]}(") if new else "")
-            + _SOLVE.format(name=group.name, step_fn=steps[text], nrow=_int(nrow),
-                            nu=_int(group.nu), step="\n".join(step) or "        pass"))
+            + _SOLVE.format(name=group.name, step_fn=steps[text],
+                            step="\n".join(step) or "        pass"))
 
 
 _SOLVE = '''
 
-@njit(**_PART)
-def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w):
+@njit(**_LEAF)
+def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w, sph):
     """{name}: Gauss-Newton (a step that raises the cost undone, damped harder) in place:
     the max residual, mm. A full step from a residual below CHORD is followed by one chord
-    step (its factor on the new residual; that evaluation skips the Jacobian)."""
+    step (its factor on the new residual; that evaluation skips the Jacobian). ``sph``:
+    the converged evaluation also gives the spherical angles of point constraints."""
     r, Jm, b, cn = w.r, w.Jm, w.b, w.cn
     lam, cost, rmax, undone, chord = 1e-12, np.inf, np.inf, False, False
-    fill(w.H, 0.0)          # the factor kept for the chord step: zero off its fill
     for it in range(maxit + 1):
         c2, r2 = eval_{name}(x, q, F, Ree, pee, gv, w.Eg, w.G, np.inf if chord else tol, r,
-                             Jm)
+                             Jm, w.Ms, tol if sph else -1.0)
         if c2 > cost * (1.0 + 1e-12) + 1e-300:          # worse: undo, damp harder
             copy(q, w.qs), copy(F, w.Fs), copy(Ree, w.Rs), copy(pee, w.ps)
             lam, undone, chord = max(lam * 10.0, 1e-6), True, False
@@ -598,10 +641,7 @@ def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w):
         lam, undone = (lam if undone else max(lam * 0.3, 1e-12)), False
         if rmax < tol or it == maxit:
             break
-        if chord:
-            chord_step(r, Jm, {nrow}, {nu}, b, cn, w.H)
-        else:
-            {step_fn}(r, Jm, lam, b, cn, w.H)
+        {step_fn}(r, Jm, lam, b, cn, w.H, chord)
         chord = not chord and rmax < CHORD
         copy(w.qs, q), copy(w.Fs, F), copy(w.Rs, Ree), copy(w.ps, pee)
 {step}
@@ -621,33 +661,6 @@ def groups(cm, m: Model) -> tuple[list[Group], Group]:
     return ik, Group("fk", cm, m, range(nl), 2, red)
 
 
-def spherical_source(cm, m: Model, group: Group, K: Consts) -> str:
-    """The spherical angles of the group's point constraints in closed form, once its
-    reduced system is solved: the rotation M = C^T B from the centre's frame C (before the
-    first of the three joints) to the closure's other element B is the three turns about
-    their coordinate axes (runtime.euler_angles, the branch nearest the warm start)."""
-    code = Code("    ")
-    code.line("M, Eg = w.Ms, w.Eg")
-    E = read_ee(code)
-    ends = [es[0] for es in group.red.values()] + [int(cm.c_b[c]) for c in group.red]
-    after, before = frames(code, K, cm, ancestors(cm, ends), E, group.mode == 2,
-                           group.centres)
-    for c, es in group.red.items():
-        C, B = before[es[0]], after[int(cm.c_b[c])]
-        code.line(f"# closure {c}: joints {[int(cm.e_joint[e]) for e in es]}")
-        for r in range(3):
-            for k in range(3):
-                v = total([mul(C.R[i][r], B.R[i][k]) for i in range(3)])
-                code.line(f"M[{r}, {k}] = {entry(v)}")
-        ax = ", ".join(_int(cm.e_k[e]) for e in es)
-        sg = ", ".join(num(cm.e_ksg[e]) for e in es)
-        js = ", ".join(_int(cm.e_joint[e]) for e in es)
-        code.line(f"euler_angles(M, {ax}, {sg}, q, {js})")
-    return (f"\n\n@njit(**_LEAF)\ndef spherical_{group.name}(q, Ree, pee, gv, w):\n"
-            f'    """The spherical angles of {group.name}\'s point constraints (rad), in closed '
-            f'form."""\n' + with_consts(code.text(), first="G = w.G") + "\n")
-
-
 def ik_pose_source(cm, m: Model, ik: list[Group]) -> str:
     """One pose's IK: (max residual, failing limb). A limb with point constraints is
     solved on its reduced system; ``full`` then gives its spherical angles in closed form
@@ -658,14 +671,12 @@ def ik_pose_source(cm, m: Model, ik: list[Group]) -> str:
     if ik[0].mode == 0 and not cm.hook:
         lines.append("    ee_pose(x, w.G, Ree, pee)")
     for n, g in enumerate(ik):
-        lines.append(f"    res = solve_{g.name}(x, q, F, Ree, pee, gv, tol, maxit, w)")
-        if g.red:
-            lines += ["    if full and res < tol:", f"        spherical_{g.name}(q, Ree, pee, gv, w)"]
+        lines.append(f"    res = solve_{g.name}(x, q, F, Ree, pee, gv, tol, maxit, w, full)")
         lines += ["    worst = max(worst, res)",
                   f"    if res >= tol and fail < 0:",
                   f"        fail = {n if len(ik) > 1 else nl}"]
     lines.append("    return worst, fail")
-    return ('\n\n@njit(**_PART)\ndef ik_pose(x, Ree, pee, u, gv, tol, maxit, w, full):\n'
+    return ('\n\n@njit(**_LEAF)\ndef ik_pose(x, Ree, pee, u, gv, tol, maxit, w, full):\n'
             '    """IK of one pose from u = (q, F) in place: (max residual, failing limb: -1\n'
             '    none, the number of limbs for the machine); ``full``: every joint, else the\n'
             '    spherical angles of point constraints left at their start."""\n'
@@ -862,10 +873,6 @@ def generate(m: Model, cm, version: int) -> Generated:
     for g in ik + [fk]:
         parts.append(eval_source(cm, m, g, K))
         parts.append(solve_source(g, steps))
-    parts += [spherical_source(cm, m, g, K) for g in ik + [fk] if g.red]
-    parts.append("\n\n@njit(**_PART)\ndef fk_spherical(q, Ree, pee, gv, w):\n"
-                 '    """The exact FK\'s spherical angles of point constraints (rad)."""\n'
-                 + ("    spherical_fk(q, Ree, pee, gv, w)\n" if fk.red else "    pass\n"))
     parts.append(ik_pose_source(cm, m, ik))
     parts.append(emjm_source(cm, m, K))
     parts.append(_RUN)
@@ -903,9 +910,8 @@ from collections import namedtuple
 import numpy as np
 from numba import njit
 
-from pkmerror.core.kernels.runtime import (apply_errors, chord_step, cond6, copy, ee_step,
-                                           emjm_gain, error_frames, euler_angles, fill,
-                                           slot_twists)
+from pkmerror.core.kernels.runtime import (apply_errors, cond6, copy, ee_step, emjm_gain,
+                                           error_frames, euler_angles, fill, slot_twists)
 from pkmerror.core.kernels.runtime import PIV
 from pkmerror.core.kernels.runtime import predict as grid_predict
 
@@ -924,13 +930,13 @@ EPTR = np.array({eptr}, dtype=np.int64)
 ES_MO, ES_ERR = np.array({es_mo}, dtype=np.int64), np.array({es_err}, dtype=np.int64)
 ES_SG = np.array({es_sg}, dtype=np.float64)
 _OPT = dict(cache=True, error_model="numpy", fastmath={{"contract"}})
-# numba optimizes and compiles a callee again in every caller it is linked into: the heavy
-# straight-line parts are leaves (run links each once), the glue between them (solve_*,
-# ik_pose) is inlined in numba's IR; run is not a numba parallel loop (its parfor lowering
-# compiled everything once more, ~7 s a model) but releases the GIL for the caller's
-# threads (pkmerror.core.kernels.blocks)
+# numba optimizes and compiles a callee again in every caller it is linked into: each part
+# is a leaf that one caller links. Leaves run without reference counting: the glue (solve_*,
+# ik_pose) inlined into run paid an atomic count on each scratch array it touched, 0.3 us a
+# solve, more than a converged evaluation. run is not a numba parallel loop (its parfor
+# lowering compiled everything once more, ~7 s a model) but releases the GIL for the
+# caller's threads (pkmerror.core.kernels.blocks)
 _LEAF = dict(_OPT, _nrt=False)
-_PART = dict(_OPT, inline="always")
 
 # one thread's scratch: residuals r, Jacobian Jm, normal equations H b cn, the last
 # accepted state (qs Fs Rs ps), the EMJM's passive twists P, M, B (K after emjm_gain),
@@ -1023,9 +1029,7 @@ def run_fk(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit
             # runs, and for every pose when one error vector is solved in one step
             if g.shape[0] > 1 or steps > 1 or i == lo:
                 error_frames(gs, EPTR, ES_MO, ES_ERR, ES_SG, w.Eg)
-            res[i] = solve_fk(x, u[:NJ], u[NJ:], Ree, pee, gs, tol, maxit, w)
+            res[i] = solve_fk(x, u[:NJ], u[NJ:], Ree, pee, gs, tol, maxit, w, True)
             fail[i] = NL if res[i] >= tol else -1
-            if fail[i] == -1:
-                fk_spherical(u[:NJ], Ree, pee, gs, w)
         copy(U[i], u[:NJ]), copy(Tee[0, i, :3, :3], Ree), copy(Tee[0, i, :3, 3], pee)
 '''

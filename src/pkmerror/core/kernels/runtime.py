@@ -380,30 +380,6 @@ def ee_step(Ree, pee, b, cn, k0, ax):
 
 
 @njit(**_FLAT)
-def chord_step(r, Jm, nrow, nu, b, cn, Lf):
-    """The chord step: the last Gauss-Newton step's factor Lf (lower, its diagonal the
-    reciprocals, zero off its fill) and column scales cn on the residual r at the new
-    point, with the Jacobian Jm (nrow, nu) of the last step's point (unchanged since):
-    b[:nu] = -(L L^T)^-1 D Jm^T r, the step in normalized columns (the generated step's)."""
-    for k in range(nu):
-        b[k] = 0.0
-    for i in range(nrow):
-        ri, Ji = r[i], Jm[i]
-        for k in range(nu):
-            b[k] -= Ji[k] * ri
-    for j in range(nu):             # L y = D g
-        Lj, s = Lf[j], b[j] * cn[j]
-        for k in range(j):
-            s -= Lj[k] * b[k]
-        b[j] = s * Lj[j]
-    for j in range(nu - 1, -1, -1):     # L^T x = y
-        s = b[j]
-        for k in range(j + 1, nu):
-            s -= Lf[k, j] * b[k]
-        b[j] = s * Lf[j, j]
-
-
-@njit(**_FLAT)
 def emjm_gain(M, B, nrow, L, H, Hc, Mi):
     """K = -M^-1 B^T into B's rows (nrow of them) per closure row block, from M = sum A^T
     N A; Hc = D M D (D = diag(1, 1, 1, 1/L, 1/L, 1/L), dimensionless). Returns sqrt(tr Hc
