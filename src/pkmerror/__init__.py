@@ -12,6 +12,7 @@ from pkmerror.core.model import Model, load_model, loads_model
 from pkmerror.core.kinematics import (Configuration, forward_kinematics, inverse_kinematics,
                                      pose_error, solve, solve_fk, solve_ik, task_pose)
 from pkmerror.core.errormodel import emjm, emjm_full, emjm_implicit
+from pkmerror.core.products import EMJMProducts, emjm_products
 from pkmerror.core import kinematics, model, sanity
 model.set_load_checks(sanity.check_home_rank)    # the J_x rank at home, on every load
 kinematics.HOME_FAILURE[:] = [sanity.home_failure]   # why a home does not close
@@ -24,7 +25,7 @@ from pkmerror.version import __version__  # noqa: E402
 __all__ = ["Model", "load_model", "loads_model", "solve", "Configuration",
            "inverse_kinematics", "forward_kinematics",
            "pose_error", "solve_ik", "solve_fk", "task_pose", "emjm", "emjm_full",
-           "emjm_implicit", "sensitivity", "accuracy_design", "virtual_assembly",
+           "emjm_implicit", "emjm_products", "EMJMProducts", "sensitivity", "accuracy_design", "virtual_assembly",
            "sample_workspace", "allocate_tolerances", "calibrate", "Calibration",
            "load_calibration", "plan_measurements", "simulate_measurements", "PkmError",
            "ModelError", "InputError", "UnreachablePoseError",

@@ -62,6 +62,23 @@ class DegeneratePanelError(PkmError, ArithmeticError):
 # --------------------------------------------------------------------------- validation
 
 
+def _energies(J) -> np.ndarray:
+    """(N, 2, n) column energies |J_p,i|^2, |J_o,i|^2 of an EMJM sample (N, 6, n), or those
+    of an EMJMProducts, checked finite."""
+    from pkmerror.core.products import EMJMProducts, column_energies
+    if not isinstance(J, EMJMProducts):
+        return column_energies(_check_J(J))
+    E = np.asarray(J.energy, dtype=float)
+    if E.ndim != 3 or E.shape[1] != 2 or E.shape[0] == 0:
+        raise InputError(f"energy must have shape (N >= 1, 2, n_errors), got {E.shape}")
+    bad = ~np.isfinite(E)
+    if bad.any():
+        pose, out, col = np.argwhere(bad)[0]
+        raise InputError(f"energy is not finite at {int(bad.any(axis=(1, 2)).sum())} poses "
+                         f"(first: pose {pose}, {OUTPUTS[out]}, error column {col})")
+    return E
+
+
 def _check_J(J, n_errors: int | None = None) -> np.ndarray:
     """J as a float array (N, 6, n); NaN/inf and bad shapes raise InputError."""
     J = np.asarray(J, dtype=float)
@@ -411,8 +428,9 @@ def variance_shares(J, tolerances, kappa=None, top: int = 10, bottom: int | None
 
     Parameters
     ----------
-    J : array (N, 6, n)
-        EMJM sample.
+    J : array (N, 6, n), or :class:`pkmerror.core.products.EMJMProducts`
+        EMJM sample, or its column energies (``emjm_products``: the shares read J only
+        through them).
     tolerances : array (n,)
         sigma_i in the error's unit (mm or rad), >= 0.
     kappa : float or None
@@ -431,8 +449,8 @@ def variance_shares(J, tolerances, kappa=None, top: int = 10, bottom: int | None
     ``rank_score`` (n,) = max over valid outputs of ``score``; ``label`` (n,).
     """
     _check_on_degenerate(on_degenerate)
-    J = _check_J(J)
-    N, _, n = J.shape
+    energy = _energies(J)
+    N, _, n = energy.shape
     sigma = np.asarray(tolerances, dtype=float).reshape(-1)
     if sigma.shape != (n,):
         raise InputError(f"expected {n} tolerances, got {sigma.size}")
@@ -444,7 +462,7 @@ def variance_shares(J, tolerances, kappa=None, top: int = 10, bottom: int | None
     out = _blank_panels(VarianceShares, O, share=(N, O, n), share_mean=(O, n),
                         share_std=(O, n), share_se=(O, n), score_mean=(O,))
     for k, output in enumerate(OUTPUTS):
-        q = w * np.einsum("nci,nci->ni", J[:, _ROWS[output]], J[:, _ROWS[output]])  # (N, n)
+        q = w * energy[:, k]                                            # (N, n)
         total = q.sum(axis=1)
         # A sum of non-negative terms: it is 0 only when no error moves this output.
         bad = total <= np.finfo(float).tiny
