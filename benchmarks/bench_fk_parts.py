@@ -6,15 +6,15 @@ One thread, one nominal configuration (home) with errors U(-0.05, 0.05) (angles 
 ``bench_ab.py``), each part called 20,000 times in a compiled loop, median of 7 repeats, in
 µs a call: the exact FK's evaluation (residuals and Jacobian, ``eval_fk``), its generated
 Gauss-Newton step (``step_fk``: straight-line normal equations and Cholesky on the
-Jacobian's structural nonzeros), its chord step (``step_fk(..., chord=True)``: that factor on
+Jacobian's structural nonzeros), its chord step (``chord_step_fk``: that factor on
 a new residual), the residuals alone (the chord's evaluation) and, as the baselines in the same
 run, the loops the steps replaced, kept here: the former ``runtime.normal_step`` (the
 normal equations row by row over the dense rows, each row of H from its first structural
 nonzero, the former ``runtime.chol`` on limb blocks and ``runtime.tri``) and the former
 ``runtime.chord_step`` (dense loops over Jm and the factor); the steps are checked equal
-first. Last, ``solve_fk`` from its own solution (one evaluation, then it stops) as the
-generated leaf without reference counting, against its text inlined into a caller that
-counts references, as the glue between the leaves was before.
+first. Last, ``solve_fk`` from its own solution (one evaluation, then it stops) inlined
+into a caller that counts no references, as ``run_fk`` now is, against one that counts
+them, as ``run_fk`` was.
 """
 from __future__ import annotations
 
@@ -22,7 +22,6 @@ import argparse
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 from numba import njit
@@ -95,27 +94,28 @@ def loop_step(r, Jm, nrow, nu, lam, H, b, cn, f):
 
 @njit(cache=False, error_model="numpy", fastmath={"contract"})
 def loop_chord_step(r, Jm, nrow, nu, b, cn, Lf):
-    """The former runtime.chord_step, kept for the baseline, as dense loops: the last
-    Gauss-Newton step's factor Lf (lower, its diagonal the
-    reciprocals, zero off its fill) and column scales cn on the residual r at the new
-    point, with the Jacobian Jm (nrow, nu) of the last step's point (unchanged since):
-    b[:nu] = -(L L^T)^-1 D Jm^T r, the step in normalized columns (the generated step's)."""
+    """The former runtime.chord_step, kept for the baseline (on the L D L^T factor the step
+    now keeps), as dense loops: the last Gauss-Newton step's factor Lf (unit lower below
+    its diagonal, the pivots' reciprocals on it, zero off its fill) and column scales cn on
+    the residual r at the new point, with the Jacobian Jm (nrow, nu) of the last step's
+    point (unchanged since): b[:nu] = -(L D L^T)^-1 C Jm^T r, the step in normalized
+    columns (the generated step's)."""
     for k in range(nu):
         b[k] = 0.0
     for i in range(nrow):
         ri, Ji = r[i], Jm[i]
         for k in range(nu):
             b[k] -= Ji[k] * ri
-    for j in range(nu):             # L y = D g
+    for j in range(nu):             # L y = C g
         Lj, s = Lf[j], b[j] * cn[j]
         for k in range(j):
             s -= Lj[k] * b[k]
-        b[j] = s * Lj[j]
-    for j in range(nu - 1, -1, -1):     # L^T x = y
-        s = b[j]
+        b[j] = s
+    for j in range(nu - 1, -1, -1):     # L^T x = D^-1 y
+        s = b[j] * Lf[j, j]
         for k in range(j + 1, nu):
             s -= Lf[k, j] * b[k]
-        b[j] = s * Lf[j, j]
+        b[j] = s
 
 
 _LOOPS = '''
@@ -127,11 +127,11 @@ def loop_eval(n, x, q, F, Ree, pee, gv, w):
     return s
 def loop_generated(n, w):
     for it in range(n):
-        step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H, False)
+        step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H)
     return w.b[0]
 def loop_chord(n, w):
     for it in range(n):
-        step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H, True)
+        chord_step_fk(w.r, w.Jm, w.b, w.cn, w.H)
     return w.b[0]
 def loop_chord_baseline(n, w, nrow, nu):
     for it in range(n):
@@ -150,36 +150,26 @@ def loop_baseline(n, w, nrow, nu, H, f):
 '''
 
 
-_SOLVES = '''
-def loop_leaf(n, x, q, F, Ree, pee, gv, w):
+_SOLVE = '''
+def loop_solve(n, x, q, F, Ree, pee, gv, w):
     s = 0.0
     for it in range(n):
         s += solve_fk(x, q, F, Ree, pee, gv, 1e-10, 60, w, False)
-    return s
-def loop_inlined(n, x, q, F, Ree, pee, gv, w):
-    s = 0.0
-    for it in range(n):
-        s += solve_inlined(x, q, F, Ree, pee, gv, 1e-10, 60, w, False)
     return s
 '''
 
 
 def converged_solves(mod, x, q, F, Ree, pee, g, w) -> tuple[float, float]:
-    """µs of ``solve_fk`` from its own solution (one evaluation, then it stops): the
-    generated leaf (no reference counting), and its text inlined into a caller that
-    counts references, as the glue was before (the baseline)."""
-    text = Path(mod.__file__).read_text()
-    src = text[text.index("def solve_fk("):]
-    src = src[:src.index("    return rmax") + len("    return rmax")]
+    """µs of ``solve_fk`` from its own solution (one evaluation, then it stops), inlined
+    into a caller that counts no references (as ``run_fk`` is) and, the baseline, into one
+    that counts them (as ``run_fk`` was before its scratch became an argument)."""
     ns = dict(vars(mod))
-    exec(src.replace("def solve_fk(", "def solve_inlined("), ns)
-    ns["solve_inlined"] = njit(inline="always", error_model="numpy",
-                               fastmath={"contract"})(ns["solve_inlined"])
-    exec(_SOLVES, ns)
+    exec(_SOLVE, ns)
     q, Ree, pee = q.copy(), Ree.copy(), pee.copy()
     assert mod.solve_fk(x, q, F, Ree, pee, g, 1e-10, 60, w, True) < 1e-10
-    return (_time(njit(ns["loop_leaf"]), x, q, F, Ree, pee, g, w),
-            _time(njit(ns["loop_inlined"]), x, q, F, Ree, pee, g, w))
+    opt = dict(error_model="numpy", fastmath={"contract"})
+    return (_time(njit(_nrt=False, **opt)(ns["loop_solve"]), x, q, F, Ree, pee, g, w),
+            _time(njit(**opt)(ns["loop_solve"]), x, q, F, Ree, pee, g, w))
 
 
 def _time(fn, *args) -> float:
@@ -220,9 +210,9 @@ def main() -> None:
     f = np.array([int(np.flatnonzero(S[k, :k + 1])[0]) for k in range(nu)], dtype=np.int64)
     H = np.zeros((nu, nu))
     w.H[:] = 0.0                        # (as the solve leaves it: zero off the factor's fill)
-    mod.step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H, False)
+    mod.step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H)
     step_new = w.b[:nu] * w.cn[:nu]
-    mod.step_fk(w.r, w.Jm, 1e-12, w.b, w.cn, w.H, True)     # the same factor
+    mod.chord_step_fk(w.r, w.Jm, w.b, w.cn, w.H)     # the same factor
     chord = w.b[:nu] * w.cn[:nu]
     loop_chord_step(w.r, w.Jm, np.int64(nrow), np.int64(nu), w.b, w.cn, w.H)
     chord_old = w.b[:nu] * w.cn[:nu]
@@ -249,9 +239,9 @@ def main() -> None:
           f"baseline / generated {old / new:.1f}x")
     print(f"generated chord step (the factor kept): {ch:.2f} us; loop chord step (baseline): "
           f"{ch_old:.2f} us; baseline / generated {ch_old / ch:.1f}x")
-    print(f"solve from its solution (one evaluation): leaf {leaf:.2f} us; inlined into a "
-          f"reference-counting caller (baseline): {inl:.2f} us; baseline / leaf "
-          f"{inl / leaf:.1f}x")
+    print(f"solve from its solution (one evaluation): in a caller counting no references "
+          f"{leaf:.2f} us; in a reference-counting caller (baseline): {inl:.2f} us; "
+          f"baseline / new {inl / leaf:.1f}x")
 
 
 if __name__ == "__main__":

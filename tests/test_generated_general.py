@@ -102,7 +102,7 @@ def test_the_chord_step_reuses_the_factor_of_the_full_step(model):
     gen = kernels.general_kernel(model)
     mod, rng = gen.module, np.random.default_rng(47)
     text = Path(mod.__file__).read_text()
-    steps = sorted(set(re.findall(r"def (step_\w+)\(r, Jm, lam, b, cn, Lf, chord\)", text)))
+    steps = sorted(set(re.findall(r"def (step_\w+)\(r, Jm, lam, b, cn, Lf\)", text)))
     assert "step_fk" in steps and len(steps) >= 2
     for step in steps:                      # (mirrored limbs share one step)
         src = text[text.index(f"def {step}("):]
@@ -114,15 +114,15 @@ def test_the_chord_step_reuses_the_factor_of_the_full_step(model):
             w.Jm[int(i), int(k)] = rng.normal()
         w.r[:] = rng.normal(size=w.r.shape)
         lam = 1e-3
-        getattr(mod, step)(w.r, w.Jm, lam, w.b, w.cn, w.H, False)
+        getattr(mod, step)(w.r, w.Jm, lam, w.b, w.cn, w.H)
         full = w.b[:nu] * w.cn[:nu]
         w.b[:] = np.nan
-        getattr(mod, step)(w.r, w.Jm, lam, w.b, w.cn, w.H, True)
+        getattr(mod, "chord_" + step)(w.r, w.Jm, w.b, w.cn, w.H)
         assert np.max(np.abs(w.b[:nu] * w.cn[:nu] - full)) <= 1e-12 * np.max(np.abs(full)), step
         A = w.Jm[:, :nu] / np.sqrt(np.sum(w.Jm[:, :nu] ** 2, axis=0))
         r2 = rng.normal(size=w.r.shape)
         w.r[:] = r2
-        getattr(mod, step)(w.r, w.Jm, lam, w.b, w.cn, w.H, True)
+        getattr(mod, "chord_" + step)(w.r, w.Jm, w.b, w.cn, w.H)
         ref = np.linalg.solve(A.T @ A + lam * np.eye(nu), -A.T @ r2) / np.sqrt(
             np.sum(w.Jm[:, :nu] ** 2, axis=0))
         assert np.max(np.abs(w.b[:nu] * w.cn[:nu] - ref)) <= 1e-10 * np.max(np.abs(ref)), step
@@ -231,8 +231,12 @@ def test_point_constraints_are_found_from_the_joints():
     gen = general.generate(pk, kernels.compile_model(pk), codegen.VERSION)
     evals = {n: b for n, b in re.findall(r"def eval_(\w+)\((.*?)\n\n\n", gen.text, flags=re.S)}
     assert sorted(evals) == ["L0", "L1", "L2", "fk"]
-    assert [n for n, b in evals.items() if "euler_angles(" in b] == ["L1", "L2", "fk"]
-    assert evals["fk"].count("euler_angles(") == 2
+    # the converged evaluation stores each point constraint's rotation, and the angles
+    # follow from those in spherical_<system>
+    assert [n for n, b in evals.items() if "M[0, 0] = " in b] == ["L1", "L2", "fk"]
+    sph = dict(re.findall(r"def spherical_(\w+)\((.*?)\n\n\n", gen.text, flags=re.S))
+    assert sorted(sph) == ["L1", "L2", "fk"]
+    assert sph["fk"].count("euler_angles(") == 2 and sph["L1"].count("euler_angles(") == 1
 
 
 @pytest.mark.parametrize("axes", [(i, j, k) for i in range(3) for j in range(3)
@@ -262,3 +266,27 @@ def test_spherical_angles_in_closed_form(axes):
         np.testing.assert_allclose(M2, M, rtol=0, atol=1e-12)
         if not lock:
             np.testing.assert_allclose(q[[0, 2, 4]], th, rtol=0, atol=1e-9)
+
+
+def test_the_condition_number_without_allocation():
+    """runtime.cond6 (cyclic Jacobi on a scratch copy: the kernels allocate nothing) against
+    LAPACK's eigenvalues: sqrt(max / min) of random SPD 6 x 6 matrices with eigenvalue
+    ratios up to 1e10, inf for a singular or indefinite one; H itself untouched."""
+    from pkmerror.core.kernels.runtime import cond6
+    rng = np.random.default_rng(61)
+    A = np.empty((6, 6))
+    for trial in range(200):
+        Q = np.linalg.qr(rng.normal(size=(6, 6)))[0]
+        ev = 10.0 ** rng.uniform(0.0, 10.0 * (trial % 5) / 4, 6)
+        H = (Q * ev) @ Q.T
+        H = 0.5 * (H + H.T)
+        H0 = H.copy()
+        ref = np.linalg.eigvalsh(H)
+        got = cond6(H, A)
+        assert np.array_equal(H, H0)
+        np.testing.assert_allclose(got, np.sqrt(ref[-1] / ref[0]), rtol=1e-6)
+    H = np.diag([1.0, 2.0, 3.0, 4.0, 5.0, 0.0])
+    assert cond6(H, A) == np.inf
+    H[5, 5] = -1.0
+    assert cond6(H, A) == np.inf
+    assert cond6(np.eye(6), A) == 1.0

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import threading
 from collections import namedtuple
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
@@ -173,23 +174,41 @@ def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
             np.ascontiguousarray(Tee, float), U, c(qa, (1, 1)), c(g, (1, nerr)),
             int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
             np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail, bool(full))
-    blocks(gen.module.run_fk if mode == 2 else gen.module.run, N, args)
+    blocks(gen.module.run_fk if mode == 2 else gen.module.run, N, args,
+           lambda: _work(gen))
     return cond, res, fail
 
 
-def blocks(fn, N: int, args: tuple) -> None:
-    """``fn(lo, hi, *args)`` over pose blocks covering 0..N-1: in this thread below
-    ``_SERIAL`` poses or on one thread, else on ``numba.get_num_threads()`` threads taking
-    blocks in turn (a generated kernel releases the GIL; a thread pool costs no compile,
-    where a numba parallel loop compiled the whole kernel once more)."""
+_LOCAL = threading.local()
+
+
+def _work(gen: GeneralKernel):
+    """This thread's scratch for the kernel of ``gen`` (``work(G)``, allocated once a thread
+    and model: the kernels allocate nothing, so they count no references). Kept with the G
+    it holds, and made anew for another model of the same structure."""
+    cache = _LOCAL.__dict__.setdefault("work", {})
+    G, w = cache.get(id(gen.module), (None, None))
+    if G is not gen.G:                  # (the cache holds G: its identity cannot be reused)
+        w = gen.module.work(gen.G)
+        cache[id(gen.module)] = (gen.G, w)
+    return w
+
+
+def blocks(fn, N: int, args: tuple, scratch=None) -> None:
+    """``fn(lo, hi, *args)`` (``fn(lo, hi, *args, scratch())`` with each thread's own
+    scratch) over pose blocks covering 0..N-1: in this thread below ``_SERIAL`` poses or on
+    one thread, else on ``numba.get_num_threads()`` threads taking blocks in turn (a
+    generated kernel releases the GIL; a thread pool costs no compile, where a numba
+    parallel loop compiled the whole kernel once more)."""
+    more = (lambda: ()) if scratch is None else (lambda: (scratch(),))
     k = numba.get_num_threads()
     if N < _SERIAL or k == 1:
-        call(fn, 0, N, *args)
+        call(fn, 0, N, *args, *more())
         return
-    call(fn, 0, 0, *args)               # compiled (or loaded) once, in this thread
+    call(fn, 0, 0, *args, *more())      # compiled (or loaded) once, in this thread
     nb = min(8 * k, max(1, N // 16))
     bounds = [(i * N // nb, (i + 1) * N // nb) for i in range(nb)]
-    list(_pool(k).map(lambda b: fn(b[0], b[1], *args), bounds))
+    list(_pool(k).map(lambda b: fn(b[0], b[1], *args, *more()), bounds))
 
 
 @lru_cache(maxsize=8)

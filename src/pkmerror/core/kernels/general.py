@@ -472,27 +472,39 @@ def eval_source(cm, m: Model, group: Group, K: Consts) -> str:
     return (f"\n\n@njit(**_LEAF)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, Eg, G, tol, r, Jm, M, "
             f"stol):\n"
             f'    """Residuals and Jacobian of {group.name} (limbs {group.limbs}, mode '
-            f'{group.mode}); below stol (mm), the spherical angles of its point '
-            f'constraints (rad) into q."""\n' + with_consts(code.text()) + "\n")
+            f'{group.mode}); below stol (mm), its point constraints\' rotations into M '
+            f'(their angles: spherical_{group.name})."""\n' + with_consts(code.text()) + "\n")
 
 
 def _spherical(code: Code, into: Code, cm, group: Group, after, before) -> None:
-    """The spherical angles of the group's point constraints in closed form at the frames
-    of a converged evaluation: the rotation M = C^T B from the centre's frame C (before the
-    first of the three joints) to the closure's other element B is the three turns about
-    their coordinate axes (runtime.euler_angles, the branch nearest the warm start)."""
-    for c, es in group.red.items():
+    """At the frames of a converged evaluation, the rotation M = C^T B of each point
+    constraint k of the group, from the centre's frame C (before the first of the three
+    joints) to the closure's other element B, into M[3k:3k + 3] (the angles follow in
+    :func:`spherical_source`, outside the large evaluation)."""
+    for k, (c, es) in enumerate(group.red.items()):
         C, B = before[es[0]], after[int(cm.c_b[c])]
         code.line(f"# closure {c}: joints {[int(cm.e_joint[e]) for e in es]}")
         for r in range(3):
-            for k in range(3):
-                v = total([mul(C.R[i][r], B.R[i][k]) for i in range(3)])
-                code.line(f"M[{r}, {k}] = {entry(v)}")
+            for j in range(3):
+                v = total([mul(C.R[i][r], B.R[i][j]) for i in range(3)])
+                code.line(f"M[{3 * k + r}, {j}] = {entry(v)}")
+    into.lines += code.lines
+
+
+def spherical_source(cm, group: Group) -> str:
+    """The spherical angles of the group's point constraints from their rotations M (the
+    converged evaluation's, :func:`_spherical`): each M the three turns about their
+    coordinate axes (runtime.euler_angles, the branch nearest the warm start). A leaf of
+    its own: its branches inside the evaluation made a large function's compile slower."""
+    code = Code("    ")
+    for k, (c, es) in enumerate(group.red.items()):
         ax = ", ".join(_int(cm.e_k[e]) for e in es)
         sg = ", ".join(num(cm.e_ksg[e]) for e in es)
         js = ", ".join(_int(cm.e_joint[e]) for e in es)
-        code.line(f"euler_angles(M, {ax}, {sg}, q, {js})")
-    into.lines += code.lines
+        code.line(f"euler_angles(M[{3 * k}:{3 * k + 3}], {ax}, {sg}, q, {js})")
+    return (f"\n\n@njit(**_LEAF)\ndef spherical_{group.name}(M, q):\n"
+            f'    """The spherical angles (rad) of {group.name}\'s point constraints into q."""\n'
+            + code.text() + "\n")
 
 
 def _fill(nu: int, H) -> list:
@@ -528,77 +540,98 @@ def _gram(rows: dict, v: str) -> dict:
 
 
 def _triangular(code: Code, nu: int, Lnz) -> None:
-    """L y = y, then L^T y = y (the diagonal p{j} holds the reciprocals)."""
+    """y = L^-T D^-1 L^-1 y for the unit lower factor L (l{i}_{j}) and the pivots'
+    reciprocals p{j} of :func:`_ldl`."""
     for j in range(nu):
         terms = "".join(f" - l{j}_{k} * y{k}" for k in range(j) if (j, k) in Lnz)
-        code.line(f"y{j} = (y{j}{terms}) * p{j}")
+        if terms:
+            code.line(f"y{j} = y{j}{terms}")
     for j in reversed(range(nu)):
         terms = "".join(f" - l{k}_{j} * y{k}" for k in range(j + 1, nu) if (k, j) in Lnz)
-        code.line(f"y{j} = (y{j}{terms}) * p{j}")
+        code.line(f"y{j} = y{j} * p{j}{terms}")
 
 
-def _cholesky(code: Code, n: int, H: dict, diag, off, keep: bool = False) -> set:
+def _ldl(code: Code, n: int, H: dict, diag, off) -> set:
+    """H = L D L^T (L unit lower) of an n x n matrix with H's structure ((i, j), i >= j,
+    the structural nonzeros) written out on its fill pattern and stored in Lf: the pivots'
+    reciprocals p{j} on its diagonal (a pivot below PIV: a dependent column, 0) and l{i}_{j}
+    below it (u{i}_{j} = l{i}_{j} / p{j}); ``diag(j)``, ``off(i, j)`` the source text of the
+    matrix's entries. No square root: a pivot waits for one division, where Cholesky's
+    waits for a root and a division. Returns the factor's nonzeros below the diagonal."""
+    order = _fill(n, H)
+    Lnz = set(order)
+    for j in range(n):
+        sq = "".join(f" - l{j}_{k} * u{j}_{k}" for k in range(j) if (j, k) in Lnz)
+        code.line(f"h = {diag(j)}{sq}")
+        code.line(f"p{j} = Lf[{j}, {j}] = 1.0 / h if h > PIV else 0.0")
+        for i in [i for i, jj in order if jj == j]:
+            prods = "".join(f" - l{i}_{k} * u{j}_{k}" for k in range(j)
+                            if (i, k) in Lnz and (j, k) in Lnz)
+            code.line(f"u{i}_{j} = {off(i, j) if (i, j) in H else '0.0'}{prods}")
+            code.line(f"l{i}_{j} = Lf[{i}, {j}] = u{i}_{j} * p{j}")
+    return Lnz
+
+
+def _cholesky(code: Code, n: int, H: dict, diag, off) -> set:
     """The Cholesky factor of an n x n matrix with H's structure ((i, j), i >= j, the
     structural nonzeros) written out on its fill pattern: pivot reciprocals p{j} (a pivot
     below PIV: a dependent column, 0) and l{i}_{j} below the diagonal; ``diag(j)`` and
-    ``off(i, j)`` the source text of the matrix's entries; ``keep``: also stored in Lf.
-    Returns the factor's nonzeros below the diagonal."""
+    ``off(i, j)`` the source text of the matrix's entries. Returns the factor's nonzeros
+    below the diagonal."""
     order = _fill(n, H)
-    Lnz, st = set(order), (lambda i, j: f"Lf[{i}, {j}] = " if keep else "")
+    Lnz = set(order)
     for j in range(n):
         sq = "".join(f" - l{j}_{k} * l{j}_{k}" for k in range(j) if (j, k) in Lnz)
         code.line(f"h = {diag(j)}{sq}")
-        code.line(f"p{j} = {st(j, j)}1.0 / np.sqrt(h) if h > PIV else 0.0")
+        code.line(f"p{j} = 1.0 / np.sqrt(h) if h > PIV else 0.0")
         for i in [i for i, jj in order if jj == j]:
             prods = "".join(f" - l{i}_{k} * l{j}_{k}" for k in range(j)
                             if (i, k) in Lnz and (j, k) in Lnz)
-            code.line(f"l{i}_{j} = {st(i, j)}({off(i, j) if (i, j) in H else '0.0'}{prods})"
-                      f" * p{j}")
+            code.line(f"l{i}_{j} = ({off(i, j) if (i, j) in H else '0.0'}{prods}) * p{j}")
     return Lnz
 
 
 def step_source(group: Group, name: str) -> str:
     """The damped Gauss-Newton step of the group as straight-line code on the structural
     nonzeros of its Jacobian (``group.pattern``, known when its eval is generated): the
-    normal equations H = Jm^T Jm and g = -Jm^T r, column-normalized (cn), H + lam I factored
-    by Cholesky on its fill pattern (a pivot below PIV: a dependent column, step 0), then
-    the two triangular solves; b[:nu] the step in normalized columns (docs/kernels.md). The
-    factor is kept in Lf (its diagonal the reciprocals) and cn; ``chord``: the chord step,
-    that factor and those scales read back for the new residual r (Jm unchanged), the same
-    triangular solves."""
-    nu, code, rows = group.nu, Code("    "), _rows(group.pattern)
+    normal equations H = Jm^T Jm and g = -Jm^T r, column-normalized (cn), H + lam I = L D
+    L^T factored on its fill pattern (:func:`_ldl`; a pivot below PIV: a dependent column,
+    step 0), then the two triangular solves; b[:nu] the step in normalized columns
+    (docs/kernels.md). The factor is kept in Lf and cn for ``chord_<name>``, the chord
+    step: that factor and those scales read back for a new residual r (Jm unchanged), the
+    same triangular solves (a function of its own: a branch between the two in one
+    function slowed numba's compile of it twofold)."""
+    nu, rows = group.nu, _rows(group.pattern)
     H = _gram(rows, "j")
+    code, chord = Code("    "), Code("    ")
     for i, ks in rows.items():
-        code.line(", ".join(f"j{i}_{k}" for k in ks) + " = "
-                  + ", ".join(f"Jm[{i}, {k}]" for k in ks))
-        code.line(f"r{i} = r[{i}]")
-    Lnz = sorted(_fill(nu, H))
-    code.line("if chord:")
+        for c in (code, chord):
+            c.line(", ".join(f"j{i}_{k}" for k in ks) + " = "
+                   + ", ".join(f"Jm[{i}, {k}]" for k in ks))
+            c.line(f"r{i} = r[{i}]")
     for k in range(nu):
-        code.line(f"    c{k}, p{k} = cn[{k}], Lf[{k}, {k}]")
-    for i, j in Lnz:
-        code.line(f"    l{i}_{j} = Lf[{i}, {j}]")
-    code.line("else:")
-    full = Code("        ")
-    for k in range(nu):
-        full.line(f"d{k} = {' + '.join(H.get((k, k), [])) or '0.0'}")
-        full.line(f"c{k} = 1.0 / np.sqrt(d{k}) if d{k} > 0.0 else 1.0")
-    _cholesky(full, nu, H, lambda j: f"d{j} * c{j} * c{j} + lam",
-              lambda i, j: f"({' + '.join(H[(i, j)])}) * c{i} * c{j}", keep=True)
-    for k in range(nu):
-        full.line(f"cn[{k}] = c{k}")
-    code.lines += full.lines
-    for k in range(nu):
-        g = " + ".join(f"j{i}_{k} * r{i}" for i, ks in rows.items() if k in ks)
-        code.line(f"y{k} = -({g}) * c{k}" if g else f"y{k} = 0.0")
-    _triangular(code, nu, set(Lnz))
-    for k in range(nu):
-        code.line(f"b[{k}] = y{k}")
-    return (f"\n\n@njit(**_LEAF)\ndef {name}(r, Jm, lam, b, cn, Lf, chord):\n"
-            f'    """A damped Gauss-Newton step ({len(rows)} residual rows, {nu} unknowns, '
-            f'{len(group.pattern)} Jacobian nonzeros, {len(Lnz)} below the factor\'s '
-            f'diagonal), or (``chord``) the chord step on the kept factor."""\n'
-            + code.text() + "\n")
+        code.line(f"d{k} = {' + '.join(H.get((k, k), [])) or '0.0'}")
+        code.line(f"c{k} = cn[{k}] = 1.0 / np.sqrt(d{k}) if d{k} > 0.0 else 1.0")
+        chord.line(f"c{k}, p{k} = cn[{k}], Lf[{k}, {k}]")
+    Lnz = _ldl(code, nu, H, lambda j: f"d{j} * c{j} * c{j} + lam",
+               lambda i, j: f"({' + '.join(H[(i, j)])}) * c{i} * c{j}")
+    for i, j in sorted(Lnz):
+        chord.line(f"l{i}_{j} = Lf[{i}, {j}]")
+    for c in (code, chord):
+        for k in range(nu):
+            g = " + ".join(f"j{i}_{k} * r{i}" for i, ks in rows.items() if k in ks)
+            c.line(f"y{k} = -({g}) * c{k}" if g else f"y{k} = 0.0")
+        _triangular(c, nu, Lnz)
+        for k in range(nu):
+            c.line(f"b[{k}] = y{k}")
+    size = (f"{len(rows)} residual rows, {nu} unknowns, {len(group.pattern)} Jacobian "
+            f"nonzeros, {len(Lnz)} below the factor's diagonal")
+    return (f"\n\n@njit(**_LEAF)\ndef {name}(r, Jm, lam, b, cn, Lf):\n"
+            f'    """A damped Gauss-Newton step ({size}); its factor kept in Lf, cn."""\n'
+            + code.text() + "\n"
+            f"\n\n@njit(**_LEAF)\ndef chord_{name}(r, Jm, b, cn, Lf):\n"
+            f'    """The chord step on the factor {name} kept ({size})."""\n'
+            + chord.text() + "\n")
 
 
 def solve_source(group: Group, steps: dict) -> str:
@@ -615,14 +648,16 @@ def solve_source(group: Group, steps: dict) -> str:
                  for k in range(group.nu - group.nuj)]
     elif group.mode == 2:
         step += [f"        ee_step(Ree, pee, b, cn, {_int(group.nuj)}, w.ax)"]
-    return ((text.replace("def STEP(", f"def {steps[text]}(") if new else "")
+    sph = (f"    if sph and rmax < tol:\n        spherical_{group.name}(w.Ms, q)\n"
+           if group.red else "")
+    return ((text.replace("STEP", steps[text]) if new else "")
             + _SOLVE.format(name=group.name, step_fn=steps[text],
-                            step="\n".join(step) or "        pass"))
+                            step="\n".join(step) or "        pass", sph=sph))
 
 
 _SOLVE = '''
 
-@njit(**_LEAF)
+@njit(**_PART)
 def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w, sph):
     """{name}: Gauss-Newton (a step that raises the cost undone, damped harder) in place:
     the max residual, mm. A full step from a residual below CHORD is followed by one chord
@@ -641,11 +676,14 @@ def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w, sph):
         lam, undone = (lam if undone else max(lam * 0.3, 1e-12)), False
         if rmax < tol or it == maxit:
             break
-        {step_fn}(r, Jm, lam, b, cn, w.H, chord)
+        if chord:
+            chord_{step_fn}(r, Jm, b, cn, w.H)
+        else:
+            {step_fn}(r, Jm, lam, b, cn, w.H)
         chord = not chord and rmax < CHORD
         copy(w.qs, q), copy(w.Fs, F), copy(w.Rs, Ree), copy(w.ps, pee)
 {step}
-    return rmax
+{sph}    return rmax
 '''
 
 
@@ -676,7 +714,7 @@ def ik_pose_source(cm, m: Model, ik: list[Group]) -> str:
                   f"    if res >= tol and fail < 0:",
                   f"        fail = {n if len(ik) > 1 else nl}"]
     lines.append("    return worst, fail")
-    return ('\n\n@njit(**_LEAF)\ndef ik_pose(x, Ree, pee, u, gv, tol, maxit, w, full):\n'
+    return ('\n\n@njit(**_PART)\ndef ik_pose(x, Ree, pee, u, gv, tol, maxit, w, full):\n'
             '    """IK of one pose from u = (q, F) in place: (max residual, failing limb: -1\n'
             '    none, the number of limbs for the machine); ``full``: every joint, else the\n'
             '    spherical angles of point constraints left at their start."""\n'
@@ -872,6 +910,8 @@ def generate(m: Model, cm, version: int) -> Generated:
     steps = {}
     for g in ik + [fk]:
         parts.append(eval_source(cm, m, g, K))
+        if g.red:
+            parts.append(spherical_source(cm, g))
         parts.append(solve_source(g, steps))
     parts.append(ik_pose_source(cm, m, ik))
     parts.append(emjm_source(cm, m, K))
@@ -886,7 +926,9 @@ def generate(m: Model, cm, version: int) -> Generated:
                         ng=len(K.values), nfb=max(len({int(e) for e in cm.c_sel}), 1),
                         neg=max(len(errs), 1), eptr=eptr, es_mo=[int(v) for v in cm.s_mo],
                         es_err=[int(v) for v in cm.s_err],
-                        es_sg=[float(v) for v in cm.s_sg])
+                        es_sg=[float(v) for v in cm.s_sg], nd=max(len(m.task_names), 1),
+                        nms=3 * max([len(g.red) for g in ik + [fk]] + [1]),
+                        ngs=max(m.n_errors, 1))
     text = head + body
     fp = hashlib.sha256(text.encode()).hexdigest()[:32]
     return Generated(text.replace("{STRUCTURE}", fp), K.array(), fp, K.legend())
@@ -930,21 +972,28 @@ EPTR = np.array({eptr}, dtype=np.int64)
 ES_MO, ES_ERR = np.array({es_mo}, dtype=np.int64), np.array({es_err}, dtype=np.int64)
 ES_SG = np.array({es_sg}, dtype=np.float64)
 _OPT = dict(cache=True, error_model="numpy", fastmath={{"contract"}})
-# numba optimizes and compiles a callee again in every caller it is linked into: each part
-# is a leaf that one caller links. Leaves run without reference counting: the glue (solve_*,
-# ik_pose) inlined into run paid an atomic count on each scratch array it touched, 0.3 us a
-# solve, more than a converged evaluation. run is not a numba parallel loop (its parfor
-# lowering compiled everything once more, ~7 s a model) but releases the GIL for the
-# caller's threads (pkmerror.core.kernels.blocks)
+# numba optimizes and compiles a callee again in every caller it is linked into, and in
+# every caller of that caller: the heavy straight-line parts are leaves that run links
+# directly, the glue between them (solve_*, ik_pose) is inlined in numba's IR (a leaf
+# between them doubled the hexapod's exact-FK compile). Nothing counts references: run and
+# run_fk allocate nothing (their scratch is an argument), where the glue inlined into a
+# counting run paid an atomic count on each scratch array it took, more than a converged
+# evaluation. run is not a numba parallel loop (its parfor lowering compiled everything
+# once more, ~7 s a model) but releases the GIL for the caller's threads
+# (pkmerror.core.kernels.blocks)
 _LEAF = dict(_OPT, _nrt=False)
+_PART = dict(_OPT, inline="always")
 
 # one thread's scratch: residuals r, Jacobian Jm, normal equations H b cn, the last
 # accepted state (qs Fs Rs ps), the EMJM's passive twists P, M, B (K after emjm_gain),
 # the dimensionless M Hc, -M^-1 Mi, the error slots' twists
-# T and frames Fb, the exact FK's error transforms Eg, a spherical joint's rotation Ms, the
-# model's run-time constants G
+# T and frames Fb, the exact FK's error transforms Eg, the point constraints' rotations Ms, the
+# model's run-time constants G; a pose's EE pose Re pe, its task coordinates xs, error
+# vector gs, joints and free coordinates u, actuator start q0, an unread x1. Allocated once
+# a thread by the caller (pkmerror.core.kernels), so that run and run_fk count no references
 Work = namedtuple("Work", ["r", "Jm", "H", "b", "cn", "qs", "Fs", "Rs", "ps", "ax", "P",
-                           "M", "B", "Hc", "Mi", "T", "Fb", "Eg", "Ms", "G"])
+                           "M", "B", "Hc", "Mi", "T", "Fb", "Eg", "Ms", "G", "Re", "pe", "xs",
+                           "gs", "u", "q0", "x1"])
 
 
 @njit(**_OPT)
@@ -954,14 +1003,16 @@ def work(G):
                 np.empty(3), np.empty(({npr}, {npas})),
                 np.empty((6, 6)), np.empty(({nr}, 6)), np.empty((6, 6)), np.empty((6, 6)),
                 np.empty(({nslot}, 6)),
-                np.empty(({nfb}, 12)), np.empty(({neg}, 12)), np.empty((3, 3)), G)
+                np.empty(({nfb}, 12)), np.empty(({neg}, 12)), np.empty(({nms}, 3)), G,
+                np.empty((3, 3)), np.empty(3), np.empty({nd}), np.zeros({ngs}),
+                np.zeros(NJ + NF), np.empty(max(NA, 1)), np.zeros(1))
 '''
 
 _RUN = '''
 
-@njit(**_OPT, nogil=True)
+@njit(**_LEAF, nogil=True)
 def run(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing, exact,
-        J, cond, res, fail, full):
+        J, cond, res, fail, full, w):
     """Poses lo..hi-1 of the IK and EMJM batch jobs (one compiled signature; the GIL
     released: the caller's threads take pose blocks). Mode 0, IK of X (N, d) into U (N, nj +
     nf) from the grid's prediction (``predict``) or from U, in ``steps`` straight steps from
@@ -970,13 +1021,13 @@ def run(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, s
     n), cond (N,) at configurations U (N, nj) on EE poses Tee[0], or (``predict``) at mode
     0's IK (J unwritten where it fails); J NaN where cond > sing; cond the condition number,
     or (not ``exact``) its upper bound wherever that is <= sing. G: the model's run-time
-    constants. ``full``: the fused IK solves every joint (else the spherical angles of point
-    constraints, which the EMJM does not read, keep their start). (qa, g: unread; mode 2
-    is ``run_fk``.)"""
+    constants (w.G holds the same). ``full``: the fused IK solves every joint (else the
+    spherical angles of point constraints, which the EMJM does not read, keep their start).
+    w: this thread's scratch (``work(G)``). (qa, g: unread; mode 2 is ``run_fk``.)"""
     d = X.shape[1]
-    w = work(G)
-    Ree, pee, xs, gs = np.empty((3, 3)), np.empty(3), np.empty(d), np.zeros(1)
-    u = np.zeros(NJ + NF)
+    Ree, pee, xs, gs, u = w.Re, w.pe, w.xs[:d], w.x1, w.u
+    for k in range(u.shape[0]):         # (as a fresh array: the free coordinates' start)
+        u[k] = 0.0
     for i in range(lo, hi):
         if not predict:
             copy(u[:U.shape[1]], U[i])
@@ -999,21 +1050,21 @@ def run(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, s
                 copy(U[i], u[:NJ])      # the fused IK's joints, asked for (the strokes)
             bound = emjm_pose(u, Ree, pee, J[i], w)
             # the eigenvalues (2 us) when asked for, or when the bound cannot clear
-            cond[i] = cond6(w.Hc) if exact or not bound <= sing else bound
+            cond[i] = cond6(w.Hc, w.Mi) if exact or not bound <= sing else bound
             if not cond[i] <= sing:
                 fill(J[i], np.nan)
 
 
-@njit(**_OPT, nogil=True)
+@njit(**_LEAF, nogil=True)
 def run_fk(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, sing,
-           exact, J, cond, res, fail, full):
+           exact, J, cond, res, fail, full, w):
     """Poses lo..hi-1 of exact FK with errors g (N or 1, n) at actuator values qa (N, na)
     from Tee[0] (N, 4, 4), U (N, nj) in place, in ``steps`` straight steps of the actuators
-    and errors; res (N,) max residual (mm), fail (N,) NL where it fails (run's signature;
-    the other arguments unread)."""
-    w = work(G)
-    Ree, pee, gs = np.empty((3, 3)), np.empty(3), np.zeros(g.shape[1])
-    u, q0, x = np.zeros(NJ + NF), np.empty(NA), np.zeros(1)
+    and errors; res (N,) max residual (mm), fail (N,) NL where it fails; w this thread's
+    scratch (run's signature; the other arguments unread)."""
+    Ree, pee, gs, u, q0, x = w.Re, w.pe, w.gs[:g.shape[1]], w.u, w.q0, w.x1
+    for k in range(u.shape[0]):         # (as a fresh array: the free coordinates' start)
+        u[k] = 0.0
     for i in range(lo, hi):
         copy(u[:U.shape[1]], U[i])
         copy(Ree, Tee[0, i, :3, :3]), copy(pee, Tee[0, i, :3, 3])

@@ -351,11 +351,45 @@ def predict(gr, x, u, dx):
     return gr.ok[node] != 0
 
 
-@njit(**_OPT)
-def cond6(H):
-    """sqrt(max/min eigenvalue) of the SPD 6x6 H[:6, :6] (allocates)."""
-    ev = np.linalg.eigvalsh(H[:6, :6].copy())
-    return np.sqrt(ev[5] / ev[0]) if ev[0] > 0 else np.inf
+@njit(**_FLAT)
+def cond6(H, A):
+    """sqrt(max/min eigenvalue) of the symmetric 6x6 H[:6, :6] (inf unless positive
+    definite), by cyclic Jacobi rotations on its copy in A (6, 6) (no allocation: the
+    kernels count no references). Jacobi's eigenvalues carry errors of about eps times the
+    largest one; sweeps stop once the off-diagonal part is below 1e-30 of the diagonal's."""
+    for i in range(6):
+        for j in range(6):
+            A[i, j] = H[i, j]
+    for sweep in range(50):
+        off, dia = 0.0, 0.0
+        for p in range(6):
+            dia += A[p, p] * A[p, p]
+            for q in range(p + 1, 6):
+                off += A[p, q] * A[p, q]
+        if not off > 1e-30 * dia:
+            break
+        for p in range(5):
+            for q in range(p + 1, 6):
+                apq = A[p, q]
+                if apq == 0.0:
+                    continue
+                th = (A[q, q] - A[p, p]) / (2.0 * apq)
+                # the smaller rotation that zeroes A[p, q] (1 / (2 th) past th^2 overflow)
+                t = (1.0 / (abs(th) + np.sqrt(th * th + 1.0)) if abs(th) < 1e150
+                     else 0.5 / abs(th))
+                t = -t if th < 0.0 else t
+                c = 1.0 / np.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(6):
+                    akp, akq = A[k, p], A[k, q]
+                    A[k, p], A[k, q] = c * akp - s * akq, s * akp + c * akq
+                for k in range(6):
+                    apk, aqk = A[p, k], A[q, k]
+                    A[p, k], A[q, k] = c * apk - s * aqk, s * apk + c * aqk
+    lo, hi = A[0, 0], A[0, 0]
+    for p in range(1, 6):
+        lo, hi = min(lo, A[p, p]), max(hi, A[p, p])
+    return np.sqrt(hi / lo) if lo > 0.0 else np.inf
 
 
 @njit(**_FLAT)
