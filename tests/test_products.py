@@ -74,3 +74,18 @@ def test_products_refuse_bad_input_in_one_line():
     # without tolerances: the energies only
     p = pe.emjm_products(m, X)
     assert p.cov is None and p.energy.shape == (1, 2, m.n_errors)
+
+
+def test_the_allocations_coefficients_read_the_energies():
+    from pkmerror.tolerancing.allocation import variance_coefficients
+    m = pe.load_model("prs3")
+    X = _uniform(m, 30, seed=8)
+    J = toolpoint.emjm_at(m, X)
+    p = pe.emjm_products(m, X, chunk=7)
+    for dist in ("uniform", "normal"):
+        a, b = variance_coefficients(J, dist), variance_coefficients(p, dist)
+        # E|dp|^2 of errors uniform in +-t is sum |J_p,i|^2 t_i^2 / 3 (normal: / 9)
+        k = 3.0 if dist == "uniform" else 9.0
+        np.testing.assert_allclose(a[0], np.sum(J[:, :3] ** 2, axis=1) / k, rtol=1e-12)
+        np.testing.assert_allclose(b[0], a[0], rtol=1e-12)
+        np.testing.assert_allclose(b[1], a[1], rtol=1e-12)

@@ -143,11 +143,12 @@ def quantile_factor(delta: float) -> float:
 
 def variance_coefficients(J, distribution: str = "uniform"):
     """(a_p, a_o), each (N, n): E|dp|^2 = a_p @ u and E|dtheta|^2 = a_o @ u with u = t^2
-    (mm^2 or rad^2), for independent errors uniform in +-t or normal with sigma = t/3."""
-    J = np.asarray(J, dtype=float)
+    (mm^2 or rad^2), for independent errors uniform in +-t or normal with sigma = t/3; J
+    the EMJM (N, 6, n) or its column energies (an EMJMProducts, ``pe.emjm_products``)."""
+    from pkmerror.core.products import EMJMProducts, column_energies
+    E = J.energy if isinstance(J, EMJMProducts) else column_energies(J)
     k = _VAR_PER_U[distribution]
-    return (np.einsum("nci,nci->ni", J[:, :3], J[:, :3]) * k,
-            np.einsum("nci,nci->ni", J[:, 3:], J[:, 3:]) * k)
+    return E[:, 0] * k, E[:, 1] * k
 
 
 def _positive(value, what: str, unit: str) -> float:
