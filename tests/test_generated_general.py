@@ -290,3 +290,18 @@ def test_the_condition_number_without_allocation():
     H[5, 5] = -1.0
     assert cond6(H, A) == np.inf
     assert cond6(np.eye(6), A) == 1.0
+
+
+def test_every_kernel_takes_one_scratch_type():
+    """The scratch a caller passes (one Work a thread and model) is one class for every
+    generated module, so numba's dispatcher, which keys a namedtuple argument on its
+    fields, finds each model's own compiled signature (a class per module sent the second
+    model of a process down the slow path on every call); and each model gets its own,
+    holding its run-time constants."""
+    from numba import typeof
+    from pkmerror.core.kernels import runtime
+    a, b = (kernels.general_kernel(pe.load_model(n)) for n in ("pkmt5", "prs3"))
+    wa, wb = kernels._work(a), kernels._work(b)
+    assert type(wa) is runtime.Work and type(wb) is runtime.Work
+    assert typeof(wa) == typeof(wb)
+    assert wa.G is a.G and wb.G is b.G and kernels._work(a) is wa

@@ -947,13 +947,12 @@ frames T = T_parent P E(g) M(q) per element, closure residuals (v, L w) at O', t
 Jacobian from the joint twists, damped Gauss-Newton, the EMJM by the projector onto each
 limb's left null space of its passive twists (docs/method.md, section 1). Units mm, rad.
 """
-from collections import namedtuple
-
 import numpy as np
 from numba import njit
 
-from pkmerror.core.kernels.runtime import (apply_errors, cond6, copy, ee_step, emjm_gain,
-                                           error_frames, euler_angles, fill, slot_twists)
+from pkmerror.core.kernels.runtime import (Work, apply_errors, cond6, copy, ee_step,
+                                           emjm_gain, error_frames, euler_angles, fill,
+                                           slot_twists)
 from pkmerror.core.kernels.runtime import PIV
 from pkmerror.core.kernels.runtime import predict as grid_predict
 
@@ -984,16 +983,8 @@ _OPT = dict(cache=True, error_model="numpy", fastmath={{"contract"}})
 _LEAF = dict(_OPT, _nrt=False)
 _PART = dict(_OPT, inline="always")
 
-# one thread's scratch: residuals r, Jacobian Jm, normal equations H b cn, the last
-# accepted state (qs Fs Rs ps), the EMJM's passive twists P, M, B (K after emjm_gain),
-# the dimensionless M Hc, -M^-1 Mi, the error slots' twists
-# T and frames Fb, the exact FK's error transforms Eg, the point constraints' rotations Ms, the
-# model's run-time constants G; a pose's EE pose Re pe, its task coordinates xs, error
-# vector gs, joints and free coordinates u, actuator start q0, an unread x1. Allocated once
-# a thread by the caller (pkmerror.core.kernels), so that run and run_fk count no references
-Work = namedtuple("Work", ["r", "Jm", "H", "b", "cn", "qs", "Fs", "Rs", "ps", "ax", "P",
-                           "M", "B", "Hc", "Mi", "T", "Fb", "Eg", "Ms", "G", "Re", "pe", "xs",
-                           "gs", "u", "q0", "x1"])
+# one thread's scratch (runtime.Work, the fields there), allocated once a thread and model
+# by the caller (pkmerror.core.kernels), so that run and run_fk count no references
 
 
 @njit(**_OPT)

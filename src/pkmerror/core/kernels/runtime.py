@@ -3,6 +3,8 @@ number of the dimensionless J_x. Plain scalar loops over fixed sizes. Units mm, 
 """
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit
 
@@ -295,6 +297,19 @@ def frame_ca(F, QT, CA):
 # ---------------------------------------------------------------- the general kernels' blocks
 PIV = 1e-13         # pivot below which a normalized column counts as dependent
 _FLAT = dict(_OPT, _nrt=False)      # no reference counting: nothing here allocates
+
+# One thread's scratch of a generated general kernel (its ``work(G)`` allocates one for a
+# model): residuals r, Jacobian Jm, normal equations H b cn, the last accepted state (qs Fs
+# Rs ps), the EMJM's passive twists P, M, B (K after emjm_gain), the dimensionless M Hc,
+# -M^-1 Mi, the error slots' twists T and frames Fb, the exact FK's error transforms Eg,
+# the point constraints' rotations Ms, the model's run-time constants G; a pose's EE pose
+# Re pe, its task coordinates xs, error vector gs, joints and free coordinates u, actuator
+# start q0, an unread x1. One class for every generated module: numba's dispatcher keys a
+# namedtuple argument's type on its fields, so a class per module made the second model a
+# process ran find the first's type and take the slow path on every call.
+Work = namedtuple("Work", ["r", "Jm", "H", "b", "cn", "qs", "Fs", "Rs", "ps", "ax", "P",
+                           "M", "B", "Hc", "Mi", "T", "Fb", "Eg", "Ms", "G", "Re", "pe", "xs",
+                           "gs", "u", "q0", "x1"])
 
 
 @njit(**_FLAT)
