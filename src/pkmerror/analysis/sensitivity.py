@@ -28,6 +28,7 @@ import numpy as np
 from pkmerror.errors import InputError, PkmError
 from pkmerror.core.model import DEFAULT_TOLERANCES, by_error_name, default_tolerances
 from pkmerror.core.numeric import MAX_TOLERANCE, real_array, real_scalar
+from pkmerror.core.products import EMJMProducts, column_energies
 from pkmerror.results import Result, SeedIndices, VarianceShares
 
 ANGLE, LENGTH = "angle", "length"
@@ -65,7 +66,6 @@ class DegeneratePanelError(PkmError, ArithmeticError):
 def _energies(J) -> np.ndarray:
     """(N, 2, n) column energies |J_p,i|^2, |J_o,i|^2 of an EMJM sample (N, 6, n), or those
     of an EMJMProducts, checked finite."""
-    from pkmerror.core.products import EMJMProducts, column_energies
     if not isinstance(J, EMJMProducts):
         return column_energies(_check_J(J))
     E = np.asarray(J.energy, dtype=float)

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pkmerror.core import errormodel, toolpoint
 from pkmerror.core import kinematics as kin
 from pkmerror.core.model import Model
 from pkmerror.core.numeric import real_array
@@ -52,8 +53,6 @@ def emjm_products(m: Model, X, tolerances=None, *, tool=None, ik=None, chunk: in
     default the model's tool point), ``chunk`` poses at a time into one buffer; ``ik``,
     ``workers``, ``on_singular``, ``limits`` as :func:`pkmerror.core.errormodel.emjm`. ``tolerances`` (n,): the errors'
     standard deviations, mm or rad, finite and >= 0."""
-    from pkmerror.core import errormodel, toolpoint
-
     n, cfg = m.n_errors, None
     if isinstance(X, kin.Configuration):
         cfg = X

@@ -46,6 +46,7 @@ import numpy as np
 from pkmerror.errors import ConvergenceError, InputError
 from pkmerror.core.model import by_error_name, default_tolerances
 from pkmerror.core.numeric import real_array, real_scalar
+from pkmerror.core.products import EMJMProducts, column_energies
 
 __all__ = ["allocate_tolerances", "solve_allocation", "reference_tolerances", "quantile_factor",
            "variance_coefficients", "verify_exact", "read_tolerances", "write_tolerances",
@@ -145,7 +146,6 @@ def variance_coefficients(J, distribution: str = "uniform"):
     """(a_p, a_o), each (N, n): E|dp|^2 = a_p @ u and E|dtheta|^2 = a_o @ u with u = t^2
     (mm^2 or rad^2), for independent errors uniform in +-t or normal with sigma = t/3; J
     the EMJM (N, 6, n) or its column energies (an EMJMProducts, ``pe.emjm_products``)."""
-    from pkmerror.core.products import EMJMProducts, column_energies
     E = J.energy if isinstance(J, EMJMProducts) else column_energies(J)
     k = _VAR_PER_U[distribution]
     return E[:, 0] * k, E[:, 1] * k

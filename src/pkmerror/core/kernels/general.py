@@ -495,7 +495,7 @@ def spherical_source(cm, group: Group) -> str:
     """The spherical angles of the group's point constraints from their rotations M (the
     converged evaluation's, :func:`_spherical`): each M the three turns about their
     coordinate axes (runtime.euler_angles, the branch nearest the warm start). A leaf of
-    its own: its branches inside the evaluation made a large function's compile slower."""
+    its own, so that its branches stay out of the large evaluation."""
     code = Code("    ")
     for k, (c, es) in enumerate(group.red.items()):
         ax = ", ".join(_int(cm.e_k[e]) for e in es)
@@ -541,7 +541,7 @@ def _gram(rows: dict, v: str) -> dict:
 
 def _triangular(code: Code, nu: int, Lnz) -> None:
     """y = L^-T D^-1 L^-1 y for the unit lower factor L (l{i}_{j}) and the pivots'
-    reciprocals p{j} of :func:`_ldl`."""
+    reciprocals p{j} of :func:`_factor` (``ldl``)."""
     for j in range(nu):
         terms = "".join(f" - l{j}_{k} * y{k}" for k in range(j) if (j, k) in Lnz)
         if terms:
@@ -551,43 +551,32 @@ def _triangular(code: Code, nu: int, Lnz) -> None:
         code.line(f"y{j} = y{j} * p{j}{terms}")
 
 
-def _ldl(code: Code, n: int, H: dict, diag, off) -> set:
-    """H = L D L^T (L unit lower) of an n x n matrix with H's structure ((i, j), i >= j,
-    the structural nonzeros) written out on its fill pattern and stored in Lf: the pivots'
-    reciprocals p{j} on its diagonal (a pivot below PIV: a dependent column, 0) and l{i}_{j}
-    below it (u{i}_{j} = l{i}_{j} / p{j}); ``diag(j)``, ``off(i, j)`` the source text of the
-    matrix's entries. No square root: a pivot waits for one division, where Cholesky's
-    waits for a root and a division. Returns the factor's nonzeros below the diagonal."""
+def _factor(code: Code, n: int, H: dict, diag, off, ldl: bool = False) -> set:
+    """The factor of an n x n SPD matrix with H's structure ((i, j), i >= j, the structural
+    nonzeros) written out on its fill pattern; ``diag(j)``, ``off(i, j)`` the source text
+    of the matrix's entries; a pivot below PIV (a dependent column) gets p{j} = 0. Cholesky
+    (L L^T): p{j} the diagonal's reciprocals, l{i}_{j} below it. ``ldl``: L D L^T (L unit
+    lower), p{j} the pivots' reciprocals and l{i}_{j} below the diagonal, both stored in
+    Lf (u{i}_{j} = l{i}_{j} / p{j}); no square root, so a pivot waits for one division
+    where Cholesky's waits for a root and a division. Returns the factor's nonzeros below
+    the diagonal."""
     order = _fill(n, H)
     Lnz = set(order)
+    v = "u" if ldl else "l"         # each product's second factor: a row of L D, or of L
     for j in range(n):
-        sq = "".join(f" - l{j}_{k} * u{j}_{k}" for k in range(j) if (j, k) in Lnz)
+        sq = "".join(f" - l{j}_{k} * {v}{j}_{k}" for k in range(j) if (j, k) in Lnz)
         code.line(f"h = {diag(j)}{sq}")
-        code.line(f"p{j} = Lf[{j}, {j}] = 1.0 / h if h > PIV else 0.0")
+        code.line(f"p{j} = Lf[{j}, {j}] = 1.0 / h if h > PIV else 0.0" if ldl else
+                  f"p{j} = 1.0 / np.sqrt(h) if h > PIV else 0.0")
         for i in [i for i, jj in order if jj == j]:
-            prods = "".join(f" - l{i}_{k} * u{j}_{k}" for k in range(j)
+            prods = "".join(f" - l{i}_{k} * {v}{j}_{k}" for k in range(j)
                             if (i, k) in Lnz and (j, k) in Lnz)
-            code.line(f"u{i}_{j} = {off(i, j) if (i, j) in H else '0.0'}{prods}")
-            code.line(f"l{i}_{j} = Lf[{i}, {j}] = u{i}_{j} * p{j}")
-    return Lnz
-
-
-def _cholesky(code: Code, n: int, H: dict, diag, off) -> set:
-    """The Cholesky factor of an n x n matrix with H's structure ((i, j), i >= j, the
-    structural nonzeros) written out on its fill pattern: pivot reciprocals p{j} (a pivot
-    below PIV: a dependent column, 0) and l{i}_{j} below the diagonal; ``diag(j)`` and
-    ``off(i, j)`` the source text of the matrix's entries. Returns the factor's nonzeros
-    below the diagonal."""
-    order = _fill(n, H)
-    Lnz = set(order)
-    for j in range(n):
-        sq = "".join(f" - l{j}_{k} * l{j}_{k}" for k in range(j) if (j, k) in Lnz)
-        code.line(f"h = {diag(j)}{sq}")
-        code.line(f"p{j} = 1.0 / np.sqrt(h) if h > PIV else 0.0")
-        for i in [i for i, jj in order if jj == j]:
-            prods = "".join(f" - l{i}_{k} * l{j}_{k}" for k in range(j)
-                            if (i, k) in Lnz and (j, k) in Lnz)
-            code.line(f"l{i}_{j} = ({off(i, j) if (i, j) in H else '0.0'}{prods}) * p{j}")
+            entry_ = off(i, j) if (i, j) in H else "0.0"
+            if ldl:
+                code.line(f"u{i}_{j} = {entry_}{prods}")
+                code.line(f"l{i}_{j} = Lf[{i}, {j}] = u{i}_{j} * p{j}")
+            else:
+                code.line(f"l{i}_{j} = ({entry_}{prods}) * p{j}")
     return Lnz
 
 
@@ -595,12 +584,12 @@ def step_source(group: Group, name: str) -> str:
     """The damped Gauss-Newton step of the group as straight-line code on the structural
     nonzeros of its Jacobian (``group.pattern``, known when its eval is generated): the
     normal equations H = Jm^T Jm and g = -Jm^T r, column-normalized (cn), H + lam I = L D
-    L^T factored on its fill pattern (:func:`_ldl`; a pivot below PIV: a dependent column,
+    L^T factored on its fill pattern (:func:`_factor`; a pivot below PIV: a dependent column,
     step 0), then the two triangular solves; b[:nu] the step in normalized columns
     (docs/kernels.md). The factor is kept in Lf and cn for ``chord_<name>``, the chord
     step: that factor and those scales read back for a new residual r (Jm unchanged), the
-    same triangular solves (a function of its own: a branch between the two in one
-    function slowed numba's compile of it twofold)."""
+    same triangular solves (a function of its own: with both in one function behind a
+    branch, numba compiled the step twice and each compile took longer)."""
     nu, rows = group.nu, _rows(group.pattern)
     H = _gram(rows, "j")
     code, chord = Code("    "), Code("    ")
@@ -613,8 +602,8 @@ def step_source(group: Group, name: str) -> str:
         code.line(f"d{k} = {' + '.join(H.get((k, k), [])) or '0.0'}")
         code.line(f"c{k} = cn[{k}] = 1.0 / np.sqrt(d{k}) if d{k} > 0.0 else 1.0")
         chord.line(f"c{k}, p{k} = cn[{k}], Lf[{k}, {k}]")
-    Lnz = _ldl(code, nu, H, lambda j: f"d{j} * c{j} * c{j} + lam",
-               lambda i, j: f"({' + '.join(H[(i, j)])}) * c{i} * c{j}")
+    Lnz = _factor(code, nu, H, lambda j: f"d{j} * c{j} * c{j} + lam",
+                  lambda i, j: f"({' + '.join(H[(i, j)])}) * c{i} * c{j}", ldl=True)
     for i, j in sorted(Lnz):
         chord.line(f"l{i}_{j} = Lf[{i}, {j}]")
     for c in (code, chord):
@@ -743,7 +732,7 @@ def _signed(terms: list[tuple[float, str]]) -> str:
 
 def _solve_z(code: Code, n: int, Lnz: set, Z: set, back: bool) -> None:
     """z <- L^-1 z, or L^-T z (``back``), for the six columns of Z (n x 6, its structural
-    nonzeros (k, i) in Z, grown by the fill), L from ``_cholesky``."""
+    nonzeros (k, i) in Z, grown by the fill), L from ``_factor``."""
     for j in (reversed(range(n)) if back else range(n)):
         ks = range(j + 1, n) if back else range(j)
         for i in range(6):
@@ -774,7 +763,7 @@ def project_source(name: str, pattern, nrow: int, npas: int, ee: list[float]) ->
         code.line(", ".join(f"p{i}_{k}" for k in ks) + " = "
                   + ", ".join(f"p{i}_{k} * c{k}" for k in ks))
     H = _gram(rows, "p")
-    Lnz = _cholesky(code, npas, H, lambda j: " + ".join(H.get((j, j), [])) or "0.0",
+    Lnz = _factor(code, npas, H, lambda j: " + ".join(H.get((j, j), [])) or "0.0",
                     lambda i, j: f"({' + '.join(H[(i, j)])})")
     wt = lambda i: " * L" if i >= 3 else ""
     Z = set()                   # Z's structural nonzeros (k, i)
