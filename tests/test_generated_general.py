@@ -292,6 +292,27 @@ def test_the_condition_number_without_allocation():
     assert cond6(np.eye(6), A) == 1.0
 
 
+def test_the_cosine_and_sine_of_the_kernels():
+    """runtime.cos_sin (reduced by pi / 2 in three parts, fdlibm's polynomials) against
+    libm to 2 ulp of 1 over angles from 1e-300 to 1e5 rad and at multiples of pi / 4 (the
+    quadrant swaps; sin(pi) = 1.2e-16 to 1e-4 of itself needs the reduction's three
+    parts), and libm's own answer beyond 1e5 rad, at inf and at NaN."""
+    from pkmerror.core.kernels.runtime import cos_sin
+    rng = np.random.default_rng(62)
+    x = np.concatenate([rng.uniform(-7.0, 7.0, 4000), 10.0 ** rng.uniform(-300, 5, 2000),
+                        -(10.0 ** rng.uniform(-12, 5, 2000)), np.arange(-400, 401) * np.pi / 4,
+                        [0.0, -0.0, 99999.9, 1e5, -1e5, 3e7, 1e300]])
+    for v in x:
+        c, s = cos_sin(v)
+        assert abs(c - np.cos(v)) <= 4.5e-16 and abs(s - np.sin(v)) <= 4.5e-16, v
+    for v in (1e5, 3e7, 1e300):
+        assert cos_sin(v) == (np.cos(v), np.sin(v))
+    c, s = cos_sin(np.pi)
+    assert abs(s - np.sin(np.pi)) < 1e-4 * np.sin(np.pi) and c == -1.0
+    for v in (np.inf, -np.inf, np.nan):
+        assert all(np.isnan(cos_sin(v)))
+
+
 def test_every_kernel_takes_one_scratch_type():
     """The scratch a caller passes (one Work a thread and model) is one class for every
     generated module, so numba's dispatcher, which keys a namedtuple argument on its
@@ -305,3 +326,33 @@ def test_every_kernel_takes_one_scratch_type():
     assert type(wa) is runtime.Work and type(wb) is runtime.Work
     assert typeof(wa) == typeof(wb)
     assert wa.G is a.G and wb.G is b.G and kernels._work(a) is wa
+
+
+def test_the_fused_ik_solves_spherical_angles_only_where_a_limit_reads_them():
+    """pe.emjm checks the strokes on the fused IK's joints: pkmt5's limits are on its
+    sliders and strut, so the spherical angles of its two S joints (six joints, the EMJM
+    reads none) stay unsolved, NaN in q_out, every other joint the reference IK's; a limit
+    on one of them makes the kernel solve them all, and pe.emjm(limits="nan") then flags
+    exactly the poses whose angle the reference IK puts outside that range."""
+    import dataclasses
+    m = pe.load_model("pkmt5")
+    X = uniform(m, 300, seed=71)
+    ref = kin.solve(m, X).q
+    sph = list(kernels.point_angles(m))
+    assert len(sph) == 6 and not set(sph) & set(m.actuated)
+    rest = [j for j in range(m.n_joints) if j not in sph]
+    J, qo = np.empty((len(X), 6, m.n_errors)), np.empty((len(X), m.n_joints))
+    kernels.emjm(m, J, X, kin.warm_start(m), q_out=qo)
+    assert np.isnan(qo[:, sph]).all()
+    np.testing.assert_allclose(qo[:, rest], ref[:, rest], rtol=0, atol=1e-8)
+    j = sph[1]
+    lim = np.array(m.limits, float)
+    lo, hi = np.quantile(ref[:, j], [0.2, 0.8])
+    lim[j] = [lo, hi]
+    m2 = dataclasses.replace(m, limits=lim)
+    kernels.emjm(m2, J, X, kin.warm_start(m2), q_out=qo)
+    np.testing.assert_allclose(qo, ref, rtol=0, atol=1e-8)
+    Jn = pe.emjm(m2, X, limits="nan")
+    outside = (ref[:, j] < lo) | (ref[:, j] > hi)
+    assert 0 < outside.sum() < len(X)
+    np.testing.assert_array_equal(np.isnan(Jn).all(axis=(1, 2)), outside)

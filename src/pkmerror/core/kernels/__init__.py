@@ -239,6 +239,21 @@ def generated(m: Model):
     return codegen.kernel(m)
 
 
+@lru_cache(maxsize=64)
+def point_angles(m: Model) -> tuple[int, ...]:
+    """The joints the general kernel's fused IK leaves at their start unless asked for
+    every joint: the spherical angles of point constraints (:func:`general.spherical_ends`:
+    the EMJM reads none of them)."""
+    cm = compile_model(m)
+    return tuple(sorted(int(cm.e_joint[e]) for es in general.spherical_ends(cm).values()
+                        for e in es))
+
+
+def _limited(m: Model) -> set:
+    """The joints with a ``[limits]`` range."""
+    return set(np.flatnonzero(np.isfinite(np.asarray(m.limits, float)).any(axis=1)).tolist())
+
+
 def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-10, exact=True,
          general: bool = False, q_out=None):
     """EMJM into J (N, 6, n) at configurations (T_ee (N, 4, 4), q), or at poses X with the
@@ -247,15 +262,20 @@ def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-
     closed-form kernel runs where it has one (:mod:`.codegen`: no IK needed, residual 0,
     no failing limb; the grid is then not read), else (or ``general``) its general
     kernel (:mod:`.general`). ``q_out`` (N, nj), with X on the general kernel: the joint
-    values of the fused IK written there (where it converged)."""
+    values of the fused IK written there (where it converged; :func:`point_angles` NaN
+    unless one of them has a ``[limits]`` range: solving them costs the IK a fifth)."""
     gen = None if general else generated(m)
     if gen is not None:
         return _run_generated(m, gen, J, X, T_ee, sing, exact, q_out)
     if X is not None:
         U = np.zeros((1, 1)) if q_out is None else q_out
-        # the spherical angles of point constraints (the EMJM reads none) where asked for
-        return _run(m, 1, X, hook_poses(m, X[None]), U, grid=grid, predict=True, tol=tol,
-                    sing=sing, exact=exact, J=J, full=q_out is not None)
+        unsolved = list(point_angles(m)) if q_out is not None else []
+        full = bool(set(unsolved) & _limited(m))
+        out = _run(m, 1, X, hook_poses(m, X[None]), U, grid=grid, predict=True, tol=tol,
+                   sing=sing, exact=exact, J=J, full=full)
+        if unsolved and not full:
+            q_out[:, unsolved] = np.nan
+        return out
     return _run(m, 1, None, np.asarray(T_ee)[None], np.ascontiguousarray(q, dtype=float),
                 sing=sing, exact=exact, J=J, N=q.shape[0])
 
@@ -292,8 +312,7 @@ def _leg_strokes(m: Model):
     if any(leg.ik is None for leg in legs):
         return None
     joints = [int(leg.ik["idx"][2]) for leg in legs]
-    limited = np.flatnonzero(np.isfinite(np.asarray(m.limits, float)).any(axis=1))
-    return joints if set(limited.tolist()) <= set(joints) else None
+    return joints if _limited(m) <= set(joints) else None
 
 
 def stroke_joints_in_kernel(m: Model) -> bool:

@@ -293,8 +293,8 @@ def _pose_code(m: Model, code: _Code):
         if isinstance(val, float):
             c, s = float(np.cos(val)), float(np.sin(val))
         else:
-            c = code.let(f"c{step}", f"np.cos({val})")
-            s = code.let(f"s{step}", f"np.sin({val})")
+            code.line(f"c{step}, s{step} = cos_sin({val})")
+            c, s = f"c{step}", f"s{step}"
         for r in range(3):
             a, b = R[r][i], R[r][j]
             R[r][i] = code.let(f"R{r}{i}_{step}", _sum([_mul(c, a), _mul(s, b)]))
@@ -536,8 +536,8 @@ J = J_x^-1 J_g. Units mm, rad.
 import numpy as np
 from numba import njit, prange
 
-from pkmerror.core.kernels.runtime import (condition, eye4, fk_newton, frame_a, frame_ca,
-                                      inverse6, leg_ik, move, place)
+from pkmerror.core.kernels.runtime import (condition, cos_sin, eye4, fk_newton, frame_a,
+                                      frame_ca, inverse6, leg_ik, move, place)
 
 VERSION = {version}
 FINGERPRINT = "{fp}"

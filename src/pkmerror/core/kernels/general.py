@@ -135,7 +135,8 @@ def _turn_axis(code, K: Consts, F: Sym, ax, c, s, tag: str) -> Sym:
 
 
 def _cos_sin(code, value: str, tag: str):
-    return (code.let(f"c{tag}", f"np.cos({value})"), code.let(f"s{tag}", f"np.sin({value})"))
+    code.line(f"c{tag}, s{tag} = cos_sin({value})")
+    return f"c{tag}", f"s{tag}"
 
 
 def _axis(code, K: Consts, F: Sym, cm, e: int, tag: str):
@@ -939,8 +940,8 @@ limb's left null space of its passive twists (docs/method.md, section 1). Units 
 import numpy as np
 from numba import njit
 
-from pkmerror.core.kernels.runtime import (Work, apply_errors, cond6, copy, ee_step,
-                                           emjm_gain, error_frames, euler_angles, fill,
+from pkmerror.core.kernels.runtime import (Work, apply_errors, cond6, copy, cos_sin,
+                                           ee_step, emjm_gain, error_frames, euler_angles, fill,
                                            slot_twists)
 from pkmerror.core.kernels.runtime import PIV
 from pkmerror.core.kernels.runtime import predict as grid_predict

@@ -11,6 +11,38 @@ from numba import njit
 _OPT = dict(cache=True, error_model="numpy", fastmath={"contract"})
 
 
+# pi / 2 in three parts (fdlibm's pio2_1, pio2_1t's split): k * PIO2_1 is exact below 2^20
+_PIO2_1, _PIO2_2, _PIO2_3 = 1.57079632673412561417e+00, 6.07710050650619224932e-11, \
+    2.02226624879595063154e-21
+
+
+@njit(**_OPT)
+def cos_sin(x):
+    """(cos x, sin x) to 1 ulp, in about a third of libm's two calls' time: the kernels
+    take a cosine and a sine of every joint angle at every evaluation. Reduced by the
+    nearest multiple k of pi / 2 (Cody-Waite, exact for |x| < 1e5: libm beyond), fdlibm's
+    minimax polynomials on |r| <= pi / 4, the quadrant by two swaps (no table, no branch
+    a joint's steady angle mispredicts)."""
+    if not abs(x) < 1e5:
+        return np.cos(x), np.sin(x)
+    k = np.rint(x * 0.63661977236758134308)
+    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
+    z = r * r
+    s = r + r * z * (-1.66666666666666324348e-01 + z * (8.33333333332248946124e-03 + z * (
+        -1.98412698298579493134e-04 + z * (2.75573137070700676789e-06 + z * (
+            -2.50507602534068634195e-08 + z * 1.58969099521155010221e-10)))))
+    c = 1.0 - 0.5 * z + z * z * (4.16666666666666019037e-02 + z * (
+        -1.38888888888741095749e-03 + z * (2.48015872894767294178e-05 + z * (
+            -2.75573143513906633035e-07 + z * (2.08757232129817482790e-09
+                                               + z * -1.13596475577881948265e-11)))))
+    n = int(k)
+    if n & 1:
+        c, s = -s, c
+    if n & 2:
+        c, s = -c, -s
+    return c, s
+
+
 @njit(**_OPT)
 def inverse6(A, S, Ai):
     """Ai = A^-1 (6 x 6) by Gauss-Jordan with partial pivoting, A kept (S: scratch copy);
@@ -77,7 +109,7 @@ def condition(Jx, Ji, L, exact, sing, H, wn):
 @njit(**_OPT, inline="always")
 def rot(a, th, out):
     """out = Rot(a, th) (3 x 3), a a unit vector (Rodrigues)."""
-    c, s = np.cos(th), np.sin(th)
+    c, s = cos_sin(th)
     C = 1.0 - c
     x, y, z = a[0], a[1], a[2]
     out[0, 0], out[0, 1], out[0, 2] = c + x * x * C, x * y * C - z * s, x * z * C + y * s
@@ -219,7 +251,7 @@ def move(F, motion, v, S):
         return
     k = motion - 3
     a, b = (k + 1) % 3, (k + 2) % 3
-    c, s = np.cos(v), np.sin(v)
+    c, s = cos_sin(v)
     for i in range(3):
         x, y = F[i, a], F[i, b]
         F[i, a], F[i, b] = c * x + s * y, c * y - s * x
@@ -416,7 +448,7 @@ def ee_step(Ree, pee, b, cn, k0, ax):
     for i in range(3):
         pee[i] += b[k0 + i] * cn[k0 + i]
         ax[i] = (Ree[0, i] * w0 + Ree[1, i] * w1 + Ree[2, i] * w2) / max(wn, 1e-300)
-    c, s = np.cos(wn), np.sin(wn)
+    c, s = cos_sin(wn)
     x, y, z, C = ax[0], ax[1], ax[2], 1.0 - c
     m00, m01, m02 = c + x * x * C, x * y * C - z * s, x * z * C + y * s
     m10, m11, m12 = y * x * C + z * s, c + y * y * C, y * z * C - x * s
@@ -533,7 +565,7 @@ def error_frames(g, ptr, mo, err, sg, E):
                 Ek[11] += Ek[6 + m] * v
             else:                           # R = R Rot(e_m, v): two columns turn
                 i, j = (m - 2) % 3, (m - 1) % 3
-                c, sn = np.cos(v), np.sin(v)
+                c, sn = cos_sin(v)
                 for r in range(3):
                     a, b = Ek[3 * r + i], Ek[3 * r + j]
                     Ek[3 * r + i] = c * a + sn * b
@@ -544,7 +576,7 @@ def error_frames(g, ptr, mo, err, sg, E):
 def _turn_back(v0, v1, v2, k, a):
     """Rot(e_k, a)^T v: v turned by -a about the coordinate axis k."""
     x, y, z = (1.0 if k == 0 else 0.0), (1.0 if k == 1 else 0.0), (1.0 if k == 2 else 0.0)
-    c, s = np.cos(a), np.sin(a)
+    c, s = cos_sin(a)
     d = (x * v0 + y * v1 + z * v2) * (1.0 - c)
     return (v0 * c - (y * v2 - z * v1) * s + x * d, v1 * c - (z * v0 - x * v2) * s + y * d,
             v2 * c - (x * v1 - y * v0) * s + z * d)
