@@ -144,9 +144,10 @@ def test_the_source_is_specialized_straight_line_code():
     compile(text, "pkmt5", "exec")
     for table in ("e_par", "e_kind", "c_jel", "s_ptr", "cm."):
         assert table not in text
-    # each revolute joint on a closure path: one cosine of its value in the exact FK, and
-    # at most one in any function that builds frames (the limbs' IK, the FK, the EMJM);
-    # none for the spherical angles of point constraints (closed form after the systems)
+    # each revolute joint on a closure path: one cosine/sine pair of its value in the exact
+    # FK, and at most one in any function that builds frames (the limbs' IK, the FK, the
+    # EMJM); none for the spherical angles of point constraints (closed form after the
+    # systems)
     cm = kernels.compile_model(m)
     on_path = general.ancestors(cm, list(cm.c_a) + list(cm.c_b))
     spherical = {int(cm.e_joint[e]) for es in general.spherical_ends(cm).values() for e in es}
@@ -155,8 +156,9 @@ def test_the_source_is_specialized_straight_line_code():
     functions = text.split("\ndef ")
     fk = next(f for f in functions if f.startswith("eval_fk("))
     for j in revolute:
-        assert fk.count(f"np.cos(q[{j}])") == (j not in spherical), j
-        assert max(f.count(f"np.cos(q[{j}])") for f in functions) == (j not in spherical), j
+        assert fk.count(f"cos_sin(q[{j}])") == (j not in spherical), j
+        assert max(f.count(f"cos_sin(q[{j}])") for f in functions) == (j not in spherical), j
+    assert "np.cos(" not in text and "np.sin(" not in text
     # the limb-1 U centre A1 = (-900, 0, 300) is a run-time constant, not a literal
     gen = general.generate(m, cm, codegen.VERSION)
     assert "900.0" not in text and {-900.0, 300.0} <= set(gen.G.tolist())
