@@ -19,12 +19,13 @@ order:
 
 Prints the load average before and after.
 
-    .venv/bin/python benchmarks/bench_compile.py --ab REV [--rounds 3]
+    .venv/bin/python benchmarks/bench_compile.py --ab REV [--rounds 3] [--case pkmt5]
 
-times case 1 only (pkmt5 on an empty cache: the runtime and its kernel compiled), for the
-commit REV (a temporary git worktree) and this checkout alternately, each process on its
-own empty cache, and prints both medians and their ratio: the change's compile cost,
-measured in the same conditions.
+times one case on an empty cache (the runtime and the model's kernel compiled; case 1,
+pkmt5, unless ``--case hexapod-complete`` or ``fivebar``: its first EMJM and, for the
+hexapod, its first exact FK, summed), for the commit REV (a temporary git worktree) and
+this checkout alternately, each process on its own empty cache, and prints both medians
+and their ratio: the change's compile cost, measured in the same conditions.
 """
 from __future__ import annotations
 
@@ -89,13 +90,15 @@ def child(src: str, case: str, cache: str, label: str) -> dict:
 
 
 def first_compile(src: str, case: str = "pkmt5") -> float:
-    """Seconds of load_model + first emjm of ``case`` from src, on a new empty cache."""
+    """Seconds of load_model + first emjm of ``case`` from src (and its first exact FK, if
+    timed), on a new empty cache."""
     with tempfile.TemporaryDirectory() as cache:
-        return child(src, case, cache, src)["load_model + first emjm"]
+        res = child(src, case, cache, src)
+        return res["load_model + first emjm"] + res.get("first exact FK", 0.0)
 
 
-def ab(rev: str, rounds: int) -> None:
-    """Case 1 for the commit rev and this checkout, alternately (``--ab``)."""
+def ab(rev: str, rounds: int, case: str = "pkmt5") -> None:
+    """One case for the commit rev and this checkout, alternately (``--ab``)."""
     root = os.path.dirname(HERE)
     print(f"load average {os.getloadavg()[0]:.2f}")
     with tempfile.TemporaryDirectory() as tmp:
@@ -106,14 +109,16 @@ def ab(rev: str, rounds: int) -> None:
             t = {"base": [], "new": []}
             for r in range(rounds):
                 for tree, src in (("base", os.path.join(wt, "src")), ("new", SRC)):
-                    t[tree].append(first_compile(src))
+                    t[tree].append(first_compile(src, case))
                 print(f"round {r + 1} of {rounds}: base {t['base'][-1]:.2f} s, new "
                       f"{t['new'][-1]:.2f} s", flush=True)
         finally:
             subprocess.run(["git", "-C", root, "worktree", "remove", "--force", wt],
                            check=True)
     b, n = statistics.median(t["base"]), statistics.median(t["new"])
-    print(f"pkmt5, empty cache, load_model + first emjm, median of {rounds}: base {rev} "
+    what = "load_model + first emjm" + (" + first exact FK" if case == "hexapod-complete"
+                                        else "")
+    print(f"{case}, empty cache, {what}, median of {rounds}: base {rev} "
           f"{b:.2f} s, new (this checkout) {n:.2f} s, new/base {n / b:.3f}")
     print(f"load average {os.getloadavg()[0]:.2f}")
 
@@ -122,9 +127,11 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--ab", metavar="REV", help="compare case 1 with this commit")
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--case", default="pkmt5", choices=["pkmt5", "fivebar", "hexapod-complete"],
+                    help="the case --ab times")
     a = ap.parse_args()
     if a.ab:
-        return ab(a.ab, a.rounds)
+        return ab(a.ab, a.rounds, a.case)
     print(f"load average {os.getloadavg()[0]:.2f}")
     with tempfile.TemporaryDirectory() as cache:
         for case, label in CASES:

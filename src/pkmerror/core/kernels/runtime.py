@@ -18,8 +18,8 @@ _PIO2_1, _PIO2_2, _PIO2_3 = 1.57079632673412561417e+00, 6.07710050650619224932e-
 
 @njit(**_OPT)
 def cos_sin(x):
-    """(cos x, sin x) to 1 ulp, in about a third of libm's two calls' time: the kernels
-    take a cosine and a sine of every joint angle at every evaluation. Reduced by the
+    """(cos x, sin x) to 1 ulp in one inlined call, where libm takes two: the kernels take
+    a cosine and a sine of every joint angle at every evaluation. Reduced by the
     nearest multiple k of pi / 2 (Cody-Waite, exact for |x| < 1e5: libm beyond), fdlibm's
     minimax polynomials on |r| <= pi / 4, the quadrant by two swaps (no table, no branch
     a joint's steady angle mispredicts)."""
