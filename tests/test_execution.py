@@ -1,7 +1,10 @@
 """Chunked execution: threads and a 2-worker Dask LocalCluster the tests start themselves.
 
 The cluster's workers are separate processes, so the model really travels by pickle; the
-test compares every number with the same chunks computed serially in this process.
+test compares every number with the same chunks computed serially in this process, to
+rounding (``_same``): numba's machine code compiled in one process and the same code loaded
+from its cache in another can differ in the last bits (numba issue #10617), so a worker
+that loads a kernel this process compiled need not give its bits.
 """
 import dataclasses
 
@@ -36,18 +39,27 @@ def client(cluster):
         yield c
 
 
+def _same(a, b, rel: float = 1e-12) -> None:
+    """a equals b to rounding: the same shape and NaNs, |a - b| <= rel max |b|."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    assert a.shape == b.shape
+    np.testing.assert_array_equal(np.isnan(a), np.isnan(b))
+    scale = np.nanmax(np.abs(b)) if np.isfinite(b).any() else 0.0
+    np.testing.assert_allclose(np.nan_to_num(a), np.nan_to_num(b), rtol=0, atol=rel * scale)
+
+
 def _serial(m, X, chunk, **kw):
     parts = [pe.emjm(m, X[a:a + chunk], return_cond=True, **kw)
              for a in range(0, len(X), chunk)]
     return np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])
 
 
-def test_cluster_emjm_is_identical_to_serial(pkmt5, client):
+def test_cluster_emjm_equals_serial_to_rounding(pkmt5, client):
     X = workspace.sample(pkmt5, 700, seed=3)           # 700 = 2 chunks of 300 and a tail
     J, cond = pe.emjm(pkmt5, X, client=client, chunk=300, return_cond=True)
     Js, cs = _serial(pkmt5, X, 300)
-    np.testing.assert_array_equal(J, Js)
-    np.testing.assert_array_equal(cond, cs)
+    _same(J, Js)
+    _same(cond, cs)
     # and it is the EMJM: one unchunked call agrees to the IK's convergence
     scale = np.abs(Js).max()
     assert np.abs(J - pe.emjm(pkmt5, X)).max() < 1e-8 * scale
@@ -58,12 +70,12 @@ def test_cluster_emjm_is_identical_to_serial(pkmt5, client):
     assert r is out
     want = np.concatenate([pe.emjm(pkmt5, X[a:a + 300], ik=_ik_slice(ik, a, a + 300))
                            for a in range(0, 700, 300)])
-    np.testing.assert_array_equal(out, want.astype(np.float32))
+    _same(out, want.astype(np.float32), rel=1e-6)          # (float32: its rounding)
     # a Configuration as X: the same chunks as X with its ik
-    np.testing.assert_array_equal(pe.emjm(pkmt5, ik, client=client, chunk=300),
-                                  pe.emjm(pkmt5, X, ik=ik, client=client, chunk=300))
+    _same(pe.emjm(pkmt5, ik, client=client, chunk=300),
+          pe.emjm(pkmt5, X, ik=ik, client=client, chunk=300))
     # batch shapes: a single pose and a (2, 3) grid
-    np.testing.assert_array_equal(pe.emjm(pkmt5, X[5], client=client), pe.emjm(pkmt5, X[5]))
+    _same(pe.emjm(pkmt5, X[5], client=client), pe.emjm(pkmt5, X[5]))
     Xg = X[:6].reshape(2, 3, -1)
     assert pe.emjm(pkmt5, Xg, client=client, chunk=4).shape == (2, 3, 6, pkmt5.n_errors)
 
@@ -140,8 +152,8 @@ def test_emjm_command_on_a_local_cluster_writes_the_serial_file(tmp_path):
     with xr.open_dataset(tmp_path / "serial.nc", engine="h5netcdf") as a, \
             xr.open_dataset(tmp_path / "dask.nc", engine="h5netcdf") as b:
         assert a.J.shape == (700, 6, 51)
-        np.testing.assert_array_equal(a.J.values, b.J.values)
-        np.testing.assert_array_equal(a.cond.values, b.cond.values)
+        _same(a.J.values, b.J.values)
+        _same(a.cond.values, b.cond.values)
         np.testing.assert_array_equal(a.X.values, b.X.values)
 
 
@@ -150,8 +162,8 @@ def test_study_sends_its_sample_emjm_to_the_cluster(pkmt5, client, tmp_path):
     kw = dict(n_samples=64, monte_carlo=5, validate_poses=0, grid=(3, 3))
     a = study.run_study(pkmt5, **kw)
     b = study.run_study(pkmt5, client=client, **kw)
-    np.testing.assert_array_equal(a.J, b.J)
-    np.testing.assert_array_equal(a.cond, b.cond)
+    _same(a.J, b.J)
+    _same(a.cond, b.cond)
     # the analyze command parses --scheduler: an unreachable one is a one-line user error
     r = CliRunner().invoke(app, ["analyze", "pkmt5", "--out", str(tmp_path / "rep"),
                                  "--samples", "8", "--scheduler", "tcp://127.0.0.1:1"])
@@ -164,5 +176,16 @@ def test_sweep_designs_on_worker_processes_equal_serial(pkmt5, client):
     kw = dict(n_samples=32, monte_carlo=10, verify_draws=3)
     a = sweep.sweep(pkmt5, {"l2": [700.0, 1300.0]}, **kw)
     b = sweep.sweep(pkmt5, {"l2": [700.0, 1300.0]}, client=client, **kw)
-    xr.testing.assert_identical(a, b)
+    assert set(a.variables) == set(b.variables) and a.attrs.keys() == b.attrs.keys()
+    for name, v in a.variables.items():                 # each to rounding of its own scale
+        assert v.dims == b[name].dims, name
+        if v.dtype.kind == "f":
+            _same(v.values, b[name].values, rel=1e-10)
+        else:
+            np.testing.assert_array_equal(v.values, b[name].values)
+    for k, v in a.attrs.items():
+        if isinstance(v, float):
+            assert np.isclose(v, b.attrs[k], rtol=1e-6, atol=0, equal_nan=True), k
+        else:
+            assert np.array_equal(v, b.attrs[k]), k
     assert list(b.status.values) == ["does not assemble", "ok"]

@@ -263,7 +263,8 @@ def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-
     no failing limb; the grid is then not read), else (or ``general``) its general
     kernel (:mod:`.general`). ``q_out`` (N, nj), with X on the general kernel: the joint
     values of the fused IK written there (where it converged; :func:`point_angles` NaN
-    unless one of them has a ``[limits]`` range: solving them costs the IK a fifth)."""
+    unless one of them has a ``[limits]`` range: the EMJM reads none of them, and solving
+    them on every pose slowed pkmt5's checked ``pe.emjm``, benchmarks/bench_limits.py)."""
     gen = None if general else generated(m)
     if gen is not None:
         return _run_generated(m, gen, J, X, T_ee, sing, exact, q_out)
