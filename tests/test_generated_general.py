@@ -297,8 +297,8 @@ def test_the_condition_number_without_allocation():
 def test_the_cosine_and_sine_of_the_kernels():
     """runtime.cos_sin (reduced by pi / 2 in three parts, fdlibm's polynomials) against
     libm to 2 ulp of 1 over angles from 1e-300 to 1e5 rad and at multiples of pi / 4 (the
-    quadrant swaps; sin(pi) = 1.2e-16 to 1e-4 of itself needs the reduction's three
-    parts), and libm's own answer beyond 1e5 rad, at inf and at NaN."""
+    quadrant swaps), the tiny sines at multiples of pi to 4 ulp of themselves (the
+    reduction's three parts), and libm's own answer beyond 1e5 rad, at inf and at NaN."""
     from pkmerror.core.kernels.runtime import cos_sin
     rng = np.random.default_rng(62)
     x = np.concatenate([rng.uniform(-7.0, 7.0, 4000), 10.0 ** rng.uniform(-300, 5, 2000),
@@ -309,8 +309,13 @@ def test_the_cosine_and_sine_of_the_kernels():
         assert abs(c - np.cos(v)) <= 4.5e-16 and abs(s - np.sin(v)) <= 4.5e-16, v
     for v in (1e5, 3e7, 1e300):
         assert cos_sin(v) == (np.cos(v), np.sin(v))
-    c, s = cos_sin(np.pi)
-    assert abs(s - np.sin(np.pi)) < 1e-4 * np.sin(np.pi) and c == -1.0
+    # near a multiple of pi the sine is tiny (1.2e-16 k) and keeps its digits only if the
+    # reduction errs by less than about 1e-31: within 4 ulp of libm's value
+    for k in range(1, 2001):
+        x = k * np.pi
+        c, s = cos_sin(x)
+        assert abs(s - np.sin(x)) <= 4 * np.spacing(abs(np.sin(x))), k
+        assert abs(c) == 1.0
     for v in (np.inf, -np.inf, np.nan):
         assert all(np.isnan(cos_sin(v)))
 

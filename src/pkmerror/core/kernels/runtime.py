@@ -11,8 +11,9 @@ from numba import njit
 _OPT = dict(cache=True, error_model="numpy", fastmath={"contract"})
 
 
-# pi / 2 in three parts (fdlibm's pio2_1, pio2_1t's split): k * PIO2_1 is exact below 2^20
-_PIO2_1, _PIO2_2, _PIO2_3 = 1.57079632673412561417e+00, 6.07710050650619224932e-11, \
+# pi / 2 = PIO2_1 + PIO2_2 + PIO2_2T to about 1e-37 (fdlibm's pio2_1, pio2_2 and pio2_2t):
+# the first two have 33 significant bits, so k * PIO2_1 and k * PIO2_2 are exact below 2^20
+_PIO2_1, _PIO2_2, _PIO2_2T = 1.57079632673412561417e+00, 6.07710050630396597660e-11, \
     2.02226624879595063154e-21
 
 
@@ -26,7 +27,7 @@ def cos_sin(x):
     if not abs(x) < 1e5:
         return np.cos(x), np.sin(x)
     k = np.rint(x * 0.63661977236758134308)
-    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_3
+    r = ((x - k * _PIO2_1) - k * _PIO2_2) - k * _PIO2_2T
     z = r * r
     s = r + r * z * (-1.66666666666666324348e-01 + z * (8.33333333332248946124e-03 + z * (
         -1.98412698298579493134e-04 + z * (2.75573137070700676789e-06 + z * (
