@@ -22,7 +22,8 @@ import numpy as np
 
 from pkmerror.errors import InputError, UnreachablePoseError
 
-__all__ = ["inside", "check_shape", "check_limits", "checked", "outside_limits", "for_emjm", "LIMIT_MODES"]
+__all__ = ["inside", "check_shape", "check_limits", "checked", "outside_limits", "for_emjm",
+           "limited_joints", "LIMIT_MODES"]
 
 # what pe.emjm does at a pose outside a joint range: refuse it, give NaN, or not look
 LIMIT_MODES = ("raise", "nan", "ignore")
@@ -88,12 +89,17 @@ def check_limits(m, X: np.ndarray, q: np.ndarray) -> None:
     raise exc
 
 
+def limited_joints(m) -> np.ndarray:
+    """The indices of the joints with a ``[limits]`` range."""
+    return np.flatnonzero(np.isfinite(np.asarray(m.limits, dtype=float)).any(axis=1))
+
+
 @lru_cache(maxsize=64)
 def _ranges(m):
     """(the joints with limits, their lower and upper ends with a relative 1e-9 margin: a
     stroke end reached exactly is inside), per model."""
     lim = np.asarray(m.limits, dtype=float)
-    j = np.flatnonzero(np.isfinite(lim).any(axis=1))
+    j = limited_joints(m)
     lo, hi = lim[j, 0], lim[j, 1]
     return j, lo - 1e-9 * (1 + np.abs(lo)), hi + 1e-9 * (1 + np.abs(hi))
 

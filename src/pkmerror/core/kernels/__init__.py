@@ -25,6 +25,7 @@ from functools import lru_cache
 import numba
 import numpy as np
 
+from pkmerror.core import limits
 from pkmerror.core.model import EE, Model
 from pkmerror.core.numba_cache import call      # a damaged numba cache is repaired, not fatal
 from pkmerror.core.kernels import codegen, general
@@ -250,8 +251,8 @@ def point_angles(m: Model) -> tuple[int, ...]:
 
 
 def _limited(m: Model) -> set:
-    """The joints with a ``[limits]`` range."""
-    return set(np.flatnonzero(np.isfinite(np.asarray(m.limits, float)).any(axis=1)).tolist())
+    """The joints with a ``[limits]`` range, as a set."""
+    return set(limits.limited_joints(m).tolist())
 
 
 def emjm(m: Model, J, X=None, grid=None, T_ee=None, q=None, sing=np.inf, tol=1e-10, exact=True,
