@@ -12,7 +12,9 @@ medians of repeats, back to back in one process:
   cores are printed), in poses/s; the IK alone (``kinematics.solve``) and the EMJM alone at
   a given configuration (``emjm(m, config)``);
 - the copy limit: copying the finished J array into a preallocated one (memory bandwidth),
-  in poses/s, and the ratio of the EMJM throughput to it (target >= 10 %);
+  in poses/s, and the ratio of the EMJM throughput to it (target >= 10 %): the two
+  alternate, round by round, and the ratio is the median of the rounds' ratios (the
+  machine's speed drifts within a run);
 - one pose, ``emjm(m, x)``, after warm-up (target <= 0.1 ms);
 - ``forward_kinematics(m, q, errors)`` with errors (target: 4 x the commit before issue
   19's change, measured by ``bench_ab.py``);
@@ -44,7 +46,7 @@ import numba  # noqa: E402
 import pkmerror as pe  # noqa: E402
 from pkmerror.core import kernels  # noqa: E402
 from pkmerror.core import kinematics as kin  # noqa: E402
-from timing import median_time  # noqa: E402
+from timing import alternating, median_time  # noqa: E402
 import specialist_hexapod  # noqa: E402
 
 TARGETS = {"ratio": 0.08, "one_pose_ms": 1.0, "fk": 50_000.0}
@@ -85,12 +87,13 @@ def bench_model(m, n, repeats):
     pe.emjm(m, X[:2000])                                    # grid, compile: not timed
     cfg = kin.solve(m, X)
     row = {"model": m.name, "errors": m.n_errors, "poses": n}
-    row["emjm_ik"] = n / median_time(lambda: pe.emjm(m, X), repeats)[0]
     J = pe.emjm(m, X)
     dst = np.empty_like(J)
     np.copyto(dst, J)                                       # touch its pages first
-    row["copy"] = n / median_time(lambda: np.copyto(dst, J), repeats)[0]
-    row["ratio"] = row["emjm_ik"] / row["copy"]
+    # the EMJM and the copy alternate, the ratio the median of each round's
+    ts = alternating([lambda: pe.emjm(m, X), lambda: np.copyto(dst, J)], 2 * repeats + 1)
+    row["emjm_ik"], row["copy"] = n / np.median(ts[:, 0]), n / np.median(ts[:, 1])
+    row["ratio"] = float(np.median(ts[:, 1] / ts[:, 0]))
     row["ik"] = n / median_time(lambda: kin.solve(m, X), repeats)[0]
     row["emjm_given"] = n / median_time(lambda: pe.emjm(m, cfg), repeats)[0]
     x = X[n // 2]
@@ -229,7 +232,8 @@ def main():
             print(f"{name}: skipped, it does not load ({exc})")
             continue
         rows.append(bench_model(m, n, repeats))
-    print(f"\nmedians of {repeats} repeats, {n} poses (FK: {max(1, n // 5)} poses)")
+    print(f"\nmedians of {repeats} repeats, {n} poses (FK: {max(1, n // 5)} poses); ratio: "
+          f"the median of {2 * repeats + 1} alternating rounds' ratios")
     head = ("model", "EMJM+IK /s", "copy /s", "ratio", "IK /s", "EMJM given /s",
             "1 pose ms", "FK /s")
     print(" | ".join(head))

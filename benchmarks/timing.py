@@ -17,3 +17,16 @@ def median_time(fn, repeats: int, warmup: bool = False):
         out = fn()
         ts.append(time.perf_counter() - t)
     return float(np.median(ts)), out
+
+
+def alternating(fns, repeats: int) -> np.ndarray:
+    """Wall seconds (repeats, len(fns)): each round calls every fn once in turn, so that a
+    ratio of two columns, round by round, compares them at the machine's speed of that
+    moment (this machine's speed drifts by 2 x within a minute)."""
+    ts = np.empty((repeats, len(fns)))
+    for r in range(repeats):
+        for k, fn in enumerate(fns):
+            t = time.perf_counter()
+            fn()
+            ts[r, k] = time.perf_counter() - t
+    return ts

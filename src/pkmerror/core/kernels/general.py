@@ -19,220 +19,23 @@ Cholesky, the projection) is in :mod:`.runtime`. Units mm, rad.
 from __future__ import annotations
 
 import hashlib
-import re
 from collections import namedtuple
 
 import numpy as np
 
-from pkmerror.core.model import BASE, EE, MOTIONS, Model
-from pkmerror.core.kernels.emit import (TINY, Code, entry, mul, neg, num, runtime_digest, scale,
+from pkmerror.core.model import Model
+from pkmerror.core.kernels import closed
+from pkmerror.core.kernels.emit import (Code, entry, mul, neg, num, runtime_digest, scale,
                                        term, total)
-
-_IDENT = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
-
-
-class Sym:
-    """A frame's entries (R 3 x 3, p 3): floats (folded constants) or local names."""
-
-    def __init__(self, R, p):
-        self.R, self.p = [list(r) for r in R], list(p)
-
-
-class Consts:
-    """The model's numbers that the kernel reads at run time from its argument ``G``
-    (placements, axes, the length scale), so every model of one structure shares one
-    compiled kernel: a design sweep, a calibrated model or a perturbed mechanism compiles
-    nothing new. Zeros and units are folded into the source (they are its structure: a
-    model whose pattern differs gets another source, hence another kernel); every other
-    number is ``G<i>``, loaded once at the top of the function that reads it."""
-
-    def __init__(self):
-        self.values, self.names = [], {}
-
-    def c(self, key, v):
-        """A float (0 or +-1, folded) or the name of the run-time constant ``key``."""
-        v = float(v)
-        if abs(v) < TINY:
-            return 0.0
-        if v in (1.0, -1.0):
-            return v
-        if key not in self.names:
-            self.names[key] = f"G{len(self.values)}"
-            self.values.append(v)
-        return self.names[key]
-
-    def array(self) -> np.ndarray:
-        return np.array(self.values + [0.0])
-
-    def legend(self) -> str:
-        """One comment line per constant: its name, value and what it is."""
-        what = {"R": "element {}: placement rotation [{}, {}]", "t": "element {}: placement "
-                "translation [{}]", "ax": "element {}: joint axis [{}]", "aa": "element {}: "
-                "axis outer product [{}, {}]", "ai": "element {}: I - a a^T [{}, {}]",
-                "as": "element {}: axis cross matrix [{}, {}]", "pv": "pose spec step {}: "
-                "its constant", "pc": "pose spec step {}: cosine", "ps": "pose spec step {}: "
-                "sine", "L": "the length scale (mm)"}
-        return "".join(f"# {name} = {self.values[int(name[1:])]!r}   "
-                       f"({what[key[0]].format(*key[1:])})\n"
-                       for key, name in self.names.items())
-
-
-_G = re.compile(r"\bG(\d+)\b")
-
-
-def with_consts(body: str, first: str = "", indent: str = "    ") -> str:
-    """``body`` with the run-time constants it reads loaded into locals first (after the
-    line ``first``)."""
-    used = sorted({int(k) for k in _G.findall(body)})
-    lines = [indent + ", ".join(f"G{k}" for k in used[i:i + 8]) + " = "
-             + ", ".join(f"G[{k}]" for k in used[i:i + 8]) for i in range(0, len(used), 8)]
-    return "\n".join(([indent + first] if first else []) + lines + [body])
-
-
-def _int(n: int) -> str:
-    """An integer argument as int64 (a literal would compile the callee once per value)."""
-    return f"np.int64({int(n)})"
-
-
-def _atom(code: Code, name: str, terms):
-    return code.let(name, total(terms))
-
-
-def _place(code, K: Consts, F: Sym, Rc: np.ndarray, t: np.ndarray, tag: str) -> Sym:
-    """F @ (Rc, t) (a placement read from G): a copy of F's rotation where Rc turns
-    nothing."""
-    R = F.R if np.array_equal(Rc, np.eye(3)) else [
-        [_atom(code, f"R{tag}_{r}{c}", [mul(F.R[r][k], K.c(("R", tag, k, c), Rc[k, c]))
-                                        for k in range(3)])
-         for c in range(3)] for r in range(3)]
-    p = [_atom(code, f"p{tag}_{r}", [term(F.p[r])] + [mul(F.R[r][k], K.c(("t", tag, k), t[k]))
-                                                       for k in range(3)]) for r in range(3)]
-    return Sym(R, p)
-
-
-def _turn(code, F: Sym, k: int, sg: float, c, s, tag: str) -> Sym:
-    """F @ Rot(sg e_k, angle) with c, s the angle's cosine and sine (names or floats)."""
-    i, j = (k + 1) % 3, (k + 2) % 3
-    R = [row[:] for row in F.R]
-    for r in range(3):
-        a, b = F.R[r][i], F.R[r][j]
-        R[r][i] = _atom(code, f"R{tag}_{r}{i}", [mul(c, a), scale(mul(s, b), sg)])
-        R[r][j] = _atom(code, f"R{tag}_{r}{j}", [mul(c, b), scale(mul(s, a), -sg)])
-    return Sym(R, F.p)
-
-
-def _turn_axis(code, K: Consts, F: Sym, ax, c, s, tag: str) -> Sym:
-    """F @ Rot(ax, angle), ax a unit vector read from G (Rodrigues)."""
-    sk = [[0.0, -ax[2], ax[1]], [ax[2], 0.0, -ax[0]], [-ax[1], ax[0], 0.0]]
-    Mr = [[_atom(code, f"M{tag}_{a}{b}", [term(K.c(("aa", tag, a, b), ax[a] * ax[b])),
-                                          mul(K.c(("ai", tag, a, b),
-                                                  (a == b) - ax[a] * ax[b]), c),
-                                          mul(K.c(("as", tag, a, b), sk[a][b]), s)])
-           for b in range(3)] for a in range(3)]
-    R = [[_atom(code, f"R{tag}_{r}{cc}", [mul(F.R[r][k], Mr[k][cc]) for k in range(3)])
-          for cc in range(3)] for r in range(3)]
-    return Sym(R, F.p)
-
-
-def _cos_sin(code, value: str, tag: str):
-    code.line(f"c{tag}, s{tag} = cos_sin({value})")
-    return f"c{tag}", f"s{tag}"
-
-
-def _axis(code, K: Consts, F: Sym, cm, e: int, tag: str):
-    """The joint axis of element e in base axes (entries), from its frame F."""
-    k = int(cm.e_k[e])
-    if k >= 0:
-        sg = float(cm.e_ksg[e])
-        return [_atom(code, f"a{tag}_{r}", [scale(term(F.R[r][k]), sg)]) for r in range(3)]
-    ax = cm.e_ax[e]
-    return [_atom(code, f"a{tag}_{r}", [mul(F.R[r][c], K.c(("ax", e, c), ax[c]))
-                                        for c in range(3)]) for r in range(3)]
-
-
-def frames(code: Code, K: Consts, cm, needed, E: Sym, errors: bool, centres=()):
-    """Straight-line frames of the ``needed`` elements (ancestors first): {e: frame after
-    motion}, {e: frame before errors and motion}; ``errors``: the error slots g act;
-    ``centres``: elements wanted before their motion only (point constraints' centres)."""
-    after, before = {}, {}
-    for e in sorted(needed):
-        par = int(cm.e_par[e])
-        F0 = Sym(_IDENT, [0.0] * 3) if par == BASE else (E if par == EE else after[par])
-        code.line(f"# element {e}")
-        F = before[e] = _place(code, K, F0, cm.e_R[e], cm.e_t[e], f"{e}")
-        if e in centres:
-            continue
-        slots = range(int(cm.s_ptr[e]), int(cm.s_ptr[e + 1]) if errors else 0)
-        # a few slots are cheaper inline (3 lines a translation, 8 a rotation) than the
-        # product with the element's error transform (14 lines, runtime.error_frames)
-        if sum(3 if cm.s_mo[s] < 3 else 8 for s in slots) > 14:
-            F, slots = _with_errors(code, F, error_elements(cm).index(e), f"{e}"), ()
-        for s in slots:
-            v = code.let(f"g{e}_{s}", f"{num(cm.s_sg[s])} * gv[{int(cm.s_err[s])}]")
-            mo = int(cm.s_mo[s])
-            if mo < 3:
-                F = Sym(F.R, [_atom(code, f"p{e}g{s}_{r}", [term(F.p[r]), mul(F.R[r][mo], v)])
-                              for r in range(3)])
-            else:
-                c, sn = _cos_sin(code, v, f"{e}g{s}")
-                F = _turn(code, F, mo - 3, 1.0, c, sn, f"{e}g{s}")
-        kind, j = int(cm.e_kind[e]), int(cm.e_joint[e])
-        if kind == 1:
-            c, sn = _cos_sin(code, f"q[{j}]", f"q{j}")
-            F = _turn(code, F, int(cm.e_k[e]), float(cm.e_ksg[e]), c, sn, f"{e}q") \
-                if cm.e_k[e] >= 0 else _turn_axis(code, K, F, cm.e_ax[e], c, sn, f"{e}q")
-        elif kind == 2:
-            a = _axis(code, K, F, cm, e, f"{e}")
-            F = Sym(F.R, [_atom(code, f"p{e}q_{r}", [term(F.p[r]), mul(f"q[{j}]", a[r])])
-                          for r in range(3)])
-        after[e] = F
-    return after, before
-
-
-def error_elements(cm) -> list:
-    """The elements that carry error slots, in element order (the rows of the exact FK's
-    error transforms, runtime.error_frames)."""
-    n = len(cm.e_par)
-    return [e for e in range(n) if cm.s_ptr[e + 1] > cm.s_ptr[e]]
-
-
-def _with_errors(code, F: Sym, k: int, tag: str) -> Sym:
-    """F @ E_k, E_k the element's error transform read from Eg[k] (R row-major, p): the
-    exact FK computes it once a solve (runtime.error_frames), so a model's error slots add
-    twelve loads and one frame product here, not code per slot."""
-    ge = [f"ge{tag}_{i}" for i in range(12)]
-    for h in (0, 6):
-        code.line(", ".join(ge[h:h + 6]) + " = " + ", ".join(f"Eg[{k}, {i}]"
-                                                            for i in range(h, h + 6)))
-    R = [[_atom(code, f"R{tag}g_{r}{c}", [mul(F.R[r][m], ge[3 * m + c]) for m in range(3)])
-          for c in range(3)] for r in range(3)]
-    p = [_atom(code, f"p{tag}g_{r}", [term(F.p[r])] + [mul(F.R[r][m], ge[9 + m])
-                                                        for m in range(3)]) for r in range(3)]
-    return Sym(R, p)
-
-
-def ancestors(cm, ends) -> set:
-    """Every element on the paths from the roots to ``ends``."""
-    out = set()
-    for e in ends:
-        while e >= 0 and e not in out:
-            out.add(int(e))
-            e = int(cm.e_par[e])
-    return out
-
-
-def read_ee(code: Code) -> Sym:
-    """The EE pose's entries read from Ree, pee."""
-    for r in range(3):
-        code.line(", ".join(f"E{r}{c}" for c in range(3)) + f", e{r} = "
-                  + ", ".join(f"Ree[{r}, {c}]" for c in range(3)) + f", pee[{r}]")
-    return Sym([[f"E{r}{c}" for c in range(3)] for r in range(3)], [f"e{r}" for r in range(3)])
+from pkmerror.core.kernels.frames import (IDENT, Consts, Sym, ancestors, atom, emit_cos_sin,
+                                         error_elements, frames, int64, joint_axis, read_ee,
+                                         turn, with_consts)
 
 
 def pose_spec(code: Code, K: Consts, cm, m: Model):
     """The EE pose from x (and free coordinates F) by the pose spec, unrolled: (frame, per
     free-driven motion (index, is a rotation, base axis entries, origin entries))."""
-    F, free = Sym(_IDENT, [0.0] * 3), []
+    F, free = Sym(IDENT, [0.0] * 3), []
     for s in range(cm.p_mo.shape[0]):
         mo, src, idx = int(cm.p_mo[s]), int(cm.p_src[s]), int(cm.p_idx[s])
         v = f"x[{idx}]" if src == 0 else (f"F[{idx}]" if src == 1 else float(cm.p_val[s]))
@@ -241,12 +44,12 @@ def pose_spec(code: Code, K: Consts, cm, m: Model):
         if src == 1:
             free.append((idx, mo >= 3, [F.R[r][mo % 3] for r in range(3)], list(F.p)))
         if mo < 3:          # (x[i], F[i] bind tighter than a product: no parentheses)
-            F = Sym(F.R, [_atom(code, f"pp{s}_{r}", [term(F.p[r]), mul(F.R[r][mo], v)])
+            F = Sym(F.R, [atom(code, f"pp{s}_{r}", [term(F.p[r]), mul(F.R[r][mo], v)])
                           for r in range(3)])
         else:
             c, sn = (K.c(("pc", s), np.cos(v)), K.c(("ps", s), np.sin(v))) \
-                if isinstance(v, float) else _cos_sin(code, v, f"p{s}")
-            F = _turn(code, F, mo - 3, 1.0, c, sn, f"p{s}")
+                if isinstance(v, float) else emit_cos_sin(code, v, f"p{s}")
+            F = turn(code, F, mo - 3, 1.0, c, sn, f"p{s}")
     return F, free
 
 
@@ -257,10 +60,10 @@ def twist(code, cache: dict, key, rot: bool, a, pf, E: Sym, sign: float, L):
         if key not in cache:
             dk = ("d",) + tuple(pf)         # O' - pf, shared by the axes through pf
             if dk not in cache:
-                cache[dk] = [_atom(code, f"d{key}_{r}", [term(E.p[r]), neg(term(pf[r]))])
+                cache[dk] = [atom(code, f"d{key}_{r}", [term(E.p[r]), neg(term(pf[r]))])
                              for r in range(3)]
             d = cache[dk]
-            cache[key] = [_atom(code, f"v{key}_{r}", [mul(a[(r + 1) % 3], d[(r + 2) % 3]),
+            cache[key] = [atom(code, f"v{key}_{r}", [mul(a[(r + 1) % 3], d[(r + 2) % 3]),
                                                       neg(mul(a[(r + 2) % 3], d[(r + 1) % 3]))])
                           for r in range(3)]
         v = cache[key]
@@ -381,9 +184,9 @@ def point_velocity(code, cache: dict, key, rot: bool, a, pf, pt, sign: float):
     if not rot:
         return [[scale(term(a[r]), sign)] for r in range(3)]
     if ("pv",) + key not in cache:
-        d = [_atom(code, f"q{key[0]}{'a' if key[1] else 'b'}_{r}",
+        d = [atom(code, f"q{key[0]}{'a' if key[1] else 'b'}_{r}",
                    [term(pt[r]), neg(term(pf[r]))]) for r in range(3)]
-        cache[("pv",) + key] = [_atom(code, f"u{key[0]}{'a' if key[1] else 'b'}_{r}",
+        cache[("pv",) + key] = [atom(code, f"u{key[0]}{'a' if key[1] else 'b'}_{r}",
                                       [mul(a[(r + 1) % 3], d[(r + 2) % 3]),
                                        neg(mul(a[(r + 2) % 3], d[(r + 1) % 3]))])
                                 for r in range(3)]
@@ -401,7 +204,7 @@ def _jacobian(code, K: Consts, cm, group, after, before, E: Sym, free, L):
             if col < 0:
                 continue
             if e not in cache:
-                cache[e] = _axis(code, K, after[e], cm, e, f"j{e}")
+                cache[e] = joint_axis(code, K, after[e], cm, e, f"j{e}")
             if c in group.red:          # the velocity of its side's point
                 sg = float(cm.c_jsg[k])
                 pt = (before[group.red[c][0]] if sg > 0 else after[int(cm.c_b[c])]).p
@@ -417,7 +220,7 @@ def _jacobian(code, K: Consts, cm, group, after, before, E: Sym, free, L):
         if ee != 0 and group.mode == 2 and c in group.red:
             # the EE twist (v, w) at O' moves its side's point by v + w x (point - O')
             pt = (before[group.red[c][0]] if ee > 0 else after[int(cm.c_b[c])]).p
-            d = [_atom(code, f"o{c}_{r}", [term(pt[r]), neg(term(E.p[r]))]) for r in range(3)]
+            d = [atom(code, f"o{c}_{r}", [term(pt[r]), neg(term(E.p[r]))]) for r in range(3)]
             for i in range(3):
                 i1, i2 = (i + 1) % 3, (i + 2) % 3
                 cells.setdefault((r0 + i, group.nuj + i), []).append((float(ee), None))
@@ -499,9 +302,9 @@ def spherical_source(cm, group: Group) -> str:
     its own, so that its branches stay out of the large evaluation."""
     code = Code("    ")
     for k, (c, es) in enumerate(group.red.items()):
-        ax = ", ".join(_int(cm.e_k[e]) for e in es)
+        ax = ", ".join(int64(cm.e_k[e]) for e in es)
         sg = ", ".join(num(cm.e_ksg[e]) for e in es)
-        js = ", ".join(_int(cm.e_joint[e]) for e in es)
+        js = ", ".join(int64(cm.e_joint[e]) for e in es)
         code.line(f"euler_angles(M[{3 * k}:{3 * k + 3}], {ax}, {sg}, q, {js})")
     return (f"\n\n@njit(**_LEAF)\ndef spherical_{group.name}(M, q):\n"
             f'    """The spherical angles (rad) of {group.name}\'s point constraints into q."""\n'
@@ -624,10 +427,12 @@ def step_source(group: Group, name: str) -> str:
             + chord.text() + "\n")
 
 
-def solve_source(group: Group, steps: dict) -> str:
+def solve_source(group: Group, steps: dict, closed_form: bool = False) -> str:
     """Damped Gauss-Newton on the group from (q, F, Ree, pee), in place; its step the
     one of an earlier system of the same structure (``steps``: text -> name, mirrored
-    limbs), else its own."""
+    limbs), else its own. ``closed_form``: first the group's closed form
+    (``closed_<name>``), kept where one evaluation finds it closes the limb, else the warm
+    start is restored for Gauss-Newton."""
     text = step_source(group, "STEP")
     new = text not in steps
     if new:
@@ -637,12 +442,27 @@ def solve_source(group: Group, steps: dict) -> str:
         step += [f"        F[{k}] += b[{group.nuj + k}] * cn[{group.nuj + k}]"
                  for k in range(group.nu - group.nuj)]
     elif group.mode == 2:
-        step += [f"        ee_step(Ree, pee, b, cn, {_int(group.nuj)}, w.ax)"]
+        step += [f"        ee_step(Ree, pee, b, cn, {int64(group.nuj)}, w.ax)"]
     sph = (f"    if sph and rmax < tol:\n        spherical_{group.name}(w.Ms, q)\n"
            if group.red else "")
+    sph_now = _CLOSED_SPH.format(name=group.name) if group.red else ""
+    first = _CLOSED.format(name=group.name, sph=sph_now) if closed_form else ""
     return ((text.replace("STEP", steps[text]) if new else "")
-            + _SOLVE.format(name=group.name, step_fn=steps[text],
+            + _SOLVE.format(name=group.name, step_fn=steps[text], closed=first,
                             step="\n".join(step) or "        pass", sph=sph))
+
+
+_CLOSED = '''    copy(w.qs, q)
+    r2 = closed_{name}(q, Ree, pee, w.G)          # the closed form and its residual
+{sph}    if r2 < tol:
+        return r2
+    copy(q, w.qs)                               # not closed: Gauss-Newton from the start
+'''
+_CLOSED_SPH = '''    if r2 < tol and sph:          # the spherical angles: a converged evaluation's M
+        c2, r2 = eval_{name}(x, q, F, Ree, pee, gv, w.Eg, w.G, tol, w.r, w.Jm, w.Ms, tol)
+        if r2 < tol:
+            spherical_{name}(w.Ms, q)
+'''
 
 
 _SOLVE = '''
@@ -653,7 +473,7 @@ def solve_{name}(x, q, F, Ree, pee, gv, tol, maxit, w, sph):
     the max residual, mm. A full step from a residual below CHORD is followed by one chord
     step (its factor on the new residual; that evaluation skips the Jacobian). ``sph``:
     the converged evaluation also gives the spherical angles of point constraints."""
-    r, Jm, b, cn = w.r, w.Jm, w.b, w.cn
+{closed}    r, Jm, b, cn = w.r, w.Jm, w.b, w.cn
     lam, cost, rmax, undone, chord = 1e-12, np.inf, np.inf, False, False
     for it in range(maxit + 1):
         c2, r2 = eval_{name}(x, q, F, Ree, pee, gv, w.Eg, w.G, np.inf if chord else tol, r,
@@ -830,7 +650,7 @@ def emjm_source(cm, m: Model, K: Consts) -> str:
                     t = twist(code, cache, f"c{e}", True, [float(i == r) for r in range(3)],
                               before[e1].p, E, float(cm.c_jsg[k]), L)
                 else:
-                    a = cache.setdefault(("a", e), _axis(code, K, after[e], cm, e, f"j{e}"))
+                    a = cache.setdefault(("a", e), joint_axis(code, K, after[e], cm, e, f"j{e}"))
                     t = twist(code, cache, f"t{e}", cm.e_kind[e] == 1, a, after[e].p, E,
                               float(cm.c_jsg[k]), L)
                 for i in range(6):
@@ -847,8 +667,8 @@ def emjm_source(cm, m: Model, K: Consts) -> str:
             projections[key] = project_source(f"project_{len(projections)}", *key[:3],
                                               list(key[3]))
         name = list(projections).index(key)
-        code.line(f"project_{name}(P, {entry(L)}, w.M, w.B, {_int(6 * c0)})")
-    code.line(f"bound = emjm_gain(w.M, w.B, {_int(6 * len(cm.c_a))}, {entry(L)}, w.H, w.Hc, w.Mi)")
+        code.line(f"project_{name}(P, {entry(L)}, w.M, w.B, {int64(6 * c0)})")
+    code.line(f"bound = emjm_gain(w.M, w.B, {int64(6 * len(cm.c_a))}, {entry(L)}, w.H, w.Hc, w.Mi)")
     # the error slots' twists: their frames stored, then one loop over a table
     fb, k_of, mo_of, sg_of, col_of, row_of = {}, [], [], [], [], []
     for c in range(len(cm.c_a)):
@@ -897,19 +717,25 @@ def generate(m: Model, cm, version: int) -> Generated:
     parts = []
     if ik[0].mode == 0 and not cm.hook:
         parts.append(ee_pose_source(cm, m, K))
-    steps = {}
+    steps, helpers, closed_all = {}, False, True
     for g in ik + [fk]:
         parts.append(eval_source(cm, m, g, K))
         if g.red:
             parts.append(spherical_source(cm, g))
-        parts.append(solve_source(g, steps))
+        plan = closed.plan(cm, g, cm.L)
+        if plan:
+            parts += ([] if helpers else [closed.HELPERS]) + [closed.source(cm, g, plan, K)]
+            helpers = True
+        closed_all = closed_all and (bool(plan) or g is fk)
+        parts.append(solve_source(g, steps, bool(plan)))
     parts.append(ik_pose_source(cm, m, ik))
     parts.append(emjm_source(cm, m, K))
     parts.append(_RUN)
     body = "".join(parts)
     errs = error_elements(cm)
     eptr = [int(cm.s_ptr[e]) for e in errs] + [int(cm.s_ptr[-1])]
-    head = _HEAD.format(version=version, runtime=runtime_digest(), nj=cm.nj, nf=cm.nf,
+    head = _HEAD.format(version=version, runtime=runtime_digest(), order=0 if closed_all else 2,
+                        nj=cm.nj, nf=cm.nf,
                         na=len(cm.act), act=[int(a) for a in cm.act], hook=bool(cm.hook),
                         nl=len(m.limbs), nr=6 * nc, nu=nu, nh=max(nu, npas, 6),
                         npr=6 * max(per_limb), npas=npas, nslot=max(len(cm.c_sel), 1),
@@ -955,6 +781,9 @@ NJ, NF, NA, NL = {nj}, {nf}, {na}, {nl}     # joints, free coordinates, actuator
 ACT = np.array({act}, dtype=np.int64)      # the actuated joints
 HOOK = {hook}
 CHORD = 1e-2                     # mm: below it the Jacobian is good enough for a chord step
+ORDER = {order}                        # the grid's first prediction: its nearest node where every
+#                        limb has a closed form (the node only picks their branches), else
+#                        second order; a pose the first leaves unsolved runs from the second
 # the exact FK's error transforms (runtime.error_frames): each error-carrying element's slots
 # EPTR[k]..EPTR[k+1]-1, their motion, error column and sign
 EPTR = np.array({eptr}, dtype=np.int64)
@@ -1012,18 +841,24 @@ def run(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, s
     for i in range(lo, hi):
         if not predict:
             copy(u[:U.shape[1]], U[i])
-        elif not grid_predict(gr, X[i], u, xs):
+        elif not grid_predict(gr, X[i], u, xs, ORDER):
             res[i], fail[i] = np.inf, -2
             continue
         if mode == 1 and not predict:
             copy(Ree, Tee[0, i, :3, :3]), copy(pee, Tee[0, i, :3, 3])
-        for s in range(steps if mode != 1 or predict else 0):
-            f = (s + 1.0) / steps
-            for k in range(d):
-                xs[k] = X[i, k] if s == steps - 1 else X0[k] + (X[i, k] - X0[k]) * f
-            if HOOK:
-                copy(Ree, Tee[s, i, :3, :3]), copy(pee, Tee[s, i, :3, 3])
-            res[i], fail[i] = ik_pose(xs, Ree, pee, u, gs, tol, maxit, w, mode == 0 or full)
+        for attempt in range(2 if predict and ORDER < 2 else 1):
+            if attempt == 1:            # unsolved from the node: from the second order
+                if fail[i] == -1:
+                    break
+                grid_predict(gr, X[i], u, xs, 2)
+            for s in range(steps if mode != 1 or predict else 0):
+                f = (s + 1.0) / steps
+                for k in range(d):
+                    xs[k] = X[i, k] if s == steps - 1 else X0[k] + (X[i, k] - X0[k]) * f
+                if HOOK:
+                    copy(Ree, Tee[s, i, :3, :3]), copy(pee, Tee[s, i, :3, 3])
+                res[i], fail[i] = ik_pose(xs, Ree, pee, u, gs, tol, maxit, w,
+                                          mode == 0 or full)
         if mode == 0:
             copy(U[i], u)
         elif fail[i] == -1:

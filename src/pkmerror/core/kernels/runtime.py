@@ -378,9 +378,10 @@ def chol(H, n):
 
 
 @njit(**_FLAT)
-def predict(gr, x, u, dx):
-    """u = the nearest grid node's solution plus its second-order step (dx: scratch); is
-    the node usable?"""
+def predict(gr, x, u, dx, order):
+    """u = the nearest grid node's solution plus its step to x of ``order`` 0, 1 or 2 (dx:
+    scratch); is the node usable? (The Hessians are most of the time: 26 x 5 x 5 numbers
+    a pose for pkmt5, where a closed form only needs the node for its branches.)"""
     node, d = 0, x.shape[0]
     for k in range(d):
         i = int(np.rint((x[k] - gr.lo[k]) / gr.step[k]))
@@ -390,9 +391,9 @@ def predict(gr, x, u, dx):
         dx[k] = x[k] - gr.X[node, k]
     for a in range(u.shape[0]):
         s, Da, Ha = Un[a], Dn[a], Hn[a]
-        for k in range(d):
+        for k in range(d if order > 0 else 0):
             t, Hak = 0.0, Ha[k]
-            for l in range(d):
+            for l in range(d if order > 1 else 0):
                 t += Hak[l] * dx[l]
             s += (Da[k] + 0.5 * t) * dx[k]
         u[a] = s
