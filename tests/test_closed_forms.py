@@ -108,16 +108,20 @@ def test_every_branch_of_the_slide_swing_and_hinge():
                 np.testing.assert_allclose(_ssh_point(*branch, a, b, r), d, atol=1e-9)
                 sol = H["slide_swing_hinge"](*d, *a, *b, *n, *k, branch[0] + 0.01,
                                              branch[1] + 0.05, branch[2] + 0.05)
-                assert sol[3]
+                assert sol[7]
                 np.testing.assert_allclose(_ssh_point(*sol[:3], a, b, r), d, atol=1e-9)
+                # the cosines and sines it gives for the frames: the angles'
+                np.testing.assert_allclose(sol[3:7], [np.cos(sol[1]), np.sin(sol[1]),
+                                                      np.cos(sol[2]), np.sin(sol[2])],
+                                           rtol=0, atol=1e-12)
                 if abs(al) > 1.0 and abs(be) > 1.0:     # four distinct branches
                     assert abs(sol[0] - branch[0]) < 1e-9
                     assert abs(np.sin((sol[1] - branch[1]) / 2)) < 1e-12
                     assert abs(np.sin((sol[2] - branch[2]) / 2)) < 1e-12
         # out of the link's reach: reported, the start returned
         far = d + 1e4 * n
-        assert H["slide_swing_hinge"](*far, *a, *b, *n, *k, 1.0, 2.0, 3.0) == (1.0, 2.0, 3.0,
-                                                                                 False)
+        assert H["slide_swing_hinge"](*far, *a, *b, *n, *k, 1.0, 2.0, 3.0)[:3] == (1.0, 2.0, 3.0)
+        assert not H["slide_swing_hinge"](*far, *a, *b, *n, *k, 1.0, 2.0, 3.0)[7]
 
 
 def test_every_branch_of_the_ball_and_line():

@@ -103,7 +103,8 @@ def slide_swing_hinge(d0, d1, d2, a0, a1, a2, b0, b1, b2, n0, n1, n2, k1, k2, k3
                       qw, t1w, t2w):
     """P along a, R about a, R about b (perpendicular to a, centre on the line) placing the
     point d from the hinge centre at zero slide (K axes, mm): (slide, swing about a, hinge
-    about b, closed). r is the point from the hinge centre at zero hinge angle, |r|^2 = rr,
+    about b, the swing's cosine and sine, the hinge's, closed: the frames that follow
+    read the cosines from the geometry, not from the angles). r is the point from the hinge centre at zero hinge angle, |r|^2 = rr,
     k1 = b . (r x a), k2 = b . (r x n), k3 = r . a, k4 = r . n, n = b x a. Of the four
     branches, the warm start's (qw, t1w, t2w): the point's height along a beyond the hinge
     centre on the side of the start's, the swing within a quarter turn of its start."""
@@ -111,16 +112,19 @@ def slide_swing_hinge(d0, d1, d2, a0, a1, a2, b0, b1, b2, n0, n1, n2, k1, k2, k3
     e0, e1, e2 = d0 - h * a0, d1 - h * a1, d2 - h * a2
     rho2 = e0 * e0 + e1 * e1 + e2 * e2
     if not rho2 <= rr * (1.0 + 1e-12):
-        return qw, t1w, t2w, False          # out of the pair's reach
+        return qw, t1w, t2w, 1.0, 0.0, 1.0, 0.0, False      # out of the pair's reach
     alpha, beta = np.sqrt(max(rr - rho2, 0.0)), np.sqrt(rho2)
     if h - qw < 0.0:
         alpha = -alpha
-    th1 = _atan2(b0 * e0 + b1 * e1 + b2 * e2, n0 * e0 + n1 * e1 + n2 * e2)
-    d = _wrap(th1 - t1w)
+    eb, en = b0 * e0 + b1 * e1 + b2 * e2, n0 * e0 + n1 * e1 + n2 * e2
+    d = _wrap(_atan2(eb, en) - t1w)
     if abs(d) > 0.5 * np.pi:                # the other side of the line: beta < 0
         beta, d = -beta, _wrap(d + np.pi)
-    th2 = _atan2(alpha * k1 + beta * k2, alpha * k3 + beta * k4)
-    return h - alpha, t1w + d, t2w + _wrap(th2 - t2w), True
+    x, y = alpha * k3 + beta * k4, alpha * k1 + beta * k2
+    f = 1.0 / beta if beta != 0.0 else 0.0  # (e = beta (cos th1 n + sin th1 b))
+    c1, s1 = (en * f, eb * f) if beta != 0.0 else (np.cos(t1w + d), np.sin(t1w + d))
+    return (h - alpha, t1w + d, t2w + _wrap(_atan2(y, x) - t2w), c1, s1, x / rr, y / rr,
+            True)
 
 
 @njit(**_LEAF)
@@ -249,9 +253,9 @@ def _solves(cm, step_kind, cst, chain, red, pos, size, H) -> bool:
         if step_kind == "slide_swing_hinge":
             eP, e1, e2 = pos
             d = p - cst["c0"]
-            qP, t1, t2, ok = H["slide_swing_hinge"](*d, *cst["a"], *cst["b"], *cst["n"],
-                                                    cst["k1"], cst["k2"], cst["k3"], cst["k4"],
-                                                    cst["rr"], w[eP], cst["s1"] * w[e1], w[e2])
+            qP, t1, t2, *_, ok = H["slide_swing_hinge"](
+                *d, *cst["a"], *cst["b"], *cst["n"], cst["k1"], cst["k2"], cst["k3"], cst["k4"],
+                cst["rr"], w[eP], cst["s1"] * w[e1], w[e2])
             sol = {eP: qP, e1: cst["s1"] * t1, e2: t2}
         else:
             e1, e2, eP = pos
@@ -372,6 +376,7 @@ class _Frames:
 
     def __init__(self, code, K, cm, E, g):
         self.code, self.K, self.cm, self.E, self.g, self.final = code, K, cm, E, g, {}
+        self.trig = set()           # joints whose cosine and sine a closed form wrote
 
     def get(self, elements, solved: set, centres=()):
         """(after, before) of the elements and their ancestors (``centres``: before their
@@ -380,7 +385,7 @@ class _Frames:
         cm, g = self.cm, self.g
         after, before = g.frames(self.code, self.K, cm,
                                  g.ancestors(cm, [e for e in elements if e >= 0]), self.E,
-                                 False, centres=centres, done=self.final)
+                                 False, centres=centres, done=self.final, trig=self.trig)
         for e in after:
             if all(cm.e_kind[x] == 0 or int(cm.e_joint[x]) in solved for x in _path(cm, e)):
                 self.final[e] = after[e]
@@ -415,20 +420,24 @@ def _position(fr: _Frames, group, st, n, solved):
     js = [int(cm.e_joint[e]) for e in st.pos]
     args = ", ".join(entry(v) for v in d)
     if st.kind == "slide_swing_hinge":
-        s1 = num(float(cs["s1"]))
+        s1 = "" if cs["s1"] > 0 else "-"          # the swing's axis along a or against it
         consts = ", ".join(entry(v) for k in ("a", "b", "n", "k1", "k2", "k3", "k4", "rr")
                            for v in ck[k])
-        code.line(f"v0, v1, v2, ok = slide_swing_hinge({args}, {consts}, q[{js[0]}], "
-                  f"{s1} * q[{js[1]}], q[{js[2]}])")
-        values = f"v0, {s1} * v1, v2"
+        code.line(f"v0, v1, v2, c1, s1, c2, s2, ok = slide_swing_hinge({args}, {consts}, "
+                  f"q[{js[0]}], {s1}q[{js[1]}], q[{js[2]}])")
+        values = f"v0, {s1}v1, v2"
+        trig = [f"cq{js[1]}, sq{js[1]} = c1, {s1}s1", f"cq{js[2]}, sq{js[2]} = c2, s2"]
     else:
         consts = ", ".join(entry(v) for k in ("k", "a", "b", "w") for v in ck[k])
         code.line(f"v0, v1, v2, ok = ball_line({args}, {consts}, q[{js[0]}], q[{js[1]}], "
                   f"q[{js[2]}])")
-        values = "v0, v1, v2"
+        values, trig = "v0, v1, v2", []
     code.line("if not ok:")
     code.line("    return np.inf")
     code.line(f"q[{js[0]}], q[{js[1]}], q[{js[2]}] = {values}")
+    for t in trig:
+        code.line(t)
+    fr.trig |= set(js[1:]) if trig else set()
     solved |= set(js)
 
 

@@ -135,11 +135,13 @@ def joint_axis(code, K: Consts, F: Sym, cm, e: int, tag: str):
                                         for c in range(3)]) for r in range(3)]
 
 
-def frames(code: Code, K: Consts, cm, needed, E: Sym, errors: bool, centres=(), done=None):
+def frames(code: Code, K: Consts, cm, needed, E: Sym, errors: bool, centres=(), done=None,
+           trig=()):
     """Straight-line frames of the ``needed`` elements (ancestors first): {e: frame after
     motion}, {e: frame before errors and motion}; ``errors``: the error slots g act;
     ``centres``: elements wanted before their motion only (point constraints' centres);
-    ``done``: frames after motion written earlier, not written again."""
+    ``done``: frames after motion written earlier, not written again; ``trig``: joints
+    whose cosine and sine ``cq<j>``, ``sq<j>`` are written already."""
     after, before = dict(done or {}), {}
     for e in sorted(set(needed) - set(after)):
         par = int(cm.e_par[e])
@@ -164,7 +166,8 @@ def frames(code: Code, K: Consts, cm, needed, E: Sym, errors: bool, centres=(), 
                 F = turn(code, F, mo - 3, 1.0, c, sn, f"{e}g{s}")
         kind, j = int(cm.e_kind[e]), int(cm.e_joint[e])
         if kind == 1:
-            c, sn = emit_cos_sin(code, f"q[{j}]", f"q{j}")
+            c, sn = (f"cq{j}", f"sq{j}") if j in trig else emit_cos_sin(code, f"q[{j}]",
+                                                                         f"q{j}")
             F = turn(code, F, int(cm.e_k[e]), float(cm.e_ksg[e]), c, sn, f"{e}q") \
                 if cm.e_k[e] >= 0 else _turn_axis(code, K, F, cm.e_ax[e], c, sn, f"{e}q")
         elif kind == 2:
