@@ -338,8 +338,10 @@ def test_planned_poses_beat_random_poses(pkmt5):
 
 @pytest.mark.parametrize("criterion", ["E", "O1"])
 def test_other_criteria_beat_random(pkmt5, criterion):
-    plan = pe.plan_measurements(pkmt5, 8, candidates=128, criterion=criterion)
-    assert plan.attrs["value"] >= np.mean(plan.attrs["random_values"])
+    # 20 poses: with 8 the smallest eigenvalue is the unit prior's for every
+    # design, E equals 1 to 1e-10 and the comparison was one of rounding
+    plan = pe.plan_measurements(pkmt5, 20, candidates=128, criterion=criterion)
+    assert plan.attrs["value"] > max(plan.attrs["random_values"])
 
 
 # --------------------------------------------------------------------------- bad input

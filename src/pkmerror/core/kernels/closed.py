@@ -122,7 +122,7 @@ def slide_swing_hinge(d0, d1, d2, a0, a1, a2, b0, b1, b2, n0, n1, n2, k1, k2, k3
         beta, d = -beta, _wrap(d + np.pi)
     x, y = alpha * k3 + beta * k4, alpha * k1 + beta * k2
     f = 1.0 / beta if beta != 0.0 else 0.0  # (e = beta (cos th1 n + sin th1 b))
-    c1, s1 = (en * f, eb * f) if beta != 0.0 else (np.cos(t1w + d), np.sin(t1w + d))
+    c1, s1 = (en * f, eb * f) if beta != 0.0 else cos_sin(t1w + d)
     return (h - alpha, t1w + d, t2w + _wrap(_atan2(y, x) - t2w), c1, s1, x / rr, y / rr,
             True)
 
@@ -276,7 +276,7 @@ def _turns(cm, chain, orient):
     for o in orient:
         if int(cm.e_k[o]) < 0:
             return None
-    for i, o in enumerate(orient):
+    for o in orient:
         after = chain[chain.index(o) + 1:]
         if any(int(cm.e_kind[e]) == 1 and e not in orient for e in after):
             return None
