@@ -6,8 +6,9 @@ a machine). Units mm, rad.
 generators read them at generation time only. :mod:`.general` writes every model's
 general kernel (``general_kernel``): frames unrolled per limb (the structure folded into
 the source, the numbers read at run time, so a model of the same structure compiles
-nothing), closure residuals, twist Jacobians, Gauss-Newton from the warm grid
-(``build_grid``), the EMJM by the null-space projection, exact FK with errors.
+nothing), closure residuals, twist Jacobians, each limb's closed-form IK where its joints
+have one (:mod:`.closed`), Gauss-Newton from the warm grid (``build_grid``) elsewhere, the
+EMJM by the null-space projection, exact FK with errors.
 :mod:`.codegen` writes a closed form where the joint structure has one (six
 point-constraint legs, ``generated``). Both are cached on disk by the sha256 of their
 text, which holds the generators' VERSION (docs/kernels.md).

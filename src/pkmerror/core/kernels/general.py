@@ -7,7 +7,8 @@ coordinate axes, identity rotations, zeros and units of the placements and the z
 slots folded into the source; every other number of the model a run-time constant G<i>,
 so a design sweep or a calibrated model reuses the compiled kernel),
 the closure residuals (v, L w) at O' with Ta = exp(xi) Tb, their analytic Jacobian from the
-joint twists (screw theory), damped Gauss-Newton from the warm start (the step that raises
+joint twists (screw theory), a limb's closed-form IK where its joints have one
+(:mod:`.closed`), else damped Gauss-Newton from the warm start (the step that raises
 the cost undone, damped harder: Newton where it converges, Levenberg-Marquardt where not),
 and the EMJM by the projector onto each limb's left null space of its passive twists
 (docs/kernels.md). The module's ``run`` (and ``run_fk``) has one signature for its
