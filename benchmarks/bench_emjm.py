@@ -24,7 +24,7 @@ medians of repeats, back to back in one process:
 - for the hexapod, the hand-written closed-form specialist (``specialist_hexapod.py``: the
   legs' unit vectors, J_x^-1 times the legs' error rows, numba ``prange``) on the same
   poses, into a fresh J and into a preallocated one, and the generic engine's throughput
-  over the specialist's (target >= 0.5).
+  over the specialist's (target >= 0.5), the median of alternating rounds' ratios.
 """
 from __future__ import annotations
 
@@ -117,9 +117,12 @@ def specialist(m, X, J, repeats, row):
     err = np.max(np.abs(Js - J)) / np.max(np.abs(J))
     if not err <= 1e-9:
         raise SystemExit(f"the hexapod specialist differs from pe.emjm by {err:.3g}")
-    row["spec"] = n / median_time(lambda: specialist_hexapod.emjm(m, X), repeats)[0]
-    row["spec_out"] = n / median_time(lambda: specialist_hexapod.emjm(m, X, out=Js),
-                                      repeats)[0]
+    # the generic engine and the specialist alternate: their ratio is the median of the
+    # rounds' ratios, like the copy's
+    ts = alternating([lambda: pe.emjm(m, X), lambda: specialist_hexapod.emjm(m, X),
+                      lambda: specialist_hexapod.emjm(m, X, out=Js)], 2 * repeats + 1)
+    row["spec"], row["spec_out"] = n / np.median(ts[:, 1]), n / np.median(ts[:, 2])
+    row["spec_ratio"] = float(np.median(ts[:, 1] / ts[:, 0]))
 
 
 def stages(m, n, repeats):
@@ -246,7 +249,8 @@ def main():
         if "spec" in r:
             print(f"{r['model']} closed-form specialist: {r['spec']:,.0f} poses/s "
                   f"({r['spec_out']:,.0f} into a preallocated J); generic EMJM+IK / "
-                  f"specialist {r['emjm_ik'] / r['spec']:.3f} (target >= 0.5)")
+                  f"specialist {r['spec_ratio']:.3f}, the median of {2 * repeats + 1} "
+                  f"alternating rounds (target >= 0.5)")
     print(f"numba threading layer: {numba.threading_layer()}; load average now "
           f"{os.getloadavg()[0]:.2f}")
     print("\ntargets of issue 19 (pkmt5):")

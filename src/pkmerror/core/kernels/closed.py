@@ -58,9 +58,9 @@ _PI_LO = 1.2246467991473531772e-16
 def _atan2(y, x):
     """atan2(y, x) (rad) within an ulp, as fdlibm's (e_atan2.c): atan |y / x| reduced to
     |t| < 0.4375 about the breakpoint atan(1/2), atan(1), atan(3/2) or pi/2 and the
-    quadrant, from |y| and |x| with one division (fdlibm divides twice); a fifth less
-    than libm's here, where the closed forms spend much of their time. Zeros, infinities,
-    NaN and ratios beyond 2^+-60 go to libm."""
+    quadrant, from |y| and |x| with one division (fdlibm divides twice); about half
+    libm's time (benchmarks/bench_closed_forms.py), where the closed forms spend much of
+    theirs. Zeros, infinities, NaN and ratios beyond 2^+-60 go to libm."""
     ay, ax = abs(y), abs(x)
     if not (ay < 1.152921504606847e18 * ax) or (x < 0.0 and ay < 8.673617379884035e-19 * ax):
         return np.arctan2(y, x)             # (NaN, inf, 0 / 0 and the far ratios too)
