@@ -14,7 +14,6 @@ Units mm, rad.
 from __future__ import annotations
 
 import numpy as np
-import pytest
 
 import pkmerror as pe
 from pkmerror.core import kernels
@@ -29,6 +28,14 @@ def _rot(a, th):
     a = np.asarray(a, float) / np.linalg.norm(a)
     K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
     return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
+
+
+def _perpendicular_pair(rng):
+    """Random unit a and unit b perpendicular to it."""
+    a = rng.normal(size=3)
+    a /= np.linalg.norm(a)
+    b = np.cross(a, rng.normal(size=3))
+    return a, b / np.linalg.norm(b)
 
 
 def _plans(name):
@@ -90,10 +97,7 @@ def test_every_branch_of_the_slide_swing_and_hinge():
     apart, the hinge mirrored). From a start near each, that one."""
     rng = np.random.default_rng(5)
     for _ in range(30):
-        a = rng.normal(size=3)
-        a /= np.linalg.norm(a)
-        b = np.cross(a, rng.normal(size=3))
-        b /= np.linalg.norm(b)
+        a, b = _perpendicular_pair(rng)
         r = np.cross(b, rng.normal(size=3))
         r *= 300.0 / np.linalg.norm(r)          # the link, in the plane normal to b
         n = np.cross(b, a)
@@ -127,10 +131,7 @@ def test_every_branch_of_the_slide_swing_and_hinge():
 def test_every_branch_of_the_ball_and_line():
     rng = np.random.default_rng(6)
     for _ in range(20):
-        a = rng.normal(size=3)
-        a /= np.linalg.norm(a)
-        b = np.cross(a, rng.normal(size=3))
-        b /= np.linalg.norm(b)
+        a, b = _perpendicular_pair(rng)
         w = rng.normal(size=3)
         w /= np.linalg.norm(w)
         k = rng.uniform(-50, 50)

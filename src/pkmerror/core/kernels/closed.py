@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pkmerror.core.model import BASE, EE
+from pkmerror.core.screw import rot_axis
 from pkmerror.core.kernels import frames as g
 from pkmerror.core.kernels.emit import Code, entry, mul, num, term, total
 
@@ -180,12 +181,6 @@ class Step:
     turns: list = field(default_factory=list)   # orientation: (element, C, rest) per turn
 
 
-def _rot(ax, th) -> np.ndarray:
-    ax = np.asarray(ax, float)
-    K = np.array([[0, -ax[2], ax[1]], [ax[2], 0, -ax[0]], [-ax[1], ax[0], 0]])
-    return np.eye(3) + np.sin(th) * K + (1 - np.cos(th)) * K @ K
-
-
 def _path(cm, e: int) -> list:
     out = []
     while e >= 0:
@@ -208,7 +203,7 @@ def _chain_fk(cm, chain, q: dict, red: bool):
         info.append((e, kind, T[:3, 3].copy(), T[:3, :3] @ cm.e_ax[e]))
         M = np.eye(4)
         if kind == 1:
-            M[:3, :3] = _rot(cm.e_ax[e], q.get(e, 0.0))
+            M[:3, :3] = rot_axis(cm.e_ax[e], q.get(e, 0.0))
         else:
             M[:3, 3] = cm.e_ax[e] * q.get(e, 0.0)
         T = T @ M
