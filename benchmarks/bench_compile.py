@@ -17,7 +17,9 @@ order:
 6. the hexapod's complete error set (the general kernel; its closed form covers the named
    set only): the first ``pe.emjm``, then the first exact FK with errors.
 
-Prints the load average before and after.
+Prints the load average before and after. A new kernel's halves compile on two processes
+(``pkmerror.core.kernels.parallel``) unless ``PKMERROR_COMPILE_JOBS=1`` is set, which every
+child inherits (``PKMERROR_COMPILE_JOBS=1 ... --ab REV`` times the rest of a change alone).
 
     .venv/bin/python benchmarks/bench_compile.py --ab REV [--rounds 3] [--case pkmt5]
 

@@ -29,7 +29,7 @@ import numpy as np
 from pkmerror.core import limits
 from pkmerror.core.model import EE, Model
 from pkmerror.core.numba_cache import call      # a damaged numba cache is repaired, not fatal
-from pkmerror.core.kernels import codegen, general
+from pkmerror.core.kernels import codegen, general, parallel
 
 __all__ = ["compile_model", "closure_terms", "build_grid", "ik", "emjm", "fk", "threads",
            "Grid", "generated", "general_kernel", "ik_closed", "fk_closed"]
@@ -170,14 +170,17 @@ def _run(m, mode, X, Tee, U, *, grid=None, X0=None, qa=None, g=None, steps=1,
     # U, J, cond, res, fail and, in the exact FK, Tee)
     c = lambda a, shape: _zeros(shape) if a is None else np.ascontiguousarray(a, float)
     cond, res, fail = np.full(N, np.nan), np.zeros(N), np.full(N, -1, np.int64)
+    J = np.zeros((1, 6, nerr)) if J is None else J
     gen = general_kernel(m)
     args = (gen.G, no_grid(m) if grid is None else grid, int(mode), c(X, (1, d)),
             c(X0, (d,)), np.zeros((1, 1, 4, 4)) if Tee is None else
             np.ascontiguousarray(Tee, float), U, c(qa, (1, 1)), c(g, (1, nerr)),
             int(steps), bool(predict), float(tol), int(maxit), float(sing), bool(exact),
-            np.zeros((1, 6, nerr)) if J is None else J, cond, res, fail, bool(full))
-    blocks(gen.module.run_fk if mode == 2 else gen.module.run, N, args,
-           lambda: _work(gen))
+            J, cond, res, fail, bool(full))
+    entry = "run_fk" if mode == 2 else "run"
+    # a new kernel's entry: its halves compiled on two processes
+    parallel.compile_run(gen.module, entry, args, J, lambda: _work(gen))
+    blocks(getattr(gen.module, entry), N, args, lambda: _work(gen))
     return cond, res, fail
 
 

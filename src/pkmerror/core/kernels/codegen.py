@@ -609,6 +609,11 @@ def cache_dir() -> Path:
                   "XDG_CACHE_HOME, the temp dir)")
 
 
+# the generated modules this process wrote (none of their functions is in numba's cache
+# yet: kernels.parallel compiles a new general kernel on two processes)
+WRITTEN: set[str] = set()
+
+
 def load(m: Model, text: str | None = None, fingerprint: str | None = None):
     """The generated module of a covered model, imported from the cache folder (written
     there first if absent or different). Its file name is the sha256 of its text, which
@@ -625,6 +630,7 @@ def load(m: Model, text: str | None = None, fingerprint: str | None = None):
         with output_file(path, force=True, command="kernel") as tmp:     # our own file name
 
             tmp.write_text(text)
+        WRITTEN.add(name)
     spec = importlib.util.spec_from_file_location(name, path)
     mod = importlib.util.module_from_spec(spec)
     sys.modules[name] = mod

@@ -274,7 +274,7 @@ def eval_source(cm, m: Model, group: Group, K: Consts) -> str:
     code.line("    return cost, rmax")
     _jacobian(code, K, cm, group, after, before, E, free, L)
     code.line("return cost, rmax")
-    return (f"\n\n@njit(**_LEAF)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, Eg, G, tol, r, Jm, M, "
+    return (f"\n\n@njit(**_INNER)\ndef eval_{group.name}(x, q, F, Ree, pee, gv, Eg, G, tol, r, Jm, M, "
             f"stol):\n"
             f'    """Residuals and Jacobian of {group.name} (limbs {group.limbs}, mode '
             f'{group.mode}); below stol (mm), its point constraints\' rotations into M '
@@ -307,7 +307,7 @@ def spherical_source(cm, group: Group) -> str:
         sg = ", ".join(num(cm.e_ksg[e]) for e in es)
         js = ", ".join(int64(cm.e_joint[e]) for e in es)
         code.line(f"euler_angles(M[{3 * k}:{3 * k + 3}], {ax}, {sg}, q, {js})")
-    return (f"\n\n@njit(**_LEAF)\ndef spherical_{group.name}(M, q):\n"
+    return (f"\n\n@njit(**_INNER)\ndef spherical_{group.name}(M, q):\n"
             f'    """The spherical angles (rad) of {group.name}\'s point constraints into q."""\n'
             + code.text() + "\n")
 
@@ -613,7 +613,7 @@ def project_source(name: str, pattern, nrow: int, npas: int, ee: list[float]) ->
             a = f"{num(ee[r // 6])}{wt(c)}" if c == r % 6 and ee[r // 6] != 0.0 else "0.0"
             terms = "".join(f" - p{r}_{k} * z{k}_{c}" for k in rows.get(r, []) if (k, c) in Z)
             code.line(f"B[row0 + {r}, {c}] = {a}{terms}")
-    return (f"\n\n@njit(**_LEAF)\ndef {name}(P, L, M, B, row0):\n"
+    return (f"\n\n@njit(**_INNER)\ndef {name}(P, L, M, B, row0):\n"
             f'    """A limb\'s share of the EMJM: its passive twists P ({nrow} x {npas}, '
             f'{len(pattern)} nonzeros) into M and B\'s rows row0..row0 + {nrow - 1}."""\n'
             + code.text() + "\n")
@@ -694,7 +694,7 @@ def emjm_source(cm, m: Model, K: Consts) -> str:
               + table("SLOT_MO", mo_of, "np.int64", "its motion (tx ty tz rx ry rz)")
               + table("SLOT_SG", sg_of, "np.float64", "its sign in the closure"))
     consts += "".join(projections.values())
-    return (consts + '\n\n\n@njit(**_LEAF)\ndef emjm_pose(q, Ree, pee, Jn, w):\n'
+    return (consts + '\n\n\n@njit(**_INNER)\ndef emjm_pose(q, Ree, pee, Jn, w):\n'
             '    """J (6, n) of one pose into Jn at its configuration (q, Ree, pee); returns\n'
             '    the bound sqrt(tr H tr H^-1) of the condition number, H = D M D kept in w.Hc."""\n'
             + with_consts(code.text(), first="G = w.G") + "\n")
@@ -732,6 +732,7 @@ def generate(m: Model, cm, version: int) -> Generated:
     parts.append(ik_pose_source(cm, m, ik))
     parts.append(emjm_source(cm, m, K))
     parts.append(_RUN)
+    parts.append(_PARTS.format(fk_step=steps[step_source(fk, "STEP")]))
     body = "".join(parts)
     errs = error_elements(cm)
     eptr = [int(cm.s_ptr[e]) for e in errs] + [int(cm.s_ptr[-1])]
@@ -802,6 +803,9 @@ _OPT = dict(cache=True, error_model="numpy", fastmath={{"contract"}})
 # (pkmerror.core.kernels.blocks)
 _LEAF = dict(_OPT, _nrt=False)
 _PART = dict(_OPT, inline="always")
+# a leaf that only compiled code calls: no Python or C entry (their wrappers unbox every
+# argument, the scratch's fields one by one, and were compiled again in every caller)
+_INNER = dict(_LEAF, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 
 # one thread's scratch (runtime.Work, the fields there), allocated once a thread and model
 # by the caller (pkmerror.core.kernels), so that run and run_fk count no references
@@ -817,6 +821,23 @@ def work(G):
                 np.empty(({nfb}, 12)), np.empty(({neg}, 12)), np.empty(({nms}, 3)), G,
                 np.empty((3, 3)), np.empty(3), np.empty({nd}), np.zeros({ngs}),
                 np.zeros(NJ + NF), np.empty(max(NA, 1)), np.zeros(1))
+'''
+
+# each entry's half that the process compiles while a helper compiles the rest
+# (pkmerror.core.kernels.parallel): the callee, and its arguments as the entry passes them
+_PARTS = '''
+
+def emjm_part(w, J):
+    """emjm_pose's arguments as run passes them (w: the scratch, J: run's J)."""
+    return w.u, w.Re, w.pe, J[0], w
+
+
+def fk_part(w, J):
+    """{fk_step}'s arguments as run_fk's solve_fk passes them."""
+    return w.r, w.Jm, 0.0, w.b, w.cn, w.H
+
+
+PARTS = {{"run": ("emjm_pose", emjm_part), "run_fk": ("{fk_step}", fk_part)}}
 '''
 
 _RUN = '''
@@ -870,6 +891,8 @@ def run(lo, hi, G, gr, mode, X, X0, Tee, U, qa, g, steps, predict, tol, maxit, s
             cond[i] = cond6(w.Hc, w.Mi) if exact or not bound <= sing else bound
             if not cond[i] <= sing:
                 fill(J[i], np.nan)
+
+
 
 
 @njit(**_LEAF, nogil=True)
