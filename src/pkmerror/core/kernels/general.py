@@ -803,8 +803,7 @@ _OPT = dict(cache=True, error_model="numpy", fastmath={{"contract"}})
 # (pkmerror.core.kernels.blocks)
 _LEAF = dict(_OPT, _nrt=False)
 _PART = dict(_OPT, inline="always")
-# a leaf that only compiled code calls: no Python or C entry (their wrappers unbox every
-# argument, the scratch's fields one by one, and were compiled again in every caller)
+# a leaf that only compiled code calls: no Python or C entry point is built for it
 _INNER = dict(_LEAF, no_cpython_wrapper=True, no_cfunc_wrapper=True)
 
 # one thread's scratch (runtime.Work, the fields there), allocated once a thread and model
