@@ -85,7 +85,8 @@ def test_two_processes_compile_the_kernel_one_process_does(tmp_path):
     # the helpers compiled them: this process did not, and loaded them
     assert two["helped"] == failing["helped"] == ["run", "run_fk"]
     assert not (ik | fk) & set(two["compiled"])
-    assert {"emjm_pose", "step_fk"} <= set(two["compiled"])
+    # once each: the signature this process compiled them with is the one the entry uses
+    assert two["compiled"].count("emjm_pose") == two["compiled"].count("step_fk") == 1
     # helpers that compiled nothing: this process compiled everything
     assert ik | fk <= set(failing["compiled"])
     assert one["J"] == two["J"] == failing["J"] and one["E"] == two["E"] == failing["E"]

@@ -11,7 +11,8 @@ have one (:mod:`.closed`), Gauss-Newton from the warm grid (``build_grid``) else
 EMJM by the null-space projection, exact FK with errors.
 :mod:`.codegen` writes a closed form where the joint structure has one (six
 point-constraint legs, ``generated``). Both are cached on disk by the sha256 of their
-text, which holds the generators' VERSION (docs/kernels.md).
+text, which holds the generators' VERSION (docs/kernels.md); a new general kernel's first
+call compiles its halves on two processes (:mod:`.parallel`).
 """
 from __future__ import annotations
 
