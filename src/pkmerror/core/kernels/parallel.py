@@ -123,13 +123,11 @@ def _finish(helper) -> None:
         return
     try:
         helper.wait(timeout=_WAIT)
-    except subprocess.TimeoutExpired:
+    except BaseException as exc:        # past the wait, or an interrupt: it stops too
         helper.kill()
         helper.wait()
-    except BaseException:               # an interrupt: the helper stops too
-        helper.kill()
-        helper.wait()
-        raise
+        if not isinstance(exc, subprocess.TimeoutExpired):
+            raise
 
 
 class _Deferred:
